@@ -1,0 +1,8 @@
+"""traction: grasping- and pulling-force control of miniature force-sensing forceps."""
+
+from importlib import metadata as _metadata
+
+try:
+    __version__ = _metadata.version("traction")
+except _metadata.PackageNotFoundError:  # running from a source tree
+    __version__ = "0.1.0"

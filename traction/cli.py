@@ -1,0 +1,144 @@
+"""Command line: ``traction simulate``, ``traction model``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from traction import __version__
+from traction.settings import SettingsError, load_toml, override
+
+
+def _plant_settings(args: argparse.Namespace):
+    from traction.io.sim_settings import preset
+
+    settings = preset(args.preset)
+    if getattr(args, "config", None):
+        data = load_toml(args.config)
+        unknown = sorted(set(data) - {"plant"})
+        if unknown:
+            raise SettingsError(f"{args.config}: unknown table(s) {unknown}; known: ['plant']")
+        settings = override(settings, data.get("plant", {}), "plant")
+    if args.theta is not None:
+        settings = override(settings, {"forceps": {"theta_deg": args.theta}}, "plant")
+    if getattr(args, "paper_model", False):
+        settings = settings.paper_model()
+    return settings
+
+
+def cmd_model(args: argparse.Namespace) -> int:
+    from traction.model import gain_schedule, grasp_ratio, paper_state_space
+
+    params = _plant_settings(args).forceps
+    lin = paper_state_space(params)
+    out = {
+        "theta_deg": params.theta_deg,
+        "A": lin.A.tolist(),
+        "B": lin.B.tolist(),
+        "C": lin.C.tolist(),
+        "D": lin.D.tolist(),
+        "G": grasp_ratio(params),
+        "f": gain_schedule(params),
+        "rank_ctrb": lin.rank_ctrb(),
+        "rank_obsv": lin.rank_obsv(),
+    }
+    if args.dt is not None:
+        d = lin.discretize(args.dt)
+        out["discrete"] = {"dt_s": args.dt, "A": d.A.tolist(), "B": d.B.tolist()}
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        for k, v in out.items():
+            print(f"{k:>10}: {v}")
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from traction.control import make_controller
+    from traction.estimation import PaperEstimator
+    from traction.io import SimulatedPlant
+    from traction.loop import LoopError, run_closed_loop
+    from traction.reference import make_profile
+
+    settings = _plant_settings(args)
+    reference = make_profile(args.profile)
+    plant = SimulatedPlant(settings, seed=args.seed)
+    controller = make_controller(args.controller, settings.forceps, settings.period_s)
+    estimator = PaperEstimator(settings.forceps)
+    out = Path(args.out)
+
+    def progress(frac: float) -> None:
+        if sys.stderr.isatty():
+            print(f"\r  simulating {args.profile}: {100 * frac:5.1f} %", end="", file=sys.stderr)
+
+    meta = {"profile": args.profile, "command": sys.argv}
+    try:
+        with plant:
+            log = run_closed_loop(plant, estimator, controller, reference, args.duration,
+                                  seed=args.seed, meta=meta, progress=progress)
+    except LoopError as exc:
+        print(file=sys.stderr)
+        exc.runlog.save(out)
+        print(f"error: {exc}; partial log written to {out}", file=sys.stderr)
+        return 1
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
+    log.save(out)
+    log.plot(out / "run.png")
+    events = [e for e in log.events if e.kind != "command_clip_end"]
+    print(f"wrote {out / 'run.csv'} ({len(log)} rows), {out / 'events.csv'} "
+          f"({len(log.events)} events), {out / 'meta.json'}, {out / 'run.png'}")
+    for e in events[:10]:
+        print(f"  event t={e.time_s:7.3f} s  {e.kind}: {e.message}")
+    if len(events) > 10:
+        print(f"  ... {len(events) - 10} more in events.csv")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from traction.control import CONTROLLERS
+    from traction.io.sim_settings import PRESETS
+    from traction.reference import PROFILES
+
+    ap = argparse.ArgumentParser(
+        prog="traction",
+        description="Grasping- and pulling-force control of force-sensing surgical forceps.",
+    )
+    ap.add_argument("--version", action="version", version=f"traction {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    def plant_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--preset", default="bench", choices=sorted(PRESETS),
+                       help="tissue preset of the simulated plant (default: bench)")
+        p.add_argument("--theta", type=float, default=None, help="grasping angle, deg")
+        p.add_argument("--config", help="TOML file with a [plant] table of overrides")
+
+    m = sub.add_parser("model", help="print the derived state space at a grasping angle")
+    plant_args(m)
+    m.add_argument("--dt", type=float, default=None, help="also print the ZOH form, period s")
+    m.add_argument("--json", action="store_true", help="JSON output")
+    m.set_defaults(func=cmd_model)
+
+    s = sub.add_parser("simulate", help="closed-loop run on the simulated plant")
+    plant_args(s)
+    s.add_argument("--profile", default="traction", choices=sorted(PROFILES))
+    s.add_argument("--controller", default="decoupled-p", choices=list(CONTROLLERS))
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--duration", type=float, default=None, help="s (default: the profile's)")
+    s.add_argument("--paper-model", action="store_true",
+                   help="switch every truth departure off (the plant is the paper's model)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.set_defaults(func=cmd_simulate)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        return args.func(args)
+    except (SettingsError, ValueError) as exc:
+        print(f"traction: error: {exc}", file=sys.stderr)
+        return 2

@@ -1,0 +1,25 @@
+"""The Controller interface shared by the trivial controllers, the PID and the MPC."""
+
+from __future__ import annotations
+
+import abc
+from typing import Any
+
+from traction.estimation.paper import Estimate
+from traction.io.interface import Command
+from traction.reference import Reference
+
+
+class Controller(abc.ABC):
+    """``controller(t, estimate, reference) -> Command``; ``reset()`` before a run."""
+
+    name: str = "controller"
+
+    @abc.abstractmethod
+    def __call__(self, t: float, est: Estimate, ref: Reference) -> Command: ...
+
+    def reset(self) -> None:
+        """Forget any internal state (integrators, warm starts)."""
+
+    def describe(self) -> dict[str, Any]:
+        return {"controller": self.name}

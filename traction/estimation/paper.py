@@ -1,0 +1,73 @@
+"""The paper's force estimator (eqs. 1-4): the latest camera frame held between frames."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from traction.io.interface import Measurement
+from traction.model.geometry import grasp_ratio
+from traction.model.params import ModelParams
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """Forces, model state and tissue parameters as the controller sees them.
+
+    ``healthy`` is False when a force could not be formed (no camera frame yet, a NaN
+    sensor value); controllers must not act on an unhealthy estimate.
+    """
+
+    time_s: float
+    Fg_N: float
+    Fp_N: float
+    Fs_N: float
+    Fd_N: float
+    dp_mm: float
+    ds_mm: float
+    ts_mm: float
+    kt_N_per_mm: float
+    ct_N_s_per_mm: float
+    camera_age_s: float
+    healthy: bool
+    problem: str = ""
+
+
+class PaperEstimator:
+    """F_s = k_s t_s (latest frame), F_p = F_d - F_s, F_g = G(theta) F_d.
+
+    The model state follows the paper's kinematics: d_s = d_l, d_p = d_l + d_u.
+    Tissue parameters are the nominal ones (no identification).
+    """
+
+    name = "paper"
+
+    def __init__(self, params: ModelParams) -> None:
+        self.params = params
+        self.G = grasp_ratio(params)
+
+    def reset(self) -> None:
+        pass
+
+    def update(self, m: Measurement) -> Estimate:
+        p = self.params
+        Fs = p.ks_N_per_mm * m.ts_mm
+        Fp = m.Fd_N - Fs
+        Fg = self.G * m.Fd_N
+        values = {"F_d": m.Fd_N, "t_s": m.ts_mm, "d_l": m.dl_mm, "d_u": m.du_mm}
+        bad = [k for k, v in values.items() if not math.isfinite(v)]
+        return Estimate(
+            time_s=m.time_s,
+            Fg_N=Fg,
+            Fp_N=Fp,
+            Fs_N=Fs,
+            Fd_N=m.Fd_N,
+            dp_mm=m.dl_mm + m.du_mm,
+            ds_mm=m.dl_mm,
+            ts_mm=m.ts_mm,
+            kt_N_per_mm=p.kt_N_per_mm,
+            ct_N_s_per_mm=p.ct_N_s_per_mm,
+            camera_age_s=m.camera_age_s,
+            healthy=not bad,
+            problem=f"non-finite {', '.join(bad)}" if bad else "",
+        )

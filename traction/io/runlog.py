@@ -1,0 +1,177 @@
+"""Run logs: a tidy table of the loop's signals, an events table, and the run's metadata.
+
+On disk a run is a folder: ``run.csv`` (one row per control period, floats written with
+``repr`` so a reload is bit-exact), ``events.csv``, ``meta.json``, and ``run.parquet`` where
+pyarrow is installed.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from traction.io.interface import Event
+
+#: Public log columns (users' scripts read them: extend, never rename).
+COLUMNS = (
+    "t_s",
+    "Fg_target_N",
+    "Fp_target_N",
+    "Fg_est_N",
+    "Fp_est_N",
+    "Fg_ref_N",
+    "Fp_ref_N",
+    "Fg_true_N",
+    "Fp_true_N",
+    "Fd_N",
+    "ts_mm",
+    "dl_mm",
+    "du_mm",
+    "u1_mm_s",
+    "u2_mm_s",
+    "u1_applied_mm_s",
+    "u2_applied_mm_s",
+    # extensions
+    "seq",
+    "cam_frame_id",
+    "cam_age_s",
+    "flags",
+    "est_healthy",
+    "Fd_true_N",
+    "ts_true_mm",
+    "dp_true_mm",
+)
+
+EVENT_COLUMNS = ("t_s", "source", "kind", "message", "data")
+
+
+class RunLogError(ValueError):
+    """A run folder is missing, incomplete or malformed."""
+
+
+@dataclasses.dataclass
+class RunLog:
+    """Columns as numpy arrays (``COLUMNS``), events and metadata of one run."""
+
+    columns: dict[str, np.ndarray]
+    events: list[Event]
+    meta: dict[str, Any]
+
+    def __len__(self) -> int:
+        return len(self.columns["t_s"])
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    def events_of(self, kind: str) -> list[Event]:
+        return [e for e in self.events if e.kind == kind]
+
+    def to_pandas(self):
+        """The signals as a pandas DataFrame (pandas is optional)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.columns)
+
+    def plot(self, path: str | Path | None = None):
+        from traction.plotting import plot_run
+
+        return plot_run(self, path)
+
+    # ------------------------------------------------------------------ disk
+    def save(self, out: str | Path) -> Path:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "meta.json").write_text(json.dumps(_jsonable(self.meta), indent=2) + "\n")
+        names = list(self.columns)
+        with (out / "run.csv").open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(names)
+            for row in zip(*(self.columns[n] for n in names), strict=True):
+                w.writerow([repr(float(v)) for v in row])
+        with (out / "events.csv").open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(EVENT_COLUMNS)
+            for e in self.events:
+                w.writerow([repr(e.time_s), e.source, e.kind, e.message,
+                            json.dumps(_jsonable(e.data))])
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            pass
+        else:
+            pq.write_table(pa.table(self.columns), out / "run.parquet")
+        return out
+
+    @staticmethod
+    def load(folder: str | Path) -> RunLog:
+        folder = Path(folder)
+        try:
+            meta = json.loads((folder / "meta.json").read_text())
+            with (folder / "run.csv").open(newline="") as fh:
+                rows = list(csv.reader(fh))
+            with (folder / "events.csv").open(newline="") as fh:
+                ev_rows = list(csv.reader(fh))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise RunLogError(f"{folder}: not a readable run folder: {exc}") from None
+        if not rows:
+            raise RunLogError(f"{folder}/run.csv is empty (no header)")
+        names, body = rows[0], rows[1:]
+        try:
+            data = np.array(body, dtype=float).reshape(len(body), len(names))
+        except ValueError as exc:
+            raise RunLogError(f"{folder}/run.csv: malformed rows: {exc}") from None
+        columns = {n: data[:, i].copy() for i, n in enumerate(names)}
+        events = [
+            Event(float(r[0]), r[1], r[2], r[3], json.loads(r[4])) for r in ev_rows[1:]
+        ]
+        return RunLog(columns, events, meta)
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, Mapping):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return repr(v)
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return _jsonable(dataclasses.asdict(v))
+    return v
+
+
+class Recorder:
+    """Collects rows during a run; :meth:`finish` returns the :class:`RunLog`."""
+
+    def __init__(self, meta: Mapping[str, Any]) -> None:
+        self._rows: dict[str, list[float]] = {c: [] for c in COLUMNS}
+        self.events: list[Event] = []
+        self.meta = dict(meta)
+
+    def add(self, row: Mapping[str, float]) -> None:
+        for c in COLUMNS:
+            self._rows[c].append(row[c])
+
+    def set_last(self, **values: float) -> None:
+        """Fill columns of the newest row known only after the command went out."""
+        for c, v in values.items():
+            self._rows[c][-1] = v
+
+    def last_time(self) -> float:
+        return self._rows["t_s"][-1] if self._rows["t_s"] else 0.0
+
+    def add_events(self, events: Iterable[Event]) -> None:
+        self.events.extend(events)
+
+    def finish(self) -> RunLog:
+        cols = {c: np.asarray(v, dtype=float) for c, v in self._rows.items()}
+        return RunLog(cols, list(self.events), self.meta)

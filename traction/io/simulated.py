@@ -1,0 +1,441 @@
+"""The simulated plant: a richer truth than the controller's model, at a fixed 1 ms step.
+
+Mechanics (quasi-static, massless forceps head), per internal step h:
+
+- drivers: the velocity command (clipped to the speed limit by the plant, logged) passes a
+  first-order lag and an acceleration limit; positions stop at the travel limits (logged);
+- the spring deformation t_s solves the head's force balance
+  ``Phi(d_u - t_s) = k_s t_s + F_tissue(d_l + t_s, rate) + F_relax``, where ``Phi`` is the
+  cable-and-jaw force for a cable travel q relative to the head (jaw travel before contact,
+  series compliance); the damper is integrated by backward Euler, the relaxation branch
+  exactly; the scalar equation is monotone and solved by safeguarded Newton;
+- F_d = Phi(q), F_p = F_tissue + F_relax, F_g = G(theta) (F_d - jaw return force) in contact;
+- grasp events: break (F_g > limit), split (F_p > limit; stiffness falls), slip
+  (F_p > F0 + mu F_g): each logged and changing the plant from then on;
+- sensors: gauge every period, camera frames at 30 Hz with latency, noise and drops, encoders,
+  reference sensors that saturate.
+
+All randomness comes from one ``numpy.random.Generator`` seeded at ``reset``: the same seed
+gives the same run, bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from traction.io.interface import Command, Event, Flags, Measurement, Plant, Truth
+from traction.io.sim_settings import DriverSettings, PlantSettings, preset
+from traction.model.geometry import grasp_ratio
+from traction.model.tissue import get_law
+from traction.settings import to_dict
+
+
+class SimulationError(RuntimeError):
+    """The truth model could not be advanced (a solver failure): never silently ignored."""
+
+
+@dataclasses.dataclass
+class _Driver:
+    cfg: DriverSettings
+    name: str
+    lag: bool
+    pos: float = 0.0
+    vel: float = 0.0
+    at_limit: int = 0  # -1 at min, +1 at max, 0 free
+
+    def step(self, cmd: float, h: float) -> tuple[float, int]:
+        """Advance one internal step; returns (average velocity, newly hit limit or 0)."""
+        c = self.cfg
+        v0, x0 = self.vel, self.pos
+        if self.lag:
+            if c.tau_s > 0:
+                a = math.exp(-h / c.tau_s)
+                v1 = cmd + (v0 - cmd) * a
+                dx = cmd * h + (v0 - cmd) * c.tau_s * (1.0 - a)
+            else:
+                v1, dx = cmd, cmd * h
+            dv_max = c.a_max_mm_s2 * h
+            if abs(v1 - v0) > dv_max:
+                v1 = v0 + math.copysign(dv_max, v1 - v0)
+                dx = 0.5 * (v0 + v1) * h
+        else:
+            v1, dx = cmd, cmd * h
+        x1 = x0 + dx
+        if x1 > c.travel_max_mm:
+            x1, v1 = c.travel_max_mm, min(v1, 0.0)
+        elif x1 < c.travel_min_mm:
+            x1, v1 = c.travel_min_mm, max(v1, 0.0)
+        lim = 1 if x1 >= c.travel_max_mm else (-1 if x1 <= c.travel_min_mm else 0)
+        new_hit = lim if lim and lim != self.at_limit else 0
+        self.at_limit = lim
+        self.pos, self.vel = x1, v1
+        return (x1 - x0) / h, new_hit
+
+
+def _quantize(x: float, step: float) -> float:
+    return round(x / step) * step if step > 0 else x
+
+
+class SimulatedPlant(Plant):
+    """Simulated forceps on a tissue preset; see the module docstring for the physics.
+
+    Parameters
+    ----------
+    settings : PlantSettings, or the name of a preset (``bench``, ``chicken``, ``beef``).
+    seed : seed used by :meth:`reset` when it is given none.
+    record_internal : keep every internal step's driver state in :attr:`internal` (tests).
+    """
+
+    def __init__(
+        self,
+        settings: PlantSettings | str = "bench",
+        seed: int = 0,
+        record_internal: bool = False,
+    ) -> None:
+        if isinstance(settings, str):
+            settings = preset(settings)
+        self.settings = settings
+        self.period_s = settings.period_s
+        self.seed = seed
+        self.record_internal = record_internal
+        self._law = get_law(
+            settings.tissue.law if settings.departures.tissue_nonlinear else "kelvin_voigt"
+        )
+        self._G = grasp_ratio(settings.forceps)
+        self.reset(seed)
+
+    # ----------------------------------------------------------------- life cycle
+    def reset(self, seed: int | None = None) -> Measurement:
+        if seed is not None:
+            self.seed = seed
+        s = self.settings
+        d = s.departures
+        self.rng = np.random.default_rng(self.seed)
+        self._k = 0  # internal step counter; time = k * h exactly
+        self._seq = 0
+        self._h = s.internal_step_s
+        self._drivers = (
+            _Driver(s.lower, "lower", d.driver_lag),
+            _Driver(s.upper, "upper", d.driver_lag),
+        )
+        self._applied = (0.0, 0.0)
+        self._clipping = [0, 0]  # steps of the current clipping episode per driver
+        self._flags_cmd = 0
+        self._ts = 0.0
+        self._p = 0.0
+        self._Fm = 0.0
+        self._Fd = self._Fp = self._Fs = self._Fg = 0.0
+        self._contact = not d.jaw_travel
+        self._tissue_state = "intact"
+        self._attached = True
+        self._scale = 1.0
+        self._events: list[Event] = []
+        self.internal: list[tuple[float, ...]] = []
+        self.stats = {"clipped_periods": 0, "newton_iterations_max": 0}
+        # camera: frames captured at n / rate; frames before t = 0 saw the rest state
+        cam = s.camera
+        self._cam_latency = cam.latency_s if d.sensor_imperfections else 0.0
+        self._cam_pending: deque[tuple[float, int, float, float]] = deque()
+        n_pre = math.ceil(self._cam_latency * cam.rate_hz) + 1
+        self._cam_n0 = -n_pre  # frame id = n - n0 >= 0
+        self._cam_latest: tuple[int, float, float] | None = None
+        self._cam_next_n = -n_pre
+        while self._cam_next_n / cam.rate_hz <= 1e-12:
+            self._capture(self._cam_next_n / cam.rate_hz, 0.0)
+        self._deliver(0.0)
+        self._meas = self._sample()
+        return self._meas
+
+    def read(self) -> Measurement:
+        return self._meas
+
+    def write(self, cmd: Command) -> None:
+        s = self.settings
+        self._flags_cmd = 0
+        if not cmd.is_finite():
+            self._event("bad_command", f"non-finite command {cmd}; drivers stopped", cmd=str(cmd))
+            applied = [0.0, 0.0]
+            self._flags_cmd |= Flags.BAD_COMMAND
+        else:
+            applied = [cmd.u1_mm_s, cmd.u2_mm_s]
+        for i, drv in enumerate(self._drivers):
+            vmax = drv.cfg.v_max_mm_s
+            req = applied[i]
+            if abs(req) > vmax:
+                applied[i] = math.copysign(vmax, req)
+                self._flags_cmd |= Flags.COMMAND_CLIPPED
+                if self._clipping[i] == 0:
+                    self._event(
+                        "command_clipped",
+                        f"{drv.name} driver command {req:.4g} mm/s clipped to {applied[i]:.4g}",
+                        driver=drv.name,
+                        requested_mm_s=req,
+                        applied_mm_s=applied[i],
+                    )
+                self._clipping[i] += 1
+            elif self._clipping[i]:
+                self._event(
+                    "command_clip_end",
+                    f"{drv.name} driver back within its speed limit after "
+                    f"{self._clipping[i]} clipped period(s)",
+                    driver=drv.name,
+                    periods=self._clipping[i],
+                )
+                self._clipping[i] = 0
+        if self._flags_cmd & Flags.COMMAND_CLIPPED:
+            self.stats["clipped_periods"] += 1
+        self._applied = (applied[0], applied[1])
+        for _ in range(s.substeps):
+            self._step()
+        self._seq += 1
+        self._deliver(self._k * self._h)
+        self._meas = self._sample()
+
+    def pop_events(self) -> list[Event]:
+        ev, self._events = self._events, []
+        return ev
+
+    def truth(self) -> Truth:
+        dl, du = self._drivers
+        return Truth(
+            time_s=self._k * self._h,
+            Fg_N=self._Fg,
+            Fp_N=self._Fp,
+            Fd_N=self._Fd,
+            Fs_N=self._Fs,
+            ts_mm=self._ts,
+            dp_mm=self._p,
+            dl_mm=dl.pos,
+            du_mm=du.pos,
+            vl_mm_s=dl.vel,
+            vu_mm_s=du.vel,
+            contact=self._contact,
+            tissue_state=self._tissue_state,
+        )
+
+    def describe(self) -> dict[str, Any]:
+        return {"plant": "SimulatedPlant", "seed": self.seed, "settings": to_dict(self.settings)}
+
+    # ----------------------------------------------------------------- internals
+    def _event(self, kind: str, message: str, **data: Any) -> None:
+        self._events.append(Event(self._k * self._h, "plant", kind, message, data))
+
+    def _tissue_params(self) -> list[float]:
+        t = self.settings.tissue
+        k = t.k0_N_per_mm * self._scale
+        if self._law.name == "strain_stiffening":
+            return [k, t.b_per_mm, t.ct_N_s_per_mm]
+        return [k, t.ct_N_s_per_mm]
+
+    def _relax_coeffs(self) -> tuple[float, float]:
+        """F_m,new = a F_m + b (p_new - p_old), exact for constant rate over the step."""
+        t = self.settings.tissue
+        if not self.settings.departures.tissue_nonlinear or t.relax_k_N_per_mm == 0.0:
+            return 0.0, 0.0
+        a = math.exp(-self._h / t.relax_tau_s)
+        return a, t.relax_k_N_per_mm * self._scale * t.relax_tau_s * (1.0 - a) / self._h
+
+    def _step(self) -> None:
+        h = self._h
+        t0 = self._k * h
+        dl_drv, du_drv = self._drivers
+        for drv, u in zip(self._drivers, self._applied, strict=True):
+            _, hit = drv.step(u, h)
+            if hit:
+                self._event(
+                    "travel_limit",
+                    f"{drv.name} driver reached its travel {'max' if hit > 0 else 'min'} "
+                    f"at {drv.pos:.3f} mm",
+                    driver=drv.name,
+                    position_mm=drv.pos,
+                )
+        ts_old = self._ts
+        self._solve(dl_drv.pos, du_drv.pos)
+        self._k += 1
+        self._check_grasp()
+        if self.record_internal:
+            self.internal.append(
+                (self._k * h, dl_drv.pos, du_drv.pos, dl_drv.vel, du_drv.vel, self._ts, self._Fp)
+            )
+        rate = self.settings.camera.rate_hz
+        t1 = self._k * h
+        while self._cam_next_n / rate <= t1 + 1e-12:
+            c = self._cam_next_n / rate
+            self._capture(c, ts_old + (self._ts - ts_old) * (c - t0) / h)
+
+    def _solve(self, dl: float, du: float) -> None:
+        """Solve the head's force balance for t_s and set the forces."""
+        s = self.settings
+        dep = s.departures
+        h, ks = self._h, s.forceps.ks_N_per_mm
+        p_old, Fm_old = self._p, self._Fm
+        attached = self._attached
+        law, tp = self._law, self._tissue_params()
+        am, bm = self._relax_coeffs()
+        gap = dep.jaw_travel_mm if dep.jaw_travel else 0.0
+        kr = dep.jaw_return_N_per_mm if dep.jaw_travel else 0.0
+
+        def R(t: float) -> tuple[float, float, float, float]:
+            """(resisting force, its slope, tissue force, relaxation force) at t_s = t."""
+            p = dl + t
+            if attached:
+                F, dFd, dFv = law.numeric(p, (p - p_old) / h, tp)
+                Fm = am * Fm_old + bm * (p - p_old)
+                return ks * t + F + Fm, ks + dFd + dFv / h + bm, F, Fm
+            return ks * t, ks, 0.0, 0.0
+
+        def phi(q: float) -> tuple[float, float]:
+            """Cable-and-jaw force at cable travel q relative to the head, and its slope."""
+            kc = dep.cable_k_N_per_mm
+            if not dep.jaw_travel:
+                return kc * q, kc
+            if q < gap:
+                return kr * q, kr
+            return kr * gap + kc * (q - gap), kc
+
+        if not dep.series_compliance:
+            t = du - gap  # rigid cable with the jaws closed on the tissue
+            Rv = R(t)
+            if not dep.jaw_travel or Rv[0] >= kr * gap:
+                contact = True
+            else:  # jaws not yet closed: the return spring alone holds the head
+                contact = False
+                t, Rv = self._newton(lambda x: _diff(R(x), (kr * (du - x), kr)), self._ts, R)
+        else:
+            t, Rv = self._newton(lambda x: _diff(R(x), phi(du - x)), self._ts, R)
+            contact = (not dep.jaw_travel) or (du - t) >= gap
+        Rt, _, Ft, Fm = Rv
+        self._ts, self._p, self._Fm = t, dl + t, Fm
+        self._Fs = ks * t
+        self._Fp = Ft + Fm
+        self._Fd = Rt
+        self._contact = contact
+        if not contact or not attached:
+            self._Fg = 0.0
+        else:
+            self._Fg = self._G * (Rt - kr * gap)
+
+    def _newton(self, g, t0: float, R) -> tuple[float, tuple[float, float, float, float]]:
+        """Root of an increasing function g(t) -> (value, slope): Newton kept in a bracket."""
+        lo, hi = -math.inf, math.inf
+        t = t0
+        for it in range(1, 101):
+            val, slope = g(t)
+            if abs(val) < 1e-13:
+                break
+            if val > 0:
+                hi = t
+            else:
+                lo = t
+            tn = t - val / slope
+            if not lo < tn < hi:
+                tn = 0.5 * (lo + hi) if math.isfinite(lo) and math.isfinite(hi) else tn
+            if abs(tn - t) < 1e-14 * (1.0 + abs(t)):
+                t = tn
+                break
+            t = tn
+        else:
+            raise SimulationError(f"spring balance did not converge at t = {self._k * self._h}")
+        if it > self.stats["newton_iterations_max"]:
+            self.stats["newton_iterations_max"] = it
+        return t, R(t)
+
+    def _check_grasp(self) -> None:
+        if not self._attached:
+            return
+        tis = self.settings.tissue
+        Fg, Fp = self._Fg, self._Fp
+        if Fg > tis.break_Fg_N:
+            self._attached, self._tissue_state = False, "broken"
+            self._event("break", f"tissue broke: F_g {Fg:.3f} N > {tis.break_Fg_N} N",
+                        Fg_N=Fg, limit_N=tis.break_Fg_N)
+        elif Fp > tis.split_Fp_N and self._tissue_state == "intact":
+            self._tissue_state = "split"
+            self._scale *= tis.split_residual
+            self._event("split", f"tissue split: F_p {Fp:.3f} N > {tis.split_Fp_N} N",
+                        Fp_N=Fp, limit_N=tis.split_Fp_N)
+        elif Fp > tis.slip_F0_N + tis.slip_mu * Fg:
+            limit = tis.slip_F0_N + tis.slip_mu * Fg
+            self._attached, self._tissue_state = False, "slipped"
+            self._event("slip", f"tissue slipped: F_p {Fp:.3f} N > grip {limit:.3f} N",
+                        Fp_N=Fp, Fg_N=Fg, limit_N=limit)
+
+    # ----------------------------------------------------------------- sensors
+    def _capture(self, c: float, ts: float) -> None:
+        cam = self.settings.camera
+        n = self._cam_next_n
+        self._cam_next_n += 1
+        if self.settings.departures.sensor_imperfections:
+            ts = ts + cam.noise_mm * self.rng.standard_normal()
+            if self.rng.random() < cam.drop_prob:
+                return
+        self._cam_pending.append((c + self._cam_latency, n - self._cam_n0, c, ts))
+
+    def _deliver(self, now: float) -> None:
+        while self._cam_pending and self._cam_pending[0][0] <= now + 1e-12:
+            _, fid, c, ts = self._cam_pending.popleft()
+            self._cam_latest = (fid, c, ts)
+
+    def _sample(self) -> Measurement:
+        s = self.settings
+        imperf = s.departures.sensor_imperfections
+        rng = self.rng
+        flags = self._flags_cmd
+        Fd = self._Fd
+        if imperf:
+            Fd = _quantize(Fd + s.gauge.noise_N * rng.standard_normal(), s.gauge.resolution_N)
+        if abs(Fd) >= s.gauge.range_N:
+            Fd = math.copysign(s.gauge.range_N, Fd)
+            flags |= Flags.GAUGE_SATURATED
+        dl, du = (d.pos for d in self._drivers)
+        if imperf:
+            dl = _quantize(dl, s.encoder.resolution_mm)
+            du = _quantize(du, s.encoder.resolution_mm)
+        for drv, bit in zip(
+            self._drivers, (Flags.LOWER_AT_TRAVEL_LIMIT, Flags.UPPER_AT_TRAVEL_LIMIT), strict=True
+        ):
+            if drv.at_limit:
+                flags |= bit
+        Fg_r = Fp_r = math.nan
+        ref = s.reference
+        if ref.enabled:
+            Fg_r = _quantize(self._Fg, ref.Fg_resolution_N) if imperf else self._Fg
+            if not 0.0 <= Fg_r <= ref.Fg_max_N:
+                Fg_r = min(max(Fg_r, 0.0), ref.Fg_max_N)
+                flags |= Flags.FG_REF_SATURATED
+            Fp_r = self._Fp
+            if imperf:
+                Fp_r = _quantize(Fp_r + ref.Fp_noise_N * rng.standard_normal(), ref.Fp_resolution_N)
+            if abs(Fp_r) > ref.Fp_max_N:
+                Fp_r = math.copysign(ref.Fp_max_N, Fp_r)
+                flags |= Flags.FP_REF_SATURATED
+        if self._cam_latest is None:
+            fid, ct, ts = -1, math.nan, math.nan
+            flags |= Flags.CAMERA_NO_FRAME
+        else:
+            fid, ct, ts = self._cam_latest
+        return Measurement(
+            time_s=self._k * self._h,
+            seq=self._seq,
+            Fd_N=Fd,
+            ts_mm=ts,
+            cam_frame_id=fid,
+            cam_time_s=ct,
+            dl_mm=dl,
+            du_mm=du,
+            Fg_ref_N=Fg_r,
+            Fp_ref_N=Fp_r,
+            u1_applied_mm_s=self._applied[0],
+            u2_applied_mm_s=self._applied[1],
+            flags=int(flags),
+        )
+
+
+def _diff(a: tuple[float, ...], b: tuple[float, float]) -> tuple[float, float]:
+    """g = R(t) - Phi(d_u - t): increasing in t, slope R' + Phi'."""
+    return a[0] - b[0], a[1] + b[1]

@@ -1,0 +1,128 @@
+"""The closed loop: read -> estimate -> control -> write, on the plant's clock.
+
+One row per control period: the measurement at t_k, the estimate, the targets at t_k, the
+command sent for [t_k, t_k+1), and, where the plant knows it, the truth at t_k.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import math
+import platform
+from collections.abc import Callable
+from typing import Any
+
+from traction import __version__
+from traction.control.base import Controller
+from traction.estimation.paper import PaperEstimator
+from traction.io.interface import Event, Plant
+from traction.io.runlog import Recorder, RunLog
+from traction.reference import Reference
+
+NAN = math.nan
+
+
+class LoopError(RuntimeError):
+    """The loop stopped early; ``.runlog`` holds everything recorded up to the failure."""
+
+    def __init__(self, message: str, runlog: RunLog) -> None:
+        super().__init__(message)
+        self.runlog = runlog
+
+
+def run_closed_loop(
+    plant: Plant,
+    estimator: PaperEstimator,
+    controller: Controller,
+    reference: Reference,
+    duration_s: float | None = None,
+    seed: int | None = None,
+    meta: dict[str, Any] | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> RunLog:
+    """Run one closed-loop experiment and return its log.
+
+    ``duration_s`` defaults to the reference's duration; ``progress`` is called with the
+    fraction done about once a simulated second. A failure inside the loop is recorded as a
+    ``loop_error`` event and raised as :class:`LoopError` carrying the partial log.
+    """
+    duration = reference.duration_s if duration_s is None else duration_s
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration_s = {duration!r} must be a positive number of seconds")
+    n = round(duration / plant.period_s)
+    rec = Recorder(
+        {
+            "traction_version": __version__,
+            "python": platform.python_version(),
+            "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            "seed": seed,
+            "period_s": plant.period_s,
+            "duration_s": n * plant.period_s,
+            "estimator": getattr(estimator, "name", type(estimator).__name__),
+            "controller": controller.describe(),
+            "reference": reference.describe(),
+            "plant": plant.describe(),
+            **(meta or {}),
+        }
+    )
+    every = max(1, round(1.0 / plant.period_s))
+    try:
+        meas = plant.reset(seed)
+        estimator.reset()
+        controller.reset()
+        rec.add_events(plant.pop_events())
+        for k in range(n):
+            t = meas.time_s
+            est = estimator.update(meas)
+            fg_t, fp_t = reference.at(t)
+            cmd = controller(t, est, reference)
+            cmd = dataclasses.replace(cmd, seq=k)
+            tr = plant.truth()
+            rec.add(
+                {
+                    "t_s": t,
+                    "Fg_target_N": fg_t,
+                    "Fp_target_N": fp_t,
+                    "Fg_est_N": est.Fg_N,
+                    "Fp_est_N": est.Fp_N,
+                    "Fg_ref_N": meas.Fg_ref_N,
+                    "Fp_ref_N": meas.Fp_ref_N,
+                    "Fg_true_N": tr.Fg_N if tr else NAN,
+                    "Fp_true_N": tr.Fp_N if tr else NAN,
+                    "Fd_N": meas.Fd_N,
+                    "ts_mm": meas.ts_mm,
+                    "dl_mm": meas.dl_mm,
+                    "du_mm": meas.du_mm,
+                    "u1_mm_s": cmd.u1_mm_s,
+                    "u2_mm_s": cmd.u2_mm_s,
+                    "u1_applied_mm_s": NAN,
+                    "u2_applied_mm_s": NAN,
+                    "seq": meas.seq,
+                    "cam_frame_id": meas.cam_frame_id,
+                    "cam_age_s": meas.camera_age_s,
+                    "flags": meas.flags,
+                    "est_healthy": float(est.healthy),
+                    "Fd_true_N": tr.Fd_N if tr else NAN,
+                    "ts_true_mm": tr.ts_mm if tr else NAN,
+                    "dp_true_mm": tr.dp_mm if tr else NAN,
+                }
+            )
+            plant.write(cmd)
+            meas = plant.read()
+            # the device reports the command it executed over [t_k, t_k+1)
+            rec.set_last(
+                u1_applied_mm_s=meas.u1_applied_mm_s, u2_applied_mm_s=meas.u2_applied_mm_s
+            )
+            rec.add_events(plant.pop_events())
+            if progress is not None and (k + 1) % every == 0:
+                progress((k + 1) / n)
+    except Exception as exc:  # record, keep what we have, re-raise with the partial log
+        rec.add_events(
+            [Event(rec.last_time(), "loop", "loop_error", f"{type(exc).__name__}: {exc}")]
+        )
+        rec.meta["status"] = f"error: {type(exc).__name__}: {exc}"
+        # a row whose command was never applied keeps NaN in the applied columns
+        raise LoopError(f"closed loop stopped: {exc}", rec.finish()) from exc
+    rec.meta["status"] = "complete"
+    return rec.finish()

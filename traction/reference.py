@@ -1,0 +1,130 @@
+"""Force references F_g*(t), F_p*(t) with a preview over a time grid.
+
+The PID looks only at the present (as in the paper); the MPC reads :meth:`Reference.preview`.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import math
+
+import numpy as np
+
+
+class Reference(abc.ABC):
+    """A pair of force targets over time, in N."""
+
+    duration_s: float
+
+    @abc.abstractmethod
+    def preview(self, times_s: np.ndarray) -> np.ndarray:
+        """Targets at ``times_s``: array of shape (len(times_s), 2), columns [F_g*, F_p*]."""
+
+    def at(self, t_s: float) -> tuple[float, float]:
+        fg, fp = self.preview(np.array([t_s]))[0]
+        return float(fg), float(fp)
+
+    def describe(self) -> dict:
+        return {"type": type(self).__name__}
+
+
+@dataclasses.dataclass(frozen=True)
+class PiecewiseLinear(Reference):
+    """Linear interpolation between knots; held constant after the last knot."""
+
+    times_s: tuple[float, ...]
+    Fg_N: tuple[float, ...]
+    Fp_N: tuple[float, ...]
+    name: str = "piecewise"
+
+    def __post_init__(self) -> None:
+        n = len(self.times_s)
+        if n < 1 or len(self.Fg_N) != n or len(self.Fp_N) != n:
+            raise ValueError("PiecewiseLinear: times_s, Fg_N and Fp_N need the same length >= 1")
+        vals = [*self.times_s, *self.Fg_N, *self.Fp_N]
+        if not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"PiecewiseLinear {self.name!r}: knots must be finite, got {vals}")
+        if any(b <= a for a, b in zip(self.times_s, self.times_s[1:], strict=False)):
+            raise ValueError(f"PiecewiseLinear {self.name!r}: times_s must increase strictly")
+
+    @property
+    def duration_s(self) -> float:  # type: ignore[override]
+        return self.times_s[-1]
+
+    def preview(self, times_s: np.ndarray) -> np.ndarray:
+        t = np.asarray(times_s, dtype=float)
+        return np.column_stack(
+            [np.interp(t, self.times_s, self.Fg_N), np.interp(t, self.times_s, self.Fp_N)]
+        )
+
+    def describe(self) -> dict:
+        return {"type": "PiecewiseLinear", "name": self.name, **dataclasses.asdict(self)}
+
+
+@dataclasses.dataclass(frozen=True)
+class Sinusoid(Reference):
+    """``offset + amplitude * sin(2 pi f (t - start))`` on one channel after ``start_s``
+    (``offset`` before), the other channel held at ``other_N``."""
+
+    channel: str  # "Fg" or "Fp"
+    amplitude_N: float
+    frequency_hz: float
+    offset_N: float = 0.0
+    other_N: float = 0.0
+    start_s: float = 0.0
+    duration_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        if self.channel not in ("Fg", "Fp"):
+            raise ValueError(f"Sinusoid.channel = {self.channel!r}; must be 'Fg' or 'Fp'")
+        if not (math.isfinite(self.frequency_hz) and self.frequency_hz > 0):
+            raise ValueError(f"Sinusoid.frequency_hz = {self.frequency_hz!r} must be > 0")
+
+    def preview(self, times_s: np.ndarray) -> np.ndarray:
+        t = np.asarray(times_s, dtype=float)
+        phase = 2 * np.pi * self.frequency_hz * np.maximum(t - self.start_s, 0.0)
+        wave = self.offset_N + self.amplitude_N * np.sin(phase)
+        other = np.full_like(t, self.other_N)
+        return np.column_stack([wave, other] if self.channel == "Fg" else [other, wave])
+
+    def describe(self) -> dict:
+        return {"type": "Sinusoid", **dataclasses.asdict(self)}
+
+
+def traction_profile(Fg_N: float = 0.2, Fp_N: float = 2.0) -> PiecewiseLinear:
+    """The paper's simultaneous traction profile: 0-5 s F_g* ramp, 5-8 s hold,
+    8-18 s F_p* ramp with F_g* held, 18-25 s hold."""
+    return PiecewiseLinear(
+        (0.0, 5.0, 8.0, 18.0, 25.0),
+        (0.0, Fg_N, Fg_N, Fg_N, Fg_N),
+        (0.0, 0.0, 0.0, Fp_N, Fp_N),
+        name="traction",
+    )
+
+
+def step(channel: str, size_N: float, at_s: float = 1.0, duration_s: float = 5.0,
+         other_N: float = 0.0) -> PiecewiseLinear:
+    """A step of ``size_N`` on ``channel`` at ``at_s`` (1 ms edge), the other held."""
+    if channel not in ("Fg", "Fp"):
+        raise ValueError(f"step channel {channel!r}; must be 'Fg' or 'Fp'")
+    times = (0.0, at_s, at_s + 1e-3, duration_s)
+    wave = (0.0, 0.0, size_N, size_N)
+    other = (other_N,) * 4
+    fg, fp = (wave, other) if channel == "Fg" else (other, wave)
+    return PiecewiseLinear(times, fg, fp, name=f"step-{channel}")
+
+
+PROFILES = {
+    "traction": traction_profile,
+    "step-grasp": lambda: step("Fg", 0.35),
+    "step-pull": lambda: step("Fp", 1.0, other_N=0.2),
+}
+
+
+def make_profile(name: str) -> Reference:
+    """A named reference profile."""
+    try:
+        return PROFILES[name]()
+    except KeyError:
+        raise ValueError(f"unknown profile {name!r}; known: {sorted(PROFILES)}") from None

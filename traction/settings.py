@@ -1,0 +1,161 @@
+"""Validated, frozen settings dataclasses, loadable from TOML.
+
+Every component has one frozen dataclass of settings. Numeric fields are declared with
+:func:`param`, which records the allowed range; :func:`validate` (called from each class's
+``__post_init__``) rejects NaN, infinities where not allowed, and out-of-range values with a
+message naming the class, the field, the value and the range. :func:`from_mapping` builds a
+(possibly nested) settings object from a plain mapping such as a parsed TOML table and rejects
+unknown keys, so a typo in a config file is an error, not a silently ignored line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+class SettingsError(ValueError):
+    """A setting is missing, unknown, of the wrong type or outside its allowed range."""
+
+
+def param(
+    default: Any,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    allow_inf: bool = False,
+    unit: str = "",
+    doc: str = "",
+) -> Any:
+    """A dataclass field with a validated numeric range.
+
+    ``lo``/``hi`` are inclusive bounds unless ``lo_open``/``hi_open``; ``allow_inf`` admits
+    ``+inf`` (used for "no limit", e.g. a slip limit on a bench with no slip).
+    """
+    meta = {
+        "lo": lo,
+        "hi": hi,
+        "lo_open": lo_open,
+        "hi_open": hi_open,
+        "allow_inf": allow_inf,
+        "unit": unit,
+        "doc": doc,
+    }
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def _range_text(meta: Mapping[str, Any]) -> str:
+    parts = []
+    if meta.get("lo") is not None:
+        parts.append(f"{'>' if meta['lo_open'] else '>='} {meta['lo']}")
+    if meta.get("hi") is not None:
+        parts.append(f"{'<' if meta['hi_open'] else '<='} {meta['hi']}")
+    text = " and ".join(parts) if parts else "finite"
+    if meta.get("unit"):
+        text += f" ({meta['unit']})"
+    return text
+
+
+def check_value(owner: str, name: str, value: Any, meta: Mapping[str, Any]) -> None:
+    """Check one numeric value against a :func:`param` range; raise :class:`SettingsError`."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise SettingsError(f"{owner}.{name} = {value!r} must be a number: {_range_text(meta)}")
+    v = float(value)
+    if math.isnan(v):
+        raise SettingsError(f"{owner}.{name} is NaN; allowed: {_range_text(meta)}")
+    if math.isinf(v) and not (meta.get("allow_inf") and v > 0):
+        raise SettingsError(f"{owner}.{name} = {v} is not finite; allowed: {_range_text(meta)}")
+    lo, hi = meta.get("lo"), meta.get("hi")
+    bad_lo = lo is not None and (v <= lo if meta.get("lo_open") else v < lo)
+    bad_hi = hi is not None and not math.isinf(v) and (v >= hi if meta.get("hi_open") else v > hi)
+    if bad_lo or bad_hi:
+        raise SettingsError(
+            f"{owner}.{name} = {value!r} is out of range; allowed: {_range_text(meta)}"
+        )
+
+
+def validate(obj: Any) -> None:
+    """Validate every :func:`param` field of a dataclass instance."""
+    owner = type(obj).__name__
+    for f in dataclasses.fields(obj):
+        if "lo" in f.metadata:
+            check_value(owner, f.name, getattr(obj, f.name), f.metadata)
+
+
+def _coerce(hint: Any, value: Any) -> Any:
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if hint is float and isinstance(value, str) and value.lower() in ("inf", "+inf"):
+        return math.inf
+    return value
+
+
+def override(obj: T, data: Mapping[str, Any], where: str = "") -> T:
+    """A copy of settings ``obj`` with the values in ``data`` (nested tables recurse).
+
+    Unknown keys raise :class:`SettingsError` naming the key and the known ones; the result
+    is validated again.
+    """
+    cls = type(obj)
+    where = where or cls.__name__
+    if not isinstance(data, Mapping):
+        raise SettingsError(f"{where} must be a table of settings, got {type(data).__name__}")
+    names = [f.name for f in dataclasses.fields(obj)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise SettingsError(f"{where}: unknown setting(s) {unknown}; known: {sorted(names)}")
+    hints = typing.get_type_hints(cls)
+    changes: dict[str, Any] = {}
+    for key, value in data.items():
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current):
+            changes[key] = override(current, value, f"{where}.{key}")
+        else:
+            changes[key] = _coerce(hints[key], value)
+    try:
+        return dataclasses.replace(obj, **changes)
+    except SettingsError as exc:
+        raise SettingsError(f"{where}: {exc}") from None
+    except TypeError as exc:
+        raise SettingsError(f"{where}: {exc}") from None
+
+
+def from_mapping(cls: type[T], data: Mapping[str, Any], where: str = "") -> T:
+    """Settings ``cls`` built from its defaults overridden by ``data``."""
+    return override(cls(), data, where)
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML file; a syntax error names the file."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise SettingsError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise SettingsError(f"{path}: cannot read settings file: {exc}") from None
+
+
+def to_dict(obj: Any) -> dict[str, Any]:
+    """Settings as plain, JSON-friendly data (``inf`` becomes the string ``"inf"``)."""
+
+    def clean(v: Any) -> Any:
+        if isinstance(v, float) and math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            return [clean(x) for x in v]
+        return v
+
+    return clean(dataclasses.asdict(obj))
