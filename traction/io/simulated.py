@@ -88,7 +88,8 @@ class SimulatedPlant(Plant):
     ----------
     settings : PlantSettings, or the name of a preset (``bench``, ``chicken``, ``beef``).
     seed : seed used by :meth:`reset` when it is given none.
-    record_internal : keep every internal step's driver state in :attr:`internal` (tests).
+    record_internal : keep every internal step's ``(t, d_l, d_u, v_l, v_u, t_s, F_p, F_g)``
+        in :attr:`internal` (for tests and plots).
     """
 
     def __init__(
@@ -260,7 +261,8 @@ class SimulatedPlant(Plant):
         self._check_grasp()
         if self.record_internal:
             self.internal.append(
-                (self._k * h, dl_drv.pos, du_drv.pos, dl_drv.vel, du_drv.vel, self._ts, self._Fp)
+                (self._k * h, dl_drv.pos, du_drv.pos, dl_drv.vel, du_drv.vel, self._ts,
+                 self._Fp, self._Fg)
             )
         rate = self.settings.camera.rate_hz
         t1 = self._k * h
