@@ -76,8 +76,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     meta = {"profile": args.profile, "command": sys.argv}
     try:
         with plant:
-            log = run_closed_loop(plant, estimator, controller, reference, args.duration,
-                                  seed=args.seed, meta=meta, progress=progress)
+            log = run_closed_loop(
+                plant,
+                estimator,
+                controller,
+                reference,
+                args.duration,
+                seed=args.seed,
+                meta=meta,
+                progress=progress,
+            )
     except LoopError as exc:
         print(file=sys.stderr)
         exc.runlog.save(out)
@@ -88,8 +96,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     log.save(out)
     log.plot(out / "run.png")
     events = [e for e in log.events if e.kind != "command_clip_end"]
-    print(f"wrote {out / 'run.csv'} ({len(log)} rows), {out / 'events.csv'} "
-          f"({len(log.events)} events), {out / 'meta.json'}, {out / 'run.png'}")
+    print(
+        f"wrote {out / 'run.csv'} ({len(log)} rows), {out / 'events.csv'} "
+        f"({len(log.events)} events), {out / 'meta.json'}, {out / 'run.png'}"
+    )
     for e in events[:10]:
         print(f"  event t={e.time_s:7.3f} s  {e.kind}: {e.message}")
     if len(events) > 10:
@@ -110,8 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
 
     def plant_args(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--preset", default="bench", choices=sorted(PRESETS),
-                       help="tissue preset of the simulated plant (default: bench)")
+        p.add_argument(
+            "--preset",
+            default="bench",
+            choices=sorted(PRESETS),
+            help="tissue preset of the simulated plant (default: bench)",
+        )
         p.add_argument("--theta", type=float, default=None, help="grasping angle, deg")
         p.add_argument("--config", help="TOML file with a [plant] table of overrides")
 
@@ -127,8 +141,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--controller", default="decoupled-p", choices=list(CONTROLLERS))
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--duration", type=float, default=None, help="s (default: the profile's)")
-    s.add_argument("--paper-model", action="store_true",
-                   help="switch every truth departure off (the plant is the paper's model)")
+    s.add_argument(
+        "--paper-model",
+        action="store_true",
+        help="switch every truth departure off (the plant is the paper's model)",
+    )
     s.add_argument("--out", required=True, help="output folder")
     s.set_defaults(func=cmd_simulate)
     return ap

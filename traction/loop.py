@@ -111,9 +111,7 @@ def run_closed_loop(
             plant.write(cmd)
             meas = plant.read()
             # the device reports the command it executed over [t_k, t_k+1)
-            rec.set_last(
-                u1_applied_mm_s=meas.u1_applied_mm_s, u2_applied_mm_s=meas.u2_applied_mm_s
-            )
+            rec.set_last(u1_applied_mm_s=meas.u1_applied_mm_s, u2_applied_mm_s=meas.u2_applied_mm_s)
             rec.add_events(plant.pop_events())
             if progress is not None and (k + 1) % every == 0:
                 progress((k + 1) / n)

@@ -103,8 +103,9 @@ def traction_profile(Fg_N: float = 0.2, Fp_N: float = 2.0) -> PiecewiseLinear:
     )
 
 
-def step(channel: str, size_N: float, at_s: float = 1.0, duration_s: float = 5.0,
-         other_N: float = 0.0) -> PiecewiseLinear:
+def step(
+    channel: str, size_N: float, at_s: float = 1.0, duration_s: float = 5.0, other_N: float = 0.0
+) -> PiecewiseLinear:
     """A step of ``size_N`` on ``channel`` at ``at_s`` (1 ms edge), the other held."""
     if channel not in ("Fg", "Fp"):
         raise ValueError(f"step channel {channel!r}; must be 'Fg' or 'Fp'")

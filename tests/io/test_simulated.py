@@ -59,8 +59,12 @@ def test_driver_lag_matches_the_closed_form_of_a_filtered_command():
         pos.append((tr.dl_mm, tr.du_mm))
     pos = np.array(pos)
     tau = lower.tau_s  # position d, velocity v: d' = v, v' = (u - v) / tau
-    ss = (np.array([[0.0, 1.0], [0.0, -1 / tau]]), np.array([[0.0], [1 / tau]]),
-          np.array([[1.0, 0.0]]), np.zeros((1, 1)))
+    ss = (
+        np.array([[0.0, 1.0], [0.0, -1 / tau]]),
+        np.array([[0.0], [1 / tau]]),
+        np.array([[1.0, 0.0]]),
+        np.zeros((1, 1)),
+    )
     Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete(ss, s.period_s, "zoh")
     _, y, _ = scipy.signal.dlsim((Ad, Bd, Cd, Dd, s.period_s), np.append(u, 0.0))
     y = y.ravel()[1:]  # dlsim's y[k] is before u[k] acts; the plant reports after

@@ -18,7 +18,7 @@ class Controller(abc.ABC):
     @abc.abstractmethod
     def __call__(self, t: float, est: Estimate, ref: Reference) -> Command: ...
 
-    def reset(self) -> None:
+    def reset(self) -> None:  # noqa: B027 - optional hook
         """Forget any internal state (integrators, warm starts)."""
 
     def describe(self) -> dict[str, Any]:

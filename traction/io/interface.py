@@ -122,7 +122,7 @@ class Plant(abc.ABC):
     def write(self, cmd: Command) -> None:
         """Send a command; a simulated plant advances its clock by one period."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - optional hook
         """Release resources; a real device is stopped first."""
 
     def pop_events(self) -> list[Event]:

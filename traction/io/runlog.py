@@ -99,8 +99,9 @@ class RunLog:
             w = csv.writer(fh)
             w.writerow(EVENT_COLUMNS)
             for e in self.events:
-                w.writerow([repr(e.time_s), e.source, e.kind, e.message,
-                            json.dumps(_jsonable(e.data))])
+                w.writerow(
+                    [repr(e.time_s), e.source, e.kind, e.message, json.dumps(_jsonable(e.data))]
+                )
         try:
             import pyarrow as pa
             import pyarrow.parquet as pq
@@ -129,9 +130,7 @@ class RunLog:
         except ValueError as exc:
             raise RunLogError(f"{folder}/run.csv: malformed rows: {exc}") from None
         columns = {n: data[:, i].copy() for i, n in enumerate(names)}
-        events = [
-            Event(float(r[0]), r[1], r[2], r[3], json.loads(r[4])) for r in ev_rows[1:]
-        ]
+        events = [Event(float(r[0]), r[1], r[2], r[3], json.loads(r[4])) for r in ev_rows[1:]]
         return RunLog(columns, events, meta)
 
 

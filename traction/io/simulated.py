@@ -261,8 +261,16 @@ class SimulatedPlant(Plant):
         self._check_grasp()
         if self.record_internal:
             self.internal.append(
-                (self._k * h, dl_drv.pos, du_drv.pos, dl_drv.vel, du_drv.vel, self._ts,
-                 self._Fp, self._Fg)
+                (
+                    self._k * h,
+                    dl_drv.pos,
+                    du_drv.pos,
+                    dl_drv.vel,
+                    du_drv.vel,
+                    self._ts,
+                    self._Fp,
+                    self._Fg,
+                )
             )
         rate = self.settings.camera.rate_hz
         t1 = self._k * h
@@ -326,7 +334,7 @@ class SimulatedPlant(Plant):
         """Root of an increasing function g(t) -> (value, slope): Newton kept in a bracket."""
         lo, hi = -math.inf, math.inf
         t = t0
-        for it in range(1, 101):
+        for it in range(1, 101):  # noqa: B007 - the count is read after the loop
             val, slope = g(t)
             if abs(val) < 1e-13:
                 break
@@ -354,18 +362,31 @@ class SimulatedPlant(Plant):
         Fg, Fp = self._Fg, self._Fp
         if Fg > tis.break_Fg_N:
             self._attached, self._tissue_state = False, "broken"
-            self._event("break", f"tissue broke: F_g {Fg:.3f} N > {tis.break_Fg_N} N",
-                        Fg_N=Fg, limit_N=tis.break_Fg_N)
+            self._event(
+                "break",
+                f"tissue broke: F_g {Fg:.3f} N > {tis.break_Fg_N} N",
+                Fg_N=Fg,
+                limit_N=tis.break_Fg_N,
+            )
         elif Fp > tis.split_Fp_N and self._tissue_state == "intact":
             self._tissue_state = "split"
             self._scale *= tis.split_residual
-            self._event("split", f"tissue split: F_p {Fp:.3f} N > {tis.split_Fp_N} N",
-                        Fp_N=Fp, limit_N=tis.split_Fp_N)
+            self._event(
+                "split",
+                f"tissue split: F_p {Fp:.3f} N > {tis.split_Fp_N} N",
+                Fp_N=Fp,
+                limit_N=tis.split_Fp_N,
+            )
         elif Fp > tis.slip_F0_N + tis.slip_mu * Fg:
             limit = tis.slip_F0_N + tis.slip_mu * Fg
             self._attached, self._tissue_state = False, "slipped"
-            self._event("slip", f"tissue slipped: F_p {Fp:.3f} N > grip {limit:.3f} N",
-                        Fp_N=Fp, Fg_N=Fg, limit_N=limit)
+            self._event(
+                "slip",
+                f"tissue slipped: F_p {Fp:.3f} N > grip {limit:.3f} N",
+                Fp_N=Fp,
+                Fg_N=Fg,
+                limit_N=limit,
+            )
 
     # ----------------------------------------------------------------- sensors
     def _capture(self, c: float, ts: float) -> None:

@@ -100,7 +100,9 @@ class TractionModel:
             ["A", "B", "C", "D"],
         )
 
-    def param_vector(self, params: ModelParams, tissue: Sequence[float] | None = None) -> np.ndarray:
+    def param_vector(
+        self, params: ModelParams, tissue: Sequence[float] | None = None
+    ) -> np.ndarray:
         """Numeric ``p`` from model params; ``tissue`` overrides the law's parameters
         (default for Kelvin-Voigt: the params' k_t, c_t)."""
         base = [params.l2_mm, params.l3_mm, params.alpha0_rad, params.theta_rad, params.ks_N_per_mm]

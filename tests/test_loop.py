@@ -1,0 +1,170 @@
+"""The closed loop, its run log on disk, and the CLI commands of the foundation."""
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from traction.cli import main
+from traction.control import DecoupledP, Feedforward, make_controller
+from traction.control.base import Controller
+from traction.estimation import PaperEstimator
+from traction.io import SimulatedPlant, preset
+from traction.io.runlog import COLUMNS, RunLog
+from traction.loop import LoopError, run_closed_loop
+from traction.model import grasp_ratio
+from traction.reference import PiecewiseLinear, make_profile, step, traction_profile
+
+REQUIRED = (
+    "t_s, Fg_target_N, Fp_target_N, Fg_est_N, Fp_est_N, Fg_ref_N, Fp_ref_N, Fg_true_N, "
+    "Fp_true_N, Fd_N, ts_mm, dl_mm, du_mm, u1_mm_s, u2_mm_s, u1_applied_mm_s, u2_applied_mm_s"
+).split(", ")
+
+
+def run(settings="bench", controller=None, ref=None, seed=1, duration=None):
+    plant = SimulatedPlant(settings, seed=seed)
+    s = plant.settings
+    ctrl = controller or DecoupledP(s.forceps)
+    return run_closed_loop(
+        plant, PaperEstimator(s.forceps), ctrl, ref or traction_profile(), duration, seed=seed
+    )
+
+
+def test_log_has_the_public_columns_and_one_row_per_period():
+    log = run(duration=3.0)
+    assert set(REQUIRED) <= set(log.columns)
+    assert len(log) == 300
+    np.testing.assert_allclose(np.diff(log["t_s"]), 0.01, atol=1e-12)
+    assert log.meta["status"] == "complete" and log.meta["seed"] == 1
+    assert log.meta["plant"]["settings"]["preset"] == "bench"
+
+
+def test_closed_loop_tracks_the_traction_profile_on_the_bench():
+    log = run()
+    t = log["t_s"]
+    hold = t > 22.0  # end of the last hold phase
+    assert np.abs(log["Fp_true_N"][hold] - 2.0).max() < 0.05
+    assert np.abs(log["Fg_true_N"][hold] - 0.2).max() < 0.03
+
+
+def test_estimator_obeys_the_coupling_identity_along_a_run():
+    log = run(duration=12.0)
+    G = grasp_ratio(preset("bench").forceps)
+    Fs = preset("bench").forceps.ks_N_per_mm * log["ts_mm"]
+    np.testing.assert_allclose(log["Fg_est_N"], G * (log["Fp_est_N"] + Fs), atol=1e-12)
+
+
+def test_feedforward_is_open_loop_and_exact_on_the_paper_model():
+    s = preset("bench").paper_model()
+    ref = PiecewiseLinear((0.0, 2.0, 4.0), (0.0, 0.15, 0.15), (0.0, 0.0, 0.5))
+    log = run(s, Feedforward(s.forceps, s.period_s), ref, duration=4.0)
+    # the nominal model is the truth here: the static inverse holds exactly, plus the damper's
+    # force c_t d_p' from the velocity of the period before
+    ct, G = s.forceps.ct_N_s_per_mm, grasp_ratio(s.forceps)
+    vp = np.concatenate([[0.0], (log["u1_applied_mm_s"] + log["u2_applied_mm_s"])[:-1]])
+    assert np.abs(vp).max() > 0.1
+    np.testing.assert_allclose(log["Fp_true_N"], log["Fp_target_N"] + ct * vp, atol=1e-9)
+    np.testing.assert_allclose(log["Fg_true_N"], log["Fg_target_N"] + G * ct * vp, atol=1e-9)
+
+
+def test_applied_commands_are_what_the_plant_executed():
+    s = preset("bench")
+    ref = step("Fg", 0.35, at_s=0.1, duration_s=1.0)
+    fast = DecoupledP(s.forceps)
+    fast.settings = type(fast.settings)(kg_per_s=400.0, kp_per_s=2.0)  # demands > 15 mm/s
+    log = run(s, fast, ref, duration=1.0)
+    clipped = np.abs(log["u2_mm_s"]) > s.upper.v_max_mm_s
+    assert clipped.any()
+    np.testing.assert_allclose(np.abs(log["u2_applied_mm_s"][clipped]), s.upper.v_max_mm_s)
+    assert log.events_of("command_clipped")
+
+
+def test_run_log_round_trips_bit_exactly(tmp_path):
+    log = run(duration=2.0)
+    log.save(tmp_path / "r")
+    back = RunLog.load(tmp_path / "r")
+    assert list(back.columns) == list(COLUMNS)
+    for c in COLUMNS:
+        assert np.array_equal(back[c], log[c], equal_nan=True), c
+    assert back.meta["seed"] == 1
+    assert [e.kind for e in back.events] == [e.kind for e in log.events]
+
+
+class Exploding(Controller):
+    name = "exploding"
+
+    def __call__(self, t, est, ref):
+        if t >= 0.5:
+            raise RuntimeError("boom")
+        return make_controller("hold", preset("bench").forceps, 0.01)(t, est, ref)
+
+
+def test_a_failing_controller_keeps_the_partial_log():
+    with pytest.raises(LoopError, match="boom") as info:
+        run(controller=Exploding(), duration=2.0)
+    log = info.value.runlog
+    assert len(log) == 50 and log.meta["status"].startswith("error")
+    assert log.events_of("loop_error")
+
+
+def test_unhealthy_estimate_holds_still():
+    plant = SimulatedPlant("bench", seed=0)
+    est = PaperEstimator(plant.settings.forceps).update(
+        dataclasses.replace(plant.read(), ts_mm=math.nan)
+    )
+    assert not est.healthy and "t_s" in est.problem
+    cmd = DecoupledP(plant.settings.forceps)(0.0, est, traction_profile())
+    assert (cmd.u1_mm_s, cmd.u2_mm_s) == (0.0, 0.0)
+
+
+def test_cli_model_json_prints_the_named_keys(capsys):
+    assert main(["model", "--theta", "30", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert {"A", "B", "C", "D", "G", "f", "rank_ctrb", "rank_obsv"} <= set(out)
+    assert out["rank_ctrb"] == 2 and out["rank_obsv"] == 2
+    assert out["B"] == [[1.0, 1.0], [1.0, 0.0]]
+
+
+def test_cli_simulate_writes_run_and_figure(tmp_path, capsys):
+    out = tmp_path / "demo"
+    rc = main(
+        [
+            "simulate",
+            "--profile",
+            "traction",
+            "--theta",
+            "30",
+            "--seed",
+            "1",
+            "--duration",
+            "3",
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    for name in ("run.csv", "events.csv", "meta.json", "run.png"):
+        assert (out / name).stat().st_size > 0
+    assert (out / "run.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    log = RunLog.load(out)
+    assert log.meta["plant"]["settings"]["forceps"]["theta_deg"] == 30.0
+
+
+def test_cli_reports_bad_input_clearly(tmp_path, capsys):
+    assert main(["model", "--theta", "80", "--json"]) == 2
+    assert "theta_deg = 80.0 is outside the jaw's range" in capsys.readouterr().err
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[plant.tissue]\nk0_N_per_mm = -1\n")
+    rc = main(["simulate", "--config", str(cfg), "--out", str(tmp_path / "x")])
+    assert rc == 2
+    assert "plant.tissue: TissueSettings.k0_N_per_mm = -1.0 is out of range" in (
+        capsys.readouterr().err
+    )
+
+
+def test_profiles_by_name():
+    assert make_profile("traction").at(13.0) == pytest.approx((0.2, 1.0))
+    with pytest.raises(ValueError, match="unknown profile"):
+        make_profile("wiggle")

@@ -1,0 +1,33 @@
+"""The README's two commands are what CI and the CLI actually run."""
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def readme_commands():
+    text = (ROOT / "README.md").read_text()
+    head = text.split("---")[0]  # the first screen
+    return re.findall(r"```sh\n(.+?)\n```", head)
+
+
+def test_ci_runs_the_readme_test_command_verbatim():
+    cmds = readme_commands()
+    assert len(cmds) == 2
+    ci_lines = [
+        ln
+        for ln in (ROOT / ".ci" / "run").read_text().splitlines()
+        if ln and not ln.startswith("#")
+    ]
+    assert ci_lines[-1] == cmds[1]
+    assert "pytest" in cmds[1]
+
+
+def test_readme_main_command_uses_existing_cli_options():
+    from traction.cli import build_parser
+
+    main_cmd = readme_commands()[0]
+    args = main_cmd.split("&& traction ")[1].split()
+    ns = build_parser().parse_args(args)
+    assert ns.command == "simulate" and ns.profile == "traction"
