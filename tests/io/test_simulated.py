@@ -23,7 +23,9 @@ def paper_plant(**overrides):
 def test_paper_model_plant_equals_closed_form_state_space():
     """All departures off: the plant is x' = Bu, y = Cx + Du, checked by exact ZOH."""
     plant = paper_plant()
-    params = plant.settings.forceps
+    params = plant.settings.forceps  # paper_model() sets its k_t, c_t to the truth's
+    tis = plant.settings.tissue
+    assert (params.kt_N_per_mm, params.ct_N_s_per_mm) == (tis.k0_N_per_mm, tis.ct_N_s_per_mm)
     lin = paper_state_space(params)
     disc = lin.discretize(plant.period_s)
     rng = np.random.default_rng(0)
@@ -221,10 +223,11 @@ def check_fires_exactly_at(plant, events, kind, exceeds):
 @pytest.mark.parametrize("limit", [0.5, 1.3])
 def test_split_fires_at_its_threshold_and_not_below(limit):
     plant = tissue_plant(split_Fp_N=limit)
+    k = plant.settings.tissue.k0_N_per_mm  # linear here: departures are off
     # slow pull: the last period before the event ends within 0.01 N of the limit
-    assert drive(plant, (0.04, 0.0), round(0.98 * limit / 0.25 / 0.04 / 0.01)) == []
+    assert drive(plant, (0.04, 0.0), round(0.98 * limit / k / 0.04 / 0.01)) == []
     assert plant.truth().tissue_state == "intact"
-    events = drive(plant, (0.04, 0.0), 400)
+    events = drive(plant, (0.04, 0.0), round(0.04 * limit / k / 0.04 / 0.01))
     check_fires_exactly_at(plant, events, "split", lambda fp, fg: fp > limit)
     tr = plant.truth()
     assert tr.tissue_state == "split" and tr.Fp_N < 0.5 * limit  # stiffness fell
@@ -241,12 +244,12 @@ def test_break_fires_at_its_threshold_and_not_below():
 def test_slip_fires_at_a_grip_limit_that_grows_with_grasp_force():
     F0, mu = 0.2, 3.0
     loose = tissue_plant(slip_F0_N=F0, slip_mu=mu)
-    loose_events = drive(loose, (0.2, 0.0), 600)
+    loose_events = drive(loose, (0.5, 0.0), 600)
     check_fires_exactly_at(loose, loose_events, "slip", lambda fp, fg: fp > F0 + mu * fg)
     assert loose.truth().tissue_state == "slipped" and loose.truth().Fp_N == 0.0
     held = tissue_plant(slip_F0_N=F0, slip_mu=mu)
     assert drive(held, (-0.5, 0.5), 100) == []  # grasp first: F_g rises, d_p stays 0
-    held_events = drive(held, (0.3, 0.0), 1500)
+    held_events = drive(held, (0.6, 0.0), 1500)
     check_fires_exactly_at(held, held_events, "slip", lambda fp, fg: fp > F0 + mu * fg)
 
     def Fp_at(plant, event):
@@ -258,7 +261,7 @@ def test_slip_fires_at_a_grip_limit_that_grows_with_grasp_force():
 
 def test_presets_differ_as_documented():
     bench, chicken, beef = (preset(n) for n in ("bench", "chicken", "beef"))
-    assert bench.tissue.law == "kelvin_voigt" and math.isinf(bench.tissue.slip_F0_N)
+    assert math.isinf(bench.tissue.slip_F0_N) and math.isinf(bench.tissue.split_Fp_N)
     assert bench.reference.enabled and not chicken.reference.enabled
     for a, b in ((chicken.tissue, beef.tissue),):
         assert b.k0_N_per_mm > a.k0_N_per_mm

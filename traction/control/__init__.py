@@ -3,14 +3,24 @@
 from __future__ import annotations
 
 from traction.control.base import Controller
+from traction.control.modes import MODES, ModeSchedule
 from traction.control.simple import DecoupledP, Feedforward, Hold
 from traction.model.params import ModelParams
 
-CONTROLLERS = ("decoupled-p", "feedforward", "hold")
+CONTROLLERS = ("pid", "decoupled-p", "feedforward", "hold")
 
 
-def make_controller(name: str, params: ModelParams, period_s: float) -> Controller:
-    """A controller by name, for the nominal model ``params`` at ``period_s``."""
+def make_controller(
+    name: str, params: ModelParams, period_s: float, schedule: ModeSchedule | None = None
+) -> Controller:
+    """A controller by name for the nominal model ``params`` at ``period_s``.
+
+    ``schedule`` sets the modes over time for controllers that have modes (default: joint).
+    """
+    if name == "pid":
+        from traction.pid_baseline import PaperPID, PIDSettings
+
+        return PaperPID(params, PIDSettings(period_s=period_s), schedule)
     if name == "decoupled-p":
         return DecoupledP(params)
     if name == "feedforward":
@@ -20,4 +30,13 @@ def make_controller(name: str, params: ModelParams, period_s: float) -> Controll
     raise ValueError(f"unknown controller {name!r}; known: {list(CONTROLLERS)}")
 
 
-__all__ = ["CONTROLLERS", "Controller", "DecoupledP", "Feedforward", "Hold", "make_controller"]
+__all__ = [
+    "CONTROLLERS",
+    "MODES",
+    "Controller",
+    "DecoupledP",
+    "Feedforward",
+    "Hold",
+    "ModeSchedule",
+    "make_controller",
+]

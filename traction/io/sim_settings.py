@@ -22,7 +22,7 @@ INF = math.inf
 class DriverSettings:
     """One linear driver: speed, acceleration and travel limits, first-order velocity lag."""
 
-    v_max_mm_s: float = param(15.0, lo=0.0, lo_open=True, unit="mm/s")
+    v_max_mm_s: float = param(25.0, lo=0.0, lo_open=True, unit="mm/s")
     a_max_mm_s2: float = param(400.0, lo=0.0, lo_open=True, allow_inf=True, unit="mm/s^2")
     tau_s: float = param(0.02, lo=0.0, unit="s", doc="velocity lag time constant; 0 = none")
     travel_min_mm: float = param(-40.0, unit="mm")
@@ -116,10 +116,10 @@ class Departures:
     """
 
     jaw_travel: bool = True
-    jaw_travel_mm: float = param(0.3, lo=0.0, unit="mm")
+    jaw_travel_mm: float = param(0.1, lo=0.0, unit="mm")
     jaw_return_N_per_mm: float = param(0.05, lo=0.0, unit="N/mm")
     series_compliance: bool = True
-    cable_k_N_per_mm: float = param(15.0, lo=0.0, lo_open=True, unit="N/mm")
+    cable_k_N_per_mm: float = param(40.0, lo=0.0, lo_open=True, unit="N/mm")
     tissue_nonlinear: bool = True
     driver_lag: bool = True
     sensor_imperfections: bool = True
@@ -150,7 +150,9 @@ class PlantSettings:
     forceps: ModelParams = dataclasses.field(default_factory=ModelParams)
     lower: DriverSettings = dataclasses.field(default_factory=DriverSettings)
     upper: DriverSettings = dataclasses.field(
-        default_factory=lambda: DriverSettings(travel_min_mm=-5.0, travel_max_mm=15.0)
+        default_factory=lambda: DriverSettings(
+            v_max_mm_s=5.0, travel_min_mm=-5.0, travel_max_mm=15.0
+        )
     )
     camera: CameraSettings = dataclasses.field(default_factory=CameraSettings)
     gauge: GaugeSettings = dataclasses.field(default_factory=GaugeSettings)
@@ -173,19 +175,28 @@ class PlantSettings:
         return round(self.period_s / self.internal_step_s)
 
     def paper_model(self) -> PlantSettings:
-        """These settings with every departure off and a Kelvin-Voigt tissue."""
+        """These settings with every departure off and a Kelvin-Voigt tissue (k0, c); the
+        controller's nominal tissue (``forceps.kt/ct``) is set to that truth."""
         return dataclasses.replace(
             self,
+            forceps=self.forceps.with_(
+                kt_N_per_mm=self.tissue.k0_N_per_mm, ct_N_s_per_mm=self.tissue.ct_N_s_per_mm
+            ),
             departures=Departures.none(),
             tissue=dataclasses.replace(self.tissue, law="kelvin_voigt", relax_k_N_per_mm=0.0),
         )
 
 
 def _bench() -> PlantSettings:
-    # the paper's bench: a pressure sensor held by an elastic, no slip; reference sensors on
+    # The paper's bench: a pressure sensor held by an elastic, no slip; reference sensors on.
+    # The elastic stiffens with strain (F = 1 N at 4 mm, tangent 0.1 -> 0.5 N/mm): with the
+    # published gains a linear elastic cannot give both the 0.5 s rise and the 4 mm of the
+    # paper's F_p step (P alone rises 10-90 % in 2.2/(Kp k_t) = 0.88 s at 0.25 N/mm).
     return PlantSettings(
         preset="bench",
-        tissue=TissueSettings(law="kelvin_voigt", k0_N_per_mm=0.25, ct_N_s_per_mm=0.01),
+        tissue=TissueSettings(
+            law="strain_stiffening", k0_N_per_mm=0.1, b_per_mm=0.4, ct_N_s_per_mm=0.005
+        ),
     )
 
 

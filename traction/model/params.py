@@ -12,23 +12,27 @@ from traction.settings import SettingsError, param, validate
 class ModelParams:
     """Forceps geometry, sensing spring and Kelvin-Voigt tissue (the paper's model, eqs. 1-9).
 
-    The paper gives no linkage lengths; these defaults are plausible for a 4 mm forceps and
-    are the project's choice. ``alpha = alpha0 + theta`` (SPEC); alpha0 + theta_max must stay
-    below 90 deg so that G grows with theta over the jaw's range. l3 is the bench's extension
-    jaw l3' = 10 mm: holding F_g* = 0.2 N while pulling F_p* = 2 N needs F_d = F_g/G >= F_p
-    (a spring force F_s >= 0), i.e. G <= 0.1 at theta = 50 deg; G(10..50 deg) = 0.050..0.094.
+    The paper gives no linkage lengths; these defaults are plausible for a 4 mm forceps with
+    the bench's extension jaws (l3' = 8.8 mm) and are the project's choice, calibrated by
+    ``traction study step``. ``alpha = alpha0 + theta`` (SPEC); alpha0 + theta_max must stay
+    below 90 deg so that G grows with theta over the jaw's range. Two constraints fix the
+    linkage: holding F_g* = 0.2 N while pulling F_p* = 2 N needs F_d = F_g/G >= F_p (spring
+    force >= 0), so G(50 deg) <= 0.1; and F_g* = 0.2 N at theta = 10 deg must keep
+    F_s ~ F_d <= 5 N (the sensing range), so G(10 deg) >= 0.04. Together they need
+    alpha0 >~ 11 deg. G(10, 30, 50 deg) = 0.041, 0.079, 0.099. The nominal k_t is the bench
+    elastic's secant stiffness at 1 N.
     """
 
     l1_mm: float = param(1.2, lo=0.0, lo_open=True, unit="mm", doc="jaw tail link")
     l2_mm: float = param(2.0, lo=0.0, lo_open=True, unit="mm", doc="driving link")
-    l3_mm: float = param(10.0, lo=0.0, lo_open=True, unit="mm", doc="extension jaw length l3'")
-    alpha0_deg: float = param(20.0, lo=0.0, hi=90.0, lo_open=True, hi_open=True, unit="deg")
+    l3_mm: float = param(8.8, lo=0.0, lo_open=True, unit="mm", doc="extension jaw length l3'")
+    alpha0_deg: float = param(11.0, lo=0.0, hi=90.0, lo_open=True, hi_open=True, unit="deg")
     theta_deg: float = param(30.0, unit="deg", doc="grasping angle")
     theta_min_deg: float = param(0.0, lo=0.0, hi=90.0, unit="deg", doc="jaw's range, closed")
     theta_max_deg: float = param(60.0, lo=0.0, hi=90.0, unit="deg", doc="jaw's range, open")
-    ks_N_per_mm: float = param(3.0, lo=0.0, lo_open=True, unit="N/mm", doc="sensing spring")
+    ks_N_per_mm: float = param(2.5, lo=0.0, lo_open=True, unit="N/mm", doc="sensing spring")
     kt_N_per_mm: float = param(0.25, lo=0.0, lo_open=True, unit="N/mm", doc="tissue stiffness")
-    ct_N_s_per_mm: float = param(0.01, lo=0.0, lo_open=True, unit="N s/mm", doc="tissue damping")
+    ct_N_s_per_mm: float = param(0.005, lo=0.0, lo_open=True, unit="N s/mm", doc="tissue damping")
 
     def __post_init__(self) -> None:
         validate(self)
