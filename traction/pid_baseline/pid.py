@@ -21,7 +21,8 @@ Modes:
 - Mode II (``pull``): u1 = PID2(e_p), gains [10, 2, 5]; upper driver locked, u2 = 0.
 - simultaneous (``joint``): Mode II on the lower driver and Mode I on the upper at the same
   time; with ``joint_compensation`` (default) the lower driver also carries Mode I's spring
-  compensation, u1 = PID2(e_p) - (t_s/d_u) u2.
+  compensation, u1 = PID2(e_p) - (t_s/d_u) u2. ``grasp_compensation = False`` switches the
+  compensation off everywhere (an ablation, not the paper's controller).
 
 A loop that becomes active after a mode switch starts from zero integral and derivative state.
 An unhealthy estimate (no camera frame, a NaN) makes the controller hold still and keeps its
@@ -57,6 +58,7 @@ class PIDSettings:
     derivative_filter_s: float = param(0.5, lo=0.0, hi=10.0, unit="s")
     du_guard_mm: float = param(0.05, lo=0.0, lo_open=True, unit="mm")
     gain_scheduling: bool = True
+    grasp_compensation: bool = True
     joint_compensation: bool = True
 
     def __post_init__(self) -> None:
@@ -141,7 +143,8 @@ class PaperPID(Controller):
         if self.mode in ("grasp", "joint"):
             u2 = self.f_theta * self.pid1.step(fg - est.Fg_N)
             self.ratio = self.compensation_ratio(est)
-            if self.mode == "grasp" or self.settings.joint_compensation:
+            comp = self.settings.joint_compensation if self.mode == "joint" else True
+            if comp and self.settings.grasp_compensation:
                 u1 = -self.ratio * u2
         if self.mode in ("pull", "joint"):
             u1 += self.pid2.step(fp - est.Fp_N)

@@ -1,0 +1,110 @@
+"""The paper's PID: arithmetic by hand, and each mode's behaviour on the simulated bench."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from traction.control import ModeSchedule, make_controller
+from traction.estimation import PaperEstimator
+from traction.io import SimulatedPlant, preset
+from traction.loop import run_closed_loop
+from traction.model import gain_schedule
+from traction.pid_baseline import PID, PaperPID, PIDSettings
+from traction.reference import PiecewiseLinear, traction_profile
+
+
+def test_pid_terms_against_a_hand_computed_sequence():
+    pid = PID(kp=2.0, ki=0.5, kd=0.1, period_s=0.1, filter_s=0.0)
+    # e:        1      2       0      -1
+    # I:      0.1    0.3     0.3     0.2        (I += T e)
+    # D:        0     10     -20     -10        ((e - e_prev) / T, none at the first step)
+    # u = 2e + 0.5 I + 0.1 D
+    want = [2.05, 5.15, -1.85, -2.9]
+    got = [pid.step(e) for e in (1.0, 2.0, 0.0, -1.0)]
+    assert got == pytest.approx(want, abs=1e-12)
+    assert pid.terms == pytest.approx((-2.0, 0.1, -1.0))
+
+
+def test_derivative_filter_by_hand():
+    pid = PID(kp=0.0, ki=0.0, kd=1.0, period_s=0.1, filter_s=0.1)  # a = 0.5
+    got = [pid.step(e) for e in (1.0, 2.0, 0.0, -1.0)]
+    # D = 0.5 D_prev + 0.5 raw with raw = 0, 10, -20, -10
+    assert got == pytest.approx([0.0, 5.0, -7.5, -8.75], abs=1e-12)
+
+
+def test_published_gains_are_the_defaults():
+    s = PIDSettings()
+    assert (s.kp1, s.ki1, s.kd1) == (20.0, 1.0, 1.0)
+    assert (s.kp2, s.ki2, s.kd2) == (10.0, 2.0, 5.0)
+
+
+def run(schedule, ref, duration, settings=None, plant_settings=None, seed=3):
+    s = plant_settings or preset("bench")
+    ctrl = PaperPID(s.forceps, settings or PIDSettings(period_s=s.period_s), schedule)
+    plant = SimulatedPlant(s, seed=seed)
+    return run_closed_loop(plant, PaperEstimator(s.forceps), ctrl, ref, duration, seed=seed)
+
+
+GRASP = PiecewiseLinear((0.0, 1.0, 3.0, 6.0), (0.0, 0.0, 0.3, 0.3), (0.0, 0.0, 0.0, 0.0))
+
+
+def test_mode_one_gain_scheduling_and_first_command():
+    s = preset("bench")
+    ctrl = make_controller("pid", s.forceps, s.period_s, ModeSchedule.constant("grasp"))
+    assert ctrl.f_theta == pytest.approx(gain_schedule(s.forceps))
+    est = PaperEstimator(s.forceps).update(SimulatedPlant(s).read())
+    ref = PiecewiseLinear((0.0, 1.0), (0.1, 0.1), (0.0, 0.0))
+    cmd = ctrl(0.0, est, ref)
+    e = 0.1 - est.Fg_N
+    # first step: P + I (T e) and no derivative yet; d_u = 0 < guard, so the ratio is 1
+    assert cmd.u2_mm_s == pytest.approx(ctrl.f_theta * (20 * e + 1 * 0.01 * e))
+    assert cmd.u1_mm_s == pytest.approx(-cmd.u2_mm_s)
+
+
+def test_mode_one_keeps_the_jaws_still_while_the_grasp_rises():
+    on = run(ModeSchedule.constant("grasp"), GRASP, 6.0)
+    off = run(ModeSchedule.constant("grasp"), GRASP, 6.0, PIDSettings(grasp_compensation=False))
+    for log in (on, off):
+        assert abs(log["Fg_true_N"][-1] - 0.3) < 0.02  # the grasp reaches its target
+    dp_on, dp_off = np.abs(on["dp_true_mm"]).max(), np.abs(off["dp_true_mm"]).max()
+    # without compensation the jaws move by the whole spring deformation
+    assert dp_off == pytest.approx(np.abs(off["ts_true_mm"]).max(), rel=0.05)
+    assert dp_on < 0.35 * dp_off
+
+
+def test_mode_two_never_moves_the_upper_driver():
+    ref = PiecewiseLinear((0.0, 2.0, 6.0), (0.2, 0.2, 0.2), (0.0, 1.0, 1.0))
+    log = run(ModeSchedule.constant("pull"), ref, 6.0)
+    assert np.all(log["u2_mm_s"] == 0.0) and np.all(log["u2_applied_mm_s"] == 0.0)
+    assert np.all(log["du_mm"] == log["du_mm"][0])
+    assert abs(log["Fp_true_N"][-1] - 1.0) < 0.05
+
+
+def test_pull_with_upper_locked_lets_the_grasp_drift_and_simultaneous_holds_it():
+    ref = traction_profile()
+    joint = run(ModeSchedule.constant("joint"), ref, 25.0)
+    locked = run(ModeSchedule([(0.0, "joint"), (8.0, "pull")]), ref, 25.0)
+    pull = joint["t_s"] >= 8.0
+    dev_joint = np.abs(joint["Fg_true_N"][pull] - 0.2).max()
+    dev_locked = np.abs(locked["Fg_true_N"][pull] - 0.2).max()
+    assert dev_joint < 0.03  # within a 15 % band while F_p ramps to 2 N
+    assert dev_locked > 3 * dev_joint  # the coupling F_g = G (F_p + F_s) unchecked
+    assert np.abs(joint["Fp_true_N"][joint["t_s"] > 22] - 2.0).max() < 0.06
+
+
+def test_mode_switch_starts_the_new_loop_clean_and_unhealthy_input_holds():
+    s = preset("bench")
+    ctrl = PaperPID(s.forceps, schedule=ModeSchedule([(0.0, "grasp"), (1.0, "joint")]))
+    est = PaperEstimator(s.forceps).update(SimulatedPlant(s).read())
+    ref = PiecewiseLinear((0.0, 2.0), (0.2, 0.2), (0.5, 0.5))
+    ctrl(0.0, est, ref)
+    ctrl.pid2.integral = 99.0  # would be stale if the pull loop were not reset
+    ctrl(1.0, est, ref)
+    assert ctrl.mode == "joint" and ctrl.pid2.integral == pytest.approx(0.01 * (0.5 - est.Fp_N))
+    bad = dataclasses.replace(est, healthy=False, Fg_N=math.nan)
+    cmd = ctrl(1.01, bad, ref)
+    assert (cmd.u1_mm_s, cmd.u2_mm_s) == (0.0, 0.0)
+    with pytest.raises(ValueError, match="unknown mode"):
+        ctrl.set_mode("squeeze")
