@@ -30,4 +30,4 @@ def test_readme_main_command_uses_existing_cli_options():
     main_cmd = readme_commands()[0]
     args = main_cmd.split("&& traction ")[1].split()
     ns = build_parser().parse_args(args)
-    assert ns.command == "simulate" and ns.profile == "traction"
+    assert ns.command == "compare" and ns.out == "runs/compare"

@@ -107,6 +107,74 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_step(summary: dict) -> None:
+    names = {"rise_s": "rise 10-90 %", "displacement_mm": "displacement"}
+    units = {"rise_s": "s", "displacement_mm": "mm"}
+    print(
+        f"step responses at theta = {summary['theta_deg']:g} deg "
+        f"(controller {summary['controller']}):"
+    )
+    for ch, figs in summary["calibration"].items():
+        for key, c in figs.items():
+            sim = "n/a" if c["sim"] is None else f"{c['sim']:.3f}"
+            dev = "" if c["deviation"] is None else f"{100 * c['deviation']:+5.1f} %"
+            ok = "ok" if c["within_25pct"] else "OUTSIDE 25 %"
+            print(
+                f"  {ch} {names[key]:>13}: {sim:>6} {units[key]:<2} paper {c['paper']:<4} "
+                f"{units[key]:<2} {dev}  {ok}"
+            )
+
+
+def _print_worst(summary: dict) -> None:
+    w = summary["worst"]
+    for f in ("Fg", "Fp"):
+        t, e = w[f]["tracking"], w[f]["estimation"]
+        print(
+            f"  worst {f}: tracking mean/rms/max = {_f(t['mean'])}/{_f(t['rms'])}/"
+            f"{_f(t['max'])} N, estimation rms = {_f(e['rms'])} N"
+        )
+
+
+def _f(v) -> str:
+    return "-" if v is None else f"{v:.4f}"
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    from traction.studies import run_study
+
+    out = Path(args.out)
+    summary = run_study(
+        args.name, args.controller, out, workers=args.workers, progress=not args.quiet
+    )
+    print(
+        f"study {args.name} ({args.controller}): {len(summary['runs'])} runs -> "
+        f"{out / 'summary.json'}, {out / 'table.md'}, figures in {out}"
+    )
+    if args.name == "step":
+        _print_step(summary)
+    _print_worst(summary)
+    if args.name == "pull":
+        print(f"  worst F_g coupling drift: {summary['worst_coupling_drift_N']:.4f} N")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from traction.studies.compare import compare, headline_table
+
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    studies = [s.strip() for s in args.studies.split(",")] if args.studies else None
+    out = Path(args.out)
+    summaries = compare(out, controllers, studies, workers=args.workers, progress=not args.quiet)
+    print(f"report: {out / 'report.md'}")
+    if "traction" in summaries:
+        print("\nsimultaneous traction, pulling phase, worst case over theta and repeats:")
+        print(headline_table(summaries, controllers))
+    if "step" in summaries:
+        for c in controllers:
+            _print_step(summaries["step"][c])
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from traction.control import CONTROLLERS
     from traction.io.sim_settings import PRESETS
@@ -148,12 +216,39 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--out", required=True, help="output folder")
     s.set_defaults(func=cmd_simulate)
+
+    from traction.studies import STUDIES
+    from traction.studies.compare import DEFAULT_CONTROLLERS
+
+    st = sub.add_parser("study", help="run one of the paper's experiments")
+    st.add_argument("name", choices=list(STUDIES))
+    st.add_argument("--controller", default="pid", choices=list(CONTROLLERS))
+    st.add_argument("--out", default=None, help="output folder (default: runs/study-NAME)")
+    st.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    st.add_argument("--quiet", action="store_true", help="no progress bar")
+    st.set_defaults(func=cmd_study)
+
+    c = sub.add_parser("compare", help="every study for every controller, one report")
+    c.add_argument("--out", default="runs/compare", help="report folder")
+    c.add_argument(
+        "--controllers",
+        default=",".join(DEFAULT_CONTROLLERS),
+        help="comma-separated controller names",
+    )
+    c.add_argument("--studies", default=None, help="comma-separated subset of studies")
+    c.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
+    c.set_defaults(func=cmd_compare)
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    if getattr(args, "command", None) == "study" and args.out is None:
+        args.out = f"runs/study-{args.name}"
+    if getattr(args, "workers", None) is not None and args.workers < 1:
+        ap.error(f"--workers {args.workers}: must be at least 1")
     try:
         return args.func(args)
     except (SettingsError, ValueError) as exc:

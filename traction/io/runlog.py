@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import gzip
+import io
 import json
 import math
 from collections.abc import Iterable, Mapping
@@ -85,12 +87,15 @@ class RunLog:
         return plot_run(self, path)
 
     # ------------------------------------------------------------------ disk
-    def save(self, out: str | Path) -> Path:
+    def save(self, out: str | Path, compress: bool = False) -> Path:
+        """Write the run folder; ``compress`` writes ``run.csv.gz`` instead of ``run.csv``."""
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "meta.json").write_text(json.dumps(_jsonable(self.meta), indent=2) + "\n")
         names = list(self.columns)
-        with (out / "run.csv").open("w", newline="") as fh:
+        path = out / ("run.csv.gz" if compress else "run.csv")
+        opener = gzip.open if compress else open
+        with opener(path, "wt", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(names)
             for row in zip(*(self.columns[n] for n in names), strict=True):
@@ -116,11 +121,14 @@ class RunLog:
         folder = Path(folder)
         try:
             meta = json.loads((folder / "meta.json").read_text())
-            with (folder / "run.csv").open(newline="") as fh:
-                rows = list(csv.reader(fh))
+            if (folder / "run.csv").exists():
+                text = (folder / "run.csv").read_text()
+            else:
+                text = gzip.decompress((folder / "run.csv.gz").read_bytes()).decode()
+            rows = list(csv.reader(io.StringIO(text)))
             with (folder / "events.csv").open(newline="") as fh:
                 ev_rows = list(csv.reader(fh))
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, EOFError, json.JSONDecodeError) as exc:
             raise RunLogError(f"{folder}: not a readable run folder: {exc}") from None
         if not rows:
             raise RunLogError(f"{folder}/run.csv is empty (no header)")

@@ -1,0 +1,43 @@
+"""The paper's experiments as studies, and ``traction compare`` over every controller.
+
+Each study module defines its runs and its summary; :func:`run_study` executes one study for
+one controller and writes run logs, figures, ``table.md`` and ``summary.json`` to a folder.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from traction.studies import grasp, pull, step, traction_profile
+from traction.studies.base import RunSpec, Study, run_specs
+
+STUDIES: dict[str, Study] = {
+    s.name: s for s in (step.STUDY, grasp.STUDY, pull.STUDY, traction_profile.STUDY)
+}
+
+
+def get_study(name: str) -> Study:
+    try:
+        return STUDIES[name]
+    except KeyError:
+        raise ValueError(f"unknown study {name!r}; known: {sorted(STUDIES)}") from None
+
+
+def run_study(
+    name: str,
+    controller: str,
+    out: str | Path,
+    workers: int | None = None,
+    progress: bool = True,
+    **options: Any,
+) -> dict[str, Any]:
+    """Run study ``name`` for ``controller``; write its outputs to ``out``; return the summary."""
+    study = get_study(name)
+    out = Path(out)
+    specs = study.specs(controller, str(out), **options)
+    results = run_specs(specs, workers, progress, desc=f"{name} ({controller})")
+    return study.summarize(controller, results, out)
+
+
+__all__ = ["STUDIES", "RunSpec", "Study", "get_study", "run_specs", "run_study"]

@@ -1,0 +1,221 @@
+"""Study machinery: run specifications, a reproducible parallel runner, summaries and tables.
+
+A study is a list of :class:`RunSpec` (one closed-loop run each, fully described, seeded) and
+a summarizer. :func:`execute` runs one spec in any process; :func:`run_specs` runs many in a
+process pool with a progress bar and returns results in spec order, so the same specs give the
+same summary whatever the number of workers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from traction.control import make_controller
+from traction.control.modes import ModeSchedule
+from traction.estimation import PaperEstimator
+from traction.io import SimulatedPlant, preset
+from traction.io.runlog import _jsonable
+from traction.loop import run_closed_loop
+from traction.metrics import run_metrics, worst_case
+from traction.reference import Reference
+from traction.settings import override
+
+#: log columns a worker sends back for figures and study-specific figures
+TRACE_COLUMNS = (
+    "t_s",
+    "Fg_target_N",
+    "Fp_target_N",
+    "Fg_est_N",
+    "Fp_est_N",
+    "Fg_ref_N",
+    "Fp_ref_N",
+    "Fg_true_N",
+    "Fp_true_N",
+    "dl_mm",
+    "du_mm",
+    "dp_true_mm",
+    "u1_mm_s",
+    "u2_mm_s",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """One closed-loop run of a study, fully described (picklable)."""
+
+    study: str
+    controller: str
+    label: str
+    theta_deg: float
+    seed: int
+    reference: Reference
+    schedule: ModeSchedule
+    duration_s: float
+    window: tuple[float | None, float | None] = (None, None)
+    preset: str = "bench"
+    freq_hz: float | None = None
+    plant_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
+    extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+    out_dir: str | None = None
+
+    def plant_settings(self):
+        s = preset(self.preset)
+        s = override(s, self.plant_overrides, "plant") if self.plant_overrides else s
+        return override(s, {"forceps": {"theta_deg": self.theta_deg}}, "plant")
+
+
+def execute(spec: RunSpec) -> dict[str, Any]:
+    """Run one spec; save its log under ``out_dir/runs/label``; return metrics and traces."""
+    settings = spec.plant_settings()
+    plant = SimulatedPlant(settings, seed=spec.seed)
+    ctrl = make_controller(spec.controller, settings.forceps, settings.period_s, spec.schedule)
+    meta = {
+        "study": spec.study,
+        "label": spec.label,
+        "theta_deg": spec.theta_deg,
+        "freq_hz": spec.freq_hz,
+        "schedule": spec.schedule.describe(),
+    }
+    log = run_closed_loop(
+        plant,
+        PaperEstimator(settings.forceps),
+        ctrl,
+        spec.reference,
+        spec.duration_s,
+        seed=spec.seed,
+        meta=meta,
+    )
+    if spec.out_dir is not None:
+        log.save(Path(spec.out_dir) / "runs" / spec.label, compress=True)
+    return {
+        "label": spec.label,
+        "theta_deg": spec.theta_deg,
+        "freq_hz": spec.freq_hz,
+        "seed": spec.seed,
+        "metrics": run_metrics(log.columns, *spec.window),
+        "trace": {c: log[c] for c in TRACE_COLUMNS},
+        "events": [(e.time_s, e.kind, e.message) for e in log.events],
+        "extra": spec.extra,
+    }
+
+
+def default_workers() -> int:
+    return max(1, os.cpu_count() or 1)
+
+
+def run_specs(
+    specs: Sequence[RunSpec],
+    workers: int | None = None,
+    progress: bool = True,
+    desc: str = "runs",
+) -> list[dict[str, Any]]:
+    """Execute specs (in a process pool when ``workers`` > 1), results in spec order."""
+    from tqdm import tqdm
+
+    workers = default_workers() if workers is None else workers
+    if workers < 1:
+        raise ValueError(f"workers = {workers} must be >= 1")
+    bar = tqdm(total=len(specs), desc=desc, unit="run", disable=not progress, file=sys.stderr)
+    results: list[dict[str, Any] | None] = [None] * len(specs)
+    try:
+        if workers == 1 or len(specs) == 1:
+            for i, s in enumerate(specs):
+                results[i] = execute(s)
+                bar.update()
+        else:
+            with ProcessPoolExecutor(max_workers=min(workers, len(specs))) as pool:
+                futures = {pool.submit(execute, s): i for i, s in enumerate(specs)}
+                from concurrent.futures import as_completed
+
+                for fut in as_completed(futures):
+                    results[futures[fut]] = fut.result()
+                    bar.update()
+    finally:
+        bar.close()
+    return [r for r in results if r is not None]
+
+
+# ---------------------------------------------------------------------------- summaries
+def run_entry(result: dict[str, Any], **extra: Any) -> dict[str, Any]:
+    entry = {
+        "label": result["label"],
+        "theta_deg": result["theta_deg"],
+        "seed": result["seed"],
+        **({"freq_hz": result["freq_hz"]} if result["freq_hz"] is not None else {}),
+        "Fg": result["metrics"]["Fg"],
+        "Fp": result["metrics"]["Fp"],
+        **extra,
+    }
+    return entry
+
+
+def base_summary(study: str, controller: str, entries: list[dict[str, Any]]) -> dict[str, Any]:
+    return {
+        "study": study,
+        "controller": controller,
+        "runs": entries,
+        "worst": worst_case(entries),
+    }
+
+
+def fmt(v: Any, digits: int = 4) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def metrics_table(summary: dict[str, Any], extra_cols: Sequence[tuple[str, str]] = ()) -> str:
+    """Markdown table: one row per run plus the worst case, errors in N."""
+    head = ["run", "theta (deg)", "f (Hz)", "seed"]
+    cols = []
+    for f in ("Fg", "Fp"):
+        for s in ("mean", "rms", "max"):
+            cols.append((f, "tracking", s))
+        cols.append((f, "estimation", "rms"))
+    head += [f"{f} {k[:5]}. {s}" for f, k, s in cols] + [name for name, _ in extra_cols]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in summary["runs"]:
+        row = [r["label"], fmt(r["theta_deg"], 0), fmt(r.get("freq_hz"), 4), str(r["seed"])]
+        row += [fmt(r[f][k][s]) for f, k, s in cols]
+        row += [fmt(r.get(key)) for _, key in extra_cols]
+        lines.append("| " + " | ".join(row) + " |")
+    w = summary["worst"]
+    row = ["**worst**", "", "", ""] + [f"**{fmt(w[f][k][s])}**" for f, k, s in cols]
+    row += [f"**{fmt(summary.get('worst_' + key))}**" for _, key in extra_cols]
+    lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(out: Path, summary: dict[str, Any], table_md: str, title: str) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    (out / "table.md").write_text(f"# {title}\n\n{table_md}")
+
+
+# ---------------------------------------------------------------------------- registry
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """A named study: ``specs(controller, out_dir, **options)`` and
+    ``summarize(controller, results, out_dir) -> summary``."""
+
+    name: str
+    title: str
+    specs: Callable[..., list[RunSpec]]
+    summarize: Callable[[str, list[dict[str, Any]], Path], dict[str, Any]]
+
+
+def finite(x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    return x[np.isfinite(x)]

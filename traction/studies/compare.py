@@ -1,0 +1,147 @@
+"""``traction compare``: every study for every controller, one report side by side.
+
+All runs of all studies and controllers go into one process pool (reproducibly seeded, so the
+report does not depend on the number of workers); each (study, controller) is summarized into
+``OUT/CONTROLLER/STUDY/`` and ``OUT/report.md`` puts the controllers side by side.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from traction import __version__
+from traction.studies import STUDIES, get_study
+from traction.studies.base import fmt, run_specs
+
+#: controllers compared by default: the baseline and, as they land, its challengers
+DEFAULT_CONTROLLERS = ("pid",)
+
+
+def compare(
+    out: str | Path,
+    controllers: Sequence[str] = DEFAULT_CONTROLLERS,
+    studies: Sequence[str] | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+    options: dict[str, dict[str, Any]] | None = None,
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """Run the studies for the controllers; write the report; return summaries[study][ctrl]."""
+    out = Path(out)
+    names = list(studies or STUDIES)
+    options = options or {}
+    jobs = []
+    for name in names:
+        study = get_study(name)
+        for ctrl in controllers:
+            folder = out / ctrl / name
+            jobs.append(
+                (name, ctrl, folder, study.specs(ctrl, str(folder), **options.get(name, {})))
+            )
+    flat = [s for *_, specs in jobs for s in specs]
+    results = run_specs(flat, workers, progress, desc="compare")
+    summaries: dict[str, dict[str, dict[str, Any]]] = {}
+    i = 0
+    for name, ctrl, folder, specs in jobs:
+        chunk, i = results[i : i + len(specs)], i + len(specs)
+        summaries.setdefault(name, {})[ctrl] = get_study(name).summarize(ctrl, chunk, folder)
+    write_report(out, summaries, controllers)
+    return summaries
+
+
+def _w(summary: dict, force: str, kind: str, stat: str) -> str:
+    return fmt(summary["worst"][force][kind][stat])
+
+
+def headline_table(summaries: dict, controllers: Sequence[str]) -> str:
+    """Traction profile, pulling phase, worst case over theta and repeats."""
+    if "traction" not in summaries:
+        return ""
+    lines = [
+        "| controller | F_p RMS tracking (N) | F_p max tracking (N) | F_g RMS tracking (N) | "
+        "F_g max tracking (N) | F_p RMS estimation (N) | F_g RMS estimation (N) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for c in controllers:
+        s = summaries["traction"][c]
+        lines.append(
+            f"| {c} | {_w(s, 'Fp', 'tracking', 'rms')} | {_w(s, 'Fp', 'tracking', 'max')}"
+            f" | {_w(s, 'Fg', 'tracking', 'rms')} | {_w(s, 'Fg', 'tracking', 'max')} | "
+            f"{_w(s, 'Fp', 'estimation', 'rms')} | {_w(s, 'Fg', 'estimation', 'rms')} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def study_table(name: str, summaries: dict, controllers: Sequence[str]) -> str:
+    forces = {"grasp": ("Fg",), "pull": ("Fp",), "step": ("Fg", "Fp")}.get(name, ("Fg", "Fp"))
+    head = ["controller"]
+    for f in forces:
+        head += [f"{f} mean", f"{f} RMS", f"{f} max"]
+    if name == "pull":
+        head.append("F_g coupling drift, worst (N)")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for c in controllers:
+        s = summaries[name][c]
+        row = [c] + [_w(s, f, "tracking", st) for f in forces for st in ("mean", "rms", "max")]
+        if name == "pull":
+            row.append(fmt(s["worst_coupling_drift_N"]))
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def step_table(summaries: dict, controllers: Sequence[str]) -> str:
+    lines = [
+        "| figure | paper | " + " | ".join(controllers) + " |",
+        "|---|---|" + "---|" * len(controllers),
+    ]
+    names = {"rise_s": "rise 10-90 % (s)", "displacement_mm": "displacement (mm)"}
+    first = summaries["step"][controllers[0]]
+    for ch, figs in first["paper"].items():
+        for key, ref in figs.items():
+            vals = [fmt(summaries["step"][c]["step"][ch][key], 3) for c in controllers]
+            lines.append(f"| {ch} step {names[key]} | {ref} | " + " | ".join(vals) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(out: Path, summaries: dict, controllers: Sequence[str]) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+    parts = [
+        "# traction: controller comparison on the simulated bench",
+        "",
+        f"traction {__version__}, {now}. Controllers: {', '.join(controllers)}. "
+        "Same plant, seeds and control period (10 ms) for every controller. Errors in N: "
+        "tracking = F* - F^e, estimation = F^e - F^r (reference sensors); worst case over runs.",
+        "",
+    ]
+    if "traction" in summaries:
+        parts += [
+            "## Headline: simultaneous traction, pulling phase (8-25 s)",
+            "",
+            headline_table(summaries, controllers),
+        ]
+    if "step" in summaries:
+        parts += [
+            "## Step responses (calibration of the bench)",
+            "",
+            step_table(summaries, controllers),
+        ]
+    titles = {n: s.title for n, s in STUDIES.items()}
+    for name in summaries:
+        parts += [
+            f"## {titles.get(name, name)}: tracking errors, worst case",
+            "",
+            study_table(name, summaries, controllers),
+            "",
+        ]
+        for c in controllers:
+            folder = Path(c) / name
+            pngs = sorted((out / folder).glob("*.png"))
+            parts += [f"![{name} {c} {p.stem}]({(folder / p.name).as_posix()})" for p in pngs]
+            parts.append("")
+    (out / "report.md").write_text("\n".join(parts))
+    (out / "summaries.json").write_text(json.dumps(summaries, indent=2, default=str) + "\n")
+    return out / "report.md"
