@@ -56,8 +56,8 @@ def cmd_model(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from traction.control import make_controller
-    from traction.estimation import PaperEstimator
+    from traction.control import default_estimator, make_controller
+    from traction.estimation import make_estimator
     from traction.io import SimulatedPlant
     from traction.loop import LoopError, run_closed_loop
     from traction.reference import make_profile
@@ -66,7 +66,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     reference = make_profile(args.profile)
     plant = SimulatedPlant(settings, seed=args.seed)
     controller = make_controller(args.controller, settings.forceps, settings.period_s)
-    estimator = PaperEstimator(settings.forceps)
+    estimator = make_estimator(default_estimator(args.controller), settings.forceps)
     out = Path(args.out)
 
     def progress(frac: float) -> None:

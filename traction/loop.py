@@ -106,8 +106,10 @@ def run_closed_loop(
                     "Fd_true_N": tr.Fd_N if tr else NAN,
                     "ts_true_mm": tr.ts_mm if tr else NAN,
                     "dp_true_mm": tr.dp_mm if tr else NAN,
+                    "ctrl_status": float(getattr(controller, "status", 0)),
                 }
             )
+            rec.add_events(controller.pop_events())
             plant.write(cmd)
             meas = plant.read()
             # the device reports the command it executed over [t_k, t_k+1)

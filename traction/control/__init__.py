@@ -7,7 +7,15 @@ from traction.control.modes import MODES, ModeSchedule
 from traction.control.simple import DecoupledP, Feedforward, Hold
 from traction.model.params import ModelParams
 
-CONTROLLERS = ("pid", "decoupled-p", "feedforward", "hold")
+CONTROLLERS = ("pid", "mpc", "decoupled-p", "feedforward", "hold")
+
+#: each controller's estimator: the PID keeps the paper's; the MPC uses the latency-
+#: compensated one (its forces at loop rate are part of the MPC's design)
+DEFAULT_ESTIMATORS = {"mpc": "compensated"}
+
+
+def default_estimator(controller: str) -> str:
+    return DEFAULT_ESTIMATORS.get(controller, "paper")
 
 
 def make_controller(
@@ -21,6 +29,10 @@ def make_controller(
         from traction.pid_baseline import PaperPID, PIDSettings
 
         return PaperPID(params, PIDSettings(period_s=period_s), schedule)
+    if name == "mpc":
+        from traction.mpc import MPC, MPCSettings
+
+        return MPC(params, MPCSettings(period_s=period_s), schedule)
     if name == "decoupled-p":
         return DecoupledP(params)
     if name == "feedforward":
@@ -34,6 +46,7 @@ __all__ = [
     "CONTROLLERS",
     "MODES",
     "Controller",
+    "default_estimator",
     "DecoupledP",
     "Feedforward",
     "Hold",

@@ -6,7 +6,7 @@ import abc
 from typing import Any
 
 from traction.estimation.paper import Estimate
-from traction.io.interface import Command
+from traction.io.interface import Command, Event
 from traction.reference import Reference
 
 
@@ -14,12 +14,18 @@ class Controller(abc.ABC):
     """``controller(t, estimate, reference) -> Command``; ``reset()`` before a run."""
 
     name: str = "controller"
+    #: 0 when the last command is the controller's own; nonzero codes mean a fallback
+    status: int = 0
 
     @abc.abstractmethod
     def __call__(self, t: float, est: Estimate, ref: Reference) -> Command: ...
 
     def reset(self) -> None:  # noqa: B027 - optional hook
         """Forget any internal state (integrators, warm starts)."""
+
+    def pop_events(self) -> list[Event]:
+        """Events since the last call (fallbacks, recoveries)."""
+        return []
 
     def describe(self) -> dict[str, Any]:
         return {"controller": self.name}

@@ -28,15 +28,27 @@ from traction.settings import param, validate
 
 @dataclasses.dataclass(frozen=True)
 class CompensatedSettings:
-    q_mm2: float = param(1e-6, lo=0.0, lo_open=True, unit="mm^2",
-                         doc="random-walk variance of delta per camera frame")
-    r_mm2: float = param(9e-6, lo=0.0, lo_open=True, unit="mm^2",
-                         doc="camera noise variance on t_s")
+    q_mm2: float = param(
+        1e-6,
+        lo=0.0,
+        lo_open=True,
+        unit="mm^2",
+        doc="random-walk variance of delta per camera frame",
+    )
+    r_mm2: float = param(
+        9e-6, lo=0.0, lo_open=True, unit="mm^2", doc="camera noise variance on t_s"
+    )
     history_s: float = param(1.0, lo=0.05, unit="s", doc="encoder history for latency")
-    stale_after_s: float = param(0.2, lo=0.0, lo_open=True, unit="s",
-                                 doc="a camera frame older than this is reported stale")
-    jump_sigma: float = param(4.0, lo=0.0, lo_open=True, allow_inf=True,
-                              doc="an innovation beyond this many sigma resets delta to it")
+    stale_after_s: float = param(
+        0.2, lo=0.0, lo_open=True, unit="s", doc="a camera frame older than this is reported stale"
+    )
+    jump_sigma: float = param(
+        4.0,
+        lo=0.0,
+        lo_open=True,
+        allow_inf=True,
+        doc="an innovation beyond this many sigma resets delta to it",
+    )
 
     def __post_init__(self) -> None:
         validate(self)

@@ -49,6 +49,7 @@ COLUMNS = (
     "Fd_true_N",
     "ts_true_mm",
     "dp_true_mm",
+    "ctrl_status",
 )
 
 EVENT_COLUMNS = ("t_s", "source", "kind", "message", "data")

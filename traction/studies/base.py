@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from traction.control import make_controller
+from traction.control import default_estimator, make_controller
 from traction.control.modes import ModeSchedule
-from traction.estimation import PaperEstimator
+from traction.estimation import make_estimator
 from traction.io import SimulatedPlant, preset
 from traction.io.runlog import _jsonable
 from traction.loop import run_closed_loop
@@ -67,6 +67,8 @@ class RunSpec:
     plant_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
     out_dir: str | None = None
+    estimator: str | None = None  # default: the controller's own (control.default_estimator)
+    controller_options: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def plant_settings(self):
         s = preset(self.preset)

@@ -1,0 +1,363 @@
+"""Linear MPC tracking F_g and F_p jointly, solved by OSQP.
+
+Model: the symbolic traction model (any tissue law), linearized with CasADi at the current
+state estimate and tissue parameters, discretized with the exact ZOH at the control period.
+For the Kelvin-Voigt law the linearization is constant and computed once; for a nonlinear law
+it is redone every step and only the QP's values change (the pattern is fixed).
+
+Offset-free tracking: an output disturbance d (y = C x + D u_prev + d), a random walk per
+force, estimated by a steady-state Kalman filter from the estimator's forces; the predicted
+outputs start from the filtered estimate, so a constant reference is reached with zero
+steady-state error when the truth tissue differs from the model (the disturbance absorbs the
+mismatch, as integral action would).
+
+Each step: build q, l, u (and P, A values when the model or the mode changed), warm-start
+from the shifted previous solution, solve, and check the status. Anything but ``solved``
+(including the iteration limit), a non-finite solution, or a first move outside the hard
+limits by more than ``limit_tol`` triggers the fallback: **hold still** as fast as the move
+limits allow (u_k = u_{k-1} - clip(u_{k-1}, +-du_max)), never a command outside the limits;
+the step's status is set and an event is logged. A solution within ``limit_tol`` of a limit
+is put exactly on it (solver tolerance, not a hidden clip).
+
+Targets beyond the force limits (F_g* > F_g_max, F_p* > F_p_max, F_g* < 0) are tracked at
+the limit, and the fact is logged (``reference_limited``): the soft limits then meet only the
+dynamics' overshoot, for which the exact penalty ``rho1`` is large enough.
+
+Modes: ``joint`` tracks both forces; ``grasp`` tracks F_g and holds F_p at its value on
+entering the mode (the jaws kept still in force terms); ``pull`` tracks F_p with the upper
+driver locked (u2 brought to 0 within the move limits, F_g not weighted).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+import osqp
+
+from traction.control.base import Controller
+from traction.control.modes import ModeSchedule, check_mode
+from traction.estimation.paper import Estimate
+from traction.io.interface import Command, Event
+from traction.model.geometry import grasp_ratio
+from traction.model.params import ModelParams
+from traction.model.statespace import TractionModel
+from traction.model.tissue import KelvinVoigt, get_law
+from traction.mpc.qp import Limits, SparseQP, Weights
+from traction.reference import Reference
+from traction.settings import SettingsError, param, to_dict, validate
+
+STATUS_OK = 0
+STATUS_SOLVER_FALLBACK = 1
+STATUS_ESTIMATE_FALLBACK = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCSettings:
+    """Horizon, weights, limits and solver settings. Limits default to the simulated drivers'."""
+
+    horizon: int = param(20, lo=1, hi=400, doc="prediction steps N")
+    period_s: float = param(0.01, lo=0.0, lo_open=True, hi=1.0, unit="s")
+    q_Fg: float = param(4.0e4, lo=0.0, unit="1/N^2", doc="F_g tracking weight")
+    q_Fp: float = param(1.0e4, lo=0.0, unit="1/N^2", doc="F_p tracking weight")
+    r_du1: float = param(20.0, lo=0.0, unit="(s/mm)^2", doc="lower driver move weight")
+    r_du2: float = param(50.0, lo=0.0, unit="(s/mm)^2", doc="upper driver move weight")
+    w_u: float = param(1e-4, lo=0.0, unit="(s/mm)^2", doc="input weight")
+    rho1: float = param(1e4, lo=0.0, lo_open=True, doc="exact (L1) penalty on slacks")
+    rho2: float = param(1.0, lo=0.0, lo_open=True, doc="quadratic penalty on slacks")
+    u1_max_mm_s: float = param(25.0, lo=0.0, lo_open=True, unit="mm/s")
+    u2_max_mm_s: float = param(5.0, lo=0.0, lo_open=True, unit="mm/s")
+    a1_max_mm_s2: float = param(
+        400.0, lo=0.0, lo_open=True, unit="mm/s^2", doc="move limit per step = a_max * period"
+    )
+    a2_max_mm_s2: float = param(400.0, lo=0.0, lo_open=True, unit="mm/s^2")
+    Fg_max_N: float = param(1.0, lo=0.0, lo_open=True, unit="N", doc="tissue break")
+    Fp_max_N: float = param(3.0, lo=0.0, lo_open=True, unit="N", doc="tissue split")
+    Fs_min_N: float = param(0.0, unit="N", doc="spring sensing range")
+    Fs_max_N: float = param(5.0, unit="N")
+    dp_inc_max_mm: float = param(20.0, lo=0.0, lo_open=True, unit="mm")
+    dp_tot_max_mm: float = param(30.0, lo=0.0, lo_open=True, unit="mm")
+    dist_q_N2: float = param(
+        1e-4, lo=0.0, lo_open=True, unit="N^2", doc="disturbance random-walk variance per step"
+    )
+    dist_r_N2: float = param(
+        1e-5, lo=0.0, lo_open=True, unit="N^2", doc="force-estimate noise variance"
+    )
+    tissue_law: str = "kelvin_voigt"
+    max_iter: int = param(4000, lo=1, hi=10**6)
+    eps_abs: float = param(1e-4, lo=0.0, lo_open=True, doc="OSQP tolerance (then polished)")
+    eps_rel: float = param(1e-4, lo=0.0, lo_open=True)
+    polish: bool = True
+    limit_tol: float = param(1e-5, lo=0.0, unit="mm/s", doc="solver tolerance on hard limits")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if isinstance(self.horizon, float) or isinstance(self.max_iter, float):
+            raise SettingsError("MPCSettings.horizon and max_iter must be integers")
+        if not self.Fs_min_N < self.Fs_max_N:
+            raise SettingsError(
+                f"MPCSettings: Fs_min_N = {self.Fs_min_N} must be below Fs_max_N = {self.Fs_max_N}"
+            )
+        get_law(self.tissue_law)
+
+    @property
+    def u_max(self) -> np.ndarray:
+        return np.array([self.u1_max_mm_s, self.u2_max_mm_s])
+
+    @property
+    def du_max(self) -> np.ndarray:
+        return np.array([self.a1_max_mm_s2, self.a2_max_mm_s2]) * self.period_s
+
+    def limits(self) -> Limits:
+        return Limits(
+            self.u_max,
+            self.du_max,
+            self.Fg_max_N,
+            self.Fp_max_N,
+            self.Fs_min_N,
+            self.Fs_max_N,
+            self.dp_inc_max_mm,
+            self.dp_tot_max_mm,
+        )
+
+    def disturbance_gain(self) -> float:
+        q, r = self.dist_q_N2, self.dist_r_N2
+        prior = (q + math.sqrt(q * q + 4 * q * r)) / 2
+        return prior / (prior + r)
+
+
+class MPC(Controller):
+    """See the module docstring. ``tissue`` overrides the law's parameters (default: the
+    params' k_t, c_t for Kelvin-Voigt)."""
+
+    name = "mpc"
+
+    def __init__(
+        self,
+        params: ModelParams,
+        settings: MPCSettings | None = None,
+        schedule: ModeSchedule | None = None,
+        tissue: tuple[float, ...] | None = None,
+    ) -> None:
+        self.params = params
+        self.settings = s = settings or MPCSettings()
+        self.schedule = schedule or ModeSchedule.constant("joint")
+        self.model = TractionModel(get_law(s.tissue_law))
+        self.linear_law = isinstance(self.model.law, KelvinVoigt)
+        self.tissue = tissue
+        self.G = grasp_ratio(params)
+        self.qp = SparseQP(s.horizon, self.G)
+        self.limits = s.limits()
+        self.L = s.disturbance_gain()
+        self._solver: osqp.OSQP | None = None
+        self.reset()
+
+    # ----------------------------------------------------------------- life cycle
+    def reset(self) -> None:
+        self.mode: str | None = None
+        self.u_prev = np.zeros(2)
+        self.d_hat: np.ndarray | None = None
+        self.Fp_hold = 0.0
+        self.dp_origins = (0.0, 0.0)
+        self.status = STATUS_OK
+        self.status_text = "not run"
+        self.iterations = 0
+        self.solution: np.ndarray | None = None
+        self.Y_pred: np.ndarray | None = None
+        self.fallbacks = 0
+        self._in_fallback = False
+        self._governing = False
+        self._events: list[Event] = []
+        self._lin_key = None
+        self._model = None
+        self._weights_dirty = True
+        self._solver = None
+
+    def set_mode(self, mode: str, est: Estimate | None = None) -> None:
+        mode = check_mode(mode)
+        if mode == self.mode:
+            return
+        if mode == "grasp" and est is not None:
+            self.Fp_hold = est.Fp_N
+        self.mode = mode
+        self._weights_dirty = True
+
+    def mark_pull_start(self, dp_mm: float) -> None:
+        """Set the origin of the incremental pull-distance limit (the resection calls this)."""
+        self.dp_origins = (dp_mm, self.dp_origins[1])
+
+    def set_tissue(self, tissue: tuple[float, ...]) -> None:
+        """New tissue parameters for the model (e.g. identified online): data update only."""
+        self.tissue = tuple(float(v) for v in tissue)
+        self._lin_key = None
+
+    def pop_events(self) -> list[Event]:
+        ev, self._events = self._events, []
+        return ev
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "controller": self.name,
+            "settings": to_dict(self.settings),
+            "schedule": self.schedule.describe(),
+            "tissue": self.tissue,
+            "disturbance_gain": self.L,
+        }
+
+    # ----------------------------------------------------------------- internals
+    def weights(self) -> Weights:
+        s = self.settings
+        q = np.array([s.q_Fg, s.q_Fp])
+        if self.mode == "pull":
+            q[0] = 0.0
+        return Weights(q, np.array([s.r_du1, s.r_du2]), np.full(2, s.w_u), s.rho1, s.rho2)
+
+    def _linearize(self, x0: np.ndarray) -> bool:
+        """Update the prediction matrices; True if they changed."""
+        key = None if not self.linear_law else ("kv", self.tissue)
+        if key is not None and key == self._lin_key:
+            return False
+        lin = self.model.linearize(self.params, self.tissue, x0=x0, u0=self.u_prev)
+        disc = lin.discretize(self.settings.period_s)
+        self._model = (disc.A, disc.B, lin.C, lin.D)
+        self._y_model = lambda x, u: self.model.output(self.params, x, u, self.tissue)[0]
+        self._lin_key = key
+        return True
+
+    def predicted_outputs(self, z: np.ndarray, y_hat: np.ndarray, x0: np.ndarray) -> np.ndarray:
+        """Forces (N, 2) predicted by a solution ``z`` of the QP."""
+        _, _, C, D = self._model
+        N = self.settings.horizon
+        U = z[: 2 * N].reshape(N, 2)
+        X = z[2 * N : 4 * N].reshape(N, 2)
+        u_before = np.vstack([self.u_prev, U[:-1]])
+        c = y_hat - C @ x0 - D @ self.u_prev
+        return X @ C.T + u_before @ D.T + c
+
+    def _govern(self, refs: np.ndarray) -> np.ndarray:
+        """Targets beyond the force limits are tracked at the limit (logged once per episode):
+        the soft limits then only meet the dynamics' overshoot, so the exact penalty holds."""
+        lim = self.limits
+        lo = np.array([0.0, -np.inf])
+        hi = np.array([lim.Fg_max, lim.Fp_max])
+        governed = np.clip(refs, lo, hi)
+        beyond = bool(np.any(governed != refs))
+        if beyond and not self._governing:
+            self._events.append(
+                Event(
+                    self._t,
+                    "mpc",
+                    "reference_limited",
+                    f"target beyond the force limits (F_g in [0, {lim.Fg_max}] N, "
+                    f"F_p <= {lim.Fp_max} N) within the preview: tracking the limit",
+                    {"Fg_max_N": lim.Fg_max, "Fp_max_N": lim.Fp_max},
+                )
+            )
+        self._governing = beyond
+        return governed
+
+    def _u_bounds(self) -> np.ndarray:
+        N = self.settings.horizon
+        b = np.tile(self.limits.u_max, (N, 1))
+        if self.mode == "pull":  # upper driver locked: to 0 as fast as the move limit allows
+            steps = np.arange(1, N + 1)
+            b[:, 1] = np.maximum(0.0, abs(self.u_prev[1]) - steps * self.limits.du_max[1])
+        return b
+
+    def _fallback(self, status: int, why: str) -> Command:
+        du = self.limits.du_max
+        u = self.u_prev - np.clip(self.u_prev, -du, du)
+        self.status, self.status_text = status, why
+        self.fallbacks += 1
+        if not self._in_fallback:
+            self._events.append(
+                Event(self._t, "mpc", "mpc_fallback", f"MPC holds still: {why}", {"status": status})
+            )
+        self._in_fallback = True
+        self.u_prev = u
+        self.solution = None
+        return Command(float(u[0]), float(u[1]))
+
+    def __call__(self, t: float, est: Estimate, ref: Reference) -> Command:
+        s = self.settings
+        self._t = t
+        self.set_mode(self.schedule.at(t), est)
+        if not est.healthy:
+            return self._fallback(STATUS_ESTIMATE_FALLBACK, f"unhealthy estimate: {est.problem}")
+        x0 = np.array([est.dp_mm, est.ds_mm])
+        y_meas = np.array([est.Fg_N, est.Fp_N])
+        changed = self._linearize(x0)
+        y_mod = self._y_model(x0, self.u_prev)
+        d_meas = y_meas - y_mod
+        self.d_hat = d_meas if self.d_hat is None else self.d_hat + self.L * (d_meas - self.d_hat)
+        y_hat = y_mod + self.d_hat
+        N, T = s.horizon, s.period_s
+        refs = ref.preview(t + T * np.arange(1, N + 1))
+        if self.mode == "grasp":
+            refs[:, 1] = self.Fp_hold
+        refs = self._govern(refs)
+        w = self.weights()
+        q, lo, hi = self.qp.vectors(
+            self._model,
+            w,
+            self.limits,
+            y_hat,
+            x0,
+            self.u_prev,
+            refs,
+            self._u_bounds(),
+            self.dp_origins,
+        )
+        if self._solver is None or changed or self._weights_dirty:
+            P, A = self.qp.matrices(self._model, w)
+            if self._solver is None:
+                self._solver = osqp.OSQP()
+                self._solver.setup(
+                    P,
+                    q,
+                    A,
+                    lo,
+                    hi,
+                    verbose=False,
+                    polish=s.polish,
+                    eps_abs=s.eps_abs,
+                    eps_rel=s.eps_rel,
+                    max_iter=s.max_iter,
+                    warm_starting=True,
+                )
+            else:
+                self._solver.update(Px=P.data, Ax=A.data, q=q, l=lo, u=hi)
+            self._weights_dirty = False
+        else:
+            self._solver.update(q=q, l=lo, u=hi)
+        if self.solution is not None:
+            z = self.solution
+            U, X = z[: 2 * N], z[2 * N : 4 * N]
+            shifted = np.concatenate([U[2:], U[-2:], X[2:], X[-2:], z[4 * N :]])
+            self._solver.warm_start(x=shifted)
+        res = self._solver.solve()
+        self.iterations = res.info.iter
+        if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
+            return self._fallback(STATUS_SOLVER_FALLBACK, f"OSQP: {res.info.status}")
+        z = np.asarray(res.x, dtype=float)
+        if not np.all(np.isfinite(z)):
+            return self._fallback(STATUS_SOLVER_FALLBACK, "non-finite solution")
+        u = z[:2].copy()
+        ub = self._u_bounds()[0]
+        du = self.limits.du_max
+        lo_u = np.maximum(-ub, self.u_prev - du)
+        hi_u = np.minimum(ub, self.u_prev + du)
+        tol = s.limit_tol
+        if np.any(u < lo_u - tol) or np.any(u > hi_u + tol):
+            return self._fallback(STATUS_SOLVER_FALLBACK, f"first move {u} outside the limits")
+        u = np.clip(u, lo_u, hi_u)  # within solver tolerance of the limit: put it on it
+        if self._in_fallback:
+            self._events.append(Event(t, "mpc", "mpc_recovered", "MPC solves again", {}))
+            self._in_fallback = False
+        self.status, self.status_text = STATUS_OK, "solved"
+        self.solution = z
+        self.Y_pred = self.predicted_outputs(z, y_hat, x0)
+        self.u_prev = u
+        return Command(float(u[0]), float(u[1]))

@@ -1,0 +1,315 @@
+"""The MPC's condensed quadratic program: built once, only its data updated in the loop.
+
+Decision vector z = [u_0, ..., u_{N-1}, s] with u_j = [u1, u2] (mm/s) and seven slacks s >= 0.
+Prediction over the horizon (x_{j+1} = Ad x_j + Bd u_j; the forces respond to the velocity of
+the step before, y_j = C x_j + D u_{j-1} + d):
+
+    Y = Y0 + Phi U,   Y0_j = y_hat - D u_prev + C (Ad^j - I) x0,
+    Phi_{j,i} = C Ad^{j-1-i} Bd (i < j)  +  D (i = j - 1)
+
+where y_hat is the current estimate of the forces (so the disturbance d needs no separate
+state: see :mod:`traction.mpc.controller`). The jaw displacement d_p,j is predicted likewise.
+
+Cost: sum_j |Y_j - r_j|^2_Q + sum_j |u_j - u_{j-1}|^2_R + |u_j|^2_W + rho1 1's + rho2 |s|^2.
+Hard: |u_j| <= u_max, |u_j - u_{j-1}| <= du_max (u_{-1} = the last command).
+Soft (exact penalty): 0 <= F_g <= F_g_max, F_p <= F_p_max, F_s_min <= F_s <= F_s_max with
+F_s = F_g / G - F_p, d_p - d_p,inc0 <= inc_max and d_p - d_p,tot0 <= tot_max.
+
+Row layout: [0, 2N) input bounds, [2N, 4N) moves, then five output rows per step
+(F_g, F_p, F_s, d_p incremental, d_p total), then the seven slack rows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import scipy.sparse as sp
+
+SLACKS = ("Fg_low", "Fg_high", "Fp_high", "Fs_low", "Fs_high", "dp_inc", "dp_tot")
+NS = len(SLACKS)
+OUT_ROWS = ("Fg", "Fp", "Fs", "dp_inc", "dp_tot")
+INF = np.inf
+
+
+@dataclasses.dataclass(frozen=True)
+class Weights:
+    Q: np.ndarray  # (2,) output weights per step [F_g, F_p], 1/N^2
+    R: np.ndarray  # (2,) move weights per step, (s/mm)^2
+    W: np.ndarray  # (2,) input weights per step, (s/mm)^2
+    rho1: float  # exact-penalty (L1) weight on slacks
+    rho2: float  # small quadratic weight on slacks (strict convexity)
+
+
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    u_max: np.ndarray  # (2,) mm/s
+    du_max: np.ndarray  # (2,) mm/s per step
+    Fg_max: float
+    Fp_max: float
+    Fs_min: float
+    Fs_max: float
+    dp_inc_max: float
+    dp_tot_max: float
+
+
+def prediction(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, D: np.ndarray, N: int):
+    """(Phi, Psi, F, E): outputs Y = Y0 + Phi U with free-response factors F_j = C(Ad^j - I),
+    states X - x0 = E x0 + Psi U with E_j = Ad^j - I. Shapes (2N, 2N), (2N, 2N), (2N, 2),
+    (2N, 2)."""
+    n, m = Bd.shape
+    ny = C.shape[0]
+    Phi = np.zeros((ny * N, m * N))
+    Psi = np.zeros((n * N, m * N))
+    F = np.zeros((ny * N, n))
+    E = np.zeros((n * N, n))
+    powers = [np.eye(n)]
+    for _ in range(N):
+        powers.append(Ad @ powers[-1])
+    for j in range(1, N + 1):
+        E[(j - 1) * n : j * n] = powers[j] - np.eye(n)
+        F[(j - 1) * ny : j * ny] = C @ (powers[j] - np.eye(n))
+        for i in range(j):
+            blk = powers[j - 1 - i] @ Bd
+            Psi[(j - 1) * n : j * n, i * m : (i + 1) * m] = blk
+            Phi[(j - 1) * ny : j * ny, i * m : (i + 1) * m] = C @ blk
+        Phi[(j - 1) * ny : j * ny, (j - 1) * m : j * m] += D
+    return Phi, Psi, F, E
+
+
+def move_matrix(N: int, m: int = 2) -> np.ndarray:
+    """M with (M U)_j = u_j - u_{j-1} (u_{-1} enters through the constant m0)."""
+    M = np.eye(m * N)
+    M[m:, :-m] -= np.eye(m * (N - 1))
+    return M
+
+
+def _full_pattern_csc(dense: np.ndarray, mask: np.ndarray) -> sp.csc_matrix:
+    """CSC of ``dense`` keeping every entry of ``mask`` (explicit zeros included), so the
+    sparsity pattern never changes when values are updated."""
+    col_idx, row_idx = np.nonzero(mask.T)  # column-major order, rows sorted within a column
+    rows, cols = row_idx, col_idx
+    data = dense[rows, cols]
+    indptr = np.zeros(dense.shape[1] + 1, dtype=np.int64)
+    np.add.at(indptr, cols + 1, 1)
+    indptr = np.cumsum(indptr)
+    return sp.csc_matrix((data, rows, indptr), shape=dense.shape)
+
+
+class CondensedQP:
+    """Matrices and vectors of the MPC's QP for horizon N (see the module docstring)."""
+
+    def __init__(self, N: int, G: float) -> None:
+        if N < 1:
+            raise ValueError(f"horizon N = {N} must be >= 1")
+        self.N, self.G = N, G
+        self.nu = 2 * N
+        self.nz = self.nu + NS
+        self.nrows = 4 * N + len(OUT_ROWS) * N + NS
+        self.M = move_matrix(N)
+        # structural patterns: any model gives nonzeros only here
+        rng = np.random.default_rng(0)
+        probe = prediction(
+            np.eye(2) + rng.random((2, 2)),
+            rng.random((2, 2)) + 0.1,
+            rng.random((2, 2)) + 0.1,
+            rng.random((2, 2)) + 0.1,
+            N,
+        )
+        _, A_dense = self._dense(probe, np.ones(2), np.ones(2), np.ones(2), 1.0)
+        self.P_mask = np.zeros((self.nz, self.nz), dtype=bool)
+        self.P_mask[: self.nu, : self.nu] = np.triu(np.ones((self.nu, self.nu), dtype=bool))
+        self.P_mask[np.arange(self.nu, self.nz), np.arange(self.nu, self.nz)] = True
+        self.A_mask = (A_dense != 0) | self._slack_mask()
+
+    def _slack_mask(self) -> np.ndarray:
+        mask = np.zeros((self.nrows, self.nz), dtype=bool)
+        mask[-NS:, self.nu :] = np.eye(NS, dtype=bool)
+        return mask
+
+    def _dense(self, pred, Q, R, W, rho2):
+        Phi, Psi, _, _ = pred
+        N, nu, nz = self.N, self.nu, self.nz
+        Qb = np.tile(Q, N)
+        Rb = np.tile(R, N)
+        Wb = np.tile(W, N)
+        H = Phi.T @ (Qb[:, None] * Phi) + self.M.T @ (Rb[:, None] * self.M) + np.diag(Wb)
+        P = np.zeros((nz, nz))
+        P[:nu, :nu] = 2 * H
+        P[nu:, nu:] = 2 * rho2 * np.eye(NS)
+        A = np.zeros((self.nrows, nz))
+        A[:nu, :nu] = np.eye(nu)
+        A[nu : 2 * nu, :nu] = self.M
+        s = {name: nu + k for k, name in enumerate(SLACKS)}
+        for j in range(N):
+            r = 2 * nu + len(OUT_ROWS) * j
+            g, p = Phi[2 * j], Phi[2 * j + 1]
+            dp = Psi[2 * j]  # first state: jaw displacement d_p
+            A[r, :nu], A[r, s["Fg_low"]], A[r, s["Fg_high"]] = g, 1.0, -1.0
+            A[r + 1, :nu], A[r + 1, s["Fp_high"]] = p, -1.0
+            A[r + 2, :nu] = g / self.G - p
+            A[r + 2, s["Fs_low"]], A[r + 2, s["Fs_high"]] = 1.0, -1.0
+            A[r + 3, :nu], A[r + 3, s["dp_inc"]] = dp, -1.0
+            A[r + 4, :nu], A[r + 4, s["dp_tot"]] = dp, -1.0
+        A[-NS:, nu:] = np.eye(NS)
+        return P, A
+
+    def matrices(self, pred, weights: Weights) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+        """P (upper triangle) and A as CSC with the fixed patterns."""
+        P, A = self._dense(pred, weights.Q, weights.R, weights.W, weights.rho2)
+        return _full_pattern_csc(P, self.P_mask), _full_pattern_csc(A, self.A_mask)
+
+    def vectors(
+        self,
+        pred,
+        weights: Weights,
+        limits: Limits,
+        y_hat: np.ndarray,
+        x0: np.ndarray,
+        u_prev: np.ndarray,
+        refs: np.ndarray,
+        D: np.ndarray,
+        u_bounds: np.ndarray,
+        dp_origins: tuple[float, float],
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(q, l, u, Y0) for the current estimate, reference preview ``refs`` (N, 2) and
+        per-step input bounds ``u_bounds`` (N, 2) (|u_j,i| <= u_bounds[j, i])."""
+        Phi, Psi, F, E = pred
+        N, nu = self.N, self.nu
+        Y0 = np.tile(y_hat - D @ u_prev, N) + F @ x0
+        X0 = np.tile(x0, N) + E @ x0
+        Qb, Rb = np.tile(weights.Q, N), np.tile(weights.R, N)
+        m0 = np.zeros(nu)
+        m0[:2] = u_prev
+        qU = Phi.T @ (Qb * (Y0 - refs.ravel())) - self.M.T @ (Rb * m0)
+        q = np.concatenate([2 * qU, np.full(NS, weights.rho1)])
+        lo = np.empty(self.nrows)
+        hi = np.empty(self.nrows)
+        ub = u_bounds.ravel()
+        lo[:nu], hi[:nu] = -ub, ub
+        du = np.tile(limits.du_max, N)
+        lo[nu : 2 * nu], hi[nu : 2 * nu] = m0 - du, m0 + du
+        for j in range(N):
+            r = 2 * nu + len(OUT_ROWS) * j
+            yg, yp = Y0[2 * j], Y0[2 * j + 1]
+            dp0 = X0[2 * j]
+            fs0 = yg / self.G - yp
+            lo[r], hi[r] = -yg, limits.Fg_max - yg
+            lo[r + 1], hi[r + 1] = -INF, limits.Fp_max - yp
+            lo[r + 2], hi[r + 2] = limits.Fs_min - fs0, limits.Fs_max - fs0
+            lo[r + 3], hi[r + 3] = -INF, limits.dp_inc_max + dp_origins[0] - dp0
+            lo[r + 4], hi[r + 4] = -INF, limits.dp_tot_max + dp_origins[1] - dp0
+        lo[-NS:], hi[-NS:] = 0.0, INF
+        return q, lo, hi, Y0
+
+
+class SparseQP:
+    """The same QP with the states as variables (OSQP's natural, well-conditioned form).
+
+    z = [u_0..u_{N-1} (2N), x_1..x_N (2N), s (7)]. Equalities x_{j+1} = Ad x_j + Bd u_j
+    (x_0 given); outputs y_j = C x_j + D u_{j-1} + c with c = y_hat - C x0 - D u_prev, which
+    is exactly the condensed prediction Y0 + Phi U. Row layout: [0, 2N) dynamics, [2N, 4N)
+    input bounds, [4N, 6N) moves, five output rows per step, seven slack rows.
+    """
+
+    def __init__(self, N: int, G: float) -> None:
+        if N < 1:
+            raise ValueError(f"horizon N = {N} must be >= 1")
+        self.N, self.G = N, G
+        self.nu = 2 * N
+        self.nx = 2 * N
+        self.nz = self.nu + self.nx + NS
+        self.nrows = 6 * N + len(OUT_ROWS) * N + NS
+        self.M = move_matrix(N)
+        rng = np.random.default_rng(0)
+        probe = tuple(rng.random((2, 2)) + 0.1 for _ in range(4))
+        P, A = self._dense(*probe, np.ones(2), np.ones(2), np.ones(2), 1.0)
+        self.P_mask = np.triu((P != 0) | np.eye(self.nz, dtype=bool))
+        self.A_mask = A != 0
+
+    def _ix(self, j: int) -> slice:
+        """Columns of x_j (j = 1..N)."""
+        return slice(self.nu + 2 * (j - 1), self.nu + 2 * j)
+
+    def _iu(self, j: int) -> slice:
+        return slice(2 * j, 2 * j + 2)
+
+    def _dense(self, Ad, Bd, C, D, Q, R, W, rho2):
+        N, nu, nz = self.N, self.nu, self.nz
+        Qm = np.diag(Q)
+        P = np.zeros((nz, nz))
+        Hu = self.M.T @ (np.tile(R, N)[:, None] * self.M) + np.diag(np.tile(W, N))
+        P[:nu, :nu] += Hu
+        for j in range(1, N + 1):
+            ix, iu = self._ix(j), self._iu(j - 1)
+            P[ix, ix] += C.T @ Qm @ C
+            P[iu, iu] += D.T @ Qm @ D
+            P[ix, iu] += C.T @ Qm @ D
+            P[iu, ix] += D.T @ Qm @ C
+        P *= 2
+        P[nu + self.nx :, nu + self.nx :] = 2 * rho2 * np.eye(NS)
+        A = np.zeros((self.nrows, nz))
+        for j in range(1, N + 1):
+            r = slice(2 * (j - 1), 2 * j)
+            A[r, self._ix(j)] = np.eye(2)
+            A[r, self._iu(j - 1)] = -Bd
+            if j > 1:
+                A[r, self._ix(j - 1)] = -Ad
+        A[2 * N : 4 * N, :nu] = np.eye(nu)
+        A[4 * N : 6 * N, :nu] = self.M
+        s0 = nu + self.nx
+        s = {name: s0 + k for k, name in enumerate(SLACKS)}
+        Cs = C[0] / self.G - C[1]
+        Ds = D[0] / self.G - D[1]
+        for j in range(1, N + 1):
+            r = 6 * N + len(OUT_ROWS) * (j - 1)
+            ix, iu = self._ix(j), self._iu(j - 1)
+            A[r, ix], A[r, iu] = C[0], D[0]
+            A[r, s["Fg_low"]], A[r, s["Fg_high"]] = 1.0, -1.0
+            A[r + 1, ix], A[r + 1, iu], A[r + 1, s["Fp_high"]] = C[1], D[1], -1.0
+            A[r + 2, ix], A[r + 2, iu] = Cs, Ds
+            A[r + 2, s["Fs_low"]], A[r + 2, s["Fs_high"]] = 1.0, -1.0
+            A[r + 3, ix.start], A[r + 3, s["dp_inc"]] = 1.0, -1.0
+            A[r + 4, ix.start], A[r + 4, s["dp_tot"]] = 1.0, -1.0
+        A[-NS:, s0:] = np.eye(NS)
+        return P, A
+
+    def matrices(self, model, weights: Weights) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+        """``model`` = (Ad, Bd, C, D)."""
+        P, A = self._dense(*model, weights.Q, weights.R, weights.W, weights.rho2)
+        return _full_pattern_csc(P, self.P_mask), _full_pattern_csc(A, self.A_mask)
+
+    def vectors(
+        self, model, weights: Weights, limits: Limits, y_hat, x0, u_prev, refs, u_bounds, dp_origins
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        Ad, Bd, C, D = model
+        N, nu = self.N, self.nu
+        c = y_hat - C @ x0 - D @ u_prev
+        Qm = np.diag(weights.Q)
+        q = np.zeros(self.nz)
+        m0 = np.zeros(nu)
+        m0[:2] = u_prev
+        q[:nu] = -2 * self.M.T @ (np.tile(weights.R, N) * m0)
+        for j in range(1, N + 1):
+            e = c - refs[j - 1]
+            q[self._ix(j)] += 2 * C.T @ Qm @ e
+            q[self._iu(j - 1)] += 2 * D.T @ Qm @ e
+        q[nu + self.nx :] = weights.rho1
+        lo = np.empty(self.nrows)
+        hi = np.empty(self.nrows)
+        lo[:2], hi[:2] = Ad @ x0, Ad @ x0
+        lo[2 : 2 * N], hi[2 : 2 * N] = 0.0, 0.0
+        ub = u_bounds.ravel()
+        lo[2 * N : 4 * N], hi[2 * N : 4 * N] = -ub, ub
+        du = np.tile(limits.du_max, N)
+        lo[4 * N : 6 * N], hi[4 * N : 6 * N] = m0 - du, m0 + du
+        cs = c[0] / self.G - c[1]
+        k = len(OUT_ROWS)
+        r0 = 6 * N
+        lo[r0::k][:N], hi[r0::k][:N] = -c[0], limits.Fg_max - c[0]
+        lo[r0 + 1 :: k][:N], hi[r0 + 1 :: k][:N] = -INF, limits.Fp_max - c[1]
+        lo[r0 + 2 :: k][:N], hi[r0 + 2 :: k][:N] = limits.Fs_min - cs, limits.Fs_max - cs
+        lo[r0 + 3 :: k][:N], hi[r0 + 3 :: k][:N] = -INF, limits.dp_inc_max + dp_origins[0]
+        lo[r0 + 4 :: k][:N], hi[r0 + 4 :: k][:N] = -INF, limits.dp_tot_max + dp_origins[1]
+        lo[-NS:], hi[-NS:] = 0.0, INF
+        return q, lo, hi
