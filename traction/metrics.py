@@ -1,7 +1,9 @@
 """Error metrics of the paper's appendix: per run and worst case over runs.
 
 Per run, for F_g and F_p: mean absolute, RMS and max absolute of
-``tracking = F* - F^e`` and ``estimation = F^e - F^r`` over a time window. The worst case over
+``tracking = F* - F^e`` and ``estimation = F^e - F^r`` over a time window (the paper's), and
+``tracking_true = F* - F_true`` where the plant knows the truth (simulation): controllers
+that bring their own estimators are compared on it too, whatever their estimate says. The worst case over
 runs takes, for each force, kind and statistic separately, the largest value of any run (so
 the worst mean and the worst max may come from different runs, as in the paper's tables).
 Missing data (no reference sensor) gives ``None``.
@@ -16,7 +18,7 @@ from typing import Any
 import numpy as np
 
 STATS = ("mean", "rms", "max")
-KINDS = ("tracking", "estimation")
+KINDS = ("tracking", "estimation", "tracking_true")
 FORCES = ("Fg", "Fp")
 
 
@@ -51,6 +53,8 @@ def run_metrics(
     for f in FORCES:
         target, est, ref = (np.asarray(columns[f"{f}_{k}_N"])[m] for k in ("target", "est", "ref"))
         out[f] = {"tracking": error_stats(target - est), "estimation": error_stats(est - ref)}
+        if f"{f}_true_N" in columns:
+            out[f]["tracking_true"] = error_stats(target - np.asarray(columns[f"{f}_true_N"])[m])
     return out
 
 
@@ -61,9 +65,11 @@ def worst_case(runs: Iterable[Mapping[str, Any]]) -> dict[str, dict[str, dict[st
     for f in FORCES:
         out[f] = {}
         for k in KINDS:
+            if not any(k in r[f] for r in runs):
+                continue
             out[f][k] = {}
             for s in STATS:
-                vals = [r[f][k][s] for r in runs if r[f][k][s] is not None]
+                vals = [r[f][k][s] for r in runs if k in r[f] and r[f][k][s] is not None]
                 vals = [v for v in vals if math.isfinite(v)]
                 out[f][k][s] = max(vals) if vals else None
     return out

@@ -13,7 +13,7 @@ from traction.metrics import run_metrics
 from traction.studies import run_study
 from traction.studies.compare import compare
 
-WORST_KEYS = {"tracking", "estimation"}
+WORST_KEYS = {"tracking", "estimation", "tracking_true"}
 
 
 def check_schema(summary, study):

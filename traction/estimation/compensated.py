@@ -6,7 +6,8 @@ the encoder, t_s = d_u + delta, and the offset delta (jaw travel, cable stretch)
 by each camera frame against d_u *at the frame's own capture time* (interpolated from a short
 history), so the latency drops out. delta is a random walk estimated by a scalar Kalman filter
 at its steady-state gain; an innovation beyond ``jump_sigma`` standard deviations (the jaws
-closing on the tissue, a slip) resets delta to the frame's value. F_g = G F_d and F_p = F_d - k_s t_s use the fast gauge.
+closing on the tissue, a slip) resets delta to the frame's value. F_g = G F_d and
+F_p = F_d - k_s t_s use the fast gauge.
 
 Internals are exposed (``delta_mm``, ``gain``, ``innovation_mm``, ``prior_mm``) for tests
 and plots. The full multi-rate observer of the model is a later, richer estimator.

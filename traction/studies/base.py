@@ -46,6 +46,9 @@ TRACE_COLUMNS = (
     "dp_true_mm",
     "u1_mm_s",
     "u2_mm_s",
+    "u1_applied_mm_s",
+    "u2_applied_mm_s",
+    "ctrl_status",
 )
 
 
@@ -80,17 +83,23 @@ def execute(spec: RunSpec) -> dict[str, Any]:
     """Run one spec; save its log under ``out_dir/runs/label``; return metrics and traces."""
     settings = spec.plant_settings()
     plant = SimulatedPlant(settings, seed=spec.seed)
-    ctrl = make_controller(spec.controller, settings.forceps, settings.period_s, spec.schedule)
+    model = settings.forceps
+    if spec.controller_options.get("model_params"):
+        model = model.with_(**spec.controller_options["model_params"])
+    ctrl = make_controller(spec.controller, model, settings.period_s, spec.schedule)
+    est_name = spec.estimator or default_estimator(spec.controller)
     meta = {
         "study": spec.study,
         "label": spec.label,
         "theta_deg": spec.theta_deg,
         "freq_hz": spec.freq_hz,
         "schedule": spec.schedule.describe(),
+        "estimator": est_name,
+        "controller_model": dataclasses.asdict(model),
     }
     log = run_closed_loop(
         plant,
-        PaperEstimator(settings.forceps),
+        make_estimator(est_name, model),
         ctrl,
         spec.reference,
         spec.duration_s,
