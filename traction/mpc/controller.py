@@ -299,16 +299,20 @@ class MPC(Controller):
             refs[:, 1] = self.Fp_hold
         refs = self._govern(refs)
         w = self.weights()
+        u_bounds = self._u_bounds()
+        #: the last QP's inputs, for inspection (tests rebuild the same problem from them)
+        self.last_qp = {
+            "y_hat": y_hat,
+            "x0": x0,
+            "u_prev": self.u_prev.copy(),
+            "refs": refs,
+            "u_bounds": u_bounds,
+            "weights": w,
+            "model": self._model,
+            "dp_origins": self.dp_origins,
+        }
         q, lo, hi = self.qp.vectors(
-            self._model,
-            w,
-            self.limits,
-            y_hat,
-            x0,
-            self.u_prev,
-            refs,
-            self._u_bounds(),
-            self.dp_origins,
+            self._model, w, self.limits, y_hat, x0, self.u_prev, refs, u_bounds, self.dp_origins
         )
         if self._solver is None or changed or self._weights_dirty:
             P, A = self.qp.matrices(self._model, w)
@@ -321,7 +325,7 @@ class MPC(Controller):
                     lo,
                     hi,
                     verbose=False,
-                    polish=s.polish,
+                    polishing=s.polish,
                     eps_abs=s.eps_abs,
                     eps_rel=s.eps_rel,
                     max_iter=s.max_iter,
@@ -337,7 +341,7 @@ class MPC(Controller):
             U, X = z[: 2 * N], z[2 * N : 4 * N]
             shifted = np.concatenate([U[2:], U[-2:], X[2:], X[-2:], z[4 * N :]])
             self._solver.warm_start(x=shifted)
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)
         self.iterations = res.info.iter
         if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
             return self._fallback(STATUS_SOLVER_FALLBACK, f"OSQP: {res.info.status}")

@@ -1,0 +1,175 @@
+"""The MPC: optimality against a second solver, limits, soft limits, fallback, offset-free."""
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from traction.control import ModeSchedule
+from traction.estimation import CompensatedEstimator, Estimate
+from traction.io import SimulatedPlant, preset
+from traction.loop import run_closed_loop
+from traction.model import ModelParams, grasp_ratio
+from traction.mpc import MPC, STATUS_OK, STATUS_SOLVER_FALLBACK, MPCSettings
+from traction.mpc.qp import CondensedQP, prediction
+from traction.reference import PiecewiseLinear, step, traction_profile
+from traction.settings import SettingsError
+
+
+def estimate(x0, y, healthy=True):
+    return Estimate(time_s=0.0, Fg_N=y[0], Fp_N=y[1], Fs_N=0.0, Fd_N=0.0, dp_mm=x0[0],
+                    ds_mm=x0[1], ts_mm=x0[0] - x0[1], kt_N_per_mm=0.0, ct_N_s_per_mm=0.0,
+                    camera_age_s=0.0, healthy=healthy)
+
+
+def active_set_solution(mpc: MPC, plugin: str) -> np.ndarray:
+    """The same QP in the *condensed* form, solved by an active-set method through CasADi."""
+    last = mpc.last_qp
+    Ad, Bd, C, D = last["model"]
+    N = mpc.settings.horizon
+    cq = CondensedQP(N, mpc.G)
+    pred = prediction(Ad, Bd, C, D, N)
+    P, A = cq.matrices(pred, last["weights"])
+    q, lo, hi, _ = cq.vectors(pred, last["weights"], mpc.limits, last["y_hat"], last["x0"],
+                              last["u_prev"], last["refs"], D, last["u_bounds"],
+                              last["dp_origins"])
+    H = P.toarray()
+    H = H + np.triu(H, 1).T
+    Ad_ = A.toarray()
+    opts = {
+        "qrqp": {"print_iter": False, "print_header": False, "print_info": False,
+                 "max_iter": 5000},
+        "qpoases": {"printLevel": "none", "nWSR": 100000, "error_on_fail": True,
+                    "verbose": False},
+    }[plugin]
+    solver = ca.conic("qp", plugin, {"h": ca.DM(H).sparsity(), "a": ca.DM(Ad_).sparsity()},
+                      opts)
+    big = 1e20
+    sol = solver(h=H, g=q, a=Ad_, lba=np.maximum(lo, -big), uba=np.minimum(hi, big))
+    assert solver.stats()["success"]
+    return np.array(sol["x"]).ravel()[: 2 * N]
+
+
+@pytest.mark.parametrize("case", range(40))
+def test_osqp_optimum_matches_an_independent_active_set_solve(case):
+    """Random parameters, physically consistent states (forces from the model at the state
+    plus a disturbance), random references (some beyond the limits), every mode: OSQP on the
+    sparse form and qpOASES on the condensed form find the same inputs."""
+    rng = np.random.default_rng(100 + case)
+    params = ModelParams(theta_deg=rng.uniform(10, 50), kt_N_per_mm=rng.uniform(0.05, 1.0),
+                         ct_N_s_per_mm=rng.uniform(0.001, 0.05), ks_N_per_mm=rng.uniform(1, 5))
+    mode = ["joint", "grasp", "pull"][case % 3]
+    N = [5, 10, 20][case % 3]
+    s = MPCSettings(horizon=N, eps_abs=1e-7, eps_rel=1e-7, max_iter=200000,
+                    Fg_max_N=rng.uniform(0.3, 1.0), Fp_max_N=rng.uniform(1.5, 3.0))
+    mpc = MPC(params, s, ModeSchedule.constant(mode))
+    mpc.u_prev = np.clip(rng.uniform(-1, 1, 2) * s.du_max * 3, -s.u_max, s.u_max)
+    Fp, Fs = rng.uniform(-0.2, 1.4), rng.uniform(0.3, 4.5)
+    dp = Fp / params.kt_N_per_mm
+    x0 = np.array([dp, dp - Fs / params.ks_N_per_mm])
+    y = np.array([grasp_ratio(params) * (Fp + Fs), Fp]) + rng.uniform(-0.05, 0.05, 2)
+    t0 = rng.uniform(0, 10)
+    times = (0.0, t0, t0 + 0.5, 40.0)
+    ref = PiecewiseLinear(times, tuple(rng.uniform(0, 1.1 * s.Fg_max_N, 4)),
+                          tuple(rng.uniform(-0.5, 1.1 * s.Fp_max_N, 4)))
+    cmd = mpc(t0, estimate(x0, y), ref)
+    assert mpc.status == STATUS_OK, mpc.status_text
+    U = mpc.solution[: 2 * N]
+    np.testing.assert_allclose(U, active_set_solution(mpc, "qpoases"), atol=1e-4)
+    # every hard constraint holds
+    u_prev = mpc.last_qp["u_prev"]
+    Uk = U.reshape(N, 2)
+    assert np.all(np.abs(Uk) <= mpc.last_qp["u_bounds"] + 1e-6)
+    moves = np.diff(np.vstack([u_prev, Uk]), axis=0)
+    assert np.all(np.abs(moves) <= s.du_max + 1e-6)
+    assert abs(cmd.u1_mm_s - U[0]) < 1e-5 and abs(cmd.u2_mm_s - U[1]) < 1e-5
+
+
+def test_default_limits_agree_with_the_simulated_drivers():
+    plant, s = preset("bench"), MPCSettings()
+    assert s.u1_max_mm_s <= plant.lower.v_max_mm_s and s.u2_max_mm_s <= plant.upper.v_max_mm_s
+    assert s.a1_max_mm_s2 <= plant.lower.a_max_mm_s2
+    assert s.a2_max_mm_s2 <= plant.upper.a_max_mm_s2
+    with pytest.raises(SettingsError, match="horizon"):
+        MPCSettings(horizon=0)
+
+
+def run(ref, duration, settings=None, plant_settings=None, schedule=None, model=None, seed=2):
+    ps = plant_settings or preset("bench")
+    mpc = MPC(model or ps.forceps, settings or MPCSettings(), schedule)
+    plant = SimulatedPlant(ps, seed=seed)
+    log = run_closed_loop(plant, CompensatedEstimator(ps.forceps), mpc, ref, duration, seed=seed)
+    return log, mpc
+
+
+def check_hard_limits(log, s: MPCSettings):
+    u = np.column_stack([log["u1_mm_s"], log["u2_mm_s"]])
+    assert np.all(np.abs(u) <= s.u_max + 1e-9)
+    moves = np.abs(np.diff(np.vstack([[0.0, 0.0], u]), axis=0))
+    assert np.all(moves <= s.du_max + 1e-9)
+    assert not log.events_of("command_clipped")  # the plant never had to clip
+
+
+def test_step_is_tracked_without_overshoot_beyond_the_soft_limit():
+    s = MPCSettings(Fg_max_N=0.4)
+    log, _ = run(step("Fg", 0.4, at_s=0.5, duration_s=4.0), 4.0, s)
+    check_hard_limits(log, s)
+    assert log["Fg_true_N"].max() <= 0.4 + 0.005  # the sensors' noise, no more
+    assert abs(np.median(log["Fg_true_N"][log["t_s"] > 3.0]) - 0.4) < 0.005
+
+
+def test_an_infeasible_request_is_met_at_the_limit_not_beyond():
+    s = MPCSettings(Fg_max_N=0.3)
+    log, mpc = run(step("Fg", 0.45, at_s=0.5, duration_s=4.0), 4.0, s)
+    check_hard_limits(log, s)
+    late = log["t_s"] > 3.0
+    assert log["Fg_true_N"].max() <= 0.3 + 0.005
+    assert abs(np.median(log["Fg_true_N"][late]) - 0.3) < 0.005
+    assert log.events_of("reference_limited")
+
+
+def test_solver_failure_falls_back_to_holding_still_within_limits():
+    s = MPCSettings(max_iter=1)
+    log, mpc = run(traction_profile(), 2.0, s)
+    assert np.all(log["ctrl_status"] == STATUS_SOLVER_FALLBACK)
+    assert log.events_of("mpc_fallback")
+    assert np.all(log["u1_mm_s"] == 0.0) and np.all(log["u2_mm_s"] == 0.0)
+    # from motion, the fallback decelerates at the move limit: never a jump beyond it
+    mpc = MPC(preset("bench").forceps, MPCSettings(max_iter=1))
+    mpc.u_prev = np.array([10.0, -3.0])
+    cmd = mpc(0.0, estimate([0.0, 0.0], [0.1, 0.1]), traction_profile())
+    assert cmd.u1_mm_s == pytest.approx(10.0 - 4.0) and cmd.u2_mm_s == pytest.approx(0.0)
+    assert mpc.status == STATUS_SOLVER_FALLBACK
+
+
+def test_unhealthy_estimate_is_a_flagged_fallback():
+    mpc = MPC(preset("bench").forceps)
+    cmd = mpc(0.0, estimate([0.0, 0.0], [0.0, 0.0], healthy=False), traction_profile())
+    assert (cmd.u1_mm_s, cmd.u2_mm_s) == (0.0, 0.0) and mpc.status != STATUS_OK
+    assert [e.kind for e in mpc.pop_events()] == ["mpc_fallback"]
+
+
+@pytest.mark.parametrize("factor", [0.5, 1.5])
+def test_offset_free_under_wrong_tissue_parameters(factor):
+    ps = preset("bench").paper_model()  # noise-free, Kelvin-Voigt truth
+    wrong = ps.forceps.with_(kt_N_per_mm=factor * ps.forceps.kt_N_per_mm,
+                             ct_N_s_per_mm=factor * ps.forceps.ct_N_s_per_mm)
+    ref = PiecewiseLinear((0.0, 2.0, 4.0, 8.0), (0.0, 0.2, 0.2, 0.2), (0.0, 0.0, 1.0, 1.0))
+    log, _ = run(ref, 8.0, plant_settings=ps, model=wrong)
+    late = log["t_s"] > 7.0
+    assert np.abs(log["Fg_true_N"][late] - 0.2).max() < 1e-3
+    assert np.abs(log["Fp_true_N"][late] - 1.0).max() < 1e-3
+
+
+def test_pull_mode_locks_the_upper_driver_and_grasp_mode_holds_the_pull():
+    ref = PiecewiseLinear((0.0, 2.0, 3.0, 6.0), (0.0, 0.2, 0.2, 0.2), (0.0, 0.0, 0.0, 1.0))
+    sched = ModeSchedule([(0.0, "grasp"), (3.0, "pull")])
+    log, mpc = run(ref, 6.0, schedule=sched)
+    t = log["t_s"]
+    grasp, pull = t < 3.0, t >= 3.0
+    assert np.abs(log["Fp_true_N"][grasp & (t > 1.0)]).max() < 0.03  # jaws kept still
+    u2 = log["u2_mm_s"][pull]
+    n_ramp = int(np.ceil(abs(log["u2_mm_s"][grasp][-1]) / MPCSettings().du_max[1]))
+    assert np.all(u2[n_ramp:] == 0.0)
+    assert abs(log["Fp_true_N"][-1] - 1.0) < 0.02
