@@ -49,7 +49,8 @@ def test_run_metrics_window_and_signs():
     c["Fg_true_N"] = np.array([1.0, 1.25, 1.0, 1.0, 0.0, 0.0])
     assert m["Fg"]["tracking"] == run_metrics(c, 1.0, 4.0)["Fg"]["tracking"]
     assert run_metrics(c, 1.0, 4.0)["Fg"]["tracking_true"] == pytest.approx(
-        {"mean": 0.3125, "rms": math.sqrt((0.0625 + 1.0) / 4), "max": 1.0})  # -0.25, 0, 0, 1
+        {"mean": 0.3125, "rms": math.sqrt((0.0625 + 1.0) / 4), "max": 1.0}
+    )  # -0.25, 0, 0, 1
 
 
 def test_worst_case_takes_each_statistic_from_its_own_worst_run():

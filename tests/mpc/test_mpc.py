@@ -1,6 +1,5 @@
 """The MPC: optimality against a second solver, limits, soft limits, fallback, offset-free."""
 
-import dataclasses
 
 import casadi as ca
 import numpy as np
@@ -18,9 +17,20 @@ from traction.settings import SettingsError
 
 
 def estimate(x0, y, healthy=True):
-    return Estimate(time_s=0.0, Fg_N=y[0], Fp_N=y[1], Fs_N=0.0, Fd_N=0.0, dp_mm=x0[0],
-                    ds_mm=x0[1], ts_mm=x0[0] - x0[1], kt_N_per_mm=0.0, ct_N_s_per_mm=0.0,
-                    camera_age_s=0.0, healthy=healthy)
+    return Estimate(
+        time_s=0.0,
+        Fg_N=y[0],
+        Fp_N=y[1],
+        Fs_N=0.0,
+        Fd_N=0.0,
+        dp_mm=x0[0],
+        ds_mm=x0[1],
+        ts_mm=x0[0] - x0[1],
+        kt_N_per_mm=0.0,
+        ct_N_s_per_mm=0.0,
+        camera_age_s=0.0,
+        healthy=healthy,
+    )
 
 
 def active_set_solution(mpc: MPC, plugin: str) -> np.ndarray:
@@ -28,23 +38,29 @@ def active_set_solution(mpc: MPC, plugin: str) -> np.ndarray:
     last = mpc.last_qp
     Ad, Bd, C, D = last["model"]
     N = mpc.settings.horizon
-    cq = CondensedQP(N, mpc.G)
+    cq = CondensedQP(N, mpc.G, nx=Ad.shape[0])
     pred = prediction(Ad, Bd, C, D, N)
     P, A = cq.matrices(pred, last["weights"])
-    q, lo, hi, _ = cq.vectors(pred, last["weights"], mpc.limits, last["y_hat"], last["x0"],
-                              last["u_prev"], last["refs"], D, last["u_bounds"],
-                              last["dp_origins"])
+    q, lo, hi, _ = cq.vectors(
+        pred,
+        last["weights"],
+        mpc.limits,
+        last["y_hat"],
+        last["x0"],
+        last["u_prev"],
+        last["refs"],
+        D,
+        last["u_bounds"],
+        last["dp_origins"],
+    )
     H = P.toarray()
     H = H + np.triu(H, 1).T
     Ad_ = A.toarray()
     opts = {
-        "qrqp": {"print_iter": False, "print_header": False, "print_info": False,
-                 "max_iter": 5000},
-        "qpoases": {"printLevel": "none", "nWSR": 100000, "error_on_fail": True,
-                    "verbose": False},
+        "qrqp": {"print_iter": False, "print_header": False, "print_info": False, "max_iter": 5000},
+        "qpoases": {"printLevel": "none", "nWSR": 100000, "error_on_fail": True, "verbose": False},
     }[plugin]
-    solver = ca.conic("qp", plugin, {"h": ca.DM(H).sparsity(), "a": ca.DM(Ad_).sparsity()},
-                      opts)
+    solver = ca.conic("qp", plugin, {"h": ca.DM(H).sparsity(), "a": ca.DM(Ad_).sparsity()}, opts)
     big = 1e20
     sol = solver(h=H, g=q, a=Ad_, lba=np.maximum(lo, -big), uba=np.minimum(hi, big))
     assert solver.stats()["success"]
@@ -57,12 +73,22 @@ def test_osqp_optimum_matches_an_independent_active_set_solve(case):
     plus a disturbance), random references (some beyond the limits), every mode: OSQP on the
     sparse form and qpOASES on the condensed form find the same inputs."""
     rng = np.random.default_rng(100 + case)
-    params = ModelParams(theta_deg=rng.uniform(10, 50), kt_N_per_mm=rng.uniform(0.05, 1.0),
-                         ct_N_s_per_mm=rng.uniform(0.001, 0.05), ks_N_per_mm=rng.uniform(1, 5))
+    params = ModelParams(
+        theta_deg=rng.uniform(10, 50),
+        kt_N_per_mm=rng.uniform(0.05, 1.0),
+        ct_N_s_per_mm=rng.uniform(0.001, 0.05),
+        ks_N_per_mm=rng.uniform(1, 5),
+    )
     mode = ["joint", "grasp", "pull"][case % 3]
     N = [5, 10, 20][case % 3]
-    s = MPCSettings(horizon=N, eps_abs=1e-7, eps_rel=1e-7, max_iter=200000,
-                    Fg_max_N=rng.uniform(0.3, 1.0), Fp_max_N=rng.uniform(1.5, 3.0))
+    s = MPCSettings(
+        horizon=N,
+        eps_abs=1e-8,
+        eps_rel=1e-8,
+        max_iter=400000,
+        Fg_max_N=rng.uniform(0.3, 1.0),
+        Fp_max_N=rng.uniform(1.5, 3.0),
+    )
     mpc = MPC(params, s, ModeSchedule.constant(mode))
     mpc.u_prev = np.clip(rng.uniform(-1, 1, 2) * s.du_max * 3, -s.u_max, s.u_max)
     Fp, Fs = rng.uniform(-0.2, 1.4), rng.uniform(0.3, 4.5)
@@ -71,8 +97,11 @@ def test_osqp_optimum_matches_an_independent_active_set_solve(case):
     y = np.array([grasp_ratio(params) * (Fp + Fs), Fp]) + rng.uniform(-0.05, 0.05, 2)
     t0 = rng.uniform(0, 10)
     times = (0.0, t0, t0 + 0.5, 40.0)
-    ref = PiecewiseLinear(times, tuple(rng.uniform(0, 1.1 * s.Fg_max_N, 4)),
-                          tuple(rng.uniform(-0.5, 1.1 * s.Fp_max_N, 4)))
+    ref = PiecewiseLinear(
+        times,
+        tuple(rng.uniform(0, 1.1 * s.Fg_max_N, 4)),
+        tuple(rng.uniform(-0.5, 1.1 * s.Fp_max_N, 4)),
+    )
     cmd = mpc(t0, estimate(x0, y), ref)
     assert mpc.status == STATUS_OK, mpc.status_text
     U = mpc.solution[: 2 * N]
@@ -112,20 +141,20 @@ def check_hard_limits(log, s: MPCSettings):
 
 
 def test_step_is_tracked_without_overshoot_beyond_the_soft_limit():
-    s = MPCSettings(Fg_max_N=0.4)
-    log, _ = run(step("Fg", 0.4, at_s=0.5, duration_s=4.0), 4.0, s)
+    s = MPCSettings(Fg_max_N=0.3)
+    log, _ = run(step("Fg", 0.3, at_s=0.5, duration_s=4.0), 4.0, s)
     check_hard_limits(log, s)
-    assert log["Fg_true_N"].max() <= 0.4 + 0.005  # the sensors' noise, no more
-    assert abs(np.median(log["Fg_true_N"][log["t_s"] > 3.0]) - 0.4) < 0.005
+    assert log["Fg_true_N"].max() <= 0.3 + 0.002  # the gauge's noise is 0.0003 N on F_g
+    assert abs(np.median(log["Fg_true_N"][log["t_s"] > 3.0]) - 0.3) < 0.003
 
 
 def test_an_infeasible_request_is_met_at_the_limit_not_beyond():
-    s = MPCSettings(Fg_max_N=0.3)
-    log, mpc = run(step("Fg", 0.45, at_s=0.5, duration_s=4.0), 4.0, s)
+    s = MPCSettings(Fg_max_N=0.25)
+    log, mpc = run(step("Fg", 0.35, at_s=0.5, duration_s=4.0), 4.0, s)
     check_hard_limits(log, s)
     late = log["t_s"] > 3.0
-    assert log["Fg_true_N"].max() <= 0.3 + 0.005
-    assert abs(np.median(log["Fg_true_N"][late]) - 0.3) < 0.005
+    assert log["Fg_true_N"].max() <= 0.25 + 0.002
+    assert abs(np.median(log["Fg_true_N"][late]) - 0.25) < 0.003
     assert log.events_of("reference_limited")
 
 
@@ -153,8 +182,9 @@ def test_unhealthy_estimate_is_a_flagged_fallback():
 @pytest.mark.parametrize("factor", [0.5, 1.5])
 def test_offset_free_under_wrong_tissue_parameters(factor):
     ps = preset("bench").paper_model()  # noise-free, Kelvin-Voigt truth
-    wrong = ps.forceps.with_(kt_N_per_mm=factor * ps.forceps.kt_N_per_mm,
-                             ct_N_s_per_mm=factor * ps.forceps.ct_N_s_per_mm)
+    wrong = ps.forceps.with_(
+        kt_N_per_mm=factor * ps.forceps.kt_N_per_mm, ct_N_s_per_mm=factor * ps.forceps.ct_N_s_per_mm
+    )
     ref = PiecewiseLinear((0.0, 2.0, 4.0, 8.0), (0.0, 0.2, 0.2, 0.2), (0.0, 0.0, 1.0, 1.0))
     log, _ = run(ref, 8.0, plant_settings=ps, model=wrong)
     late = log["t_s"] > 7.0

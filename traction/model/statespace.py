@@ -71,18 +71,29 @@ class TractionModel:
     """Symbolic traction model for one tissue law; CasADi Functions are built once.
 
     Parameter vector ``p`` = ``BASE_PARAM_NAMES`` + the law's ``param_names``.
+    With ``actuator_tau_s`` the drivers' first-order velocity lag is part of the model:
+    states [d_p, d_s, v1, v2], v_i' = (u_i - v_i)/tau, x' = [v1 + v2, v1], and the forces see
+    the drivers' velocities (D = 0). Without it (default) it is the paper's model.
     """
 
-    def __init__(self, law: TissueLaw | None = None) -> None:
+    def __init__(self, law: TissueLaw | None = None, actuator_tau_s: float | None = None) -> None:
         self.law = law or KelvinVoigt()
+        self.actuator_tau_s = actuator_tau_s
+        if actuator_tau_s is not None and not actuator_tau_s > 0:
+            raise ValueError(f"actuator_tau_s = {actuator_tau_s!r} must be > 0 (or None)")
         self.param_names = BASE_PARAM_NAMES + self.law.param_names
-        x = ca.SX.sym("x", 2)
+        lag = actuator_tau_s is not None
+        self.nx = 4 if lag else 2
+        x = ca.SX.sym("x", self.nx)
         u = ca.SX.sym("u", 2)
         p = ca.SX.sym("p", len(self.param_names))
         l2, l3, alpha0, theta, ks = (p[i] for i in range(5))
         pt = p[5:]
         dp, ds = x[0], x[1]
-        xdot = ca.vertcat(u[0] + u[1], u[0])
+        v = x[2:4] if lag else u
+        xdot = ca.vertcat(v[0] + v[1], v[0])
+        if lag:
+            xdot = ca.vertcat(xdot, (u - v) / actuator_tau_s)
         Fp = self.law.force(dp, xdot[0], pt)
         Fs = ks * (dp - ds)
         Fd = Fp + Fs
@@ -118,13 +129,15 @@ class TractionModel:
         self,
         params: ModelParams,
         tissue: Sequence[float] | None = None,
-        x0: Sequence[float] = (0.0, 0.0),
+        x0: Sequence[float] | None = None,
         u0: Sequence[float] = (0.0, 0.0),
     ) -> LinearModel:
-        """Continuous linear model at operating point (x0, u0)."""
+        """Continuous linear model at operating point (x0, u0) (default: rest)."""
         p = self.param_vector(params, tissue)
+        x0 = np.zeros(self.nx) if x0 is None else x0
         A, B, C, D = (np.array(M, dtype=float) for M in self.jacobians(x0, u0, p))
-        return LinearModel(A, B, C, D)
+        names = ("dp_mm", "ds_mm", "v1_mm_s", "v2_mm_s")[: self.nx]
+        return LinearModel(A, B, C, D, state_names=names)
 
     def output(
         self, params: ModelParams, x, u, tissue: Sequence[float] | None = None

@@ -1,7 +1,9 @@
 """Linear MPC tracking F_g and F_p jointly, solved by OSQP.
 
-Model: the symbolic traction model (any tissue law), linearized with CasADi at the current
-state estimate and tissue parameters, discretized with the exact ZOH at the control period.
+Model: the symbolic traction model (any tissue law) with the drivers' first-order velocity
+lag (``actuator_tau_s``; the drivers' velocities are propagated from the commands sent),
+linearized with CasADi at the current state estimate and tissue parameters, discretized with
+the exact ZOH at the control period.
 For the Kelvin-Voigt law the linearization is constant and computed once; for a nonlinear law
 it is redone every step and only the QP's values change (the pattern is fixed).
 
@@ -86,6 +88,9 @@ class MPCSettings:
         1e-5, lo=0.0, lo_open=True, unit="N^2", doc="force-estimate noise variance"
     )
     tissue_law: str = "kelvin_voigt"
+    actuator_tau_s: float = param(
+        0.02, lo=0.0, unit="s", doc="drivers' velocity lag in the model; 0 = not modelled"
+    )
     max_iter: int = param(4000, lo=1, hi=10**6)
     eps_abs: float = param(1e-4, lo=0.0, lo_open=True, doc="OSQP tolerance (then polished)")
     eps_rel: float = param(1e-4, lo=0.0, lo_open=True)
@@ -144,11 +149,12 @@ class MPC(Controller):
         self.params = params
         self.settings = s = settings or MPCSettings()
         self.schedule = schedule or ModeSchedule.constant("joint")
-        self.model = TractionModel(get_law(s.tissue_law))
+        self.model = TractionModel(get_law(s.tissue_law), s.actuator_tau_s or None)
+        self.lag_a = math.exp(-s.period_s / s.actuator_tau_s) if s.actuator_tau_s else 0.0
         self.linear_law = isinstance(self.model.law, KelvinVoigt)
         self.tissue = tissue
         self.G = grasp_ratio(params)
-        self.qp = SparseQP(s.horizon, self.G)
+        self.qp = SparseQP(s.horizon, self.G, nx=self.model.nx)
         self.limits = s.limits()
         self.L = s.disturbance_gain()
         self._solver: osqp.OSQP | None = None
@@ -158,6 +164,7 @@ class MPC(Controller):
     def reset(self) -> None:
         self.mode: str | None = None
         self.u_prev = np.zeros(2)
+        self.v_hat = np.zeros(2)  # the drivers' velocities, propagated through the lag model
         self.d_hat: np.ndarray | None = None
         self.Fp_hold = 0.0
         self.dp_origins = (0.0, 0.0)
@@ -230,8 +237,9 @@ class MPC(Controller):
         """Forces (N, 2) predicted by a solution ``z`` of the QP."""
         _, _, C, D = self._model
         N = self.settings.horizon
+        n = self.model.nx
         U = z[: 2 * N].reshape(N, 2)
-        X = z[2 * N : 4 * N].reshape(N, 2)
+        X = z[2 * N : (2 + n) * N].reshape(N, n)
         u_before = np.vstack([self.u_prev, U[:-1]])
         c = y_hat - C @ x0 - D @ self.u_prev
         return X @ C.T + u_before @ D.T + c
@@ -276,9 +284,14 @@ class MPC(Controller):
                 Event(self._t, "mpc", "mpc_fallback", f"MPC holds still: {why}", {"status": status})
             )
         self._in_fallback = True
-        self.u_prev = u
+        self._applied(u)
         self.solution = None
         return Command(float(u[0]), float(u[1]))
+
+    def _applied(self, u: np.ndarray) -> None:
+        """Remember the command sent, and propagate the drivers' velocities through the lag."""
+        self.u_prev = u
+        self.v_hat = self.lag_a * self.v_hat + (1.0 - self.lag_a) * u
 
     def __call__(self, t: float, est: Estimate, ref: Reference) -> Command:
         s = self.settings
@@ -287,6 +300,8 @@ class MPC(Controller):
         if not est.healthy:
             return self._fallback(STATUS_ESTIMATE_FALLBACK, f"unhealthy estimate: {est.problem}")
         x0 = np.array([est.dp_mm, est.ds_mm])
+        if self.model.nx == 4:
+            x0 = np.concatenate([x0, self.v_hat])
         y_meas = np.array([est.Fg_N, est.Fp_N])
         changed = self._linearize(x0)
         y_mod = self._y_model(x0, self.u_prev)
@@ -337,9 +352,9 @@ class MPC(Controller):
         else:
             self._solver.update(q=q, l=lo, u=hi)
         if self.solution is not None:
-            z = self.solution
-            U, X = z[: 2 * N], z[2 * N : 4 * N]
-            shifted = np.concatenate([U[2:], U[-2:], X[2:], X[-2:], z[4 * N :]])
+            z, n = self.solution, self.model.nx
+            U, X = z[: 2 * N], z[2 * N : (2 + n) * N]
+            shifted = np.concatenate([U[2:], U[-2:], X[n:], X[-n:], z[(2 + n) * N :]])
             self._solver.warm_start(x=shifted)
         res = self._solver.solve(raise_error=False)
         self.iterations = res.info.iter
@@ -363,5 +378,5 @@ class MPC(Controller):
         self.status, self.status_text = STATUS_OK, "solved"
         self.solution = z
         self.Y_pred = self.predicted_outputs(z, y_hat, x0)
-        self.u_prev = u
+        self._applied(u)
         return Command(float(u[0]), float(u[1]))

@@ -99,20 +99,21 @@ def _full_pattern_csc(dense: np.ndarray, mask: np.ndarray) -> sp.csc_matrix:
 class CondensedQP:
     """Matrices and vectors of the MPC's QP for horizon N (see the module docstring)."""
 
-    def __init__(self, N: int, G: float) -> None:
+    def __init__(self, N: int, G: float, nx: int = 2) -> None:
         if N < 1:
             raise ValueError(f"horizon N = {N} must be >= 1")
-        self.N, self.G = N, G
+        self.N, self.G, self.n = N, G, nx
         self.nu = 2 * N
         self.nz = self.nu + NS
         self.nrows = 4 * N + len(OUT_ROWS) * N + NS
         self.M = move_matrix(N)
         # structural patterns: any model gives nonzeros only here
         rng = np.random.default_rng(0)
+        n = nx
         probe = prediction(
-            np.eye(2) + rng.random((2, 2)),
-            rng.random((2, 2)) + 0.1,
-            rng.random((2, 2)) + 0.1,
+            np.eye(n) + rng.random((n, n)),
+            rng.random((n, 2)) + 0.1,
+            rng.random((2, n)) + 0.1,
             rng.random((2, 2)) + 0.1,
             N,
         )
@@ -144,7 +145,7 @@ class CondensedQP:
         for j in range(N):
             r = 2 * nu + len(OUT_ROWS) * j
             g, p = Phi[2 * j], Phi[2 * j + 1]
-            dp = Psi[2 * j]  # first state: jaw displacement d_p
+            dp = Psi[self.n * j]  # first state: jaw displacement d_p
             A[r, :nu], A[r, s["Fg_low"]], A[r, s["Fg_high"]] = g, 1.0, -1.0
             A[r + 1, :nu], A[r + 1, s["Fp_high"]] = p, -1.0
             A[r + 2, :nu] = g / self.G - p
@@ -192,7 +193,7 @@ class CondensedQP:
         for j in range(N):
             r = 2 * nu + len(OUT_ROWS) * j
             yg, yp = Y0[2 * j], Y0[2 * j + 1]
-            dp0 = X0[2 * j]
+            dp0 = X0[self.n * j]
             fs0 = yg / self.G - yp
             lo[r], hi[r] = -yg, limits.Fg_max - yg
             lo[r + 1], hi[r + 1] = -INF, limits.Fp_max - yp
@@ -206,30 +207,38 @@ class CondensedQP:
 class SparseQP:
     """The same QP with the states as variables (OSQP's natural, well-conditioned form).
 
-    z = [u_0..u_{N-1} (2N), x_1..x_N (2N), s (7)]. Equalities x_{j+1} = Ad x_j + Bd u_j
+    z = [u_0..u_{N-1} (2N), x_1..x_N (nN), s (7)]. Equalities x_{j+1} = Ad x_j + Bd u_j
     (x_0 given); outputs y_j = C x_j + D u_{j-1} + c with c = y_hat - C x0 - D u_prev, which
-    is exactly the condensed prediction Y0 + Phi U. Row layout: [0, 2N) dynamics, [2N, 4N)
-    input bounds, [4N, 6N) moves, five output rows per step, seven slack rows.
+    is exactly the condensed prediction Y0 + Phi U. Row layout: [0, nN) dynamics, then 2N
+    input bounds, 2N moves, five output rows per step, seven slack rows. The first state is
+    the jaw displacement d_p.
     """
 
-    def __init__(self, N: int, G: float) -> None:
+    def __init__(self, N: int, G: float, nx: int = 2) -> None:
         if N < 1:
             raise ValueError(f"horizon N = {N} must be >= 1")
-        self.N, self.G = N, G
+        self.N, self.G, self.n = N, G, nx
         self.nu = 2 * N
-        self.nx = 2 * N
+        self.nx = nx * N
         self.nz = self.nu + self.nx + NS
-        self.nrows = 6 * N + len(OUT_ROWS) * N + NS
+        self.ndyn = nx * N
+        self.nrows = self.ndyn + 4 * N + len(OUT_ROWS) * N + NS
         self.M = move_matrix(N)
         rng = np.random.default_rng(0)
-        probe = tuple(rng.random((2, 2)) + 0.1 for _ in range(4))
+        n = nx
+        probe = (
+            rng.random((n, n)) + 0.1,
+            rng.random((n, 2)) + 0.1,
+            rng.random((2, n)) + 0.1,
+            rng.random((2, 2)) + 0.1,
+        )
         P, A = self._dense(*probe, np.ones(2), np.ones(2), np.ones(2), 1.0)
         self.P_mask = np.triu((P != 0) | np.eye(self.nz, dtype=bool))
         self.A_mask = A != 0
 
     def _ix(self, j: int) -> slice:
         """Columns of x_j (j = 1..N)."""
-        return slice(self.nu + 2 * (j - 1), self.nu + 2 * j)
+        return slice(self.nu + self.n * (j - 1), self.nu + self.n * j)
 
     def _iu(self, j: int) -> slice:
         return slice(2 * j, 2 * j + 2)
@@ -249,20 +258,21 @@ class SparseQP:
         P *= 2
         P[nu + self.nx :, nu + self.nx :] = 2 * rho2 * np.eye(NS)
         A = np.zeros((self.nrows, nz))
+        n, nd = self.n, self.ndyn
         for j in range(1, N + 1):
-            r = slice(2 * (j - 1), 2 * j)
-            A[r, self._ix(j)] = np.eye(2)
+            r = slice(n * (j - 1), n * j)
+            A[r, self._ix(j)] = np.eye(n)
             A[r, self._iu(j - 1)] = -Bd
             if j > 1:
                 A[r, self._ix(j - 1)] = -Ad
-        A[2 * N : 4 * N, :nu] = np.eye(nu)
-        A[4 * N : 6 * N, :nu] = self.M
+        A[nd : nd + 2 * N, :nu] = np.eye(nu)
+        A[nd + 2 * N : nd + 4 * N, :nu] = self.M
         s0 = nu + self.nx
         s = {name: s0 + k for k, name in enumerate(SLACKS)}
         Cs = C[0] / self.G - C[1]
         Ds = D[0] / self.G - D[1]
         for j in range(1, N + 1):
-            r = 6 * N + len(OUT_ROWS) * (j - 1)
+            r = nd + 4 * N + len(OUT_ROWS) * (j - 1)
             ix, iu = self._ix(j), self._iu(j - 1)
             A[r, ix], A[r, iu] = C[0], D[0]
             A[r, s["Fg_low"]], A[r, s["Fg_high"]] = 1.0, -1.0
@@ -297,15 +307,16 @@ class SparseQP:
         q[nu + self.nx :] = weights.rho1
         lo = np.empty(self.nrows)
         hi = np.empty(self.nrows)
-        lo[:2], hi[:2] = Ad @ x0, Ad @ x0
-        lo[2 : 2 * N], hi[2 : 2 * N] = 0.0, 0.0
+        n, nd = self.n, self.ndyn
+        lo[:n], hi[:n] = Ad @ x0, Ad @ x0
+        lo[n:nd], hi[n:nd] = 0.0, 0.0
         ub = u_bounds.ravel()
-        lo[2 * N : 4 * N], hi[2 * N : 4 * N] = -ub, ub
+        lo[nd : nd + 2 * N], hi[nd : nd + 2 * N] = -ub, ub
         du = np.tile(limits.du_max, N)
-        lo[4 * N : 6 * N], hi[4 * N : 6 * N] = m0 - du, m0 + du
+        lo[nd + 2 * N : nd + 4 * N], hi[nd + 2 * N : nd + 4 * N] = m0 - du, m0 + du
         cs = c[0] / self.G - c[1]
         k = len(OUT_ROWS)
-        r0 = 6 * N
+        r0 = nd + 4 * N
         lo[r0::k][:N], hi[r0::k][:N] = -c[0], limits.Fg_max - c[0]
         lo[r0 + 1 :: k][:N], hi[r0 + 1 :: k][:N] = -INF, limits.Fp_max - c[1]
         lo[r0 + 2 :: k][:N], hi[r0 + 2 :: k][:N] = limits.Fs_min - cs, limits.Fs_max - cs
