@@ -159,7 +159,7 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from traction.studies.compare import compare, headline_table
+    from traction.studies.compare import compare, headline_table, targets, targets_table
 
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     studies = [s.strip() for s in args.studies.split(",")] if args.studies else None
@@ -169,6 +169,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if "traction" in summaries:
         print("\nsimultaneous traction, pulling phase, worst case over theta and repeats:")
         print(headline_table(summaries, controllers))
+    rows = targets(summaries)
+    if rows:
+        print("targets (MPC against the PID):")
+        print(targets_table(rows))
     if "step" in summaries:
         for c in controllers:
             _print_step(summaries["step"][c])

@@ -3,9 +3,10 @@
 Per run, for F_g and F_p: mean absolute, RMS and max absolute of
 ``tracking = F* - F^e`` and ``estimation = F^e - F^r`` over a time window (the paper's), and
 ``tracking_true = F* - F_true`` where the plant knows the truth (simulation): controllers
-that bring their own estimators are compared on it too, whatever their estimate says. The worst case over
-runs takes, for each force, kind and statistic separately, the largest value of any run (so
-the worst mean and the worst max may come from different runs, as in the paper's tables).
+that bring their own estimators are compared on it too, whatever their estimate says. The
+worst case over runs takes, for each force, kind and statistic separately, the largest value
+of any run (so the worst mean and the worst max may come from different runs, as in the
+paper's tables).
 Missing data (no reference sensor) gives ``None``.
 """
 

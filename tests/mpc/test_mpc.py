@@ -1,6 +1,5 @@
 """The MPC: optimality against a second solver, limits, soft limits, fallback, offset-free."""
 
-
 import casadi as ca
 import numpy as np
 import pytest

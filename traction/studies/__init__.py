@@ -9,11 +9,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from traction.studies import grasp, pull, step, traction_profile
+from traction.studies import grasp, mismatch, pull, step, traction_profile
 from traction.studies.base import RunSpec, Study, run_specs
 
 STUDIES: dict[str, Study] = {
-    s.name: s for s in (step.STUDY, grasp.STUDY, pull.STUDY, traction_profile.STUDY)
+    s.name: s for s in (step.STUDY, grasp.STUDY, pull.STUDY, traction_profile.STUDY, mismatch.STUDY)
 }
 
 

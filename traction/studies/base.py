@@ -109,6 +109,7 @@ def execute(spec: RunSpec) -> dict[str, Any]:
     if spec.out_dir is not None:
         log.save(Path(spec.out_dir) / "runs" / spec.label, compress=True)
     return {
+        "limits": limit_check(log, settings),
         "label": spec.label,
         "theta_deg": spec.theta_deg,
         "freq_hz": spec.freq_hz,
@@ -118,6 +119,25 @@ def execute(spec: RunSpec) -> dict[str, Any]:
         "events": [(e.time_s, e.kind, e.message) for e in log.events],
         "extra": spec.extra,
     }
+
+
+def limit_check(log, settings) -> dict[str, Any]:
+    """Commands beyond the drivers' speed limits or moves beyond their acceleration limits
+    (per control period), read from the run log; and the largest true forces."""
+    T = settings.period_s
+    out: dict[str, Any] = {}
+    bad_u = bad_du = 0
+    for i, drv in ((1, settings.lower), (2, settings.upper)):
+        u = log[f"u{i}_mm_s"]
+        bad_u += int(np.sum(np.abs(u) > drv.v_max_mm_s + 1e-9))
+        du = np.abs(np.diff(np.concatenate([[0.0], u])))
+        bad_du += int(np.sum(du > drv.a_max_mm_s2 * T + 1e-9))
+    out["input_limit_violations"] = bad_u
+    out["move_limit_violations"] = bad_du
+    out["Fg_true_max_N"] = float(np.nanmax(log["Fg_true_N"]))
+    out["Fp_true_max_N"] = float(np.nanmax(log["Fp_true_N"]))
+    out["fallback_steps"] = int(np.sum(log["ctrl_status"] != 0))
+    return out
 
 
 def default_workers() -> int:
@@ -159,6 +179,7 @@ def run_specs(
 # ---------------------------------------------------------------------------- summaries
 def run_entry(result: dict[str, Any], **extra: Any) -> dict[str, Any]:
     entry = {
+        **result["limits"],
         "label": result["label"],
         "theta_deg": result["theta_deg"],
         "seed": result["seed"],
@@ -176,6 +197,13 @@ def base_summary(study: str, controller: str, entries: list[dict[str, Any]]) -> 
         "controller": controller,
         "runs": entries,
         "worst": worst_case(entries),
+        "limits": {
+            "input_limit_violations": sum(e["input_limit_violations"] for e in entries),
+            "move_limit_violations": sum(e["move_limit_violations"] for e in entries),
+            "fallback_steps": sum(e["fallback_steps"] for e in entries),
+            "Fg_true_max_N": max(e["Fg_true_max_N"] for e in entries),
+            "Fp_true_max_N": max(e["Fp_true_max_N"] for e in entries),
+        },
     }
 
 

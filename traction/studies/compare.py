@@ -14,11 +14,12 @@ from pathlib import Path
 from typing import Any
 
 from traction import __version__
+from traction.control import default_estimator
 from traction.studies import STUDIES, get_study
 from traction.studies.base import fmt, run_specs
 
 #: controllers compared by default: the baseline and, as they land, its challengers
-DEFAULT_CONTROLLERS = ("pid",)
+DEFAULT_CONTROLLERS = ("pid", "mpc")
 
 
 def compare(
@@ -54,6 +55,20 @@ def compare(
 
 def _w(summary: dict, force: str, kind: str, stat: str) -> str:
     return fmt(summary["worst"][force][kind][stat])
+
+
+def mismatch_table(summaries: dict, controllers: Sequence[str]) -> str:
+    per = summaries["mismatch"]
+    levels = list(per[controllers[0]]["steady_state_error_by_level_N"])
+    lines = [
+        "| controller | force | " + " | ".join(levels) + " |",
+        "|---|---|" + "---|" * len(levels),
+    ]
+    for c in controllers:
+        lv = per[c]["steady_state_error_by_level_N"]
+        for ch in ("Fg", "Fp"):
+            lines.append(f"| {c} | {ch} | " + " | ".join(fmt(lv[k][ch]) for k in levels) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def headline_table(summaries: dict, controllers: Sequence[str]) -> str:
@@ -106,6 +121,90 @@ def step_table(summaries: dict, controllers: Sequence[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _grasp_max_at(summary: dict, freq: float) -> dict[float, float]:
+    return {
+        r["theta_deg"]: r["Fg"]["tracking"]["max"]
+        for r in summary["runs"]
+        if r.get("freq_hz") is not None and abs(r["freq_hz"] - freq) < 1e-9
+    }
+
+
+def targets(summaries: dict, challenger: str = "mpc", baseline: str = "pid") -> list[dict]:
+    """The MPC issue's targets, measured from the summaries (same seeds for both)."""
+    rows: list[dict] = []
+
+    def add(name, value, op, limit):
+        ok = value is not None and (value <= limit if op == "<=" else value == limit)
+        rows.append({"target": name, "value": value, "op": op, "limit": limit, "met": ok})
+
+    have = {n: c for n, c in summaries.items() if challenger in c and baseline in c}
+    if "traction" in have:
+        a, b = have["traction"][challenger]["worst"], have["traction"][baseline]["worst"]
+        add(
+            "traction, pull phase: F_p RMS tracking, MPC / PID",
+            a["Fp"]["tracking"]["rms"] / b["Fp"]["tracking"]["rms"],
+            "<=",
+            0.2,
+        )
+        add(
+            "traction, pull phase: F_g max tracking, MPC / PID",
+            a["Fg"]["tracking"]["max"] / b["Fg"]["tracking"]["max"],
+            "<=",
+            0.5,
+        )
+    if "grasp" in have:
+        a = _grasp_max_at(have["grasp"][challenger], 0.1)
+        b = _grasp_max_at(have["grasp"][baseline], 0.1)
+        if a and b:
+            add(
+                "grasp at 1/10 Hz: F_g max tracking, MPC / PID (worst theta)",
+                max(a[th] / b[th] for th in a if th in b),
+                "<=",
+                0.25,
+            )
+    if challenger in next(iter(summaries.values()), {}):
+        viol = sum(
+            s[challenger]["limits"]["input_limit_violations"]
+            + s[challenger]["limits"]["move_limit_violations"]
+            for s in summaries.values()
+            if challenger in s
+        )
+        add("MPC: commands beyond the input or move limits, all runs", viol, "==", 0)
+    if "mismatch" in summaries and challenger in summaries["mismatch"]:
+        lv = summaries["mismatch"][challenger]["steady_state_error_by_level_N"]
+        worst = max(max(lv[k]["Fg"], lv[k]["Fp"]) for k in ("-50%", "+50%") if k in lv)
+        add("mismatch +-50 %: steady-state error of the holds (N)", worst, "<=", 0.01)
+    return rows
+
+
+def targets_table(rows: list[dict]) -> str:
+    lines = ["| target | measured | required | met |", "|---|---|---|---|"]
+    for r in rows:
+        v = r["value"]
+        vs = f"{v:.3f}" if isinstance(v, float) else str(v)
+        lines.append(
+            f"| {r['target']} | {vs} | {r['op']} {r['limit']} | {'yes' if r['met'] else '**NO**'} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def limits_table(summaries: dict, controllers: Sequence[str]) -> str:
+    lines = [
+        "| study | controller | input-limit violations | move-limit violations | "
+        "fallback steps | max true F_g (N) | max true F_p (N) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, per in summaries.items():
+        for c in controllers:
+            lim = per[c]["limits"]
+            lines.append(
+                f"| {name} | {c} | {lim['input_limit_violations']} | "
+                f"{lim['move_limit_violations']} | {lim['fallback_steps']} | "
+                f"{lim['Fg_true_max_N']:.3f} | {lim['Fp_true_max_N']:.3f} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
 def write_report(out: Path, summaries: dict, controllers: Sequence[str]) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
@@ -122,6 +221,24 @@ def write_report(out: Path, summaries: dict, controllers: Sequence[str]) -> Path
             "## Headline: simultaneous traction, pulling phase (8-25 s)",
             "",
             headline_table(summaries, controllers),
+        ]
+    rows = targets(summaries)
+    if rows:
+        parts += ["## Targets (MPC against the PID baseline)", "", targets_table(rows)]
+    estimators = ", ".join(f"{c}: {default_estimator(c)}" for c in controllers)
+    parts += [
+        "## Limits: commands against the drivers' limits, and the largest true forces",
+        "",
+        limits_table(summaries, controllers),
+        f"Each controller's estimator: {estimators}. The `tracking_true` figures in the "
+        "summaries (F* - F_true) compare the controllers whatever their estimators say.",
+        "",
+    ]
+    if "mismatch" in summaries:
+        parts += [
+            "## Mismatch: steady-state error of the holds (N), worst over theta",
+            "",
+            mismatch_table(summaries, controllers),
         ]
     if "step" in summaries:
         parts += [
@@ -143,5 +260,6 @@ def write_report(out: Path, summaries: dict, controllers: Sequence[str]) -> Path
             parts += [f"![{name} {c} {p.stem}]({(folder / p.name).as_posix()})" for p in pngs]
             parts.append("")
     (out / "report.md").write_text("\n".join(parts))
-    (out / "summaries.json").write_text(json.dumps(summaries, indent=2, default=str) + "\n")
+    payload = {"summaries": summaries, "targets": rows}
+    (out / "summaries.json").write_text(json.dumps(payload, indent=2, default=str) + "\n")
     return out / "report.md"

@@ -28,16 +28,26 @@ def _plot_forces(ax, tr: dict[str, np.ndarray], ch: str, truth: bool = False) ->
     ax.grid(alpha=0.3)
 
 
+def _default_col(r: dict[str, Any]):
+    return r["freq_hz"] if r["freq_hz"] is not None else r["seed"]
+
+
+def _default_col_label(r: dict[str, Any], key) -> str:
+    return f"f = {key:.4g} Hz" if r["freq_hz"] is not None else f"seed {key}"
+
+
 def grid_figure(
     results: Sequence[dict[str, Any]],
     ch: str,
     path: Path,
     title: str,
     truth: bool = False,
+    col=_default_col,
+    col_label=_default_col_label,
 ) -> None:
-    """Rows: theta; columns: frequency (or seed); one run per panel."""
+    """Rows: theta; columns: ``col(run)`` (frequency, else seed); one run per panel."""
     thetas = sorted({r["theta_deg"] for r in results})
-    cols = sorted({r["freq_hz"] if r["freq_hz"] is not None else r["seed"] for r in results})
+    cols = sorted({col(r) for r in results})
     fig, axes = plt.subplots(
         len(thetas),
         len(cols),
@@ -46,10 +56,10 @@ def grid_figure(
         constrained_layout=True,
     )
     for r in results:
-        key = r["freq_hz"] if r["freq_hz"] is not None else r["seed"]
+        key = col(r)
         ax = axes[thetas.index(r["theta_deg"])][cols.index(key)]
         _plot_forces(ax, r["trace"], ch, truth)
-        sub = f"f = {key:.4g} Hz" if r["freq_hz"] is not None else f"seed {key}"
+        sub = col_label(r, key)
         ax.set_title(f"theta = {r['theta_deg']:.0f} deg, {sub}", fontsize=9)
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")

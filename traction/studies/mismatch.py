@@ -1,0 +1,148 @@
+"""Model mismatch: the controller's tissue parameters (k_t, c_t) off by -50, -25, 0, +25, +50 %
+against the bench's nominal values, on the traction profile, theta 10, 30, 50 deg.
+
+The truth tissue is the bench's (strain-stiffening) elastic whatever the level; only the
+controller's model changes (the PID uses none, so its runs do not depend on the level). The
+steady-state error of a hold phase is the mean |F* - F^e| over its last second (7-8 s for the
+grasp hold, 24-25 s for the final hold), per force; the truth's figure beside it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from traction.control.modes import ModeSchedule  # noqa: E402
+from traction.io import preset  # noqa: E402
+from traction.metrics import window_mask  # noqa: E402
+from traction.reference import traction_profile  # noqa: E402
+from traction.studies.base import (  # noqa: E402
+    RunSpec,
+    Study,
+    base_summary,
+    metrics_table,
+    run_entry,
+    write_outputs,
+)
+from traction.studies.figures import grid_figure  # noqa: E402
+from traction.studies.traction_profile import PULL_PHASE  # noqa: E402
+
+LEVELS = (-0.5, -0.25, 0.0, 0.25, 0.5)
+HOLD_ENDS = ((7.0, 8.0), (24.0, 25.0))
+
+
+def specs(
+    controller: str,
+    out_dir: str | None = None,
+    thetas=(10.0, 30.0, 50.0),
+    levels=LEVELS,
+    seed: int = 1,
+) -> list[RunSpec]:
+    nominal = preset("bench").forceps
+    out = []
+    for th in thetas:
+        for lv in levels:
+            model = {
+                "kt_N_per_mm": (1 + lv) * nominal.kt_N_per_mm,
+                "ct_N_s_per_mm": (1 + lv) * nominal.ct_N_s_per_mm,
+            }
+            out.append(
+                RunSpec(
+                    study="mismatch",
+                    controller=controller,
+                    label=f"th{th:g}_kt{100 * lv:+.0f}pct",
+                    theta_deg=float(th),
+                    seed=seed,
+                    reference=traction_profile(),
+                    schedule=ModeSchedule.constant("joint"),
+                    duration_s=25.0,
+                    window=PULL_PHASE,
+                    out_dir=out_dir,
+                    controller_options={"model_params": model},
+                    extra={"mismatch": lv},
+                )
+            )
+    return out
+
+
+def steady_state(trace: dict, kind: str = "est") -> dict[str, float]:
+    t = trace["t_s"]
+    out = {}
+    for ch in ("Fg", "Fp"):
+        errs = []
+        for a, b in HOLD_ENDS:
+            m = window_mask(t, a, b)
+            errs.append(
+                float(np.mean(np.abs(trace[f"{ch}_target_N"][m] - trace[f"{ch}_{kind}_N"][m])))
+            )
+        out[ch] = max(errs)
+    return out
+
+
+def summarize(controller: str, results: list[dict], out: Path) -> dict:
+    entries = [
+        run_entry(
+            r,
+            mismatch=r["extra"]["mismatch"],
+            steady_state_error_N=steady_state(r["trace"]),
+            steady_state_error_true_N=steady_state(r["trace"], "true"),
+        )
+        for r in results
+    ]
+    summary = base_summary("mismatch", controller, entries)
+    by_level: dict[str, dict] = {}
+    for e in entries:
+        key = f"{100 * e['mismatch']:+.0f}%"
+        cur = by_level.setdefault(key, {"Fg": 0.0, "Fp": 0.0, "Fg_true": 0.0, "Fp_true": 0.0})
+        for ch in ("Fg", "Fp"):
+            cur[ch] = max(cur[ch], e["steady_state_error_N"][ch])
+            cur[f"{ch}_true"] = max(cur[f"{ch}_true"], e["steady_state_error_true_N"][ch])
+    summary["steady_state_error_by_level_N"] = by_level
+    summary["worst_steady_state_error_N"] = max(max(v["Fg"], v["Fp"]) for v in by_level.values())
+    table = metrics_table(summary)
+    table += (
+        "\n| model error | F_g steady state (N) | F_p steady state (N) | truth F_g | truth F_p |"
+    )
+    table += "\n|---|---|---|---|---|\n"
+    for k, v in by_level.items():
+        table += (
+            f"| {k} | {v['Fg']:.4f} | {v['Fp']:.4f} | {v['Fg_true']:.4f} | {v['Fp_true']:.4f} |\n"
+        )
+    write_outputs(out, summary, table, f"mismatch study, controller {controller}")
+    grid_figure(
+        results,
+        "Fp",
+        out / "mismatch_Fp.png",
+        f"Traction with a wrong tissue model ({controller})",
+        col=lambda r: r["extra"]["mismatch"],
+        col_label=lambda r, k: f"model k_t, c_t {100 * k:+.0f} %",
+    )
+    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    levels = sorted({e["mismatch"] for e in entries})
+    for ch, marker in (("Fg", "o"), ("Fp", "s")):
+        ax.plot(
+            [100 * lv for lv in levels],
+            [by_level[f"{100 * lv:+.0f}%"][ch] for lv in levels],
+            marker=marker,
+            label=f"{ch}, worst over theta",
+        )
+    ax.axhline(0.01, color="r", ls="--", lw=0.8, label="0.01 N target")
+    ax.set_xlabel("error of the model's tissue parameters (%)")
+    ax.set_ylabel("steady-state error of the holds (N)")
+    ax.set_yscale("log")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    ax.set_title(f"Steady-state error vs model mismatch ({controller})")
+    fig.savefig(out / "mismatch_steady_state.png", dpi=100)
+    plt.close(fig)
+    return summary
+
+
+STUDY = Study(
+    "mismatch", "Model mismatch (wrong tissue parameters), traction profile", specs, summarize
+)
