@@ -108,20 +108,25 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _print_step(summary: dict) -> None:
+    """The four step figures beside the paper's; the 25 % verdict is the PID's calibration
+    (another controller's figures are its own response, shown beside the paper's PID)."""
     names = {"rise_s": "rise 10-90 %", "displacement_mm": "displacement"}
     units = {"rise_s": "s", "displacement_mm": "mm"}
+    judge = summary["controller"] == "pid"
     print(
         f"step responses at theta = {summary['theta_deg']:g} deg "
-        f"(controller {summary['controller']}):"
+        f"(controller {summary['controller']}"
+        + ("" if judge else "; beside the paper's PID, not a calibration")
+        + "):"
     )
     for ch, figs in summary["calibration"].items():
         for key, c in figs.items():
             sim = "n/a" if c["sim"] is None else f"{c['sim']:.3f}"
             dev = "" if c["deviation"] is None else f"{100 * c['deviation']:+5.1f} %"
-            ok = "ok" if c["within_25pct"] else "OUTSIDE 25 %"
+            ok = ("ok" if c["within_25pct"] else "OUTSIDE 25 %") if judge else ""
             print(
                 f"  {ch} {names[key]:>13}: {sim:>6} {units[key]:<2} paper {c['paper']:<4} "
-                f"{units[key]:<2} {dev}  {ok}"
+                f"{units[key]:<2} {dev}  {ok}".rstrip()
             )
 
 

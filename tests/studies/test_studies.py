@@ -136,3 +136,56 @@ def test_cli_rejects_bad_study_and_workers(capsys):
         main(["study", "nope"])
     with pytest.raises(SystemExit):
         main(["compare", "--workers", "0"])
+
+
+def test_mismatch_study_is_offset_free_for_the_mpc(tmp_path):
+    s = run_study(
+        "mismatch", "mpc", tmp_path, workers=2, progress=False, thetas=(30.0,), levels=(-0.5, 0.5)
+    )
+    assert set(s["steady_state_error_by_level_N"]) == {"-50%", "+50%"}
+    for lv in s["steady_state_error_by_level_N"].values():
+        assert lv["Fg"] < 0.01 and lv["Fp"] < 0.01
+        assert lv["Fg_true"] < 0.01 and lv["Fp_true"] < 0.01
+    assert s["limits"]["input_limit_violations"] == 0
+    assert s["limits"]["move_limit_violations"] == 0
+    # the controller really had the wrong model: it is in the run's metadata
+    meta = json.loads((tmp_path / "runs" / "th30_kt-50pct" / "meta.json").read_text())
+    assert meta["controller_model"]["kt_N_per_mm"] == pytest.approx(0.125)
+    assert (tmp_path / "mismatch_steady_state.png").exists()
+
+
+def test_targets_are_computed_from_the_summaries():
+    from traction.studies.compare import targets
+
+    def worst(fp_rms, fg_max):
+        return {"Fp": {"tracking": {"rms": fp_rms}}, "Fg": {"tracking": {"max": fg_max}}}
+
+    lim = {"input_limit_violations": 0, "move_limit_violations": 0}
+    summaries = {
+        "traction": {
+            "pid": {"worst": worst(0.04, 0.02), "limits": lim},
+            "mpc": {"worst": worst(0.006, 0.011), "limits": {**lim, "move_limit_violations": 2}},
+        },
+        "grasp": {
+            "pid": {
+                "runs": [
+                    {"theta_deg": 10.0, "freq_hz": 0.1, "Fg": {"tracking": {"max": 0.04}}},
+                    {"theta_deg": 30.0, "freq_hz": 0.1, "Fg": {"tracking": {"max": 0.05}}},
+                ],
+                "limits": lim,
+            },
+            "mpc": {
+                "runs": [
+                    {"theta_deg": 10.0, "freq_hz": 0.1, "Fg": {"tracking": {"max": 0.004}}},
+                    {"theta_deg": 30.0, "freq_hz": 0.1, "Fg": {"tracking": {"max": 0.015}}},
+                ],
+                "limits": lim,
+            },
+        },
+    }
+    vals = [(r["value"], r["met"]) for r in targets(summaries)]
+    assert vals[0] == (pytest.approx(0.15), True)  # 0.006 / 0.04 <= 0.2
+    assert vals[1] == (pytest.approx(0.55), False)  # 0.011 / 0.02 > 0.5
+    assert vals[2] == (pytest.approx(0.3), False)  # worst theta: 0.015 / 0.05
+    assert vals[3] == (2, False)  # any violation fails
+    assert len(vals) == 4

@@ -68,7 +68,9 @@ class MPCSettings:
     r_du2: float = param(50.0, lo=0.0, unit="(s/mm)^2", doc="upper driver move weight")
     w_u: float = param(1e-4, lo=0.0, unit="(s/mm)^2", doc="input weight")
     rho1: float = param(1e4, lo=0.0, lo_open=True, doc="exact (L1) penalty on slacks")
-    rho2: float = param(1.0, lo=0.0, lo_open=True, doc="quadratic penalty on slacks")
+    # a quadratic slack weight keeps targets on a soft bound (F_g* = 0) from being a
+    # degenerate L1 corner for OSQP; exactness rests on rho1 alone
+    rho2: float = param(1000.0, lo=0.0, lo_open=True, doc="quadratic penalty on slacks")
     u1_max_mm_s: float = param(25.0, lo=0.0, lo_open=True, unit="mm/s")
     u2_max_mm_s: float = param(5.0, lo=0.0, lo_open=True, unit="mm/s")
     a1_max_mm_s2: float = param(

@@ -1,0 +1,104 @@
+"""Time per controller step inside the closed loop, for the MPC at N = 10, 20, 40 and the PID.
+
+Run as a script (not a test): ``python benchmarks/mpc_step.py [--repeats R]``. Each
+configuration runs the traction profile (25 s at 10 ms: 2500 steps) on the bench, theta = 30
+deg, seed 1, and times every ``controller(t, estimate, reference)`` call with
+``time.perf_counter``; it prints median, p99 and max (microseconds) over all steps, the
+fallback count, and the tracking figures of the pulling phase beside them, so the choice of
+the default horizon rests on both. The configurations run side by side in one process, in an
+interleaved order, so a noisy machine affects them alike; ratios to N = 20 are printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import platform
+import statistics
+import time
+
+import numpy as np
+
+from traction.control import ModeSchedule, default_estimator, make_controller
+from traction.estimation import make_estimator
+from traction.io import SimulatedPlant, preset
+from traction.loop import run_closed_loop
+from traction.mpc import MPC, MPCSettings
+from traction.reference import traction_profile
+from traction.settings import override
+
+
+class Timed:
+    """Wraps a controller; records the wall time of every call."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.name = inner.name
+        self.times: list[float] = []
+
+    def __call__(self, t, est, ref):
+        t0 = time.perf_counter()
+        cmd = self.inner(t, est, ref)
+        self.times.append(time.perf_counter() - t0)
+        return cmd
+
+    @property
+    def status(self):
+        return self.inner.status
+
+    def reset(self):
+        self.inner.reset()
+
+    def pop_events(self):
+        return self.inner.pop_events()
+
+    def describe(self):
+        return self.inner.describe()
+
+
+def configs():
+    s = override(preset("bench"), {"forceps": {"theta_deg": 30.0}})
+    out = [("pid", None, lambda: make_controller("pid", s.forceps, s.period_s))]
+    for N in (10, 20, 40):
+        out.append(("mpc", N, lambda N=N: MPC(s.forceps, MPCSettings(horizon=N),
+                                             ModeSchedule.constant("joint"))))
+    return s, out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=1, help="runs per configuration")
+    args = ap.parse_args()
+    s, cfgs = configs()
+    times = {(n, N): [] for n, N, _ in cfgs}
+    tracking = {}
+    fallbacks = {}
+    for _ in range(args.repeats):
+        for name, N, make in cfgs:  # interleaved: each repeat visits every configuration
+            ctrl = Timed(make())
+            est = make_estimator(default_estimator(name), s.forceps)
+            gc.collect()
+            log = run_closed_loop(SimulatedPlant(s, seed=1), est, ctrl, traction_profile(),
+                                  seed=1)
+            times[(name, N)] += ctrl.times
+            pull = log["t_s"] >= 8.0
+            e_p = (log["Fp_target_N"] - log["Fp_est_N"])[pull]
+            e_g = (log["Fg_target_N"] - log["Fg_est_N"])[pull]
+            tracking[(name, N)] = (float(np.sqrt(np.mean(e_p**2))), float(np.abs(e_g).max()))
+            fallbacks[(name, N)] = int(np.sum(log["ctrl_status"] != 0))
+    print(f"controller step time, traction profile, theta 30 deg, 10 ms period; "
+          f"python {platform.python_version()}, {platform.machine()}")
+    print("| controller | N | steps | median (us) | p99 (us) | max (us) | median / N=20 | "
+          "fallbacks | F_p RMS pull (N) | F_g max pull (N) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    ref = statistics.median(times[("mpc", 20)])
+    for (name, N), ts in times.items():
+        a = np.array(ts) * 1e6
+        med = float(np.median(a))
+        print(f"| {name} | {N or '-'} | {a.size} | {med:.0f} | {np.percentile(a, 99):.0f} | "
+              f"{a.max():.0f} | {med / (ref * 1e6):.2f} | {fallbacks[(name, N)]} | "
+              f"{tracking[(name, N)][0]:.4f} | {tracking[(name, N)][1]:.4f} |")
+
+
+if __name__ == "__main__":
+    main()
