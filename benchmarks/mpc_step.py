@@ -60,8 +60,13 @@ def configs():
     s = override(preset("bench"), {"forceps": {"theta_deg": 30.0}})
     out = [("pid", None, lambda: make_controller("pid", s.forceps, s.period_s))]
     for N in (10, 20, 40):
-        out.append(("mpc", N, lambda N=N: MPC(s.forceps, MPCSettings(horizon=N),
-                                             ModeSchedule.constant("joint"))))
+        out.append(
+            (
+                "mpc",
+                N,
+                lambda N=N: MPC(s.forceps, MPCSettings(horizon=N), ModeSchedule.constant("joint")),
+            )
+        )
     return s, out
 
 
@@ -78,26 +83,31 @@ def main() -> None:
             ctrl = Timed(make())
             est = make_estimator(default_estimator(name), s.forceps)
             gc.collect()
-            log = run_closed_loop(SimulatedPlant(s, seed=1), est, ctrl, traction_profile(),
-                                  seed=1)
+            log = run_closed_loop(SimulatedPlant(s, seed=1), est, ctrl, traction_profile(), seed=1)
             times[(name, N)] += ctrl.times
             pull = log["t_s"] >= 8.0
             e_p = (log["Fp_target_N"] - log["Fp_est_N"])[pull]
             e_g = (log["Fg_target_N"] - log["Fg_est_N"])[pull]
             tracking[(name, N)] = (float(np.sqrt(np.mean(e_p**2))), float(np.abs(e_g).max()))
             fallbacks[(name, N)] = int(np.sum(log["ctrl_status"] != 0))
-    print(f"controller step time, traction profile, theta 30 deg, 10 ms period; "
-          f"python {platform.python_version()}, {platform.machine()}")
-    print("| controller | N | steps | median (us) | p99 (us) | max (us) | median / N=20 | "
-          "fallbacks | F_p RMS pull (N) | F_g max pull (N) |")
+    print(
+        f"controller step time, traction profile, theta 30 deg, 10 ms period; "
+        f"python {platform.python_version()}, {platform.machine()}"
+    )
+    print(
+        "| controller | N | steps | median (us) | p99 (us) | max (us) | median / N=20 | "
+        "fallbacks | F_p RMS pull (N) | F_g max pull (N) |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     ref = statistics.median(times[("mpc", 20)])
     for (name, N), ts in times.items():
         a = np.array(ts) * 1e6
         med = float(np.median(a))
-        print(f"| {name} | {N or '-'} | {a.size} | {med:.0f} | {np.percentile(a, 99):.0f} | "
-              f"{a.max():.0f} | {med / (ref * 1e6):.2f} | {fallbacks[(name, N)]} | "
-              f"{tracking[(name, N)][0]:.4f} | {tracking[(name, N)][1]:.4f} |")
+        print(
+            f"| {name} | {N or '-'} | {a.size} | {med:.0f} | {np.percentile(a, 99):.0f} | "
+            f"{a.max():.0f} | {med / (ref * 1e6):.2f} | {fallbacks[(name, N)]} | "
+            f"{tracking[(name, N)][0]:.4f} | {tracking[(name, N)][1]:.4f} |"
+        )
 
 
 if __name__ == "__main__":

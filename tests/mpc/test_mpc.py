@@ -202,3 +202,31 @@ def test_pull_mode_locks_the_upper_driver_and_grasp_mode_holds_the_pull():
     n_ramp = int(np.ceil(abs(log["u2_mm_s"][grasp][-1]) / MPCSettings().du_max[1]))
     assert np.all(u2[n_ramp:] == 0.0)
     assert abs(log["Fp_true_N"][-1] - 1.0) < 0.02
+
+
+def test_a_nonlinear_tissue_law_plugs_in_and_is_relinearized():
+    ps = preset("bench")
+    tis = ps.tissue  # the bench's strain-stiffening elastic, its true parameters
+    s = MPCSettings(tissue_law="strain_stiffening")
+    mpc = MPC(ps.forceps, s, tissue=(tis.k0_N_per_mm, tis.b_per_mm, tis.ct_N_s_per_mm))
+    ref = PiecewiseLinear(
+        (0.0, 2.0, 3.0, 6.0, 9.0), (0.0, 0.2, 0.2, 0.2, 0.2), (0.0, 0.0, 0.0, 1.5, 1.5)
+    )
+    seen = []
+    original = mpc._linearize
+
+    def spy(x0):
+        changed = original(x0)
+        seen.append(mpc._model[2][1, 0])  # dF_p/dd_p of the linearization
+        return changed
+
+    mpc._linearize = spy
+    log = run_closed_loop(
+        SimulatedPlant(ps, seed=1), CompensatedEstimator(ps.forceps), mpc, ref, 9.0, seed=1
+    )
+    # the tangent stiffness follows the operating point: k0 at rest, k0 exp(b d) when pulled
+    assert min(seen) == pytest.approx(tis.k0_N_per_mm, rel=0.05)
+    assert max(seen) > 3 * tis.k0_N_per_mm
+    late = log["t_s"] > 8.0
+    assert np.abs(log["Fp_true_N"][late] - 1.5).max() < 0.02
+    assert np.all(log["ctrl_status"][log["t_s"] > 1.0] == STATUS_OK)
