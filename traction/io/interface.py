@@ -26,6 +26,10 @@ class Flags(enum.IntFlag):
     UPPER_AT_TRAVEL_LIMIT = 1 << 5
     BAD_COMMAND = 1 << 6  # last command was not finite; the drivers were stopped
     CAMERA_NO_FRAME = 1 << 7  # no camera frame has ever arrived
+    WATCHDOG_TRIPPED = 1 << 8  # the device stopped its drivers: no command in time
+    # set by the host (serial plant), never by a device:
+    STALE = 1 << 16  # no new sensor frame arrived within the host's timeout
+    SEQ_GAP = 1 << 17  # sensor frames were lost before this one
 
 
 @dataclasses.dataclass(frozen=True)

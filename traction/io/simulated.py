@@ -201,6 +201,11 @@ class SimulatedPlant(Plant):
         ev, self._events = self._events, []
         return ev
 
+    def stop_now(self) -> None:
+        """Command both drivers to zero at once (a device's stop); the measurement shows it."""
+        self._applied = (0.0, 0.0)
+        self._meas = dataclasses.replace(self._meas, u1_applied_mm_s=0.0, u2_applied_mm_s=0.0)
+
     def truth(self) -> Truth:
         dl, du = self._drivers
         return Truth(

@@ -1,0 +1,335 @@
+"""The serial plant: the actuator board over pyserial, behind the Plant interface.
+
+A ``serial.threaded.ReaderThread`` feeds every byte to the protocol's decoder; the newest
+sensor frame is kept (newest-frame semantics), sequence gaps and decode errors are counted,
+and device faults become events. ``read()`` paces the loop on the wall clock (it returns the
+newest frame at the next period boundary; in lockstep it waits for the answer to the last
+command). A frame older than ``stale_after_s`` is returned flagged ``STALE``; silence longer
+than ``link_timeout_s``, a lost port or a device fault that stopped it end in a STOP sent to
+the device (when the link still works) and a :class:`SerialLinkError` to the loop, after up
+to ``reconnect_s`` of reconnection attempts. Nothing is ever replaced by a silent zero.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+import serial
+import serial.threaded
+
+from traction.io import protocol as P
+from traction.io.interface import Command, Event, Flags, Measurement, Plant
+
+
+class SerialLinkError(RuntimeError):
+    """The device cannot be reached or talked to; the message says why."""
+
+
+class _Link(serial.threaded.Protocol):
+    """Runs in the reader thread: bytes -> messages -> shared state."""
+
+    def __init__(self, owner: SerialPlant) -> None:
+        self.owner = owner
+
+    def data_received(self, data: bytes) -> None:
+        self.owner._on_bytes(data)
+
+    def connection_lost(self, exc: BaseException | None) -> None:
+        self.owner._on_lost(exc)
+
+
+class SerialPlant(Plant):
+    """See the module docstring."""
+
+    def __init__(
+        self,
+        port: str,
+        period_s: float = 0.01,
+        baudrate: int = 921600,
+        watchdog_ms: int = 100,
+        lockstep: bool = False,
+        stale_after_s: float = 0.05,
+        link_timeout_s: float = 0.5,
+        handshake_timeout_s: float = 2.0,
+        reconnect_s: float = 0.0,
+    ) -> None:
+        if not (math.isfinite(period_s) and period_s > 0):
+            raise ValueError(f"period_s = {period_s!r} must be > 0")
+        if not 1 <= watchdog_ms <= 65535:
+            raise ValueError(f"watchdog_ms = {watchdog_ms} must be in 1..65535")
+        self.port, self.period_s, self.baudrate = port, period_s, baudrate
+        self.watchdog_ms, self.lockstep = watchdog_ms, lockstep
+        self.stale_after_s, self.link_timeout_s = stale_after_s, link_timeout_s
+        self.handshake_timeout_s, self.reconnect_s = handshake_timeout_s, reconnect_s
+        self._cond = threading.Condition()
+        self._events: list[Event] = []
+        self.counters = {
+            "frames": 0,
+            "seq_gaps": 0,
+            "frames_lost": 0,
+            "faults": 0,
+            "reconnects": 0,
+            "stale_reads": 0,
+        }
+        self.hello: P.Hello | None = None
+        self._thread: serial.threaded.ReaderThread | None = None
+        self._gap = False
+        self._bad_command = False
+        self._awaiting = False
+        self._last_read_seq = -1
+        self._seed = 0
+        self._connect()
+
+    # ---------------------------------------------------------------- link
+    def _connect(self) -> None:
+        try:
+            ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.05)
+        except (serial.SerialException, OSError) as exc:
+            raise SerialLinkError(f"cannot open {self.port}: {exc}") from None
+        self.decoder = P.Decoder()
+        self._newest: P.Sensor | None = None
+        self._newest_at = 0.0
+        self._hello: P.Hello | None = None
+        self._last_seq: int | None = None
+        self._lost: BaseException | None | bool = False
+        self._device_stopped = ""
+        self._thread = serial.threaded.ReaderThread(ser, lambda: _Link(self))
+        self._thread.start()
+        self._thread.connect()
+        self._send(P.HelloRequest(0))
+        hello = self._wait(lambda: self._hello, self.handshake_timeout_s)
+        if hello is None:
+            self._close_thread()
+            raise SerialLinkError(
+                f"no HELLO from {self.port} within {self.handshake_timeout_s} s (decoder: "
+                f"{self.decoder.frames} frames, errors {self.decoder.errors}"
+                + (f", last: {self.decoder.last_error}" if self.decoder.last_error else "")
+                + "); is a device of protocol version 1 there?"
+            )
+        self.hello = hello
+        self._event(
+            "connected",
+            f"device {hello.device_id:#x} on {self.port}, firmware "
+            f"{hello.firmware >> 8}.{hello.firmware & 0xFF}, "
+            f"{hello.sensor_rate_hz or 'lockstep'} Hz",
+            device_id=hello.device_id,
+        )
+
+    def _close_thread(self) -> None:
+        if self._thread is not None:
+            try:
+                self._thread.close()
+            except Exception:  # noqa: BLE001 - closing a dead port may raise anything
+                pass
+            self._thread = None
+
+    def _on_bytes(self, data: bytes) -> None:
+        msgs = list(self.decoder.feed(data))
+        now = time.monotonic()
+        with self._cond:
+            for m in msgs:
+                if isinstance(m, P.Sensor):
+                    if self._last_seq is not None and m.seq > self._last_seq + 1:
+                        self.counters["seq_gaps"] += 1
+                        self.counters["frames_lost"] += m.seq - self._last_seq - 1
+                        self._gap = True
+                    self._last_seq = m.seq
+                    self._newest, self._newest_at = m, now
+                    self.counters["frames"] += 1
+                elif isinstance(m, P.Hello):
+                    self._hello = m
+                elif isinstance(m, P.Fault):
+                    self.counters["faults"] += 1
+                    self._event(
+                        "device_fault",
+                        f"device fault {m.code}: {m.message}",
+                        code=m.code,
+                        detail=m.detail,
+                    )
+                elif isinstance(m, P.Stop):
+                    self._device_stopped = f"device stopped (reason {m.reason})"
+                    self._event("device_stop", self._device_stopped, reason=m.reason)
+            self._cond.notify_all()
+
+    def _on_lost(self, exc: BaseException | None) -> None:
+        with self._cond:
+            self._lost = exc if exc is not None else True
+            self._cond.notify_all()
+
+    def _send(self, msg: P.Message) -> None:
+        t = self._thread
+        if t is None or not t.alive:
+            raise SerialLinkError(f"link to {self.port} is down")
+        try:
+            t.write(P.encode(msg))
+        except (serial.SerialException, OSError) as exc:
+            raise SerialLinkError(f"write to {self.port} failed: {exc}") from None
+
+    def _wait(self, pred, timeout: float):
+        end = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                v = pred()
+                if v or self._lost:
+                    return v
+                left = end - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+
+    def _event(self, kind: str, message: str, **data: Any) -> None:
+        t = self._newest.time_us / 1e6 if getattr(self, "_newest", None) else 0.0
+        self._events.append(Event(t, "serial", kind, message, data))
+
+    def _fail(self, why: str) -> None:
+        """Stop the device if the link still works, then raise a clear error."""
+        try:
+            self._send(P.Stop(P.STOP_FAULT))
+        except SerialLinkError:
+            why += " (STOP could not be sent; the device's watchdog stops the drivers)"
+        self._event("link_failed", why)
+        raise SerialLinkError(why)
+
+    def _reconnect_or_fail(self, why: str) -> None:
+        self._close_thread()
+        end = time.monotonic() + self.reconnect_s
+        while time.monotonic() < end:
+            try:
+                self._connect()
+            except SerialLinkError:
+                time.sleep(0.1)
+                continue
+            self.counters["reconnects"] += 1
+            self._event("reconnected", f"{why}; reconnected to {self.port}")
+            self._send(P.Start(self._seed))
+            if self._wait(lambda: self._newest, self.handshake_timeout_s) is None:
+                break
+            self._last_read_seq = -1
+            self._meas = self._take(self._newest)
+            return
+        self._fail(why)
+
+    # ---------------------------------------------------------------- Plant
+    def reset(self, seed: int | None = None) -> Measurement:
+        self._seed = 0 if seed is None else int(seed) & 0xFFFFFFFF
+        with self._cond:
+            self._newest = None
+            self._last_seq = None
+        self._send(P.Start(self._seed))
+        first = self._wait(lambda: self._newest, self.handshake_timeout_s)
+        if first is None:
+            self._fail(f"no sensor frame from {self.port} after START")
+        self._cmd_seq = 0
+        self._last_read_seq = -1
+        self._gap = False
+        self._t0 = time.monotonic()
+        self._k = 0
+        self._bad_command = False
+        self._awaiting = False
+        self._meas = self._take(first)
+        return self._meas
+
+    def read(self) -> Measurement:
+        """The newest measurement. After a ``write`` this waits: in lockstep for the device's
+        answer, on the wall clock until the next period boundary. Without a ``write`` since
+        the last read it returns that measurement again."""
+        if self._lost:
+            self._reconnect_or_fail(f"link to {self.port} lost: {self._lost}")
+        if not self._awaiting:
+            return self._meas
+        self._awaiting = False
+        if self.lockstep:
+            frame = self._wait(
+                lambda: (
+                    self._newest
+                    if self._newest and self._newest.seq > self._last_read_seq
+                    else None
+                ),
+                self.link_timeout_s,
+            )
+        else:
+            self._k += 1
+            delay = self._t0 + self._k * self.period_s - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            frame = self._newest
+        if self._lost:
+            self._reconnect_or_fail(f"link to {self.port} lost: {self._lost}")
+            return self._meas
+        age = time.monotonic() - self._newest_at
+        if frame is None or age > self.link_timeout_s:
+            self._reconnect_or_fail(f"no sensor frame from {self.port} for {age:.3f} s")
+            return self._meas
+        self._meas = self._take(
+            frame, stale=age > self.stale_after_s or frame.seq <= self._last_read_seq
+        )
+        return self._meas
+
+    def _take(self, f: P.Sensor, stale: bool = False) -> Measurement:
+        flags = f.flags
+        if stale:
+            flags |= Flags.STALE
+            self.counters["stale_reads"] += 1
+        if self._gap:
+            flags |= Flags.SEQ_GAP
+            self._gap = False
+        if self._bad_command:
+            flags |= Flags.BAD_COMMAND
+            self._bad_command = False
+        self._last_read_seq = max(self._last_read_seq, f.seq)
+        return Measurement(
+            time_s=f.time_us / 1e6,
+            seq=f.seq,
+            Fd_N=f.Fd_N,
+            ts_mm=f.ts_mm,
+            cam_frame_id=-1 if f.cam_frame_id == P.NO_FRAME else f.cam_frame_id,
+            cam_time_s=math.nan if f.cam_frame_id == P.NO_FRAME else f.cam_time_us / 1e6,
+            dl_mm=f.dl_mm,
+            du_mm=f.du_mm,
+            Fg_ref_N=f.Fg_ref_N,
+            Fp_ref_N=f.Fp_ref_N,
+            u1_applied_mm_s=f.u1_applied_mm_s,
+            u2_applied_mm_s=f.u2_applied_mm_s,
+            flags=int(flags),
+        )
+
+    def write(self, cmd: Command) -> None:
+        if self._lost:
+            self._reconnect_or_fail(f"link to {self.port} lost: {self._lost}")
+        self._awaiting = True
+        if not cmd.is_finite():
+            self._event("bad_command", f"non-finite command {cmd}: STOP sent", cmd=str(cmd))
+            self._bad_command = True
+            self._send(P.Stop(P.STOP_HOST))
+            return
+        self._send(P.CommandMsg(self._cmd_seq, cmd.u1_mm_s, cmd.u2_mm_s, self.watchdog_ms))
+        self._cmd_seq = (self._cmd_seq + 1) & 0xFFFFFFFF
+
+    def pop_events(self) -> list[Event]:
+        with self._cond:
+            ev, self._events = self._events, []
+        return ev
+
+    def close(self) -> None:
+        try:
+            self._send(P.Stop(P.STOP_HOST))
+            time.sleep(0.01)
+        except SerialLinkError:
+            pass
+        self._close_thread()
+
+    def describe(self) -> dict[str, Any]:
+        h = self.hello
+        return {
+            "plant": "SerialPlant",
+            "port": self.port,
+            "period_s": self.period_s,
+            "lockstep": self.lockstep,
+            "watchdog_ms": self.watchdog_ms,
+            "device": None if h is None else {k: getattr(h, k) for k in h.__dataclass_fields__},
+            "counters": dict(self.counters),
+            "decoder_errors": dict(self.decoder.errors),
+        }
