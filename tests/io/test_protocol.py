@@ -1,0 +1,150 @@
+"""The wire protocol: round trips, the document's examples, and a fuzzed decoder."""
+
+import math
+import re
+import struct
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from traction.io import protocol as P
+
+DOC = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
+f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
+u16, u32 = st.integers(0, 2**16 - 1), st.integers(0, 2**32 - 1)
+
+MESSAGES = st.one_of(
+    st.builds(P.HelloRequest, u32),
+    st.builds(P.Hello, u32, u16, u16, u16, u16, *([f32] * 10), u16),
+    st.builds(P.Start, u32),
+    st.builds(
+        P.Sensor,
+        u32,
+        st.integers(0, 2**64 - 1),
+        f32,
+        f32,
+        f32,
+        u32,
+        st.integers(-(2**63), 2**63 - 1),
+        f32,
+        f32,
+        f32,
+        f32,
+        f32,
+        u32,
+    ),
+    st.builds(P.CommandMsg, u32, f32, f32, u16),
+    st.builds(P.Fault, u16, u32, st.binary(min_size=32, max_size=32)),
+    st.builds(P.Stop, u16),
+)
+
+
+def test_crc_is_ccitt_false():
+    assert P.crc16(b"123456789") == 0x29B1
+
+
+@settings(max_examples=300, deadline=None)
+@given(MESSAGES)
+def test_every_message_type_round_trips(msg):
+    frame = P.encode(msg)
+    assert frame.endswith(b"\x00") and b"\x00" not in frame[:-1]
+    assert P.decode_frame(frame[:-1]) == msg
+    assert list(P.Decoder().feed(frame)) == [msg]
+
+
+def test_nan_survives_the_wire():
+    m = P.Sensor(0, 0, 1.0, math.nan, math.nan, P.NO_FRAME, 0, 0.0, 0.0, math.nan, 0, 0, 0)
+    back = P.decode_frame(P.encode(m)[:-1])
+    assert math.isnan(back.ts_mm) and math.isnan(back.Fg_ref_N) and back.cam_frame_id == P.NO_FRAME
+
+
+def doc_frames():
+    text = DOC.read_text()
+    return re.findall(r"```frame (\w+)\n([0-9a-f ]+)\n```", text)
+
+
+def test_the_documents_example_frames_decode_to_what_it_says():
+    frames = doc_frames()
+    assert {name for name, _ in frames} == {m.__name__ for m in P.MESSAGES.values()}
+    for name, hexes in frames:
+        raw = bytes.fromhex(hexes)
+        msg = P.decode_frame(raw[:-1])
+        assert type(msg).__name__ == name
+        assert P.encode(msg) == raw
+    decoded = {name: P.decode_frame(bytes.fromhex(h)[:-1]) for name, h in frames}
+    s = decoded["Sensor"]  # the values the document's prose gives
+    assert (s.seq, s.time_us, s.Fd_N, s.ts_mm, s.cam_frame_id, s.cam_time_us) == (
+        42,
+        420000,
+        3.25,
+        1.0625,
+        12,
+        366667,
+    )
+    assert decoded["CommandMsg"] == P.CommandMsg(41, 1.0, -0.5, 100)
+    assert decoded["Fault"].message == "watchdog: drivers stopped"
+    # the document's field tables have the sizes the code packs
+    for cls in P.MESSAGES.values():
+        heading = re.search(
+            rf"### 0x{cls.TYPE:02x} \w+ \([^)]*\), (\d+) bytes", DOC.read_text(), re.IGNORECASE
+        )
+        assert heading, cls.__name__
+        assert int(heading.group(1)) == struct.calcsize(cls.FORMAT), cls.__name__
+
+
+@pytest.mark.parametrize(
+    "mutate,kind",
+    [
+        (lambda pkt: pkt[:-1] + bytes([pkt[-1] ^ 0x01]), "crc"),
+        (lambda pkt: bytes([2]) + pkt[1:], "version"),
+        (lambda pkt: pkt[:1] + bytes([0x7F]) + pkt[2:], "type"),
+    ],
+)
+def test_each_kind_of_bad_frame_is_rejected_and_counted(mutate, kind):
+    from cobs import cobs
+
+    packet = cobs.decode(P.encode(P.Stop(0))[:-1])
+    bad = mutate(packet)
+    if kind != "crc":  # keep the CRC right so the check under test is the one that fires
+        bad = bad[:-2] + struct.pack("<H", P.crc16(bad[:-2]))
+    dec = P.Decoder()
+    assert list(dec.feed(cobs.encode(bad) + b"\x00")) == []
+    assert dec.errors[kind] == 1
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.binary(max_size=600), st.lists(MESSAGES, max_size=4), st.integers(0, 64))
+def test_fuzzed_streams_never_raise_never_yield_a_bad_frame_and_resync(noise, msgs, cut):
+    """Random bytes, then valid frames, with the stream cut at random points."""
+    dec = P.Decoder()
+    stream = noise + b"\x00" + b"".join(P.encode(m) for m in msgs)
+    out = []
+    for i in range(0, len(stream), max(1, cut)):
+        out += list(dec.feed(stream[i : i + max(1, cut)]))  # never raises
+    for m in out:  # whatever came out is a well-formed message that re-encodes and re-decodes
+        assert P.decode_frame(P.encode(m)[:-1]) == m
+    assert out[-len(msgs) :] == msgs if msgs else True
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(MESSAGES, min_size=1, max_size=5), st.data())
+def test_mutated_valid_streams_drop_only_the_damaged_frames(msgs, data):
+    frames = [P.encode(m) for m in msgs]
+    k = data.draw(st.integers(0, len(frames) - 1))
+    f = bytearray(frames[k])
+    pos = data.draw(st.integers(0, len(f) - 2))
+    f[pos] ^= data.draw(st.integers(1, 255))
+    frames[k] = bytes(f)
+    dec = P.Decoder()
+    out = list(dec.feed(b"".join(frames)))
+    others = [m for i, m in enumerate(msgs) if i != k]
+    # the flip can only damage its own frame (a flip to 0x00 splits it in two): every other
+    # frame survives, in order; the damaged one is dropped and counted, or (when the flip
+    # keeps the CRC right, about 1 in 65536) decodes to a different, well-formed message
+    it = iter(out)
+    assert all(any(m == o for o in it) for m in others)  # others is a subsequence of out
+    extra = len(out) - len(others)
+    assert 0 <= extra <= 2
+    assert dec.error_count >= 1 or extra >= 1
