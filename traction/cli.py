@@ -184,6 +184,69 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_emulate(args: argparse.Namespace) -> int:
+    from traction.io.emulator import serve
+
+    if args.pty and args.port:
+        raise ValueError("give --pty or --port PATH, not both")
+    return serve(args)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from traction.control import default_estimator, make_controller
+    from traction.estimation import make_estimator
+    from traction.io import SimulatedPlant
+    from traction.io.serial_plant import SerialLinkError, SerialPlant
+    from traction.loop import LoopError, run_closed_loop
+    from traction.reference import make_profile
+
+    settings = _plant_settings(args)
+    reference = make_profile(args.profile)
+    if args.plant == "serial":
+        if not args.port:
+            raise ValueError("--plant serial needs --port PATH (the device or emulator path)")
+        try:
+            plant = SerialPlant(
+                args.port,
+                period_s=settings.period_s,
+                baudrate=args.baud,
+                watchdog_ms=args.watchdog_ms,
+                lockstep=args.lockstep,
+                reconnect_s=args.reconnect,
+            )
+        except SerialLinkError as exc:
+            print(f"traction: error: {exc}", file=sys.stderr)
+            return 2
+        if abs(plant.hello.ks_N_per_mm - settings.forceps.ks_N_per_mm) > 1e-6:
+            print(
+                f"note: the device's spring is {plant.hello.ks_N_per_mm} N/mm, the model's "
+                f"{settings.forceps.ks_N_per_mm}; using the device's",
+                file=sys.stderr,
+            )
+            settings = override(settings, {"forceps": {"ks_N_per_mm": plant.hello.ks_N_per_mm}})
+    else:
+        plant = SimulatedPlant(settings, seed=args.seed)
+    controller = make_controller(args.controller, settings.forceps, settings.period_s)
+    estimator = make_estimator(default_estimator(args.controller), settings.forceps)
+    out = Path(args.out)
+    meta = {"profile": args.profile, "command": sys.argv}
+    try:
+        with plant:
+            log = run_closed_loop(
+                plant, estimator, controller, reference, args.duration, seed=args.seed, meta=meta
+            )
+    except LoopError as exc:
+        exc.runlog.save(out)
+        print(f"traction: error: {exc}; partial log written to {out}", file=sys.stderr)
+        return 1
+    log.save(out)
+    log.plot(out / "run.png")
+    print(f"wrote {out / 'run.csv'} ({len(log)} rows) and {out / 'run.png'}")
+    if args.plant == "serial":
+        print(f"link: {plant.counters}, decoder errors {plant.decoder.errors}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from traction.control import CONTROLLERS
     from traction.io.sim_settings import PRESETS
@@ -248,6 +311,48 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=cmd_compare)
+
+    e = sub.add_parser(
+        "emulate",
+        help="a firmware emulator: the simulated plant behind the "
+        "wire protocol on a pty (or a port)",
+    )
+    plant_args(e)
+    e.add_argument("--pty", action="store_true", help="open a pseudo-terminal (default)")
+    e.add_argument("--port", help="serve on this serial port instead")
+    e.add_argument("--link", help="also make this path a symlink to the pty (stable name)")
+    e.add_argument("--baud", type=int, default=921600)
+    e.add_argument("--rate", type=float, default=1000.0, help="sensor frames per second")
+    e.add_argument(
+        "--lockstep",
+        type=float,
+        default=None,
+        metavar="PERIOD_S",
+        help="advance one PERIOD_S per command instead of the wall clock",
+    )
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--drop-rate", type=float, default=0.0, help="sent bytes dropped, 0..1")
+    e.add_argument("--corrupt-rate", type=float, default=0.0, help="sent bytes flipped, 0..1")
+    e.add_argument("--delay", type=float, default=0.0, help="extra frame latency, s")
+    e.add_argument("--stall-at", type=float, default=float("inf"), help="device time, s")
+    e.add_argument("--stall-for", type=float, default=0.0, help="s of silence")
+    e.add_argument("--disconnect-at", type=float, default=float("inf"), help="device time, s")
+    e.set_defaults(func=cmd_emulate)
+
+    r = sub.add_parser("run", help="the closed loop against a plant: simulated or a device")
+    plant_args(r)
+    r.add_argument("--plant", choices=["sim", "serial"], default="sim")
+    r.add_argument("--port", help="the device (or emulator) path for --plant serial")
+    r.add_argument("--baud", type=int, default=921600)
+    r.add_argument("--lockstep", action="store_true", help="the device runs in lockstep")
+    r.add_argument("--watchdog-ms", type=int, default=100)
+    r.add_argument("--reconnect", type=float, default=0.0, help="s of reconnection attempts")
+    r.add_argument("--profile", default="traction", choices=sorted(PROFILES))
+    r.add_argument("--controller", default="pid", choices=list(CONTROLLERS))
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--duration", type=float, default=None)
+    r.add_argument("--out", required=True)
+    r.set_defaults(func=cmd_run)
     return ap
 
 

@@ -1,18 +1,47 @@
-"""Every plant passes the one conformance check."""
+"""One conformance suite for every plant: simulated presets and the serial plant on a pty."""
+
+import contextlib
 
 import pytest
 
 from traction.io import Command, SimulatedPlant, preset
 from traction.io.conformance import ConformanceError, check_plant
+from traction.io.emulator import Emulator, PtyTransport
+from traction.io.serial_plant import SerialPlant
 
 
-@pytest.mark.parametrize("name", ["bench", "chicken", "beef"])
-def test_simulated_plant_conforms(name):
+@contextlib.contextmanager
+def serial_plant():
+    tr = PtyTransport()
+    emu = Emulator(tr, preset("bench"), lockstep_s=0.01).start()
+    try:
+        with SerialPlant(tr.path, lockstep=True) as plant:
+            yield plant
+    finally:
+        emu.stop()
+
+
+@contextlib.contextmanager
+def simulated(name):
     with SimulatedPlant(name, seed=0) as plant:
+        yield plant
+
+
+PLANTS = {
+    "simulated-bench": lambda: simulated("bench"),
+    "simulated-chicken": lambda: simulated("chicken"),
+    "simulated-beef": lambda: simulated("beef"),
+    "serial-pty": serial_plant,
+}
+
+
+@pytest.mark.parametrize("name", list(PLANTS))
+def test_plant_conforms(name):
+    with PLANTS[name]() as plant:
         check_plant(plant)
 
 
-def test_a_plant_that_executes_nan_fails_the_check():
+def test_a_plant_that_hides_a_bad_command_fails_the_check():
     class Careless(SimulatedPlant):
         def write(self, cmd):
             super().write(cmd)

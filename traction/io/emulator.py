@@ -341,6 +341,9 @@ def serve(args) -> int:
         seed=args.seed,
     )
     print(f"device: {args.link or transport.path}", flush=True)
+    import signal
+
+    signal.signal(signal.SIGTERM, lambda *_: emu._stop.set())
     try:
         emu.run()
     except KeyboardInterrupt:

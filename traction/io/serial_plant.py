@@ -73,6 +73,7 @@ class SerialPlant(Plant):
             "faults": 0,
             "reconnects": 0,
             "stale_reads": 0,
+            "overruns": 0,
         }
         self.hello: P.Hello | None = None
         self._thread: serial.threaded.ReaderThread | None = None
@@ -99,8 +100,7 @@ class SerialPlant(Plant):
         self._thread = serial.threaded.ReaderThread(ser, lambda: _Link(self))
         self._thread.start()
         self._thread.connect()
-        self._send(P.HelloRequest(0))
-        hello = self._wait(lambda: self._hello, self.handshake_timeout_s)
+        hello = self._request(P.HelloRequest(0), lambda: self._hello)
         if hello is None:
             self._close_thread()
             raise SerialLinkError(
@@ -168,6 +168,22 @@ class SerialPlant(Plant):
         except (serial.SerialException, OSError) as exc:
             raise SerialLinkError(f"write to {self.port} failed: {exc}") from None
 
+    def _request(self, msg: P.Message, answered, retry_s: float = 0.25):
+        """Send ``msg`` until ``answered()`` gives something (a lost or corrupted answer is
+        asked for again), for at most ``handshake_timeout_s``."""
+        end = time.monotonic() + self.handshake_timeout_s
+        while time.monotonic() < end:
+            self._send(msg)
+            v = self._wait(answered, min(retry_s, max(0.0, end - time.monotonic())))
+            if v or self._lost:
+                return v
+        return None
+
+    def _fresh_start_frame(self) -> P.Sensor | None:
+        """A sensor frame from after our START: the device clock restarted near zero."""
+        f = self._newest
+        return f if f is not None and f.time_us <= 200_000 else None
+
     def _wait(self, pred, timeout: float):
         end = time.monotonic() + timeout
         with self._cond:
@@ -204,8 +220,7 @@ class SerialPlant(Plant):
                 continue
             self.counters["reconnects"] += 1
             self._event("reconnected", f"{why}; reconnected to {self.port}")
-            self._send(P.Start(self._seed))
-            if self._wait(lambda: self._newest, self.handshake_timeout_s) is None:
+            if self._request(P.Start(self._seed), self._fresh_start_frame) is None:
                 break
             self._last_read_seq = -1
             self._meas = self._take(self._newest)
@@ -218,8 +233,7 @@ class SerialPlant(Plant):
         with self._cond:
             self._newest = None
             self._last_seq = None
-        self._send(P.Start(self._seed))
-        first = self._wait(lambda: self._newest, self.handshake_timeout_s)
+        first = self._request(P.Start(self._seed), self._fresh_start_frame)
         if first is None:
             self._fail(f"no sensor frame from {self.port} after START")
         self._cmd_seq = 0
@@ -252,9 +266,20 @@ class SerialPlant(Plant):
             )
         else:
             self._k += 1
-            delay = self._t0 + self._k * self.period_s - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+            now = time.monotonic()
+            due = self._t0 + self._k * self.period_s
+            if now > due + self.period_s:  # the host fell behind (a pause): re-anchor
+                missed = math.floor((now - due) / self.period_s) + 1
+                self._t0 += missed * self.period_s
+                due += missed * self.period_s
+                self.counters["overruns"] += 1
+                self._event(
+                    "overrun",
+                    f"host {now - due + missed * self.period_s:.3f} s late; schedule re-anchored",
+                    missed_periods=missed,
+                )
+            if due > now:
+                time.sleep(due - now)
             frame = self._newest
         if self._lost:
             self._reconnect_or_fail(f"link to {self.port} lost: {self._lost}")
@@ -267,6 +292,16 @@ class SerialPlant(Plant):
             frame, stale=age > self.stale_after_s or frame.seq <= self._last_read_seq
         )
         return self._meas
+
+    def latest(self) -> Measurement | None:
+        """The newest frame now, without pacing or waiting (for monitoring; not the loop)."""
+        with self._cond:
+            f = self._newest
+        if f is None:
+            return None
+        m = self._take(f)
+        self._last_read_seq = max(self._last_read_seq, -1)
+        return m
 
     def _take(self, f: P.Sensor, stale: bool = False) -> Measurement:
         flags = f.flags

@@ -1,0 +1,147 @@
+"""The serial plant on real pseudo-terminals against the firmware emulator."""
+
+import math
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from traction.control import make_controller
+from traction.estimation import PaperEstimator
+from traction.io import Command, Flags, SimulatedPlant, preset
+from traction.io.emulator import Emulator, EmulatorFaults, PtyTransport
+from traction.io.serial_plant import SerialLinkError, SerialPlant
+from traction.loop import LoopError, run_closed_loop
+from traction.metrics import run_metrics
+from traction.reference import traction_profile
+
+
+@pytest.fixture
+def emulator():
+    started = []
+
+    def start(lockstep=0.01, faults=None, settings=None, seed=0):
+        tr = PtyTransport()
+        emu = Emulator(
+            tr, settings or preset("bench"), lockstep_s=lockstep, faults=faults, seed=seed
+        ).start()
+        started.append(emu)
+        return emu, tr.path
+
+    yield start
+    for emu in started:
+        emu.stop()
+
+
+def pid_run(plant, duration=None):
+    s = preset("bench")
+    ctrl = make_controller("pid", s.forceps, s.period_s)
+    return run_closed_loop(
+        plant, PaperEstimator(s.forceps), ctrl, traction_profile(), duration, seed=1
+    )
+
+
+def tracking(log):
+    return run_metrics(log.columns, 8.0, None)
+
+
+@pytest.mark.parametrize("lockstep", [0.01, None], ids=["lockstep", "wall-clock"])
+def test_pid_over_the_pty_tracks_like_the_direct_simulation(emulator, lockstep):
+    direct = tracking(pid_run(SimulatedPlant("bench", seed=1)))
+    _, path = emulator(lockstep=lockstep)
+    with SerialPlant(path, lockstep=lockstep is not None) as plant:
+        log = pid_run(plant)
+    assert len(log) == 2500
+    over = tracking(log)
+    for f in ("Fg", "Fp"):
+        for stat in ("rms", "max"):
+            a, b = over[f]["tracking"][stat], direct[f]["tracking"][stat]
+            assert a == pytest.approx(b, rel=0.2), (f, stat, a, b)
+    assert np.isnan(log["Fg_true_N"]).all()  # hardware has no truth to log
+
+
+def test_watchdog_stops_the_drivers_when_the_host_goes_silent(emulator):
+    emu, path = emulator(lockstep=None)
+    with SerialPlant(path, watchdog_ms=50) as plant:
+        plant.reset(1)
+        for _ in range(10):
+            plant.write(Command(2.0, 0.5))
+            m = plant.read()
+        assert m.u1_applied_mm_s == pytest.approx(2.0)
+        time.sleep(0.3)  # silence: no command for 300 ms > 50 ms
+        m = plant.latest()
+        assert m.u1_applied_mm_s == 0.0 and m.u2_applied_mm_s == 0.0
+        assert m.flags & Flags.WATCHDOG_TRIPPED
+        kinds = [e.kind for e in plant.pop_events()]
+        assert "device_fault" in kinds and "device_stop" in kinds
+        assert emu.stats["watchdog_trips"] == 1
+        plant.write(Command(0.0, 0.0))  # a new command clears it
+        assert not plant.read().flags & Flags.WATCHDOG_TRIPPED
+
+
+def test_corrupted_bytes_are_counted_and_survived(emulator):
+    emu, path = emulator(lockstep=None, faults=EmulatorFaults(corrupt_rate=0.01))
+    with SerialPlant(path) as plant:
+        log = pid_run(plant, duration=2.0)
+        errors = plant.decoder.error_count
+        gaps = plant.counters["seq_gaps"]
+    assert len(log) == 200 and log.meta["status"] == "complete"
+    assert errors > 20 and gaps > 20  # about 0.66 corrupted bytes per 66-byte frame
+    assert np.any(log["flags"].astype(int) & Flags.SEQ_GAP)
+    for c in ("Fd_N", "dl_mm", "du_mm"):  # only frames that passed the CRC made it in
+        assert np.all(np.isfinite(log[c]))
+
+
+def test_a_disconnect_mid_run_ends_with_a_clear_error(emulator):
+    _, path = emulator(lockstep=None, faults=EmulatorFaults(disconnect_at_s=0.5))
+    with SerialPlant(path) as plant, pytest.raises(LoopError) as info:
+        pid_run(plant, duration=5.0)
+    log = info.value.runlog
+    assert isinstance(info.value.__cause__, SerialLinkError)
+    assert path in str(info.value)
+    assert 0.3 < log["t_s"][-1] < 1.0  # the run stopped at the disconnect, not later
+    assert any(e.kind == "loop_error" for e in log.events)
+
+
+def test_a_restarted_emulator_is_reconnected_to(emulator, tmp_path):
+    link = tmp_path / "device"
+    emu1, path1 = emulator(lockstep=None)
+    link.symlink_to(path1)
+    plant = SerialPlant(str(link), reconnect_s=5.0)
+    plant.reset(1)
+    for _ in range(20):
+        plant.write(Command(0.5, 0.0))
+        plant.read()
+
+    def restart():
+        time.sleep(0.2)
+        emu1.stop()  # the device goes away ...
+        time.sleep(0.3)
+        _, path2 = emulator(lockstep=None)  # ... and a new one comes up at the same link
+        tmp = tmp_path / "device.tmp"
+        tmp.symlink_to(path2)
+        os.replace(tmp, link)
+
+    t = threading.Thread(target=restart)
+    t.start()
+    for _ in range(200):
+        plant.write(Command(0.5, 0.0))
+        m = plant.read()
+    t.join()
+    kinds = [e.kind for e in plant.pop_events()]
+    assert plant.counters["reconnects"] == 1 and "reconnected" in kinds
+    assert math.isfinite(m.Fd_N) and m.u1_applied_mm_s == pytest.approx(0.5)
+    plant.close()
+
+
+def test_no_device_is_a_clear_error(tmp_path):
+    with pytest.raises(SerialLinkError, match="cannot open"):
+        SerialPlant(str(tmp_path / "nothing"))
+    tr = PtyTransport()  # a port where nobody answers
+    try:
+        with pytest.raises(SerialLinkError, match="no HELLO"):
+            SerialPlant(tr.path, handshake_timeout_s=0.3)
+    finally:
+        tr.close()
