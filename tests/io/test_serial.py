@@ -145,3 +145,18 @@ def test_no_device_is_a_clear_error(tmp_path):
             SerialPlant(tr.path, handshake_timeout_s=0.3)
     finally:
         tr.close()
+
+
+def test_a_stalled_device_gives_flagged_stale_measurements_then_recovers(emulator):
+    _, path = emulator(lockstep=None, faults=EmulatorFaults(stall_at_s=0.3, stall_for_s=0.2))
+    with SerialPlant(path) as plant:
+        log = pid_run(plant, duration=1.5)
+        stale = plant.counters["stale_reads"]
+    flags = log["flags"].astype(int)
+    t = log["t_s"]
+    stale_rows = (flags & Flags.STALE) != 0
+    assert stale > 5 and stale_rows.sum() == stale
+    assert log.meta["status"] == "complete" and t[-1] > 1.4  # the run went on after the stall
+    assert not stale_rows[t > 0.8].any()  # fresh frames again once the device talks
+    # a stale row repeats the last fresh frame: its device time does not advance
+    assert np.all(np.diff(t[stale_rows]) <= 1e-9) or stale_rows.sum() == 1
