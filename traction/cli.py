@@ -85,15 +85,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                 seed=args.seed,
                 meta=meta,
                 progress=progress,
+                out_dir=out,
             )
     except LoopError as exc:
         print(file=sys.stderr)
-        exc.runlog.save(out)
         print(f"error: {exc}; partial log written to {out}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; the log so far is in {out}", file=sys.stderr)
+        return 130
     if sys.stderr.isatty():
         print(file=sys.stderr)
-    log.save(out)
+    log.write_parquet(out)
     log.plot(out / "run.png")
     events = [e for e in log.events if e.kind != "command_clip_end"]
     print(
@@ -233,13 +236,22 @@ def cmd_run(args: argparse.Namespace) -> int:
     try:
         with plant:
             log = run_closed_loop(
-                plant, estimator, controller, reference, args.duration, seed=args.seed, meta=meta
+                plant,
+                estimator,
+                controller,
+                reference,
+                args.duration,
+                seed=args.seed,
+                meta=meta,
+                out_dir=out,
             )
     except LoopError as exc:
-        exc.runlog.save(out)
         print(f"traction: error: {exc}; partial log written to {out}", file=sys.stderr)
         return 1
-    log.save(out)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; the log so far is in {out}", file=sys.stderr)
+        return 130
+    log.write_parquet(out)
     log.plot(out / "run.png")
     print(f"wrote {out / 'run.csv'} ({len(log)} rows) and {out / 'run.png'}")
     if args.plant == "serial":

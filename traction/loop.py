@@ -11,6 +11,7 @@ import datetime as _dt
 import math
 import platform
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from traction import __version__
@@ -40,19 +41,24 @@ def run_closed_loop(
     seed: int | None = None,
     meta: dict[str, Any] | None = None,
     progress: Callable[[float], None] | None = None,
+    out_dir: str | Path | None = None,
 ) -> RunLog:
     """Run one closed-loop experiment and return its log.
 
     ``duration_s`` defaults to the reference's duration; ``progress`` is called with the
     fraction done about once a simulated second. A failure inside the loop is recorded as a
-    ``loop_error`` event and raised as :class:`LoopError` carrying the partial log.
+    ``loop_error`` event and raised as :class:`LoopError` carrying the partial log. With
+    ``out_dir`` the log is written as the run goes (flushed at least every second, metadata
+    first), so a crash or a kill loses at most the last second; Ctrl-C finishes the log with
+    status ``interrupted`` and re-raises.
     """
     duration = reference.duration_s if duration_s is None else duration_s
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration_s = {duration!r} must be a positive number of seconds")
     n = round(duration / plant.period_s)
     rec = Recorder(
-        {
+        out_dir=out_dir,
+        meta={
             "traction_version": __version__,
             "python": platform.python_version(),
             "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -64,7 +70,7 @@ def run_closed_loop(
             "reference": reference.describe(),
             "plant": plant.describe(),
             **(meta or {}),
-        }
+        },
     )
     every = max(1, round(1.0 / plant.period_s))
     try:
@@ -117,12 +123,15 @@ def run_closed_loop(
             rec.add_events(plant.pop_events())
             if progress is not None and (k + 1) % every == 0:
                 progress((k + 1) / n)
+    except KeyboardInterrupt:
+        rec.add_events([Event(rec.last_time(), "loop", "interrupted", "Ctrl-C")])
+        rec.finish("interrupted")
+        raise
     except Exception as exc:  # record, keep what we have, re-raise with the partial log
         rec.add_events(
             [Event(rec.last_time(), "loop", "loop_error", f"{type(exc).__name__}: {exc}")]
         )
-        rec.meta["status"] = f"error: {type(exc).__name__}: {exc}"
         # a row whose command was never applied keeps NaN in the applied columns
-        raise LoopError(f"closed loop stopped: {exc}", rec.finish()) from exc
-    rec.meta["status"] = "complete"
-    return rec.finish()
+        log = rec.finish(f"error: {type(exc).__name__}: {exc}")
+        raise LoopError(f"closed loop stopped: {exc}", log) from exc
+    return rec.finish("complete")

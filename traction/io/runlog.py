@@ -13,6 +13,7 @@ import gzip
 import io
 import json
 import math
+import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -61,11 +62,17 @@ class RunLogError(ValueError):
 
 @dataclasses.dataclass
 class RunLog:
-    """Columns as numpy arrays (``COLUMNS``), events and metadata of one run."""
+    """Columns as numpy arrays (``COLUMNS``), events and metadata of one run.
+
+    ``truncated`` is set when a loaded log did not finish (its process died, or a row was cut
+    off); ``truncation`` says how.
+    """
 
     columns: dict[str, np.ndarray]
     events: list[Event]
     meta: dict[str, Any]
+    truncated: bool = False
+    truncation: str = ""
 
     def __len__(self) -> int:
         return len(self.columns["t_s"])
@@ -108,14 +115,18 @@ class RunLog:
                 w.writerow(
                     [repr(e.time_s), e.source, e.kind, e.message, json.dumps(_jsonable(e.data))]
                 )
+        self.write_parquet(out)
+        return out
+
+    def write_parquet(self, out: str | Path) -> bool:
+        """``run.parquet`` beside the CSV where pyarrow is installed; True if written."""
         try:
             import pyarrow as pa
             import pyarrow.parquet as pq
         except ImportError:
-            pass
-        else:
-            pq.write_table(pa.table(self.columns), out / "run.parquet")
-        return out
+            return False
+        pq.write_table(pa.table(self.columns), Path(out) / "run.parquet")
+        return True
 
     @staticmethod
     def load(folder: str | Path) -> RunLog:
@@ -134,13 +145,35 @@ class RunLog:
         if not rows:
             raise RunLogError(f"{folder}/run.csv is empty (no header)")
         names, body = rows[0], rows[1:]
-        try:
-            data = np.array(body, dtype=float).reshape(len(body), len(names))
-        except ValueError as exc:
-            raise RunLogError(f"{folder}/run.csv: malformed rows: {exc}") from None
+        notes = []
+        good = []
+        for i, r in enumerate(body):
+            try:
+                vals = [float(v) for v in r]
+            except ValueError:
+                vals = None
+            if vals is None or len(vals) != len(names):
+                if i == len(body) - 1:  # a row cut off by a crash: drop it, say so
+                    notes.append(f"last row {i + 1} incomplete and dropped")
+                    break
+                raise RunLogError(f"{folder}/run.csv: malformed row {i + 1}: {r[:3]}...")
+            good.append(vals)
+        data = np.array(good, dtype=float).reshape(len(good), len(names))
         columns = {n: data[:, i].copy() for i, n in enumerate(names)}
-        events = [Event(float(r[0]), r[1], r[2], r[3], json.loads(r[4])) for r in ev_rows[1:]]
-        return RunLog(columns, events, meta)
+        events = []
+        for r in ev_rows[1:]:
+            try:
+                events.append(Event(float(r[0]), r[1], r[2], r[3], json.loads(r[4])))
+            except (ValueError, IndexError, json.JSONDecodeError):
+                notes.append("last event incomplete and dropped")
+                break
+        status = meta.get("status", "")
+        if status == "running":
+            notes.insert(
+                0, "the run never finished (status still 'running'): the process died or was killed"
+            )
+        log = RunLog(columns, events, meta, truncated=bool(notes), truncation="; ".join(notes))
+        return log
 
 
 def _jsonable(v: Any) -> Any:
@@ -158,14 +191,64 @@ def _jsonable(v: Any) -> Any:
 
 
 class Recorder:
-    """Collects rows during a run; :meth:`finish` returns the :class:`RunLog`."""
+    """Collects rows during a run; :meth:`finish` returns the :class:`RunLog`.
 
-    def __init__(self, meta: Mapping[str, Any]) -> None:
+    With ``out_dir`` the log is also written as it goes: ``meta.json`` first (status
+    ``running``), then each row once its applied command is known, ``run.csv`` and
+    ``events.csv`` flushed to the OS at least every ``flush_s`` seconds, so a crash or a
+    killed process loses at most that much; :meth:`finish` rewrites ``meta.json`` with the
+    final status.
+    """
+
+    def __init__(
+        self, meta: Mapping[str, Any], out_dir: str | Path | None = None, flush_s: float = 1.0
+    ) -> None:
         self._rows: dict[str, list[float]] = {c: [] for c in COLUMNS}
         self.events: list[Event] = []
         self.meta = dict(meta)
+        self.out_dir = None if out_dir is None else Path(out_dir)
+        self.flush_s = flush_s
+        self._written_rows = 0
+        self._written_events = 0
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self._write_meta("running")
+            self._run = (self.out_dir / "run.csv").open("w", newline="")
+            self._ev = (self.out_dir / "events.csv").open("w", newline="")
+            self._run_w, self._ev_w = csv.writer(self._run), csv.writer(self._ev)
+            self._run_w.writerow(COLUMNS)
+            self._ev_w.writerow(EVENT_COLUMNS)
+            self._flush()
+
+    def _write_meta(self, status: str) -> None:
+        meta = {**self.meta, "status": status}
+        tmp = self.out_dir / "meta.json.tmp"
+        tmp.write_text(json.dumps(_jsonable(meta), indent=2) + "\n")
+        tmp.replace(self.out_dir / "meta.json")
+
+    def _flush(self) -> None:
+        self._run.flush()
+        self._ev.flush()
+        self._last_flush = time.monotonic()
+
+    def _stream(self, upto: int) -> None:
+        """Write rows [written, upto) and the new events; flush when due."""
+        if self.out_dir is None:
+            return
+        for k in range(self._written_rows, upto):
+            self._run_w.writerow([repr(float(self._rows[c][k])) for c in COLUMNS])
+        self._written_rows = max(self._written_rows, upto)
+        for e in self.events[self._written_events :]:
+            self._ev_w.writerow(
+                [repr(e.time_s), e.source, e.kind, e.message, json.dumps(_jsonable(e.data))]
+            )
+        self._written_events = len(self.events)
+        if time.monotonic() - self._last_flush >= self.flush_s:
+            self._flush()
 
     def add(self, row: Mapping[str, float]) -> None:
+        n = len(self._rows["t_s"])
+        self._stream(n)  # the previous row is complete now
         for c in COLUMNS:
             self._rows[c].append(row[c])
 
@@ -180,6 +263,14 @@ class Recorder:
     def add_events(self, events: Iterable[Event]) -> None:
         self.events.extend(events)
 
-    def finish(self) -> RunLog:
+    def finish(self, status: str | None = None) -> RunLog:
+        if status is not None:
+            self.meta["status"] = status
+        if self.out_dir is not None and not self._run.closed:
+            self._stream(len(self._rows["t_s"]))
+            self._flush()
+            self._run.close()
+            self._ev.close()
+            self._write_meta(self.meta.get("status", "complete"))
         cols = {c: np.asarray(v, dtype=float) for c, v in self._rows.items()}
         return RunLog(cols, list(self.events), self.meta)

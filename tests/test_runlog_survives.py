@@ -1,0 +1,115 @@
+"""Run logs survive a crash: streamed, flushed every second, readable when truncated."""
+
+import json
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from traction.control import make_controller
+from traction.control.base import Controller
+from traction.estimation import PaperEstimator
+from traction.io import SimulatedPlant, preset
+from traction.io.runlog import COLUMNS, RunLog
+from traction.loop import LoopError, run_closed_loop
+from traction.reference import traction_profile
+
+CHILD = textwrap.dedent(
+    """
+    import sys, time
+    from traction.control.simple import Hold
+    from traction.estimation import PaperEstimator
+    from traction.io import SimulatedPlant, preset
+    from traction.loop import run_closed_loop
+    from traction.reference import traction_profile
+
+    out, ticks = sys.argv[1], open(sys.argv[2], "w", buffering=1)
+
+    class Slow(Hold):
+        def __call__(self, t, est, ref):
+            time.sleep(0.002)  # about 400 steps per wall-clock second
+            ticks.write(f"{time.monotonic()} {round(t / 0.01)}\\n")
+            return super().__call__(t, est, ref)
+
+    s = preset("bench")
+    run_closed_loop(SimulatedPlant(s, seed=1), PaperEstimator(s.forceps), Slow(),
+                    traction_profile(), 200.0, seed=1, out_dir=out)
+    """
+)
+
+
+def test_a_killed_run_leaves_a_log_with_all_but_the_last_second(tmp_path):
+    out, ticks = tmp_path / "run", tmp_path / "ticks.txt"
+    script = tmp_path / "child.py"
+    script.write_text(CHILD)
+    proc = subprocess.Popen([sys.executable, str(script), str(out), str(ticks)])
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # let it run for about 3 s of wall clock
+            lines = ticks.read_text().splitlines() if ticks.exists() else []
+            if len(lines) > 2 and float(lines[-1].split()[0]) - float(lines[0].split()[0]) > 3:
+                break
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGKILL)
+        killed_at = time.monotonic()
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    steps = [(float(a), int(b)) for a, b in (ln.split() for ln in ticks.read_text().splitlines())]
+    log = RunLog.load(out)
+    assert log.truncated and "never finished" in log.truncation
+    assert json.loads((out / "meta.json").read_text())["status"] == "running"
+    assert list(log.columns) == list(COLUMNS)
+    # everything computed up to one second before the kill is on disk
+    done_a_second_before = max(k for t, k in steps if t <= killed_at - 1.0)
+    assert len(log) >= done_a_second_before
+    assert len(log) <= steps[-1][1] + 1
+    np.testing.assert_allclose(np.diff(log["t_s"]), 0.01, atol=1e-9)
+
+
+def test_a_cut_off_last_row_is_dropped_and_reported(tmp_path):
+    s = preset("bench")
+    log = run_closed_loop(
+        SimulatedPlant(s, seed=1),
+        PaperEstimator(s.forceps),
+        make_controller("pid", s.forceps, 0.01),
+        traction_profile(),
+        1.0,
+        seed=1,
+        out_dir=tmp_path,
+    )
+    back = RunLog.load(tmp_path)
+    assert not back.truncated and len(back) == len(log) == 100
+    for c in COLUMNS:
+        assert np.array_equal(back[c], log[c], equal_nan=True), c
+    text = (tmp_path / "run.csv").read_text()
+    (tmp_path / "run.csv").write_text(text[: len(text) - 40])  # a crash mid-row
+    cut = RunLog.load(tmp_path)
+    assert cut.truncated and "incomplete" in cut.truncation and len(cut) == 99
+
+
+class Boom(Controller):
+    def __call__(self, t, est, ref):
+        raise RuntimeError("controller bug")
+
+
+def test_a_crashing_controller_leaves_a_complete_partial_log(tmp_path):
+    s = preset("bench")
+    with pytest.raises(LoopError):
+        run_closed_loop(
+            SimulatedPlant(s),
+            PaperEstimator(s.forceps),
+            Boom(),
+            traction_profile(),
+            1.0,
+            out_dir=tmp_path,
+        )
+    back = RunLog.load(tmp_path)
+    assert not back.truncated  # the loop closed the log itself
+    assert back.meta["status"].startswith("error: RuntimeError")
+    assert [e.kind for e in back.events] == ["loop_error"]
