@@ -16,6 +16,7 @@ from traction.io.runlog import COLUMNS, RunLog
 from traction.loop import LoopError, run_closed_loop
 from traction.model import grasp_ratio
 from traction.reference import PiecewiseLinear, make_profile, step, traction_profile
+from traction.supervisor import Supervisor, SupervisorSettings
 
 REQUIRED = (
     "t_s, Fg_target_N, Fp_target_N, Fg_est_N, Fp_est_N, Fg_ref_N, Fp_ref_N, Fg_true_N, "
@@ -23,12 +24,18 @@ REQUIRED = (
 ).split(", ")
 
 
-def run(settings="bench", controller=None, ref=None, seed=1, duration=None):
+def run(settings="bench", controller=None, ref=None, seed=1, duration=None, supervisor=None):
     plant = SimulatedPlant(settings, seed=seed)
     s = plant.settings
     ctrl = controller or DecoupledP(s.forceps)
     return run_closed_loop(
-        plant, PaperEstimator(s.forceps), ctrl, ref or traction_profile(), duration, seed=seed
+        plant,
+        PaperEstimator(s.forceps),
+        ctrl,
+        ref or traction_profile(),
+        duration,
+        seed=seed,
+        supervisor=supervisor,
     )
 
 
@@ -69,16 +76,24 @@ def test_feedforward_is_open_loop_and_exact_on_the_paper_model():
     np.testing.assert_allclose(log["Fg_true_N"], log["Fg_target_N"] + G * ct * vp, atol=1e-9)
 
 
-def test_applied_commands_are_what_the_plant_executed():
+def test_commands_beyond_the_limits_are_scaled_or_clipped_and_never_hidden():
     s = preset("bench")
     ref = step("Fg", 0.35, at_s=0.1, duration_s=1.0)
     fast = DecoupledP(s.forceps)
-    fast.settings = type(fast.settings)(kg_per_s=400.0, kp_per_s=2.0)  # demands > 15 mm/s
-    log = run(s, fast, ref, duration=1.0)
+    fast.settings = type(fast.settings)(kg_per_s=400.0, kp_per_s=2.0)  # demands > 5 mm/s
+    # without the supervisor the plant clips, flags and logs it
+    off = Supervisor(SupervisorSettings(enabled=False))
+    log = run(s, fast, ref, duration=1.0, supervisor=off)
     clipped = np.abs(log["u2_mm_s"]) > s.upper.v_max_mm_s
     assert clipped.any()
     np.testing.assert_allclose(np.abs(log["u2_applied_mm_s"][clipped]), s.upper.v_max_mm_s)
     assert log.events_of("command_clipped")
+    # with it (the default), commands are scaled to the limits and the scaling is logged
+    log = run(s, fast, ref, duration=1.0)
+    assert np.all(np.abs(log["u2_mm_s"]) <= s.upper.v_max_mm_s + 1e-12)
+    assert np.any(np.abs(log["u2_ctrl_mm_s"]) > s.upper.v_max_mm_s)  # the controller's own
+    assert log.events_of("speed_scaled") and not log.events_of("command_clipped")
+    np.testing.assert_allclose(log["u2_applied_mm_s"], log["u2_mm_s"])
 
 
 def test_run_log_round_trips_bit_exactly(tmp_path):
@@ -101,11 +116,34 @@ class Exploding(Controller):
         return make_controller("hold", preset("bench").forceps, 0.01)(t, est, ref)
 
 
-def test_a_failing_controller_keeps_the_partial_log():
-    with pytest.raises(LoopError, match="boom") as info:
-        run(controller=Exploding(), duration=2.0)
+def test_a_raising_controller_is_held_then_stopped_by_the_supervisor():
+    log = run(controller=Exploding(), duration=2.0)
+    assert log.meta["status"] == "complete" and len(log) == 200
+    kinds = [e.kind for e in log.events]
+    assert "controller_error" in kinds and "controller_repeated_errors" in kinds
+    late = log["t_s"] >= 0.53
+    assert np.all(log["sup_mode"][late] == 4)  # latched stop
+    assert np.all(log["u1_mm_s"][late] == 0.0) and np.all(log["u2_mm_s"][late] == 0.0)
+
+
+class BrokenPlant(SimulatedPlant):
+    def write(self, cmd):
+        if self.read().time_s >= 0.5:
+            raise OSError("driver board on fire")
+        super().write(cmd)
+
+
+def test_a_failing_plant_keeps_the_partial_log():
+    with pytest.raises(LoopError, match="on fire") as info:
+        run_closed_loop(
+            BrokenPlant("bench"),
+            PaperEstimator(preset("bench").forceps),
+            make_controller("hold", preset("bench").forceps, 0.01),
+            traction_profile(),
+            2.0,
+        )
     log = info.value.runlog
-    assert len(log) == 50 and log.meta["status"].startswith("error")
+    assert len(log) == 51 and log.meta["status"].startswith("error")
     assert log.events_of("loop_error")
 
 

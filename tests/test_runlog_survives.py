@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from traction.control import make_controller
-from traction.control.base import Controller
 from traction.estimation import PaperEstimator
 from traction.io import SimulatedPlant, preset
 from traction.io.runlog import COLUMNS, RunLog
@@ -93,23 +92,26 @@ def test_a_cut_off_last_row_is_dropped_and_reported(tmp_path):
     assert cut.truncated and "incomplete" in cut.truncation and len(cut) == 99
 
 
-class Boom(Controller):
-    def __call__(self, t, est, ref):
-        raise RuntimeError("controller bug")
+class BoomPlant(SimulatedPlant):
+    def write(self, cmd):
+        if self.read().time_s >= 0.3:
+            raise OSError("link gone")
+        super().write(cmd)
 
 
-def test_a_crashing_controller_leaves_a_complete_partial_log(tmp_path):
+def test_a_crashing_run_leaves_a_complete_partial_log(tmp_path):
     s = preset("bench")
     with pytest.raises(LoopError):
         run_closed_loop(
-            SimulatedPlant(s),
+            BoomPlant(s),
             PaperEstimator(s.forceps),
-            Boom(),
+            make_controller("pid", s.forceps, 0.01),
             traction_profile(),
             1.0,
             out_dir=tmp_path,
         )
     back = RunLog.load(tmp_path)
     assert not back.truncated  # the loop closed the log itself
-    assert back.meta["status"].startswith("error: RuntimeError")
-    assert [e.kind for e in back.events] == ["loop_error"]
+    assert back.meta["status"].startswith("error: OSError")
+    assert [e.kind for e in back.events][-1] == "loop_error"
+    assert len(back) == 31

@@ -231,6 +231,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         plant = SimulatedPlant(settings, seed=args.seed)
     controller = make_controller(args.controller, settings.forceps, settings.period_s)
     estimator = make_estimator(default_estimator(args.controller), settings.forceps)
+    from traction.supervisor import Supervisor, SupervisorSettings
+
+    limits = (
+        SupervisorSettings.from_hello(plant.hello)
+        if args.plant == "serial"
+        else SupervisorSettings.from_plant(settings)
+    )
+    supervisor = Supervisor(
+        limits, settings.period_s, settings.forceps.ks_N_per_mm, settings.forceps.kt_N_per_mm
+    )
     out = Path(args.out)
     meta = {"profile": args.profile, "command": sys.argv}
     try:
@@ -244,6 +254,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 seed=args.seed,
                 meta=meta,
                 out_dir=out,
+                supervisor=supervisor,
             )
     except LoopError as exc:
         print(f"traction: error: {exc}; partial log written to {out}", file=sys.stderr)

@@ -10,6 +10,7 @@ import dataclasses
 import datetime as _dt
 import math
 import platform
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -17,9 +18,10 @@ from typing import Any
 from traction import __version__
 from traction.control.base import Controller
 from traction.estimation.paper import PaperEstimator
-from traction.io.interface import Event, Plant
+from traction.io.interface import Command, Event, Plant
 from traction.io.runlog import Recorder, RunLog
 from traction.reference import Reference
+from traction.supervisor import MODE_CODES, Supervisor
 
 NAN = math.nan
 
@@ -42,6 +44,7 @@ def run_closed_loop(
     meta: dict[str, Any] | None = None,
     progress: Callable[[float], None] | None = None,
     out_dir: str | Path | None = None,
+    supervisor: Supervisor | None = None,
 ) -> RunLog:
     """Run one closed-loop experiment and return its log.
 
@@ -51,7 +54,19 @@ def run_closed_loop(
     ``out_dir`` the log is written as the run goes (flushed at least every second, metadata
     first), so a crash or a kill loses at most the last second; Ctrl-C finishes the log with
     status ``interrupted`` and re-raises.
+
+    Every command passes the :class:`~traction.supervisor.Supervisor` (default: the default
+    settings, i.e. the bench's drivers); it also catches a controller's exceptions. The log
+    keeps the controller's own command (``u*_ctrl_mm_s``), the one sent (``u*_mm_s``), the
+    supervisor's mode (``sup_mode``: 0 normal, 1 hold, 2 back off, 3 release, 4 stop) and the
+    compute time of estimate + control (``compute_s``).
     """
+    params = getattr(estimator, "params", None)
+    sup = supervisor or Supervisor(
+        period_s=plant.period_s,
+        ks_N_per_mm=params.ks_N_per_mm if params else 2.5,
+        kt_N_per_mm=params.kt_N_per_mm if params else 0.25,
+    )
     duration = reference.duration_s if duration_s is None else duration_s
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration_s = {duration!r} must be a positive number of seconds")
@@ -67,6 +82,7 @@ def run_closed_loop(
             "duration_s": n * plant.period_s,
             "estimator": getattr(estimator, "name", type(estimator).__name__),
             "controller": controller.describe(),
+            "supervisor": sup.describe(),
             "reference": reference.describe(),
             "plant": plant.describe(),
             **(meta or {}),
@@ -77,13 +93,21 @@ def run_closed_loop(
         meas = plant.reset(seed)
         estimator.reset()
         controller.reset()
+        sup.reset()
         rec.add_events(plant.pop_events())
         for k in range(n):
             t = meas.time_s
+            t0 = time.perf_counter()
             est = estimator.update(meas)
             fg_t, fp_t = reference.at(t)
-            cmd = controller(t, est, reference)
+            try:
+                raw = controller(t, est, reference)
+            except Exception as exc:  # the supervisor reacts; the run goes on
+                raw = exc
+            compute = time.perf_counter() - t0
+            cmd = sup.step(t, meas, est, raw, compute, getattr(controller, "status", 0))
             cmd = dataclasses.replace(cmd, seq=k)
+            ok = isinstance(raw, Command)
             tr = plant.truth()
             rec.add(
                 {
@@ -113,9 +137,14 @@ def run_closed_loop(
                     "ts_true_mm": tr.ts_mm if tr else NAN,
                     "dp_true_mm": tr.dp_mm if tr else NAN,
                     "ctrl_status": float(getattr(controller, "status", 0)),
+                    "u1_ctrl_mm_s": raw.u1_mm_s if ok else NAN,
+                    "u2_ctrl_mm_s": raw.u2_mm_s if ok else NAN,
+                    "sup_mode": float(MODE_CODES[sup.mode]),
+                    "compute_s": compute,
                 }
             )
             rec.add_events(controller.pop_events())
+            rec.add_events(sup.pop_events())
             plant.write(cmd)
             meas = plant.read()
             # the device reports the command it executed over [t_k, t_k+1)

@@ -51,6 +51,10 @@ COLUMNS = (
     "ts_true_mm",
     "dp_true_mm",
     "ctrl_status",
+    "u1_ctrl_mm_s",
+    "u2_ctrl_mm_s",
+    "sup_mode",
+    "compute_s",
 )
 
 EVENT_COLUMNS = ("t_s", "source", "kind", "message", "data")

@@ -1,0 +1,459 @@
+"""The safety supervisor between the controller and the plant, for every controller and plant.
+
+Each control period it checks the inputs (measurement, estimate, the controller's output and
+compute time) and shapes the command. Every condition is an event in the run log when it
+starts (with its cause and the reaction) and when it clears. Reactions, in priority order:
+
+- **stop** (latched for the run): the controller raised ``latch_after`` times in a row, or the
+  grasp was lost (F_p collapsed while pulling): a controller that keeps failing, or a tissue
+  no longer held, needs the operator. The drivers decelerate to zero within the move limits.
+- **release** (F_g above F_g_max): open the jaws slowly (u2 = -release speed) with the pull
+  held (u1 = 0): F_g is raised only by the cable, so slackening it lowers F_g directly, and
+  slowly so the tissue is not dropped.
+- **back off** (F_p above F_p_max): ease the pull (u1 = -back-off speed) with the grasp held
+  (u2 = 0): moving the instrument towards the tissue lowers F_p without loosening the grip.
+- **hold still** (the forces cannot be trusted or the controller failed): a NaN or
+  out-of-range sensor value, a saturated gauge, a stale or frozen camera, a gauge stuck or
+  noisy beyond ``gauge_noise_N``, frames lost at more than ``max_gaps_per_s``, spring force
+  outside its sensing range, a sudden force jump, the controller raising or returning
+  garbage, or ``overrun_latch`` deadline overruns in a row: decelerate to zero within the
+  move limits and wait until the cause has been gone for ``clear_s``. Moving on bad data is
+  the danger; standing still is safe for the tissue.
+- otherwise the controller's command, **scaled** (both drivers by one factor, so the
+  direction is kept) to the speed limits, with each driver's change limited to its move
+  limit and a driver stopped before its travel end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from typing import Any
+
+from traction.estimation.paper import Estimate
+from traction.io.interface import Command, Event, Flags, Measurement
+from traction.settings import param, to_dict, validate
+
+INF = math.inf
+
+
+@dataclasses.dataclass(frozen=True)
+class SupervisorSettings:
+    """Limits and thresholds of the supervisor (drivers' limits: the bench's by default)."""
+
+    enabled: bool = True
+    v1_max_mm_s: float = param(25.0, lo=0.0, lo_open=True, unit="mm/s")
+    v2_max_mm_s: float = param(5.0, lo=0.0, lo_open=True, unit="mm/s")
+    a1_max_mm_s2: float = param(400.0, lo=0.0, lo_open=True, unit="mm/s^2")
+    a2_max_mm_s2: float = param(400.0, lo=0.0, lo_open=True, unit="mm/s^2")
+    dl_min_mm: float = param(-40.0, unit="mm")
+    dl_max_mm: float = param(40.0, unit="mm")
+    du_min_mm: float = param(-5.0, unit="mm")
+    du_max_mm: float = param(15.0, unit="mm")
+    Fg_max_N: float = param(1.0, lo=0.0, lo_open=True, unit="N", doc="tissue break")
+    Fp_max_N: float = param(3.0, lo=0.0, lo_open=True, unit="N", doc="tissue split")
+    Fs_min_N: float = param(-0.5, unit="N", doc="spring sensing range, with noise margin")
+    Fs_max_N: float = param(5.0, unit="N")
+    gauge_range_N: float = param(20.0, lo=0.0, lo_open=True, unit="N")
+    release_mm_s: float = param(0.5, lo=0.0, lo_open=True, unit="mm/s")
+    backoff_mm_s: float = param(1.0, lo=0.0, lo_open=True, unit="mm/s")
+    camera_stale_s: float = param(0.2, lo=0.0, lo_open=True, unit="s")
+    camera_frozen_frames: int = param(10, lo=2, doc="new frames with one identical value")
+    gauge_stuck_periods: int = param(20, lo=2, doc="identical gauge values while moving")
+    gauge_noise_N: float = param(
+        0.02, lo=0.0, lo_open=True, unit="N", doc="RMS of the gauge's second difference over 0.5 s"
+    )
+    max_gaps_per_s: float = param(5.0, lo=0.0, doc="frames-lost events per second tolerated")
+    jump_N: float = param(
+        0.5,
+        lo=0.0,
+        lo_open=True,
+        unit="N",
+        doc="F_p change in 0.1 s beyond what the motion explains",
+    )
+    grasp_lost_N: float = param(
+        0.3, lo=0.0, lo_open=True, unit="N", doc="an F_p drop this large while pulling: grasp lost"
+    )
+    deadline_s: float = param(
+        INF,
+        lo=0.0,
+        lo_open=True,
+        allow_inf=True,
+        unit="s",
+        doc="compute budget per step; inf = not checked (sim clock)",
+    )
+    overrun_latch: int = param(3, lo=1, doc="overruns in a row that make it hold")
+    latch_after: int = param(3, lo=1, doc="controller exceptions in a row that stop the run")
+    clear_s: float = param(0.5, lo=0.0, unit="s", doc="a cause gone this long: resume")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @staticmethod
+    def from_hello(hello, **overrides: Any) -> SupervisorSettings:
+        """A device's own limits, from its HELLO."""
+        return SupervisorSettings(
+            **{
+                "v1_max_mm_s": hello.v1_max_mm_s,
+                "v2_max_mm_s": hello.v2_max_mm_s,
+                "a1_max_mm_s2": hello.a1_max_mm_s2,
+                "a2_max_mm_s2": hello.a2_max_mm_s2,
+                "dl_min_mm": hello.dl_min_mm,
+                "dl_max_mm": hello.dl_max_mm,
+                "du_min_mm": hello.du_min_mm,
+                "du_max_mm": hello.du_max_mm,
+                "gauge_range_N": hello.gauge_range_N,
+                **overrides,
+            }
+        )
+
+    @staticmethod
+    def from_plant(settings, **overrides: Any) -> SupervisorSettings:
+        """The simulated plant's own drivers, spring range and gauge as the limits."""
+        lo, up = settings.lower, settings.upper
+        return SupervisorSettings(
+            **{
+                "v1_max_mm_s": lo.v_max_mm_s,
+                "v2_max_mm_s": up.v_max_mm_s,
+                "a1_max_mm_s2": min(lo.a_max_mm_s2, 1e9),
+                "a2_max_mm_s2": min(up.a_max_mm_s2, 1e9),
+                "dl_min_mm": lo.travel_min_mm,
+                "dl_max_mm": lo.travel_max_mm,
+                "du_min_mm": up.travel_min_mm,
+                "du_max_mm": up.travel_max_mm,
+                "gauge_range_N": settings.gauge.range_N,
+                **overrides,
+            }
+        )
+
+
+REACTIONS = {
+    "stop": "stop: drivers to zero within the move limits, latched for the run",
+    "release": "release: jaws opened slowly, pull held",
+    "backoff": "back off: pull eased, grasp held",
+    "hold": "hold still within the move limits until the cause is gone",
+    "log": "logged only",
+}
+
+#: condition -> reaction
+CONDITIONS = {
+    "controller_repeated_errors": "stop",
+    "grasp_lost": "stop",
+    "Fg_over_limit": "release",
+    "Fp_over_limit": "backoff",
+    "sensor_invalid": "hold",
+    "gauge_saturated": "hold",
+    "camera_stale": "hold",
+    "camera_frozen": "hold",
+    "gauge_stuck": "hold",
+    "gauge_noisy": "hold",
+    "frames_lost": "hold",
+    "spring_out_of_range": "hold",
+    "force_jump": "hold",
+    "controller_error": "hold",
+    "controller_garbage": "hold",
+    "deadline_overruns": "hold",
+    "controller_fallback": "log",
+    "frame_gap": "log",
+    "deadline_overrun": "log",
+    "speed_scaled": "log",
+    "move_limited": "log",
+    "travel_guard": "log",
+}
+PRIORITY = ("stop", "release", "backoff", "hold")
+MODE_CODES = {"normal": 0, "hold": 1, "backoff": 2, "release": 3, "stop": 4}
+
+
+class Supervisor:
+    """See the module docstring. ``step`` returns the command to send."""
+
+    def __init__(
+        self,
+        settings: SupervisorSettings | None = None,
+        period_s: float = 0.01,
+        ks_N_per_mm: float = 2.5,
+        kt_N_per_mm: float = 0.25,
+    ) -> None:
+        self.settings = settings or SupervisorSettings()
+        self.T = period_s
+        self.ks, self.kt = ks_N_per_mm, kt_N_per_mm
+        self.reset()
+
+    def reset(self) -> None:
+        self.u_prev = (0.0, 0.0)
+        self.active: dict[str, float] = {}  # condition -> since
+        self.last_seen: dict[str, float] = {}  # condition -> last time it held
+        self.latched: set[str] = set()
+        self.events: list[Event] = []
+        self.first_detect: dict[str, float] = {}
+        self.mode = "normal"
+        self._exc_run = 0
+        self._overrun_run = 0
+        self._last_meas: Measurement | None = None
+        self._frames: deque[tuple[int, float]] = deque(maxlen=64)
+        self._same_ts = 0
+        self._same_fd = 0
+        self._fd = deque(maxlen=50)
+        self._gaps: deque[float] = deque()
+        self._hist: deque[tuple[float, float, float]] = deque()  # (t, F_p, d_p)
+
+    def describe(self) -> dict[str, Any]:
+        return {"supervisor": to_dict(self.settings)}
+
+    def pop_events(self) -> list[Event]:
+        ev, self.events = self.events, []
+        return ev
+
+    # ---------------------------------------------------------------- conditions
+    def _set(self, t: float, name: str, on: bool, cause: str = "") -> None:
+        if on:
+            self.last_seen[name] = t
+            if name not in self.active:
+                self.active[name] = t
+                self.first_detect.setdefault(name, t)
+                reaction = CONDITIONS[name]
+                self.events.append(
+                    Event(
+                        t,
+                        "supervisor",
+                        name,
+                        f"{cause} -> {REACTIONS[reaction]}",
+                        {"reaction": reaction, "cause": cause},
+                    )
+                )
+                if reaction == "stop":
+                    self.latched.add(name)
+        elif name in self.active and name not in self.latched:
+            if t - self.last_seen.get(name, t) >= (
+                self.settings.clear_s if CONDITIONS[name] != "log" else 0.0
+            ):
+                since = self.active.pop(name)
+                self.events.append(
+                    Event(
+                        t,
+                        "supervisor",
+                        f"{name}_cleared",
+                        f"{name} cleared after {t - since:.3f} s",
+                        {},
+                    )
+                )
+
+    def _check_inputs(self, t: float, m: Measurement, est: Estimate) -> None:
+        s = self.settings
+        vals = {"F_d": m.Fd_N, "d_l": m.dl_mm, "d_u": m.du_mm}
+        if m.cam_frame_id >= 0:
+            vals["t_s"] = m.ts_mm
+        bad = [k for k, v in vals.items() if not math.isfinite(v)]
+        rng = [
+            k
+            for k, v, lo, hi in (
+                ("d_l", m.dl_mm, s.dl_min_mm - 1, s.dl_max_mm + 1),
+                ("d_u", m.du_mm, s.du_min_mm - 1, s.du_max_mm + 1),
+            )
+            if math.isfinite(v) and not lo <= v <= hi
+        ]
+        self._set(
+            t,
+            "sensor_invalid",
+            bool(bad or rng or not est.healthy),
+            f"non-finite {bad}" if bad else f"out of range {rng}" if rng else est.problem,
+        )
+        sat = bool(m.flags & Flags.GAUGE_SATURATED) or (
+            math.isfinite(m.Fd_N) and abs(m.Fd_N) >= s.gauge_range_N
+        )
+        self._set(t, "gauge_saturated", sat, f"gauge at {m.Fd_N:.3f} N (range {s.gauge_range_N})")
+        age = m.camera_age_s
+        self._set(
+            t,
+            "camera_stale",
+            math.isfinite(age) and age > s.camera_stale_s,
+            f"newest camera frame {age:.3f} s old",
+        )
+        prev = self._last_meas
+        if prev is not None and m.cam_frame_id != prev.cam_frame_id:
+            self._same_ts = self._same_ts + 1 if m.ts_mm == prev.ts_mm else 0
+        self._set(
+            t,
+            "camera_frozen",
+            self._same_ts >= s.camera_frozen_frames,
+            f"{self._same_ts} new frames with t_s = {m.ts_mm}",
+        )
+        moving = max(abs(m.u1_applied_mm_s), abs(m.u2_applied_mm_s)) > 0.05
+        if prev is not None:
+            self._same_fd = self._same_fd + 1 if (m.Fd_N == prev.Fd_N and moving) else 0
+        self._set(
+            t,
+            "gauge_stuck",
+            self._same_fd >= s.gauge_stuck_periods,
+            f"gauge at {m.Fd_N} N for {self._same_fd} periods while the drivers move",
+        )
+        if math.isfinite(m.Fd_N):
+            self._fd.append(m.Fd_N)
+        if len(self._fd) >= 10:
+            f = list(self._fd)
+            d2 = [f[i + 1] - 2 * f[i] + f[i - 1] for i in range(1, len(f) - 1)]
+            rms = math.sqrt(sum(x * x for x in d2) / len(d2) / 6.0)  # std of white noise
+            self._set(
+                t,
+                "gauge_noisy",
+                rms > s.gauge_noise_N,
+                f"gauge noise {rms:.4f} N (limit {s.gauge_noise_N})",
+            )
+        gap = bool(m.flags & Flags.SEQ_GAP)
+        stale = bool(m.flags & Flags.STALE)
+        if gap:
+            self._gaps.append(t)
+        while self._gaps and self._gaps[0] < t - 1.0:
+            self._gaps.popleft()
+        self._set(t, "frame_gap", gap, "sensor frames lost before this one")
+        self._set(
+            t,
+            "frames_lost",
+            len(self._gaps) > s.max_gaps_per_s or stale,
+            "no fresh sensor frame" if stale else f"{len(self._gaps)} frame gaps in 1 s",
+        )
+        self._last_meas = m
+
+    def _check_forces(self, t: float, est: Estimate) -> None:
+        s = self.settings
+        if not (math.isfinite(est.Fg_N) and math.isfinite(est.Fp_N)):
+            return
+        self._set(
+            t, "Fg_over_limit", est.Fg_N > s.Fg_max_N, f"F_g {est.Fg_N:.3f} N > {s.Fg_max_N} N"
+        )
+        self._set(
+            t, "Fp_over_limit", est.Fp_N > s.Fp_max_N, f"F_p {est.Fp_N:.3f} N > {s.Fp_max_N} N"
+        )
+        self._set(
+            t,
+            "spring_out_of_range",
+            not s.Fs_min_N <= est.Fs_N <= s.Fs_max_N,
+            f"F_s {est.Fs_N:.3f} N outside [{s.Fs_min_N}, {s.Fs_max_N}] N",
+        )
+        self._hist.append((t, est.Fp_N, est.dp_mm))
+        while self._hist and self._hist[0][0] < t - 0.1 - 1e-9:
+            self._hist.popleft()
+        t0, fp0, dp0 = self._hist[0]
+        unexplained = (est.Fp_N - fp0) - self.kt * (est.dp_mm - dp0)
+        self._set(
+            t,
+            "force_jump",
+            abs(unexplained) > s.jump_N and (est.Fp_N - fp0) > 0,
+            f"F_p rose {est.Fp_N - fp0:+.3f} N in {t - t0:.2f} s, the motion explains "
+            f"{self.kt * (est.dp_mm - dp0):+.3f} N",
+        )
+        self._set(
+            t,
+            "grasp_lost",
+            fp0 - est.Fp_N > s.grasp_lost_N and est.Fp_N < 0.5 * fp0 and est.dp_mm >= dp0 - 0.05,
+            f"F_p fell {fp0:.3f} -> {est.Fp_N:.3f} N in {t - t0:.2f} s while pulling",
+        )
+
+    # ---------------------------------------------------------------- the step
+    def step(
+        self,
+        t: float,
+        m: Measurement,
+        est: Estimate,
+        cmd: Command | BaseException | Any,
+        compute_s: float = 0.0,
+        controller_status: int = 0,
+    ) -> Command:
+        s = self.settings
+        if not s.enabled:
+            return cmd if isinstance(cmd, Command) else Command.hold()
+        self._check_inputs(t, m, est)
+        self._check_forces(t, est)
+        if isinstance(cmd, BaseException):
+            self._exc_run += 1
+            self._set(t, "controller_error", True, f"{type(cmd).__name__}: {cmd}")
+            self._set(
+                t,
+                "controller_repeated_errors",
+                self._exc_run >= s.latch_after,
+                f"{self._exc_run} controller exceptions in a row",
+            )
+            cmd = None
+        else:
+            self._exc_run = 0
+            self._set(t, "controller_error", False)
+            garbage = not isinstance(cmd, Command) or not cmd.is_finite()
+            self._set(t, "controller_garbage", garbage, f"controller returned {cmd!r}")
+            if garbage:
+                cmd = None
+        self._set(
+            t,
+            "controller_fallback",
+            controller_status != 0,
+            f"controller status {controller_status} (its own fallback)",
+        )
+        over = compute_s > s.deadline_s
+        self._overrun_run = self._overrun_run + 1 if over else 0
+        self._set(t, "deadline_overrun", over, f"step took {compute_s * 1e3:.2f} ms")
+        self._set(
+            t,
+            "deadline_overruns",
+            self._overrun_run >= s.overrun_latch,
+            f"{self._overrun_run} deadline overruns in a row",
+        )
+        reactions = {CONDITIONS[c] for c in self.active}
+        self.mode = next((r for r in PRIORITY if r in reactions), "normal")
+        if self.mode == "normal" and cmd is not None:
+            u = self._shape(t, m, cmd)
+        else:
+            u = self._reaction(self.mode)
+        self.u_prev = u
+        return Command(u[0], u[1])
+
+    def _toward(self, target: tuple[float, float]) -> tuple[float, float]:
+        """Move from the last command toward ``target`` within the move limits."""
+        s = self.settings
+        out = []
+        for prev, goal, a in zip(
+            self.u_prev, target, (s.a1_max_mm_s2, s.a2_max_mm_s2), strict=True
+        ):
+            d = a * self.T
+            out.append(prev + max(-d, min(d, goal - prev)))
+        return out[0], out[1]
+
+    def _reaction(self, mode: str) -> tuple[float, float]:
+        s = self.settings
+        if mode == "release":
+            return self._toward((0.0, -s.release_mm_s))
+        if mode == "backoff":
+            return self._toward((-s.backoff_mm_s, 0.0))
+        return self._toward((0.0, 0.0))
+
+    def _shape(self, t: float, m: Measurement, cmd: Command) -> tuple[float, float]:
+        s = self.settings
+        u1, u2 = cmd.u1_mm_s, cmd.u2_mm_s
+        scale = max(abs(u1) / s.v1_max_mm_s, abs(u2) / s.v2_max_mm_s, 1.0)
+        self._set(
+            t,
+            "speed_scaled",
+            scale > 1.0,
+            f"command ({u1:.3f}, {u2:.3f}) mm/s scaled by 1/{scale:.3f}",
+        )
+        u1, u2 = u1 / scale, u2 / scale
+        w1, w2 = self._toward((u1, u2))
+        self._set(
+            t,
+            "move_limited",
+            (w1, w2) != (u1, u2),
+            f"change of command limited to {s.a1_max_mm_s2 * self.T:.2f}, "
+            f"{s.a2_max_mm_s2 * self.T:.2f} mm/s per period",
+        )
+        guard = []
+        for i, (w, x, lo, hi) in enumerate(
+            ((w1, m.dl_mm, s.dl_min_mm, s.dl_max_mm), (w2, m.du_mm, s.du_min_mm, s.du_max_mm))
+        ):
+            nxt = x + w * 2 * self.T
+            if (nxt > hi and w > 0) or (nxt < lo and w < 0):
+                guard.append(i)
+        self._set(t, "travel_guard", bool(guard), f"driver(s) {guard} stopped at travel end")
+        if 0 in guard:
+            w1 = self._toward((0.0, w2))[0]
+        if 1 in guard:
+            w2 = self._toward((w1, 0.0))[1]
+        return w1, w2
