@@ -14,7 +14,7 @@ starts (with its cause and the reaction) and when it clears. Reactions, in prior
   (u2 = 0): moving the instrument towards the tissue lowers F_p without loosening the grip.
 - **hold still** (the forces cannot be trusted or the controller failed): a NaN or
   out-of-range sensor value, a saturated gauge, a stale or frozen camera, a gauge stuck or
-  noisy beyond ``gauge_noise_N``, frames lost at more than ``max_gaps_per_s``, spring force
+  noisy beyond ``gauge_noise_N``, no fresh sensor frame (stale data), spring force
   outside its sensing range, a sudden force jump, the controller raising or returning
   garbage, or ``overrun_latch`` deadline overruns in a row: decelerate to zero within the
   move limits and wait until the cause has been gone for ``clear_s``. Moving on bad data is
@@ -64,7 +64,9 @@ class SupervisorSettings:
     gauge_noise_N: float = param(
         0.02, lo=0.0, lo_open=True, unit="N", doc="RMS of the gauge's second difference over 0.5 s"
     )
-    max_gaps_per_s: float = param(5.0, lo=0.0, doc="frames-lost events per second tolerated")
+    camera_drop_frac: float = param(
+        0.15, lo=0.0, hi=1.0, doc="camera frames missing over 1 s that are logged"
+    )
     jump_N: float = param(
         0.5,
         lo=0.0,
@@ -156,6 +158,7 @@ CONDITIONS = {
     "deadline_overruns": "hold",
     "controller_fallback": "log",
     "frame_gap": "log",
+    "camera_degraded": "log",
     "deadline_overrun": "log",
     "speed_scaled": "log",
     "move_limited": "log",
@@ -191,7 +194,7 @@ class Supervisor:
         self._exc_run = 0
         self._overrun_run = 0
         self._last_meas: Measurement | None = None
-        self._frames: deque[tuple[int, float]] = deque(maxlen=64)
+        self._frames: deque[tuple[int, float]] = deque(maxlen=128)
         self._same_ts = 0
         self._same_fd = 0
         self._fd = deque(maxlen=50)
@@ -225,8 +228,9 @@ class Supervisor:
                 if reaction == "stop":
                     self.latched.add(name)
         elif name in self.active and name not in self.latched:
+            # a logged-only condition is one episode while it recurs within a second
             if t - self.last_seen.get(name, t) >= (
-                self.settings.clear_s if CONDITIONS[name] != "log" else 0.0
+                self.settings.clear_s if CONDITIONS[name] != "log" else 1.0
             ):
                 since = self.active.pop(name)
                 self.events.append(
@@ -273,6 +277,20 @@ class Supervisor:
         prev = self._last_meas
         if prev is not None and m.cam_frame_id != prev.cam_frame_id:
             self._same_ts = self._same_ts + 1 if m.ts_mm == prev.ts_mm else 0
+            self._frames.append((m.cam_frame_id, t))
+        while self._frames and self._frames[0][1] < t - 2.0:
+            self._frames.popleft()
+        if len(self._frames) >= 2:
+            span = self._frames[-1][0] - self._frames[0][0] + 1
+            frac = 1.0 - len(self._frames) / span
+        else:
+            frac = 0.0 if age <= s.camera_stale_s else 1.0
+        self._set(
+            t,
+            "camera_degraded",
+            frac > s.camera_drop_frac,
+            f"{100 * frac:.0f} % of camera frames missing over 1 s",
+        )
         self._set(
             t,
             "camera_frozen",
@@ -306,13 +324,8 @@ class Supervisor:
             self._gaps.append(t)
         while self._gaps and self._gaps[0] < t - 1.0:
             self._gaps.popleft()
-        self._set(t, "frame_gap", gap, "sensor frames lost before this one")
-        self._set(
-            t,
-            "frames_lost",
-            len(self._gaps) > s.max_gaps_per_s or stale,
-            "no fresh sensor frame" if stale else f"{len(self._gaps)} frame gaps in 1 s",
-        )
+        self._set(t, "frame_gap", gap, f"sensor frames lost ({len(self._gaps)} gaps in 1 s)")
+        self._set(t, "frames_lost", stale, "no fresh sensor frame within the host's timeout")
         self._last_meas = m
 
     def _check_forces(self, t: float, est: Estimate) -> None:
