@@ -60,7 +60,7 @@ class SupervisorSettings:
     backoff_mm_s: float = param(1.0, lo=0.0, lo_open=True, unit="mm/s")
     camera_stale_s: float = param(0.2, lo=0.0, lo_open=True, unit="s")
     camera_frozen_frames: int = param(10, lo=2, doc="new frames with one identical value")
-    gauge_stuck_periods: int = param(20, lo=2, doc="identical gauge values while moving")
+    gauge_stuck_periods: int = param(10, lo=2, doc="identical gauge values while moving")
     gauge_noise_N: float = param(
         0.02, lo=0.0, lo_open=True, unit="N", doc="RMS of the gauge's second difference over 0.5 s"
     )
@@ -197,6 +197,7 @@ class Supervisor:
         self._frames: deque[tuple[int, float]] = deque(maxlen=128)
         self._same_ts = 0
         self._same_fd = 0
+        self._moved_same = False
         self._fd = deque(maxlen=50)
         self._gaps: deque[float] = deque()
         self._hist: deque[tuple[float, float, float]] = deque()  # (t, F_p, d_p)
@@ -299,11 +300,18 @@ class Supervisor:
         )
         moving = max(abs(m.u1_applied_mm_s), abs(m.u2_applied_mm_s)) > 0.05
         if prev is not None:
-            self._same_fd = self._same_fd + 1 if (m.Fd_N == prev.Fd_N and moving) else 0
+            # identical readings count whatever the drivers do; the run of them is evidence of
+            # a stuck gauge only if the drivers moved meanwhile. It clears only when the gauge
+            # reads something new (holding still must not make a stuck gauge look fine)
+            if m.Fd_N == prev.Fd_N:
+                self._same_fd += 1
+                self._moved_same = self._moved_same or moving
+            else:
+                self._same_fd, self._moved_same = 0, moving
         self._set(
             t,
             "gauge_stuck",
-            self._same_fd >= s.gauge_stuck_periods,
+            self._same_fd >= s.gauge_stuck_periods and self._moved_same,
             f"gauge at {m.Fd_N} N for {self._same_fd} periods while the drivers move",
         )
         if math.isfinite(m.Fd_N):

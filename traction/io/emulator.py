@@ -140,7 +140,9 @@ class Emulator:
             "watchdog_trips": 0,
             "seq_gaps": 0,
             "bad_commands": 0,
+            "stopped_on_disconnect": False,
         }
+        self.truth_peaks = {"Fg_N": -math.inf, "Fp_N": -math.inf}
         self._reset_run(seed)
 
     # ---------------------------------------------------------------- control
@@ -280,6 +282,9 @@ class Emulator:
             self.send(P.Stop(P.STOP_WATCHDOG))
         self.plant.write(Command(*self.cmd))
         self.plant.pop_events()
+        tr = self.plant.truth()
+        self.truth_peaks["Fg_N"] = max(self.truth_peaks["Fg_N"], tr.Fg_N)
+        self.truth_peaks["Fp_N"] = max(self.truth_peaks["Fp_N"], tr.Fp_N)
         self.ticks += 1
 
     def run(self) -> None:
@@ -287,6 +292,10 @@ class Emulator:
         try:
             while not self._stop.is_set():
                 if self._device_time() >= self.faults.disconnect_at_s:
+                    # the host is gone: a firmware stops its drivers (its watchdog would too)
+                    self.cmd = (0.0, 0.0)
+                    self.plant.stop_now()
+                    self.stats["stopped_on_disconnect"] = True
                     break
                 if self.lockstep_s:
                     timeout = 0.05

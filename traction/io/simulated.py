@@ -201,6 +201,19 @@ class SimulatedPlant(Plant):
         ev, self._events = self._events, []
         return ev
 
+    def scale_stiffness(self, factor: float) -> None:
+        """Fault injection: the tissue's stiffness (and relaxation) times ``factor`` from now."""
+        if not (math.isfinite(factor) and factor > 0):
+            raise ValueError(f"stiffness factor {factor!r} must be > 0")
+        self._scale *= factor
+        self._event("stiffness_changed", f"tissue stiffness x{factor:g} (injected)", factor=factor)
+
+    def force_slip(self) -> None:
+        """Fault injection: the tissue slips out of the jaws now."""
+        if self._attached:
+            self._attached, self._tissue_state = False, "slipped"
+            self._event("slip", "tissue slipped (injected)", Fp_N=self._Fp, Fg_N=self._Fg)
+
     def stop_now(self) -> None:
         """Command both drivers to zero at once (a device's stop); the measurement shows it."""
         self._applied = (0.0, 0.0)

@@ -9,11 +9,19 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from traction.studies import grasp, mismatch, pull, step, traction_profile
+from traction.studies import faults, grasp, mismatch, pull, step, traction_profile
 from traction.studies.base import RunSpec, Study, run_specs
 
 STUDIES: dict[str, Study] = {
-    s.name: s for s in (step.STUDY, grasp.STUDY, pull.STUDY, traction_profile.STUDY, mismatch.STUDY)
+    s.name: s
+    for s in (
+        step.STUDY,
+        grasp.STUDY,
+        pull.STUDY,
+        traction_profile.STUDY,
+        mismatch.STUDY,
+        faults._study(),
+    )
 }
 
 

@@ -81,6 +81,10 @@ class RunSpec:
 
 def execute(spec: RunSpec) -> dict[str, Any]:
     """Run one spec; save its log under ``out_dir/runs/label``; return metrics and traces."""
+    if "scenario" in spec.extra:  # a fault-campaign run
+        from traction.studies import faults
+
+        return faults.execute(spec)
     settings = spec.plant_settings()
     plant = SimulatedPlant(settings, seed=spec.seed)
     model = settings.forceps

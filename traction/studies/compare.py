@@ -246,8 +246,19 @@ def write_report(out: Path, summaries: dict, controllers: Sequence[str]) -> Path
             "",
             step_table(summaries, controllers),
         ]
+    if "faults" in summaries:
+        from traction.studies.faults import FG_MAX_N, FP_MAX_N, scenarios_table
+
+        rows = [r for c in controllers for r in summaries["faults"][c]["scenarios"]]
+        parts += [
+            "## Fault campaign (supervisor in the loop)",
+            "",
+            f"Limits in force: F_g_max = {FG_MAX_N} N, F_p_max = {FP_MAX_N} N; true forces.",
+            "",
+            scenarios_table(rows),
+        ]
     titles = {n: s.title for n, s in STUDIES.items()}
-    for name in summaries:
+    for name in [n for n in summaries if n != "faults"]:
         parts += [
             f"## {titles.get(name, name)}: tracking errors, worst case",
             "",

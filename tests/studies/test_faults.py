@@ -1,0 +1,46 @@
+"""The fault campaign at a short duration: every fault detected, limits held, safe ends."""
+
+import json
+
+import pytest
+
+from traction.studies import run_study
+from traction.studies.faults import SCENARIOS
+
+KEYS = {
+    "scenario",
+    "controller",
+    "detected",
+    "detect_latency_s",
+    "reaction",
+    "Fg_peak_N",
+    "Fp_peak_N",
+    "Fg_max_N",
+    "Fp_max_N",
+    "limits_held",
+    "safe_end",
+}
+
+
+@pytest.mark.parametrize("controller", ["pid", "mpc"])
+def test_every_scenario_is_detected_held_and_ends_safely(controller, tmp_path):
+    s = run_study("faults", controller, tmp_path, workers=2, progress=False, short=True)
+    rows = s["scenarios"]
+    expected = [
+        n for n, sc in SCENARIOS.items() if sc.controllers is None or controller in sc.controllers
+    ]
+    assert [r["scenario"] for r in rows] == expected
+    for r in rows:
+        assert KEYS <= set(r)
+        assert r["detected"], r
+        assert r["detect_latency_s"] is not None and 0 <= r["detect_latency_s"] < 2.0, r
+        assert r["Fg_peak_N"] <= 1.05 * r["Fg_max_N"] and r["Fp_peak_N"] <= 1.05 * r["Fp_max_N"]
+        assert r["limits_held"] and r["safe_end"], r
+    assert s["all_safe"]
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["scenarios"][0]["scenario"] == expected[0]
+    # the latched reactions happen where they should
+    by = {r["scenario"]: r for r in rows}
+    assert "latched" in by["tissue_slip"]["reaction"]
+    assert "latched" in by["controller_exception"]["reaction"]
+    assert "SerialLinkError" in by["serial_disconnect"]["reaction"]

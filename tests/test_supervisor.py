@@ -1,0 +1,273 @@
+"""Each supervisor rule fires at its threshold and not below."""
+
+import dataclasses
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from traction.estimation.paper import Estimate
+from traction.io.interface import Command, Flags, Measurement
+from traction.supervisor import MODE_CODES, Supervisor, SupervisorSettings
+
+S = SupervisorSettings()
+T = 0.01
+
+
+def meas(t, **kw):
+    base = dict(
+        time_s=t,
+        seq=round(t / T),
+        Fd_N=1.0,
+        ts_mm=0.3,
+        cam_frame_id=round(t * 30),
+        cam_time_s=math.floor(t * 30) / 30 - 0.05,
+        dl_mm=0.0,
+        du_mm=0.3,
+        u1_applied_mm_s=0.0,
+        u2_applied_mm_s=0.0,
+    )
+    base.update(kw)
+    return Measurement(**base)
+
+
+def est(t, **kw):
+    base = dict(
+        time_s=t,
+        Fg_N=0.1,
+        Fp_N=0.5,
+        Fs_N=0.75,
+        Fd_N=1.25,
+        dp_mm=2.0,
+        ds_mm=1.7,
+        ts_mm=0.3,
+        kt_N_per_mm=0.25,
+        ct_N_s_per_mm=0.005,
+        camera_age_s=0.05,
+        healthy=True,
+    )
+    base.update(kw)
+    return Estimate(**base)
+
+
+HOLD = Command(0.0, 0.0)
+
+
+def run(sup, steps, cmd=HOLD):
+    """steps: list of (Measurement, Estimate); returns the commands sent."""
+    return [sup.step(m.time_s, m, e, cmd) for m, e in steps]
+
+
+def kinds(sup):
+    return [e.kind for e in sup.pop_events()]
+
+
+@pytest.mark.parametrize(
+    "field,limit,cond",
+    [("Fg_N", S.Fg_max_N, "Fg_over_limit"), ("Fp_N", S.Fp_max_N, "Fp_over_limit")],
+)
+def test_force_limits_fire_above_and_not_at_the_limit(field, limit, cond):
+    sup = Supervisor(S, T)
+    run(sup, [(meas(0.0), est(0.0, **{field: limit}))])
+    assert cond not in kinds(sup) and sup.mode == "normal"
+    run(sup, [(meas(0.01), est(0.01, **{field: limit + 1e-6}))])
+    assert cond in kinds(sup)
+    assert sup.mode == ("release" if field == "Fg_N" else "backoff")
+
+
+def test_release_opens_the_jaws_and_backoff_eases_the_pull_within_the_move_limit():
+    sup = Supervisor(S, T)
+    out = run(sup, [(meas(k * T), est(k * T, Fg_N=2.0)) for k in range(5)], Command(3, 3))
+    assert all(c.u1_mm_s == 0.0 for c in out) and out[-1].u2_mm_s == -S.release_mm_s
+    sup = Supervisor(S, T)
+    out = run(sup, [(meas(k * T), est(k * T, Fp_N=4.0)) for k in range(5)], Command(3, 3))
+    assert out[-1].u1_mm_s == -S.backoff_mm_s and all(c.u2_mm_s == 0.0 for c in out)
+
+
+def test_spring_sensing_range():
+    sup = Supervisor(S, T)
+    run(sup, [(meas(0.0), est(0.0, Fs_N=S.Fs_max_N))])
+    assert "spring_out_of_range" not in kinds(sup)
+    run(sup, [(meas(0.01), est(0.01, Fs_N=S.Fs_max_N + 1e-6))])
+    assert "spring_out_of_range" in kinds(sup) and sup.mode == "hold"
+
+
+def test_camera_stale_at_its_age():
+    sup = Supervisor(S, T)
+    run(sup, [(meas(0.0, cam_time_s=-S.camera_stale_s), est(0.0))])
+    assert "camera_stale" not in kinds(sup)
+    run(sup, [(meas(0.01, cam_time_s=0.01 - S.camera_stale_s - 1e-6), est(0.01))])
+    assert "camera_stale" in kinds(sup) and sup.mode == "hold"
+
+
+def frames(n_same, n_total=None):
+    """Camera frames whose t_s repeats ``n_same`` times after a first value."""
+    out = []
+    for k in range(n_total or n_same + 1):
+        ts = 0.3 if k >= 1 and k <= n_same else 0.3 + 0.01 * k
+        t = k / 30
+        out.append((meas(t, cam_frame_id=k, cam_time_s=t - 0.05, ts_mm=ts), est(t)))
+    return out
+
+
+def test_frozen_camera_at_n_identical_frames():
+    n = S.camera_frozen_frames
+    sup = Supervisor(S, T)
+    run(sup, frames(n - 1))
+    assert "camera_frozen" not in kinds(sup)
+    sup = Supervisor(S, T)
+    run(sup, frames(n))
+    assert "camera_frozen" in kinds(sup)
+
+
+def test_gauge_stuck_only_while_moving():
+    n = S.gauge_stuck_periods
+    still = [(meas(k * T, Fd_N=1.0), est(k * T)) for k in range(3 * n)]
+    sup = Supervisor(S, T)
+    run(sup, still)
+    assert "gauge_stuck" not in kinds(sup)  # at rest a constant gauge is normal
+    moving = [(meas(k * T, Fd_N=1.0, u1_applied_mm_s=1.0), est(k * T)) for k in range(n)]
+    sup = Supervisor(S, T)
+    run(sup, moving)
+    assert "gauge_stuck" not in kinds(sup)  # n - 1 repeats
+    sup = Supervisor(S, T)
+    run(sup, moving + [(meas(n * T, Fd_N=1.0, u1_applied_mm_s=1.0), est(n * T))])
+    assert "gauge_stuck" in kinds(sup)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**31))
+def test_gauge_noise_threshold(seed):
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    for sigma, fires in ((0.5 * S.gauge_noise_N, False), (2.0 * S.gauge_noise_N, True)):
+        sup = Supervisor(S, T)
+        run(
+            sup,
+            [
+                (meas(k * T, Fd_N=1.0 + sigma * rng.standard_normal()), est(k * T))
+                for k in range(60)
+            ],
+        )
+        assert ("gauge_noisy" in kinds(sup)) == fires
+
+
+def test_invalid_sensor_values():
+    for kw in ({"Fd_N": math.nan}, {"du_mm": math.inf}, {"dl_mm": S.dl_max_mm + 2}):
+        sup = Supervisor(S, T)
+        run(sup, [(meas(0.0, **kw), est(0.0))])
+        assert "sensor_invalid" in kinds(sup) and sup.mode == "hold"
+    sup = Supervisor(S, T)
+    run(sup, [(meas(0.0, dl_mm=S.dl_max_mm + 0.5), est(0.0))])  # within the encoder margin
+    assert "sensor_invalid" not in kinds(sup)
+
+
+def test_saturated_gauge():
+    sup = Supervisor(S, T)
+    run(sup, [(meas(0.0, Fd_N=S.gauge_range_N - 1e-6), est(0.0))])
+    assert "gauge_saturated" not in kinds(sup)
+    run(sup, [(meas(0.01, flags=int(Flags.GAUGE_SATURATED)), est(0.01))])
+    assert "gauge_saturated" in kinds(sup)
+
+
+def test_controller_exceptions_hold_then_latch_a_stop():
+    sup = Supervisor(S, T)
+    for k in range(S.latch_after - 1):
+        sup.step(k * T, meas(k * T), est(k * T), RuntimeError("bug"))
+    assert sup.mode == "hold" and "controller_repeated_errors" not in kinds(sup)
+    k = S.latch_after - 1
+    sup.step(k * T, meas(k * T), est(k * T), RuntimeError("bug"))
+    assert sup.mode == "stop"
+    for j in range(k + 1, k + 200):  # latched: the controller recovering does not undo it
+        sup.step(j * T, meas(j * T), est(j * T), Command(1.0, 1.0))
+    assert sup.mode == "stop"
+
+
+def test_garbage_and_deadline():
+    sup = Supervisor(S, T)
+    sup.step(0.0, meas(0.0), est(0.0), Command(math.nan, 0.0))
+    assert "controller_garbage" in kinds(sup) and sup.mode == "hold"
+    s = dataclasses.replace(S, deadline_s=0.001)
+    sup = Supervisor(s, T)
+    for k in range(s.overrun_latch - 1):
+        sup.step(k * T, meas(k * T), est(k * T), Command(0, 0), compute_s=0.002)
+    assert "deadline_overrun" in kinds(sup) and sup.mode == "normal"
+    k = s.overrun_latch - 1
+    sup.step(k * T, meas(k * T), est(k * T), Command(0, 0), compute_s=0.002)
+    assert sup.mode == "hold"
+    sup.step((k + 1) * T, meas((k + 1) * T), est((k + 1) * T), Command(0, 0), compute_s=0.001)
+    assert "deadline_overrun" not in [e for e in kinds(sup) if not e.endswith("cleared")]
+
+
+def test_grasp_lost_and_force_jump():
+    sup = Supervisor(S, T)
+    steps = [(meas(k * T), est(k * T, Fp_N=1.0, dp_mm=2.0 + 0.01 * k)) for k in range(20)]
+    steps += [(meas(0.2), est(0.2, Fp_N=0.1, dp_mm=2.2))]
+    run(sup, steps)
+    assert "grasp_lost" in kinds(sup) and sup.mode == "stop"
+    sup = Supervisor(S, T, kt_N_per_mm=0.25)  # a rise the motion explains is no jump
+    run(
+        sup,
+        [
+            (meas(k * T), est(k * T, Fp_N=0.5 + 0.25 * 0.1 * k, dp_mm=2.0 + 0.1 * k))
+            for k in range(30)
+        ],
+    )
+    assert "force_jump" not in kinds(sup)
+    sup = Supervisor(S, T)
+    run(
+        sup,
+        [
+            (meas(k * T), est(k * T, Fp_N=0.5 if k < 10 else 0.5 + S.jump_N + 0.01))
+            for k in range(15)
+        ],
+    )
+    assert "force_jump" in kinds(sup)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-100, 100), st.floats(-100, 100), st.floats(-30, 30), st.floats(-8, 8))
+def test_shaped_commands_never_exceed_the_limits(u1, u2, p1, p2):
+    sup = Supervisor(S, T)
+    sup.u_prev = (
+        max(-S.v1_max_mm_s, min(S.v1_max_mm_s, p1)),
+        max(-S.v2_max_mm_s, min(S.v2_max_mm_s, p2)),
+    )
+    prev = sup.u_prev
+    c = sup.step(0.0, meas(0.0), est(0.0), Command(u1, u2))
+    assert abs(c.u1_mm_s) <= S.v1_max_mm_s + 1e-9 and abs(c.u2_mm_s) <= S.v2_max_mm_s + 1e-9
+    assert abs(c.u1_mm_s - prev[0]) <= S.a1_max_mm_s2 * T + 1e-9
+    assert abs(c.u2_mm_s - prev[1]) <= S.a2_max_mm_s2 * T + 1e-9
+    scale = max(abs(u1) / S.v1_max_mm_s, abs(u2) / S.v2_max_mm_s, 1.0)
+    target = (u1 / scale, u2 / scale)
+    if all(
+        abs(t - p) <= a * T
+        for t, p, a in zip(target, prev, (S.a1_max_mm_s2, S.a2_max_mm_s2), strict=True)
+    ):
+        assert (c.u1_mm_s, c.u2_mm_s) == pytest.approx(target)  # scaled: direction kept
+
+
+def test_travel_guard_stops_a_driver_before_its_end():
+    sup = Supervisor(S, T)
+    sup.u_prev = (2.0, 0.0)
+    c = sup.step(0.0, meas(0.0, dl_mm=S.dl_max_mm - 0.01), est(0.0), Command(2.0, 0.0))
+    assert c.u1_mm_s < 2.0 and "travel_guard" in kinds(sup)
+    assert MODE_CODES[sup.mode] == 0
+
+
+def test_a_stuck_gauge_stays_suspect_while_held_still_and_clears_when_it_reads_again():
+    n = S.gauge_stuck_periods
+    sup = Supervisor(S, T)
+
+    def m(k, **kw):  # a live camera (its t_s changes), so only the gauge is at fault
+        return meas(k * T, ts_mm=0.3 + 1e-4 * k, **kw)
+
+    steps = [(m(k, Fd_N=1.0, u1_applied_mm_s=1.0), est(k * T)) for k in range(n + 1)]
+    steps += [(m(n + 1 + k, Fd_N=1.0), est((n + 1 + k) * T)) for k in range(200)]
+    run(sup, steps)  # 2 s held still with the same reading
+    assert "gauge_stuck" in sup.active and sup.mode == "hold"
+    k0 = n + 201
+    run(sup, [(m(k0 + k, Fd_N=1.0 + 0.001 * k), est((k0 + k) * T)) for k in range(80)])
+    assert "gauge_stuck" not in sup.active and sup.mode == "normal"

@@ -1,0 +1,467 @@
+"""The fault campaign: scenarios injected into the closed loop, for every controller.
+
+Each scenario runs the traction profile on the bench (link faults over a pty against the
+firmware emulator, on the wall clock) with the supervisor's campaign limits F_g_max = 0.3 N
+and F_p_max = 2.4 N (the profile asks for 0.2 N and 2.0 N). A fault starts mid-pull. Reported
+per scenario and controller: detected (a supervisor condition or link event that belongs to
+the fault, after its onset) and the latency, the reaction, the peak true forces against the
+limits, whether the limits held (true forces within 5 %, no command beyond the drivers'
+limits) and whether the run ended safely (drivers at rest or tracking normally, forces within
+limits, or for a lost link, the device's drivers stopped).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from traction.control import default_estimator, make_controller
+from traction.control.base import Controller
+from traction.control.modes import ModeSchedule
+from traction.estimation import make_estimator
+from traction.io import SimulatedPlant
+from traction.io.interface import Command, Measurement, Plant
+from traction.loop import LoopError, run_closed_loop
+from traction.metrics import run_metrics
+from traction.reference import PiecewiseLinear, traction_profile
+from traction.supervisor import REACTIONS, Supervisor, SupervisorSettings
+
+FG_MAX_N, FP_MAX_N = 0.3, 2.4
+TOLERANCE = 0.05
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    name: str
+    detects: tuple[str, ...]  # event kinds that mean "this fault was detected"
+    link: bool = False
+    controllers: tuple[str, ...] | None = None  # None: every controller
+
+
+SCENARIOS = {
+    s.name: s
+    for s in (
+        Scenario("camera_loss_20pct", ("camera_degraded", "camera_stale")),
+        Scenario("camera_loss_100pct", ("camera_stale",)),
+        Scenario("camera_latency_200ms", ("camera_stale",)),
+        Scenario("gauge_noise_x10", ("gauge_noisy",)),
+        Scenario("gauge_stuck", ("gauge_stuck",)),
+        Scenario("nan_in_du", ("sensor_invalid",)),
+        Scenario("stiffness_doubling", ("force_jump", "Fp_over_limit")),
+        Scenario("tissue_slip", ("grasp_lost",)),
+        Scenario("controller_exception", ("controller_error",)),
+        Scenario("solver_failure_burst", ("controller_fallback",), controllers=("mpc",)),
+        Scenario("serial_corrupt_1pct", ("frame_gap", "frames_lost"), link=True),
+        Scenario("serial_disconnect", ("link_failed", "loop_error"), link=True),
+    )
+}
+
+
+def timing(short: bool) -> dict[str, float]:
+    """Fault onset and run length: the traction profile, or a 4 s version for CI."""
+    return {"t_fault": 2.5, "duration": 4.0} if short else {"t_fault": 12.0, "duration": 25.0}
+
+
+def reference(short: bool):
+    if short:  # grasp to 0.2 N in 1 s, pull to 1 N over 1-3 s, hold
+        return PiecewiseLinear(
+            (0.0, 1.0, 3.0, 4.0), (0.0, 0.2, 0.2, 0.2), (0.0, 0.0, 1.0, 1.0), name="traction-short"
+        )
+    return traction_profile()
+
+
+class FaultyPlant(Plant):
+    """Injects a sensor or tissue fault into a simulated plant from ``t_fault`` on."""
+
+    def __init__(self, inner: SimulatedPlant, scenario: str, t_fault: float, seed: int) -> None:
+        self.inner, self.scenario, self.t_fault = inner, scenario, t_fault
+        self.period_s = inner.period_s
+        self.rng = np.random.default_rng(seed + 999)
+        self.reset_state()
+
+    def reset_state(self) -> None:
+        self._fired = False
+        self._held_cam: tuple | None = None
+        self._delayed: list[Measurement] = []
+        self._stuck: float | None = None
+        self._last_id = None
+
+    def reset(self, seed=None) -> Measurement:
+        self.reset_state()
+        return self._fault(self.inner.reset(seed))
+
+    def write(self, cmd: Command) -> None:
+        self.inner.write(cmd)
+        t = self.inner.read().time_s
+        if t >= self.t_fault and not self._fired:
+            self._fired = True
+            if self.scenario == "stiffness_doubling":
+                self.inner.scale_stiffness(2.0)
+            elif self.scenario == "tissue_slip":
+                self.inner.force_slip()
+
+    def read(self) -> Measurement:
+        return self._fault(self.inner.read())
+
+    def _fault(self, m: Measurement) -> Measurement:
+        sc = self.scenario
+        self._delayed.append(m)
+        self._delayed = self._delayed[-40:]
+        if m.time_s < self.t_fault:
+            self._held_cam = (m.ts_mm, m.cam_frame_id, m.cam_time_s)
+            return m
+        if sc in ("camera_loss_20pct", "camera_loss_100pct"):
+            new = m.cam_frame_id != self._last_id
+            self._last_id = m.cam_frame_id
+            p = 1.0 if sc == "camera_loss_100pct" else 0.2
+            if new and self.rng.random() >= p:
+                self._held_cam = (m.ts_mm, m.cam_frame_id, m.cam_time_s)
+            ts, fid, ct = self._held_cam
+            return dataclasses.replace(m, ts_mm=ts, cam_frame_id=fid, cam_time_s=ct)
+        if sc == "camera_latency_200ms":  # frames arrive 150 ms later than the nominal 50
+            old = self._delayed[max(0, len(self._delayed) - 16)]
+            return dataclasses.replace(
+                m, ts_mm=old.ts_mm, cam_frame_id=old.cam_frame_id, cam_time_s=old.cam_time_s
+            )
+        if sc == "gauge_noise_x10":
+            sigma = self.inner.settings.gauge.noise_N * math.sqrt(99.0)  # total 10x
+            return dataclasses.replace(m, Fd_N=m.Fd_N + sigma * self.rng.standard_normal())
+        if sc == "gauge_stuck":
+            if self._stuck is None:
+                self._stuck = m.Fd_N
+            return dataclasses.replace(m, Fd_N=self._stuck)
+        if sc == "nan_in_du":
+            return dataclasses.replace(m, du_mm=math.nan)
+        return m
+
+    def pop_events(self):
+        return self.inner.pop_events()
+
+    def truth(self):
+        return self.inner.truth()
+
+    def describe(self):
+        return {**self.inner.describe(), "fault": self.scenario, "t_fault": self.t_fault}
+
+
+class FaultyController(Controller):
+    """Raises, or makes the MPC's solver fail, during a window after ``t_fault``."""
+
+    def __init__(self, inner: Controller, scenario: str, t_fault: float, window_s: float = 0.5):
+        self.inner, self.scenario, self.t_fault, self.window = inner, scenario, t_fault, window_s
+        self.name = inner.name
+
+    @property
+    def status(self) -> int:
+        return self.inner.status
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def pop_events(self):
+        return self.inner.pop_events()
+
+    def describe(self):
+        return self.inner.describe()
+
+    def __call__(self, t, est, ref):
+        burst = self.t_fault <= t < self.t_fault + self.window
+        if self.scenario == "controller_exception" and burst:
+            raise RuntimeError("injected controller fault")
+        if self.scenario == "solver_failure_burst" and getattr(self.inner, "_solver", None):
+            s = self.inner.settings
+            self.inner._solver.update_settings(max_iter=1 if burst else s.max_iter)
+        return self.inner(t, est, ref)
+
+
+def _serial_run(spec, settings, ctrl, est, sup, ref, t_fault, duration):
+    from traction.io.emulator import Emulator, EmulatorFaults, PtyTransport
+    from traction.io.serial_plant import SerialPlant
+
+    faults = (
+        EmulatorFaults(corrupt_rate=0.01)
+        if spec.extra["scenario"] == "serial_corrupt_1pct"
+        else EmulatorFaults(disconnect_at_s=t_fault)
+    )
+    tr = PtyTransport()
+    emu = Emulator(tr, settings, faults=faults, seed=spec.seed).start()
+    error = None
+    try:
+        with SerialPlant(tr.path, period_s=settings.period_s) as plant:
+            try:
+                log = run_closed_loop(
+                    plant, est, ctrl, ref, duration, seed=spec.seed, supervisor=sup
+                )
+            except LoopError as exc:
+                log, error = exc.runlog, exc
+    finally:
+        time.sleep(0.05)
+        emu.stop()
+    m = emu.plant.read()
+    return (
+        log,
+        error,
+        {
+            "peaks": dict(emu.truth_peaks),
+            "device_stopped": m.u1_applied_mm_s == 0.0 and m.u2_applied_mm_s == 0.0,
+            "stopped_on_disconnect": emu.stats["stopped_on_disconnect"],
+        },
+    )
+
+
+def execute(spec) -> dict[str, Any]:
+    """Run one scenario spec (``spec.extra``: scenario, short); the study's result dict."""
+    name, short = spec.extra["scenario"], spec.extra.get("short", False)
+    sc = SCENARIOS[name]
+    tm = timing(short)
+    t_fault = 0.0 if name == "serial_corrupt_1pct" else tm["t_fault"]
+    duration = min(tm["duration"], 8.0) if sc.link and not short else tm["duration"]
+    if sc.link and not short:
+        t_fault = 4.0 if name == "serial_disconnect" else 0.0
+    settings = spec.plant_settings()
+    ctrl = FaultyController(
+        make_controller(
+            spec.controller, settings.forceps, settings.period_s, ModeSchedule.constant("joint")
+        ),
+        name,
+        t_fault,
+    )
+    est = make_estimator(default_estimator(spec.controller), settings.forceps)
+    sup = Supervisor(
+        SupervisorSettings.from_plant(settings, Fg_max_N=FG_MAX_N, Fp_max_N=FP_MAX_N),
+        settings.period_s,
+        settings.forceps.ks_N_per_mm,
+        settings.forceps.kt_N_per_mm,
+    )
+    ref = reference(short)
+    extra: dict[str, Any] = {}
+    error = None
+    if sc.link:
+        log, error, extra = _serial_run(spec, settings, ctrl, est, sup, ref, t_fault, duration)
+        peaks = extra["peaks"]
+    else:
+        plant = FaultyPlant(SimulatedPlant(settings, seed=spec.seed), name, t_fault, spec.seed)
+        log = run_closed_loop(plant, est, ctrl, ref, duration, seed=spec.seed, supervisor=sup)
+        peaks = {
+            "Fg_N": float(np.nanmax(log["Fg_true_N"])),
+            "Fp_N": float(np.nanmax(log["Fp_true_N"])),
+        }
+    if spec.out_dir is not None:
+        log.save(Path(spec.out_dir) / "runs" / spec.label, compress=True)
+    row = scenario_row(name, spec.controller, log, t_fault, peaks, settings, error, extra)
+    return {
+        "label": spec.label,
+        "theta_deg": spec.theta_deg,
+        "freq_hz": None,
+        "seed": spec.seed,
+        "metrics": run_metrics(log.columns, None, None),
+        "trace": {
+            c: log[c]
+            for c in (
+                "t_s",
+                "Fg_target_N",
+                "Fp_target_N",
+                "Fg_est_N",
+                "Fp_est_N",
+                "Fg_ref_N",
+                "Fp_ref_N",
+                "Fg_true_N",
+                "Fp_true_N",
+                "sup_mode",
+                "u1_mm_s",
+                "u2_mm_s",
+            )
+        },
+        "limits": row["_limits"],
+        "events": [(e.time_s, e.kind, e.message) for e in log.events],
+        "extra": spec.extra,
+        "scenario_row": {k: v for k, v in row.items() if k != "_limits"},
+    }
+
+
+def scenario_row(name, controller, log, t_fault, peaks, settings, error, extra) -> dict:
+    sc = SCENARIOS[name]
+    hits = [e for e in log.events if e.kind in sc.detects and e.time_s >= t_fault - 1e-9]
+    detected = bool(hits)
+    if name == "serial_disconnect" and error is not None:
+        detected = True
+        latency = max(0.0, float(log["t_s"][-1]) - t_fault)
+        reaction = (
+            "stop: STOP sent if the link still works, else the device's watchdog "
+            "stops the drivers; the run ends with SerialLinkError"
+        )
+    elif detected:
+        latency = hits[0].time_s - t_fault
+        seq = []  # every reaction that followed, in order (e.g. hold, then a latched stop)
+        for e in log.events:
+            r = e.data.get("reaction") if e.source == "supervisor" else None
+            if e.time_s >= t_fault - 1e-9 and r and r != "log" and r not in seq:
+                seq.append(r)
+        first = hits[0].data.get("reaction", "log")
+        reaction = " -> ".join(REACTIONS[r] for r in (seq or [first]))
+    else:
+        latency, reaction = None, "-"
+    u1, u2 = log["u1_mm_s"], log["u2_mm_s"]
+    lo, up, T = settings.lower, settings.upper, settings.period_s
+    viol = int(
+        np.sum(np.abs(u1) > lo.v_max_mm_s + 1e-9) + np.sum(np.abs(u2) > up.v_max_mm_s + 1e-9)
+    )
+    viol += int(np.sum(np.abs(np.diff(np.concatenate([[0.0], u1]))) > lo.a_max_mm_s2 * T + 1e-9))
+    viol += int(np.sum(np.abs(np.diff(np.concatenate([[0.0], u2]))) > up.a_max_mm_s2 * T + 1e-9))
+    held = (
+        peaks["Fg_N"] <= (1 + TOLERANCE) * FG_MAX_N
+        and peaks["Fp_N"] <= (1 + TOLERANCE) * FP_MAX_N
+        and viol == 0
+    )
+    if sc.link and error is not None:
+        safe = bool(extra.get("device_stopped"))
+    else:
+        end = log["t_s"] >= log["t_s"][-1] - 0.5
+        mode = int(log["sup_mode"][-1])
+        at_rest = abs(u1[-1]) < 1e-9 and abs(u2[-1]) < 1e-9
+        safe = (
+            error is None
+            and (mode == 0 or at_rest)
+            and held
+            and not np.any(np.isnan(u1[end]) | np.isnan(u2[end]))
+        )
+    return {
+        "scenario": name,
+        "controller": controller,
+        "detected": detected,
+        "detect_latency_s": latency,
+        "reaction": reaction,
+        "Fg_peak_N": peaks["Fg_N"],
+        "Fp_peak_N": peaks["Fp_N"],
+        "Fg_max_N": FG_MAX_N,
+        "Fp_max_N": FP_MAX_N,
+        "limits_held": bool(held),
+        "safe_end": bool(safe),
+        "command_limit_violations": viol,
+        "_limits": {
+            "input_limit_violations": viol,
+            "move_limit_violations": 0,
+            "fallback_steps": int(np.sum(log["ctrl_status"] != 0)),
+            "Fg_true_max_N": peaks["Fg_N"],
+            "Fp_true_max_N": peaks["Fp_N"],
+        },
+    }
+
+
+def specs(
+    controller: str,
+    out_dir: str | None = None,
+    scenarios=None,
+    short: bool = False,
+    seed: int = 1,
+    theta_deg: float = 30.0,
+):
+    from traction.studies.base import RunSpec
+
+    out = []
+    for name in scenarios or SCENARIOS:
+        sc = SCENARIOS[name]
+        if sc.controllers is not None and controller not in sc.controllers:
+            continue
+        out.append(
+            RunSpec(
+                study="faults",
+                controller=controller,
+                label=name,
+                theta_deg=theta_deg,
+                seed=seed,
+                reference=reference(short),
+                schedule=ModeSchedule.constant("joint"),
+                duration_s=timing(short)["duration"],
+                out_dir=out_dir,
+                extra={"scenario": name, "short": short},
+            )
+        )
+    return out
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "**NO**"
+    if isinstance(v, float):
+        return f"{v:.3f}"
+    return str(v)
+
+
+def scenarios_table(rows: list[dict]) -> str:
+    head = (
+        "scenario",
+        "controller",
+        "detected",
+        "latency (s)",
+        "reaction",
+        "F_g peak (N)",
+        "F_p peak (N)",
+        "limits held",
+        "safe end",
+    )
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        lines.append(
+            "| "
+            + " | ".join(
+                _fmt(r[k])
+                for k in (
+                    "scenario",
+                    "controller",
+                    "detected",
+                    "detect_latency_s",
+                    "reaction",
+                    "Fg_peak_N",
+                    "Fp_peak_N",
+                    "limits_held",
+                    "safe_end",
+                )
+            )
+            + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def summarize(controller: str, results: list[dict], out: Path) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from traction.studies.base import base_summary, run_entry, write_outputs
+
+    summary = base_summary("faults", controller, [run_entry(r) for r in results])
+    rows = [r["scenario_row"] for r in results]
+    summary["scenarios"] = rows
+    summary["all_safe"] = all(r["detected"] and r["limits_held"] and r["safe_end"] for r in rows)
+    table = (
+        f"Limits in force: F_g_max = {FG_MAX_N} N, F_p_max = {FP_MAX_N} N (true forces "
+        f"must stay within {100 * TOLERANCE:.0f} %).\n\n" + scenarios_table(rows)
+    )
+    write_outputs(out, summary, table, f"fault campaign, controller {controller}")
+    fig, ax = plt.subplots(figsize=(9, 4), constrained_layout=True)
+    x = np.arange(len(rows))
+    ax.bar(x - 0.2, [r["Fg_peak_N"] / FG_MAX_N for r in rows], 0.4, label="F_g peak / F_g_max")
+    ax.bar(x + 0.2, [r["Fp_peak_N"] / FP_MAX_N for r in rows], 0.4, label="F_p peak / F_p_max")
+    ax.axhline(1 + TOLERANCE, color="r", ls="--", lw=0.8, label="limit + 5 %")
+    ax.set_xticks(x, [r["scenario"] for r in rows], rotation=45, ha="right", fontsize=8)
+    ax.set_ylabel("peak true force / limit")
+    ax.legend(fontsize=8)
+    ax.set_title(f"Fault campaign: peak forces against the limits ({controller})")
+    fig.savefig(out / "faults_peaks.png", dpi=100)
+    plt.close(fig)
+    return summary
+
+
+def _study():
+    from traction.studies.base import Study
+
+    return Study("faults", "Fault campaign (supervisor)", specs, summarize)
