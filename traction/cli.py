@@ -55,23 +55,26 @@ def cmd_model(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_simulate(args: argparse.Namespace) -> int:
+def _run_and_report(args, plant, settings, limits) -> int:
+    """The closed loop of ``simulate`` and ``run``: stream the log to ``--out``, plot it,
+    report; a failure keeps the partial log (exit 1), Ctrl-C too (exit 130)."""
     from traction.control import default_estimator, make_controller
     from traction.estimation import make_estimator
-    from traction.io import SimulatedPlant
     from traction.loop import LoopError, run_closed_loop
     from traction.reference import make_profile
+    from traction.supervisor import Supervisor
 
-    settings = _plant_settings(args)
     reference = make_profile(args.profile)
-    plant = SimulatedPlant(settings, seed=args.seed)
     controller = make_controller(args.controller, settings.forceps, settings.period_s)
     estimator = make_estimator(default_estimator(args.controller), settings.forceps)
+    supervisor = Supervisor(
+        limits, settings.period_s, settings.forceps.ks_N_per_mm, settings.forceps.kt_N_per_mm
+    )
     out = Path(args.out)
 
     def progress(frac: float) -> None:
         if sys.stderr.isatty():
-            print(f"\r  simulating {args.profile}: {100 * frac:5.1f} %", end="", file=sys.stderr)
+            print(f"\r  running {args.profile}: {100 * frac:5.1f} %", end="", file=sys.stderr)
 
     meta = {"profile": args.profile, "command": sys.argv}
     try:
@@ -86,10 +89,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                 meta=meta,
                 progress=progress,
                 out_dir=out,
+                supervisor=supervisor,
             )
     except LoopError as exc:
-        print(file=sys.stderr)
-        print(f"error: {exc}; partial log written to {out}", file=sys.stderr)
+        print(f"\ntraction: error: {exc}; partial log written to {out}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"\ninterrupted; the log so far is in {out}", file=sys.stderr)
@@ -98,7 +101,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(file=sys.stderr)
     log.write_parquet(out)
     log.plot(out / "run.png")
-    events = [e for e in log.events if e.kind != "command_clip_end"]
+    events = [e for e in log.events if not e.kind.endswith(("_cleared", "clip_end"))]
     print(
         f"wrote {out / 'run.csv'} ({len(log)} rows), {out / 'events.csv'} "
         f"({len(log.events)} events), {out / 'meta.json'}, {out / 'run.png'}"
@@ -107,7 +110,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"  event t={e.time_s:7.3f} s  {e.kind}: {e.message}")
     if len(events) > 10:
         print(f"  ... {len(events) - 10} more in events.csv")
+    counters = getattr(plant, "counters", None)
+    if counters is not None:
+        print(f"link: {counters}, decoder errors {plant.decoder.errors}")
     return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from traction.io import SimulatedPlant
+    from traction.supervisor import SupervisorSettings
+
+    settings = _plant_settings(args)
+    plant = SimulatedPlant(settings, seed=args.seed)
+    return _run_and_report(args, plant, settings, SupervisorSettings.from_plant(settings))
 
 
 def _print_step(summary: dict) -> None:
@@ -196,78 +211,37 @@ def cmd_emulate(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from traction.control import default_estimator, make_controller
-    from traction.estimation import make_estimator
     from traction.io import SimulatedPlant
     from traction.io.serial_plant import SerialLinkError, SerialPlant
-    from traction.loop import LoopError, run_closed_loop
-    from traction.reference import make_profile
+    from traction.supervisor import SupervisorSettings
 
     settings = _plant_settings(args)
-    reference = make_profile(args.profile)
-    if args.plant == "serial":
-        if not args.port:
-            raise ValueError("--plant serial needs --port PATH (the device or emulator path)")
-        try:
-            plant = SerialPlant(
-                args.port,
-                period_s=settings.period_s,
-                baudrate=args.baud,
-                watchdog_ms=args.watchdog_ms,
-                lockstep=args.lockstep,
-                reconnect_s=args.reconnect,
-            )
-        except SerialLinkError as exc:
-            print(f"traction: error: {exc}", file=sys.stderr)
-            return 2
-        if abs(plant.hello.ks_N_per_mm - settings.forceps.ks_N_per_mm) > 1e-6:
-            print(
-                f"note: the device's spring is {plant.hello.ks_N_per_mm} N/mm, the model's "
-                f"{settings.forceps.ks_N_per_mm}; using the device's",
-                file=sys.stderr,
-            )
-            settings = override(settings, {"forceps": {"ks_N_per_mm": plant.hello.ks_N_per_mm}})
-    else:
+    if args.plant == "sim":
         plant = SimulatedPlant(settings, seed=args.seed)
-    controller = make_controller(args.controller, settings.forceps, settings.period_s)
-    estimator = make_estimator(default_estimator(args.controller), settings.forceps)
-    from traction.supervisor import Supervisor, SupervisorSettings
-
-    limits = (
-        SupervisorSettings.from_hello(plant.hello)
-        if args.plant == "serial"
-        else SupervisorSettings.from_plant(settings)
-    )
-    supervisor = Supervisor(
-        limits, settings.period_s, settings.forceps.ks_N_per_mm, settings.forceps.kt_N_per_mm
-    )
-    out = Path(args.out)
-    meta = {"profile": args.profile, "command": sys.argv}
+        return _run_and_report(args, plant, settings, SupervisorSettings.from_plant(settings))
+    if not args.port:
+        raise ValueError("--plant serial needs --port PATH (the device or emulator path)")
     try:
-        with plant:
-            log = run_closed_loop(
-                plant,
-                estimator,
-                controller,
-                reference,
-                args.duration,
-                seed=args.seed,
-                meta=meta,
-                out_dir=out,
-                supervisor=supervisor,
-            )
-    except LoopError as exc:
-        print(f"traction: error: {exc}; partial log written to {out}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"\ninterrupted; the log so far is in {out}", file=sys.stderr)
-        return 130
-    log.write_parquet(out)
-    log.plot(out / "run.png")
-    print(f"wrote {out / 'run.csv'} ({len(log)} rows) and {out / 'run.png'}")
-    if args.plant == "serial":
-        print(f"link: {plant.counters}, decoder errors {plant.decoder.errors}")
-    return 0
+        plant = SerialPlant(
+            args.port,
+            period_s=settings.period_s,
+            baudrate=args.baud,
+            watchdog_ms=args.watchdog_ms,
+            lockstep=args.lockstep,
+            reconnect_s=args.reconnect,
+        )
+    except SerialLinkError as exc:
+        print(f"traction: error: {exc}", file=sys.stderr)
+        return 2
+    ks = plant.hello.ks_N_per_mm
+    if abs(ks - settings.forceps.ks_N_per_mm) > 1e-6:
+        print(
+            f"note: the device's spring is {ks} N/mm, the model's "
+            f"{settings.forceps.ks_N_per_mm}; using the device's",
+            file=sys.stderr,
+        )
+        settings = override(settings, {"forceps": {"ks_N_per_mm": ks}})
+    return _run_and_report(args, plant, settings, SupervisorSettings.from_hello(plant.hello))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -301,7 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="closed-loop run on the simulated plant")
     plant_args(s)
     s.add_argument("--profile", default="traction", choices=sorted(PROFILES))
-    s.add_argument("--controller", default="decoupled-p", choices=list(CONTROLLERS))
+    s.add_argument("--controller", default="pid", choices=list(CONTROLLERS))
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--duration", type=float, default=None, help="s (default: the profile's)")
     s.add_argument(

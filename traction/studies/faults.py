@@ -29,6 +29,7 @@ from traction.io.interface import Command, Measurement, Plant
 from traction.loop import LoopError, run_closed_loop
 from traction.metrics import run_metrics
 from traction.reference import PiecewiseLinear, traction_profile
+from traction.studies.base import TRACE_COLUMNS
 from traction.supervisor import REACTIONS, Supervisor, SupervisorSettings
 
 FG_MAX_N, FP_MAX_N = 0.3, 2.4
@@ -260,23 +261,7 @@ def execute(spec) -> dict[str, Any]:
         "freq_hz": None,
         "seed": spec.seed,
         "metrics": run_metrics(log.columns, None, None),
-        "trace": {
-            c: log[c]
-            for c in (
-                "t_s",
-                "Fg_target_N",
-                "Fp_target_N",
-                "Fg_est_N",
-                "Fp_est_N",
-                "Fg_ref_N",
-                "Fp_ref_N",
-                "Fg_true_N",
-                "Fp_true_N",
-                "sup_mode",
-                "u1_mm_s",
-                "u2_mm_s",
-            )
-        },
+        "trace": {c: log[c] for c in (*TRACE_COLUMNS, "sup_mode")},
         "limits": row["_limits"],
         "events": [(e.time_s, e.kind, e.message) for e in log.events],
         "extra": spec.extra,
