@@ -88,9 +88,14 @@ def test_release_opens_the_jaws_and_backoff_eases_the_pull_within_the_move_limit
 def test_spring_sensing_range():
     sup = Supervisor(S, T)
     run(sup, [(meas(0.0), est(0.0, Fs_N=S.Fs_max_N))])
-    assert "spring_out_of_range" not in kinds(sup)
+    assert not [k for k in kinds(sup) if k.startswith("spring")]
     run(sup, [(meas(0.01), est(0.01, Fs_N=S.Fs_max_N + 1e-6))])
-    assert "spring_out_of_range" in kinds(sup) and sup.mode == "hold"
+    assert "spring_over_range" in kinds(sup) and sup.mode == "release"
+    sup = Supervisor(S, T)
+    run(sup, [(meas(0.0), est(0.0, Fs_N=S.Fs_min_N))])
+    assert not [k for k in kinds(sup) if k.startswith("spring")]
+    run(sup, [(meas(0.01), est(0.01, Fs_N=S.Fs_min_N - 1e-6))])
+    assert "spring_under_range" in kinds(sup) and sup.mode == "hold"
 
 
 def test_camera_stale_at_its_age():
@@ -271,3 +276,31 @@ def test_a_stuck_gauge_stays_suspect_while_held_still_and_clears_when_it_reads_a
     k0 = n + 201
     run(sup, [(m(k0 + k, Fd_N=1.0 + 0.001 * k), est((k0 + k) * T)) for k in range(80)])
     assert "gauge_stuck" not in sup.active and sup.mode == "normal"
+
+
+@pytest.mark.parametrize("controller", ["pid", "mpc"])
+def test_nominal_runs_trigger_no_reaction_even_at_the_edge_of_the_spring_range(controller):
+    """theta = 10 deg needs F_s ~ 4.9 N for F_g = 0.2 N: the supervisor must not get in the
+    way of a fault-free run (only logged conditions, e.g. move limiting)."""
+    from traction.control import default_estimator, make_controller
+    from traction.estimation import make_estimator
+    from traction.io import SimulatedPlant, preset
+    from traction.loop import run_closed_loop
+    from traction.reference import traction_profile
+    from traction.settings import override
+
+    s = override(preset("bench"), {"forceps": {"theta_deg": 10.0}})
+    log = run_closed_loop(
+        SimulatedPlant(s, seed=1),
+        make_estimator(default_estimator(controller), s.forceps),
+        make_controller(controller, s.forceps, s.period_s),
+        traction_profile(),
+        seed=1,
+    )
+    reactions = [
+        e
+        for e in log.events
+        if e.source == "supervisor" and e.data.get("reaction") not in (None, "log")
+    ]
+    assert reactions == []
+    assert (log["sup_mode"] == 0).all()

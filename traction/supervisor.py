@@ -7,15 +7,16 @@ starts (with its cause and the reaction) and when it clears. Reactions, in prior
 - **stop** (latched for the run): the controller raised ``latch_after`` times in a row, or the
   grasp was lost (F_p collapsed while pulling): a controller that keeps failing, or a tissue
   no longer held, needs the operator. The drivers decelerate to zero within the move limits.
-- **release** (F_g above F_g_max): open the jaws slowly (u2 = -release speed) with the pull
-  held (u1 = 0): F_g is raised only by the cable, so slackening it lowers F_g directly, and
-  slowly so the tissue is not dropped.
+- **release** (F_g above F_g_max, or the spring beyond its sensing range): open the jaws
+  slowly (u2 = -release speed) with the pull held (u1 = 0): F_g and F_s are raised only by
+  the cable, so slackening it lowers them directly, and slowly so the tissue is not dropped.
+  (Holding still would keep the spring where it is: out of range for good.)
 - **back off** (F_p above F_p_max): ease the pull (u1 = -back-off speed) with the grasp held
   (u2 = 0): moving the instrument towards the tissue lowers F_p without loosening the grip.
 - **hold still** (the forces cannot be trusted or the controller failed): a NaN or
   out-of-range sensor value, a saturated gauge, a stale or frozen camera, a gauge stuck or
-  noisy beyond ``gauge_noise_N``, no fresh sensor frame (stale data), spring force
-  outside its sensing range, a sudden force jump, the controller raising or returning
+  noisy beyond ``gauge_noise_N``, no fresh sensor frame (stale data), a spring force below
+  its sensing range, a sudden force jump, the controller raising or returning
   garbage, or ``overrun_latch`` deadline overruns in a row: decelerate to zero within the
   move limits and wait until the cause has been gone for ``clear_s``. Moving on bad data is
   the danger; standing still is safe for the tissue.
@@ -54,7 +55,7 @@ class SupervisorSettings:
     Fg_max_N: float = param(1.0, lo=0.0, lo_open=True, unit="N", doc="tissue break")
     Fp_max_N: float = param(3.0, lo=0.0, lo_open=True, unit="N", doc="tissue split")
     Fs_min_N: float = param(-0.5, unit="N", doc="spring sensing range, with noise margin")
-    Fs_max_N: float = param(5.0, unit="N")
+    Fs_max_N: float = param(5.25, unit="N", doc="0-5 N plus the 5 % allowed on every limit")
     gauge_range_N: float = param(20.0, lo=0.0, lo_open=True, unit="N")
     release_mm_s: float = param(0.5, lo=0.0, lo_open=True, unit="mm/s")
     backoff_mm_s: float = param(1.0, lo=0.0, lo_open=True, unit="mm/s")
@@ -151,7 +152,8 @@ CONDITIONS = {
     "gauge_stuck": "hold",
     "gauge_noisy": "hold",
     "frames_lost": "hold",
-    "spring_out_of_range": "hold",
+    "spring_over_range": "release",
+    "spring_under_range": "hold",
     "force_jump": "hold",
     "controller_error": "hold",
     "controller_garbage": "hold",
@@ -348,9 +350,15 @@ class Supervisor:
         )
         self._set(
             t,
-            "spring_out_of_range",
-            not s.Fs_min_N <= est.Fs_N <= s.Fs_max_N,
-            f"F_s {est.Fs_N:.3f} N outside [{s.Fs_min_N}, {s.Fs_max_N}] N",
+            "spring_over_range",
+            est.Fs_N > s.Fs_max_N,
+            f"F_s {est.Fs_N:.3f} N above the sensing range ({s.Fs_max_N} N)",
+        )
+        self._set(
+            t,
+            "spring_under_range",
+            est.Fs_N < s.Fs_min_N,
+            f"F_s {est.Fs_N:.3f} N below the sensing range ({s.Fs_min_N} N)",
         )
         self._hist.append((t, est.Fp_N, est.dp_mm))
         while self._hist and self._hist[0][0] < t - 0.1 - 1e-9:
