@@ -241,7 +241,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         settings = override(settings, {"forceps": {"ks_N_per_mm": ks}})
-    return _run_and_report(args, plant, settings, SupervisorSettings.from_hello(plant.hello))
+    # on the wall clock a step must fit in its period: the supervisor checks the deadline
+    limits = SupervisorSettings.from_hello(plant.hello, deadline_s=settings.period_s)
+    return _run_and_report(args, plant, settings, limits)
 
 
 def build_parser() -> argparse.ArgumentParser:
