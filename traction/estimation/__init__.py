@@ -1,10 +1,11 @@
 """Raw sensors -> forces, model state and tissue parameters."""
 
 from traction.estimation.compensated import CompensatedEstimator, CompensatedSettings
+from traction.estimation.observer import ObserverEstimator, ObserverSettings
 from traction.estimation.paper import Estimate, PaperEstimator
 from traction.model.params import ModelParams
 
-ESTIMATORS = ("paper", "compensated")
+ESTIMATORS = ("paper", "compensated", "observer")
 
 
 def make_estimator(name: str, params: ModelParams):
@@ -13,6 +14,8 @@ def make_estimator(name: str, params: ModelParams):
         return PaperEstimator(params)
     if name == "compensated":
         return CompensatedEstimator(params)
+    if name == "observer":
+        return ObserverEstimator(params)
     raise ValueError(f"unknown estimator {name!r}; known: {list(ESTIMATORS)}")
 
 
@@ -21,6 +24,8 @@ __all__ = [
     "CompensatedEstimator",
     "CompensatedSettings",
     "Estimate",
+    "ObserverEstimator",
+    "ObserverSettings",
     "PaperEstimator",
     "make_estimator",
 ]

@@ -180,6 +180,35 @@ class RunLog:
         return log
 
 
+def measurements(columns: Mapping[str, np.ndarray]) -> list:
+    """The measurements a run's log recorded (for replaying estimators on the same data)."""
+    from traction.io.interface import Measurement
+
+    c = columns
+    out = []
+    for k in range(len(c["t_s"])):
+        t = float(c["t_s"][k])
+        fid = int(c["cam_frame_id"][k])
+        out.append(
+            Measurement(
+                time_s=t,
+                seq=int(c["seq"][k]),
+                Fd_N=float(c["Fd_N"][k]),
+                ts_mm=float(c["ts_mm"][k]),
+                cam_frame_id=fid,
+                cam_time_s=t - float(c["cam_age_s"][k]) if fid >= 0 else math.nan,
+                dl_mm=float(c["dl_mm"][k]),
+                du_mm=float(c["du_mm"][k]),
+                Fg_ref_N=float(c["Fg_ref_N"][k]),
+                Fp_ref_N=float(c["Fp_ref_N"][k]),
+                u1_applied_mm_s=float(c["u1_applied_mm_s"][k]),
+                u2_applied_mm_s=float(c["u2_applied_mm_s"][k]),
+                flags=int(c["flags"][k]),
+            )
+        )
+    return out
+
+
 def _jsonable(v: Any) -> Any:
     if isinstance(v, Mapping):
         return {str(k): _jsonable(x) for k, x in v.items()}

@@ -289,7 +289,8 @@ class SerialPlant(Plant):
             self._reconnect_or_fail(f"no sensor frame from {self.port} for {age:.3f} s")
             return self._meas
         self._meas = self._take(
-            frame, stale=age > self.stale_after_s  # the same frame again is no fault by itself
+            frame,
+            stale=age > self.stale_after_s,  # the same frame again is no fault by itself
         )
         return self._meas
 

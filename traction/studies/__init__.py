@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from traction.studies import faults, grasp, mismatch, pull, step, traction_profile
+from traction.studies import estimation, faults, grasp, mismatch, pull, step, traction_profile
 from traction.studies.base import RunSpec, Study, run_specs
 
 STUDIES: dict[str, Study] = {
@@ -20,6 +20,7 @@ STUDIES: dict[str, Study] = {
         pull.STUDY,
         traction_profile.STUDY,
         mismatch.STUDY,
+        estimation.STUDY,
         faults._study(),
     )
 }

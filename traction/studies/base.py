@@ -49,6 +49,13 @@ TRACE_COLUMNS = (
     "u1_applied_mm_s",
     "u2_applied_mm_s",
     "ctrl_status",
+    # the measurement itself, so estimators can be replayed on the same data
+    "seq",
+    "Fd_N",
+    "ts_mm",
+    "cam_frame_id",
+    "cam_age_s",
+    "flags",
 )
 
 
