@@ -9,7 +9,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from traction.studies import estimation, faults, grasp, mismatch, pull, step, traction_profile
+from traction.studies import (
+    estimation,
+    faults,
+    grasp,
+    identification,
+    mismatch,
+    pull,
+    step,
+    traction_profile,
+)
 from traction.studies.base import RunSpec, Study, run_specs
 
 STUDIES: dict[str, Study] = {
@@ -21,6 +30,7 @@ STUDIES: dict[str, Study] = {
         traction_profile.STUDY,
         mismatch.STUDY,
         estimation.STUDY,
+        identification.STUDY,
         faults._study(),
     )
 }

@@ -44,6 +44,7 @@ TRACE_COLUMNS = (
     "dl_mm",
     "du_mm",
     "dp_true_mm",
+    "ts_true_mm",
     "u1_mm_s",
     "u2_mm_s",
     "u1_applied_mm_s",
@@ -94,6 +95,8 @@ def execute(spec: RunSpec) -> dict[str, Any]:
         return faults.execute(spec)
     settings = spec.plant_settings()
     plant = SimulatedPlant(settings, seed=spec.seed)
+    if spec.extra.get("stiffness_events"):
+        plant = _ScheduledStiffness(plant, spec.extra["stiffness_events"])
     model = settings.forceps
     if spec.controller_options.get("model_params"):
         model = model.with_(**spec.controller_options["model_params"])
@@ -130,6 +133,23 @@ def execute(spec: RunSpec) -> dict[str, Any]:
         "events": [(e.time_s, e.kind, e.message) for e in log.events],
         "extra": spec.extra,
     }
+
+
+class _ScheduledStiffness(SimulatedPlant):
+    """A simulated plant whose tissue stiffness changes at scripted times (cuts)."""
+
+    def __init__(self, inner: SimulatedPlant, events) -> None:
+        self.__dict__.update(inner.__dict__)
+        self._script = sorted(events)
+
+    def reset(self, seed=None):
+        self._todo = list(self._script)
+        return super().reset(seed)
+
+    def write(self, cmd) -> None:
+        super().write(cmd)
+        while self._todo and self.read().time_s >= self._todo[0][0] - 1e-9:
+            self.scale_stiffness(self._todo.pop(0)[1])
 
 
 def limit_check(log, settings) -> dict[str, Any]:
