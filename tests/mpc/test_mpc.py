@@ -12,7 +12,7 @@ from traction.model import ModelParams, grasp_ratio
 from traction.mpc import MPC, STATUS_OK, STATUS_SOLVER_FALLBACK, MPCSettings
 from traction.mpc.qp import CondensedQP, prediction
 from traction.reference import PiecewiseLinear, step, traction_profile
-from traction.settings import SettingsError
+from traction.settings import SettingsError, override
 
 
 def estimate(x0, y, healthy=True):
@@ -230,3 +230,29 @@ def test_a_nonlinear_tissue_law_plugs_in_and_is_relinearized():
     late = log["t_s"] > 8.0
     assert np.abs(log["Fp_true_N"][late] - 1.5).max() < 0.02
     assert np.all(log["ctrl_status"][log["t_s"] > 1.0] == STATUS_OK)
+
+
+def test_adaptive_mpc_updates_the_qp_data_not_its_structure():
+    from traction.estimation import ObserverEstimator
+    from traction.mpc.adaptive import AdaptiveMPC
+
+    ps = override(preset("bench"), {"tissue": {"law": "kelvin_voigt", "k0_N_per_mm": 0.25}})
+    wrong = ps.forceps.with_(kt_N_per_mm=0.125)  # half the truth
+    ctrl = AdaptiveMPC(wrong)
+    solvers = []
+    original = ctrl.mpc.qp.matrices
+
+    def spy(*a, **k):
+        solvers.append(id(ctrl.mpc._solver))
+        return original(*a, **k)
+
+    ctrl.mpc.qp.matrices = spy
+    ref = PiecewiseLinear(
+        (0.0, 2.0, 3.0, 9.0, 12.0), (0.0, 0.2, 0.2, 0.2, 0.2), (0.0, 0.0, 0.0, 1.5, 1.5)
+    )
+    log = run_closed_loop(
+        SimulatedPlant(ps, seed=1), ObserverEstimator(wrong), ctrl, ref, 12.0, seed=1
+    )
+    assert ctrl.updates >= 1 and ctrl.mpc.tissue[0] == pytest.approx(0.25, rel=0.1)
+    assert len(set(solvers[1:])) == 1  # one OSQP problem, set up once; later only updated
+    assert np.abs(log["Fp_true_N"][log["t_s"] > 11.5] - 1.5).max() < 0.02

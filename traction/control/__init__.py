@@ -7,11 +7,11 @@ from traction.control.modes import MODES, ModeSchedule
 from traction.control.simple import DecoupledP, Feedforward, Hold
 from traction.model.params import ModelParams
 
-CONTROLLERS = ("pid", "mpc", "decoupled-p", "feedforward", "hold")
+CONTROLLERS = ("pid", "mpc", "mpc-adaptive", "decoupled-p", "feedforward", "hold")
 
-#: each controller's estimator: the PID keeps the paper's; the MPC uses the latency-
-#: compensated one (its forces at loop rate are part of the MPC's design)
-DEFAULT_ESTIMATORS = {"mpc": "compensated"}
+#: each controller's estimator: the PID keeps the paper's; the MPCs use the multi-rate
+#: observer (forces at loop rate, the camera's latency compensated: part of their design)
+DEFAULT_ESTIMATORS = {"mpc": "observer", "mpc-adaptive": "observer"}
 
 
 def default_estimator(controller: str) -> str:
@@ -33,6 +33,11 @@ def make_controller(
         from traction.mpc import MPC, MPCSettings
 
         return MPC(params, MPCSettings(period_s=period_s), schedule)
+    if name == "mpc-adaptive":
+        from traction.mpc import MPCSettings
+        from traction.mpc.adaptive import AdaptiveMPC
+
+        return AdaptiveMPC(params, MPCSettings(period_s=period_s), schedule)
     if name == "decoupled-p":
         return DecoupledP(params)
     if name == "feedforward":

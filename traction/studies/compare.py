@@ -19,7 +19,7 @@ from traction.studies import STUDIES, get_study
 from traction.studies.base import fmt, run_specs
 
 #: controllers compared by default: the baseline and, as they land, its challengers
-DEFAULT_CONTROLLERS = ("pid", "mpc")
+DEFAULT_CONTROLLERS = ("pid", "mpc", "mpc-adaptive")
 
 
 def compare(
@@ -174,6 +174,27 @@ def targets(summaries: dict, challenger: str = "mpc", baseline: str = "pid") -> 
         lv = summaries["mismatch"][challenger]["steady_state_error_by_level_N"]
         worst = max(max(lv[k]["Fg"], lv[k]["Fp"]) for k in ("-50%", "+50%") if k in lv)
         add("mismatch +-50 %: steady-state error of the holds (N)", worst, "<=", 0.01)
+        ad = summaries["mismatch"].get("mpc-adaptive")
+        if ad is not None:
+            la = ad["steady_state_error_by_level_N"]
+            ratio = max(max(la[k]["Fg"] / lv[k]["Fg"], la[k]["Fp"] / lv[k]["Fp"]) for k in lv)
+            add(
+                "mismatch, every level: adaptive / plain MPC steady-state error (worst force)",
+                ratio,
+                "<=",
+                1.0,
+            )
+            r50 = max(
+                max(la[k]["Fg"] / lv[k]["Fg"], la[k]["Fp"] / lv[k]["Fp"])
+                for k in ("-50%", "+50%")
+                if k in lv
+            )
+            add(
+                "mismatch +-50 %: adaptive / plain MPC steady-state error (worst force)",
+                r50,
+                "<=",
+                0.999,
+            )
     return rows
 
 

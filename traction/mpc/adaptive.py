@@ -1,0 +1,73 @@
+"""The adaptive MPC: the MPC fed with the tissue identified online (``mpc-adaptive``).
+
+Each step the :class:`~traction.estimation.tissue_id.TissueID` is updated from the estimate
+and the drivers' velocities; when it is confident, its k_t, c_t (kept within
+[``lo``, ``hi``] times the nominal values, and changed only when they moved by more than
+``min_change``) become the MPC's model: only the QP's data change, its structure does not.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from traction.control.base import Controller
+from traction.control.modes import ModeSchedule
+from traction.estimation.paper import Estimate
+from traction.estimation.tissue_id import TissueID
+from traction.io.interface import Command
+from traction.model.params import ModelParams
+from traction.mpc.controller import MPC, MPCSettings
+from traction.reference import Reference
+
+
+class AdaptiveMPC(Controller):
+    name = "mpc-adaptive"
+
+    def __init__(
+        self,
+        params: ModelParams,
+        settings: MPCSettings | None = None,
+        schedule: ModeSchedule | None = None,
+        lo: float = 0.25,
+        hi: float = 4.0,
+        min_change: float = 0.05,
+    ) -> None:
+        self.params = params
+        self.mpc = MPC(params, settings, schedule)
+        self.tid = TissueID()
+        self.lo, self.hi, self.min_change = lo, hi, min_change
+        self.reset()
+
+    @property
+    def status(self) -> int:
+        return self.mpc.status
+
+    def reset(self) -> None:
+        self.mpc.reset()
+        self.tid.reset()
+        self.mpc.tissue = None
+        self.updates = 0
+        self._used = (self.params.kt_N_per_mm, self.params.ct_N_s_per_mm)
+
+    def pop_events(self):
+        return self.mpc.pop_events()
+
+    def __call__(self, t: float, est: Estimate, ref: Reference) -> Command:
+        v = self.mpc.v_hat.sum() if self.mpc.model.nx == 4 else self.mpc.u_prev.sum()
+        self.tid.update(est, float(v))
+        if self.tid.confident:
+            kt0, ct0 = self.params.kt_N_per_mm, self.params.ct_N_s_per_mm
+            kt = min(max(self.tid.kt, self.lo * kt0), self.hi * kt0)
+            ct = min(max(self.tid.ct, 0.0), self.hi * ct0)
+            if abs(kt - self._used[0]) > self.min_change * self._used[0]:
+                self.mpc.set_tissue((kt, ct))
+                self._used = (kt, ct)
+                self.updates += 1
+        return self.mpc(t, est, ref)
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            **self.mpc.describe(),
+            "controller": self.name,
+            "adaptive": {"lo": self.lo, "hi": self.hi, "min_change": self.min_change},
+        }
