@@ -15,11 +15,10 @@ and plots. The full multi-rate observer of the model is a later, richer estimato
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
 import math
-from collections import deque
 
+from traction.estimation.common import History, estimate_from_spring, nonfinite
 from traction.estimation.paper import Estimate
 from traction.io.interface import Measurement
 from traction.model.geometry import grasp_ratio
@@ -85,55 +84,22 @@ class CompensatedEstimator:
         self.innovation_mm = 0.0
         self.frame_id: int | None = None
         self.jumps = 0
-        self._times: deque[float] = deque()
-        self._du: deque[float] = deque()
-
-    def _du_at(self, t: float) -> float:
-        times = self._times
-        if t <= times[0]:
-            return self._du[0]
-        if t >= times[-1]:
-            return self._du[-1]
-        i = bisect.bisect_left(times, t)
-        t0, t1 = times[i - 1], times[i]
-        w = (t - t0) / (t1 - t0)
-        return self._du[i - 1] + w * (self._du[i] - self._du[i - 1])
+        self.history = History(self.settings.history_s, "du")
 
     def update(self, m: Measurement) -> Estimate:
-        p, s = self.params, self.settings
-        values = {"F_d": m.Fd_N, "d_l": m.dl_mm, "d_u": m.du_mm}
-        bad = [k for k, v in values.items() if not math.isfinite(v)]
+        s = self.settings
+        bad = nonfinite(F_d=m.Fd_N, d_l=m.dl_mm, d_u=m.du_mm)
         if not bad:
-            self._times.append(m.time_s)
-            self._du.append(m.du_mm)
-            while self._times and self._times[0] < m.time_s - s.history_s:
-                self._times.popleft()
-                self._du.popleft()
-            if m.cam_frame_id != self.frame_id and math.isfinite(m.ts_mm) and self._times:
+            self.history.append(m.time_s, du=m.du_mm)
+            if m.cam_frame_id != self.frame_id and math.isfinite(m.ts_mm):
                 self.frame_id = m.cam_frame_id
                 self.prior_mm = self.delta_mm
-                self.innovation_mm = m.ts_mm - self._du_at(m.cam_time_s) - self.prior_mm
+                du_then = self.history.at("du", m.cam_time_s)
+                self.innovation_mm = m.ts_mm - du_then - self.prior_mm
                 jump = abs(self.innovation_mm) > s.jump_sigma * self.innovation_sigma_mm
                 self.jumps += jump
                 k = 1.0 if jump else self.gain
                 self.delta_mm = self.prior_mm + k * self.innovation_mm
-        ts = m.du_mm + self.delta_mm
-        Fs = p.ks_N_per_mm * ts
-        problem = f"non-finite {', '.join(bad)}" if bad else ""
-        if not bad and m.camera_age_s > s.stale_after_s:
-            problem = f"camera frame {m.camera_age_s:.3f} s old"
-        return Estimate(
-            time_s=m.time_s,
-            Fg_N=self.G * m.Fd_N,
-            Fp_N=m.Fd_N - Fs,
-            Fs_N=Fs,
-            Fd_N=m.Fd_N,
-            dp_mm=m.dl_mm + ts,
-            ds_mm=m.dl_mm,
-            ts_mm=ts,
-            kt_N_per_mm=p.kt_N_per_mm,
-            ct_N_s_per_mm=p.ct_N_s_per_mm,
-            camera_age_s=m.camera_age_s,
-            healthy=not bad,
-            problem=problem,
-        )
+        stale = m.camera_age_s > s.stale_after_s
+        problem = f"camera frame {m.camera_age_s:.3f} s old" if stale else ""
+        return estimate_from_spring(self.params, self.G, m, m.du_mm + self.delta_mm, bad, problem)

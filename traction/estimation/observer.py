@@ -17,13 +17,12 @@ the tissue, a slip) re-opens the covariance so the filter re-learns at once.
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
 import math
-from collections import deque
 
 import numpy as np
 
+from traction.estimation.common import History, estimate_from_spring, nonfinite
 from traction.estimation.paper import Estimate
 from traction.io.interface import Measurement
 from traction.model.geometry import grasp_ratio
@@ -72,19 +71,7 @@ class ObserverEstimator:
         self.last_arrival = -math.inf  # when it arrived (the measurement's time)
         self.jumps = 0
         self.stale = False
-        self._t: deque[float] = deque()
-        self._du: deque[float] = deque()
-        self._fd: deque[float] = deque()
-
-    def _at(self, series: deque[float], t: float) -> float:
-        times = self._t
-        if t <= times[0]:
-            return series[0]
-        if t >= times[-1]:
-            return series[-1]
-        i = bisect.bisect_left(times, t)
-        w = (t - times[i - 1]) / (times[i] - times[i - 1])
-        return series[i - 1] + w * (series[i] - series[i - 1])
+        self.history = History(s.history_s, "du", "Fd")
 
     def ts_variance(self, Fd: float) -> float:
         """Variance of the predicted t_s (mm^2) at gauge reading ``Fd``."""
@@ -108,46 +95,24 @@ class ObserverEstimator:
         self.P = 0.5 * (self.P + self.P.T)
 
     def update(self, m: Measurement) -> Estimate:
-        p, s = self.params, self.settings
-        values = {"F_d": m.Fd_N, "d_l": m.dl_mm, "d_u": m.du_mm}
-        bad = [k for k, v in values.items() if not math.isfinite(v)]
+        s = self.settings
+        bad = nonfinite(F_d=m.Fd_N, d_l=m.dl_mm, d_u=m.du_mm)
         if not bad:
             self.P = self.P + self.Q  # time update: theta is a random walk
-            self._t.append(m.time_s)
-            self._du.append(m.du_mm)
-            self._fd.append(m.Fd_N)
-            while self._t and self._t[0] < m.time_s - s.history_s:
-                self._t.popleft()
-                self._du.popleft()
-                self._fd.popleft()
+            self.history.append(m.time_s, du=m.du_mm, Fd=m.Fd_N)
             new = m.cam_frame_id >= 0 and m.cam_frame_id != self.frame_id
             if new and math.isfinite(m.ts_mm) and math.isfinite(m.cam_time_s):
                 self.frame_id = m.cam_frame_id
                 self.last_frame_time = m.cam_time_s
                 self.last_arrival = m.time_s
                 c = m.cam_time_s
-                self._correct(m.ts_mm, self._at(self._du, c), self._at(self._fd, c))
+                self._correct(m.ts_mm, self.history.at("du", c), self.history.at("Fd", c))
         if self.last_arrival == -math.inf:
             self.last_arrival = m.time_s  # the first frame seen sets the clock
         frame_period = 1.0 / s.camera_rate_hz
         self.stale = m.time_s - self.last_arrival > s.stale_frames * frame_period
         ts = m.du_mm - self.x[0] - self.x[1] * m.Fd_N
-        Fs = p.ks_N_per_mm * ts
-        problem = f"non-finite {', '.join(bad)}" if bad else ""
-        if not bad and self.stale:
+        problem = ""
+        if self.stale:
             problem = f"camera stream stale: no new frame for {m.time_s - self.last_arrival:.3f} s"
-        return Estimate(
-            time_s=m.time_s,
-            Fg_N=self.G * m.Fd_N,
-            Fp_N=m.Fd_N - Fs,
-            Fs_N=Fs,
-            Fd_N=m.Fd_N,
-            dp_mm=m.dl_mm + ts,
-            ds_mm=m.dl_mm,
-            ts_mm=ts,
-            kt_N_per_mm=p.kt_N_per_mm,
-            ct_N_s_per_mm=p.ct_N_s_per_mm,
-            camera_age_s=m.camera_age_s,
-            healthy=not bad,
-            problem=problem,
-        )
+        return estimate_from_spring(self.params, self.G, m, ts, bad, problem)
