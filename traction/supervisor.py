@@ -191,7 +191,6 @@ class Supervisor:
         self.last_seen: dict[str, float] = {}  # condition -> last time it held
         self.latched: set[str] = set()
         self.events: list[Event] = []
-        self.first_detect: dict[str, float] = {}
         self.mode = "normal"
         self._exc_run = 0
         self._overrun_run = 0
@@ -217,7 +216,6 @@ class Supervisor:
             self.last_seen[name] = t
             if name not in self.active:
                 self.active[name] = t
-                self.first_detect.setdefault(name, t)
                 reaction = CONDITIONS[name]
                 self.events.append(
                     Event(

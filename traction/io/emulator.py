@@ -167,7 +167,6 @@ class Emulator:
         self.t0_wall = time.monotonic()
         self.ticks = 0
         self._pending: deque[tuple[float, bytes]] = deque()
-        self.pending_out = 0
 
     def hello(self) -> P.Hello:
         s = self.settings

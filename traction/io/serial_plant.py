@@ -96,7 +96,6 @@ class SerialPlant(Plant):
         self._hello: P.Hello | None = None
         self._last_seq: int | None = None
         self._lost: BaseException | None | bool = False
-        self._device_stopped = ""
         self._thread = serial.threaded.ReaderThread(ser, lambda: _Link(self))
         self._thread.start()
         self._thread.connect()
@@ -150,8 +149,9 @@ class SerialPlant(Plant):
                         detail=m.detail,
                     )
                 elif isinstance(m, P.Stop):
-                    self._device_stopped = f"device stopped (reason {m.reason})"
-                    self._event("device_stop", self._device_stopped, reason=m.reason)
+                    self._event(
+                        "device_stop", f"device stopped (reason {m.reason})", reason=m.reason
+                    )
             self._cond.notify_all()
 
     def _on_lost(self, exc: BaseException | None) -> None:

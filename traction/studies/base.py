@@ -152,9 +152,10 @@ class _ScheduledStiffness(SimulatedPlant):
             self.scale_stiffness(self._todo.pop(0)[1])
 
 
-def limit_check(log, settings) -> dict[str, Any]:
+def limit_check(log, settings, peaks: dict[str, float] | None = None) -> dict[str, Any]:
     """Commands beyond the drivers' speed limits or moves beyond their acceleration limits
-    (per control period), read from the run log; and the largest true forces."""
+    (per control period), read from the run log; and the largest true forces (from the log's
+    truth, or ``peaks`` where the truth is elsewhere, e.g. in an emulator)."""
     T = settings.period_s
     out: dict[str, Any] = {}
     bad_u = bad_du = 0
@@ -165,8 +166,13 @@ def limit_check(log, settings) -> dict[str, Any]:
         bad_du += int(np.sum(du > drv.a_max_mm_s2 * T + 1e-9))
     out["input_limit_violations"] = bad_u
     out["move_limit_violations"] = bad_du
-    out["Fg_true_max_N"] = float(np.nanmax(log["Fg_true_N"]))
-    out["Fp_true_max_N"] = float(np.nanmax(log["Fp_true_N"]))
+    if peaks is None:
+        peaks = {
+            "Fg_N": float(np.nanmax(log["Fg_true_N"])),
+            "Fp_N": float(np.nanmax(log["Fp_true_N"])),
+        }
+    out["Fg_true_max_N"] = peaks["Fg_N"]
+    out["Fp_true_max_N"] = peaks["Fp_N"]
     out["fallback_steps"] = int(np.sum(log["ctrl_status"] != 0))
     return out
 

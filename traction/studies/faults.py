@@ -29,7 +29,7 @@ from traction.io.interface import Command, Measurement, Plant
 from traction.loop import LoopError, run_closed_loop
 from traction.metrics import run_metrics
 from traction.reference import PiecewiseLinear, traction_profile
-from traction.studies.base import TRACE_COLUMNS
+from traction.studies.base import TRACE_COLUMNS, limit_check
 from traction.supervisor import REACTIONS, Supervisor, SupervisorSettings
 
 FG_MAX_N, FP_MAX_N = 0.3, 2.4
@@ -248,10 +248,7 @@ def execute(spec) -> dict[str, Any]:
     else:
         plant = FaultyPlant(SimulatedPlant(settings, seed=spec.seed), name, t_fault, spec.seed)
         log = run_closed_loop(plant, est, ctrl, ref, duration, seed=spec.seed, supervisor=sup)
-        peaks = {
-            "Fg_N": float(np.nanmax(log["Fg_true_N"])),
-            "Fp_N": float(np.nanmax(log["Fp_true_N"])),
-        }
+        peaks = None
     if spec.out_dir is not None:
         log.save(Path(spec.out_dir) / "runs" / spec.label, compress=True)
     row = scenario_row(name, spec.controller, log, t_fault, peaks, settings, error, extra)
@@ -292,15 +289,12 @@ def scenario_row(name, controller, log, t_fault, peaks, settings, error, extra) 
     else:
         latency, reaction = None, "-"
     u1, u2 = log["u1_mm_s"], log["u2_mm_s"]
-    lo, up, T = settings.lower, settings.upper, settings.period_s
-    viol = int(
-        np.sum(np.abs(u1) > lo.v_max_mm_s + 1e-9) + np.sum(np.abs(u2) > up.v_max_mm_s + 1e-9)
-    )
-    viol += int(np.sum(np.abs(np.diff(np.concatenate([[0.0], u1]))) > lo.a_max_mm_s2 * T + 1e-9))
-    viol += int(np.sum(np.abs(np.diff(np.concatenate([[0.0], u2]))) > up.a_max_mm_s2 * T + 1e-9))
+    limits = limit_check(log, settings, peaks)
+    viol = limits["input_limit_violations"] + limits["move_limit_violations"]
+    Fg_peak, Fp_peak = limits["Fg_true_max_N"], limits["Fp_true_max_N"]
     held = (
-        peaks["Fg_N"] <= (1 + TOLERANCE) * FG_MAX_N
-        and peaks["Fp_N"] <= (1 + TOLERANCE) * FP_MAX_N
+        Fg_peak <= (1 + TOLERANCE) * FG_MAX_N
+        and Fp_peak <= (1 + TOLERANCE) * FP_MAX_N
         and viol == 0
     )
     if sc.link and error is not None:
@@ -321,20 +315,14 @@ def scenario_row(name, controller, log, t_fault, peaks, settings, error, extra) 
         "detected": detected,
         "detect_latency_s": latency,
         "reaction": reaction,
-        "Fg_peak_N": peaks["Fg_N"],
-        "Fp_peak_N": peaks["Fp_N"],
+        "Fg_peak_N": Fg_peak,
+        "Fp_peak_N": Fp_peak,
         "Fg_max_N": FG_MAX_N,
         "Fp_max_N": FP_MAX_N,
         "limits_held": bool(held),
         "safe_end": bool(safe),
         "command_limit_violations": viol,
-        "_limits": {
-            "input_limit_violations": viol,
-            "move_limit_violations": 0,
-            "fallback_steps": int(np.sum(log["ctrl_status"] != 0)),
-            "Fg_true_max_N": peaks["Fg_N"],
-            "Fp_true_max_N": peaks["Fp_N"],
-        },
+        "_limits": limits,
     }
 
 
