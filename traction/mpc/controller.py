@@ -62,6 +62,9 @@ class MPCSettings:
 
     horizon: int = param(20, lo=1, hi=400, doc="prediction steps N")
     period_s: float = param(0.01, lo=0.0, lo_open=True, hi=1.0, unit="s")
+    prediction_dt_s: float = param(
+        0.0, lo=0.0, hi=1.0, unit="s", doc="prediction interval; 0 = the loop period"
+    )
     q_Fg: float = param(4.0e4, lo=0.0, unit="1/N^2", doc="F_g tracking weight")
     q_Fp: float = param(1.0e4, lo=0.0, unit="1/N^2", doc="F_p tracking weight")
     r_du1: float = param(20.0, lo=0.0, unit="(s/mm)^2", doc="lower driver move weight")
@@ -97,6 +100,8 @@ class MPCSettings:
     eps_abs: float = param(1e-4, lo=0.0, lo_open=True, doc="OSQP tolerance (then polished)")
     eps_rel: float = param(1e-4, lo=0.0, lo_open=True)
     polish: bool = True
+    solver: str = "osqp"  # "osqp" (Python package, sparse form) or "generated" (compiled C)
+    generated_dir: str = ""  # where `traction codegen` wrote the library (solver "generated")
     limit_tol: float = param(1e-5, lo=0.0, unit="mm/s", doc="solver tolerance on hard limits")
 
     def __post_init__(self) -> None:
@@ -108,6 +113,25 @@ class MPCSettings:
                 f"MPCSettings: Fs_min_N = {self.Fs_min_N} must be below Fs_max_N = {self.Fs_max_N}"
             )
         get_law(self.tissue_law)
+        if self.solver not in ("osqp", "generated"):
+            raise SettingsError(
+                f"MPCSettings.solver = {self.solver!r}: choose 'osqp' or 'generated'"
+            )
+        if self.solver == "generated" and not self.generated_dir:
+            raise SettingsError(
+                "MPCSettings.solver = 'generated' needs generated_dir (the directory "
+                "`traction codegen --out DIR` wrote)"
+            )
+        if self.prediction_dt_s and self.prediction_dt_s < self.period_s:
+            raise SettingsError(
+                f"MPCSettings.prediction_dt_s = {self.prediction_dt_s} must be 0 (the loop "
+                f"period) or at least period_s = {self.period_s}"
+            )
+
+    @property
+    def dt_pred_s(self) -> float:
+        """The prediction interval (the loop period unless set coarser)."""
+        return self.prediction_dt_s or self.period_s
 
     @property
     def u_max(self) -> np.ndarray:
@@ -160,6 +184,11 @@ class MPC(Controller):
         self.limits = s.limits()
         self.L = s.disturbance_gain()
         self._solver: osqp.OSQP | None = None
+        self._gen = None
+        if s.solver == "generated":
+            from traction.mpc.codegen import GeneratedStep
+
+            self._gen = GeneratedStep.load(s.generated_dir, s)
         self.reset()
 
     # ----------------------------------------------------------------- life cycle
@@ -183,6 +212,9 @@ class MPC(Controller):
         self._model = None
         self._weights_dirty = True
         self._solver = None
+        self._p = None  # the model's parameter vector (generated solver)
+        if self._gen is not None:
+            self._gen.reset()
 
     def set_mode(self, mode: str, est: Estimate | None = None) -> None:
         mode = check_mode(mode)
@@ -201,6 +233,7 @@ class MPC(Controller):
         """New tissue parameters for the model (e.g. identified online): data update only."""
         self.tissue = tuple(float(v) for v in tissue)
         self._lin_key = None
+        self._p = None
 
     def pop_events(self) -> list[Event]:
         ev, self._events = self._events, []
@@ -229,7 +262,7 @@ class MPC(Controller):
         if key is not None and key == self._lin_key:
             return False
         lin = self.model.linearize(self.params, self.tissue, x0=x0, u0=self.u_prev)
-        disc = lin.discretize(self.settings.period_s)
+        disc = lin.discretize(self.settings.dt_pred_s)
         self._model = (disc.A, disc.B, lin.C, lin.D)
         self._y_model = lambda x, u: self.model.output(self.params, x, u, self.tissue)[0]
         self._lin_key = key
@@ -268,12 +301,21 @@ class MPC(Controller):
         self._governing = beyond
         return governed
 
-    def _u_bounds(self) -> np.ndarray:
+    def _du_bounds(self) -> np.ndarray:
+        """Move bounds per prediction step (N, 2): the first move is one loop period from the
+        last command, the later ones a prediction interval apart."""
+        s = self.settings
+        a = np.array([s.a1_max_mm_s2, s.a2_max_mm_s2])
+        b = np.tile(a * s.dt_pred_s, (s.horizon, 1))
+        b[0] = a * s.period_s
+        return b
+
+    def _u_bounds(self, du_bounds: np.ndarray | None = None) -> np.ndarray:
         N = self.settings.horizon
         b = np.tile(self.limits.u_max, (N, 1))
         if self.mode == "pull":  # upper driver locked: to 0 as fast as the move limit allows
-            steps = np.arange(1, N + 1)
-            b[:, 1] = np.maximum(0.0, abs(self.u_prev[1]) - steps * self.limits.du_max[1])
+            dub = self._du_bounds() if du_bounds is None else du_bounds
+            b[:, 1] = np.maximum(0.0, abs(self.u_prev[1]) - np.cumsum(dub[:, 1]))
         return b
 
     def _fallback(self, status: int, why: str) -> Command:
@@ -305,31 +347,46 @@ class MPC(Controller):
         if self.model.nx == 4:
             x0 = np.concatenate([x0, self.v_hat])
         y_meas = np.array([est.Fg_N, est.Fp_N])
+        if self._gen is not None:
+            return self._call_generated(t, x0, y_meas, ref)
+        d_prev = None if self.d_hat is None else self.d_hat.copy()
         changed = self._linearize(x0)
         y_mod = self._y_model(x0, self.u_prev)
         d_meas = y_meas - y_mod
         self.d_hat = d_meas if self.d_hat is None else self.d_hat + self.L * (d_meas - self.d_hat)
         y_hat = y_mod + self.d_hat
-        N, T = s.horizon, s.period_s
-        refs = ref.preview(t + T * np.arange(1, N + 1))
-        if self.mode == "grasp":
-            refs[:, 1] = self.Fp_hold
-        refs = self._govern(refs)
+        N = s.horizon
+        refs = self._refs(t, ref)
         w = self.weights()
-        u_bounds = self._u_bounds()
+        du_bounds = self._du_bounds()
+        u_bounds = self._u_bounds(du_bounds)
         #: the last QP's inputs, for inspection (tests rebuild the same problem from them)
         self.last_qp = {
             "y_hat": y_hat,
+            "y_meas": y_meas,
+            "d_prev": d_prev,
             "x0": x0,
             "u_prev": self.u_prev.copy(),
             "refs": refs,
             "u_bounds": u_bounds,
+            "du_bounds": du_bounds,
             "weights": w,
             "model": self._model,
             "dp_origins": self.dp_origins,
+            "p": self.model.param_vector(self.params, self.tissue),
+            "L": self.L,
         }
         q, lo, hi = self.qp.vectors(
-            self._model, w, self.limits, y_hat, x0, self.u_prev, refs, u_bounds, self.dp_origins
+            self._model,
+            w,
+            self.limits,
+            y_hat,
+            x0,
+            self.u_prev,
+            refs,
+            u_bounds,
+            self.dp_origins,
+            du_bounds,
         )
         if self._solver is None or changed or self._weights_dirty:
             P, A = self.qp.matrices(self._model, w)
@@ -363,14 +420,26 @@ class MPC(Controller):
         if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
             return self._fallback(STATUS_SOLVER_FALLBACK, f"OSQP: {res.info.status}")
         z = np.asarray(res.x, dtype=float)
+        return self._accept(
+            t, z, u_bounds[0], du_bounds[0], lambda: self.predicted_outputs(z, y_hat, x0)
+        )
+
+    def _refs(self, t: float, ref: Reference) -> np.ndarray:
+        """The reference preview on the prediction grid, as the mode and the limits have it."""
+        s = self.settings
+        refs = ref.preview(t + s.dt_pred_s * np.arange(1, s.horizon + 1))
+        if self.mode == "grasp":
+            refs[:, 1] = self.Fp_hold
+        return self._govern(refs)
+
+    def _accept(self, t, z, ub0, du0, y_pred) -> Command:
+        """Check a solution's first move against the hard limits and send it, or fall back."""
         if not np.all(np.isfinite(z)):
             return self._fallback(STATUS_SOLVER_FALLBACK, "non-finite solution")
         u = z[:2].copy()
-        ub = self._u_bounds()[0]
-        du = self.limits.du_max
-        lo_u = np.maximum(-ub, self.u_prev - du)
-        hi_u = np.minimum(ub, self.u_prev + du)
-        tol = s.limit_tol
+        lo_u = np.maximum(-ub0, self.u_prev - du0)
+        hi_u = np.minimum(ub0, self.u_prev + du0)
+        tol = self.settings.limit_tol
         if np.any(u < lo_u - tol) or np.any(u > hi_u + tol):
             return self._fallback(STATUS_SOLVER_FALLBACK, f"first move {u} outside the limits")
         u = np.clip(u, lo_u, hi_u)  # within solver tolerance of the limit: put it on it
@@ -379,6 +448,43 @@ class MPC(Controller):
             self._in_fallback = False
         self.status, self.status_text = STATUS_OK, "solved"
         self.solution = z
-        self.Y_pred = self.predicted_outputs(z, y_hat, x0)
+        self.Y_pred = y_pred()
         self._applied(u)
         return Command(float(u[0]), float(u[1]))
+
+    def _call_generated(self, t: float, x0: np.ndarray, y_meas: np.ndarray, ref) -> Command:
+        """The same step by the compiled library: filter, QP data, solve in one C call."""
+        from traction.mpc.codegen import STATUS_TEXT
+
+        gen = self._gen
+        if self._p is None:
+            self._p = self.model.param_vector(self.params, self.tissue)
+            gen.set("p", self._p)
+            gen.set("L", self.L)
+        refs = self._refs(t, ref)
+        w = self.weights()
+        du_bounds = self._du_bounds()
+        u_bounds = self._u_bounds(du_bounds)
+        gen.set("x0", x0)
+        gen.set("u_prev", self.u_prev)
+        gen.set("y_meas", y_meas)
+        first = self.d_hat is None
+        gen.set("d_prev", np.zeros(2) if first else self.d_hat)
+        gen.set("first", 1.0 if first else 0.0)
+        gen.set("refs", refs)
+        gen.set("u_bounds", u_bounds)
+        gen.set("du_bounds", du_bounds)
+        gen.set("dp_origins", self.dp_origins)
+        gen.set("Qw", w.Q)
+        rc = gen.call()
+        out = gen.out
+        self.d_hat = out[4:6].copy()
+        self.iterations = int(out[3])
+        if rc != 0:
+            why = STATUS_TEXT.get(rc, f"error {rc}")
+            return self._fallback(STATUS_SOLVER_FALLBACK, f"generated QP: {why}")
+        N2 = 2 * self.settings.horizon
+        z = out[8 + N2 :].copy()
+        return self._accept(
+            t, z, u_bounds[0], du_bounds[0], lambda: out[8 : 8 + N2].reshape(-1, 2).copy()
+        )

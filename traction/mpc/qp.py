@@ -172,9 +172,11 @@ class CondensedQP:
         D: np.ndarray,
         u_bounds: np.ndarray,
         dp_origins: tuple[float, float],
+        du_bounds: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(q, l, u, Y0) for the current estimate, reference preview ``refs`` (N, 2) and
-        per-step input bounds ``u_bounds`` (N, 2) (|u_j,i| <= u_bounds[j, i])."""
+        """(q, l, u, Y0) for the current estimate, reference preview ``refs`` (N, 2),
+        per-step input bounds ``u_bounds`` (N, 2) (|u_j,i| <= u_bounds[j, i]) and move bounds
+        ``du_bounds`` (N, 2) (default: ``limits.du_max`` at every step)."""
         Phi, Psi, F, E = pred
         N, nu = self.N, self.nu
         Y0 = np.tile(y_hat - D @ u_prev, N) + F @ x0
@@ -188,7 +190,7 @@ class CondensedQP:
         hi = np.empty(self.nrows)
         ub = u_bounds.ravel()
         lo[:nu], hi[:nu] = -ub, ub
-        du = np.tile(limits.du_max, N)
+        du = np.tile(limits.du_max, N) if du_bounds is None else np.ravel(du_bounds)
         lo[nu : 2 * nu], hi[nu : 2 * nu] = m0 - du, m0 + du
         for j in range(N):
             r = 2 * nu + len(OUT_ROWS) * j
@@ -290,7 +292,17 @@ class SparseQP:
         return _full_pattern_csc(P, self.P_mask), _full_pattern_csc(A, self.A_mask)
 
     def vectors(
-        self, model, weights: Weights, limits: Limits, y_hat, x0, u_prev, refs, u_bounds, dp_origins
+        self,
+        model,
+        weights: Weights,
+        limits: Limits,
+        y_hat,
+        x0,
+        u_prev,
+        refs,
+        u_bounds,
+        dp_origins,
+        du_bounds=None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         Ad, Bd, C, D = model
         N, nu = self.N, self.nu
@@ -312,7 +324,7 @@ class SparseQP:
         lo[n:nd], hi[n:nd] = 0.0, 0.0
         ub = u_bounds.ravel()
         lo[nd : nd + 2 * N], hi[nd : nd + 2 * N] = -ub, ub
-        du = np.tile(limits.du_max, N)
+        du = np.tile(limits.du_max, N) if du_bounds is None else np.ravel(du_bounds)
         lo[nd + 2 * N : nd + 4 * N], hi[nd + 2 * N : nd + 4 * N] = m0 - du, m0 + du
         cs = c[0] / self.G - c[1]
         k = len(OUT_ROWS)
