@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -25,7 +26,26 @@ def _plant_settings(args: argparse.Namespace):
         settings = override(settings, {"forceps": {"theta_deg": args.theta}}, "plant")
     if getattr(args, "paper_model", False):
         settings = settings.paper_model()
+    rate = getattr(args, "rate", None)
+    if rate is not None:
+        if not rate > 0:
+            raise ValueError(f"--rate {rate}: must be a positive loop rate in Hz")
+        settings = override(settings, {"period_s": 1.0 / rate}, "plant")
     return settings
+
+
+def _mpc_overrides(args: argparse.Namespace) -> dict:
+    """MPC settings from the command line (only those given)."""
+    out = {}
+    if getattr(args, "solver", None):
+        out["solver"] = args.solver
+        if args.solver == "generated":
+            out["generated_dir"] = args.generated
+    if getattr(args, "horizon", None) is not None:
+        out["horizon"] = args.horizon
+    if getattr(args, "prediction_dt", None) is not None:
+        out["prediction_dt_s"] = args.prediction_dt
+    return out
 
 
 def cmd_model(args: argparse.Namespace) -> int:
@@ -65,7 +85,9 @@ def _run_and_report(args, plant, settings, limits) -> int:
     from traction.supervisor import Supervisor
 
     reference = make_profile(args.profile)
-    controller = make_controller(args.controller, settings.forceps, settings.period_s)
+    controller = make_controller(
+        args.controller, settings.forceps, settings.period_s, mpc=_mpc_overrides(args) or None
+    )
     estimator = make_estimator(default_estimator(args.controller), settings.forceps)
     supervisor = Supervisor(
         limits, settings.period_s, settings.forceps.ks_N_per_mm, settings.forceps.kt_N_per_mm
@@ -77,6 +99,20 @@ def _run_and_report(args, plant, settings, limits) -> int:
             print(f"\r  running {args.profile}: {100 * frac:5.1f} %", end="", file=sys.stderr)
 
     meta = {"profile": args.profile, "command": sys.argv}
+    pacer = None
+    if getattr(args, "realtime", False):
+        from traction.realtime import Pacer, RealtimeSettings
+
+        pacer = Pacer(
+            RealtimeSettings(
+                rate_hz=1.0 / settings.period_s,
+                clock=args.clock,
+                spin_s=args.spin_us * 1e-6,
+                cpu=args.cpu,
+                fifo_priority=args.fifo,
+            )
+        )
+        meta["realtime"] = dataclasses.asdict(pacer.s)
     try:
         with plant:
             log = run_closed_loop(
@@ -90,12 +126,17 @@ def _run_and_report(args, plant, settings, limits) -> int:
                 progress=progress,
                 out_dir=out,
                 supervisor=supervisor,
+                pacer=pacer,
             )
     except LoopError as exc:
         print(f"\ntraction: error: {exc}; partial log written to {out}", file=sys.stderr)
+        if pacer is not None:
+            pacer.write(out)
         return 1
     except KeyboardInterrupt:
         print(f"\ninterrupted; the log so far is in {out}", file=sys.stderr)
+        if pacer is not None:
+            pacer.write(out)
         return 130
     if sys.stderr.isatty():
         print(file=sys.stderr)
@@ -113,6 +154,22 @@ def _run_and_report(args, plant, settings, limits) -> int:
     counters = getattr(plant, "counters", None)
     if counters is not None:
         print(f"link: {counters}, decoder errors {plant.decoder.errors}")
+    if pacer is not None:
+        summary = pacer.write(out)
+        print(
+            f"\nreal-time loop: {summary['cycles']} cycles at {summary['rate_hz']:g} Hz on the "
+            f"{summary['clock']} clock; controller {args.controller}"
+            + (f" ({_mpc_overrides(args)})" if _mpc_overrides(args) else "")
+        )
+        print(pacer.table(summary))
+        if summary["deadline_misses"] is not None:
+            print(
+                f"deadline misses: {summary['deadline_misses']} of {summary['cycles']} "
+                f"({100 * summary['miss_rate']:.3f} %)"
+            )
+        for k, v in summary["process"].items():
+            print(f"  {k}: {v}")
+        print(f"timing: {out / 'timing.csv'}, {out / 'timing.json'}, {out / 'timing.png'}")
     return 0
 
 
@@ -202,6 +259,44 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_codegen(args: argparse.Namespace) -> int:
+    import time
+
+    from traction.mpc import MPCSettings
+    from traction.mpc.codegen import CodegenError, generate
+
+    data = {"horizon": args.horizon, "period_s": args.period}
+    if args.prediction_dt is not None:
+        data["prediction_dt_s"] = args.prediction_dt
+    if args.config:
+        cfg = load_toml(args.config)
+        unknown = sorted(set(cfg) - {"mpc"})
+        if unknown:
+            raise SettingsError(f"{args.config}: unknown table(s) {unknown}; known: ['mpc']")
+        data = {**cfg.get("mpc", {}), **data}
+    settings = override(MPCSettings(), data, "mpc")
+    t0 = time.perf_counter()
+    try:
+        manifest = generate(settings, args.out, **({"cflags": args.cflags} if args.cflags else {}))
+    except CodegenError as exc:
+        print(f"traction: error: {exc}", file=sys.stderr)
+        return 1
+    out = Path(args.out)
+    print(
+        f"generated and compiled the MPC step (N = {settings.horizon}, prediction interval "
+        f"{settings.dt_pred_s * 1e3:g} ms) in {time.perf_counter() - t0:.1f} s"
+    )
+    print(f"  library:     {out / manifest['library']}")
+    print(f"  manifest:    {out / 'manifest.json'}")
+    print(f"  fingerprint: {manifest['fingerprint'][:16]}...")
+    print(f"  compiler:    {manifest['compiler_version']}  ({manifest['cflags']})")
+    print(
+        f"use it with:  traction simulate --controller mpc --solver generated "
+        f"--generated {out} --out runs/sim"
+    )
+    return 0
+
+
 def cmd_emulate(args: argparse.Namespace) -> int:
     from traction.io.emulator import serve
 
@@ -268,6 +363,18 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--theta", type=float, default=None, help="grasping angle, deg")
         p.add_argument("--config", help="TOML file with a [plant] table of overrides")
 
+    def mpc_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--rate", type=float, default=None, help="loop rate, Hz (default: 100)")
+        p.add_argument(
+            "--solver",
+            choices=["osqp", "generated"],
+            default=None,
+            help="the MPC's QP solver (default osqp; generated: the `traction codegen` library)",
+        )
+        p.add_argument("--generated", default="build/mpc", help="the codegen output folder")
+        p.add_argument("--horizon", type=int, default=None, help="MPC prediction steps")
+        p.add_argument("--prediction-dt", type=float, default=None, help="MPC interval, s")
+
     m = sub.add_parser("model", help="print the derived state space at a grasping angle")
     plant_args(m)
     m.add_argument("--dt", type=float, default=None, help="also print the ZOH form, period s")
@@ -286,6 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="switch every truth departure off (the plant is the paper's model)",
     )
     s.add_argument("--out", required=True, help="output folder")
+    mpc_args(s)
     s.set_defaults(func=cmd_simulate)
 
     from traction.studies import STUDIES
@@ -351,7 +459,30 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--duration", type=float, default=None)
     r.add_argument("--out", required=True)
+    mpc_args(r)
+    r.add_argument(
+        "--realtime",
+        action="store_true",
+        help="absolute deadlines, GC off, per-cycle timing report (timing.json/.csv/.png)",
+    )
+    r.add_argument("--clock", choices=["wall", "sim"], default="wall", help="with --realtime")
+    r.add_argument("--cpu", type=int, default=-1, help="pin to this CPU (with --realtime)")
+    r.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority, where permitted")
+    r.add_argument("--spin-us", type=float, default=200.0, help="spin before each deadline, us")
     r.set_defaults(func=cmd_run)
+
+    g = sub.add_parser(
+        "codegen", help="generate and compile the MPC step as C (a shared library + manifest)"
+    )
+    g.add_argument("--horizon", type=int, default=20, help="prediction steps N")
+    g.add_argument("--period", type=float, default=0.01, help="loop period, s")
+    g.add_argument(
+        "--prediction-dt", type=float, default=None, help="prediction interval, s (default: period)"
+    )
+    g.add_argument("--config", help="TOML file with an [mpc] table of MPCSettings")
+    g.add_argument("--cflags", default=None, help="compiler flags (default: -O3 -fPIC -shared)")
+    g.add_argument("--out", required=True, help="output folder")
+    g.set_defaults(func=cmd_codegen)
     return ap
 
 

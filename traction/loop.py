@@ -45,6 +45,7 @@ def run_closed_loop(
     progress: Callable[[float], None] | None = None,
     out_dir: str | Path | None = None,
     supervisor: Supervisor | None = None,
+    pacer=None,
 ) -> RunLog:
     """Run one closed-loop experiment and return its log.
 
@@ -60,6 +61,9 @@ def run_closed_loop(
     keeps the controller's own command (``u*_ctrl_mm_s``), the one sent (``u*_mm_s``), the
     supervisor's mode (``sup_mode``: 0 normal, 1 hold, 2 back off, 3 release, 4 stop) and the
     compute time of estimate + control (``compute_s``).
+
+    ``pacer`` (a :class:`traction.realtime.Pacer`) puts each cycle on an absolute deadline
+    and records its timing.
     """
     params = getattr(estimator, "params", None)
     sup = supervisor or Supervisor(
@@ -95,16 +99,22 @@ def run_closed_loop(
         controller.reset()
         sup.reset()
         rec.add_events(plant.pop_events())
+        if pacer is not None:
+            pacer.begin(n)
         for k in range(n):
+            if pacer is not None:
+                pacer.wait(k)
             t = meas.time_s
             t0 = time.perf_counter()
             est = estimator.update(meas)
+            t_est = time.perf_counter()
             fg_t, fp_t = reference.at(t)
             try:
                 raw = controller(t, est, reference)
             except Exception as exc:  # the supervisor reacts; the run goes on
                 raw = exc
-            compute = time.perf_counter() - t0
+            t_ctrl = time.perf_counter()
+            compute = t_ctrl - t0
             cmd = sup.step(t, meas, est, raw, compute, getattr(controller, "status", 0))
             cmd = dataclasses.replace(cmd, seq=k)
             ok = isinstance(raw, Command)
@@ -145,22 +155,31 @@ def run_closed_loop(
             )
             rec.add_events(controller.pop_events())
             rec.add_events(sup.pop_events())
+            t_other = time.perf_counter()
             plant.write(cmd)
             meas = plant.read()
+            if pacer is not None:
+                pacer.done(k, t_est, t_ctrl, t_other, time.perf_counter())
             # the device reports the command it executed over [t_k, t_k+1)
             rec.set_last(u1_applied_mm_s=meas.u1_applied_mm_s, u2_applied_mm_s=meas.u2_applied_mm_s)
             rec.add_events(plant.pop_events())
             if progress is not None and (k + 1) % every == 0:
                 progress((k + 1) / n)
     except KeyboardInterrupt:
+        if pacer is not None:
+            pacer.end()
         rec.add_events([Event(rec.last_time(), "loop", "interrupted", "Ctrl-C")])
         rec.finish("interrupted")
         raise
     except Exception as exc:  # record, keep what we have, re-raise with the partial log
+        if pacer is not None:
+            pacer.end()
         rec.add_events(
             [Event(rec.last_time(), "loop", "loop_error", f"{type(exc).__name__}: {exc}")]
         )
         # a row whose command was never applied keeps NaN in the applied columns
         log = rec.finish(f"error: {type(exc).__name__}: {exc}")
         raise LoopError(f"closed loop stopped: {exc}", log) from exc
+    if pacer is not None:
+        pacer.end()
     return rec.finish("complete")

@@ -30,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 from traction.estimation.paper import Estimate
@@ -211,10 +212,14 @@ class Supervisor:
         return ev
 
     # ---------------------------------------------------------------- conditions
-    def _set(self, t: float, name: str, on: bool, cause: str = "") -> None:
+    def _set(self, t: float, name: str, on: bool, cause: str | Callable[[], str] = "") -> None:
+        """Condition ``name`` on or off at ``t``; ``cause`` (or a callable making it, so the
+        1 kHz loop formats nothing until a condition starts) goes into the event."""
         if on:
             self.last_seen[name] = t
             if name not in self.active:
+                if callable(cause):
+                    cause = cause()
                 self.active[name] = t
                 reaction = CONDITIONS[name]
                 self.events.append(
@@ -262,18 +267,20 @@ class Supervisor:
             t,
             "sensor_invalid",
             bool(bad or rng or not est.healthy),
-            f"non-finite {bad}" if bad else f"out of range {rng}" if rng else est.problem,
+            lambda: f"non-finite {bad}" if bad else f"out of range {rng}" if rng else est.problem,
         )
         sat = bool(m.flags & Flags.GAUGE_SATURATED) or (
             math.isfinite(m.Fd_N) and abs(m.Fd_N) >= s.gauge_range_N
         )
-        self._set(t, "gauge_saturated", sat, f"gauge at {m.Fd_N:.3f} N (range {s.gauge_range_N})")
+        self._set(
+            t, "gauge_saturated", sat, lambda: f"gauge at {m.Fd_N:.3f} N (range {s.gauge_range_N})"
+        )
         age = m.camera_age_s
         self._set(
             t,
             "camera_stale",
             math.isfinite(age) and age > s.camera_stale_s,
-            f"newest camera frame {age:.3f} s old",
+            lambda: f"newest camera frame {age:.3f} s old",
         )
         prev = self._last_meas
         if prev is not None and m.cam_frame_id != prev.cam_frame_id:
@@ -290,13 +297,13 @@ class Supervisor:
             t,
             "camera_degraded",
             frac > s.camera_drop_frac,
-            f"{100 * frac:.0f} % of camera frames missing over 1 s",
+            lambda: f"{100 * frac:.0f} % of camera frames missing over 1 s",
         )
         self._set(
             t,
             "camera_frozen",
             self._same_ts >= s.camera_frozen_frames,
-            f"{self._same_ts} new frames with t_s = {m.ts_mm}",
+            lambda: f"{self._same_ts} new frames with t_s = {m.ts_mm}",
         )
         moving = max(abs(m.u1_applied_mm_s), abs(m.u2_applied_mm_s)) > 0.05
         if prev is not None:
@@ -312,7 +319,7 @@ class Supervisor:
             t,
             "gauge_stuck",
             self._same_fd >= s.gauge_stuck_periods and self._moved_same,
-            f"gauge at {m.Fd_N} N for {self._same_fd} periods while the drivers move",
+            lambda: f"gauge at {m.Fd_N} N for {self._same_fd} periods while the drivers move",
         )
         if math.isfinite(m.Fd_N):
             self._fd.append(m.Fd_N)
@@ -324,7 +331,7 @@ class Supervisor:
                 t,
                 "gauge_noisy",
                 rms > s.gauge_noise_N,
-                f"gauge noise {rms:.4f} N (limit {s.gauge_noise_N})",
+                lambda: f"gauge noise {rms:.4f} N (limit {s.gauge_noise_N})",
             )
         gap = bool(m.flags & Flags.SEQ_GAP)
         stale = bool(m.flags & Flags.STALE)
@@ -332,7 +339,9 @@ class Supervisor:
             self._gaps.append(t)
         while self._gaps and self._gaps[0] < t - 1.0:
             self._gaps.popleft()
-        self._set(t, "frame_gap", gap, f"sensor frames lost ({len(self._gaps)} gaps in 1 s)")
+        self._set(
+            t, "frame_gap", gap, lambda: f"sensor frames lost ({len(self._gaps)} gaps in 1 s)"
+        )
         self._set(t, "frames_lost", stale, "no fresh sensor frame within the host's timeout")
         self._last_meas = m
 
@@ -341,22 +350,28 @@ class Supervisor:
         if not (math.isfinite(est.Fg_N) and math.isfinite(est.Fp_N)):
             return
         self._set(
-            t, "Fg_over_limit", est.Fg_N > s.Fg_max_N, f"F_g {est.Fg_N:.3f} N > {s.Fg_max_N} N"
+            t,
+            "Fg_over_limit",
+            est.Fg_N > s.Fg_max_N,
+            lambda: f"F_g {est.Fg_N:.3f} N > {s.Fg_max_N} N",
         )
         self._set(
-            t, "Fp_over_limit", est.Fp_N > s.Fp_max_N, f"F_p {est.Fp_N:.3f} N > {s.Fp_max_N} N"
+            t,
+            "Fp_over_limit",
+            est.Fp_N > s.Fp_max_N,
+            lambda: f"F_p {est.Fp_N:.3f} N > {s.Fp_max_N} N",
         )
         self._set(
             t,
             "spring_over_range",
             est.Fs_N > s.Fs_max_N,
-            f"F_s {est.Fs_N:.3f} N above the sensing range ({s.Fs_max_N} N)",
+            lambda: f"F_s {est.Fs_N:.3f} N above the sensing range ({s.Fs_max_N} N)",
         )
         self._set(
             t,
             "spring_under_range",
             est.Fs_N < s.Fs_min_N,
-            f"F_s {est.Fs_N:.3f} N below the sensing range ({s.Fs_min_N} N)",
+            lambda: f"F_s {est.Fs_N:.3f} N below the sensing range ({s.Fs_min_N} N)",
         )
         self._hist.append((t, est.Fp_N, est.dp_mm))
         while self._hist and self._hist[0][0] < t - 0.1 - 1e-9:
@@ -367,14 +382,16 @@ class Supervisor:
             t,
             "force_jump",
             abs(unexplained) > s.jump_N and (est.Fp_N - fp0) > 0,
-            f"F_p rose {est.Fp_N - fp0:+.3f} N in {t - t0:.2f} s, the motion explains "
-            f"{self.kt * (est.dp_mm - dp0):+.3f} N",
+            lambda: (
+                f"F_p rose {est.Fp_N - fp0:+.3f} N in {t - t0:.2f} s, the motion explains "
+                f"{self.kt * (est.dp_mm - dp0):+.3f} N"
+            ),
         )
         self._set(
             t,
             "grasp_lost",
             fp0 - est.Fp_N > s.grasp_lost_N and est.Fp_N < 0.5 * fp0 and est.dp_mm >= dp0 - 0.05,
-            f"F_p fell {fp0:.3f} -> {est.Fp_N:.3f} N in {t - t0:.2f} s while pulling",
+            lambda: f"F_p fell {fp0:.3f} -> {est.Fp_N:.3f} N in {t - t0:.2f} s while pulling",
         )
 
     # ---------------------------------------------------------------- the step
@@ -394,35 +411,35 @@ class Supervisor:
         self._check_forces(t, est)
         if isinstance(cmd, BaseException):
             self._exc_run += 1
-            self._set(t, "controller_error", True, f"{type(cmd).__name__}: {cmd}")
+            self._set(t, "controller_error", True, lambda: f"{type(cmd).__name__}: {cmd}")
             self._set(
                 t,
                 "controller_repeated_errors",
                 self._exc_run >= s.latch_after,
-                f"{self._exc_run} controller exceptions in a row",
+                lambda: f"{self._exc_run} controller exceptions in a row",
             )
             cmd = None
         else:
             self._exc_run = 0
             self._set(t, "controller_error", False)
             garbage = not isinstance(cmd, Command) or not cmd.is_finite()
-            self._set(t, "controller_garbage", garbage, f"controller returned {cmd!r}")
+            self._set(t, "controller_garbage", garbage, lambda: f"controller returned {cmd!r}")
             if garbage:
                 cmd = None
         self._set(
             t,
             "controller_fallback",
             controller_status != 0,
-            f"controller status {controller_status} (its own fallback)",
+            lambda: f"controller status {controller_status} (its own fallback)",
         )
         over = compute_s > s.deadline_s
         self._overrun_run = self._overrun_run + 1 if over else 0
-        self._set(t, "deadline_overrun", over, f"step took {compute_s * 1e3:.2f} ms")
+        self._set(t, "deadline_overrun", over, lambda: f"step took {compute_s * 1e3:.2f} ms")
         self._set(
             t,
             "deadline_overruns",
             self._overrun_run >= s.overrun_latch,
-            f"{self._overrun_run} deadline overruns in a row",
+            lambda: f"{self._overrun_run} deadline overruns in a row",
         )
         reactions = {CONDITIONS[c] for c in self.active}
         self.mode = next((r for r in PRIORITY if r in reactions), "normal")
@@ -460,7 +477,7 @@ class Supervisor:
             t,
             "speed_scaled",
             scale > 1.0,
-            f"command ({u1:.3f}, {u2:.3f}) mm/s scaled by 1/{scale:.3f}",
+            lambda: f"command ({u1:.3f}, {u2:.3f}) mm/s scaled by 1/{scale:.3f}",
         )
         u1, u2 = u1 / scale, u2 / scale
         w1, w2 = self._toward((u1, u2))
@@ -468,8 +485,10 @@ class Supervisor:
             t,
             "move_limited",
             (w1, w2) != (u1, u2),
-            f"change of command limited to {s.a1_max_mm_s2 * self.T:.2f}, "
-            f"{s.a2_max_mm_s2 * self.T:.2f} mm/s per period",
+            lambda: (
+                f"change of command limited to {s.a1_max_mm_s2 * self.T:.2f}, "
+                f"{s.a2_max_mm_s2 * self.T:.2f} mm/s per period"
+            ),
         )
         guard = []
         for i, (w, x, lo, hi) in enumerate(
@@ -478,7 +497,9 @@ class Supervisor:
             nxt = x + w * 2 * self.T
             if (nxt > hi and w > 0) or (nxt < lo and w < 0):
                 guard.append(i)
-        self._set(t, "travel_guard", bool(guard), f"driver(s) {guard} stopped at travel end")
+        self._set(
+            t, "travel_guard", bool(guard), lambda: f"driver(s) {guard} stopped at travel end"
+        )
         if 0 in guard:
             w1 = self._toward((0.0, w2))[0]
         if 1 in guard:

@@ -19,25 +19,35 @@ def default_estimator(controller: str) -> str:
 
 
 def make_controller(
-    name: str, params: ModelParams, period_s: float, schedule: ModeSchedule | None = None
+    name: str,
+    params: ModelParams,
+    period_s: float,
+    schedule: ModeSchedule | None = None,
+    mpc: dict | None = None,
 ) -> Controller:
     """A controller by name for the nominal model ``params`` at ``period_s``.
 
-    ``schedule`` sets the modes over time for controllers that have modes (default: joint).
+    ``schedule`` sets the modes over time for controllers that have modes (default: joint);
+    ``mpc`` overrides :class:`~traction.mpc.MPCSettings` fields of the MPCs (e.g.
+    ``{"solver": "generated", "generated_dir": "build/mpc"}``).
     """
+    if mpc and name not in ("mpc", "mpc-adaptive"):
+        raise ValueError(f"MPC settings {sorted(mpc)} given for controller {name!r}")
     if name == "pid":
         from traction.pid_baseline import PaperPID, PIDSettings
 
         return PaperPID(params, PIDSettings(period_s=period_s), schedule)
     if name == "mpc":
         from traction.mpc import MPC, MPCSettings
+        from traction.settings import override
 
-        return MPC(params, MPCSettings(period_s=period_s), schedule)
+        return MPC(params, override(MPCSettings(period_s=period_s), mpc or {}), schedule)
     if name == "mpc-adaptive":
         from traction.mpc import MPCSettings
         from traction.mpc.adaptive import AdaptiveMPC
+        from traction.settings import override
 
-        return AdaptiveMPC(params, MPCSettings(period_s=period_s), schedule)
+        return AdaptiveMPC(params, override(MPCSettings(period_s=period_s), mpc or {}), schedule)
     if name == "decoupled-p":
         return DecoupledP(params)
     if name == "feedforward":

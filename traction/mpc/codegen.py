@@ -23,10 +23,11 @@ whole KKT matrix every iteration (about 9 ms per step condensed, 1.9 ms sparse, 
 OSQP's own generated solver needs about 50 ADMM iterations on the sparse form (about 270 us
 in C), so neither meets a 50 us step.
 
-What is compile-time (in the fingerprint): horizon, prediction interval, move and input
-weights, slack penalties, force and distance limits, tissue law, actuator lag, solver
-tolerance. What is run-time (an input): the model parameters (geometry and tissue), the
-output weights (they change with the mode), the disturbance gain, the input and move bounds.
+What is compile-time (in the fingerprint): horizon, prediction interval (not the loop
+period), move and input weights, slack penalties, force and distance limits, tissue law,
+actuator lag, solver tolerance. What is run-time (an input): the model parameters (geometry
+and tissue), the output weights (they change with the mode), the disturbance gain, the input
+and move bounds.
 
 ``GeneratedStep.load(out_dir, settings)`` refuses, with a message naming what differs, a
 library built for other compile-time settings, from other sources, or altered since; it never
@@ -67,8 +68,7 @@ QP_MAX_ITER = 500
 #: MPCSettings fields fixed when the code is generated
 COMPILE_TIME = (
     "horizon",
-    "period_s",
-    "prediction_dt_s",
+    "dt_pred_s",
     "r_du1",
     "r_du2",
     "w_u",

@@ -185,6 +185,7 @@ class MPC(Controller):
         self.L = s.disturbance_gain()
         self._solver: osqp.OSQP | None = None
         self._gen = None
+        self._dub = self._ub = None
         if s.solver == "generated":
             from traction.mpc.codegen import GeneratedStep
 
@@ -304,14 +305,22 @@ class MPC(Controller):
     def _du_bounds(self) -> np.ndarray:
         """Move bounds per prediction step (N, 2): the first move is one loop period from the
         last command, the later ones a prediction interval apart."""
-        s = self.settings
-        a = np.array([s.a1_max_mm_s2, s.a2_max_mm_s2])
-        b = np.tile(a * s.dt_pred_s, (s.horizon, 1))
-        b[0] = a * s.period_s
-        return b
+        if self._dub is None:
+            s = self.settings
+            a = np.array([s.a1_max_mm_s2, s.a2_max_mm_s2])
+            b = np.tile(a * s.dt_pred_s, (s.horizon, 1))
+            b[0] = a * s.period_s
+            b.flags.writeable = False
+            self._dub = b
+        return self._dub
 
     def _u_bounds(self, du_bounds: np.ndarray | None = None) -> np.ndarray:
         N = self.settings.horizon
+        if self.mode != "pull":
+            if self._ub is None:
+                self._ub = np.tile(self.limits.u_max, (N, 1))
+                self._ub.flags.writeable = False
+            return self._ub
         b = np.tile(self.limits.u_max, (N, 1))
         if self.mode == "pull":  # upper driver locked: to 0 as fast as the move limit allows
             dub = self._du_bounds() if du_bounds is None else du_bounds
@@ -433,16 +442,21 @@ class MPC(Controller):
         return self._govern(refs)
 
     def _accept(self, t, z, ub0, du0, y_pred) -> Command:
-        """Check a solution's first move against the hard limits and send it, or fall back."""
-        if not np.all(np.isfinite(z)):
+        """Check a solution's first move against the hard limits and send it, or fall back.
+        (Plain floats for the two inputs: this runs in the 1 kHz loop.)"""
+        if not np.isfinite(z).all():
             return self._fallback(STATUS_SOLVER_FALLBACK, "non-finite solution")
-        u = z[:2].copy()
-        lo_u = np.maximum(-ub0, self.u_prev - du0)
-        hi_u = np.minimum(ub0, self.u_prev + du0)
         tol = self.settings.limit_tol
-        if np.any(u < lo_u - tol) or np.any(u > hi_u + tol):
-            return self._fallback(STATUS_SOLVER_FALLBACK, f"first move {u} outside the limits")
-        u = np.clip(u, lo_u, hi_u)  # within solver tolerance of the limit: put it on it
+        u = [0.0, 0.0]
+        for i in range(2):
+            ui, up, b, d = float(z[i]), float(self.u_prev[i]), float(ub0[i]), float(du0[i])
+            lo_i, hi_i = max(-b, up - d), min(b, up + d)
+            if ui < lo_i - tol or ui > hi_i + tol:
+                return self._fallback(
+                    STATUS_SOLVER_FALLBACK, f"first move {z[:2]} outside the limits"
+                )
+            u[i] = min(max(ui, lo_i), hi_i)  # within solver tolerance of a limit: put it on it
+        u = np.array(u)
         if self._in_fallback:
             self._events.append(Event(t, "mpc", "mpc_recovered", "MPC solves again", {}))
             self._in_fallback = False
@@ -461,8 +475,11 @@ class MPC(Controller):
             self._p = self.model.param_vector(self.params, self.tissue)
             gen.set("p", self._p)
             gen.set("L", self.L)
+            gen.set("du_bounds", self._du_bounds())
         refs = self._refs(t, ref)
-        w = self.weights()
+        if self._weights_dirty:
+            gen.set("Qw", self.weights().Q)
+            self._weights_dirty = False
         du_bounds = self._du_bounds()
         u_bounds = self._u_bounds(du_bounds)
         gen.set("x0", x0)
@@ -473,9 +490,7 @@ class MPC(Controller):
         gen.set("first", 1.0 if first else 0.0)
         gen.set("refs", refs)
         gen.set("u_bounds", u_bounds)
-        gen.set("du_bounds", du_bounds)
         gen.set("dp_origins", self.dp_origins)
-        gen.set("Qw", w.Q)
         rc = gen.call()
         out = gen.out
         self.d_hat = out[4:6].copy()
