@@ -107,7 +107,7 @@ def _run_and_report(args, plant, settings, limits) -> int:
             RealtimeSettings(
                 rate_hz=1.0 / settings.period_s,
                 clock=args.clock,
-                spin_s=args.spin_us * 1e-6,
+                **({} if args.spin_us is None else {"spin_s": args.spin_us * 1e-6}),
                 cpu=args.cpu,
                 fifo_priority=args.fifo,
             )
@@ -468,7 +468,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--clock", choices=["wall", "sim"], default="wall", help="with --realtime")
     r.add_argument("--cpu", type=int, default=-1, help="pin to this CPU (with --realtime)")
     r.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority, where permitted")
-    r.add_argument("--spin-us", type=float, default=200.0, help="spin before each deadline, us")
+    r.add_argument(
+        "--spin-us",
+        type=float,
+        default=None,
+        help="sleep until this long before each deadline, then spin (default: spin throughout)",
+    )
     r.set_defaults(func=cmd_run)
 
     g = sub.add_parser(
@@ -493,8 +498,10 @@ def main(argv: list[str] | None = None) -> int:
         args.out = f"runs/study-{args.name}"
     if getattr(args, "workers", None) is not None and args.workers < 1:
         ap.error(f"--workers {args.workers}: must be at least 1")
+    from traction.mpc.codegen import CodegenError
+
     try:
         return args.func(args)
-    except (SettingsError, ValueError) as exc:
+    except (SettingsError, ValueError, CodegenError) as exc:
         print(f"traction: error: {exc}", file=sys.stderr)
         return 2

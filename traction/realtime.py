@@ -41,8 +41,10 @@ PHASES = ("estimate", "control", "io", "other")
 class RealtimeSettings:
     rate_hz: float = param(1000.0, lo=1.0, hi=20000.0, unit="Hz", doc="loop rate")
     clock: str = "wall"  # "wall": real time; "sim": the simulated clock, no waiting
+    # spin, don't sleep: on a general-purpose kernel a sleep's wake-up is late by up to ms
+    # (measured here: p99.9 about 1 ms with a 200 us spin, 9 us spinning); costs one core
     spin_s: float = param(
-        200e-6, lo=0.0, hi=0.01, unit="s", doc="sleep until this long before the deadline, spin"
+        1.0, lo=0.0, hi=1.0, unit="s", doc="sleep until this long before the deadline, then spin"
     )
     cpu: int = param(-1, lo=-1, doc="pin to this CPU (-1: no pinning)")
     fifo_priority: int = param(0, lo=0, hi=99, doc="SCHED_FIFO priority (0: stay SCHED_OTHER)")
@@ -73,6 +75,12 @@ def _prepare_process(s: RealtimeSettings) -> dict[str, str]:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(s.fifo_priority))
             notes["scheduler"] = f"SCHED_FIFO priority {s.fifo_priority}"
+            if s.spin_s >= s.period_s:
+                notes["scheduler"] += (
+                    " - warning: spinning the whole period at real-time priority meets the "
+                    "kernel's RT throttling (kernel.sched_rt_runtime_us): expect stalls of "
+                    "tens of ms; give --spin-us below the period"
+                )
         except (OSError, AttributeError) as exc:
             notes["scheduler"] = (
                 f"SCHED_OTHER: SCHED_FIFO refused ({exc}); it needs CAP_SYS_NICE or an "
@@ -252,7 +260,10 @@ class Pacer:
             ax.set_xlabel("us")
             ax.set_ylabel("cycles")
             ax.set_title(title)
-            ax.legend()
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend()
+            else:
+                ax.text(0.5, 0.5, "not measured (sim clock)", ha="center", transform=ax.transAxes)
         s = self.summary(n)
         miss = "" if s["deadline_misses"] is None else f", {s['deadline_misses']} deadline misses"
         fig.suptitle(f"{n} cycles at {self.s.rate_hz:g} Hz ({self.s.clock} clock){miss}")

@@ -484,7 +484,8 @@ class Supervisor:
         self._set(
             t,
             "move_limited",
-            (w1, w2) != (u1, u2),
+            # a command on the limit may exceed it by rounding (1 ulp): not a limitation
+            abs(w1 - u1) > 1e-9 or abs(w2 - u2) > 1e-9,
             lambda: (
                 f"change of command limited to {s.a1_max_mm_s2 * self.T:.2f}, "
                 f"{s.a2_max_mm_s2 * self.T:.2f} mm/s per period"

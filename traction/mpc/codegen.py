@@ -275,7 +275,10 @@ class GeneratedStep:
         diff = {k: (built.get(k), v) for k, v in want.items() if built.get(k) != v}
         if diff:
             txt = ", ".join(f"{k}: built {a!r}, asked {b!r}" for k, (a, b) in diff.items())
-            raise CodegenError(f"generated MPC in {d} was built for other settings ({txt}); {hint}")
+            raise CodegenError(
+                f"generated MPC in {d} was built for other settings ({txt}); ask for the "
+                f"settings it was built for, or {hint}"
+            )
         expected = fingerprint(settings, manifest.get("cflags", DEFAULT_CFLAGS))
         if manifest.get("fingerprint") != expected:
             raise CodegenError(
