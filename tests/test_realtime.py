@@ -160,9 +160,10 @@ def test_cli_realtime_run_on_the_sim_clock(tmp_path, capsys):
 
 
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
-def test_cli_codegen_then_generated_mpc_run(tmp_path, capsys):
-    gen = tmp_path / "gen"
-    assert main(["codegen", "--horizon", "10", "--out", str(gen)]) == 0
+def test_cli_codegen_then_generated_mpc_run(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    gen = tmp_path / "build" / "gen"
+    assert main(["codegen", "--horizon", "10", "--out", "build/gen"]) == 0  # a relative path
     assert "use it with" in capsys.readouterr().out
     manifest = json.loads((gen / "manifest.json").read_text())
     assert manifest["settings"]["horizon"] == 10

@@ -147,7 +147,7 @@ def _compile_time_settings(settings) -> dict:
 
 def generate(settings, out_dir: str | Path, cflags: str = DEFAULT_CFLAGS) -> dict:
     """Write the C sources, compile the library, write the manifest; returns the manifest."""
-    out = Path(out_dir)
+    out = Path(out_dir).resolve()  # the compiler runs in ``out``: no relative paths
     out.mkdir(parents=True, exist_ok=True)
     sym = symbolic(settings)
     fp = fingerprint(settings, cflags)
