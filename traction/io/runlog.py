@@ -13,7 +13,7 @@ import gzip
 import io
 import json
 import math
-import time
+import threading
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -223,14 +223,74 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
+class _BackgroundFile:
+    """A text file whose writes happen on a background thread.
+
+    The loop thread only appends strings to a list (no system call, so a disk that stalls
+    the writer - dirty-page throttling can take milliseconds - never stalls the loop); the
+    thread writes them out and flushes them to the OS at least every ``flush_s``.
+    """
+
+    def __init__(self, path: Path, flush_s: float) -> None:
+        self._f = path.open("w", newline="")
+        self._pending: list[str] = []
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._closing = False
+        self._error: BaseException | None = None
+        self.flush_s = flush_s
+        self._thread = threading.Thread(target=self._run, name=f"log-{path.name}", daemon=True)
+        self._thread.start()
+
+    def write(self, text: str) -> None:
+        if self._error is not None:
+            raise OSError(f"writing {self._f.name} failed: {self._error}") from self._error
+        with self._lock:
+            self._pending.append(text)
+
+    def flush(self) -> None:
+        """Ask the thread to write out now (returns at once)."""
+        self._wake.set()
+
+    def _drain(self) -> None:
+        with self._lock:
+            chunk, self._pending = self._pending, []
+        if chunk:
+            self._f.write("".join(chunk))
+        self._f.flush()
+
+    def _run(self) -> None:
+        try:  # small, frequent chunks: the thread holds the GIL only briefly each time
+            while not self._closing:
+                self._wake.wait(min(self.flush_s, 0.05))
+                self._wake.clear()
+                self._drain()
+        except BaseException as exc:  # reported to the loop at its next write or close
+            self._error = exc
+
+    def close(self) -> None:
+        self._closing = True
+        self._wake.set()
+        self._thread.join()
+        if self._error is None:
+            self._drain()
+        self._f.close()
+        if self._error is not None:
+            raise OSError(f"writing {self._f.name} failed: {self._error}") from self._error
+
+    @property
+    def closed(self) -> bool:
+        return self._f.closed
+
+
 class Recorder:
     """Collects rows during a run; :meth:`finish` returns the :class:`RunLog`.
 
     With ``out_dir`` the log is also written as it goes: ``meta.json`` first (status
     ``running``), then each row once its applied command is known, ``run.csv`` and
-    ``events.csv`` flushed to the OS at least every ``flush_s`` seconds, so a crash or a
-    killed process loses at most that much; :meth:`finish` rewrites ``meta.json`` with the
-    final status.
+    ``events.csv`` flushed to the OS at least every ``flush_s`` seconds by a background
+    thread (the loop never waits on the disk), so a crash or a killed process loses at most
+    that much; :meth:`finish` rewrites ``meta.json`` with the final status.
     """
 
     def __init__(
@@ -246,8 +306,8 @@ class Recorder:
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self._write_meta("running")
-            self._run = (self.out_dir / "run.csv").open("w", newline="")
-            self._ev = (self.out_dir / "events.csv").open("w", newline="")
+            self._run = _BackgroundFile(self.out_dir / "run.csv", flush_s)
+            self._ev = _BackgroundFile(self.out_dir / "events.csv", flush_s)
             self._run_w, self._ev_w = csv.writer(self._run), csv.writer(self._ev)
             self._run_w.writerow(COLUMNS)
             self._ev_w.writerow(EVENT_COLUMNS)
@@ -262,7 +322,6 @@ class Recorder:
     def _flush(self) -> None:
         self._run.flush()
         self._ev.flush()
-        self._last_flush = time.monotonic()
 
     def _stream(self, upto: int) -> None:
         """Write rows [written, upto) and the new events; flush when due."""
@@ -276,8 +335,6 @@ class Recorder:
                 [repr(e.time_s), e.source, e.kind, e.message, json.dumps(_jsonable(e.data))]
             )
         self._written_events = len(self.events)
-        if time.monotonic() - self._last_flush >= self.flush_s:
-            self._flush()
 
     def add(self, row: Mapping[str, float]) -> None:
         n = len(self._rows["t_s"])
