@@ -203,11 +203,13 @@ def test_stale_or_altered_library_is_refused(gen_dir, tmp_path):
     (d / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(CodegenError, match="stale"):
         GeneratedStep.load(d, MPCSettings())
-    shutil.copy(gen_dir / "manifest.json", d / "manifest.json")
-    lib = d / "libtraction_mpc.so"
+    # a copy never loaded (rewriting a mapped library in place would corrupt this process)
+    d2 = tmp_path / "g2"
+    shutil.copytree(gen_dir, d2)
+    lib = d2 / "libtraction_mpc.so"
     lib.write_bytes(lib.read_bytes() + b"\0")
     with pytest.raises(CodegenError, match="changed after it was built"):
-        GeneratedStep.load(d, MPCSettings())
+        GeneratedStep.load(d2, MPCSettings())
     with pytest.raises(CodegenError, match="no generated MPC"):
         GeneratedStep.load(tmp_path / "nowhere", MPCSettings())
     with pytest.raises(CodegenError, match="no generated MPC"):
