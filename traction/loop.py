@@ -46,6 +46,7 @@ def run_closed_loop(
     out_dir: str | Path | None = None,
     supervisor: Supervisor | None = None,
     pacer=None,
+    stop: Callable[[], bool] | None = None,
 ) -> RunLog:
     """Run one closed-loop experiment and return its log.
 
@@ -63,7 +64,8 @@ def run_closed_loop(
     compute time of estimate + control (``compute_s``).
 
     ``pacer`` (a :class:`traction.realtime.Pacer`) puts each cycle on an absolute deadline
-    and records its timing.
+    and records its timing. ``stop`` (called after each period) ends the run early when it
+    returns True (the log's status says ``stopped``).
     """
     params = getattr(estimator, "params", None)
     sup = supervisor or Supervisor(
@@ -165,6 +167,10 @@ def run_closed_loop(
             rec.add_events(plant.pop_events())
             if progress is not None and (k + 1) % every == 0:
                 progress((k + 1) / n)
+            if stop is not None and stop():
+                if pacer is not None:
+                    pacer.end()
+                return rec.finish("stopped")
     except KeyboardInterrupt:
         if pacer is not None:
             pacer.end()

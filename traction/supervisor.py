@@ -390,7 +390,11 @@ class Supervisor:
         self._set(
             t,
             "grasp_lost",
-            fp0 - est.Fp_N > s.grasp_lost_N and est.Fp_N < 0.5 * fp0 and est.dp_mm >= dp0 - 0.05,
+            # only a pull (F_p > 0) can be lost; a push into the tissue (the touch) cannot
+            fp0 > 0.0
+            and fp0 - est.Fp_N > s.grasp_lost_N
+            and est.Fp_N < 0.5 * fp0
+            and est.dp_mm >= dp0 - 0.05,
             lambda: f"F_p fell {fp0:.3f} -> {est.Fp_N:.3f} N in {t - t0:.2f} s while pulling",
         )
 

@@ -303,7 +303,7 @@ class SimulatedPlant(Plant):
         h, ks = self._h, s.forceps.ks_N_per_mm
         p_old, Fm_old = self._p, self._Fm
         attached = self._attached
-        law, tp = self._law, self._tissue_params()
+        tp = self._tissue_params()
         am, bm = self._relax_coeffs()
         gap = dep.jaw_travel_mm if dep.jaw_travel else 0.0
         kr = dep.jaw_return_N_per_mm if dep.jaw_travel else 0.0
@@ -312,7 +312,7 @@ class SimulatedPlant(Plant):
             """(resisting force, its slope, tissue force, relaxation force) at t_s = t."""
             p = dl + t
             if attached:
-                F, dFd, dFv = law.numeric(p, (p - p_old) / h, tp)
+                F, dFd, dFv = self._tissue_force(p, (p - p_old) / h, tp)
                 Fm = am * Fm_old + bm * (p - p_old)
                 return ks * t + F + Fm, ks + dFd + dFv / h + bm, F, Fm
             return ks * t, ks, 0.0, 0.0
@@ -373,10 +373,19 @@ class SimulatedPlant(Plant):
             self.stats["newton_iterations_max"] = it
         return t, R(t)
 
+    def _tissue_force(self, p: float, v: float, tp: list[float]) -> tuple[float, float, float]:
+        """(F_p, dF/dp, dF/dv) of the held tissue at jaw displacement p, rate v (a hook: the
+        resection's bridge overrides it)."""
+        return self._law.numeric(p, v, tp)
+
+    def _grip_limits(self):
+        """The grasp's failure limits now (a hook: a thinning bridge is weaker)."""
+        return self.settings.tissue
+
     def _check_grasp(self) -> None:
         if not self._attached:
             return
-        tis = self.settings.tissue
+        tis = self._grip_limits()
         Fg, Fp = self._Fg, self._Fp
         if Fg > tis.break_Fg_N:
             self._attached, self._tissue_state = False, "broken"

@@ -27,7 +27,9 @@ dynamics' overshoot, for which the exact penalty ``rho1`` is large enough.
 
 Modes: ``joint`` tracks both forces; ``grasp`` tracks F_g and holds F_p at its value on
 entering the mode (the jaws kept still in force terms); ``pull`` tracks F_p with the upper
-driver locked (u2 brought to 0 within the move limits, F_g not weighted).
+driver locked (u2 brought to 0 within the move limits, F_g not weighted). With
+``grasp_lock_lower`` the ``grasp`` mode locks the lower driver instead and leaves F_p
+unweighted (the resection's grasp: F_p's estimate is poor while the jaws close).
 """
 
 from __future__ import annotations
@@ -100,9 +102,13 @@ class MPCSettings:
     eps_abs: float = param(1e-4, lo=0.0, lo_open=True, doc="OSQP tolerance (then polished)")
     eps_rel: float = param(1e-4, lo=0.0, lo_open=True)
     polish: bool = True
+    # grasp mode: False = F_p held at its value on entering the mode; True = the lower driver
+    # locked and F_p not weighted (for a grasp whose F_p estimate is poor while the jaws close)
+    grasp_lock_lower: bool = False
     solver: str = "osqp"  # "osqp" (Python package, sparse form) or "generated" (compiled C)
     generated_dir: str = ""  # where `traction codegen` wrote the library (solver "generated")
-    limit_tol: float = param(1e-5, lo=0.0, unit="mm/s", doc="solver tolerance on hard limits")
+    # OSQP's eps_abs: an unpolished solution may sit that far beyond a bound
+    limit_tol: float = param(1e-4, lo=0.0, unit="mm/s", doc="solver tolerance on hard limits")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -255,6 +261,8 @@ class MPC(Controller):
         q = np.array([s.q_Fg, s.q_Fp])
         if self.mode == "pull":
             q[0] = 0.0
+        elif self.mode == "grasp" and s.grasp_lock_lower:
+            q[1] = 0.0
         return Weights(q, np.array([s.r_du1, s.r_du2]), np.full(2, s.w_u), s.rho1, s.rho2)
 
     def _linearize(self, x0: np.ndarray) -> bool:
@@ -316,16 +324,20 @@ class MPC(Controller):
 
     def _u_bounds(self, du_bounds: np.ndarray | None = None) -> np.ndarray:
         N = self.settings.horizon
-        if self.mode != "pull":
+        lock = 1 if self.mode == "pull" else 0 if self._locks_lower() else None
+        if lock is None:
             if self._ub is None:
                 self._ub = np.tile(self.limits.u_max, (N, 1))
                 self._ub.flags.writeable = False
             return self._ub
+        # a locked driver is brought to 0 as fast as the move limit allows
         b = np.tile(self.limits.u_max, (N, 1))
-        if self.mode == "pull":  # upper driver locked: to 0 as fast as the move limit allows
-            dub = self._du_bounds() if du_bounds is None else du_bounds
-            b[:, 1] = np.maximum(0.0, abs(self.u_prev[1]) - np.cumsum(dub[:, 1]))
+        dub = self._du_bounds() if du_bounds is None else du_bounds
+        b[:, lock] = np.maximum(0.0, abs(self.u_prev[lock]) - np.cumsum(dub[:, lock]))
         return b
+
+    def _locks_lower(self) -> bool:
+        return self.mode == "grasp" and self.settings.grasp_lock_lower
 
     def _fallback(self, status: int, why: str) -> Command:
         du = self.limits.du_max

@@ -1,0 +1,399 @@
+"""Automatic traction-assisted resection: the paper's Algorithm 1 as a state machine.
+
+States and their transitions (every one is an event in the run log, source ``resection``):
+
+    approach --F_p < touch--> grasp --F_g >= F_g*--> pull(0) --F_p >= F_p*(i) or a distance
+    limit--> hold(i) --cut made--> [F_p >= cutoff] pull(i+1) with F_p*(i+1) = rho F_p*(i)
+                                   [F_p <  cutoff] check --cut off--> move_out --> done
+                                                         --not yet--> hold (another cut)
+
+* **approach**: move forward (lower driver at ``-approach_mm_s``) while F_p >= F_p^t.
+* **grasp**: Mode I (the controller's ``grasp`` mode) until F_g reaches F_g*.
+* **pull(i)**: the strategy's pull mode toward (F_g*, F_p*(i)) until F_p reaches F_p*(i), or
+  the pull since this phase began reaches ``dp_inc_max_mm``, or since the first pull
+  ``dp_tot_max_mm`` (then it holds and says which limit stopped it).
+* **hold(i)**: hold still for the cut (the strategy's hold mode: both drivers still, or F_g
+  kept by Mode I with the lower driver compensating). The operator reports the cut.
+* **check**: F_p fell below the cutoff: the operator says whether the piece is off; if not,
+  one more cut (at most ``max_extra_cuts``), then ``failed``.
+* **move_out**: the grasp kept, pull back ``move_out_mm`` at ``move_out_mm_s``; then done.
+
+"Reaches" means within ``reach_tol`` (relative) of the target. The strategy (see
+:data:`STRATEGIES`) picks the controller's modes in pull and hold; ``distance`` pulls a fixed
+``distance_per_cut_mm`` per cut with no F_p control (the paper's first variant).
+
+The machine is itself a :class:`~traction.control.base.Controller` wrapping the strategy's
+controller: it sets that controller's mode (through a :class:`LiveSchedule`) and targets
+(through a :class:`LiveReference`), and overrides the drivers where the algorithm moves by
+distance. The operator is a hook: :class:`SimulatedOperator` answers from the truth and makes
+the plant's cuts; :class:`TerminalOperator` asks a person, without blocking the loop.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import select
+import sys
+from typing import Any, Protocol
+
+import numpy as np
+
+from traction.control.base import Controller
+from traction.control.modes import check_mode
+from traction.estimation.paper import Estimate
+from traction.io.interface import Command, Event
+from traction.reference import Reference
+from traction.settings import SettingsError, param, to_dict, validate
+
+STATES = ("approach", "grasp", "pull", "hold", "check", "move_out", "done", "failed")
+
+
+@dataclasses.dataclass(frozen=True)
+class ResectionSettings:
+    """Algorithm 1's parameters; defaults are the paper's (chicken). :meth:`beef` is the
+    paper's variant for tougher tissue."""
+
+    touch_Fp_N: float = param(-0.05, hi=0.0, unit="N", doc="touch threshold (pushing < 0)")
+    Fg_target_N: float = param(0.3, lo=0.0, lo_open=True, unit="N")
+    Fp0_N: float = param(0.25, lo=0.0, lo_open=True, unit="N", doc="first pull target")
+    rho: float = param(0.8, lo=0.0, lo_open=True, hi=1.0, hi_open=True, doc="target reduction")
+    dp_inc_max_mm: float = param(20.0, lo=0.0, lo_open=True, unit="mm")
+    dp_tot_max_mm: float = param(30.0, lo=0.0, lo_open=True, unit="mm")
+    cutoff_Fp_N: float = param(0.05, lo=0.0, lo_open=True, unit="N")
+    reach_tol: float = param(0.05, lo=0.0, hi=0.5, doc="a force reached within this fraction")
+    approach_mm_s: float = param(1.0, lo=0.0, lo_open=True, unit="mm/s")
+    approach_max_mm: float = param(10.0, lo=0.0, lo_open=True, unit="mm", doc="give up after")
+    distance_per_cut_mm: float = param(10.0, lo=0.0, lo_open=True, unit="mm")
+    distance_mm_s: float = param(4.0, lo=0.0, lo_open=True, unit="mm/s")
+    max_extra_cuts: int = param(3, lo=0, hi=100)
+    move_out_mm: float = param(5.0, lo=0.0, unit="mm")
+    move_out_mm_s: float = param(2.0, lo=0.0, lo_open=True, unit="mm/s")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if self.cutoff_Fp_N >= self.Fp0_N:
+            raise SettingsError(
+                f"ResectionSettings: cutoff_Fp_N = {self.cutoff_Fp_N} must be below "
+                f"Fp0_N = {self.Fp0_N}"
+            )
+        if self.dp_inc_max_mm > self.dp_tot_max_mm:
+            raise SettingsError("ResectionSettings: dp_inc_max_mm exceeds dp_tot_max_mm")
+
+    @staticmethod
+    def beef() -> ResectionSettings:
+        return ResectionSettings(Fp0_N=0.3, rho=0.9, Fg_target_N=0.35)
+
+    @staticmethod
+    def for_tissue(name: str) -> ResectionSettings:
+        return ResectionSettings.beef() if name == "beef" else ResectionSettings()
+
+
+@dataclasses.dataclass(frozen=True)
+class Strategy:
+    controller: str  # make_controller name
+    pull_mode: str  # the controller's mode while pulling
+    # while holding for a cut: "still" (both drivers stopped), "grasp" (Mode I; the lower
+    # driver compensates, so the jaws stay put) or "follow" (joint mode with the F_p target
+    # following the estimate: F_g kept, F_p not restored, so the MPC does not pull on)
+    hold_mode: str
+    by_distance: bool = False
+
+
+#: The strategies compared: the paper's three variants and the two MPCs.
+STRATEGIES = {
+    "distance": Strategy("pid", "grasp", "grasp", by_distance=True),
+    "pid-locked": Strategy("pid", "pull", "still"),
+    "pid-decoupled": Strategy("pid", "joint", "grasp"),
+    "mpc": Strategy("mpc", "joint", "follow"),
+    "mpc-adaptive": Strategy("mpc-adaptive", "joint", "follow"),
+}
+
+
+class LiveSchedule:
+    """A mode schedule the state machine sets (duck-types :class:`ModeSchedule`)."""
+
+    def __init__(self, mode: str = "grasp") -> None:
+        self.mode = check_mode(mode)
+
+    def at(self, t: float) -> str:
+        return self.mode
+
+    def describe(self) -> list[list]:
+        return [[0.0, "set by the resection state machine"]]
+
+
+class LiveReference(Reference):
+    """Constant targets the state machine sets; the preview is flat (no anticipation)."""
+
+    def __init__(self) -> None:
+        self.Fg_N = 0.0
+        self.Fp_N = 0.0
+        self.duration_s = float("inf")
+
+    def preview(self, times_s: np.ndarray) -> np.ndarray:
+        n = len(np.atleast_1d(times_s))
+        out = np.empty((n, 2))
+        out[:, 0], out[:, 1] = self.Fg_N, self.Fp_N
+        return out
+
+    def describe(self) -> dict:
+        return {"type": "LiveReference", "set_by": "resection"}
+
+
+class Operator(Protocol):
+    def cut(self, t: float, machine: Resection) -> bool:
+        """Called every period in ``hold``; True once a cut has been made."""
+
+    def is_cut_off(self, t: float, machine: Resection) -> bool | None:
+        """Called every period in ``check``: True/False when decided, None while asking."""
+
+
+class SimulatedOperator:
+    """The surgeon in simulation: starts a cut ``reaction_s`` after the hold begins, reports
+    it when the plant's cut ends, and judges 'cut off' from the plant's truth."""
+
+    def __init__(self, plant, reaction_s: float = 0.8) -> None:
+        self.plant, self.reaction_s = plant, reaction_s
+        self._started = False
+
+    def cut(self, t: float, machine: Resection) -> bool:
+        if not self._started and self.plant.cut_off:
+            return True  # nothing left to cut: the surgeon says so at once
+        if not self._started:
+            if t - machine.state_since >= self.reaction_s and not self.plant.cut_off:
+                self.plant.begin_cut()
+                self._started = True
+            return False
+        if self.plant.cutting:
+            return False
+        self._started = False
+        return True
+
+    def is_cut_off(self, t: float, machine: Resection) -> bool | None:
+        return bool(self.plant.cut_off)
+
+
+class TerminalOperator:
+    """A person at the terminal: Enter after each cut; y/n at the check. Polls stdin without
+    blocking, so the loop keeps its period while waiting."""
+
+    def __init__(self, stream=None, out=None) -> None:
+        self.stream = stream or sys.stdin
+        self.out = out or sys.stderr
+        self._prompted: str | None = None
+
+    def _line(self) -> str | None:
+        ready, _, _ = select.select([self.stream], [], [], 0.0)
+        return self.stream.readline().strip().lower() if ready else None
+
+    def _prompt(self, key: str, text: str) -> None:
+        if self._prompted != key:
+            print(text, file=self.out, flush=True)
+            self._prompted = key
+
+    def cut(self, t: float, machine: Resection) -> bool:
+        self._prompt(f"cut{machine.cuts}", f"[t={t:.1f} s] holding: cut, then press Enter")
+        if self._line() is None:
+            return False
+        self._prompted = None
+        return True
+
+    def is_cut_off(self, t: float, machine: Resection) -> bool | None:
+        self._prompt(f"check{machine.cuts}", f"[t={t:.1f} s] F_p below cutoff: cut off? [y/n]")
+        ans = self._line()
+        if ans is None:
+            return None
+        self._prompted = None
+        return ans.startswith("y")
+
+
+class Resection(Controller):
+    """Algorithm 1 over ``controller`` (built with ``schedule`` = this machine's
+    :class:`LiveSchedule`, reading ``reference`` = its :class:`LiveReference`)."""
+
+    name = "resection"
+
+    def __init__(
+        self,
+        controller: Controller,
+        schedule: LiveSchedule,
+        reference: LiveReference,
+        strategy: Strategy,
+        operator: Operator,
+        settings: ResectionSettings | None = None,
+    ) -> None:
+        self.inner, self.live, self.ref = controller, schedule, reference
+        self.strategy, self.operator = strategy, operator
+        self.settings = settings or ResectionSettings()
+        self.reset()
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.state = "approach"
+        self.state_since = 0.0
+        self.cuts = 0
+        self.extra_cuts = 0
+        self.target_Fp = self.settings.Fp0_N
+        self.targets: list[float] = []  # F_p*(i) per pull phase
+        self.dp_start = 0.0  # jaw displacement where the approach, pull or move-out began
+        self.dp_first_pull: float | None = None
+        self.cut_times: list[float] = []
+        self.limit_hit: str | None = None
+        self._events: list[Event] = []
+        self._t = 0.0
+        self.live.mode = "grasp"
+        self.ref.Fg_N, self.ref.Fp_N = 0.0, 0.0
+
+    @property
+    def finished(self) -> bool:
+        return self.state in ("done", "failed")
+
+    @property
+    def status(self) -> int:
+        return getattr(self.inner, "status", 0)
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "controller": "resection",
+            "strategy": dataclasses.asdict(self.strategy),
+            "settings": to_dict(self.settings),
+            "inner": self.inner.describe(),
+        }
+
+    def pop_events(self) -> list[Event]:
+        ev, self._events = self._events + self.inner.pop_events(), []
+        return ev
+
+    # ----------------------------------------------------------------- transitions
+    def _go(self, t: float, state: str, why: str, est: Estimate, **data: Any) -> None:
+        old, self.state, self.state_since = self.state, state, t
+        self._events.append(
+            Event(
+                t,
+                "resection",
+                state,
+                f"{old} -> {state}: {why}",
+                {"from": old, "cuts": self.cuts, "Fg_N": est.Fg_N, "Fp_N": est.Fp_N, **data},
+            )
+        )
+        if state in ("pull", "move_out", "approach"):
+            self.dp_start = est.dp_mm
+
+    def _reached(self, value: float, target: float) -> bool:
+        return value >= (1.0 - self.settings.reach_tol) * target
+
+    def _enter_pull(self, t: float, est: Estimate, why: str) -> None:
+        self.targets.append(self.target_Fp)
+        if self.dp_first_pull is None:
+            self.dp_first_pull = est.dp_mm
+        self._go(t, "pull", why, est, target_Fp_N=self.target_Fp)
+        for c in (self.inner, getattr(self.inner, "mpc", None)):
+            if c is not None and hasattr(c, "dp_origins"):
+                c.dp_origins = (est.dp_mm, self.dp_first_pull)
+
+    def _step_state(self, t: float, est: Estimate) -> None:
+        s, st = self.settings, self.strategy
+        if not est.healthy:
+            return  # no decisions on a bad estimate; the supervisor reacts to it
+        if self.state == "approach":
+            if est.Fp_N < s.touch_Fp_N:
+                self._go(t, "grasp", f"touch: F_p {est.Fp_N:.3f} N < {s.touch_Fp_N} N", est)
+            elif self.dp_start - est.dp_mm > s.approach_max_mm:
+                self._go(t, "failed", f"no touch within {s.approach_max_mm} mm", est)
+        elif self.state == "grasp":
+            if self._reached(est.Fg_N, s.Fg_target_N):
+                self._enter_pull(t, est, f"F_g {est.Fg_N:.3f} N reached {s.Fg_target_N} N")
+        elif self.state == "pull":
+            inc = est.dp_mm - self.dp_start
+            tot = est.dp_mm - (self.dp_first_pull or 0.0)
+            if st.by_distance:
+                if inc >= s.distance_per_cut_mm:
+                    self._go(t, "hold", f"pulled {inc:.1f} mm", est)
+            elif self._reached(est.Fp_N, self.target_Fp):
+                self._go(t, "hold", f"F_p {est.Fp_N:.3f} N reached {self.target_Fp:.3f} N", est)
+            if self.state == "pull" and (inc >= s.dp_inc_max_mm or tot >= s.dp_tot_max_mm):
+                which = "incremental" if inc >= s.dp_inc_max_mm else "total"
+                self.limit_hit = which
+                self._go(t, "hold", f"{which} pull limit ({inc:.1f} / {tot:.1f} mm)", est)
+        elif self.state == "hold":
+            if self.operator.cut(t, self):
+                self.cuts += 1
+                self.cut_times.append(t)
+                self.target_Fp *= s.rho
+                if est.Fp_N < s.cutoff_Fp_N:
+                    self._go(t, "check", f"F_p {est.Fp_N:.3f} N < cutoff {s.cutoff_Fp_N} N", est)
+                else:
+                    self._enter_pull(t, est, f"cut {self.cuts} made")
+        elif self.state == "check":
+            off = self.operator.is_cut_off(t, self)
+            if off:
+                self._go(t, "move_out", "the operator sees the piece cut off", est)
+            elif off is not None:
+                if self.extra_cuts >= s.max_extra_cuts:
+                    self._go(t, "failed", f"not cut off after {self.extra_cuts} extra cuts", est)
+                else:
+                    self.extra_cuts += 1
+                    self._go(t, "hold", "not cut off yet: one more cut", est)
+        elif self.state == "move_out":
+            if est.dp_mm - self.dp_start >= s.move_out_mm:
+                self._go(t, "done", f"moved out {s.move_out_mm} mm", est)
+
+    # ----------------------------------------------------------------- commands
+    def __call__(self, t: float, est: Estimate, ref: Reference) -> Command:
+        self._t = t
+        self._step_state(t, est)
+        s, st = self.settings, self.strategy
+        state = self.state
+        if state in ("done", "failed"):
+            return Command(0.0, 0.0)
+        if state == "approach":
+            return Command(-s.approach_mm_s, 0.0)
+        Fg = s.Fg_target_N
+        if state == "grasp":
+            self.live.mode = "grasp"
+            self.ref.Fg_N, self.ref.Fp_N = Fg, 0.0
+            return self.inner(t, est, self.ref)
+        if state == "pull":
+            self.live.mode = st.pull_mode
+            self.ref.Fg_N, self.ref.Fp_N = Fg, (0.0 if st.by_distance else self.target_Fp)
+            cmd = self.inner(t, est, self.ref)
+            if st.by_distance:  # the lower driver moves by distance, Mode I keeps F_g
+                return Command(s.distance_mm_s, cmd.u2_mm_s)
+            return cmd
+        if state == "move_out":
+            self.live.mode = "grasp"
+            self.ref.Fg_N, self.ref.Fp_N = Fg, est.Fp_N
+            cmd = self.inner(t, est, self.ref)
+            return Command(s.move_out_mm_s, cmd.u2_mm_s)
+        # hold, check: hold still for the cut
+        if st.hold_mode == "still":
+            return Command(0.0, 0.0)
+        self.ref.Fg_N = Fg
+        if st.hold_mode == "follow":
+            self.live.mode = "joint"
+            self.ref.Fp_N = est.Fp_N
+        else:
+            self.live.mode = st.hold_mode
+        return self.inner(t, est, self.ref)
+
+
+def build(
+    strategy: str,
+    params,
+    period_s: float,
+    operator: Operator,
+    settings: ResectionSettings | None = None,
+) -> tuple[Resection, LiveReference]:
+    """A resection machine for a named strategy; returns it and the reference it sets (pass
+    that reference to the loop, so the log's targets are the machine's)."""
+    from traction.control import make_controller
+
+    if strategy not in STRATEGIES:
+        raise ValueError(f"unknown resection strategy {strategy!r}; known: {list(STRATEGIES)}")
+    st = STRATEGIES[strategy]
+    live, ref = LiveSchedule(), LiveReference()
+    # the MPCs grasp with the lower driver locked: while the jaws close, F_p's estimate is
+    # too poor to hold (measured: holding it pulled the tissue out of the jaws)
+    mpc = {"grasp_lock_lower": True} if st.controller.startswith("mpc") else None
+    inner = make_controller(st.controller, params, period_s, live, mpc=mpc)
+    return Resection(inner, live, ref, st, operator, settings), ref
