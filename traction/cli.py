@@ -219,10 +219,36 @@ def _f(v) -> str:
     return "-" if v is None else f"{v:.4f}"
 
 
+def _executor(args: argparse.Namespace):
+    """A Dask cluster's executor for ``--scheduler ADDRESS`` (the optional extra), else None."""
+    if not getattr(args, "scheduler", None):
+        return None
+    try:
+        from dask.distributed import Client
+    except ImportError as exc:
+        raise ValueError(
+            "--scheduler needs dask.distributed: pip install 'traction[dask]'"
+        ) from exc
+    return Client(args.scheduler).get_executor()
+
+
 def cmd_study(args: argparse.Namespace) -> int:
     from traction.studies import run_study
 
     out = Path(args.out)
+    if args.name == "resection":
+        from traction.studies import resection
+
+        summary = resection.run(
+            out,
+            seeds=args.seeds,
+            workers=args.workers,
+            progress=not args.quiet,
+            executor=_executor(args),
+        )
+        print(f"study resection: {len(summary['runs'])} runs -> {out / 'summary.json'}")
+        print(resection.table(summary))
+        return 0
     summary = run_study(
         args.name, args.controller, out, workers=args.workers, progress=not args.quiet
     )
@@ -244,7 +270,22 @@ def cmd_compare(args: argparse.Namespace) -> int:
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     studies = [s.strip() for s in args.studies.split(",")] if args.studies else None
     out = Path(args.out)
-    summaries = compare(out, controllers, studies, workers=args.workers, progress=not args.quiet)
+    from traction.studies.compare import QUICK_OPTIONS, QUICK_SEEDS, QUICK_STUDIES
+
+    options, seeds = None, args.seeds
+    if args.quick:
+        studies = studies or list(QUICK_STUDIES)
+        options, seeds = QUICK_OPTIONS, min(seeds, QUICK_SEEDS)
+    summaries = compare(
+        out,
+        controllers,
+        studies,
+        workers=args.workers,
+        progress=not args.quiet,
+        options=options,
+        resection_seeds=seeds,
+        executor=_executor(args),
+    )
     print(f"report: {out / 'report.md'}")
     if "traction" in summaries:
         print("\nsimultaneous traction, pulling phase, worst case over theta and repeats:")
@@ -256,6 +297,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if "step" in summaries:
         for c in controllers:
             _print_step(summaries["step"][c])
+    if "resection" in summaries:
+        from traction.studies.resection import table
+
+        print("\nresection (Algorithm 1), outcomes per tissue and strategy:")
+        print(table(summaries["resection"]))
     return 0
 
 
@@ -400,11 +446,13 @@ def build_parser() -> argparse.ArgumentParser:
     from traction.studies.compare import DEFAULT_CONTROLLERS
 
     st = sub.add_parser("study", help="run one of the paper's experiments")
-    st.add_argument("name", choices=list(STUDIES))
+    st.add_argument("name", choices=[*STUDIES, "resection"])
     st.add_argument("--controller", default="pid", choices=list(CONTROLLERS))
     st.add_argument("--out", default=None, help="output folder (default: runs/study-NAME)")
     st.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     st.add_argument("--quiet", action="store_true", help="no progress bar")
+    st.add_argument("--seeds", type=int, default=8, help="resection: seeds per tissue, strategy")
+    st.add_argument("--scheduler", default=None, help="a Dask scheduler's address (optional)")
     st.set_defaults(func=cmd_study)
 
     c = sub.add_parser("compare", help="every study for every controller, one report")
@@ -417,6 +465,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--studies", default=None, help="comma-separated subset of studies")
     c.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
+    c.add_argument("--seeds", type=int, default=8, help="resection seeds per tissue, strategy")
+    c.add_argument(
+        "--quick", action="store_true", help="a first look in about a minute (fewer runs)"
+    )
+    c.add_argument("--scheduler", default=None, help="a Dask scheduler's address (optional)")
     c.set_defaults(func=cmd_compare)
 
     e = sub.add_parser(

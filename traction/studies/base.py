@@ -14,7 +14,7 @@ import math
 import os
 import sys
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -88,7 +88,10 @@ class RunSpec:
 
 
 def execute(spec: RunSpec) -> dict[str, Any]:
-    """Run one spec; save its log under ``out_dir/runs/label``; return metrics and traces."""
+    """Run one spec; save its log under ``out_dir/runs/label``; return metrics and traces.
+    A spec of another kind (the resection's) runs itself."""
+    if not isinstance(spec, RunSpec):
+        return spec.run()
     if "scenario" in spec.extra:  # a fault-campaign run
         from traction.studies import faults
 
@@ -186,8 +189,12 @@ def run_specs(
     workers: int | None = None,
     progress: bool = True,
     desc: str = "runs",
+    executor: Executor | None = None,
 ) -> list[dict[str, Any]]:
-    """Execute specs (in a process pool when ``workers`` > 1), results in spec order."""
+    """Execute specs, results in spec order: in ``executor`` (any
+    ``concurrent.futures.Executor``, e.g. a Dask client's) if given, else in a local process
+    pool when ``workers`` > 1, else in this process. Every run is seeded by its spec, so the
+    results do not depend on where or in which order they ran."""
     from tqdm import tqdm
 
     workers = default_workers() if workers is None else workers
@@ -196,15 +203,18 @@ def run_specs(
     bar = tqdm(total=len(specs), desc=desc, unit="run", disable=not progress, file=sys.stderr)
     results: list[dict[str, Any] | None] = [None] * len(specs)
     try:
-        if workers == 1 or len(specs) == 1:
+        if executor is not None:
+            futures = {executor.submit(execute, s): i for i, s in enumerate(specs)}
+            for fut in as_completed(futures):
+                results[futures[fut]] = fut.result()
+                bar.update()
+        elif workers == 1 or len(specs) == 1:
             for i, s in enumerate(specs):
                 results[i] = execute(s)
                 bar.update()
         else:
             with ProcessPoolExecutor(max_workers=min(workers, len(specs))) as pool:
                 futures = {pool.submit(execute, s): i for i, s in enumerate(specs)}
-                from concurrent.futures import as_completed
-
                 for fut in as_completed(futures):
                     results[futures[fut]] = fut.result()
                     bar.update()

@@ -2,7 +2,9 @@
 
 All runs of all studies and controllers go into one process pool (reproducibly seeded, so the
 report does not depend on the number of workers); each (study, controller) is summarized into
-``OUT/CONTROLLER/STUDY/`` and ``OUT/report.md`` puts the controllers side by side.
+``OUT/CONTROLLER/STUDY/`` and ``OUT/report.md`` puts the controllers side by side, the
+resection study (every strategy built on the controllers) in ``OUT/resection/``, and every
+summary in ``OUT/summary.json``.
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ from typing import Any
 
 from traction import __version__
 from traction.control import default_estimator
-from traction.studies import STUDIES, get_study
+from traction.resection import STRATEGIES
+from traction.studies import STUDIES, get_study, resection
 from traction.studies.base import fmt, run_specs
 
 #: controllers compared by default: the baseline and, as they land, its challengers
@@ -29,28 +32,50 @@ def compare(
     workers: int | None = None,
     progress: bool = True,
     options: dict[str, dict[str, Any]] | None = None,
+    resection_seeds: int = resection.DEFAULT_SEEDS,
+    executor=None,
 ) -> dict[str, dict[str, dict[str, Any]]]:
-    """Run the studies for the controllers; write the report; return summaries[study][ctrl]."""
+    """Run the studies for the controllers, and the resection for every strategy built on
+    them (``"resection"`` in ``studies``, with ``resection_seeds`` seeds per tissue); write
+    the report; return summaries[study][ctrl] (and summaries["resection"] = its summary).
+    All runs go through one pool (``executor``, or a local process pool)."""
     out = Path(out)
-    names = list(studies or STUDIES)
+    names = list(studies or [*STUDIES, "resection"])
     options = options or {}
     jobs = []
     for name in names:
+        if name == "resection":
+            continue
         study = get_study(name)
         for ctrl in controllers:
             folder = out / ctrl / name
             jobs.append(
                 (name, ctrl, folder, study.specs(ctrl, str(folder), **options.get(name, {})))
             )
-    flat = [s for *_, specs in jobs for s in specs]
-    results = run_specs(flat, workers, progress, desc="compare")
+    res_specs = []
+    if "resection" in names:
+        strategies = [k for k, v in STRATEGIES.items() if v.controller in controllers]
+        res_specs = resection.specs(
+            resection_seeds, strategies=strategies, out_dir=str(out / "resection")
+        )
+    flat = [s for *_, specs in jobs for s in specs] + res_specs
+    results = run_specs(flat, workers, progress, desc="compare", executor=executor)
     summaries: dict[str, dict[str, dict[str, Any]]] = {}
     i = 0
     for name, ctrl, folder, specs in jobs:
         chunk, i = results[i : i + len(specs)], i + len(specs)
         summaries.setdefault(name, {})[ctrl] = get_study(name).summarize(ctrl, chunk, folder)
+    if res_specs:
+        summaries["resection"] = resection.summarize(results[i:], out / "resection")
     write_report(out, summaries, controllers)
     return summaries
+
+
+#: ``traction compare --quick``: a first look in under a minute (one theta, one repeat, short
+#: fault scenarios, two resection seeds; the step study in full)
+QUICK_STUDIES = ("step", "traction", "resection")
+QUICK_OPTIONS: dict[str, dict[str, Any]] = {"traction": {"thetas": (30.0,), "seeds": (1,)}}
+QUICK_SEEDS = 2
 
 
 def _w(summary: dict, force: str, kind: str, stat: str) -> str:
@@ -137,7 +162,11 @@ def targets(summaries: dict, challenger: str = "mpc", baseline: str = "pid") -> 
         ok = value is not None and (value <= limit if op == "<=" else value == limit)
         rows.append({"target": name, "value": value, "op": op, "limit": limit, "met": ok})
 
-    have = {n: c for n, c in summaries.items() if challenger in c and baseline in c}
+    have = {
+        n: c
+        for n, c in summaries.items()
+        if n != "resection" and challenger in c and baseline in c
+    }
     if "traction" in have:
         a, b = have["traction"][challenger]["worst"], have["traction"][baseline]["worst"]
         add(
@@ -216,6 +245,8 @@ def limits_table(summaries: dict, controllers: Sequence[str]) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for name, per in summaries.items():
+        if name == "resection":  # per tissue and strategy: its own table
+            continue
         for c in controllers:
             lim = per[c]["limits"]
             lines.append(
@@ -278,8 +309,24 @@ def write_report(out: Path, summaries: dict, controllers: Sequence[str]) -> Path
             "",
             scenarios_table(rows),
         ]
+    if "resection" in summaries:
+        res = summaries["resection"]
+        parts += [
+            "## Automatic resection (Algorithm 1) on the bridge tissue",
+            "",
+            "Outcomes per tissue and strategy over the seeds (success: cut off and moved out "
+            "with no slip, split or break); F_g drift: |F_g - F_g*| / F_g* at the end of each "
+            "cut, mean; F_p overshoot: the largest F_p above a pull target.",
+            "",
+            resection.table(res),
+            "",
+            "![outcomes](resection/outcomes.png)",
+            "",
+            *[f"![{t}](resection/resection_{t}.png)" for t in res["outcomes"]],
+            "",
+        ]
     titles = {n: s.title for n, s in STUDIES.items()}
-    for name in [n for n in summaries if n != "faults"]:
+    for name in [n for n in summaries if n not in ("faults", "resection")]:
         parts += [
             f"## {titles.get(name, name)}: tracking errors, worst case",
             "",
@@ -293,5 +340,5 @@ def write_report(out: Path, summaries: dict, controllers: Sequence[str]) -> Path
             parts.append("")
     (out / "report.md").write_text("\n".join(parts))
     payload = {"summaries": summaries, "targets": rows}
-    (out / "summaries.json").write_text(json.dumps(payload, indent=2, default=str) + "\n")
+    (out / "summary.json").write_text(json.dumps(payload, indent=2, default=str) + "\n")
     return out / "report.md"

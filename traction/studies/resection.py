@@ -1,0 +1,291 @@
+"""Study ``resection``: Algorithm 1 on the bridge tissue, every strategy, many seeds.
+
+Per tissue (``chicken``, ``beef``) and strategy (:data:`traction.resection.STRATEGIES`), each
+seed is one resection on a tissue drawn from that seed (stiffness, strength, cut depths; see
+:mod:`traction.io.bridge`), with the simulated operator cutting 0.8 s after each hold begins.
+A run ends when the machine is done or has failed, when the tissue has left the jaws (slip,
+break), or after ``max_duration_s``. Every strategy reads the ``observer``'s forces (one
+estimator for all, so the comparison is of control strategies; the paper estimator's
+F_p during a fast grasp set off the supervisor's force-jump and grasp-lost checks on beef).
+
+Per run: the outcome (``success``: the piece cut off and moved out with no slip, split or
+break; else the first of ``slip``, ``split``, ``break``; else ``incomplete``), the cuts made,
+the duration, the F_g deviation from its target at the end of each cut (relative, mean over
+the cuts), and the largest F_p overshoot over the pull targets. ``summary.json`` holds
+``{"outcomes": {TISSUE: {STRATEGY: {runs, success, slip, split, break, incomplete,
+cuts_mean, duration_s_mean, Fg_drift_after_cuts_rel, Fp_overshoot_max_N}}}, "runs": [...]}``.
+Figures: for the first seed of each strategy and tissue, F_g, F_p and d_p over time with the
+cuts marked (``resection_TISSUE.png``), and the outcome counts as bars (``outcomes.png``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from traction.estimation import make_estimator
+from traction.io.bridge import BridgePlant, BridgeSettings
+from traction.io.sim_settings import preset
+from traction.loop import run_closed_loop
+from traction.resection import STRATEGIES, ResectionSettings, SimulatedOperator, build
+from traction.studies.base import limit_check
+
+TISSUES = ("chicken", "beef")
+OUTCOMES = ("success", "slip", "split", "break", "incomplete")
+FAILURE_EVENTS = ("slip", "split", "break")
+DEFAULT_SEEDS = 8
+TRACE = ("t_s", "Fg_true_N", "Fp_true_N", "Fg_target_N", "Fp_target_N", "dp_true_mm")
+
+
+@dataclasses.dataclass(frozen=True)
+class ResectionSpec:
+    """One resection run (picklable; ``run`` executes it in any process)."""
+
+    tissue: str
+    strategy: str
+    seed: int
+    max_duration_s: float = 120.0
+    estimator: str = "observer"
+    out_dir: str | None = None
+    keep_trace: bool = False
+
+    @property
+    def label(self) -> str:
+        return f"{self.tissue}-{self.strategy}-seed{self.seed}"
+
+    def run(self) -> dict[str, Any]:
+        return execute(self)
+
+
+def execute(spec: ResectionSpec) -> dict[str, Any]:
+    settings = preset(spec.tissue)
+    plant = BridgePlant(settings, BridgeSettings(), seed=spec.seed)
+    rs = ResectionSettings.for_tissue(spec.tissue)
+    machine, ref = build(
+        spec.strategy, settings.forceps, settings.period_s, SimulatedOperator(plant), rs
+    )
+    log = run_closed_loop(
+        plant,
+        make_estimator(spec.estimator, settings.forceps),
+        machine,
+        ref,
+        spec.max_duration_s,
+        seed=spec.seed,
+        meta={"study": "resection", "tissue": spec.tissue, "strategy": spec.strategy},
+        stop=lambda: machine.finished or not plant._attached,
+    )
+    if spec.out_dir is not None:
+        log.save(Path(spec.out_dir) / "runs" / spec.label, compress=True)
+    failures = [e.kind for e in log.events if e.source == "plant" and e.kind in FAILURE_EVENTS]
+    cut_off = plant.truth().tissue_state == "cut_off"
+    if failures:
+        outcome = failures[0]
+    elif machine.state == "done" and cut_off:
+        outcome = "success"
+    else:
+        outcome = "incomplete"
+    t = log["t_s"]
+    Fg_rel = []
+    for tc in machine.cut_times:
+        k = min(int(np.searchsorted(t, tc)), len(t) - 1)
+        Fg_rel.append(abs(log["Fg_true_N"][k] - rs.Fg_target_N) / rs.Fg_target_N)
+    pulls = [e for e in log.events if e.source == "resection" and e.kind == "pull"]
+    overshoot = 0.0
+    for i, e in enumerate(pulls):
+        end = pulls[i + 1].time_s if i + 1 < len(pulls) else t[-1] + 1.0
+        m = (t >= e.time_s) & (t < end)
+        if np.any(m):
+            target = machine.targets[i] if i < len(machine.targets) else rs.Fp0_N
+            overshoot = max(overshoot, float(np.max(log["Fp_true_N"][m] - target)))
+    result = {
+        "tissue": spec.tissue,
+        "strategy": spec.strategy,
+        "seed": spec.seed,
+        "outcome": outcome,
+        "final_state": machine.state,
+        "cuts": machine.cuts,
+        "duration_s": float(t[-1]),
+        "Fg_drift_after_cuts_rel": float(np.mean(Fg_rel)) if Fg_rel else None,
+        "Fp_overshoot_max_N": overshoot,
+        "limit_hit": machine.limit_hit,
+        "limits": limit_check(log, settings),
+        "cut_times_s": list(machine.cut_times),
+        "events": [
+            (e.time_s, e.source, e.kind, e.message)
+            for e in log.events
+            if e.source in ("resection", "plant")
+        ],
+    }
+    if spec.keep_trace:
+        result["trace"] = {c: log[c] for c in TRACE}
+    return result
+
+
+def specs(
+    seeds: int = DEFAULT_SEEDS,
+    tissues: Sequence[str] = TISSUES,
+    strategies: Sequence[str] = tuple(STRATEGIES),
+    out_dir: str | None = None,
+) -> list[ResectionSpec]:
+    if seeds < 1:
+        raise ValueError(f"seeds = {seeds} must be >= 1")
+    for s in strategies:
+        if s not in STRATEGIES:
+            raise ValueError(f"unknown resection strategy {s!r}; known: {list(STRATEGIES)}")
+    for t in tissues:
+        if t not in TISSUES:
+            raise ValueError(f"unknown resection tissue {t!r}; known: {list(TISSUES)}")
+    return [
+        ResectionSpec(t, s, seed, out_dir=out_dir, keep_trace=(seed == 0))
+        for t in tissues
+        for s in strategies
+        for seed in range(seeds)
+    ]
+
+
+def _mean(xs) -> float | None:
+    xs = [x for x in xs if x is not None]
+    return float(np.mean(xs)) if xs else None
+
+
+def outcomes(results: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for r in results:
+        out.setdefault(r["tissue"], {}).setdefault(r["strategy"], []).append(r)  # type: ignore[arg-type]
+    table: dict[str, dict[str, dict[str, Any]]] = {}
+    for tissue, per in out.items():
+        for strategy, runs in per.items():
+            row: dict[str, Any] = {"runs": len(runs)}
+            for o in OUTCOMES:
+                row[o] = sum(r["outcome"] == o for r in runs)
+            row["cuts_mean"] = _mean([r["cuts"] for r in runs])
+            row["duration_s_mean"] = _mean([r["duration_s"] for r in runs])
+            row["Fg_drift_after_cuts_rel"] = _mean([r["Fg_drift_after_cuts_rel"] for r in runs])
+            row["Fp_overshoot_max_N"] = max(r["Fp_overshoot_max_N"] for r in runs)
+            table.setdefault(tissue, {})[strategy] = row
+    return table
+
+
+def summarize(results: Sequence[dict[str, Any]], out: str | Path | None = None) -> dict:
+    results = sorted(results, key=lambda r: (r["tissue"], r["strategy"], r["seed"]))
+    summary = {
+        "study": "resection",
+        "outcomes": outcomes(results),
+        "runs": [{k: v for k, v in r.items() if k not in ("trace", "events")} for r in results],
+    }
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        (out / "table.md").write_text(table(summary) + "\n")
+        plot_outcomes(summary, out / "outcomes.png")
+        for tissue in summary["outcomes"]:
+            traced = [r for r in results if r["tissue"] == tissue and "trace" in r]
+            if traced:
+                plot_runs(traced, out / f"resection_{tissue}.png")
+    return summary
+
+
+def _f(v, d=3) -> str:
+    return "-" if v is None else f"{v:.{d}f}" if isinstance(v, float) else str(v)
+
+
+def table(summary: dict) -> str:
+    lines = [
+        "| tissue | strategy | runs | success | slip | split | break | incomplete | cuts (mean) "
+        "| duration (s, mean) | F_g drift after cuts (rel.) | F_p overshoot max (N) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for tissue, per in summary["outcomes"].items():
+        for strategy, r in per.items():
+            lines.append(
+                f"| {tissue} | {strategy} | {r['runs']} | {r['success']} | {r['slip']} | "
+                f"{r['split']} | {r['break']} | {r['incomplete']} | {_f(r['cuts_mean'], 1)} | "
+                f"{_f(r['duration_s_mean'], 1)} | {_f(r['Fg_drift_after_cuts_rel'])} | "
+                f"{_f(r['Fp_overshoot_max_N'])} |"
+            )
+    return "\n".join(lines)
+
+
+def plot_outcomes(summary: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tissues = list(summary["outcomes"])
+    fig, axes = plt.subplots(1, len(tissues), figsize=(6 * len(tissues), 4), squeeze=False)
+    colors = {"success": "tab:green", "slip": "tab:orange", "split": "tab:red",
+              "break": "tab:purple", "incomplete": "tab:gray"}  # fmt: skip
+    for ax, tissue in zip(axes[0], tissues, strict=True):
+        per = summary["outcomes"][tissue]
+        names = list(per)
+        bottom = np.zeros(len(names))
+        for o in OUTCOMES:
+            vals = np.array([per[n][o] for n in names], dtype=float)
+            ax.bar(names, vals, bottom=bottom, color=colors[o], label=o)
+            bottom += vals
+        ax.set_title(f"{tissue}: outcomes over {per[names[0]]['runs']} seeds")
+        ax.set_ylabel("runs")
+        ax.tick_params(axis="x", rotation=20)
+    axes[0][-1].legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_runs(results: Sequence[dict[str, Any]], path: Path) -> None:
+    """F_g, F_p (truth and target) and d_p over time, one column per strategy, cuts marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(results)
+    fig, axes = plt.subplots(3, n, figsize=(3.6 * n, 7), sharex="col", squeeze=False)
+    for j, r in enumerate(results):
+        tr = r["trace"]
+        t = tr["t_s"]
+        rows = (
+            ("F_g (N)", tr["Fg_true_N"], tr["Fg_target_N"]),
+            ("F_p (N)", tr["Fp_true_N"], tr["Fp_target_N"]),
+            ("d_p (mm)", tr["dp_true_mm"], None),
+        )
+        for i, (name, y, target) in enumerate(rows):
+            ax = axes[i][j]
+            ax.plot(t, y, lw=1, label="truth")
+            if target is not None:
+                ax.plot(t, target, lw=1, ls="--", label="target")
+            for tc in r["cut_times_s"]:
+                ax.axvline(tc, color="k", lw=0.6, alpha=0.4)
+            if j == 0:
+                ax.set_ylabel(name)
+            if i == 0:
+                ax.set_title(f"{r['strategy']}: {r['outcome']}", fontsize=9)
+        axes[-1][j].set_xlabel("t (s)")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(f"resection on {results[0]['tissue']}, seed {results[0]['seed']} (cuts: lines)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def run(
+    out: str | Path,
+    seeds: int = DEFAULT_SEEDS,
+    tissues: Sequence[str] = TISSUES,
+    strategies: Sequence[str] = tuple(STRATEGIES),
+    workers: int | None = None,
+    progress: bool = True,
+    executor=None,
+) -> dict:
+    from traction.studies.base import run_specs
+
+    sp = specs(seeds, tissues, strategies, str(out))
+    results = run_specs(sp, workers, progress, desc="resection", executor=executor)
+    return summarize(results, out)
