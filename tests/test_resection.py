@@ -1,0 +1,228 @@
+"""Algorithm 1: the state machine on scripted force traces (each threshold's edge), the
+bridge tissue, the outcomes the paper saw, and the same summary from a process pool and Dask."""
+
+import math
+
+import numpy as np
+import pytest
+
+from traction.control.base import Controller
+from traction.estimation import Estimate
+from traction.io.bridge import BridgePlant, BridgeSettings
+from traction.io.interface import Command
+from traction.resection import (
+    STRATEGIES,
+    LiveReference,
+    LiveSchedule,
+    Resection,
+    ResectionSettings,
+)
+from traction.settings import SettingsError
+from traction.studies import resection as study
+from traction.studies.base import run_specs
+
+
+def est(Fg=0.0, Fp=0.0, dp=0.0, healthy=True):
+    return Estimate(
+        time_s=0.0, Fg_N=Fg, Fp_N=Fp, Fs_N=0.0, Fd_N=0.0, dp_mm=dp, ds_mm=0.0, ts_mm=0.0,
+        kt_N_per_mm=0.0, ct_N_s_per_mm=0.0, camera_age_s=0.0, healthy=healthy,
+    )  # fmt: skip
+
+
+class Probe(Controller):
+    """Records the mode and targets it was asked for; commands (1, 2) mm/s."""
+
+    name = "probe"
+
+    def __init__(self, live):
+        self.live, self.calls = live, []
+
+    def __call__(self, t, e, ref):
+        self.calls.append((self.live.mode, ref.Fg_N, ref.Fp_N))
+        return Command(1.0, 2.0)
+
+    def reset(self):
+        self.calls = []
+
+
+class ScriptedOperator:
+    """Says 'cut made' when asked to, and 'cut off' per a script."""
+
+    def __init__(self):
+        self.cut_ready = False
+        self.off = None
+
+    def cut(self, t, machine):
+        if self.cut_ready:
+            self.cut_ready = False
+            return True
+        return False
+
+    def is_cut_off(self, t, machine):
+        return self.off
+
+
+def machine(strategy="pid-decoupled", **kw):
+    live, ref = LiveSchedule(), LiveReference()
+    probe = Probe(live)
+    op = ScriptedOperator()
+    m = Resection(probe, live, ref, STRATEGIES[strategy], op, ResectionSettings(**kw))
+    return m, probe, op
+
+
+def test_transitions_at_each_threshold_edge():
+    s = ResectionSettings()
+    m, probe, op = machine()
+    # approach: forward while F_p >= the touch threshold, exactly at it still approaching
+    assert m(0.0, est(Fp=s.touch_Fp_N), None) == Command(-s.approach_mm_s, 0.0)
+    assert m.state == "approach"
+    m(0.01, est(Fp=s.touch_Fp_N - 1e-6), None)
+    assert m.state == "grasp" and probe.calls[-1] == ("grasp", s.Fg_target_N, 0.0)
+    # grasp until F_g reaches F_g* (within reach_tol): just below stays, at it moves on
+    edge = (1 - s.reach_tol) * s.Fg_target_N
+    m(0.02, est(Fg=edge - 1e-6), None)
+    assert m.state == "grasp"
+    m(0.03, est(Fg=edge, dp=1.0), None)
+    assert m.state == "pull" and probe.calls[-1] == ("joint", s.Fg_target_N, s.Fp0_N)
+    # pull until F_p reaches F_p*(0)
+    m(0.04, est(Fg=0.3, Fp=(1 - s.reach_tol) * s.Fp0_N - 1e-6, dp=2.0), None)
+    assert m.state == "pull"
+    m(0.05, est(Fg=0.3, Fp=(1 - s.reach_tol) * s.Fp0_N, dp=2.0), None)
+    assert m.state == "hold" and probe.calls[-1][0] == "grasp"  # decoupled: Mode I holds F_g
+    # a cut: target times rho, F_p still above the cutoff -> pull again
+    op.cut_ready = True
+    m(0.06, est(Fg=0.3, Fp=s.cutoff_Fp_N, dp=2.0), None)
+    assert m.state == "pull" and m.cuts == 1
+    assert math.isclose(m.target_Fp, s.rho * s.Fp0_N)
+    assert probe.calls[-1] == ("joint", s.Fg_target_N, s.rho * s.Fp0_N)
+    # the incremental limit stops a pull: just below it pulls on, at it holds
+    m(0.07, est(Fg=0.3, Fp=0.0, dp=2.0 + s.dp_inc_max_mm - 1e-6), None)
+    assert m.state == "pull"
+    m(0.08, est(Fg=0.3, Fp=0.0, dp=2.0 + s.dp_inc_max_mm), None)
+    assert m.state == "hold" and m.limit_hit == "incremental"
+    # a cut with F_p just below the cutoff -> check
+    op.cut_ready = True
+    m(0.09, est(Fg=0.3, Fp=s.cutoff_Fp_N - 1e-6, dp=22.0), None)
+    assert m.state == "check" and m.cuts == 2
+    # the operator is still deciding (None), then says "not yet": one more cut
+    m(0.10, est(Fg=0.3, Fp=0.0, dp=22.0), None)
+    assert m.state == "check"
+    op.off = False
+    m(0.11, est(Fg=0.3, Fp=0.0, dp=22.0), None)
+    assert m.state == "hold" and m.extra_cuts == 1
+    op.cut_ready, op.off = True, True
+    m(0.12, est(Fg=0.3, Fp=0.0, dp=22.0), None)
+    assert m.state == "check"
+    m(0.13, est(Fg=0.3, Fp=0.0, dp=22.0), None)
+    assert m.state == "move_out"
+    cmd = m(0.14, est(Fg=0.3, Fp=0.0, dp=22.0 + s.move_out_mm - 1e-6), None)
+    assert cmd.u1_mm_s == s.move_out_mm_s and cmd.u2_mm_s == 2.0  # Mode I keeps F_g
+    m(0.15, est(Fg=0.3, Fp=0.0, dp=22.0 + s.move_out_mm), None)
+    assert m.state == "done" and m(0.16, est(), None) == Command(0.0, 0.0)
+    kinds = [e.kind for e in m.pop_events()]
+    assert kinds == [
+        "grasp", "pull", "hold", "pull", "hold", "check", "hold", "check", "move_out", "done",
+    ]  # fmt: skip
+
+
+def test_total_limit_extra_cut_limit_and_bad_estimates():
+    m, probe, op = machine(dp_inc_max_mm=20.0, dp_tot_max_mm=25.0, max_extra_cuts=0)
+    m(0.0, est(Fp=-0.1), None)
+    m(0.01, est(Fg=0.3, dp=0.0), None)  # pull from dp = 0
+    m(0.02, est(Fg=0.3, Fp=0.3, dp=15.0), None)  # reached at 15 mm
+    op.cut_ready = True
+    m(0.03, est(Fg=0.3, Fp=0.1, dp=15.0), None)  # pull(1) from 15 mm
+    m(0.04, est(Fg=0.3, Fp=0.0, dp=25.0), None)  # 10 mm incremental, 25 total
+    assert m.state == "hold" and m.limit_hit == "total"
+    # an unhealthy estimate changes nothing
+    op.cut_ready = True
+    m(0.05, est(Fp=-1.0, healthy=False), None)
+    assert m.state == "hold"
+    m(0.06, est(Fg=0.3, Fp=0.0, dp=25.0), None)
+    assert m.state == "check"
+    op.off = False
+    m(0.07, est(Fg=0.3, Fp=0.0, dp=25.0), None)
+    assert m.state == "failed"
+    with pytest.raises(SettingsError, match="cutoff_Fp_N"):
+        ResectionSettings(cutoff_Fp_N=0.3)
+    with pytest.raises(SettingsError, match="rho"):
+        ResectionSettings(rho=1.0)
+    assert ResectionSettings.beef().Fg_target_N == 0.35
+
+
+def test_locked_strategy_holds_still_and_distance_pulls_by_distance():
+    s = ResectionSettings()
+    m, probe, op = machine("pid-locked")
+    m(0.0, est(Fp=-0.1), None)
+    m(0.01, est(Fg=0.3), None)
+    assert probe.calls[-1][0] == "pull"  # Mode II, upper locked
+    m(0.02, est(Fg=0.3, Fp=0.25), None)
+    assert m.state == "hold" and m(0.03, est(Fg=0.3, Fp=0.25), None) == Command(0.0, 0.0)
+    m, probe, op = machine("distance")
+    m(0.0, est(Fp=-0.1), None)
+    m(0.01, est(Fg=0.3, dp=1.0), None)
+    cmd = m(0.02, est(Fg=0.3, Fp=5.0, dp=1.0), None)  # F_p ignored: pulls by distance
+    assert m.state == "pull" and cmd == Command(s.distance_mm_s, 2.0)
+    m(0.03, est(Fg=0.3, Fp=5.0, dp=1.0 + s.distance_per_cut_mm), None)
+    assert m.state == "hold"
+
+
+def test_bridge_cut_thins_and_collapses():
+    plant = BridgePlant("chicken", BridgeSettings(depth_min=0.5, depth_max=0.5), seed=3)
+    assert plant.w == 1.0 and not plant.cut_off
+    plant.held = True
+    steps = round(plant.bridge.cut_duration_s / plant.period_s)
+    plant.begin_cut()
+    with pytest.raises(RuntimeError, match="in progress"):
+        plant.begin_cut()
+    for _ in range(steps + 1):
+        plant.write(Command(0.0, 0.0))
+    assert math.isclose(plant.w, 0.5, abs_tol=1e-9) and not plant.cutting
+    limits = plant._grip_limits()
+    full = plant.settings.tissue.split_Fp_N * plant.strength_factor
+    assert math.isclose(limits.split_Fp_N, full * 0.5**0.5)
+    plant.begin_cut()
+    for _ in range(steps + 1):
+        plant.write(Command(0.0, 0.0))
+    assert plant.cut_off and plant.truth().tissue_state == "cut_off"
+    assert plant.truth().Fp_N == 0.0
+    kinds = [e.kind for e in plant.pop_events()]
+    assert kinds.count("cut_start") == 2 and "cut_off" in kinds
+    with pytest.raises(RuntimeError, match="cut off"):
+        plant.begin_cut()
+
+
+def test_tissue_varies_by_seed_and_repeats_with_it():
+    a, b, c = (BridgePlant("beef", seed=s) for s in (1, 1, 2))
+    assert a.stiffness_factor == b.stiffness_factor != c.stiffness_factor
+    assert np.array_equal(a._depths, b._depths)
+
+
+def test_distance_only_slips_or_splits_and_decoupled_does_not():
+    """The paper's observation, as an outcome over seeds on chicken."""
+    specs = [
+        study.ResectionSpec("chicken", strat, seed)
+        for strat in ("distance", "pid-decoupled")
+        for seed in range(3)
+    ]
+    results = run_specs(specs, workers=2, progress=False)
+    by = {s: [r for r in results if r["strategy"] == s] for s in ("distance", "pid-decoupled")}
+    assert all(r["outcome"] in ("slip", "split") for r in by["distance"])
+    assert all(r["outcome"] == "success" for r in by["pid-decoupled"])
+    assert all(r["cuts"] >= 3 for r in by["pid-decoupled"])
+    assert all(r["limits"]["input_limit_violations"] == 0 for r in results)
+
+
+def test_same_seeds_same_summary_process_pool_and_dask(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    specs = study.specs(1, tissues=("chicken",), strategies=("pid-locked", "distance"))
+    local = study.summarize(run_specs(specs, workers=2, progress=False))
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        remote = study.summarize(run_specs(specs, progress=False, executor=client.get_executor()))
+    assert remote == local
+    assert set(local["outcomes"]["chicken"]) == {"pid-locked", "distance"}
