@@ -226,3 +226,34 @@ def test_same_seeds_same_summary_process_pool_and_dask(tmp_path):
         remote = study.summarize(run_specs(specs, progress=False, executor=client.get_executor()))
     assert remote == local
     assert set(local["outcomes"]["chicken"]) == {"pid-locked", "distance"}
+
+
+def test_terminal_operator_polls_without_blocking():
+    import io
+    import os
+
+    from traction.resection import TerminalOperator
+
+    r, w = os.pipe()
+    with os.fdopen(r) as rf, os.fdopen(w, "w") as wf:
+        out = io.StringIO()
+        op = TerminalOperator(rf, out)
+        m, _, _ = machine()
+        assert op.cut(1.0, m) is False  # nothing typed: returns at once
+        assert "press Enter" in out.getvalue()
+        wf.write("\n")
+        wf.flush()
+        assert op.cut(1.1, m) is True
+        assert op.is_cut_off(2.0, m) is None
+        wf.write("y\n")
+        wf.flush()
+        assert op.is_cut_off(2.1, m) is True
+
+
+def test_cli_run_resection_on_the_bridge(tmp_path, capsys):
+    from traction.cli import main
+
+    rc = main(["run", "--resection", "distance", "--preset", "chicken", "--out", str(tmp_path)])
+    assert rc == 0
+    events = (tmp_path / "events.csv").read_text()
+    assert "approach -> grasp" in events and ",slip," in events

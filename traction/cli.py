@@ -84,11 +84,28 @@ def _run_and_report(args, plant, settings, limits) -> int:
     from traction.reference import make_profile
     from traction.supervisor import Supervisor
 
-    reference = make_profile(args.profile)
-    controller = make_controller(
-        args.controller, settings.forceps, settings.period_s, mpc=_mpc_overrides(args) or None
-    )
-    estimator = make_estimator(default_estimator(args.controller), settings.forceps)
+    stop = None
+    if getattr(args, "resection", None):
+        from traction.resection import ResectionSettings, SimulatedOperator, TerminalOperator
+        from traction.resection import build as build_resection
+
+        operator = SimulatedOperator(plant) if hasattr(plant, "begin_cut") else TerminalOperator()
+        controller, reference = build_resection(
+            args.resection,
+            settings.forceps,
+            settings.period_s,
+            operator,
+            ResectionSettings.for_tissue(args.preset),
+        )
+        estimator = make_estimator("observer", settings.forceps)
+        args.duration = args.duration or 120.0
+        stop = lambda: controller.finished  # noqa: E731
+    else:
+        reference = make_profile(args.profile)
+        controller = make_controller(
+            args.controller, settings.forceps, settings.period_s, mpc=_mpc_overrides(args) or None
+        )
+        estimator = make_estimator(default_estimator(args.controller), settings.forceps)
     supervisor = Supervisor(
         limits, settings.period_s, settings.forceps.ks_N_per_mm, settings.forceps.kt_N_per_mm
     )
@@ -127,6 +144,7 @@ def _run_and_report(args, plant, settings, limits) -> int:
                 out_dir=out,
                 supervisor=supervisor,
                 pacer=pacer,
+                stop=stop,
             )
     except LoopError as exc:
         print(f"\ntraction: error: {exc}; partial log written to {out}", file=sys.stderr)
@@ -353,12 +371,16 @@ def cmd_emulate(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from traction.io import SimulatedPlant
+    from traction.io.bridge import BridgePlant
     from traction.io.serial_plant import SerialLinkError, SerialPlant
     from traction.supervisor import SupervisorSettings
 
     settings = _plant_settings(args)
     if args.plant == "sim":
-        plant = SimulatedPlant(settings, seed=args.seed)
+        if args.resection:  # the bridge tissue, cut by the simulated operator
+            plant = BridgePlant(settings, seed=args.seed)
+        else:
+            plant = SimulatedPlant(settings, seed=args.seed)
         return _run_and_report(args, plant, settings, SupervisorSettings.from_plant(settings))
     if not args.port:
         raise ValueError("--plant serial needs --port PATH (the device or emulator path)")
@@ -502,6 +524,15 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="the closed loop against a plant: simulated or a device")
     plant_args(r)
     r.add_argument("--plant", choices=["sim", "serial"], default="sim")
+    from traction.resection import STRATEGIES
+
+    r.add_argument(
+        "--resection",
+        choices=list(STRATEGIES),
+        default=None,
+        help="run Algorithm 1 with this strategy (sim: the bridge tissue and a simulated "
+        "surgeon; serial: you cut, and answer on the terminal)",
+    )
     r.add_argument("--port", help="the device (or emulator) path for --plant serial")
     r.add_argument("--baud", type=int, default=921600)
     r.add_argument("--lockstep", action="store_true", help="the device runs in lockstep")

@@ -163,9 +163,7 @@ def targets(summaries: dict, challenger: str = "mpc", baseline: str = "pid") -> 
         rows.append({"target": name, "value": value, "op": op, "limit": limit, "met": ok})
 
     have = {
-        n: c
-        for n, c in summaries.items()
-        if n != "resection" and challenger in c and baseline in c
+        n: c for n, c in summaries.items() if n != "resection" and challenger in c and baseline in c
     }
     if "traction" in have:
         a, b = have["traction"][challenger]["worst"], have["traction"][baseline]["worst"]
