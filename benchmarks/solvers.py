@@ -3,9 +3,10 @@
 Run as a script: ``python benchmarks/solvers.py [--steps 1000] [--json PATH]``. It records the
 Python MPC's QP inputs over the traction profile on the bench (theta = 30 deg, seed 1, 10 ms,
 N = 20 unless ``--horizon``), then replays the same steps to each solver, timing each call
-with ``time.perf_counter`` (GC off). The solvers take turns in blocks of ``--block`` steps (each solver's own sequence stays
-in order, for its warm start), so machine noise falls on all alike while each runs with its
-own data in cache, as it would in a loop. What one "step" is, for each:
+with ``time.perf_counter`` (GC off). The solvers take turns in blocks of ``--block`` steps
+(each solver's own sequence stays in order, for its warm start), so machine noise falls on
+all alike while each runs with its own data in cache, as it would in a loop. What one "step"
+is, for each:
 
 * ``generated``: ``traction codegen``'s library called from Python through ctypes: the
   inputs copied in, then one C call (disturbance filter, QP data from the model, dense dual
@@ -98,19 +99,7 @@ def generated_solver(settings, folder):
     gen = GeneratedStep.load(folder, settings)
 
     def step(r):
-        gen.set("p", r["p"])
-        gen.set("L", r["L"])
-        gen.set("x0", r["x0"])
-        gen.set("u_prev", r["u_prev"])
-        gen.set("y_meas", r["y_meas"])
-        first = r["d_prev"] is None
-        gen.set("d_prev", (0.0, 0.0) if first else r["d_prev"])
-        gen.set("first", float(first))
-        gen.set("refs", r["refs"])
-        gen.set("u_bounds", r["u_bounds"])
-        gen.set("du_bounds", r["du_bounds"])
-        gen.set("dp_origins", r["dp_origins"])
-        gen.set("Qw", r["weights"].Q)
+        gen.set_recorded(r)
         gen.call()
         return gen.out[:2]
 

@@ -99,19 +99,7 @@ def test_equivalence_on_1000_recorded_steps(gen_dir, recorded):
     recorded = [r for r in recorded if "x0" in r]
     assert len(recorded) >= 990
     for r in recorded:
-        gen.set("p", r["p"])
-        gen.set("L", r["L"])
-        gen.set("x0", r["x0"])
-        gen.set("u_prev", r["u_prev"])
-        gen.set("y_meas", r["y_meas"])
-        first = r["d_prev"] is None
-        gen.set("d_prev", np.zeros(2) if first else r["d_prev"])
-        gen.set("first", float(first))
-        gen.set("refs", r["refs"])
-        gen.set("u_bounds", r["u_bounds"])
-        gen.set("du_bounds", r["du_bounds"])
-        gen.set("dp_origins", r["dp_origins"])
-        gen.set("Qw", r["weights"].Q)
+        gen.set_recorded(r)
         statuses.append(gen.call())
         res = gen.result()
         np.testing.assert_allclose(res.y_hat, r["y_hat"], atol=1e-12)

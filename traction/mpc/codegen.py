@@ -303,6 +303,16 @@ class GeneratedStep:
     def set(self, name: str, value) -> None:
         self.inp[self.slices[name]] = np.ravel(value)
 
+    def set_recorded(self, qp: dict) -> None:
+        """All inputs from one of the Python MPC's recorded steps (``MPC.last_qp``)."""
+        first = qp["d_prev"] is None
+        for name in ("p", "L", "x0", "u_prev", "y_meas", "refs", "u_bounds", "du_bounds"):
+            self.set(name, qp[name])
+        self.set("dp_origins", qp["dp_origins"])
+        self.set("d_prev", (0.0, 0.0) if first else qp["d_prev"])
+        self.set("first", float(first))
+        self.set("Qw", qp["weights"].Q)
+
     def call(self) -> int:
         """Run the step on the inputs already in ``inp``; outputs in ``out``."""
         return self._fn(self._pin, self._pout)
