@@ -20,6 +20,7 @@ import time
 import numpy as np
 
 from traction.control import ModeSchedule, default_estimator, make_controller
+from traction.control.base import Wrapper
 from traction.estimation import make_estimator
 from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
@@ -28,12 +29,11 @@ from traction.reference import traction_profile
 from traction.settings import override
 
 
-class Timed:
+class Timed(Wrapper):
     """Wraps a controller; records the wall time of every call."""
 
     def __init__(self, inner):
-        self.inner = inner
-        self.name = inner.name
+        super().__init__(inner)
         self.times: list[float] = []
 
     def __call__(self, t, est, ref):
@@ -41,19 +41,6 @@ class Timed:
         cmd = self.inner(t, est, ref)
         self.times.append(time.perf_counter() - t0)
         return cmd
-
-    @property
-    def status(self):
-        return self.inner.status
-
-    def reset(self):
-        self.inner.reset()
-
-    def pop_events(self):
-        return self.inner.pop_events()
-
-    def describe(self):
-        return self.inner.describe()
 
 
 def configs():

@@ -44,6 +44,7 @@ import osqp
 import scipy.sparse as sp
 
 from traction.control import ModeSchedule
+from traction.control.base import Wrapper
 from traction.estimation import make_estimator
 from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
@@ -55,29 +56,21 @@ from traction.reference import traction_profile
 from traction.settings import override
 
 
-class Recorder:
+class Recorder(Wrapper):
+    """Keeps the MPC's QP inputs (``last_qp``) and command of every solved step."""
+
     def __init__(self, mpc):
-        self.mpc, self.name, self.steps = mpc, mpc.name, []
+        super().__init__(mpc)
+        self.steps = []
 
     def __call__(self, t, est, ref):
-        self.mpc.last_qp = None
-        cmd = self.mpc(t, est, ref)
-        if self.mpc.last_qp is not None and self.mpc.status == 0:
-            q = dict(self.mpc.last_qp)
+        self.inner.last_qp = None
+        cmd = self.inner(t, est, ref)
+        if self.inner.last_qp is not None and self.inner.status == 0:
+            q = dict(self.inner.last_qp)
             q["u"] = np.array([cmd.u1_mm_s, cmd.u2_mm_s])
             self.steps.append(q)
         return cmd
-
-    status = property(lambda self: self.mpc.status)
-
-    def reset(self):
-        self.mpc.reset()
-
-    def pop_events(self):
-        return self.mpc.pop_events()
-
-    def describe(self):
-        return self.mpc.describe()
 
 
 def record(settings: MPCSettings, plant_settings):

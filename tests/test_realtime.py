@@ -10,6 +10,7 @@ import pytest
 
 from traction.cli import main
 from traction.control import ModeSchedule, make_controller
+from traction.control.base import Wrapper
 from traction.estimation import make_estimator
 from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
@@ -23,12 +24,12 @@ def plant_at(rate_hz, theta=30.0):
     return override(preset("bench"), {"period_s": 1.0 / rate_hz, "forceps": {"theta_deg": theta}})
 
 
-class SlowOnce:
+class SlowOnce(Wrapper):
     """A controller that stalls on one cycle (to check the miss detection)."""
 
     def __init__(self, inner, cycle, stall_s):
-        self.inner, self.cycle, self.stall_s, self.k = inner, cycle, stall_s, 0
-        self.name = inner.name
+        super().__init__(inner)
+        self.cycle, self.stall_s, self.k = cycle, stall_s, 0
 
     def __call__(self, t, est, ref):
         if self.k == self.cycle:
@@ -36,17 +37,9 @@ class SlowOnce:
         self.k += 1
         return self.inner(t, est, ref)
 
-    status = property(lambda self: self.inner.status)
-
     def reset(self):
         self.k = 0
         self.inner.reset()
-
-    def pop_events(self):
-        return self.inner.pop_events()
-
-    def describe(self):
-        return self.inner.describe()
 
 
 def test_wall_clock_deadlines_and_an_injected_overrun(tmp_path):

@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from traction.control import ModeSchedule
+from traction.control.base import Wrapper
 from traction.estimation import make_estimator
 from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
@@ -45,31 +46,21 @@ def gen_dir(tmp_path_factory):
     return d
 
 
-class Recording:
+class Recording(Wrapper):
     """Wraps the Python MPC in the loop and keeps every step's QP inputs and outcome."""
 
     def __init__(self, mpc):
-        self.mpc, self.name, self.steps = mpc, mpc.name, []
+        super().__init__(mpc)
+        self.steps = []
 
     def __call__(self, t, est, ref):
-        self.mpc.last_qp = None
-        cmd = self.mpc(t, est, ref)
+        self.inner.last_qp = None
+        cmd = self.inner(t, est, ref)
         # a step without a QP (unhealthy estimate) is kept too, without inputs
-        q = dict(self.mpc.last_qp or {})
-        q.update(u=np.array([cmd.u1_mm_s, cmd.u2_mm_s]), status=self.mpc.status)
+        q = dict(self.inner.last_qp or {})
+        q.update(u=np.array([cmd.u1_mm_s, cmd.u2_mm_s]), status=self.inner.status)
         self.steps.append(q)
         return cmd
-
-    status = property(lambda self: self.mpc.status)
-
-    def reset(self):
-        self.mpc.reset()
-
-    def pop_events(self):
-        return self.mpc.pop_events()
-
-    def describe(self):
-        return self.mpc.describe()
 
 
 @pytest.fixture(scope="module")
@@ -119,13 +110,12 @@ def test_equivalence_on_1000_recorded_steps(gen_dir, recorded):
     assert diff.max() <= MOVE_TOL, f"max first-move difference {diff.max():.3g} mm/s"
 
 
-class Shadow:
+class Shadow(Wrapper):
     """Runs the generated MPC in the loop and the Python one beside it on the same estimate,
     its state (last command, lag, disturbance) synced to the generated one's each step."""
 
-    name = "mpc"
-
     def __init__(self, gen, py):
+        super().__init__(gen)
         self.gen, self.py, self.pairs = gen, py, []
 
     def __call__(self, t, est, ref):
@@ -139,17 +129,9 @@ class Shadow:
         )
         return cg
 
-    status = property(lambda self: self.gen.status)
-
     def reset(self):
         self.gen.reset()
         self.py.reset()
-
-    def pop_events(self):
-        return self.gen.pop_events()
-
-    def describe(self):
-        return self.gen.describe()
 
 
 def test_generated_mpc_in_the_loop_matches_osqp(gen_dir):

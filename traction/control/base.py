@@ -29,3 +29,28 @@ class Controller(abc.ABC):
 
     def describe(self) -> dict[str, Any]:
         return {"controller": self.name}
+
+
+class Wrapper(Controller):
+    """A controller around ``inner`` (timing, recording, fault injection): everything but the
+    call is the inner controller's. Subclasses override ``__call__``."""
+
+    def __init__(self, inner: Controller) -> None:
+        self.inner = inner
+        self.name = inner.name
+
+    def __call__(self, t: float, est: Estimate, ref: Reference) -> Command:
+        return self.inner(t, est, ref)
+
+    @property
+    def status(self) -> int:  # type: ignore[override]
+        return getattr(self.inner, "status", 0)
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def pop_events(self) -> list[Event]:
+        return self.inner.pop_events()
+
+    def describe(self) -> dict[str, Any]:
+        return self.inner.describe()

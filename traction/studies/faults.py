@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from traction.control import default_estimator, make_controller
-from traction.control.base import Controller
+from traction.control.base import Controller, Wrapper
 from traction.control.modes import ModeSchedule
 from traction.estimation import make_estimator
 from traction.io import SimulatedPlant
@@ -150,25 +150,12 @@ class FaultyPlant(Plant):
         return {**self.inner.describe(), "fault": self.scenario, "t_fault": self.t_fault}
 
 
-class FaultyController(Controller):
+class FaultyController(Wrapper):
     """Raises, or makes the MPC's solver fail, during a window after ``t_fault``."""
 
     def __init__(self, inner: Controller, scenario: str, t_fault: float, window_s: float = 0.5):
-        self.inner, self.scenario, self.t_fault, self.window = inner, scenario, t_fault, window_s
-        self.name = inner.name
-
-    @property
-    def status(self) -> int:
-        return self.inner.status
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def pop_events(self):
-        return self.inner.pop_events()
-
-    def describe(self):
-        return self.inner.describe()
+        super().__init__(inner)
+        self.scenario, self.t_fault, self.window = scenario, t_fault, window_s
 
     def __call__(self, t, est, ref):
         burst = self.t_fault <= t < self.t_fault + self.window
