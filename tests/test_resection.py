@@ -257,3 +257,10 @@ def test_cli_run_resection_on_the_bridge(tmp_path, capsys):
     assert rc == 0
     events = (tmp_path / "events.csv").read_text()
     assert "approach -> grasp" in events and ",slip," in events
+
+
+def test_cli_study_resection_rejects_bad_seeds(tmp_path, capsys):
+    from traction.cli import main
+
+    assert main(["study", "resection", "--seeds", "0", "--out", str(tmp_path)]) == 2
+    assert "seeds = 0 must be >= 1" in capsys.readouterr().err

@@ -247,7 +247,11 @@ def _executor(args: argparse.Namespace):
         raise ValueError(
             "--scheduler needs dask.distributed: pip install 'traction[dask]'"
         ) from exc
-    return Client(args.scheduler).get_executor()
+    try:
+        client = Client(args.scheduler, timeout="10s")
+    except (OSError, TimeoutError) as exc:
+        raise ValueError(f"--scheduler {args.scheduler}: cannot reach it ({exc})") from exc
+    return client.get_executor()
 
 
 def cmd_study(args: argparse.Namespace) -> int:
