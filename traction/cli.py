@@ -127,6 +127,7 @@ def _run_and_report(args, plant, settings, limits) -> int:
                 **({} if args.spin_us is None else {"spin_s": args.spin_us * 1e-6}),
                 cpu=args.cpu,
                 fifo_priority=args.fifo,
+                yield_gil=getattr(plant, "paced", None) is not None,  # a serial reader thread
             )
         )
         meta["realtime"] = dataclasses.asdict(pacer.s)

@@ -102,6 +102,8 @@ def run_closed_loop(
         sup.reset()
         rec.add_events(plant.pop_events())
         if pacer is not None:
+            if getattr(plant, "paced", None) is not None:
+                plant.paced = False  # one clock: the pacer's deadlines, not the plant's sleep
             pacer.begin(n)
         for k in range(n):
             if pacer is not None:

@@ -160,3 +160,27 @@ def test_a_stalled_device_gives_flagged_stale_measurements_then_recovers(emulato
     assert not stale_rows[t > 0.8].any()  # fresh frames again once the device talks
     # a stale row repeats the last fresh frame: its device time does not advance
     assert np.all(np.diff(t[stale_rows]) <= 1e-9) or stale_rows.sum() == 1
+
+
+def test_realtime_runner_owns_the_period_over_the_pty(emulator):
+    """With a pacer the serial plant does not sleep to its own period boundary (one clock),
+    and the run keeps the pacer's grid."""
+    from traction.realtime import Pacer, RealtimeSettings
+
+    _, path = emulator(lockstep=None)
+    pacer = Pacer(RealtimeSettings(rate_hz=100, lock_memory=False, yield_gil=True))
+    with SerialPlant(path, lockstep=False) as plant:
+        s = preset("bench")
+        log = run_closed_loop(
+            plant,
+            PaperEstimator(s.forceps),
+            make_controller("pid", s.forceps, s.period_s),
+            traction_profile(),
+            1.0,
+            seed=1,
+            pacer=pacer,
+        )
+        assert plant.paced is False
+        assert plant._k == 0  # the plant's own period schedule never ran: one clock
+    assert len(log) == 100 and pacer.n_done == 100
+    assert np.all(pacer.latency[:100] >= 0.0)

@@ -62,6 +62,8 @@ class SerialPlant(Plant):
             raise ValueError(f"watchdog_ms = {watchdog_ms} must be in 1..65535")
         self.port, self.period_s, self.baudrate = port, period_s, baudrate
         self.watchdog_ms, self.lockstep = watchdog_ms, lockstep
+        #: False: the caller (the real-time runner) keeps the period; read() does not sleep
+        self.paced = True
         self.stale_after_s, self.link_timeout_s = stale_after_s, link_timeout_s
         self.handshake_timeout_s, self.reconnect_s = handshake_timeout_s, reconnect_s
         self._cond = threading.Condition()
@@ -248,8 +250,9 @@ class SerialPlant(Plant):
 
     def read(self) -> Measurement:
         """The newest measurement. After a ``write`` this waits: in lockstep for the device's
-        answer, on the wall clock until the next period boundary. Without a ``write`` since
-        the last read it returns that measurement again."""
+        answer, on the wall clock until the next period boundary (unless ``paced`` is False:
+        then the caller keeps the period, and the newest frame is returned at once). Without
+        a ``write`` since the last read it returns that measurement again."""
         if self._lost:
             self._reconnect_or_fail(f"link to {self.port} lost: {self._lost}")
         if not self._awaiting:
@@ -264,6 +267,8 @@ class SerialPlant(Plant):
                 ),
                 self.link_timeout_s,
             )
+        elif not self.paced:  # an outside pacer (the real-time runner) owns the period
+            frame = self._newest
         else:
             self._k += 1
             now = time.monotonic()
