@@ -184,3 +184,14 @@ def test_realtime_runner_owns_the_period_over_the_pty(emulator):
         assert plant._k == 0  # the plant's own period schedule never ran: one clock
     assert len(log) == 100 and pacer.n_done == 100
     assert np.all(pacer.latency[:100] >= 0.0)
+
+
+def test_an_unread_emulator_drops_bytes_and_still_stops():
+    """Nobody reads the pty: the device keeps running (a UART drops what nobody reads)
+    instead of blocking on a full buffer, so stop() ends it."""
+    tr = PtyTransport()
+    emu = Emulator(tr, preset("bench"), lockstep_s=None).start()
+    time.sleep(0.5)  # 500 frames: more than the pty buffer holds
+    emu.stop()
+    assert not emu._thread.is_alive()
+    assert tr.dropped_bytes > 0

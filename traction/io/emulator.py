@@ -55,6 +55,7 @@ class PtyTransport:
         self.path = os.ttyname(self.slave)
         os.set_blocking(self.master, False)
         self.closed = False
+        self.dropped_bytes = 0  # written while no host read them (the pty buffer full)
 
     def read(self, timeout: float) -> bytes:
         r, _, _ = select.select([self.master], [], [], max(0.0, timeout))
@@ -66,12 +67,17 @@ class PtyTransport:
             return b""
 
     def write(self, data: bytes) -> None:
+        """Send, waiting up to 2 ms for room; bytes no host reads in that time are dropped,
+        as a UART's would be (and the device loop goes on, so it can still be stopped)."""
         view = memoryview(data)
         while view:
             try:
                 n = os.write(self.master, view)
             except BlockingIOError:
-                select.select([], [self.master], [], 0.05)
+                _, w, _ = select.select([], [self.master], [], 0.002)
+                if not w:
+                    self.dropped_bytes += len(view)
+                    return
                 continue
             view = view[n:]
 
@@ -310,8 +316,8 @@ class Emulator:
                     while self.t0_wall + (self.ticks + 1) * tick <= time.monotonic():
                         self._advance()
                         self.send(self.sensor_frame())
-                        if self.ticks % 1000 == 0:
-                            break  # let reads in after a long catch-up
+                        if self.ticks % 1000 == 0 or self._stop.is_set():
+                            break  # let reads (and a stop) in after a long catch-up
                 self._flush()
         finally:
             self.transport.close()
@@ -356,5 +362,10 @@ def serve(args) -> int:
         emu.run()
     except KeyboardInterrupt:
         pass
-    print(f"emulator stopped: {emu.stats}, decoder errors {emu.decoder.errors}", flush=True)
+    dropped = getattr(transport, "dropped_bytes", 0)
+    print(
+        f"emulator stopped: {emu.stats}, decoder errors {emu.decoder.errors}, "
+        f"{dropped} bytes dropped (nobody reading)",
+        flush=True,
+    )
     return 0
