@@ -240,7 +240,6 @@ class Resection(Controller):
         self.cut_times: list[float] = []
         self.limit_hit: str | None = None
         self._events: list[Event] = []
-        self._t = 0.0
         self.live.mode = "grasp"
         self.ref.Fg_N, self.ref.Fp_N = 0.0, 0.0
 
@@ -340,7 +339,6 @@ class Resection(Controller):
 
     # ----------------------------------------------------------------- commands
     def __call__(self, t: float, est: Estimate, ref: Reference) -> Command:
-        self._t = t
         self._step_state(t, est)
         s, st = self.settings, self.strategy
         state = self.state
