@@ -264,3 +264,12 @@ def test_cli_study_resection_rejects_bad_seeds(tmp_path, capsys):
 
     assert main(["study", "resection", "--seeds", "0", "--out", str(tmp_path)]) == 2
     assert "seeds = 0 must be >= 1" in capsys.readouterr().err
+
+
+def test_a_cut_that_ends_at_the_collapse_counts_once():
+    plant = BridgePlant("chicken", BridgeSettings(depth_min=0.92, depth_max=0.92), seed=1)
+    plant.held = True
+    plant.begin_cut()
+    for _ in range(round(plant.bridge.cut_duration_s / plant.period_s) + 2):
+        plant.write(Command(0.0, 0.0))
+    assert plant.cut_off and plant.cuts == 1

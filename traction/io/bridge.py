@@ -120,15 +120,15 @@ class BridgePlant(SimulatedPlant):
             frac = min(1.0, (t - t0) / T)
             self.w = max(0.0, w0 - depth * frac)
             self._push = sign * self.bridge.scissors_N * math.sin(math.pi * frac)
-            if frac >= 1.0:
-                self._cut = None
-                self.cuts += 1
-                self._event("cut_end", f"cut {self.cuts} done: bridge {self.w:.2f}", w=self.w)
-            if self.w <= self.bridge.collapse_w and not self.cut_off and self._attached:
+            if self.w <= self.bridge.collapse_w and self._attached:  # this cut ends it
                 self._tissue_state = "cut_off"
                 self._cut = None
                 self.cuts += 1
                 self._event("cut_off", f"tissue cut off after {self.cuts} cut(s)", w=self.w)
+            elif frac >= 1.0:
+                self._cut = None
+                self.cuts += 1
+                self._event("cut_end", f"cut {self.cuts} done: bridge {self.w:.2f}", w=self.w)
         if (
             not self.held
             and self._attached
