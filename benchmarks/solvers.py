@@ -44,38 +44,20 @@ import osqp
 import scipy.sparse as sp
 
 from traction.control import ModeSchedule
-from traction.control.base import Wrapper
 from traction.estimation import make_estimator
 from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
 from traction.model import grasp_ratio
 from traction.mpc import MPC, MPCSettings
-from traction.mpc.codegen import GeneratedStep, generate
+from traction.mpc.codegen import GeneratedStep, QPRecorder, generate
 from traction.mpc.qp import SparseQP
 from traction.reference import traction_profile
 from traction.settings import override
 
 
-class Recorder(Wrapper):
-    """Keeps the MPC's QP inputs (``last_qp``) and command of every solved step."""
-
-    def __init__(self, mpc):
-        super().__init__(mpc)
-        self.steps = []
-
-    def __call__(self, t, est, ref):
-        self.inner.last_qp = None
-        cmd = self.inner(t, est, ref)
-        if self.inner.last_qp is not None and self.inner.status == 0:
-            q = dict(self.inner.last_qp)
-            q["u"] = np.array([cmd.u1_mm_s, cmd.u2_mm_s])
-            self.steps.append(q)
-        return cmd
-
-
 def record(settings: MPCSettings, plant_settings):
     mpc = MPC(plant_settings.forceps, settings, ModeSchedule.constant("joint"))
-    rec = Recorder(mpc)
+    rec = QPRecorder(mpc)
     run_closed_loop(
         SimulatedPlant(plant_settings),
         make_estimator("observer", plant_settings.forceps),
@@ -84,7 +66,7 @@ def record(settings: MPCSettings, plant_settings):
         25.0,
         seed=1,
     )
-    return rec.steps, mpc
+    return [q for q in rec.steps if "x0" in q and q["status"] == 0], mpc
 
 
 def generated_solver(settings, folder):

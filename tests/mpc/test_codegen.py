@@ -21,7 +21,7 @@ from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
 from traction.model import grasp_ratio
 from traction.mpc import MPC, MPCSettings
-from traction.mpc.codegen import CodegenError, GeneratedStep, generate, symbolic
+from traction.mpc.codegen import CodegenError, GeneratedStep, QPRecorder, generate, symbolic
 from traction.mpc.qp import CondensedQP, prediction
 from traction.mpc.symbolic import zoh
 from traction.reference import traction_profile
@@ -46,23 +46,6 @@ def gen_dir(tmp_path_factory):
     return d
 
 
-class Recording(Wrapper):
-    """Wraps the Python MPC in the loop and keeps every step's QP inputs and outcome."""
-
-    def __init__(self, mpc):
-        super().__init__(mpc)
-        self.steps = []
-
-    def __call__(self, t, est, ref):
-        self.inner.last_qp = None
-        cmd = self.inner(t, est, ref)
-        # a step without a QP (unhealthy estimate) is kept too, without inputs
-        q = dict(self.inner.last_qp or {})
-        q.update(u=np.array([cmd.u1_mm_s, cmd.u2_mm_s]), status=self.inner.status)
-        self.steps.append(q)
-        return cmd
-
-
 @pytest.fixture(scope="module")
 def recorded():
     """1000 loop steps of the Python MPC: grasp, then pull with the upper driver locked,
@@ -70,7 +53,7 @@ def recorded():
     s = bench30()
     sched = ModeSchedule([(0.0, "grasp"), (3.0, "pull"), (5.0, "joint")])
     mpc = MPC(s.forceps, MPCSettings(), sched)
-    rec = Recording(mpc)
+    rec = QPRecorder(mpc)
     run_closed_loop(
         SimulatedPlant(s),
         make_estimator("observer", s.forceps),

@@ -54,6 +54,7 @@ import casadi as ca
 import numpy as np
 
 from traction import __version__
+from traction.control.base import Wrapper
 from traction.model.statespace import TractionModel
 from traction.model.tissue import KelvinVoigt, get_law
 from traction.mpc.qp import NS
@@ -207,6 +208,24 @@ def generate(settings, out_dir: str | Path, cflags: str = DEFAULT_CFLAGS) -> dic
     }
     (out / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
     return manifest
+
+
+class QPRecorder(Wrapper):
+    """Wraps a Python MPC in the loop and keeps, per step, its QP inputs (``last_qp``: what
+    :meth:`GeneratedStep.set_recorded` replays), the command and the status. A step that
+    built no QP (an unhealthy estimate) is kept without inputs."""
+
+    def __init__(self, mpc) -> None:
+        super().__init__(mpc)
+        self.steps: list[dict] = []
+
+    def __call__(self, t, est, ref):
+        self.inner.last_qp = None
+        cmd = self.inner(t, est, ref)
+        q = dict(self.inner.last_qp or {})
+        q.update(u=np.array([cmd.u1_mm_s, cmd.u2_mm_s]), status=self.inner.status)
+        self.steps.append(q)
+        return cmd
 
 
 @dataclasses.dataclass

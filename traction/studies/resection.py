@@ -33,7 +33,7 @@ from traction.io.bridge import BridgePlant, BridgeSettings
 from traction.io.sim_settings import preset
 from traction.loop import run_closed_loop
 from traction.resection import STRATEGIES, ResectionSettings, SimulatedOperator, build
-from traction.studies.base import limit_check
+from traction.studies.base import fmt, limit_check
 
 TISSUES = ("chicken", "beef")
 OUTCOMES = ("success", "slip", "split", "break", "incomplete")
@@ -191,10 +191,6 @@ def summarize(results: Sequence[dict[str, Any]], out: str | Path | None = None) 
     return summary
 
 
-def _f(v, d=3) -> str:
-    return "-" if v is None else f"{v:.{d}f}" if isinstance(v, float) else str(v)
-
-
 def table(summary: dict) -> str:
     lines = [
         "| tissue | strategy | runs | success | slip | split | break | incomplete | cuts (mean) "
@@ -205,9 +201,9 @@ def table(summary: dict) -> str:
         for strategy, r in per.items():
             lines.append(
                 f"| {tissue} | {strategy} | {r['runs']} | {r['success']} | {r['slip']} | "
-                f"{r['split']} | {r['break']} | {r['incomplete']} | {_f(r['cuts_mean'], 1)} | "
-                f"{_f(r['duration_s_mean'], 1)} | {_f(r['Fg_drift_after_cuts_rel'])} | "
-                f"{_f(r['Fp_overshoot_max_N'])} |"
+                f"{r['split']} | {r['break']} | {r['incomplete']} | {fmt(r['cuts_mean'], 1)} | "
+                f"{fmt(r['duration_s_mean'], 1)} | {fmt(r['Fg_drift_after_cuts_rel'], 3)} | "
+                f"{fmt(r['Fp_overshoot_max_N'], 3)} |"
             )
     return "\n".join(lines)
 

@@ -80,7 +80,7 @@ TM_EXPORT int traction_mpc_step(const double *in, double *out) {
             out[OUT_ITER] = 0;
             return QPD_NAN;
         }
-    carg[0] = p;
+    carg[0] = p; /* the three Functions' first arguments, the same for all */
     carg[1] = x0;
     carg[2] = u_prev;
     cres[0] = y_mod;
@@ -94,9 +94,6 @@ TM_EXPORT int traction_mpc_step(const double *in, double *out) {
     }
     if (!have_matrices || !TM_LINEAR || memcmp(key, p, sizeof(double) * TM_NP) != 0 ||
         memcmp(key + TM_NP, in + IN_QW, sizeof(double) * 2) != 0) {
-        carg[0] = p;
-        carg[1] = x0;
-        carg[2] = u_prev;
         carg[3] = in + IN_QW;
         cres[0] = H;
         cres[1] = At;
@@ -123,9 +120,6 @@ TM_EXPORT int traction_mpc_step(const double *in, double *out) {
         out[OUT_ITER] = 0;
         return factor_status;
     }
-    carg[0] = p;
-    carg[1] = x0;
-    carg[2] = u_prev;
     carg[3] = y_hat;
     carg[4] = in + IN_REFS;
     carg[5] = in + IN_UB;
