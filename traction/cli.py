@@ -85,6 +85,7 @@ def _run_and_report(args, plant, settings, limits) -> int:
     from traction.supervisor import Supervisor
 
     stop = None
+    overrides = _mpc_overrides(args)
     if getattr(args, "resection", None):
         from traction.resection import ResectionSettings, SimulatedOperator, TerminalOperator
         from traction.resection import build as build_resection
@@ -103,7 +104,7 @@ def _run_and_report(args, plant, settings, limits) -> int:
     else:
         reference = make_profile(args.profile)
         controller = make_controller(
-            args.controller, settings.forceps, settings.period_s, mpc=_mpc_overrides(args) or None
+            args.controller, settings.forceps, settings.period_s, mpc=overrides or None
         )
         estimator = make_estimator(default_estimator(args.controller), settings.forceps)
     supervisor = Supervisor(
@@ -178,7 +179,7 @@ def _run_and_report(args, plant, settings, limits) -> int:
         print(
             f"\nreal-time loop: {summary['cycles']} cycles at {summary['rate_hz']:g} Hz on the "
             f"{summary['clock']} clock; controller {args.controller}"
-            + (f" ({_mpc_overrides(args)})" if _mpc_overrides(args) else "")
+            + (f" ({overrides})" if overrides else "")
         )
         print(pacer.table(summary))
         if summary["deadline_misses"] is not None:

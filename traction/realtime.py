@@ -242,10 +242,10 @@ class Pacer:
         header = ",".join(["cycle", *cols])
         data = np.column_stack([np.arange(n), *cols.values()])
         np.savetxt(out / "timing.csv", data, delimiter=",", header=header, comments="", fmt="%.9g")
-        self.plot(out / "timing.png", n)
+        self.plot(out / "timing.png", n, summary["deadline_misses"])
         return summary
 
-    def plot(self, path: str | Path, n: int) -> None:
+    def plot(self, path: str | Path, n: int, misses: int | None) -> None:
         import matplotlib
 
         matplotlib.use("Agg")
@@ -273,8 +273,7 @@ class Pacer:
                 ax.legend()
             else:
                 ax.text(0.5, 0.5, "not measured (sim clock)", ha="center", transform=ax.transAxes)
-        s = self.summary(n)
-        miss = "" if s["deadline_misses"] is None else f", {s['deadline_misses']} deadline misses"
+        miss = "" if misses is None else f", {misses} deadline misses"
         fig.suptitle(f"{n} cycles at {self.s.rate_hz:g} Hz ({self.s.clock} clock){miss}")
         fig.tight_layout()
         fig.savefig(path, dpi=110)
