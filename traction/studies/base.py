@@ -20,8 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from traction.control import default_estimator, make_controller
+from traction.control import make_controller
 from traction.control.modes import ModeSchedule
+from traction.control.pairs import parse_pair
 from traction.estimation import make_estimator
 from traction.io import SimulatedPlant, preset
 from traction.io.runlog import _jsonable
@@ -103,8 +104,10 @@ def execute(spec: RunSpec) -> dict[str, Any]:
     model = settings.forceps
     if spec.controller_options.get("model_params"):
         model = model.with_(**spec.controller_options["model_params"])
-    ctrl = make_controller(spec.controller, model, settings.period_s, spec.schedule)
-    est_name = spec.estimator or default_estimator(spec.controller)
+    # spec.controller may be a pair "CONTROLLER+ESTIMATOR" (traction.control.pairs)
+    ctrl_name, pair_est = parse_pair(spec.controller)
+    ctrl = make_controller(ctrl_name, model, settings.period_s, spec.schedule)
+    est_name = spec.estimator or pair_est
     meta = {
         "study": spec.study,
         "label": spec.label,
