@@ -26,6 +26,7 @@ def est(Fg=0.0, Fp=0.0, dp=0.0, healthy=True):
     return Estimate(
         time_s=0.0, Fg_N=Fg, Fp_N=Fp, Fs_N=0.0, Fd_N=0.0, dp_mm=dp, ds_mm=0.0, ts_mm=0.0,
         kt_N_per_mm=0.0, ct_N_s_per_mm=0.0, camera_age_s=0.0, healthy=healthy,
+        du_mm=dp,
     )  # fmt: skip
 
 

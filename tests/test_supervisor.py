@@ -46,6 +46,7 @@ def est(t, **kw):
         ct_N_s_per_mm=0.005,
         camera_age_s=0.05,
         healthy=True,
+        du_mm=0.3,
     )
     base.update(kw)
     return Estimate(**base)

@@ -23,6 +23,7 @@ def est(t, Fp, dp):
         ct_N_s_per_mm=0.005,
         camera_age_s=0.05,
         healthy=True,
+        du_mm=dp,
     )
 
 

@@ -29,6 +29,7 @@ def estimate(x0, y, healthy=True):
         ct_N_s_per_mm=0.0,
         camera_age_s=0.0,
         healthy=healthy,
+        du_mm=x0[0] - x0[1],
     )
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from traction.control import ModeSchedule, make_controller
-from traction.estimation import PaperEstimator
+from traction.estimation import ObserverEstimator, PaperEstimator
 from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
 from traction.model import gain_schedule
@@ -108,3 +108,43 @@ def test_mode_switch_starts_the_new_loop_clean_and_unhealthy_input_holds():
     assert (cmd.u1_mm_s, cmd.u2_mm_s) == (0.0, 0.0)
     with pytest.raises(ValueError, match="unknown mode"):
         ctrl.set_mode("squeeze")
+
+
+def test_compensation_ratio_uses_the_encoder_du_whatever_the_estimator():
+    """u1 = -(t_s / d_u) u2 with d_u from the encoder: under the observer d_p - d_s = t_s, so
+    a ratio formed from the model state would be exactly 1."""
+    s = preset("bench")
+    seen = []
+
+    class Recording(PaperPID):
+        def __call__(self, t, est, ref):
+            cmd = super().__call__(t, est, ref)
+            seen.append((self.ratio, est.ts_mm, obs.du))
+            return cmd
+
+    class Observed(ObserverEstimator):
+        def update(self, m):
+            self.du = m.du_mm
+            return super().update(m)
+
+    obs = Observed(s.forceps)
+    ctrl = Recording(s.forceps, PIDSettings(period_s=s.period_s), ModeSchedule.constant("grasp"))
+    run_closed_loop(SimulatedPlant(s, seed=3), obs, ctrl, GRASP, 4.0, seed=3)
+    guard = ctrl.settings.du_guard_mm
+    checked = [(r, ts, du) for r, ts, du in seen if abs(du) >= guard]
+    assert len(checked) > 50  # the grasp moved the upper driver past the guard
+    for r, ts, du in checked:
+        assert r == pytest.approx(min(max(ts / du, 0.0), 1.0), abs=1e-12)
+    assert max(abs(r - 1.0) for r, _, _ in checked) > 0.02  # not the degenerate 1
+
+
+def test_compensation_ratio_follows_du_not_the_model_state():
+    s = preset("bench")
+    ctrl = PaperPID(s.forceps)
+    est = PaperEstimator(s.forceps).update(SimulatedPlant(s).read())
+    # d_p - d_s = t_s here (as under the observer), but the encoder says d_u = 0.4 mm
+    e = dataclasses.replace(est, dp_mm=1.3, ds_mm=1.0, ts_mm=0.3, du_mm=0.4)
+    assert ctrl.compensation_ratio(e) == pytest.approx(0.75)
+    assert ctrl.compensation_ratio(dataclasses.replace(e, ts_mm=0.5)) == 1.0  # clipped
+    assert ctrl.compensation_ratio(dataclasses.replace(e, du_mm=0.01)) == 1.0  # guard
+    assert ctrl.compensation_ratio(dataclasses.replace(e, du_mm=math.nan)) == 1.0  # guard

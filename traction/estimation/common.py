@@ -52,7 +52,7 @@ def estimate_from_spring(
     params: ModelParams, G: float, m: Measurement, ts: float, bad: list[str], problem: str
 ) -> Estimate:
     """The forces and state from a spring deformation ``ts`` (mm) and the gauge:
-    F_s = k_s t_s, F_p = F_d - F_s, F_g = G F_d, d_p = d_l + t_s."""
+    F_s = k_s t_s, F_p = F_d - F_s, F_g = G F_d, d_p = d_l + t_s; d_u as measured."""
     Fs = params.ks_N_per_mm * ts
     return Estimate(
         time_s=m.time_s,
@@ -68,4 +68,5 @@ def estimate_from_spring(
         camera_age_s=m.camera_age_s,
         healthy=not bad,
         problem=f"non-finite {', '.join(bad)}" if bad else problem,
+        du_mm=m.du_mm,
     )

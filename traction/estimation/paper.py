@@ -15,7 +15,9 @@ class Estimate:
     """Forces, model state and tissue parameters as the controller sees them.
 
     ``healthy`` is False when a force could not be formed (no camera frame yet, a NaN
-    sensor value); controllers must not act on an unhealthy estimate.
+    sensor value); controllers must not act on an unhealthy estimate. ``du_mm`` is the upper
+    driver's encoder d_u as measured (not a model state: under the paper's kinematics
+    d_u = d_p - d_s, under the observer's d_p - d_s = t_s); NaN where none was given.
     """
 
     time_s: float
@@ -31,6 +33,7 @@ class Estimate:
     camera_age_s: float
     healthy: bool
     problem: str = ""
+    du_mm: float = math.nan
 
 
 class PaperEstimator:
@@ -70,4 +73,5 @@ class PaperEstimator:
             camera_age_s=m.camera_age_s,
             healthy=not bad,
             problem=f"non-finite {', '.join(bad)}" if bad else "",
+            du_mm=m.du_mm,
         )

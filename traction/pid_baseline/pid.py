@@ -16,8 +16,9 @@ Modes:
 
 - Mode I (``grasp``): u2 = f(theta) PID1(e_g), gains [20, 1, 1]; the lower driver compensates
   the spring so the jaws stay put: u1 = -(t_s / d_u) u2, with t_s from the latest camera
-  frame and d_u from the encoder. Guard: where |d_u| < ``du_guard_mm`` the ratio is the
-  paper model's value 1 (t_s = d_u); elsewhere it is kept within [0, 1].
+  frame and d_u from the encoder (``Estimate.du_mm``, whatever the estimator). Guard: where
+  |d_u| < ``du_guard_mm`` or d_u is not finite the ratio is the paper model's value 1
+  (t_s = d_u); elsewhere it is kept within [0, 1].
 - Mode II (``pull``): u1 = PID2(e_p), gains [10, 2, 5]; upper driver locked, u2 = 0.
 - simultaneous (``joint``): Mode II on the lower driver and Mode I on the upper at the same
   time; with ``joint_compensation`` (default) the lower driver also carries Mode I's spring
@@ -32,6 +33,7 @@ state frozen.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 from traction.control.base import Controller
@@ -128,9 +130,12 @@ class PaperPID(Controller):
         self.mode = mode
 
     def compensation_ratio(self, est: Estimate) -> float:
-        """t_s / d_u, guarded (see the module docstring)."""
-        du = est.dp_mm - est.ds_mm  # = d_u by the paper's kinematics
-        if abs(du) < self.settings.du_guard_mm:
+        """t_s / d_u, guarded (see the module docstring). d_u is the encoder's
+        (``est.du_mm``), not d_p - d_s: that equals d_u only under the paper's estimator
+        (under the observer it is t_s, and the ratio would always be 1). A non-finite d_u
+        gets the guard value 1."""
+        du = est.du_mm
+        if not math.isfinite(du) or abs(du) < self.settings.du_guard_mm:
             return 1.0
         return min(max(est.ts_mm / du, 0.0), 1.0)
 
