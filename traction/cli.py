@@ -207,10 +207,11 @@ def _print_step(summary: dict) -> None:
     (another controller's figures are its own response, shown beside the paper's PID)."""
     names = {"rise_s": "rise 10-90 %", "displacement_mm": "displacement"}
     units = {"rise_s": "s", "displacement_mm": "mm"}
-    judge = summary["controller"] == "pid"
+    est = summary.get("estimator", "paper")
+    judge = summary["controller"] == "pid" and est == "paper"  # the calibrated pair
     print(
         f"step responses at theta = {summary['theta_deg']:g} deg "
-        f"(controller {summary['controller']}"
+        f"(controller {summary['controller']}+{est}"
         + ("" if judge else "; beside the paper's PID, not a calibration")
         + "):"
     )
@@ -272,6 +273,22 @@ def cmd_study(args: argparse.Namespace) -> int:
         )
         print(f"study resection: {len(summary['runs'])} runs -> {out / 'summary.json'}")
         print(resection.table(summary))
+        return 0
+    if args.name == "robustness":  # pairs x seeded draws: its own run, like resection
+        from traction.studies import robustness as rb
+
+        summary = rb.run(
+            out,
+            pairs=args.controllers,
+            draws=rb.parse_count(args.draws),
+            base_seed=rb.parse_count(args.seed, "--seed", rb.DEFAULT_SEED, lo=0),
+            preset=args.preset,
+            workers=args.workers,
+            progress=not args.quiet,
+            executor=_executor(args),
+        )
+        print(f"study robustness: {len(summary['runs'])} runs -> {out / 'summary.json'}")
+        print("\n".join([rb.table(summary), *rb.lines(summary)]))
         return 0
     summary = run_study(
         args.name, args.controller, out, workers=args.workers, progress=not args.quiet
@@ -474,13 +491,17 @@ def build_parser() -> argparse.ArgumentParser:
     from traction.studies.compare import DEFAULT_CONTROLLERS
 
     st = sub.add_parser("study", help="run one of the paper's experiments")
-    st.add_argument("name", choices=[*STUDIES, "resection"])
+    st.add_argument("name", choices=[*STUDIES, "resection", "robustness"])
     st.add_argument("--controller", default="pid", choices=list(CONTROLLERS))
     st.add_argument("--out", default=None, help="output folder (default: runs/study-NAME)")
     st.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     st.add_argument("--quiet", action="store_true", help="no progress bar")
     st.add_argument("--seeds", type=int, default=8, help="resection: seeds per tissue, strategy")
     st.add_argument("--scheduler", default=None, help="a Dask scheduler's address (optional)")
+    st.add_argument("--draws", default=None, help="robustness: seeded draws per pair (50)")
+    st.add_argument("--controllers", default=None, help="robustness: comma-separated pairs")
+    st.add_argument("--seed", default=None, help="robustness: the first draw's seed (1)")
+    st.add_argument("--preset", default="bench", choices=sorted(PRESETS), help="robustness")
     st.set_defaults(func=cmd_study)
 
     c = sub.add_parser("compare", help="every study for every controller, one report")

@@ -1,0 +1,421 @@
+"""Study ``robustness``: Monte Carlo over the simulated plant's seeded departures, per pair.
+
+Each draw ``i = 0..N-1`` is one run of the traction profile (the ``traction`` study's
+reference, joint schedule and duration) on plant seed ``base_seed + i``, at theta 10, 30, 50
+deg in turn. The plant draws its per-run departures (forceps mismatch, camera calibration
+error, gauge bias and drift, noise ...) from its seed, so the draws differ only by the seed;
+every controller x estimator pair (:mod:`traction.control.pairs`) runs on the same seeds, a
+paired comparison.
+
+Per run, over the pulling phase (8-25 s): the true-force tracking error F* - F_true and the
+estimation error F^e - F_true (RMS and max absolute, F_g and F_p); over the whole run: the
+largest true forces, whether one went beyond the supervisor's force limit
+(``SupervisorSettings.Fg_max_N``/``Fp_max_N``, strictly, no tolerance), the plant's tissue
+events (``slip``, ``split``, ``break``) and the controller's fallback steps. Per pair: the
+median, p95 and worst of each metric over the draws, and the draws (count and fraction) with
+a limit exceeded or a tissue event. ``summary.json``: ``{"study", "draws", "seeds", "pairs":
+{PAIR: {METRIC: {median, p95, worst}, COUNT: {count, fraction}}}, "paired", "runs"}``.
+
+Not in :data:`traction.studies.STUDIES` (whose studies take one controller and which
+``traction compare`` runs in full): like ``resection`` it has its own :func:`run` and CLI
+branch.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from traction.control.modes import ModeSchedule
+from traction.control.pairs import pair_name
+from traction.io import preset as plant_preset
+from traction.metrics import error_stats, window_mask
+from traction.reference import traction_profile
+from traction.studies.base import RunSpec, fmt, write_outputs
+from traction.studies.traction_profile import PULL_PHASE
+from traction.supervisor import SupervisorSettings
+
+NAME = "robustness"
+DEFAULT_PAIRS = ("pid+paper", "pid+observer", "mpc+observer")
+DEFAULT_DRAWS = 50
+DEFAULT_SEED = 1
+THETAS = (10.0, 30.0, 50.0)
+CHALLENGER, BASELINE = "mpc+observer", "pid+paper"
+TISSUE_EVENTS = ("slip", "split", "break")
+#: per-run metrics summarized by median, p95 and worst (the largest: every one is "less is better")
+METRICS = (
+    "Fg_track_true_rms_N",
+    "Fg_track_true_max_N",
+    "Fp_track_true_rms_N",
+    "Fp_track_true_max_N",
+    "Fg_est_err_rms_N",
+    "Fg_est_err_max_N",
+    "Fp_est_err_rms_N",
+    "Fp_est_err_max_N",
+    "Fg_true_peak_N",
+    "Fp_true_peak_N",
+    "fallback_steps",
+)
+#: per-run flags counted over the draws
+COUNTS = (
+    "Fg_limit_exceeded",
+    "Fp_limit_exceeded",
+    "limit_exceeded",
+    *TISSUE_EVENTS,
+    "tissue_failed",
+)
+
+
+def force_limits() -> dict[str, float]:
+    """The force limits of the supervisor every study run has (the default settings)."""
+    s = SupervisorSettings()
+    return {"Fg_max_N": s.Fg_max_N, "Fp_max_N": s.Fp_max_N}
+
+
+def parse_pairs(text: str | Sequence[str] | None) -> list[str]:
+    """Comma-separated (or listed) pairs in canonical form, duplicates dropped; ValueError
+    on an unknown controller or estimator, or none at all."""
+    if text is None:
+        return list(DEFAULT_PAIRS)
+    items = text.split(",") if isinstance(text, str) else list(text)
+    pairs: list[str] = []
+    for item in (i.strip() for i in items):
+        if item:
+            p = pair_name(item)
+            if p not in pairs:
+                pairs.append(p)
+    if not pairs:
+        raise ValueError(f"--controllers {text!r}: no controller pair given")
+    return pairs
+
+
+def parse_count(
+    text: str | int | None, name: str = "--draws", default: int = DEFAULT_DRAWS, lo: int = 1
+) -> int:
+    """A whole number >= ``lo`` from the command line; ValueError with a one-line message."""
+    if text is None:
+        return default
+    try:
+        n = int(str(text).strip())
+    except ValueError:
+        n = None
+    if n is None or n < lo:
+        raise ValueError(f"{name} {text!r}: must be a whole number >= {lo}")
+    return n
+
+
+def specs(
+    pairs: Sequence[str] = DEFAULT_PAIRS,
+    draws: int = DEFAULT_DRAWS,
+    base_seed: int = DEFAULT_SEED,
+    preset: str = "bench",
+    duration_s: float | None = None,
+    out_dir: str | None = None,
+) -> list[RunSpec]:
+    """One run per pair and draw; draw ``i`` has seed ``base_seed + i`` for every pair.
+    ``duration_s`` (default: the profile's 25 s) may shorten the run (e.g. for tests); the
+    pulling-phase window then ends with the run."""
+    pairs = parse_pairs(pairs)
+    draws = parse_count(draws)
+    plant_preset(preset)  # an unknown preset is an error now, not in every worker
+    ref = traction_profile()
+    duration = ref.duration_s if duration_s is None else float(duration_s)
+    if not (math.isfinite(duration) and duration > PULL_PHASE[0]):
+        raise ValueError(
+            f"duration_s = {duration_s!r}: must be beyond the pulling phase's start "
+            f"({PULL_PHASE[0]:g} s)"
+        )
+    window = (PULL_PHASE[0], min(PULL_PHASE[1], duration))
+    out = []
+    for pair in pairs:
+        for i in range(draws):
+            th, seed = THETAS[i % len(THETAS)], int(base_seed) + i
+            out.append(
+                RunSpec(
+                    study=NAME,
+                    controller=pair,
+                    label=f"{pair.replace('+', '_')}_d{i:03d}_th{th:g}_s{seed}",
+                    theta_deg=th,
+                    seed=seed,
+                    reference=ref,
+                    schedule=ModeSchedule.constant("joint"),
+                    duration_s=duration,
+                    window=window,
+                    preset=preset,
+                    extra={"pair": pair, "draw": i, "window_s": window},
+                    out_dir=out_dir,
+                )
+            )
+    return out
+
+
+# ---------------------------------------------------------------------------- per run
+def run_entry(result: dict[str, Any], limits: dict[str, float]) -> dict[str, Any]:
+    """The robustness metrics of one run (from :func:`traction.studies.base.execute`)."""
+    tr, lim = result["trace"], result["limits"]
+    window = tuple(result["extra"]["window_s"])
+    m = window_mask(np.asarray(tr["t_s"]), *window)
+    entry: dict[str, Any] = {
+        "pair": result["extra"]["pair"],
+        "draw": result["extra"]["draw"],
+        "seed": result["seed"],
+        "theta_deg": result["theta_deg"],
+        "label": result["label"],
+    }
+    for f in ("Fg", "Fp"):
+        true = np.asarray(tr[f"{f}_true_N"])[m]
+        track = error_stats(np.asarray(tr[f"{f}_target_N"])[m] - true)
+        est = error_stats(np.asarray(tr[f"{f}_est_N"])[m] - true)
+        entry[f"{f}_track_true_rms_N"], entry[f"{f}_track_true_max_N"] = track["rms"], track["max"]
+        entry[f"{f}_est_err_rms_N"], entry[f"{f}_est_err_max_N"] = est["rms"], est["max"]
+    entry["Fg_true_peak_N"] = lim["Fg_true_max_N"]
+    entry["Fp_true_peak_N"] = lim["Fp_true_max_N"]
+    entry["fallback_steps"] = lim["fallback_steps"]
+    entry["input_limit_violations"] = lim["input_limit_violations"]
+    entry["move_limit_violations"] = lim["move_limit_violations"]
+    entry["Fg_limit_exceeded"] = bool(lim["Fg_true_max_N"] > limits["Fg_max_N"])
+    entry["Fp_limit_exceeded"] = bool(lim["Fp_true_max_N"] > limits["Fp_max_N"])
+    entry["limit_exceeded"] = entry["Fg_limit_exceeded"] or entry["Fp_limit_exceeded"]
+    tissue = [[float(t), k, msg] for t, k, msg in result["events"] if k in TISSUE_EVENTS]
+    for k in TISSUE_EVENTS:
+        entry[k] = sum(1 for e in tissue if e[1] == k)
+    entry["tissue_failed"] = bool(tissue)
+    entry["tissue_events"] = tissue
+    return entry
+
+
+# ---------------------------------------------------------------------------- summary
+def distribution(values: Sequence[float | None]) -> dict[str, float | None]:
+    """Median, p95 (linear interpolation) and worst (largest) of the finite values."""
+    x = np.asarray([v for v in values if v is not None], dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"median": None, "p95": None, "worst": None}
+    return {
+        "median": float(np.median(x)),
+        "p95": float(np.percentile(x, 95)),
+        "worst": float(np.max(x)),
+    }
+
+
+def pair_summary(entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    n = len(entries)
+    out: dict[str, Any] = {"draws": n}
+    for k in METRICS:
+        out[k] = distribution([e[k] for e in entries])
+    for k in COUNTS:
+        c = sum(1 for e in entries if e[k])
+        out[k] = {"count": c, "fraction": c / n if n else 0.0}
+    return out
+
+
+def paired(summary_pairs: dict[str, Any], runs: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """The challenger's p95 of true F_p RMS over the baseline's, and the draws (same seed)
+    where the challenger's true F_p RMS is the lower; None unless both pairs ran."""
+    if CHALLENGER not in summary_pairs or BASELINE not in summary_pairs:
+        return None
+    key = "Fp_track_true_rms_N"
+    c, b = summary_pairs[CHALLENGER][key]["p95"], summary_pairs[BASELINE][key]["p95"]
+    by = {(e["pair"], e["seed"]): e[key] for e in runs}
+    both = [
+        (by[(CHALLENGER, s)], by[(BASELINE, s)])
+        for (p, s) in by
+        if p == BASELINE and (CHALLENGER, s) in by
+    ]
+    both = [(x, y) for x, y in both if x is not None and y is not None]
+    return {
+        "challenger": CHALLENGER,
+        "baseline": BASELINE,
+        "metric": key,
+        "p95_ratio": (c / b) if (c is not None and b) else None,
+        "challenger_lower_draws": sum(1 for x, y in both if x < y),
+        "paired_draws": len(both),
+    }
+
+
+def summarize(
+    results: Sequence[dict[str, Any]],
+    out: str | Path | None = None,
+    base_seed: int | None = None,
+    preset: str = "bench",
+) -> dict[str, Any]:
+    """Summary of the runs (in spec order); with ``out``: summary.json, table.md, figures."""
+    limits = force_limits()
+    runs = [run_entry(r, limits) for r in results]
+    pairs = list(dict.fromkeys(e["pair"] for e in runs))
+    seeds = sorted({e["seed"] for e in runs})
+    summary: dict[str, Any] = {
+        "study": NAME,
+        "draws": len(seeds),
+        "seeds": seeds,
+        "base_seed": seeds[0] if base_seed is None and seeds else base_seed,
+        "preset": preset,
+        "window_s": list(results[0]["extra"]["window_s"]) if results else list(PULL_PHASE),
+        "limits": limits,
+        "pairs": {p: pair_summary([e for e in runs if e["pair"] == p]) for p in pairs},
+        "runs": runs,
+    }
+    summary["paired"] = paired(summary["pairs"], runs)
+    if out is not None:
+        out = Path(out)
+        title = f"robustness study: {len(seeds)} draws, preset {preset}"
+        write_outputs(
+            out, summary, table(summary) + "\n\n" + "\n".join(lines(summary)) + "\n", title
+        )
+        plot_boxes(summary, out / "robustness_boxes.png")
+        plot_ecdf(summary, out / "robustness_ecdf.png")
+    return summary
+
+
+def _cell(d: dict[str, float | None], digits: int = 4) -> str:
+    return " / ".join(fmt(d[k], digits) for k in ("median", "p95", "worst"))
+
+
+TABLE_COLUMNS = (
+    ("true F_p RMS (N)", "Fp_track_true_rms_N"),
+    ("true F_g max err. (N)", "Fg_track_true_max_N"),
+    ("true F_g RMS (N)", "Fg_track_true_rms_N"),
+    ("F_p est. err. RMS (N)", "Fp_est_err_rms_N"),
+    ("F_g est. err. RMS (N)", "Fg_est_err_rms_N"),
+    ("F_p peak (N)", "Fp_true_peak_N"),
+    ("F_g peak (N)", "Fg_true_peak_N"),
+)
+
+
+def table(summary: dict[str, Any]) -> str:
+    """Markdown, one row per pair: metrics as median / p95 / worst, then draw counts."""
+    head = ["pair", "draws", *(n for n, _ in TABLE_COLUMNS)]
+    head += ["limit exceeded", "slip", "split", "break", "fallback steps (worst)"]
+    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for pair, s in summary["pairs"].items():
+        cells = [pair, str(s["draws"]), *(_cell(s[k]) for _, k in TABLE_COLUMNS)]
+        le = s["limit_exceeded"]
+        cells.append(f"{le['count']} ({100 * le['fraction']:.0f} %)")
+        cells += [str(s[k]["count"]) for k in TISSUE_EVENTS]
+        cells.append(fmt(s["fallback_steps"]["worst"], 0))
+        rows.append("| " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def lines(summary: dict[str, Any]) -> list[str]:
+    """The paired ratio and the limit exceedances, one line each."""
+    lim = summary["limits"]
+    out = ["cells: median / p95 / worst over the draws; errors over the pulling phase"]
+    p = summary["paired"]
+    if p is not None:
+        ratio = "-" if p["p95_ratio"] is None else f"{p['p95_ratio']:.3f}"
+        out.append(
+            f"paired: p95 of true F_p RMS, {p['challenger']} / {p['baseline']} = {ratio} "
+            f"({p['challenger']} lower on {p['challenger_lower_draws']} of "
+            f"{p['paired_draws']} same-seed draws)"
+        )
+    exceed = ", ".join(
+        f"{pair} {s['limit_exceeded']['count']}/{s['draws']}"
+        for pair, s in summary["pairs"].items()
+    )
+    out.append(
+        f"draws with a true force beyond its limit (F_g > {lim['Fg_max_N']:g} N or "
+        f"F_p > {lim['Fp_max_N']:g} N): {exceed}"
+    )
+    return out
+
+
+# ---------------------------------------------------------------------------- figures
+FIGURE_METRICS = (
+    ("Fp_track_true_rms_N", "true $F_p$ tracking RMS (N)"),
+    ("Fg_track_true_max_N", "true $F_g$ tracking max error (N)"),
+    ("Fp_est_err_rms_N", "$F_p$ estimation error RMS (N)"),
+    ("Fg_est_err_rms_N", "$F_g$ estimation error RMS (N)"),
+)
+
+
+def _values(summary: dict[str, Any], pair: str, key: str) -> np.ndarray:
+    x = [e[key] for e in summary["runs"] if e["pair"] == pair and e[key] is not None]
+    x = np.asarray(x, dtype=float)
+    return x[np.isfinite(x)]
+
+
+def plot_boxes(summary: dict[str, Any], path: Path) -> None:
+    """A box per pair for each figure metric, the draws as dots."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pairs = list(summary["pairs"])
+    fig, axes = plt.subplots(
+        1,
+        len(FIGURE_METRICS),
+        figsize=(max(3.2, 1.3 * len(pairs)) * len(FIGURE_METRICS), 4),
+        squeeze=False,
+        constrained_layout=True,
+    )
+    rng = np.random.default_rng(0)  # jitter of the dots only
+    for ax, (key, label) in zip(axes[0], FIGURE_METRICS, strict=True):
+        data = [_values(summary, p, key) for p in pairs]
+        ax.boxplot(data, showfliers=False, whis=(5, 95))
+        for j, x in enumerate(data, start=1):
+            ax.plot(j + rng.uniform(-0.12, 0.12, x.size), x, ".", color="C0", ms=3, alpha=0.6)
+        ax.set_xticks(range(1, len(pairs) + 1), pairs, rotation=20, fontsize=8)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3, axis="y")
+    fig.suptitle(
+        f"Robustness over {summary['draws']} draws (whiskers p5-p95, pulling phase, "
+        f"preset {summary['preset']})"
+    )
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_ecdf(summary: dict[str, Any], path: Path) -> None:
+    """Empirical CDFs per pair of each figure metric."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    fig, axes = plt.subplots(
+        1, len(FIGURE_METRICS), figsize=(4 * len(FIGURE_METRICS), 3.6), squeeze=False,
+        constrained_layout=True,
+    )  # fmt: skip
+    for ax, (key, label) in zip(axes[0], FIGURE_METRICS, strict=True):
+        for j, pair in enumerate(summary["pairs"]):
+            x = np.sort(_values(summary, pair, key))
+            if x.size:
+                y = np.arange(0, x.size + 1) / x.size
+                ax.step(np.r_[x[0], x], y, where="post", color=f"C{j}", lw=1.2, label=pair)
+        ax.axhline(0.95, color="k", lw=0.6, ls=":")
+        ax.set_ylim(0.0, 1.02)
+        ax.xaxis.set_major_locator(MaxNLocator(4))
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("fraction of draws")
+    axes[0][0].legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"Robustness over {summary['draws']} draws: ECDF per pair (dotted: p95)")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------- entry point
+def run(
+    out: str | Path,
+    pairs: Sequence[str] | str | None = None,
+    draws: int = DEFAULT_DRAWS,
+    base_seed: int = DEFAULT_SEED,
+    preset: str = "bench",
+    duration_s: float | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+    executor=None,
+) -> dict[str, Any]:
+    """Run the study and write its outputs to ``out``; return the summary."""
+    from traction.studies.base import run_specs
+
+    sp = specs(parse_pairs(pairs), draws, base_seed, preset, duration_s, str(out))
+    results = run_specs(sp, workers, progress, desc=NAME, executor=executor)
+    return summarize(results, out, base_seed, preset)
