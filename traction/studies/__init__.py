@@ -2,6 +2,9 @@
 
 Each study module defines its runs and its summary; :func:`run_study` executes one study for
 one controller and writes run logs, figures, ``table.md`` and ``summary.json`` to a folder.
+``resection`` and ``robustness`` (controller x estimator pairs over seeded draws) are not
+in :data:`STUDIES` (one controller each, all run by ``traction compare``): each has its own
+``run`` and CLI branch.
 """
 
 from __future__ import annotations
