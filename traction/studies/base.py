@@ -242,9 +242,13 @@ def run_entry(result: dict[str, Any], **extra: Any) -> dict[str, Any]:
 
 
 def base_summary(study: str, controller: str, entries: list[dict[str, Any]]) -> dict[str, Any]:
+    """The common summary; ``controller`` may be a pair, recorded as its parsed parts
+    (``"controller"``, ``"estimator"``) so a reader knows what ran."""
+    ctrl, est = parse_pair(controller)
     return {
         "study": study,
-        "controller": controller,
+        "controller": ctrl,
+        "estimator": est,
         "runs": entries,
         "worst": worst_case(entries),
         "limits": {

@@ -20,9 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from traction.control import default_estimator, make_controller
+from traction.control import make_controller
 from traction.control.base import Controller, Wrapper
 from traction.control.modes import ModeSchedule
+from traction.control.pairs import parse_pair
 from traction.estimation import make_estimator
 from traction.io import SimulatedPlant
 from traction.io.interface import Command, Measurement, Plant
@@ -212,14 +213,15 @@ def execute(spec) -> dict[str, Any]:
     if sc.link and not short:
         t_fault = 4.0 if name == "serial_disconnect" else 0.0
     settings = spec.plant_settings()
+    ctrl_name, pair_est = parse_pair(spec.controller)  # a pair "CONTROLLER+ESTIMATOR" too
     ctrl = FaultyController(
         make_controller(
-            spec.controller, settings.forceps, settings.period_s, ModeSchedule.constant("joint")
+            ctrl_name, settings.forceps, settings.period_s, ModeSchedule.constant("joint")
         ),
         name,
         t_fault,
     )
-    est = make_estimator(default_estimator(spec.controller), settings.forceps)
+    est = make_estimator(spec.estimator or pair_est, settings.forceps)
     sup = Supervisor(
         SupervisorSettings.from_plant(settings, Fg_max_N=FG_MAX_N, Fp_max_N=FP_MAX_N),
         settings.period_s,
@@ -326,7 +328,7 @@ def specs(
     out = []
     for name in scenarios or SCENARIOS:
         sc = SCENARIOS[name]
-        if sc.controllers is not None and controller not in sc.controllers:
+        if sc.controllers is not None and parse_pair(controller)[0] not in sc.controllers:
             continue
         out.append(
             RunSpec(
