@@ -306,9 +306,16 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from traction.studies.compare import compare, headline_table, targets, targets_table
+    from traction.studies.compare import (
+        check_controllers,
+        compare,
+        headline_table,
+        targets,
+        targets_table,
+    )
 
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    check_controllers(controllers)  # a bad pair: a one-line error before any run
     studies = [s.strip() for s in args.studies.split(",")] if args.studies else None
     out = Path(args.out)
     from traction.studies.compare import QUICK_OPTIONS, QUICK_SEEDS, QUICK_STUDIES
@@ -333,7 +340,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         print(headline_table(summaries, controllers))
     rows = targets(summaries)
     if rows:
-        print("targets (MPC against the PID):")
+        print("targets (the MPC against the PID, per pair):")
         print(targets_table(rows))
     if "step" in summaries:
         for c in controllers:
@@ -509,7 +516,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--controllers",
         default=",".join(DEFAULT_CONTROLLERS),
-        help="comma-separated controller names",
+        help="comma-separated pairs CONTROLLER[+ESTIMATOR] (a bare name: the controller's "
+        "own estimator); default: %(default)s",
     )
     c.add_argument("--studies", default=None, help="comma-separated subset of studies")
     c.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")

@@ -11,7 +11,7 @@ from traction.cli import main
 from traction.io.runlog import RunLog
 from traction.metrics import run_metrics
 from traction.studies import run_study
-from traction.studies.compare import compare
+from traction.studies.compare import compare, targets_table
 
 WORST_KEYS = {"tracking", "estimation", "tracking_true"}
 
@@ -154,38 +154,135 @@ def test_mismatch_study_is_offset_free_for_the_mpc(tmp_path):
     assert (tmp_path / "mismatch_steady_state.png").exists()
 
 
-def test_targets_are_computed_from_the_summaries():
+def _worst(fp_rms, fg_max, est=None):
+    """A summary's worst case: true-force errors, and (default: the same) estimate-based."""
+    true = {"Fp": {"rms": fp_rms}, "Fg": {"max": fg_max}}
+    tr = {"Fp": {"rms": est[0]}, "Fg": {"max": est[1]}} if est else true
+    return {f: {"tracking_true": true[f], "tracking": tr[f]} for f in ("Fp", "Fg")}
+
+
+LIM = {"input_limit_violations": 0, "move_limit_violations": 0}
+
+
+def _grasp(m10, m30):
+    runs = [(10.0, m10), (30.0, m30)]
+    return {
+        "runs": [
+            {"theta_deg": th, "freq_hz": 0.1, "Fg": {"tracking": {"max": m}}} for th, m in runs
+        ],
+        "limits": LIM,
+    }
+
+
+def test_targets_are_computed_from_the_summaries_bare_names_resolve_to_pairs():
     from traction.studies.compare import targets
 
-    def worst(fp_rms, fg_max):
-        return {"Fp": {"tracking": {"rms": fp_rms}}, "Fg": {"tracking": {"max": fg_max}}}
-
-    lim = {"input_limit_violations": 0, "move_limit_violations": 0}
+    # an old script's keys: pid = pid+paper, mpc = mpc+observer; the estimate-based errors
+    # differ from the true ones, and the traction targets read the true ones
     summaries = {
         "traction": {
-            "pid": {"worst": worst(0.04, 0.02), "limits": lim},
-            "mpc": {"worst": worst(0.006, 0.011), "limits": {**lim, "move_limit_violations": 2}},
-        },
-        "grasp": {
-            "pid": {
-                "runs": [
-                    {"theta_deg": 10.0, "freq_hz": 0.1, "Fg": {"tracking": {"max": 0.04}}},
-                    {"theta_deg": 30.0, "freq_hz": 0.1, "Fg": {"tracking": {"max": 0.05}}},
-                ],
-                "limits": lim,
-            },
+            "pid": {"worst": _worst(0.04, 0.02, est=(1.0, 1.0)), "limits": LIM},
             "mpc": {
-                "runs": [
-                    {"theta_deg": 10.0, "freq_hz": 0.1, "Fg": {"tracking": {"max": 0.004}}},
-                    {"theta_deg": 30.0, "freq_hz": 0.1, "Fg": {"tracking": {"max": 0.015}}},
-                ],
-                "limits": lim,
+                "worst": _worst(0.01, 0.011, est=(1e-9, 1e-9)),
+                "limits": {**LIM, "move_limit_violations": 2},
             },
         },
+        "grasp": {"pid": _grasp(0.04, 0.05), "mpc": _grasp(0.004, 0.015)},
     }
-    vals = [(r["value"], r["met"]) for r in targets(summaries)]
-    assert vals[0] == (pytest.approx(0.15), True)  # 0.006 / 0.04 <= 0.2
-    assert vals[1] == (pytest.approx(0.55), False)  # 0.011 / 0.02 > 0.5
-    assert vals[2] == (pytest.approx(0.3), False)  # worst theta: 0.015 / 0.05
-    assert vals[3] == (2, False)  # any violation fails
-    assert len(vals) == 4
+    rows = targets(summaries)
+    vals = [(r["value"], r["met"]) for r in rows]
+    assert vals[0] == (pytest.approx(0.25), True)  # true F_p RMS 0.01 / 0.04 <= 0.3
+    assert vals[1] == (None, None)  # no pid+observer: said so, not a crash
+    assert rows[1]["missing"] == ["pid+observer"] and "pid+observer" in rows[1]["target"]
+    assert vals[2] == (pytest.approx(0.55), False)  # true F_g max 0.011 / 0.02 > 0.5
+    assert vals[3] == (pytest.approx(0.3), False)  # grasp, worst theta: 0.015 / 0.05
+    assert vals[4] == (2, False)  # any violation fails
+    assert len(vals) == 5
+    assert "not measured: no pid+observer" in targets_table(rows)
+
+
+def test_targets_and_contributions_on_pair_keys():
+    from traction.studies.compare import contributions, contributions_table, targets
+
+    summaries = {
+        "traction": {
+            "pid+paper": {"worst": _worst(0.08, 0.04), "limits": LIM},
+            "pid+observer": {"worst": _worst(0.04, 0.03), "limits": LIM},
+            "mpc+observer": {"worst": _worst(0.016, 0.01), "limits": LIM},
+        }
+    }
+    rows = targets(summaries)
+    assert [r["limit"] for r in rows[:3]] == [0.3, 0.5, 0.5]
+    assert [r["value"] for r in rows[:3]] == pytest.approx([0.2, 0.4, 0.25])
+    assert all(r["met"] for r in rows)
+    est, ctrl, both = contributions(summaries)
+    assert (est["from"], est["to"]) == ("pid+paper", "pid+observer")
+    assert est["Fp_rms_true_N"]["ratio"] == pytest.approx(0.5)  # the estimator's part
+    assert ctrl["Fp_rms_true_N"]["ratio"] == pytest.approx(0.4)  # the controller's part
+    assert both["Fg_max_true_N"]["ratio"] == pytest.approx(0.25)
+    del summaries["traction"]["pid+observer"]
+    est, ctrl, both = contributions(summaries)
+    assert est["missing"] == ["pid+observer"] and "missing" not in both
+    assert "not compared: no pid+observer" in contributions_table([est, ctrl, both])
+
+
+def test_compare_keys_follow_the_names_given_and_pairs_run_their_estimator(tmp_path):
+    s = compare(tmp_path, ["pid+paper", "pid+observer"], ["step"], workers=1, progress=False)
+    assert list(s["step"]) == ["pid+paper", "pid+observer"]
+    saved = json.loads((tmp_path / "summary.json").read_text())["summaries"]
+    for name, est in (("pid+paper", "paper"), ("pid+observer", "observer")):
+        assert (saved["step"][name]["controller"], saved["step"][name]["estimator"]) == (
+            "pid",
+            est,
+        )
+        run = tmp_path / name / "step" / "runs" / "step_Fg"
+        assert RunLog.load(run).meta["estimator"] == est  # what really ran
+    report = (tmp_path / "report.md").read_text()
+    assert "| pid+observer |" in report and "Controller x estimator pairs" in report
+
+
+def test_compare_resection_strategies_follow_the_pairs_controllers():
+    from traction.studies.compare import resection_strategies
+
+    assert resection_strategies(["pid+observer"]) == resection_strategies(["pid"])
+    assert set(resection_strategies(["pid+paper", "mpc+observer"])) == {
+        "distance",
+        "pid-locked",
+        "pid-decoupled",
+        "mpc",
+    }
+
+
+@pytest.mark.parametrize(
+    "bad, says",
+    [
+        ("pid+nope", "unknown estimator 'nope'"),
+        ("pid,nope+paper", "unknown controller 'nope'"),
+        ("pid+paper+observer", "expected CONTROLLER[+ESTIMATOR]"),
+        ("pid,pid", "given twice"),
+    ],
+)
+def test_cli_compare_rejects_a_bad_pair_in_one_line(bad, says, tmp_path, capsys):
+    out = tmp_path / "cmp"
+    assert main(["compare", "--controllers", bad, "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert says in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()  # nothing ran
+
+
+def test_cli_compare_default_is_the_pairs():
+    from traction.cli import build_parser
+
+    ns = build_parser().parse_args(["compare"])
+    assert ns.controllers == "pid+paper,pid+observer,mpc+observer,mpc-adaptive+observer"
+
+
+def test_fault_campaign_runs_a_pair_on_its_estimator(tmp_path):
+    from traction.studies import faults
+    from traction.studies.base import execute
+
+    assert "solver_failure_burst" in [s.label for s in faults.specs("mpc+observer")]
+    (spec,) = faults.specs("pid+observer", str(tmp_path), ["camera_loss_20pct"], short=True)
+    row = execute(spec)["scenario_row"]
+    assert row["controller"] == "pid+observer" and row["detected"]
+    assert RunLog.load(tmp_path / "runs" / "camera_loss_20pct").meta["estimator"] == "observer"

@@ -1,10 +1,13 @@
-"""``traction compare``: every study for every controller, one report side by side.
+"""``traction compare``: every study for every controller x estimator pair, one report.
 
-All runs of all studies and controllers go into one process pool (reproducibly seeded, so the
-report does not depend on the number of workers); each (study, controller) is summarized into
-``OUT/CONTROLLER/STUDY/`` and ``OUT/report.md`` puts the controllers side by side, the
-resection study (every strategy built on the controllers) in ``OUT/resection/``, and every
-summary in ``OUT/summary.json``.
+The unit compared is a pair ``CONTROLLER+ESTIMATOR`` (:mod:`traction.control.pairs`; a bare
+controller name is the controller with its own estimator), so the report can tell the
+estimator's contribution from the controller's. All runs of all studies and pairs go into one
+process pool (reproducibly seeded, so the report does not depend on the number of workers);
+each (study, pair) is summarized into ``OUT/NAME/STUDY/`` (NAME as given) and
+``OUT/report.md`` puts the pairs side by side, the resection study (every strategy built on
+the pairs' controllers) in ``OUT/resection/``, and every summary in ``OUT/summary.json``,
+keyed by study and by the names as given.
 """
 
 from __future__ import annotations
@@ -16,13 +19,52 @@ from pathlib import Path
 from typing import Any
 
 from traction import __version__
-from traction.control import default_estimator
+from traction.control.pairs import pair_name, parse_pair
 from traction.resection import STRATEGIES
 from traction.studies import STUDIES, get_study, resection
 from traction.studies.base import fmt, run_specs
 
-#: controllers compared by default: the baseline and, as they land, its challengers
-DEFAULT_CONTROLLERS = ("pid", "mpc", "mpc-adaptive")
+#: pairs compared by default: the baseline, the baseline on the MPCs' estimator (so the
+#: estimator's and the controller's contributions separate), and the challengers
+DEFAULT_CONTROLLERS = ("pid+paper", "pid+observer", "mpc+observer", "mpc-adaptive+observer")
+
+#: the pairs the targets and the contributions table are about
+BASELINE, BASELINE_OBSERVER, CHALLENGER, ADAPTIVE = DEFAULT_CONTROLLERS
+
+
+def check_controllers(controllers: Sequence[str]) -> dict[str, tuple[str, str]]:
+    """Each name as given -> its (controller, estimator); ``ValueError`` (one line) for a bad
+    pair, a repeated name or none at all."""
+    names = [c.strip() for c in controllers]
+    if not names:
+        raise ValueError("no controllers given")
+    seen = {n for n in names if names.count(n) > 1}
+    if seen:
+        raise ValueError(f"controllers given twice: {sorted(seen)}")
+    return {n: parse_pair(n) for n in names}
+
+
+def resection_strategies(controllers: Sequence[str]) -> list[str]:
+    """The resection strategies built on the pairs' controllers (the resection study gives
+    every strategy the observer, whatever the pair's estimator)."""
+    ctrls = {c for c, _ in check_controllers(controllers).values()}
+    return [k for k, v in STRATEGIES.items() if v.controller in ctrls]
+
+
+def resolve(keys, pair: str) -> str | None:
+    """The key among ``keys`` that names ``pair``: the same name, else a name that parses to
+    the same pair (``pid`` for ``pid+paper``); None if there is none."""
+    keys = list(keys)
+    if pair in keys:
+        return pair
+    want = pair_name(pair)
+    for k in keys:
+        try:
+            if pair_name(k) == want:
+                return k
+        except ValueError:
+            continue
+    return None
 
 
 def compare(
@@ -35,11 +77,13 @@ def compare(
     resection_seeds: int = resection.DEFAULT_SEEDS,
     executor=None,
 ) -> dict[str, dict[str, dict[str, Any]]]:
-    """Run the studies for the controllers, and the resection for every strategy built on
-    them (``"resection"`` in ``studies``, with ``resection_seeds`` seeds per tissue); write
-    the report; return summaries[study][ctrl] (and summaries["resection"] = its summary).
-    All runs go through one pool (``executor``, or a local process pool)."""
+    """Run the studies for the controllers (pairs ``CONTROLLER+ESTIMATOR`` or bare controller
+    names), and the resection for every strategy built on their controllers (``"resection"``
+    in ``studies``, with ``resection_seeds`` seeds per tissue); write the report; return
+    summaries[study][name] with the names as given (and summaries["resection"] = its
+    summary). All runs go through one pool (``executor``, or a local process pool)."""
     out = Path(out)
+    controllers = list(check_controllers(controllers))  # a bad pair fails before any run
     names = list(studies or [*STUDIES, "resection"])
     options = options or {}
     jobs = []
@@ -54,9 +98,10 @@ def compare(
             )
     res_specs = []
     if "resection" in names:
-        strategies = [k for k, v in STRATEGIES.items() if v.controller in controllers]
         res_specs = resection.specs(
-            resection_seeds, strategies=strategies, out_dir=str(out / "resection")
+            resection_seeds,
+            strategies=resection_strategies(controllers),
+            out_dir=str(out / "resection"),
         )
     flat = [s for *_, specs in jobs for s in specs] + res_specs
     results = run_specs(flat, workers, progress, desc="compare", executor=executor)
@@ -97,21 +142,75 @@ def mismatch_table(summaries: dict, controllers: Sequence[str]) -> str:
 
 
 def headline_table(summaries: dict, controllers: Sequence[str]) -> str:
-    """Traction profile, pulling phase, worst case over theta and repeats."""
+    """Traction profile, pulling phase, worst case over theta and repeats: one row per pair;
+    true-force errors (F* - F_true) first, then against the pair's own estimate."""
     if "traction" not in summaries:
         return ""
     lines = [
-        "| controller | F_p RMS tracking (N) | F_p max tracking (N) | F_g RMS tracking (N) | "
-        "F_g max tracking (N) | F_p RMS estimation (N) | F_g RMS estimation (N) |",
-        "|---|---|---|---|---|---|---|",
+        "| pair | F_p RMS, true (N) | F_p max, true (N) | F_g RMS, true (N) | "
+        "F_g max, true (N) | F_p RMS tracking (N) | F_g max tracking (N) | "
+        "F_p RMS estimation (N) | F_g RMS estimation (N) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for c in controllers:
         s = summaries["traction"][c]
+        true = [_w(s, f, "tracking_true", st) for f in ("Fp", "Fg") for st in ("rms", "max")]
         lines.append(
-            f"| {c} | {_w(s, 'Fp', 'tracking', 'rms')} | {_w(s, 'Fp', 'tracking', 'max')}"
-            f" | {_w(s, 'Fg', 'tracking', 'rms')} | {_w(s, 'Fg', 'tracking', 'max')} | "
+            f"| {c} | " + " | ".join(true) + f" | {_w(s, 'Fp', 'tracking', 'rms')}"
+            f" | {_w(s, 'Fg', 'tracking', 'max')} | "
             f"{_w(s, 'Fp', 'estimation', 'rms')} | {_w(s, 'Fg', 'estimation', 'rms')} |"
         )
+    return "\n".join(lines) + "\n"
+
+
+def _true(summary: dict, force: str, stat: str) -> float:
+    return summary["worst"][force]["tracking_true"][stat]
+
+
+#: (what changes, from pair, to pair): the estimator's step, the controller's, and both
+CONTRIBUTIONS = (
+    ("estimator: paper -> observer (PID)", BASELINE, BASELINE_OBSERVER),
+    ("controller: PID -> MPC (observer)", BASELINE_OBSERVER, CHALLENGER),
+    ("both (PID on the paper's -> MPC on the observer)", BASELINE, CHALLENGER),
+)
+
+
+def contributions(summaries: dict) -> list[dict]:
+    """The traction profile's pulling-phase true F_p RMS and F_g max error (worst over theta
+    and seeds) of each step of :data:`CONTRIBUTIONS`: from, to and the ratio to / from; a
+    step whose pairs were not both compared names the missing one."""
+    per = summaries.get("traction", {})
+    rows = []
+    for what, a, b in CONTRIBUTIONS:
+        ka, kb = resolve(per, a), resolve(per, b)
+        row: dict[str, Any] = {"change": what, "from": ka or a, "to": kb or b}
+        missing = [p for p, k in ((a, ka), (b, kb)) if k is None]
+        if missing:
+            row["missing"] = missing
+        else:
+            for name, f, st in (("Fp_rms_true_N", "Fp", "rms"), ("Fg_max_true_N", "Fg", "max")):
+                va, vb = _true(per[ka], f, st), _true(per[kb], f, st)
+                row[name] = {"from": va, "to": vb, "ratio": vb / va if va else None}
+        rows.append(row)
+    return rows
+
+
+def contributions_table(rows: list[dict]) -> str:
+    lines = [
+        "| change | pairs | F_p RMS, true (N) | ratio | F_g max, true (N) | ratio |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        pairs = f"{r['from']} -> {r['to']}"
+        if "missing" in r:
+            miss = f"not compared: no {', '.join(r['missing'])}"
+            lines.append(f"| {r['change']} | {pairs} | {miss} | - | - | - |")
+            continue
+        cells = []
+        for name in ("Fp_rms_true_N", "Fg_max_true_N"):
+            v = r[name]
+            cells += [f"{fmt(v['from'])} -> {fmt(v['to'])}", fmt(v["ratio"], 3)]
+        lines.append(f"| {r['change']} | {pairs} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -154,60 +253,110 @@ def _grasp_max_at(summary: dict, freq: float) -> dict[float, float]:
     }
 
 
-def targets(summaries: dict, challenger: str = "mpc", baseline: str = "pid") -> list[dict]:
-    """The MPC issue's targets, measured from the summaries (same seeds for both)."""
+def targets(summaries: dict) -> list[dict]:
+    """The issues' targets, measured from the summaries (same seeds for every pair).
+
+    The traction targets compare ``mpc+observer`` with ``pid+paper`` and with
+    ``pid+observer`` on the true forces (F* - F_true; pulling phase, worst over theta and
+    seeds); the others compare it with ``pid+paper``. Pairs are found by :func:`resolve` (a
+    bare ``pid`` key is ``pid+paper``, ``mpc`` is ``mpc+observer``). A target one of whose
+    pairs was compared but not the other is listed with ``value`` None, ``met`` None and the
+    ``missing`` pair."""
     rows: list[dict] = []
+    keys: list[str] = []
+    for n, per in summaries.items():
+        if n != "resection":
+            keys += [k for k in per if k not in keys]
+    mpc = resolve(keys, CHALLENGER)
 
-    def add(name, value, op, limit):
-        ok = value is not None and (value <= limit if op == "<=" else value == limit)
-        rows.append({"target": name, "value": value, "op": op, "limit": limit, "met": ok})
+    def add(name, pairs, value, op, limit):
+        """``value``: a function of the resolved keys, called only when all are present."""
+        found = [resolve(keys, p) for p in pairs]
+        if all(k is None for k in found):
+            return
+        row = {"target": name, "value": None, "op": op, "limit": limit, "met": None}
+        missing = [p for p, k in zip(pairs, found, strict=True) if k is None]
+        if missing:
+            row["missing"] = missing
+        else:
+            v = value(*found)
+            row["value"] = v
+            row["met"] = v is not None and (v <= limit if op == "<=" else v == limit)
+        rows.append(row)
 
-    have = {
-        n: c for n, c in summaries.items() if n != "resection" and challenger in c and baseline in c
-    }
-    if "traction" in have:
-        a, b = have["traction"][challenger]["worst"], have["traction"][baseline]["worst"]
+    if "traction" in summaries:
+        tr = summaries["traction"]
+
+        def ratio(force, stat):
+            return lambda a, b: _true(tr[a], force, stat) / _true(tr[b], force, stat)
+
         add(
-            "traction, pull phase: F_p RMS tracking, MPC / PID",
-            a["Fp"]["tracking"]["rms"] / b["Fp"]["tracking"]["rms"],
+            f"traction, pull phase: true F_p RMS, {CHALLENGER} / {BASELINE}",
+            (CHALLENGER, BASELINE),
+            ratio("Fp", "rms"),
             "<=",
-            0.2,
+            0.3,
         )
         add(
-            "traction, pull phase: F_g max tracking, MPC / PID",
-            a["Fg"]["tracking"]["max"] / b["Fg"]["tracking"]["max"],
+            f"traction, pull phase: true F_p RMS, {CHALLENGER} / {BASELINE_OBSERVER}",
+            (CHALLENGER, BASELINE_OBSERVER),
+            ratio("Fp", "rms"),
             "<=",
             0.5,
         )
-    if "grasp" in have:
-        a = _grasp_max_at(have["grasp"][challenger], 0.1)
-        b = _grasp_max_at(have["grasp"][baseline], 0.1)
-        if a and b:
-            add(
-                "grasp at 1/10 Hz: F_g max tracking, MPC / PID (worst theta)",
-                max(a[th] / b[th] for th in a if th in b),
-                "<=",
-                0.25,
-            )
-    if challenger in next(iter(summaries.values()), {}):
-        viol = sum(
-            s[challenger]["limits"]["input_limit_violations"]
-            + s[challenger]["limits"]["move_limit_violations"]
-            for s in summaries.values()
-            if challenger in s
+        add(
+            f"traction, pull phase: true F_g max error, {CHALLENGER} / {BASELINE}",
+            (CHALLENGER, BASELINE),
+            ratio("Fg", "max"),
+            "<=",
+            0.5,
         )
-        add("MPC: commands beyond the input or move limits, all runs", viol, "==", 0)
-    if "mismatch" in summaries and challenger in summaries["mismatch"]:
-        lv = summaries["mismatch"][challenger]["steady_state_error_by_level_N"]
+    if "grasp" in summaries:
+        gr = summaries["grasp"]
+
+        def grasp_ratio(a, b):
+            ma, mb = _grasp_max_at(gr[a], 0.1), _grasp_max_at(gr[b], 0.1)
+            common = [th for th in ma if th in mb]
+            return max(ma[th] / mb[th] for th in common) if common else None
+
+        add(
+            f"grasp at 1/10 Hz: F_g max tracking, {CHALLENGER} / {BASELINE} (worst theta)",
+            (CHALLENGER, BASELINE),
+            grasp_ratio,
+            "<=",
+            0.25,
+        )
+    if mpc is not None:
+        viol = sum(
+            s[mpc]["limits"]["input_limit_violations"] + s[mpc]["limits"]["move_limit_violations"]
+            for n, s in summaries.items()
+            if n != "resection" and mpc in s
+        )
+        add(
+            f"{CHALLENGER}: commands beyond the input or move limits, all runs",
+            (CHALLENGER,),
+            lambda _: viol,
+            "==",
+            0,
+        )
+    if "mismatch" in summaries and mpc in summaries["mismatch"]:
+        lv = summaries["mismatch"][mpc]["steady_state_error_by_level_N"]
         worst = max(max(lv[k]["Fg"], lv[k]["Fp"]) for k in ("-50%", "+50%") if k in lv)
-        add("mismatch +-50 %: steady-state error of the holds (N)", worst, "<=", 0.01)
-        ad = summaries["mismatch"].get("mpc-adaptive")
+        add(
+            f"mismatch +-50 %: steady-state error of the holds, {CHALLENGER} (N)",
+            (CHALLENGER,),
+            lambda _: worst,
+            "<=",
+            0.01,
+        )
+        ad = resolve(summaries["mismatch"], ADAPTIVE)
         if ad is not None:
-            la = ad["steady_state_error_by_level_N"]
+            la = summaries["mismatch"][ad]["steady_state_error_by_level_N"]
             ratio = max(max(la[k]["Fg"] / lv[k]["Fg"], la[k]["Fp"] / lv[k]["Fp"]) for k in lv)
             add(
                 "mismatch, every level: adaptive / plain MPC steady-state error (worst force)",
-                ratio,
+                (ADAPTIVE, CHALLENGER),
+                lambda *_: ratio,
                 "<=",
                 1.0,
             )
@@ -218,7 +367,8 @@ def targets(summaries: dict, challenger: str = "mpc", baseline: str = "pid") -> 
             )
             add(
                 "mismatch +-50 %: adaptive / plain MPC steady-state error (worst force)",
-                r50,
+                (ADAPTIVE, CHALLENGER),
+                lambda *_: r50,
                 "<=",
                 0.999,
             )
@@ -229,16 +379,18 @@ def targets_table(rows: list[dict]) -> str:
     lines = ["| target | measured | required | met |", "|---|---|---|---|"]
     for r in rows:
         v = r["value"]
-        vs = f"{v:.3f}" if isinstance(v, float) else str(v)
-        lines.append(
-            f"| {r['target']} | {vs} | {r['op']} {r['limit']} | {'yes' if r['met'] else '**NO**'} |"
-        )
+        vs = f"{v:.3f}" if isinstance(v, float) else ("-" if v is None else str(v))
+        if r.get("missing"):
+            met = f"not measured: no {', '.join(r['missing'])}"
+        else:
+            met = "yes" if r["met"] else "**NO**"
+        lines.append(f"| {r['target']} | {vs} | {r['op']} {r['limit']} | {met} |")
     return "\n".join(lines) + "\n"
 
 
 def limits_table(summaries: dict, controllers: Sequence[str]) -> str:
     lines = [
-        "| study | controller | input-limit violations | move-limit violations | "
+        "| study | pair | input-limit violations | move-limit violations | "
         "fallback steps | max true F_g (N) | max true F_p (N) |",
         "|---|---|---|---|---|---|---|",
     ]
@@ -257,32 +409,48 @@ def limits_table(summaries: dict, controllers: Sequence[str]) -> str:
 
 def write_report(out: Path, summaries: dict, controllers: Sequence[str]) -> Path:
     out.mkdir(parents=True, exist_ok=True)
+    pairs_text = ", ".join(
+        c if c == pair_name(c) else f"{c} (= {pair_name(c)})" for c in controllers
+    )
     now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     parts = [
         "# traction: controller comparison on the simulated bench",
         "",
-        f"traction {__version__}, {now}. Controllers: {', '.join(controllers)}. "
-        "Same plant, seeds and control period (10 ms) for every controller. Errors in N: "
-        "tracking = F* - F^e, estimation = F^e - F^r (reference sensors); worst case over runs.",
+        f"traction {__version__}, {now}. Controller x estimator pairs: {pairs_text}. "
+        "Same plant, seeds and control period (10 ms) for every pair. Errors in N: "
+        "true = F* - F_true (the simulation's truth: what the tissue felt, whatever the "
+        "estimator says), tracking = F* - F^e, estimation = F^e - F^r (reference sensors); "
+        "worst case over runs.",
         "",
     ]
+    contrib: list[dict] = []
     if "traction" in summaries:
+        contrib = contributions(summaries)
         parts += [
             "## Headline: simultaneous traction, pulling phase (8-25 s)",
             "",
             headline_table(summaries, controllers),
+            "### The estimator's part and the controller's",
+            "",
+            f"The step from {BASELINE} to {CHALLENGER} changes both the estimator and the "
+            f"controller. {BASELINE_OBSERVER} (the PID on the MPC's estimator) splits it: "
+            f"{BASELINE} -> {BASELINE_OBSERVER} is the estimator's contribution, "
+            f"{BASELINE_OBSERVER} -> {CHALLENGER} the controller's. True-force errors, "
+            "worst over theta and seeds; ratio = to / from (below 1: better).",
+            "",
+            contributions_table(contrib),
         ]
     rows = targets(summaries)
     if rows:
-        parts += ["## Targets (MPC against the PID baseline)", "", targets_table(rows)]
-    estimators = ", ".join(f"{c}: {default_estimator(c)}" for c in controllers)
+        parts += [
+            f"## Targets ({CHALLENGER} against {BASELINE} and {BASELINE_OBSERVER})",
+            "",
+            targets_table(rows),
+        ]
     parts += [
         "## Limits: commands against the drivers' limits, and the largest true forces",
         "",
         limits_table(summaries, controllers),
-        f"Each controller's estimator: {estimators}. The `tracking_true` figures in the "
-        "summaries (F* - F_true) compare the controllers whatever their estimators say.",
-        "",
     ]
     if "mismatch" in summaries:
         parts += [
@@ -337,6 +505,6 @@ def write_report(out: Path, summaries: dict, controllers: Sequence[str]) -> Path
             parts += [f"![{name} {c} {p.stem}]({(folder / p.name).as_posix()})" for p in pngs]
             parts.append("")
     (out / "report.md").write_text("\n".join(parts))
-    payload = {"summaries": summaries, "targets": rows}
+    payload = {"summaries": summaries, "targets": rows, "contributions": contrib}
     (out / "summary.json").write_text(json.dumps(payload, indent=2, default=str) + "\n")
     return out / "report.md"
