@@ -107,6 +107,7 @@ class BridgePlant(SimulatedPlant):
         depth = float(self._depths[self.cuts % len(self._depths)])
         sign = float(self._signs[self.cuts % len(self._signs)])
         self._cut = (t, self.w, depth, sign)
+        self.scissors_push()  # the push reaches the grasp (departures.scissors_grasp)
         self._event("cut_start", f"cut {self.cuts + 1} begins (depth {depth:.2f})", depth=depth)
         return depth
 

@@ -71,6 +71,11 @@ class ReferenceSensorSettings:
     Fp_noise_N: float = param(0.005, lo=0.0, unit="N")
     Fp_resolution_N: float = param(0.001, lo=0.0, unit="N")
     Fp_max_N: float = param(9.81, lo=0.0, lo_open=True, unit="N", doc="1 kg gauge")
+    # the thin-film pressure sensor's own errors (applied with departures.calibration_error):
+    # a per-run gain error uniform in +-Fg_gain_err and a hysteresis (play) of +-Fg_hyst_N,
+    # the order of a FlexiForce-type datasheet (linearity +-3 %, hysteresis < 4.5 % FS)
+    Fg_gain_err: float = param(0.03, lo=0.0, hi=0.5)
+    Fg_hyst_N: float = param(0.01, lo=0.0, hi=0.1, unit="N")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,13 +111,48 @@ class TissueSettings:
 class Departures:
     """Switchable ways the truth departs from the paper's model (all on by default).
 
+    Geometry and sensing of the head (the first round):
+
     - ``jaw_travel``: the cable travels ``jaw_travel_mm`` before the jaws touch the tissue,
       against a return spring ``jaw_return_N_per_mm``; until then F_g = 0 and t_s ~ 0.
     - ``series_compliance``: the cable and jaws stretch by F_d / ``cable_k_N_per_mm`` in series
       with the spring, so t_s is not exactly d_u.
     - ``tissue_nonlinear``: the tissue's own law and relaxation; off = Kelvin-Voigt with k0, c.
     - ``driver_lag``: first-order velocity lag and acceleration limit of the drivers.
-    - ``sensor_imperfections``: noise, quantization, camera latency and dropped frames.
+    - ``sensor_imperfections``: noise, quantization, camera latency, dropped frames and the
+      gauge amplifier's first-order low-pass ``gauge_tau_s``.
+
+    The non-idealities of a cable-driven instrument (issue 13; values in
+    :func:`hardware_departures`, reasons in the README's "The bench" section):
+
+    - ``sheath_friction``: the cable slides in its sheath with capstan (belt) friction and a
+      load-independent seal friction: the quasi-static tendon-sheath model of Kaneko, Yamashita
+      and Tanie (1991) and Palli and Melchiorri (2006), lumped as in Do, Tjahjowidodo, Lau and
+      Phee (2014): while the cable slides proximally (driver pulling) the gauge's proximal
+      force is F_d = F_j e^{mu Theta} + F_c, while it slides distally F_d = F_j e^{-mu Theta}
+      - F_c, and in between it sticks: the jaw-side force F_j stays put while F_d crosses the
+      band (backlash-like hysteresis). ``sheath_k_N_per_mm`` is the cable's stiffness along the
+      sheath (where it stretches while it sticks).
+    - ``backlash``: a dead band (play) of ``backlash_lower_mm`` / ``backlash_upper_mm`` between
+      each driver's motor, which its encoder reads, and its output.
+    - ``spring_hysteresis``: the sensing spring is not linear, F_s = k_s (t + n (t |t| - 3/4 T t))
+      with T = ``spring_fit_range_mm``: the quadratic's residual after k_s is fitted by least
+      squares over 0..T, as a calibration would; n is drawn per run, uniform in
+      +-``spring_nonlinearity`` (its sign is not known either); plus a Prandtl elasto-plastic (stop) element
+      of pre-sliding stiffness ``spring_hyst_k_N_per_mm`` and saturation ``spring_hyst_N``
+      (the spring guide's friction); the estimators assume k_s t_s.
+    - ``calibration_error``: per run, drawn from the seed: camera scale error uniform in
+      +-``camera_scale_err`` and offset in +-``camera_offset_mm`` (t_s read = (1 + s) t_s + o),
+      gauge bias in +-``gauge_bias_N`` and a drift rate in +-``gauge_drift_N_per_s``.
+    - ``forceps_mismatch``: per run, drawn from the seed: the truth's l2 and l3 differ from
+      the nominal (what controllers and estimators are given) by a factor uniform in
+      1 +- ``mismatch_rel`` (l3: ``mismatch_l3_rel``, the point where the grip acts on the
+      jaw, a pad's width from the tip), k_s in 1 +- ``mismatch_ks_rel``, alpha0 by
+      +-``mismatch_alpha0_deg`` and theta by +-``mismatch_theta_deg``.
+    - ``scissors_grasp``: a cut's scissors push the tissue back into the jaws: each cut takes
+      ``scissors_bite_mm`` of squeeze off the grasp (the jaws must close that much further for
+      the same F_g), which an upper driver that is locked cannot make up (the resection's
+      bridge plant; the plain plant has no cuts).
     """
 
     jaw_travel: bool = True
@@ -123,6 +163,32 @@ class Departures:
     tissue_nonlinear: bool = True
     driver_lag: bool = True
     sensor_imperfections: bool = True
+    gauge_tau_s: float = param(0.0, lo=0.0, hi=1.0, unit="s", doc="gauge low-pass; 0 = none")
+    sheath_friction: bool = False
+    sheath_mu_theta: float = param(0.01, lo=0.0, hi=2.0, doc="capstan exponent mu * Theta")
+    sheath_coulomb_N: float = param(0.01, lo=0.0, unit="N", doc="seal friction")
+    sheath_k_N_per_mm: float = param(50.0, lo=0.0, lo_open=True, unit="N/mm")
+    backlash: bool = False
+    backlash_lower_mm: float = param(0.02, lo=0.0, hi=1.0, unit="mm")
+    backlash_upper_mm: float = param(0.02, lo=0.0, hi=1.0, unit="mm")
+    spring_hysteresis: bool = False
+    spring_nonlinearity: float = param(0.02, lo=0.0, hi=0.5, doc="|n| bound, per mm")
+    spring_fit_range_mm: float = param(2.0, lo=0.0, lo_open=True, unit="mm", doc="k_s fitted over")
+    spring_hyst_N: float = param(0.02, lo=0.0, unit="N")
+    spring_hyst_k_N_per_mm: float = param(20.0, lo=0.0, lo_open=True, unit="N/mm")
+    calibration_error: bool = False
+    camera_scale_err: float = param(0.01, lo=0.0, hi=0.5)
+    camera_offset_mm: float = param(0.005, lo=0.0, hi=1.0, unit="mm")
+    gauge_bias_N: float = param(0.01, lo=0.0, hi=1.0, unit="N")
+    gauge_drift_N_per_s: float = param(0.0005, lo=0.0, hi=0.1, unit="N/s")
+    forceps_mismatch: bool = False
+    mismatch_rel: float = param(0.03, lo=0.0, hi=0.3, doc="l2")
+    mismatch_l3_rel: float = param(0.08, lo=0.0, hi=0.3, doc="where the grip acts on the jaw")
+    mismatch_ks_rel: float = param(0.01, lo=0.0, hi=0.3)
+    mismatch_alpha0_deg: float = param(1.0, lo=0.0, hi=10.0, unit="deg")
+    mismatch_theta_deg: float = param(1.5, lo=0.0, hi=10.0, unit="deg")
+    scissors_grasp: bool = False
+    scissors_bite_mm: float = param(0.03, lo=0.0, hi=1.0, unit="mm")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -137,6 +203,40 @@ class Departures:
             driver_lag=False,
             sensor_imperfections=False,
         )
+
+    @property
+    def hardware(self) -> bool:
+        """Any of the cable-driven instrument's non-idealities on."""
+        return any(
+            (
+                self.sheath_friction,
+                self.backlash,
+                self.spring_hysteresis,
+                self.calibration_error,
+                self.forceps_mismatch,
+                self.scissors_grasp,
+            )
+        )
+
+
+def hardware_departures(**changes) -> Departures:
+    """The departures of the calibrated bench (see the README's "The bench" for each value's
+    reason): every non-ideality of the cable-driven instrument on."""
+    base = dict(
+        sheath_friction=True,
+        backlash=True,
+        spring_hysteresis=True,
+        calibration_error=True,
+        forceps_mismatch=True,
+        scissors_grasp=True,
+        gauge_tau_s=0.01,
+        # the cable's compliance (40 N/mm in series) split: 50 N/mm along the sheath, where
+        # it sticks, 200 N/mm in the jaws and the short distal end
+        cable_k_N_per_mm=200.0,
+        sheath_k_N_per_mm=50.0,
+    )
+    base.update(changes)
+    return Departures(**base)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,22 +287,31 @@ class PlantSettings:
         )
 
 
-def _bench() -> PlantSettings:
+def _bench_ideal() -> PlantSettings:
     # The paper's bench: a pressure sensor held by an elastic, no slip; reference sensors on.
     # The elastic stiffens with strain (F = 1 N at 4 mm, tangent 0.1 -> 0.5 N/mm): with the
     # published gains a linear elastic cannot give both the 0.5 s rise and the 4 mm of the
     # paper's F_p step (P alone rises 10-90 % in 2.2/(Kp k_t) = 0.88 s at 0.25 N/mm).
+    # The first round's bench: near-ideal sensing, forceps known exactly.
     return PlantSettings(
-        preset="bench",
+        preset="bench_ideal",
         tissue=TissueSettings(
             law="strain_stiffening", k0_N_per_mm=0.1, b_per_mm=0.4, ct_N_s_per_mm=0.005
         ),
     )
 
 
+def _bench() -> PlantSettings:
+    # The calibrated bench (issue 13): the same elastic with the cable-driven instrument's
+    # non-idealities (sheath friction, backlash, spring hysteresis, calibration errors,
+    # forceps mismatch); the values and their reasons are in the README's "The bench".
+    return dataclasses.replace(_bench_ideal(), preset="bench", departures=hardware_departures())
+
+
 def _chicken() -> PlantSettings:
     return PlantSettings(
         preset="chicken",
+        departures=hardware_departures(),
         forceps=ModelParams(kt_N_per_mm=0.08, ct_N_s_per_mm=0.02),
         reference=ReferenceSensorSettings(enabled=False),
         tissue=TissueSettings(
@@ -224,6 +333,7 @@ def _beef() -> PlantSettings:
     # tougher than chicken: stiffer, stronger, holds a firmer grasp (paper: F_g* = 0.35 N)
     return PlantSettings(
         preset="beef",
+        departures=hardware_departures(),
         forceps=ModelParams(kt_N_per_mm=0.15, ct_N_s_per_mm=0.04),
         reference=ReferenceSensorSettings(enabled=False),
         tissue=TissueSettings(
@@ -241,7 +351,7 @@ def _beef() -> PlantSettings:
     )
 
 
-PRESETS = {"bench": _bench, "chicken": _chicken, "beef": _beef}
+PRESETS = {"bench": _bench, "bench_ideal": _bench_ideal, "chicken": _chicken, "beef": _beef}
 
 
 def preset(name: str) -> PlantSettings:

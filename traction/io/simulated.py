@@ -44,9 +44,11 @@ class _Driver:
     cfg: DriverSettings
     name: str
     lag: bool
-    pos: float = 0.0
+    pos: float = 0.0  # the motor's position (what the encoder reads)
     vel: float = 0.0
     at_limit: int = 0  # -1 at min, +1 at max, 0 free
+    backlash_mm: float = 0.0
+    out: float = 0.0  # the output's position: the motor's through a play of backlash_mm
 
     def step(self, cmd: float, h: float) -> tuple[float, int]:
         """Advance one internal step; returns (average velocity, newly hit limit or 0)."""
@@ -74,6 +76,8 @@ class _Driver:
         new_hit = lim if lim and lim != self.at_limit else 0
         self.at_limit = lim
         self.pos, self.vel = x1, v1
+        b = 0.5 * self.backlash_mm
+        self.out = min(max(self.out, x1 - b), x1 + b)  # play operator (dead band)
         return (x1 - x0) / h, new_hit
 
 
@@ -107,7 +111,6 @@ class SimulatedPlant(Plant):
         self._law = get_law(
             settings.tissue.law if settings.departures.tissue_nonlinear else "kelvin_voigt"
         )
-        self._G = grasp_ratio(settings.forceps)
         self.reset(seed)
 
     # ----------------------------------------------------------------- life cycle
@@ -117,13 +120,20 @@ class SimulatedPlant(Plant):
         s = self.settings
         d = s.departures
         self.rng = np.random.default_rng(self.seed)
+        self._draw_departures()
         self._k = 0  # internal step counter; time = k * h exactly
         self._seq = 0
         self._h = s.internal_step_s
         self._drivers = (
-            _Driver(s.lower, "lower", d.driver_lag),
-            _Driver(s.upper, "upper", d.driver_lag),
+            _Driver(s.lower, "lower", d.driver_lag, backlash_mm=self._backlash[0]),
+            _Driver(s.upper, "upper", d.driver_lag, backlash_mm=self._backlash[1]),
         )
+        self._x = 0.0  # the cable's jaw-side end relative to the lower driver (sheath model)
+        self._Fprox = 0.0  # the cable force at the gauge (proximal end)
+        self._sheath = 0  # +1 sliding proximally, -1 distally, 0 sticking
+        self._h_spring = 0.0  # the spring's elasto-plastic (guide friction) force
+        self._Fd_filt = 0.0  # the gauge amplifier's low-passed force
+        self._bite = 0.0  # squeeze the scissors took off the grasp (mm)
         self._applied = (0.0, 0.0)
         self._clipping = [0, 0]  # steps of the current clipping episode per driver
         self._flags_cmd = 0
@@ -229,8 +239,8 @@ class SimulatedPlant(Plant):
             Fs_N=self._Fs,
             ts_mm=self._ts,
             dp_mm=self._p,
-            dl_mm=dl.pos,
-            du_mm=du.pos,
+            dl_mm=dl.out,
+            du_mm=du.out,
             vl_mm_s=dl.vel,
             vu_mm_s=du.vel,
             contact=self._contact,
@@ -238,7 +248,67 @@ class SimulatedPlant(Plant):
         )
 
     def describe(self) -> dict[str, Any]:
-        return {"plant": "SimulatedPlant", "seed": self.seed, "settings": to_dict(self.settings)}
+        return {
+            "plant": "SimulatedPlant",
+            "seed": self.seed,
+            "settings": to_dict(self.settings),
+            "draws": dict(self.draws),
+        }
+
+    def _draw_departures(self) -> None:
+        """The per-run departures (forceps mismatch, calibration errors), drawn from the seed
+        on a stream of their own (the sensor noise does not shift them); always drawn, applied
+        only where switched on, so switching one off leaves the others' draws unchanged."""
+        s, d = self.settings, self.settings.departures
+        nom = s.forceps
+        u = [float(v) for v in np.random.default_rng([int(self.seed), 13013]).uniform(-1, 1, 11)]
+        draws: dict[str, float] = {}
+        truth = nom
+        if d.forceps_mismatch:
+            r = d.mismatch_rel
+            lo, hi = nom.theta_min_deg, nom.theta_max_deg
+            truth = nom.with_(
+                l2_mm=nom.l2_mm * (1 + r * u[0]),
+                l3_mm=nom.l3_mm * (1 + d.mismatch_l3_rel * u[1]),
+                ks_N_per_mm=nom.ks_N_per_mm * (1 + d.mismatch_ks_rel * u[2]),
+                alpha0_deg=nom.alpha0_deg + d.mismatch_alpha0_deg * u[3],
+                theta_deg=min(max(nom.theta_deg + d.mismatch_theta_deg * u[4], lo), hi),
+            )
+            for k in ("l2_mm", "l3_mm", "ks_N_per_mm", "alpha0_deg", "theta_deg"):
+                draws[f"truth_{k}"] = getattr(truth, k)
+        self.truth_params = truth
+        self._G = grasp_ratio(truth)
+        self._ks = truth.ks_N_per_mm
+        cal = d.calibration_error
+        self._cam_scale = 1.0 + (d.camera_scale_err * u[5] if cal else 0.0)
+        self._cam_offset = d.camera_offset_mm * u[6] if cal else 0.0
+        self._gauge_bias = d.gauge_bias_N * u[7] if cal else 0.0
+        self._gauge_drift = d.gauge_drift_N_per_s * u[8] if cal else 0.0
+        ref = s.reference
+        self._ref_gain = 1.0 + (ref.Fg_gain_err * u[9] if cal else 0.0)
+        self._ref_hyst = ref.Fg_hyst_N if cal else 0.0
+        self._ref_play = 0.0
+        if cal:
+            draws.update(
+                camera_scale=self._cam_scale,
+                camera_offset_mm=self._cam_offset,
+                gauge_bias_N=self._gauge_bias,
+                gauge_drift_N_per_s=self._gauge_drift,
+                Fg_ref_gain=self._ref_gain,
+            )
+        # the spring's residual nonlinearity after its calibration: sign and size unknown
+        self._spring_n = d.spring_nonlinearity * u[10]
+        if d.spring_hysteresis:
+            draws["spring_nonlinearity"] = self._spring_n
+        self._backlash = (d.backlash_lower_mm, d.backlash_upper_mm) if d.backlash else (0.0, 0.0)
+        self.draws = draws
+
+    def scissors_push(self) -> None:
+        """A cut's scissors push the tissue into the jaws: the grasp loses
+        ``scissors_bite_mm`` of squeeze (if ``departures.scissors_grasp``)."""
+        d = self.settings.departures
+        if d.scissors_grasp and d.jaw_travel:
+            self._bite += d.scissors_bite_mm
 
     # ----------------------------------------------------------------- internals
     def _event(self, kind: str, message: str, **data: Any) -> None:
@@ -274,15 +344,20 @@ class SimulatedPlant(Plant):
                     position_mm=drv.pos,
                 )
         ts_old = self._ts
-        self._solve(dl_drv.pos, du_drv.pos)
+        self._solve(dl_drv.out, du_drv.out)
+        tau = self.settings.departures.gauge_tau_s
+        if tau > 0 and self.settings.departures.sensor_imperfections:
+            self._Fd_filt = self._Fprox + (self._Fd_filt - self._Fprox) * math.exp(-h / tau)
+        else:
+            self._Fd_filt = self._Fprox
         self._k += 1
         self._check_grasp()
         if self.record_internal:
             self.internal.append(
                 (
                     self._k * h,
-                    dl_drv.pos,
-                    du_drv.pos,
+                    dl_drv.out,
+                    du_drv.out,
                     dl_drv.vel,
                     du_drv.vel,
                     self._ts,
@@ -297,29 +372,84 @@ class SimulatedPlant(Plant):
             self._capture(c, ts_old + (self._ts - ts_old) * (c - t0) / h)
 
     def _solve(self, dl: float, du: float) -> None:
-        """Solve the head's force balance for t_s and set the forces."""
+        """Solve the head's force balance for t_s (and the cable's stick or slide in its
+        sheath) and set the forces."""
+        dep = self.settings.departures
+        if not dep.sheath_friction:
+            t, Rv, contact, _ = self._head(dl, du)
+            self._commit(dl, t, Rv, contact)
+            self._Fprox = Rv[0]
+            return
+        # the lumped tendon-sheath element: the proximal segment (stiffness k1) from the upper
+        # driver to the friction point x, the jaw-side cable force F_j(x) from the head
+        k1 = dep.sheath_k_N_per_mm
+        e = math.exp(dep.sheath_mu_theta)
+        Fc = dep.sheath_coulomb_N
+        x = self._x
+        t, Rv, contact, K = self._head(dl, x)
+        Fprox = k1 * (du - x)
+        Fj = Rv[0]
+        hi, lo = Fj * e + Fc, Fj / e - Fc
+        sigma = 1 if Fprox > hi else (-1 if Fprox < lo else 0)
+        if sigma:  # slides: F_prox on the friction bound, x from k1 (du - x) = e^s F_j(x) + s Fc
+            es = e if sigma > 0 else 1.0 / e
+            for _ in range(8):
+                g = k1 * (du - x) - es * Rv[0] - sigma * Fc
+                if abs(g) < 1e-10:
+                    break
+                x += g / (k1 + es * K)
+                t, Rv, contact, K = self._head(dl, x)
+            Fprox = es * Rv[0] + sigma * Fc
+        self._x, self._sheath, self._Fprox = x, sigma, Fprox
+        self._commit(dl, t, Rv, contact)
+
+    def _spring(self, t: float) -> tuple[float, float]:
+        """The sensing spring's force at deformation t and its slope: k_s t, or with
+        ``spring_hysteresis`` k_s t (1 + n |t|) plus the stop element from its last state."""
+        ks = self._ks
+        dep = self.settings.departures
+        if not dep.spring_hysteresis:
+            return ks * t, ks
+        n, c = self._spring_n, 0.75 * dep.spring_fit_range_mm
+        F = ks * (t + n * (t * abs(t) - c * t))
+        dF = max(ks * (1.0 + n * (2.0 * abs(t) - c)), 0.1 * ks)
+        H, kh = dep.spring_hyst_N, dep.spring_hyst_k_N_per_mm
+        hs = self._h_spring + kh * (t - self._ts)
+        if hs > H:
+            return F + H, dF
+        if hs < -H:
+            return F - H, dF
+        return F + hs, dF + kh
+
+    def _head(self, dl: float, du: float):
+        """The head's balance for a cable end at ``du`` (relative to the lower driver):
+        (t_s, (resisting force, slope, tissue force, relaxation force), contact,
+        dF/d du: the cable force's slope in the cable end's position)."""
         s = self.settings
         dep = s.departures
-        h, ks = self._h, s.forceps.ks_N_per_mm
+        h = self._h
         p_old, Fm_old = self._p, self._Fm
         attached = self._attached
         tp = self._tissue_params()
         am, bm = self._relax_coeffs()
-        gap = dep.jaw_travel_mm if dep.jaw_travel else 0.0
+        gap = (dep.jaw_travel_mm + self._bite) if dep.jaw_travel else 0.0
         kr = dep.jaw_return_N_per_mm if dep.jaw_travel else 0.0
+        spring = self._spring
 
         def R(t: float) -> tuple[float, float, float, float]:
             """(resisting force, its slope, tissue force, relaxation force) at t_s = t."""
+            Fs, dFs = spring(t)
             p = dl + t
             if attached:
                 F, dFd, dFv = self._tissue_force(p, (p - p_old) / h, tp)
                 Fm = am * Fm_old + bm * (p - p_old)
-                return ks * t + F + Fm, ks + dFd + dFv / h + bm, F, Fm
-            return ks * t, ks, 0.0, 0.0
+                return Fs + F + Fm, dFs + dFd + dFv / h + bm, F, Fm
+            return Fs, dFs, 0.0, 0.0
+
+        kc = dep.cable_k_N_per_mm
 
         def phi(q: float) -> tuple[float, float]:
             """Cable-and-jaw force at cable travel q relative to the head, and its slope."""
-            kc = dep.cable_k_N_per_mm
             if not dep.jaw_travel:
                 return kc * q, kc
             if q < gap:
@@ -330,20 +460,35 @@ class SimulatedPlant(Plant):
             t = du - gap  # rigid cable with the jaws closed on the tissue
             Rv = R(t)
             if not dep.jaw_travel or Rv[0] >= kr * gap:
-                contact = True
+                contact, K = True, Rv[1]
             else:  # jaws not yet closed: the return spring alone holds the head
                 contact = False
                 t, Rv = self._newton(lambda x: _diff(R(x), (kr * (du - x), kr)), self._ts, R)
+                K = kr * Rv[1] / (kr + Rv[1])
         else:
             t, Rv = self._newton(lambda x: _diff(R(x), phi(du - x)), self._ts, R)
             contact = (not dep.jaw_travel) or (du - t) >= gap
+            kp = phi(du - t)[1]
+            K = kp * Rv[1] / (kp + Rv[1])
+        return t, Rv, contact, K
+
+    def _commit(self, dl: float, t: float, Rv, contact: bool) -> None:
+        dep = self.settings.departures
+        gap = (dep.jaw_travel_mm + self._bite) if dep.jaw_travel else 0.0
+        kr = dep.jaw_return_N_per_mm if dep.jaw_travel else 0.0
         Rt, _, Ft, Fm = Rv
+        Fs = self._spring(t)[0]
+        if dep.spring_hysteresis:
+            H = dep.spring_hyst_N
+            self._h_spring = min(
+                max(self._h_spring + dep.spring_hyst_k_N_per_mm * (t - self._ts), -H), H
+            )
         self._ts, self._p, self._Fm = t, dl + t, Fm
-        self._Fs = ks * t
+        self._Fs = Fs
         self._Fp = Ft + Fm
         self._Fd = Rt
         self._contact = contact
-        if not contact or not attached:
+        if not contact or not self._attached:
             self._Fg = 0.0
         else:
             self._Fg = self._G * (Rt - kr * gap)
@@ -420,6 +565,7 @@ class SimulatedPlant(Plant):
         cam = self.settings.camera
         n = self._cam_next_n
         self._cam_next_n += 1
+        ts = self._cam_scale * ts + self._cam_offset  # calibration error (1 and 0 if off)
         if self.settings.departures.sensor_imperfections:
             ts = ts + cam.noise_mm * self.rng.standard_normal()
             if self.rng.random() < cam.drop_prob:
@@ -436,7 +582,8 @@ class SimulatedPlant(Plant):
         imperf = s.departures.sensor_imperfections
         rng = self.rng
         flags = self._flags_cmd
-        Fd = self._Fd
+        # the gauge reads the proximal cable force (sheath friction), low-passed, biased
+        Fd = self._Fd_filt + self._gauge_bias + self._gauge_drift * self._k * self._h
         if imperf:
             Fd = _quantize(Fd + s.gauge.noise_N * rng.standard_normal(), s.gauge.resolution_N)
         if abs(Fd) >= s.gauge.range_N:
@@ -454,7 +601,10 @@ class SimulatedPlant(Plant):
         Fg_r = Fp_r = math.nan
         ref = s.reference
         if ref.enabled:
-            Fg_r = _quantize(self._Fg, ref.Fg_resolution_N) if imperf else self._Fg
+            b = self._ref_hyst
+            self._ref_play = min(max(self._ref_play, self._Fg - b), self._Fg + b)
+            Fg_r = self._ref_gain * self._ref_play
+            Fg_r = _quantize(Fg_r, ref.Fg_resolution_N) if imperf else Fg_r
             if not 0.0 <= Fg_r <= ref.Fg_max_N:
                 Fg_r = min(max(Fg_r, 0.0), ref.Fg_max_N)
                 flags |= Flags.FG_REF_SATURATED
