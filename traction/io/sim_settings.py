@@ -138,9 +138,10 @@ class Departures:
     - ``spring_hysteresis``: the sensing spring is not linear, F_s = k_s (t + n (t |t| - 3/4 T t))
       with T = ``spring_fit_range_mm``: the quadratic's residual after k_s is fitted by least
       squares over 0..T, as a calibration would; n is drawn per run, uniform in
-      +-``spring_nonlinearity`` (its sign is not known either); plus a Prandtl elasto-plastic (stop) element
-      of pre-sliding stiffness ``spring_hyst_k_N_per_mm`` and saturation ``spring_hyst_N``
-      (the spring guide's friction); the estimators assume k_s t_s.
+      +-``spring_nonlinearity`` (its sign is not known either); plus a Prandtl
+      elasto-plastic (stop) element of pre-sliding stiffness ``spring_hyst_k_N_per_mm`` and
+      saturation ``spring_hyst_N`` (the spring guide's friction); the estimators assume
+      k_s t_s.
     - ``calibration_error``: per run, drawn from the seed: camera scale error uniform in
       +-``camera_scale_err`` and offset in +-``camera_offset_mm`` (t_s read = (1 + s) t_s + o),
       gauge bias in +-``gauge_bias_N`` and a drift rate in +-``gauge_drift_N_per_s``.
