@@ -257,6 +257,17 @@ def _executor(args: argparse.Namespace):
     return client.get_executor()
 
 
+def _pair_arg(text: str) -> str:
+    """argparse type: a controller or a CONTROLLER+ESTIMATOR pair, checked."""
+    from traction.control.pairs import parse_pair
+
+    try:
+        parse_pair(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def cmd_study(args: argparse.Namespace) -> int:
     from traction.studies import run_study
 
@@ -266,13 +277,28 @@ def cmd_study(args: argparse.Namespace) -> int:
 
         summary = resection.run(
             out,
-            seeds=args.seeds,
+            seeds=args.seeds if args.seeds is not None else 8,
             workers=args.workers,
             progress=not args.quiet,
             executor=_executor(args),
         )
         print(f"study resection: {len(summary['runs'])} runs -> {out / 'summary.json'}")
         print(resection.table(summary))
+        return 0
+    if args.name == "calibration":  # the hard bench against the paper's hardware figures
+        from traction.studies import calibration as cal
+
+        summary = cal.run(
+            out,
+            seeds=args.seeds if args.seeds is not None else cal.DEFAULT_SEEDS,
+            preset=args.preset,
+            quick=args.quick,
+            workers=args.workers,
+            progress=not args.quiet,
+            executor=_executor(args),
+        )
+        print(f"study calibration ({summary['controller']} on {args.preset}): -> {out}")
+        print(cal.table(summary))
         return 0
     if args.name == "robustness":  # pairs x seeded draws: its own run, like resection
         from traction.studies import robustness as rb
@@ -291,7 +317,12 @@ def cmd_study(args: argparse.Namespace) -> int:
         print("\n".join([rb.table(summary), *rb.lines(summary)]))
         return 0
     summary = run_study(
-        args.name, args.controller, out, workers=args.workers, progress=not args.quiet
+        args.name,
+        args.controller,
+        out,
+        workers=args.workers,
+        progress=not args.quiet,
+        preset=args.preset,
     )
     print(
         f"study {args.name} ({args.controller}): {len(summary['runs'])} runs -> "
@@ -498,17 +529,30 @@ def build_parser() -> argparse.ArgumentParser:
     from traction.studies.compare import DEFAULT_CONTROLLERS
 
     st = sub.add_parser("study", help="run one of the paper's experiments")
-    st.add_argument("name", choices=[*STUDIES, "resection", "robustness"])
-    st.add_argument("--controller", default="pid", choices=list(CONTROLLERS))
+    st.add_argument("name", choices=[*STUDIES, "resection", "robustness", "calibration"])
+    st.add_argument(
+        "--controller",
+        default="pid",
+        type=_pair_arg,
+        help="a controller or a pair CONTROLLER+ESTIMATOR (pid = pid+paper, mpc = mpc+observer)",
+    )
     st.add_argument("--out", default=None, help="output folder (default: runs/study-NAME)")
     st.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     st.add_argument("--quiet", action="store_true", help="no progress bar")
-    st.add_argument("--seeds", type=int, default=8, help="resection: seeds per tissue, strategy")
+    st.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        help="resection: seeds per tissue and strategy (8); calibration: forceps drawn (5)",
+    )
+    st.add_argument("--quick", action="store_true", help="calibration: the headline runs only")
     st.add_argument("--scheduler", default=None, help="a Dask scheduler's address (optional)")
     st.add_argument("--draws", default=None, help="robustness: seeded draws per pair (50)")
     st.add_argument("--controllers", default=None, help="robustness: comma-separated pairs")
     st.add_argument("--seed", default=None, help="robustness: the first draw's seed (1)")
-    st.add_argument("--preset", default="bench", choices=sorted(PRESETS), help="robustness")
+    st.add_argument(
+        "--preset", default="bench", choices=sorted(PRESETS), help="the plant preset (bench)"
+    )
     st.set_defaults(func=cmd_study)
 
     c = sub.add_parser("compare", help="every study for every controller, one report")

@@ -4,7 +4,8 @@ States and their transitions (every one is an event in the run log, source ``res
 
     approach --F_p < touch--> grasp --F_g >= F_g*--> pull(0) --F_p >= F_p*(i) or a distance
     limit--> hold(i) --cut made--> [F_p >= cutoff] pull(i+1) with F_p*(i+1) = rho F_p*(i)
-                                   [F_p <  cutoff] check --cut off--> move_out --> done
+                                   [F_p <  cutoff, or F_p*(i+1) < cutoff]
+                                         check --cut off--> move_out --> done
                                                          --not yet--> hold (another cut)
 
 * **approach**: move forward (lower driver at ``-approach_mm_s``) while F_p >= F_p^t.
@@ -14,7 +15,8 @@ States and their transitions (every one is an event in the run log, source ``res
   ``dp_tot_max_mm`` (then it holds and says which limit stopped it).
 * **hold(i)**: hold still for the cut (the strategy's hold mode: both drivers still, or F_g
   kept by Mode I with the lower driver compensating). The operator reports the cut.
-* **check**: F_p fell below the cutoff: the operator says whether the piece is off; if not,
+* **check**: F_p fell below the cutoff (or the next target would be below it: ours, so that
+  a biased F_p estimate cannot keep the loop going on air): the operator says whether the piece is off; if not,
   one more cut (at most ``max_extra_cuts``), then ``failed``.
 * **move_out**: the grasp kept, pull back ``move_out_mm`` at ``move_out_mm_s``; then done.
 
@@ -321,6 +323,17 @@ class Resection(Controller):
                 self.target_Fp *= s.rho
                 if est.Fp_N < s.cutoff_Fp_N:
                     self._go(t, "check", f"F_p {est.Fp_N:.3f} N < cutoff {s.cutoff_Fp_N} N", est)
+                elif self.target_Fp < s.cutoff_Fp_N and not st.by_distance:
+                    # the next pull target is itself below the cutoff: the loop's condition
+                    # cannot be told from a biased F_p estimate any more (a hard bench's
+                    # F_p reads ~0.1 N off; without this the machine cut on air for the rest
+                    # of the run)
+                    self._go(
+                        t,
+                        "check",
+                        f"next F_p* {self.target_Fp:.3f} N < cutoff {s.cutoff_Fp_N} N",
+                        est,
+                    )
                 else:
                     self._enter_pull(t, est, f"cut {self.cuts} made")
         elif self.state == "check":

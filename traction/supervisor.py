@@ -390,8 +390,10 @@ class Supervisor:
         self._set(
             t,
             "grasp_lost",
-            # only a pull (F_p > 0) can be lost; a push into the tissue (the touch) cannot
-            fp0 > 0.0
+            # only a pull can be lost, and only as much of it as there was: a pull of at least
+            # grasp_lost_N that collapses (a push into the tissue, the touch, or an estimate
+            # swinging negative while the jaws close is not a lost grasp)
+            fp0 > s.grasp_lost_N
             and fp0 - est.Fp_N > s.grasp_lost_N
             and est.Fp_N < 0.5 * fp0
             and est.dp_mm >= dp0 - 0.05,

@@ -19,7 +19,7 @@ from traction.studies.pull import pull_reference
 def clean_bench():
     """Every departure on (jaw travel, cable compliance, latency), but no sensor noise."""
     return override(
-        preset("bench"),
+        preset("bench_ideal"),  # the first round's departures, no calibration errors
         {
             "camera": {"noise_mm": 0.0, "drop_prob": 0.0},
             "gauge": {"noise_N": 0.0, "resolution_N": 0.0},
@@ -104,7 +104,14 @@ def test_the_filter_exposes_prior_posterior_gain_and_innovation():
 
 def test_estimation_study_scores_both_estimators_on_the_same_runs(tmp_path):
     s = run_study(
-        "estimation", "pid", tmp_path, workers=1, progress=False, thetas=(30.0,), periods=1.0
+        "estimation",
+        "pid",
+        tmp_path,
+        workers=1,
+        progress=False,
+        thetas=(30.0,),
+        periods=1.0,
+        preset="bench_ideal",  # the latency alone: on the hard bench hysteresis looks like lag
     )
     e = s["estimators"]
     assert set(e) == {"paper", "observer"}

@@ -16,7 +16,7 @@ from traction.settings import override
 
 
 def paper_plant(**overrides):
-    s = preset("bench").paper_model()
+    s = preset("bench_ideal").paper_model()
     return SimulatedPlant(override(s, overrides) if overrides else s, seed=3)
 
 
@@ -48,7 +48,7 @@ def test_paper_model_plant_equals_closed_form_state_space():
 def test_driver_lag_matches_the_closed_form_of_a_filtered_command():
     """d = integral of the lag-filtered command; compared with scipy's ZOH simulation of
     1/(s (tau s + 1)) for a piecewise-constant command."""
-    s = preset("bench")
+    s = preset("bench_ideal")
     lower = DriverSettings(tau_s=0.05, a_max_mm_s2=math.inf)
     s = dataclasses.replace(s, lower=lower, upper=lower)
     plant = SimulatedPlant(s, seed=0)
@@ -82,7 +82,7 @@ commands = st.lists(
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(commands)
 def test_speed_acceleration_and_travel_limits_hold_at_every_internal_step(segments):
-    s = preset("bench")
+    s = preset("bench_ideal")
     s = dataclasses.replace(
         s,
         lower=DriverSettings(v_max_mm_s=10.0, a_max_mm_s2=200.0, travel_min_mm=-3, travel_max_mm=4),
@@ -113,7 +113,7 @@ def test_speed_acceleration_and_travel_limits_hold_at_every_internal_step(segmen
 
 
 def test_bad_command_stops_the_drivers_and_is_logged():
-    plant = SimulatedPlant("bench", seed=0)
+    plant = SimulatedPlant("bench_ideal", seed=0)
     plant.write(Command(2.0, 1.0))
     plant.write(Command(math.nan, 1.0))
     m = plant.read()
@@ -123,7 +123,7 @@ def test_bad_command_stops_the_drivers_and_is_logged():
 
 
 def test_camera_delivers_30_hz_frames_with_the_configured_latency():
-    s = override(preset("bench"), {"camera": {"latency_s": 0.07, "drop_prob": 0.0}})
+    s = override(preset("bench_ideal"), {"camera": {"latency_s": 0.07, "drop_prob": 0.0}})
     plant = SimulatedPlant(s, seed=5)
     frames = {}
     for _ in range(600):
@@ -146,7 +146,7 @@ def test_camera_delivers_30_hz_frames_with_the_configured_latency():
 
 
 def test_dropped_frames_are_never_delivered():
-    s = override(preset("bench"), {"camera": {"drop_prob": 0.5}})
+    s = override(preset("bench_ideal"), {"camera": {"drop_prob": 0.5}})
     plant = SimulatedPlant(s, seed=2)
     seen = set()
     for _ in range(900):
@@ -173,7 +173,7 @@ def test_same_seed_same_run_bit_for_bit_and_different_seed_differs():
 
 def test_coupling_identity_holds_along_a_run():
     """F_g = (F_p + F_s) G in the truth (jaw return force aside) with other departures on."""
-    s = override(preset("bench"), {"departures": {"jaw_travel": False}})
+    s = override(preset("bench_ideal"), {"departures": {"jaw_travel": False}})
     plant = SimulatedPlant(s, seed=4)
     G = grasp_ratio(s.forceps)
     for k in range(500):
@@ -183,7 +183,7 @@ def test_coupling_identity_holds_along_a_run():
 
 
 def test_jaw_travel_comes_before_contact():
-    s = preset("bench")
+    s = preset("bench_ideal")
     plant = SimulatedPlant(s, seed=0)
     gap = s.departures.jaw_travel_mm
     while plant.truth().du_mm < 0.9 * gap:
@@ -197,7 +197,7 @@ def test_jaw_travel_comes_before_contact():
 
 
 def tissue_plant(**tissue):
-    s = preset("bench")
+    s = preset("bench_ideal")
     s = dataclasses.replace(
         s, tissue=dataclasses.replace(s.tissue, **tissue), departures=Departures.none()
     )
@@ -270,7 +270,7 @@ def test_presets_differ_as_documented():
 
 
 def test_reference_pressure_sensor_saturates_and_flags():
-    plant = SimulatedPlant("bench", seed=0)
+    plant = SimulatedPlant("bench_ideal", seed=0)
     for _ in range(400):
         plant.write(Command(-2.0, 2.0))
     m, tr = plant.read(), plant.truth()

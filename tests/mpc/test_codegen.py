@@ -30,13 +30,15 @@ from traction.settings import override
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
 
 #: tolerance on first moves, mm/s: the dual active-set solution is exact to rounding and
-#: OSQP's is polished (exact on its active set), so both agree far below OSQP's eps (1e-4)
-MOVE_TOL = 1e-6
+#: OSQP's is polished (exact on its active set), so both agree far below OSQP's eps (1e-4);
+#: with the issue-13 move weights (30x) they differ by up to 7.4e-6 (measured): OSQP's polish
+#: does not always succeed (issue 14), so its moves are only eps-accurate there
+MOVE_TOL = 2e-5
 CSRC = Path(__file__).resolve().parents[2] / "traction" / "mpc" / "csrc"
 
 
 def bench30():
-    return override(preset("bench"), {"forceps": {"theta_deg": 30.0}})
+    return override(preset("bench_ideal"), {"forceps": {"theta_deg": 30.0}})
 
 
 @pytest.fixture(scope="module")
@@ -145,7 +147,7 @@ def test_generated_mpc_in_the_loop_matches_osqp(gen_dir):
 def test_stale_or_altered_library_is_refused(gen_dir, tmp_path):
     d = tmp_path / "g"
     shutil.copytree(gen_dir, d)
-    with pytest.raises(CodegenError, match=r"r_du1: built 20.0, asked 30.0"):
+    with pytest.raises(CodegenError, match=r"r_du1: built 600.0, asked 30.0"):
         GeneratedStep.load(d, MPCSettings(r_du1=30.0))
     with pytest.raises(CodegenError, match="horizon"):
         GeneratedStep.load(d, MPCSettings(horizon=10))

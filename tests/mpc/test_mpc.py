@@ -116,7 +116,7 @@ def test_osqp_optimum_matches_an_independent_active_set_solve(case):
 
 
 def test_default_limits_agree_with_the_simulated_drivers():
-    plant, s = preset("bench"), MPCSettings()
+    plant, s = preset("bench_ideal"), MPCSettings()
     assert s.u1_max_mm_s <= plant.lower.v_max_mm_s and s.u2_max_mm_s <= plant.upper.v_max_mm_s
     assert s.a1_max_mm_s2 <= plant.lower.a_max_mm_s2
     assert s.a2_max_mm_s2 <= plant.upper.a_max_mm_s2
@@ -125,7 +125,7 @@ def test_default_limits_agree_with_the_simulated_drivers():
 
 
 def run(ref, duration, settings=None, plant_settings=None, schedule=None, model=None, seed=2):
-    ps = plant_settings or preset("bench")
+    ps = plant_settings or preset("bench_ideal")
     mpc = MPC(model or ps.forceps, settings or MPCSettings(), schedule)
     plant = SimulatedPlant(ps, seed=seed)
     log = run_closed_loop(plant, CompensatedEstimator(ps.forceps), mpc, ref, duration, seed=seed)
@@ -165,7 +165,7 @@ def test_solver_failure_falls_back_to_holding_still_within_limits():
     assert log.events_of("mpc_fallback")
     assert np.all(log["u1_mm_s"] == 0.0) and np.all(log["u2_mm_s"] == 0.0)
     # from motion, the fallback decelerates at the move limit: never a jump beyond it
-    mpc = MPC(preset("bench").forceps, MPCSettings(max_iter=1))
+    mpc = MPC(preset("bench_ideal").forceps, MPCSettings(max_iter=1))
     mpc.u_prev = np.array([10.0, -3.0])
     cmd = mpc(0.0, estimate([0.0, 0.0], [0.1, 0.1]), traction_profile())
     assert cmd.u1_mm_s == pytest.approx(10.0 - 4.0) and cmd.u2_mm_s == pytest.approx(0.0)
@@ -173,7 +173,7 @@ def test_solver_failure_falls_back_to_holding_still_within_limits():
 
 
 def test_unhealthy_estimate_is_a_flagged_fallback():
-    mpc = MPC(preset("bench").forceps)
+    mpc = MPC(preset("bench_ideal").forceps)
     cmd = mpc(0.0, estimate([0.0, 0.0], [0.0, 0.0], healthy=False), traction_profile())
     assert (cmd.u1_mm_s, cmd.u2_mm_s) == (0.0, 0.0) and mpc.status != STATUS_OK
     assert [e.kind for e in mpc.pop_events()] == ["mpc_fallback"]
@@ -181,13 +181,14 @@ def test_unhealthy_estimate_is_a_flagged_fallback():
 
 @pytest.mark.parametrize("factor", [0.5, 1.5])
 def test_offset_free_under_wrong_tissue_parameters(factor):
-    ps = preset("bench").paper_model()  # noise-free, Kelvin-Voigt truth
+    ps = preset("bench_ideal").paper_model()  # noise-free, Kelvin-Voigt truth
     wrong = ps.forceps.with_(
         kt_N_per_mm=factor * ps.forceps.kt_N_per_mm, ct_N_s_per_mm=factor * ps.forceps.ct_N_s_per_mm
     )
-    ref = PiecewiseLinear((0.0, 2.0, 4.0, 8.0), (0.0, 0.2, 0.2, 0.2), (0.0, 0.0, 1.0, 1.0))
-    log, _ = run(ref, 8.0, plant_settings=ps, model=wrong)
-    late = log["t_s"] > 7.0
+    ref = PiecewiseLinear((0.0, 2.0, 4.0, 10.0), (0.0, 0.2, 0.2, 0.2), (0.0, 0.0, 1.0, 1.0))
+    # (the issue-13 move weights converge more slowly than the first round's: 10 s, not 8)
+    log, _ = run(ref, 10.0, plant_settings=ps, model=wrong)
+    late = log["t_s"] > 9.0
     assert np.abs(log["Fg_true_N"][late] - 0.2).max() < 1e-3
     assert np.abs(log["Fp_true_N"][late] - 1.0).max() < 1e-3
 
@@ -206,7 +207,7 @@ def test_pull_mode_locks_the_upper_driver_and_grasp_mode_holds_the_pull():
 
 
 def test_a_nonlinear_tissue_law_plugs_in_and_is_relinearized():
-    ps = preset("bench")
+    ps = preset("bench_ideal")
     tis = ps.tissue  # the bench's strain-stiffening elastic, its true parameters
     s = MPCSettings(tissue_law="strain_stiffening")
     mpc = MPC(ps.forceps, s, tissue=(tis.k0_N_per_mm, tis.b_per_mm, tis.ct_N_s_per_mm))
@@ -237,7 +238,7 @@ def test_adaptive_mpc_updates_the_qp_data_not_its_structure():
     from traction.estimation import ObserverEstimator
     from traction.mpc.adaptive import AdaptiveMPC
 
-    ps = override(preset("bench"), {"tissue": {"law": "kelvin_voigt", "k0_N_per_mm": 0.25}})
+    ps = override(preset("bench_ideal"), {"tissue": {"law": "kelvin_voigt", "k0_N_per_mm": 0.25}})
     wrong = ps.forceps.with_(kt_N_per_mm=0.125)  # half the truth
     ctrl = AdaptiveMPC(wrong)
     solvers = []

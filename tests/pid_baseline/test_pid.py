@@ -41,7 +41,7 @@ def test_published_gains_are_the_defaults():
 
 
 def run(schedule, ref, duration, settings=None, plant_settings=None, seed=3):
-    s = plant_settings or preset("bench")
+    s = plant_settings or preset("bench_ideal")  # the PID as published, on a known plant
     ctrl = PaperPID(s.forceps, settings or PIDSettings(period_s=s.period_s), schedule)
     plant = SimulatedPlant(s, seed=seed)
     return run_closed_loop(plant, PaperEstimator(s.forceps), ctrl, ref, duration, seed=seed)

@@ -27,7 +27,9 @@ def check_schema(summary, study):
 
 
 def test_step_study_at_its_defaults_is_within_25_percent_of_the_paper(tmp_path):
-    s = run_study("step", "pid", tmp_path, workers=1, progress=False)
+    # the first round's calibration, on the bench it was made for (bench_ideal); the hard
+    # bench's figures are the calibration study's (tests/studies/test_calibration.py)
+    s = run_study("step", "pid", tmp_path, workers=1, progress=False, preset="bench_ideal")
     check_schema(s, "step")
     paper = {"Fg": (1.5, 1.6), "Fp": (0.5, 4.0)}
     for ch, (rise, disp) in paper.items():
@@ -128,7 +130,7 @@ def test_compare_writes_a_side_by_side_report(tmp_path):
 def test_cli_study_prints_the_calibration(tmp_path, capsys):
     assert main(["study", "step", "--out", str(tmp_path), "--quiet", "--workers", "1"]) == 0
     out = capsys.readouterr().out
-    assert out.count("paper") == 4 and "OUTSIDE" not in out
+    assert len(re.findall(r"paper [0-9.]+ +(?:s|mm)", out)) == 4 and "OUTSIDE" not in out
 
 
 def test_cli_rejects_bad_study_and_workers(capsys):

@@ -69,13 +69,19 @@ class MPCSettings:
     )
     q_Fg: float = param(4.0e4, lo=0.0, unit="1/N^2", doc="F_g tracking weight")
     q_Fp: float = param(1.0e4, lo=0.0, unit="1/N^2", doc="F_p tracking weight")
-    r_du1: float = param(20.0, lo=0.0, unit="(s/mm)^2", doc="lower driver move weight")
-    r_du2: float = param(50.0, lo=0.0, unit="(s/mm)^2", doc="upper driver move weight")
+    # move weights 30x the first round's (20, 50): on the hard bench (driver backlash, the
+    # gauge's low-pass) those drove a 4 Hz limit cycle that set off the supervisor (true F_p
+    # RMS 0.42-0.52 N on the traction profile); 30x is stable there and still damped with the
+    # tissue's k_t off by -50 % (100x was not), see issue 13's note
+    r_du1: float = param(600.0, lo=0.0, unit="(s/mm)^2", doc="lower driver move weight")
+    r_du2: float = param(1500.0, lo=0.0, unit="(s/mm)^2", doc="upper driver move weight")
     w_u: float = param(1e-4, lo=0.0, unit="(s/mm)^2", doc="input weight")
-    rho1: float = param(1e4, lo=0.0, lo_open=True, doc="exact (L1) penalty on slacks")
+    # the exact penalty must exceed the constraints' multipliers, which grow with the move
+    # weights: 1e4 let F_g overshoot a 0.3 N soft limit by 0.048 N once r_du was raised
+    rho1: float = param(2e5, lo=0.0, lo_open=True, doc="exact (L1) penalty on slacks")
     # a quadratic slack weight keeps targets on a soft bound (F_g* = 0) from being a
     # degenerate L1 corner for OSQP; exactness rests on rho1 alone
-    rho2: float = param(1000.0, lo=0.0, lo_open=True, doc="quadratic penalty on slacks")
+    rho2: float = param(1e4, lo=0.0, lo_open=True, doc="quadratic penalty on slacks")
     u1_max_mm_s: float = param(25.0, lo=0.0, lo_open=True, unit="mm/s")
     u2_max_mm_s: float = param(5.0, lo=0.0, lo_open=True, unit="mm/s")
     a1_max_mm_s2: float = param(
@@ -98,7 +104,7 @@ class MPCSettings:
     actuator_tau_s: float = param(
         0.02, lo=0.0, unit="s", doc="drivers' velocity lag in the model; 0 = not modelled"
     )
-    max_iter: int = param(4000, lo=1, hi=10**6)
+    max_iter: int = param(20000, lo=1, hi=10**6)  # the cold start needs ~5000 (issue 13)
     eps_abs: float = param(1e-4, lo=0.0, lo_open=True, doc="OSQP tolerance (then polished)")
     eps_rel: float = param(1e-4, lo=0.0, lo_open=True)
     polish: bool = True

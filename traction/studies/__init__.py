@@ -54,10 +54,16 @@ def run_study(
     progress: bool = True,
     **options: Any,
 ) -> dict[str, Any]:
-    """Run study ``name`` for ``controller``; write its outputs to ``out``; return the summary."""
+    """Run study ``name`` for ``controller``; write its outputs to ``out``; return the summary.
+    ``preset=NAME`` (an option every study takes) runs it on another plant preset."""
+    import dataclasses
+
     study = get_study(name)
     out = Path(out)
+    plant = options.pop("preset", None)
     specs = study.specs(controller, str(out), **options)
+    if plant is not None:
+        specs = [dataclasses.replace(s, preset=plant) for s in specs]
     results = run_specs(specs, workers, progress, desc=f"{name} ({controller})")
     return study.summarize(controller, results, out)
 

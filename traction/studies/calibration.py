@@ -26,9 +26,10 @@ from typing import Any
 import numpy as np
 
 from traction.studies import grasp, pull, step
-from traction.studies.base import RunSpec, Study, fmt, write_outputs
+from traction.studies.base import RunSpec, Study, fmt, run_specs, write_outputs
 
 TOLERANCE = 0.30
+DEFAULT_SEEDS = 5
 STEP_TOLERANCE = step.TOLERANCE
 PAIR = "pid+paper"
 
@@ -52,7 +53,7 @@ SLOW, FAST = grasp.FREQS[0], grasp.FREQS[-1]
 def specs(
     controller: str = PAIR,
     out_dir: str | None = None,
-    seeds: int = 5,
+    seeds: int = DEFAULT_SEEDS,
     preset: str = "bench",
     quick: bool = False,
 ) -> list[RunSpec]:
@@ -156,13 +157,36 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     summary = {
         "study": "calibration",
         "controller": controller,
-        "preset": results[0].get("extra", {}).get("preset") if results else None,
         "seeds": sorted(per_seed),
         "table": rows,
         "per_seed": {str(k): v for k, v in per_seed.items()},
         "all_ok": all(r["ok"] for r in rows),
     }
     write_outputs(out, summary, table(summary), f"calibration against the hardware ({controller})")
+    return summary
+
+
+def run(
+    out: str | Path,
+    seeds: int = DEFAULT_SEEDS,
+    preset: str = "bench",
+    quick: bool = False,
+    workers: int | None = None,
+    progress: bool = True,
+    executor=None,
+) -> dict:
+    """Run the calibration for ``pid+paper`` on ``preset``; write ``summary.json`` and
+    ``table.md`` to ``out``; return the summary."""
+    from traction.io.sim_settings import PRESETS
+
+    if preset not in PRESETS:
+        raise ValueError(f"calibration: unknown preset {preset!r}; known: {sorted(PRESETS)}")
+    out = Path(out)
+    sp = specs(PAIR, str(out), seeds=seeds, preset=preset, quick=quick)
+    results = run_specs(sp, workers, progress, desc="calibration", executor=executor)
+    summary = summarize(PAIR, results, out)
+    summary["preset"], summary["quick"] = preset, quick
+    write_outputs(out, summary, table(summary), f"calibration against the hardware ({PAIR})")
     return summary
 
 

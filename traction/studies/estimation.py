@@ -79,12 +79,20 @@ def specs(
 
 
 def delay(t: np.ndarray, est: np.ndarray, true: np.ndarray, dt: float) -> float:
-    """The lag (s) of the truth that best explains the estimate (least RMS)."""
+    """The lag (s) of the truth that best explains the estimate: least RMS of the residual
+    of est ~ a true(t - lag) + b, so that a calibration's gain and offset (the hard bench's)
+    are not mistaken for a lag."""
     best, best_lag = np.inf, 0.0
     n = len(t)
     for k in range(int(round(MAX_LAG_S / dt)) + 1):
-        e = est[k:] - true[: n - k]
-        r = float(np.sqrt(np.mean(e[np.isfinite(e)] ** 2)))
+        y, x = est[k:], true[: n - k]
+        ok = np.isfinite(y) & np.isfinite(x)
+        if ok.sum() < 3:
+            continue
+        A = np.column_stack([x[ok], np.ones(int(ok.sum()))])
+        coef, *_ = np.linalg.lstsq(A, y[ok], rcond=None)
+        e = y[ok] - A @ coef
+        r = float(np.sqrt(np.mean(e**2)))
         if r < best:
             best, best_lag = r, k * dt
     return best_lag

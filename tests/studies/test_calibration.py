@@ -1,0 +1,59 @@
+"""The hard bench against the paper's hardware figures (``traction study calibration``)."""
+
+import json
+
+import pytest
+
+from traction.cli import main
+from traction.studies import calibration as cal
+from traction.studies.base import run_specs
+
+#: the figures the bench reproduces within tolerance (README, "The bench"); the others are
+#: the note's known misses, with their measured ratios
+REPRODUCED = ("pull_est_max_N", "drift_th10_N", "step_Fg_rise_s", "step_Fg_mm", "step_Fp_mm")
+
+
+@pytest.fixture(scope="module")
+def quick_summary(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cal")
+    specs = cal.specs(seeds=1, quick=True, out_dir=None)
+    return cal.summarize(cal.PAIR, run_specs(specs, workers=2, progress=False), out)
+
+
+def test_the_reproduced_hardware_figures_hold_on_a_drawn_forceps(quick_summary):
+    rows = {r["figure"]: r for r in quick_summary["table"]}
+    assert set(rows) == {k for k, *_ in cal.FIGURES}
+    for key in REPRODUCED:
+        r = rows[key]
+        assert r["ok"], f"{key}: bench {r['bench']:.3f} vs paper {r['paper']} ({r['ratio']:.2f})"
+    # ok means within the tolerance of the paper's figure, and nothing else
+    for r in rows.values():
+        assert r["ok"] == (abs(r["bench"] / r["paper"] - 1) <= r["tolerance"])
+
+
+def test_the_hard_bench_is_harder_than_the_ideal_one(quick_summary):
+    """The departures are what raises the pull's estimation error toward the hardware's: the
+    same run on the first round's bench errs several times less."""
+    spec = next(
+        s
+        for s in cal.specs(seeds=1, quick=True, preset="bench_ideal")
+        if s.extra["kind"] == "pull" and s.theta_deg == 50.0 and s.freq_hz == cal.FAST
+    )
+    ideal = run_specs([spec], workers=1, progress=False)[0]["metrics"]["Fp"]["estimation"]["max"]
+    hard = {r["figure"]: r["bench"] for r in quick_summary["table"]}["pull_est_max_N"]
+    assert hard > 2.5 * ideal
+
+
+def test_cli_prints_the_table_and_bad_input_is_one_line(tmp_path, capsys):
+    assert main(["study", "calibration", "--seeds", "0", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "seeds" in err and "Traceback" not in err
+    with pytest.raises(SystemExit):
+        main(["study", "calibration", "--preset", "nope"])
+
+
+def test_summary_json_round_trips(quick_summary, tmp_path):
+    cal.write_outputs(tmp_path, quick_summary, cal.table(quick_summary), "t")
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert [r["figure"] for r in saved["table"]] == [k for k, *_ in cal.FIGURES]
+    assert "| ok |" in (tmp_path / "table.md").read_text()
