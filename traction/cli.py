@@ -104,7 +104,11 @@ def _run_and_report(args, plant, settings, limits) -> int:
     else:
         reference = make_profile(args.profile)
         controller = make_controller(
-            args.controller, settings.forceps, settings.period_s, mpc=overrides or None
+            args.controller,
+            settings.forceps,
+            settings.period_s,
+            mpc=overrides or None,
+            plant=settings,
         )
         estimator = make_estimator(default_estimator(args.controller), settings.forceps)
     supervisor = Supervisor(

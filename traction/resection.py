@@ -16,8 +16,8 @@ States and their transitions (every one is an event in the run log, source ``res
 * **hold(i)**: hold still for the cut (the strategy's hold mode: both drivers still, or F_g
   kept by Mode I with the lower driver compensating). The operator reports the cut.
 * **check**: F_p fell below the cutoff (or the next target would be below it: ours, so that
-  a biased F_p estimate cannot keep the loop going on air): the operator says whether the piece is off; if not,
-  one more cut (at most ``max_extra_cuts``), then ``failed``.
+  a biased F_p estimate cannot keep the loop going on air): the operator says whether the
+  piece is off; if not, one more cut (at most ``max_extra_cuts``), then ``failed``.
 * **move_out**: the grasp kept, pull back ``move_out_mm`` at ``move_out_mm_s``; then done.
 
 "Reaches" means within ``reach_tol`` (relative) of the target. The strategy (see
@@ -394,6 +394,7 @@ def build(
     period_s: float,
     operator: Operator,
     settings: ResectionSettings | None = None,
+    plant=None,
 ) -> tuple[Resection, LiveReference]:
     """A resection machine for a named strategy; returns it and the reference it sets (pass
     that reference to the loop, so the log's targets are the machine's)."""
@@ -406,5 +407,5 @@ def build(
     # the MPCs grasp with the lower driver locked: while the jaws close, F_p's estimate is
     # too poor to hold (measured: holding it pulled the tissue out of the jaws)
     mpc = {"grasp_lock_lower": True} if st.controller.startswith("mpc") else None
-    inner = make_controller(st.controller, params, period_s, live, mpc=mpc)
+    inner = make_controller(st.controller, params, period_s, live, mpc=mpc, plant=plant)
     return Resection(inner, live, ref, st, operator, settings), ref

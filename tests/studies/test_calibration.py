@@ -8,9 +8,10 @@ from traction.cli import main
 from traction.studies import calibration as cal
 from traction.studies.base import run_specs
 
-#: the figures the bench reproduces within tolerance (README, "The bench"); the others are
-#: the note's known misses, with their measured ratios
-REPRODUCED = ("pull_est_max_N", "drift_th10_N", "step_Fg_rise_s", "step_Fg_mm", "step_Fp_mm")
+#: the figures the bench reproduces within tolerance on every one of the study's five drawn
+#: forceps (README, "The bench"); pull_est_max_N and step_Fg_rise_s hold on the median only
+#: (their spread over forceps crosses the tolerance), the rest are the known misses
+REPRODUCED = ("drift_th10_N", "step_Fg_mm", "step_Fp_mm")
 
 
 @pytest.fixture(scope="module")
@@ -21,6 +22,7 @@ def quick_summary(tmp_path_factory):
 
 
 def test_the_reproduced_hardware_figures_hold_on_a_drawn_forceps(quick_summary):
+    """(One forceps, the headline runs only: the test's budget; the study runs five.)"""
     rows = {r["figure"]: r for r in quick_summary["table"]}
     assert set(rows) == {k for k, *_ in cal.FIGURES}
     for key in REPRODUCED:

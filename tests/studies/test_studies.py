@@ -128,7 +128,8 @@ def test_compare_writes_a_side_by_side_report(tmp_path):
 
 
 def test_cli_study_prints_the_calibration(tmp_path, capsys):
-    assert main(["study", "step", "--out", str(tmp_path), "--quiet", "--workers", "1"]) == 0
+    argv = ["study", "step", "--out", str(tmp_path), "--quiet", "--workers", "1"]
+    assert main([*argv, "--preset", "bench_ideal"]) == 0  # the first round's calibration
     out = capsys.readouterr().out
     assert len(re.findall(r"paper [0-9.]+ +(?:s|mm)", out)) == 4 and "OUTSIDE" not in out
 
@@ -142,7 +143,14 @@ def test_cli_rejects_bad_study_and_workers(capsys):
 
 def test_mismatch_study_is_offset_free_for_the_mpc(tmp_path):
     s = run_study(
-        "mismatch", "mpc", tmp_path, workers=2, progress=False, thetas=(30.0,), levels=(-0.5, 0.5)
+        "mismatch",
+        "mpc",
+        tmp_path,
+        workers=2,
+        progress=False,
+        thetas=(30.0,),
+        levels=(-0.5, 0.5),
+        preset="bench_ideal",  # offset-free is a property on a plant without play (backlash)
     )
     assert set(s["steady_state_error_by_level_N"]) == {"-50%", "+50%"}
     for lv in s["steady_state_error_by_level_N"].values():

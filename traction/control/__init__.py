@@ -24,12 +24,16 @@ def make_controller(
     period_s: float,
     schedule: ModeSchedule | None = None,
     mpc: dict | None = None,
+    plant=None,
 ) -> Controller:
     """A controller by name for the nominal model ``params`` at ``period_s``.
 
     ``schedule`` sets the modes over time for controllers that have modes (default: joint);
     ``mpc`` overrides :class:`~traction.mpc.MPCSettings` fields of the MPCs (e.g.
-    ``{"solver": "generated", "generated_dir": "build/mpc"}``).
+    ``{"solver": "generated", "generated_dir": "build/mpc"}``). ``plant`` (a simulated
+    plant's :class:`~traction.io.sim_settings.PlantSettings`) gives the MPCs the drivers'
+    nominal dead band for their backlash inverse: the plant's ``backlash_*_mm`` where its
+    ``departures.backlash`` is on, else none (an explicit ``mpc`` setting wins).
     """
     if mpc and name not in ("mpc", "mpc-adaptive"):
         raise ValueError(f"MPC settings {sorted(mpc)} given for controller {name!r}")
@@ -37,17 +41,23 @@ def make_controller(
         from traction.pid_baseline import PaperPID, PIDSettings
 
         return PaperPID(params, PIDSettings(period_s=period_s), schedule)
+    if plant is not None and name in ("mpc", "mpc-adaptive"):
+        d = plant.departures
+        b = (d.backlash_lower_mm, d.backlash_upper_mm) if d.backlash else (0.0, 0.0)
+        mpc = {"backlash_lower_mm": b[0], "backlash_upper_mm": b[1], **(mpc or {})}
     if name == "mpc":
         from traction.mpc import MPC, MPCSettings
         from traction.settings import override
 
-        return MPC(params, override(MPCSettings(period_s=period_s), mpc or {}), schedule)
+        s = override(MPCSettings(period_s=period_s), mpc or {})
+        return _with_backlash_inverse(MPC(params, s, schedule), s)
     if name == "mpc-adaptive":
         from traction.mpc import MPCSettings
         from traction.mpc.adaptive import AdaptiveMPC
         from traction.settings import override
 
-        return AdaptiveMPC(params, override(MPCSettings(period_s=period_s), mpc or {}), schedule)
+        s = override(MPCSettings(period_s=period_s), mpc or {})
+        return _with_backlash_inverse(AdaptiveMPC(params, s, schedule), s)
     if name == "decoupled-p":
         return DecoupledP(params)
     if name == "feedforward":
@@ -55,6 +65,16 @@ def make_controller(
     if name == "hold":
         return Hold()
     raise ValueError(f"unknown controller {name!r}; known: {list(CONTROLLERS)}")
+
+
+def _with_backlash_inverse(ctrl: Controller, s) -> Controller:
+    """The MPC with the drivers' dead band crossed (control/backlash.py), where it has one."""
+    b = (s.backlash_lower_mm, s.backlash_upper_mm)
+    if not any(b):
+        return ctrl
+    from traction.control.backlash import BacklashInverse
+
+    return BacklashInverse(ctrl, b, s.period_s, tuple(s.u_max), tuple(s.du_max))
 
 
 __all__ = [

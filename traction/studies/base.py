@@ -106,7 +106,7 @@ def execute(spec: RunSpec) -> dict[str, Any]:
         model = model.with_(**spec.controller_options["model_params"])
     # spec.controller may be a pair "CONTROLLER+ESTIMATOR" (traction.control.pairs)
     ctrl_name, pair_est = parse_pair(spec.controller)
-    ctrl = make_controller(ctrl_name, model, settings.period_s, spec.schedule)
+    ctrl = make_controller(ctrl_name, model, settings.period_s, spec.schedule, plant=settings)
     est_name = spec.estimator or pair_est
     meta = {
         "study": spec.study,

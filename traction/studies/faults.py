@@ -216,7 +216,11 @@ def execute(spec) -> dict[str, Any]:
     ctrl_name, pair_est = parse_pair(spec.controller)  # a pair "CONTROLLER+ESTIMATOR" too
     ctrl = FaultyController(
         make_controller(
-            ctrl_name, settings.forceps, settings.period_s, ModeSchedule.constant("joint")
+            ctrl_name,
+            settings.forceps,
+            settings.period_s,
+            ModeSchedule.constant("joint"),
+            plant=settings,
         ),
         name,
         t_fault,

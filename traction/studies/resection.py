@@ -67,7 +67,12 @@ def execute(spec: ResectionSpec) -> dict[str, Any]:
     plant = BridgePlant(settings, BridgeSettings(), seed=spec.seed)
     rs = ResectionSettings.for_tissue(spec.tissue)
     machine, ref = build(
-        spec.strategy, settings.forceps, settings.period_s, SimulatedOperator(plant), rs
+        spec.strategy,
+        settings.forceps,
+        settings.period_s,
+        SimulatedOperator(plant),
+        rs,
+        plant=settings,
     )
     log = run_closed_loop(
         plant,
