@@ -35,10 +35,20 @@ PAIR = "pid+paper"
 
 #: (key, description, paper value, tolerance)
 FIGURES = (
-    ("grasp_track_max_N", "grasp 1/10 Hz, theta 50: max |F_g* - F_g^e| (N)", 0.095, TOLERANCE),
-    ("grasp_est_max_N", "grasp: largest |F_g^e - F_g^r| (N)", 0.06, TOLERANCE),
-    ("pull_track_max_N", "pull 1/10 Hz, theta 50: max |F_p* - F_p^e| (N)", 0.4, TOLERANCE),
-    ("pull_est_max_N", "pull: largest |F_p^e - F_p^r| (N)", 0.16, TOLERANCE),
+    (
+        "grasp_track_max_N",
+        "grasp 1/10 Hz, theta 50: max tracking error F_g* - F_g^e (N)",
+        0.095,
+        TOLERANCE,
+    ),
+    ("grasp_est_max_N", "grasp: largest estimation error F_g^e - F_g^r (N)", 0.06, TOLERANCE),
+    (
+        "pull_track_max_N",
+        "pull 1/10 Hz, theta 50: max tracking error F_p* - F_p^e (N)",
+        0.4,
+        TOLERANCE,
+    ),
+    ("pull_est_max_N", "pull: largest estimation error F_p^e - F_p^r (N)", 0.16, TOLERANCE),
     ("drift_th10_N", "pull 1/30 Hz: F_g drift, theta 10 (N)", 0.073, TOLERANCE),
     ("drift_th30_N", "pull 1/30 Hz: F_g drift, theta 30 (N)", 0.096, TOLERANCE),
     ("drift_th50_N", "pull 1/30 Hz: F_g drift, theta 50 (N)", 0.116, TOLERANCE),
