@@ -17,7 +17,11 @@ REPRODUCED = ("drift_th10_N", "step_Fg_mm", "step_Fp_mm")
 @pytest.fixture(scope="module")
 def quick_summary(tmp_path_factory):
     out = tmp_path_factory.mktemp("cal")
-    specs = cal.specs(seeds=1, quick=True, out_dir=None)
+    # the runs the tested figures come from: the steps, the 1/30 Hz pull at theta 10 (drift)
+    # and the 1/10 Hz pull at theta 50 (its estimation error, against the ideal bench's)
+    keep = ("step_", "pull_th10_f0.0333", "pull_th50_f0.1000")
+    specs = [s for s in cal.specs(seeds=1, quick=True) if s.label.startswith(keep)]
+    assert len(specs) == 4
     return cal.summarize(cal.PAIR, run_specs(specs, workers=2, progress=False), out)
 
 
@@ -29,7 +33,9 @@ def test_the_reproduced_hardware_figures_hold_on_a_drawn_forceps(quick_summary):
         r = rows[key]
         assert r["ok"], f"{key}: bench {r['bench']:.3f} vs paper {r['paper']} ({r['ratio']:.2f})"
     # ok means within the tolerance of the paper's figure, and nothing else
-    for r in rows.values():
+    measured = [r for r in rows.values() if r["bench"] is not None]
+    assert len(measured) >= 7
+    for r in measured:
         assert r["ok"] == (abs(r["bench"] / r["paper"] - 1) <= r["tolerance"])
 
 
