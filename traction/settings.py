@@ -89,6 +89,9 @@ def validate(obj: Any) -> None:
     for f in dataclasses.fields(obj):
         if "lo" in f.metadata:
             check_value(owner, f.name, getattr(obj, f.name), f.metadata)
+        elif f.type in (bool, "bool") and not isinstance(getattr(obj, f.name), bool):
+            v = getattr(obj, f.name)
+            raise SettingsError(f"{owner}.{f.name} = {v!r} must be true or false")
 
 
 def _coerce(hint: Any, value: Any) -> Any:

@@ -43,6 +43,10 @@ def test_sheath_friction_follows_the_capstan_law_and_sticks_at_a_reversal():
     e = math.exp(mu_theta)
     Fd, Fj = up[-100:, 0], up[-100:, 1]
     np.testing.assert_allclose(Fd, Fj * e + Fc, rtol=1e-6)
+    # and the sheath's segment carries what the gauge reads: k1 (d_u - x) = F_d (a solve that
+    # stopped short would leave the two apart)
+    k1 = s.departures.sheath_k_N_per_mm
+    assert k1 * (plant.truth().du_mm - plant._x) == pytest.approx(plant.read().Fd_N, abs=1e-8)
     loaded = down[50:][down[50:, 1] > 0.3]  # past the stick, before the cable goes slack
     assert len(loaded) > 20
     np.testing.assert_allclose(loaded[:, 0], loaded[:, 1] / e - Fc, rtol=1e-6)
@@ -80,6 +84,8 @@ def test_backlash_is_a_play_between_the_motor_and_the_output(b):
     motor has crossed the dead band b."""
     s = hard(backlash=True, backlash_upper_mm=b, backlash_lower_mm=b, driver_lag=False)
     plant = SimulatedPlant(s, seed=0)
+    assert abs(plant._backlash[1] / b - 1) <= s.departures.backlash_spread  # drawn per run
+    b = plant._backlash[1]
     up = drive(plant, [0.5] * 100)
     down = drive(plant, [-0.5] * 100)
     allr = np.vstack([up, down])
@@ -173,6 +179,93 @@ def test_forceps_mismatch_changes_the_truths_grasp_ratio_not_the_nominal():
     G_true, G_nom = grasp_ratio(plant.truth_params), grasp_ratio(s.forceps)
     assert tr.Fg_N == pytest.approx(G_true * tr.Fd_N, rel=1e-12)
     assert abs(G_true / G_nom - 1) > 1e-3
+
+
+def test_a_cut_s_bite_lowers_the_grasp_only_while_the_upper_driver_is_locked():
+    """The scissors take squeeze off the jaws: with the drivers still F_g falls, by about
+    G k_eff bite (k_eff: the cable, the spring and the tissue in series); without the switch,
+    nothing changes."""
+    for on in (True, False):
+        s = hard(scissors_grasp=on, scissors_bite_mm=0.05)
+        plant = SimulatedPlant(s, seed=0)
+        drive(plant, [0.5] * 200, u1=-0.3)
+        drive(plant, [0.0] * 30)  # the drivers come to rest
+        before = plant.truth().Fg_N
+        plant.scissors_push()
+        drive(plant, [0.0] * 20)
+        after = plant.truth().Fg_N
+        if on:
+            assert 0.003 < before - after < grasp_ratio(s.forceps) * 40.0 * 0.05
+        else:
+            assert after == pytest.approx(before, abs=1e-6)
+
+
+def test_gauge_low_pass_bias_and_drift_have_their_closed_forms():
+    """Noise off: the gauge reads F_lp + b + r t, F_lp the first-order low-pass of the cable
+    force: after a step it closes on it as 1 - exp(-t / tau)."""
+    tau = 0.05
+    s = hard(calibration_error=True, gauge_tau_s=tau, driver_lag=False)
+    s = override(
+        s,
+        {
+            "departures": {"sensor_imperfections": True},
+            "gauge": {"noise_N": 0.0, "resolution_N": 0.0},
+            "camera": {"noise_mm": 0.0},
+        },
+    )
+    plant = SimulatedPlant(s, seed=3)
+    b, r = plant._gauge_bias, plant._gauge_drift
+    assert b != 0 and r != 0
+    drive(plant, [0.5] * 100, u1=-0.3)  # a pull into contact
+    drive(plant, [2.0] * 5)  # a quick step of the cable force
+    drive(plant, [0.0] * 12)  # the drivers stop (their lag): the force is constant from here
+    F = plant._Fprox
+    n = 40
+    times, reads = [], []
+    for _ in range(n):
+        plant.write(Command(0.0, 0.0))
+        times.append(plant.read().time_s)
+        reads.append(plant.read().Fd_N)
+        assert plant._Fprox == pytest.approx(F, abs=1e-12)
+    t = np.array(times)
+    lp = np.array(reads) - b - r * t  # what the low-pass holds
+    expect = F + (lp[0] - F) * np.exp(-(t - t[0]) / tau)
+    assert abs(lp[0] - F) > 0.01  # the filter was still closing on the step
+    np.testing.assert_allclose(lp, expect, atol=1e-9)
+
+
+def test_reference_pressure_sensor_reads_gain_times_a_play_of_the_grasp():
+    s = hard(calibration_error=True)
+    s = override(s, {"reference": {"Fg_hyst_N": 0.02}})
+    plant = SimulatedPlant(s, seed=8)
+    g, bnd = plant._ref_gain, 0.02
+    assert g != 1.0
+    play = 0.0
+    for u2 in [0.4] * 150 + [-0.4] * 80:
+        plant.write(Command(-0.2, u2))
+        Fg = plant.truth().Fg_N
+        play = min(max(play, Fg - bnd), Fg + bnd)
+        assert plant.read().Fg_ref_N == pytest.approx(min(max(g * play, 0.0), 0.6), abs=1e-12)
+
+
+def test_spring_mismatch_the_truth_s_k_s_is_not_the_nominal():
+    s = hard(forceps_mismatch=True)
+    plant = SimulatedPlant(s, seed=11)
+    drive(plant, [0.5] * 100, u1=-0.2)
+    tr = plant.truth()
+    ks = plant.truth_params.ks_N_per_mm
+    assert tr.Fs_N == pytest.approx(ks * tr.ts_mm, rel=1e-12)
+    assert ks != s.forceps.ks_N_per_mm
+    assert abs(ks / s.forceps.ks_N_per_mm - 1) <= s.departures.mismatch_ks_rel
+
+
+def test_switches_must_be_booleans():
+    from traction.settings import SettingsError
+
+    with pytest.raises(SettingsError, match="backlash = 'no' must be true or false"):
+        Departures(backlash="no")
+    with pytest.raises(SettingsError, match="must be true or false"):
+        Departures(sheath_friction=2)
 
 
 def test_paper_model_turns_every_departure_off():

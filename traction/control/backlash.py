@@ -20,12 +20,17 @@ alone when the band is already crossed, so with b = 0 it is the identity.
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any
 
 from traction.control.base import Controller, Wrapper
 from traction.estimation.paper import Estimate
 from traction.io.interface import Command
 from traction.reference import Reference
+
+
+def _finite_number(x) -> bool:
+    return isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x)
 
 
 class BacklashInverse(Wrapper):
@@ -48,7 +53,8 @@ class BacklashInverse(Wrapper):
             raise ValueError(f"period_s = {period_s!r} must be > 0")
         self.b = tuple(float(b) for b in backlash_mm)
         self.T = float(period_s)
-        self.u_max, self.du_max = tuple(u_max), tuple(du_max)
+        self.u_max = tuple(float(u) for u in u_max)
+        self.du_max = tuple(float(d) for d in du_max)
         self.v_min = v_min_mm_s
         self.reset()
 
@@ -67,25 +73,29 @@ class BacklashInverse(Wrapper):
         cmd = self.inner(t, est, ref)
         motors = (est.ds_mm, est.du_mm)
         v = [cmd.u1_mm_s, cmd.u2_mm_s]
-        numbers = all(isinstance(x, (int, float)) for x in (*v, *motors))
-        if not numbers or not cmd.is_finite() or not all(math.isfinite(m) for m in motors):
-            return cmd  # garbage or no encoder: the supervisor's to judge, untouched
+        if not all(_finite_number(x) for x in (*v, *motors)):
+            # garbage, NaN or no encoder: the supervisor's to judge, untouched; the output
+            # reconstruction restarts from the next good encoder reading
+            self.y = [None, None]
+            self.last = [float(x) if _finite_number(x) else 0.0 for x in v]
+            return cmd
         out = []
         for i in range(2):
-            m, b = motors[i], self.b[i]
+            m, b, vi = float(motors[i]), self.b[i], float(v[i])
             y = m if self.y[i] is None else self.y[i]
             y = min(max(y, m - 0.5 * b), m + 0.5 * b)
             self.y[i] = y
-            vi = v[i]
-            if b > 0 and abs(vi) > self.v_min:
-                g = y + math.copysign(0.5 * b, vi) - m  # motor travel before the output moves
-                self.gap[i] = g
-                vi = vi + g / self.T
-                lo, hi = self.last[i] - self.du_max[i], self.last[i] + self.du_max[i]
-                vi = min(max(vi, lo), hi)
-                vi = min(max(vi, -self.u_max[i]), self.u_max[i])
-            else:
-                self.gap[i] = 0.0
+            self.gap[i] = 0.0
+            if b > 0:
+                if abs(vi) > self.v_min:
+                    g = y + math.copysign(0.5 * b, vi) - m  # motor travel before the output
+                    self.gap[i] = g
+                    vi = vi + g / self.T
+                # every command of a compensated driver keeps its move and speed limits,
+                # measured from the last command sent (not the inner controller's)
+                du, um = float(self.du_max[i]), float(self.u_max[i])
+                vi = min(max(vi, self.last[i] - du), self.last[i] + du)
+                vi = min(max(vi, -um), um)
             out.append(vi)
         self.last = out
         return Command(out[0], out[1], seq=cmd.seq)

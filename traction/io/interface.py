@@ -91,7 +91,11 @@ class Event:
 
 @dataclasses.dataclass(frozen=True)
 class Truth:
-    """The simulated plant's hidden state: what a real bench can only estimate."""
+    """The simulated plant's hidden state: what a real bench can only estimate.
+
+    ``Fd_N`` is the cable force at the jaws (F_j; the gauge at the proximal end reads it
+    through the sheath's friction); ``dl_mm``/``du_mm`` are the drivers' outputs (past their
+    backlash), ``vl_mm_s``/``vu_mm_s`` their motors' velocities."""
 
     time_s: float
     Fg_N: float

@@ -109,7 +109,8 @@ class TissueSettings:
 
 @dataclasses.dataclass(frozen=True)
 class Departures:
-    """Switchable ways the truth departs from the paper's model (all on by default).
+    """Switchable ways the truth departs from the paper's model: the first round's are on by
+    default, the instrument's (issue 13) off; :func:`hardware_departures` turns those on.
 
     Geometry and sensing of the head (the first round):
 
@@ -132,9 +133,12 @@ class Departures:
       force is F_d = F_j e^{mu Theta} + F_c, while it slides distally F_d = F_j e^{-mu Theta}
       - F_c, and in between it sticks: the jaw-side force F_j stays put while F_d crosses the
       band (backlash-like hysteresis). ``sheath_k_N_per_mm`` is the cable's stiffness along the
-      sheath (where it stretches while it sticks).
-    - ``backlash``: a dead band (play) of ``backlash_lower_mm`` / ``backlash_upper_mm`` between
-      each driver's motor, which its encoder reads, and its output.
+      sheath (where it stretches while it sticks), in series with ``cable_k_N_per_mm``; with
+      the switch off that segment goes too, so to remove the friction alone set
+      ``sheath_mu_theta`` and ``sheath_coulomb_N`` to 0.
+    - ``backlash``: a dead band (play) between each driver's motor, which its encoder reads,
+      and its output: the nominal ``backlash_lower_mm`` / ``backlash_upper_mm`` times a
+      per-run factor in 1 +- ``backlash_spread`` (the MPC's inverse knows the nominal only).
     - ``spring_hysteresis``: the sensing spring is not linear, F_s = k_s (t + n (t |t| - 3/4 T t))
       with T = ``spring_fit_range_mm``: the quadratic's residual after k_s is fitted by least
       squares over 0..T, as a calibration would; n is drawn per run, uniform in
@@ -166,14 +170,16 @@ class Departures:
     sensor_imperfections: bool = True
     gauge_tau_s: float = param(0.0, lo=0.0, hi=1.0, unit="s", doc="gauge low-pass; 0 = none")
     sheath_friction: bool = False
-    sheath_mu_theta: float = param(0.01, lo=0.0, hi=2.0, doc="capstan exponent mu * Theta")
+    sheath_mu_theta: float = param(0.01, lo=0.0, hi=1.0, doc="capstan exponent mu * Theta")
     sheath_coulomb_N: float = param(0.01, lo=0.0, unit="N", doc="seal friction")
     sheath_k_N_per_mm: float = param(50.0, lo=0.0, lo_open=True, unit="N/mm")
     backlash: bool = False
     backlash_lower_mm: float = param(0.02, lo=0.0, hi=1.0, unit="mm")
     backlash_upper_mm: float = param(0.02, lo=0.0, hi=1.0, unit="mm")
+    backlash_spread: float = param(0.5, lo=0.0, hi=1.0, doc="per-run factor 1 +- this")
     spring_hysteresis: bool = False
-    spring_nonlinearity: float = param(0.02, lo=0.0, hi=0.5, doc="|n| bound, per mm")
+    # |n| < 0.1: the spring's slope 1 + n (2|t| - 3/4 T) stays positive to |t| = 5.75 mm
+    spring_nonlinearity: float = param(0.02, lo=0.0, hi=0.1, doc="|n| bound, per mm")
     spring_fit_range_mm: float = param(2.0, lo=0.0, lo_open=True, unit="mm", doc="k_s fitted over")
     spring_hyst_N: float = param(0.02, lo=0.0, unit="N")
     spring_hyst_k_N_per_mm: float = param(20.0, lo=0.0, lo_open=True, unit="N/mm")

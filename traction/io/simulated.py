@@ -261,7 +261,7 @@ class SimulatedPlant(Plant):
         only where switched on, so switching one off leaves the others' draws unchanged."""
         s, d = self.settings, self.settings.departures
         nom = s.forceps
-        u = [float(v) for v in np.random.default_rng([int(self.seed), 13013]).uniform(-1, 1, 11)]
+        u = [float(v) for v in np.random.default_rng([int(self.seed), 13013]).uniform(-1, 1, 13)]
         draws: dict[str, float] = {}
         truth = nom
         if d.forceps_mismatch:
@@ -300,7 +300,16 @@ class SimulatedPlant(Plant):
         self._spring_n = d.spring_nonlinearity * u[10]
         if d.spring_hysteresis:
             draws["spring_nonlinearity"] = self._spring_n
-        self._backlash = (d.backlash_lower_mm, d.backlash_upper_mm) if d.backlash else (0.0, 0.0)
+        # the drivers' dead band: the nominal (what a datasheet, and the MPC's inverse, say)
+        # times a per-run factor in 1 +- backlash_spread
+        sp = d.backlash_spread
+        self._backlash = (
+            (d.backlash_lower_mm * (1 + sp * u[11]), d.backlash_upper_mm * (1 + sp * u[12]))
+            if d.backlash
+            else (0.0, 0.0)
+        )
+        if d.backlash:
+            draws.update(backlash_lower_mm=self._backlash[0], backlash_upper_mm=self._backlash[1])
         self.draws = draws
 
     def scissors_push(self) -> None:
@@ -388,18 +397,39 @@ class SimulatedPlant(Plant):
         x = self._x
         t, Rv, contact, K = self._head(dl, x)
         Fprox = k1 * (du - x)
+
+        def bound(F: float, sg: int) -> tuple[float, float]:
+            """The gauge's force when sliding in direction sg, and its slope in F_j: the
+            capstan law on |F_j| (a cable pushed, F_j < 0, rubs as hard as one pulled)."""
+            c = (e - 1.0) if sg > 0 else (1.0 - 1.0 / e)
+            sgn = 1.0 if F >= 0 else -1.0
+            return F + sg * (c * abs(F) + Fc), 1.0 + sg * c * sgn
+
         Fj = Rv[0]
-        hi, lo = Fj * e + Fc, Fj / e - Fc
-        sigma = 1 if Fprox > hi else (-1 if Fprox < lo else 0)
-        if sigma:  # slides: F_prox on the friction bound, x from k1 (du - x) = e^s F_j(x) + s Fc
-            es = e if sigma > 0 else 1.0 / e
-            for _ in range(8):
-                g = k1 * (du - x) - es * Rv[0] - sigma * Fc
+        sigma = 1 if Fprox > bound(Fj, 1)[0] else (-1 if Fprox < bound(Fj, -1)[0] else 0)
+        if sigma:  # slides: x from k1 (du - x) = bound(F_j(x)), safeguarded Newton in x
+            lo_x, hi_x = -math.inf, math.inf
+            for _ in range(100):
+                Fb, dFb = bound(Rv[0], sigma)
+                g = k1 * (du - x) - Fb  # decreasing in x
                 if abs(g) < 1e-10:
                     break
-                x += g / (k1 + es * K)
+                if g > 0:
+                    lo_x = x
+                else:
+                    hi_x = x
+                xn = x + g / (k1 + dFb * K)
+                if not lo_x < xn < hi_x:
+                    xn = 0.5 * (lo_x + hi_x) if math.isfinite(lo_x + hi_x) else xn
+                if abs(xn - x) < 1e-14 * (1.0 + abs(x)):
+                    break
+                x = xn
                 t, Rv, contact, K = self._head(dl, x)
-            Fprox = es * Rv[0] + sigma * Fc
+            else:
+                raise SimulationError(
+                    f"sheath friction did not converge at t = {self._k * self._h}"
+                )
+            Fprox = bound(Rv[0], sigma)[0]
         self._x, self._sheath, self._Fprox = x, sigma, Fprox
         self._commit(dl, t, Rv, contact)
 

@@ -108,7 +108,7 @@ class MPCSettings:
     # 0 = none; make_controller(plant=...) takes the plant's nominal
     backlash_lower_mm: float = param(0.0, lo=0.0, hi=1.0, unit="mm")
     backlash_upper_mm: float = param(0.0, lo=0.0, hi=1.0, unit="mm")
-    max_iter: int = param(20000, lo=1, hi=10**6)  # the cold start needs ~5000 (issue 13)
+    max_iter: int = param(20000, lo=1, hi=10**6)  # 4000 fell short at the cold start
     eps_abs: float = param(1e-4, lo=0.0, lo_open=True, doc="OSQP tolerance (then polished)")
     eps_rel: float = param(1e-4, lo=0.0, lo_open=True)
     polish: bool = True
