@@ -11,9 +11,13 @@ F_p during a fast grasp set off the supervisor's force-jump and grasp-lost check
 Per run: the outcome (``success``: the piece cut off and moved out with no slip, split or
 break; else the first of ``slip``, ``split``, ``break``; else ``incomplete``), the cuts made,
 the duration, the F_g deviation from its target at the end of each cut (relative, mean over
-the cuts), and the largest F_p overshoot over the pull targets. ``summary.json`` holds
+the cuts: ``Fg_drift_after_cuts_rel``, which also holds how far an estimate's bias keeps F_g
+off its target), F_g's fall over each cut, from its start to its report (relative to F_g*,
+mean over the cuts: ``Fg_fall_per_cut_rel``, what the cut itself does to the grasp), and the
+largest F_p overshoot over the pull targets. ``summary.json`` holds
 ``{"outcomes": {TISSUE: {STRATEGY: {runs, success, slip, split, break, incomplete,
-cuts_mean, duration_s_mean, Fg_drift_after_cuts_rel, Fp_overshoot_max_N}}}, "runs": [...]}``.
+cuts_mean, duration_s_mean, Fg_drift_after_cuts_rel, Fg_fall_per_cut_rel,
+Fp_overshoot_max_N}}}, "runs": [...]}``.
 Figures: for the first seed of each strategy and tissue, F_g, F_p and d_p over time with the
 cuts marked (``resection_TISSUE.png``), and the outcome counts as bars (``outcomes.png``).
 """
@@ -99,6 +103,14 @@ def execute(spec: ResectionSpec) -> dict[str, Any]:
     for tc in machine.cut_times:
         k = min(int(np.searchsorted(t, tc)), len(t) - 1)
         Fg_rel.append(abs(log["Fg_true_N"][k] - rs.Fg_target_N) / rs.Fg_target_N)
+    # what a cut does to the grasp: F_g's fall from the cut's start to its report (relative
+    # to F_g*; > 0: it fell), apart from how far F_g sat from its target (an estimate's bias)
+    Fg_fall = []
+    starts = [e.time_s for e in log.events if e.source == "plant" and e.kind == "cut_start"]
+    for ts, tc in zip(starts, machine.cut_times, strict=False):
+        k0 = min(int(np.searchsorted(t, ts)), len(t) - 1)
+        k1 = min(int(np.searchsorted(t, tc)), len(t) - 1)
+        Fg_fall.append((log["Fg_true_N"][k0] - log["Fg_true_N"][k1]) / rs.Fg_target_N)
     pulls = [e for e in log.events if e.source == "resection" and e.kind == "pull"]
     overshoot = 0.0
     for i, e in enumerate(pulls):
@@ -116,6 +128,7 @@ def execute(spec: ResectionSpec) -> dict[str, Any]:
         "cuts": machine.cuts,
         "duration_s": float(t[-1]),
         "Fg_drift_after_cuts_rel": float(np.mean(Fg_rel)) if Fg_rel else None,
+        "Fg_fall_per_cut_rel": float(np.mean(Fg_fall)) if Fg_fall else None,
         "Fp_overshoot_max_N": overshoot,
         "limit_hit": machine.limit_hit,
         "limits": limit_check(log, settings),
@@ -171,6 +184,7 @@ def outcomes(results: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str,
             row["cuts_mean"] = _mean([r["cuts"] for r in runs])
             row["duration_s_mean"] = _mean([r["duration_s"] for r in runs])
             row["Fg_drift_after_cuts_rel"] = _mean([r["Fg_drift_after_cuts_rel"] for r in runs])
+            row["Fg_fall_per_cut_rel"] = _mean([r.get("Fg_fall_per_cut_rel") for r in runs])
             row["Fp_overshoot_max_N"] = max(r["Fp_overshoot_max_N"] for r in runs)
             table.setdefault(tissue, {})[strategy] = row
     return table
@@ -199,8 +213,9 @@ def summarize(results: Sequence[dict[str, Any]], out: str | Path | None = None) 
 def table(summary: dict) -> str:
     lines = [
         "| tissue | strategy | runs | success | slip | split | break | incomplete | cuts (mean) "
-        "| duration (s, mean) | F_g drift after cuts (rel.) | F_p overshoot max (N) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| duration (s, mean) | F_g drift after cuts (rel.) | F_g fall per cut (rel.) "
+        "| F_p overshoot max (N) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for tissue, per in summary["outcomes"].items():
         for strategy, r in per.items():
@@ -208,6 +223,7 @@ def table(summary: dict) -> str:
                 f"| {tissue} | {strategy} | {r['runs']} | {r['success']} | {r['slip']} | "
                 f"{r['split']} | {r['break']} | {r['incomplete']} | {fmt(r['cuts_mean'], 1)} | "
                 f"{fmt(r['duration_s_mean'], 1)} | {fmt(r['Fg_drift_after_cuts_rel'], 3)} | "
+                f"{fmt(r.get('Fg_fall_per_cut_rel'), 3)} | "
                 f"{fmt(r['Fp_overshoot_max_N'], 3)} |"
             )
     return "\n".join(lines)
