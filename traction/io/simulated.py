@@ -407,28 +407,20 @@ class SimulatedPlant(Plant):
 
         Fj = Rv[0]
         sigma = 1 if Fprox > bound(Fj, 1)[0] else (-1 if Fprox < bound(Fj, -1)[0] else 0)
-        if sigma:  # slides: x from k1 (du - x) = bound(F_j(x)), safeguarded Newton in x
-            lo_x, hi_x = -math.inf, math.inf
-            for _ in range(100):
-                Fb, dFb = bound(Rv[0], sigma)
-                g = k1 * (du - x) - Fb  # decreasing in x
-                if abs(g) < 1e-10:
-                    break
-                if g > 0:
-                    lo_x = x
-                else:
-                    hi_x = x
-                xn = x + g / (k1 + dFb * K)
-                if not lo_x < xn < hi_x:
-                    xn = 0.5 * (lo_x + hi_x) if math.isfinite(lo_x + hi_x) else xn
-                if abs(xn - x) < 1e-14 * (1.0 + abs(x)):
-                    break
-                x = xn
-                t, Rv, contact, K = self._head(dl, x)
-            else:
-                raise SimulationError(
-                    f"sheath friction did not converge at t = {self._k * self._h}"
-                )
+        if sigma:  # slides: x from k1 (du - x) = bound(F_j(x)), a bracketed Newton in x
+            heads = {x: (t, Rv, contact, K)}
+
+            def h(xv: float) -> tuple[float, float]:
+                """bound(F_j(x)) - k1 (du - x): increasing in x, and its slope."""
+                if xv not in heads:
+                    heads.clear()
+                    heads[xv] = self._head(dl, xv)
+                _, Rx, _, Kx = heads[xv]
+                Fb, dFb = bound(Rx[0], sigma)
+                return Fb - k1 * (du - xv), dFb * Kx + k1
+
+            x, _ = _root_increasing(h, x, 1e-10, "sheath friction", self._k * self._h)
+            t, Rv, contact, K = heads[x] if x in heads else self._head(dl, x)
             Fprox = bound(Rv[0], sigma)[0]
         self._x, self._sheath, self._Fprox = x, sigma, Fprox
         self._commit(dl, t, Rv, contact)
@@ -525,25 +517,7 @@ class SimulatedPlant(Plant):
 
     def _newton(self, g, t0: float, R) -> tuple[float, tuple[float, float, float, float]]:
         """Root of an increasing function g(t) -> (value, slope): Newton kept in a bracket."""
-        lo, hi = -math.inf, math.inf
-        t = t0
-        for it in range(1, 101):  # noqa: B007 - the count is read after the loop
-            val, slope = g(t)
-            if abs(val) < 1e-13:
-                break
-            if val > 0:
-                hi = t
-            else:
-                lo = t
-            tn = t - val / slope
-            if not lo < tn < hi:
-                tn = 0.5 * (lo + hi) if math.isfinite(lo) and math.isfinite(hi) else tn
-            if abs(tn - t) < 1e-14 * (1.0 + abs(t)):
-                t = tn
-                break
-            t = tn
-        else:
-            raise SimulationError(f"spring balance did not converge at t = {self._k * self._h}")
+        t, it = _root_increasing(g, t0, 1e-13, "spring balance", self._k * self._h)
         if it > self.stats["newton_iterations_max"]:
             self.stats["newton_iterations_max"] = it
         return t, R(t)
@@ -664,6 +638,29 @@ class SimulatedPlant(Plant):
             u2_applied_mm_s=self._applied[1],
             flags=int(flags),
         )
+
+
+def _root_increasing(g, x0: float, tol: float, what: str, now: float) -> tuple[float, int]:
+    """Root of an increasing function g(x) -> (value, slope) from x0: Newton's steps, kept in
+    the bracket the signs have shown (bisection where a step leaves it); (root, iterations).
+    Raises :class:`SimulationError` after 100 iterations."""
+    lo, hi = -math.inf, math.inf
+    x = x0
+    for it in range(1, 101):  # noqa: B007 - the count is returned
+        val, slope = g(x)
+        if abs(val) < tol:
+            return x, it
+        if val > 0:
+            hi = x
+        else:
+            lo = x
+        xn = x - val / slope
+        if not lo < xn < hi:
+            xn = 0.5 * (lo + hi) if math.isfinite(lo) and math.isfinite(hi) else xn
+        if abs(xn - x) < 1e-14 * (1.0 + abs(x)):
+            return xn, it
+        x = xn
+    raise SimulationError(f"{what} did not converge at t = {now}")
 
 
 def _diff(a: tuple[float, ...], b: tuple[float, float]) -> tuple[float, float]:
