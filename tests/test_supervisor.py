@@ -210,9 +210,16 @@ def test_garbage_and_deadline():
 def test_grasp_lost_and_force_jump():
     sup = Supervisor(S, T)
     steps = [(meas(k * T), est(k * T, Fp_N=1.0, dp_mm=2.0 + 0.01 * k)) for k in range(20)]
-    steps += [(meas(0.2), est(0.2, Fp_N=0.1, dp_mm=2.2))]
-    run(sup, steps)
-    assert "grasp_lost" in kinds(sup) and sup.mode == "stop"
+    dip = [(meas(0.2 + k * T), est(0.2 + k * T, Fp_N=0.1, dp_mm=2.2)) for k in range(3)]
+    back = [(meas(0.23 + k * T), est(0.23 + k * T, Fp_N=1.0, dp_mm=2.2)) for k in range(3)]
+    run(sup, steps + dip + back)  # a 30 ms dip that comes back is an estimate's, not a loss
+    assert "grasp_lost" not in kinds(sup) and sup.mode == "normal"
+    sup = Supervisor(S, T)
+    gone = [(meas(0.2 + k * T), est(0.2 + k * T, Fp_N=0.1, dp_mm=2.2)) for k in range(6)]
+    run(sup, steps + gone)  # collapsed and staying collapsed for 50 ms: lost
+    lost = [e for e in sup.pop_events() if e.kind == "grasp_lost"]
+    assert len(lost) == 1 and sup.mode == "stop"
+    assert lost[0].time_s == pytest.approx(0.25, abs=1e-9)
     sup = Supervisor(S, T, kt_N_per_mm=0.25)  # a rise the motion explains is no jump
     run(
         sup,

@@ -79,6 +79,13 @@ class SupervisorSettings:
     grasp_lost_N: float = param(
         0.3, lo=0.0, lo_open=True, unit="N", doc="an F_p drop this large while pulling: grasp lost"
     )
+    grasp_lost_s: float = param(
+        0.05,
+        lo=0.0,
+        hi=0.09,
+        unit="s",
+        doc="the drop must last this long (a lost grasp does not come back; a noisy dip does)",
+    )
     deadline_s: float = param(
         INF,
         lo=0.0,
@@ -203,6 +210,7 @@ class Supervisor:
         self._fd = deque(maxlen=50)
         self._gaps: deque[float] = deque()
         self._hist: deque[tuple[float, float, float]] = deque()  # (t, F_p, d_p)
+        self._collapse_since: float | None = None  # since when F_p has looked collapsed
 
     def describe(self) -> dict[str, Any]:
         return {"supervisor": to_dict(self.settings)}
@@ -387,16 +395,25 @@ class Supervisor:
                 f"{self.kt * (est.dp_mm - dp0):+.3f} N"
             ),
         )
-        self._set(
-            t,
-            "grasp_lost",
-            # only a pull can be lost, and only as much of it as there was: a pull of at least
-            # grasp_lost_N that collapses (a push into the tissue, the touch, or an estimate
-            # swinging negative while the jaws close is not a lost grasp)
+        # only a pull can be lost, and only as much of it as there was: a pull of at least
+        # grasp_lost_N that collapses (a push into the tissue, the touch, or an estimate
+        # swinging negative while the jaws close is not a lost grasp), and stays collapsed for
+        # grasp_lost_s (measured on the hard bench: the observer's F_p dips by 0.26 N for
+        # 20-30 ms at theta 10 while the backlash inverse works; the truth does not)
+        collapsed = (
             fp0 > s.grasp_lost_N
             and fp0 - est.Fp_N > s.grasp_lost_N
             and est.Fp_N < 0.5 * fp0
-            and est.dp_mm >= dp0 - 0.05,
+            and est.dp_mm >= dp0 - 0.05
+        )
+        if not collapsed:
+            self._collapse_since = None
+        elif self._collapse_since is None:
+            self._collapse_since = t
+        self._set(
+            t,
+            "grasp_lost",
+            collapsed and t - self._collapse_since >= s.grasp_lost_s - 1e-9,
             lambda: f"F_p fell {fp0:.3f} -> {est.Fp_N:.3f} N in {t - t0:.2f} s while pulling",
         )
 
