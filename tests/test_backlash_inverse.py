@@ -88,3 +88,13 @@ def test_garbage_passes_through_for_the_supervisor_and_zero_play_is_the_identity
     assert [same(0.0, est, REF) for _ in range(2)] == [Command(1.0, -2.0), Command(-3.0, 2.0)]
     with pytest.raises(ValueError, match="backlash"):
         BacklashInverse(Script([]), (-1.0, 0.0), 0.01, (25, 5), (4, 4))
+
+
+def test_attributes_go_through_to_the_inner_controller():
+    """The resection sets the MPC's dp_origins through whatever wraps it."""
+    inner = Script([(0.0, 0.0)])
+    inner.dp_origins = (0.0, 0.0)
+    w = BacklashInverse(inner, (0.02, 0.02), 0.01, (25, 5), (4, 4))
+    w.dp_origins = (3.0, 1.0)
+    assert inner.dp_origins == (3.0, 1.0) and w.dp_origins == (3.0, 1.0)
+    assert w.b == (0.02, 0.02) and not hasattr(inner, "b")

@@ -97,9 +97,10 @@ def test_transitions_at_each_threshold_edge():
     assert math.isclose(m.target_Fp, s.rho * s.Fp0_N)
     assert probe.calls[-1] == ("joint", s.Fg_target_N, s.rho * s.Fp0_N)
     # the incremental limit stops a pull: just below it pulls on, at it holds
-    m(0.07, est(Fg=0.3, Fp=0.0, dp=2.0 + s.dp_inc_max_mm - 1e-6), None)
+    # (a limit is reached within limit_tol_mm: the MPC stops just short of its own)
+    m(0.07, est(Fg=0.3, Fp=0.0, dp=2.0 + s.dp_inc_max_mm - s.limit_tol_mm - 1e-6), None)
     assert m.state == "pull"
-    m(0.08, est(Fg=0.3, Fp=0.0, dp=2.0 + s.dp_inc_max_mm), None)
+    m(0.08, est(Fg=0.3, Fp=0.0, dp=2.0 + s.dp_inc_max_mm - s.limit_tol_mm), None)
     assert m.state == "hold" and m.limit_hit == "incremental"
     # a cut with F_p just below the cutoff -> check
     op.cut_ready = True

@@ -63,6 +63,7 @@ class ResectionSettings:
     dp_tot_max_mm: float = param(30.0, lo=0.0, lo_open=True, unit="mm")
     cutoff_Fp_N: float = param(0.05, lo=0.0, lo_open=True, unit="N")
     reach_tol: float = param(0.05, lo=0.0, hi=0.5, doc="a force reached within this fraction")
+    limit_tol_mm: float = param(0.1, lo=0.0, hi=5.0, unit="mm", doc="a pull limit reached within")
     approach_mm_s: float = param(1.0, lo=0.0, lo_open=True, unit="mm/s")
     approach_max_mm: float = param(10.0, lo=0.0, lo_open=True, unit="mm", doc="give up after")
     distance_per_cut_mm: float = param(10.0, lo=0.0, lo_open=True, unit="mm")
@@ -312,8 +313,14 @@ class Resection(Controller):
                     self._go(t, "hold", f"pulled {inc:.1f} mm", est)
             elif self._reached(est.Fp_N, self.target_Fp):
                 self._go(t, "hold", f"F_p {est.Fp_N:.3f} N reached {self.target_Fp:.3f} N", est)
-            if self.state == "pull" and (inc >= s.dp_inc_max_mm or tot >= s.dp_tot_max_mm):
-                which = "incremental" if inc >= s.dp_inc_max_mm else "total"
+            # a limit is reached within limit_tol_mm: the MPC keeps its own soft distance
+            # limits at these values and stops just short of them (measured: on beef, after
+            # the piece was cut off and F_p's estimate sat above the cutoff, the pull waited
+            # at 19.99 mm for the rest of the run)
+            inc_hit = inc >= s.dp_inc_max_mm - s.limit_tol_mm
+            tot_hit = tot >= s.dp_tot_max_mm - s.limit_tol_mm
+            if self.state == "pull" and (inc_hit or tot_hit):
+                which = "incremental" if inc_hit else "total"
                 self.limit_hit = which
                 self._go(t, "hold", f"{which} pull limit ({inc:.1f} / {tot:.1f} mm)", est)
         elif self.state == "hold":

@@ -64,10 +64,20 @@ class BacklashInverse(Wrapper):
         self.last = [0.0, 0.0]
         self.gap = [0.0, 0.0]
 
+    #: the wrapper's own state; every other attribute is the inner controller's, read and
+    #: written through (the resection sets the MPC's dp_origins through whatever wraps it)
+    _OWN = frozenset(("inner", "name", "b", "T", "u_max", "du_max", "v_min", "y", "last", "gap"))
+
     def __getattr__(self, name: str) -> Any:  # the inner controller's attributes (last_qp...)
         if name == "inner":
             raise AttributeError(name)
         return getattr(self.inner, name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in self._OWN:
+            object.__setattr__(self, name, value)
+        else:
+            setattr(self.inner, name, value)
 
     def __call__(self, t: float, est: Estimate, ref: Reference) -> Command:
         cmd = self.inner(t, est, ref)
