@@ -65,3 +65,5 @@ def test_summary_json_round_trips(quick_summary, tmp_path):
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert [r["figure"] for r in saved["table"]] == [k for k, *_ in cal.FIGURES]
     assert "| ok |" in (tmp_path / "table.md").read_text()
+    cal.plot(quick_summary, tmp_path / "calibration.png")
+    assert (tmp_path / "calibration.png").stat().st_size > 10_000

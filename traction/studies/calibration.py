@@ -173,6 +173,7 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
         "all_ok": all(r["ok"] for r in rows),
     }
     write_outputs(out, summary, table(summary), f"calibration against the hardware ({controller})")
+    plot(summary, out / "calibration.png")
     return summary
 
 
@@ -198,6 +199,36 @@ def run(
     summary["preset"], summary["quick"] = preset, quick
     write_outputs(out, summary, table(summary), f"calibration against the hardware ({PAIR})")
     return summary
+
+
+def plot(summary: dict, path: Path) -> None:
+    """Each figure's bench / paper ratio (median, and the range over the forceps) against the
+    tolerance band: where the bench stands for the hardware and where it does not."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in summary["table"] if r["bench"] is not None]
+    fig, ax = plt.subplots(figsize=(9, 0.45 * len(rows) + 1.5), constrained_layout=True)
+    for i, r in enumerate(rows):
+        y = len(rows) - 1 - i
+        tol = r["tolerance"]
+        ax.add_patch(plt.Rectangle((1 - tol, y - 0.4), 2 * tol, 0.8, color="0.9", zorder=0))
+        lo, hi = r["bench_min"] / r["paper"], r["bench_max"] / r["paper"]
+        ax.plot([lo, hi], [y, y], color="0.4", lw=1.5)
+        ax.plot(r["ratio"], y, "o", color="C2" if r["ok"] else "C3", ms=7)
+    ax.axvline(1.0, color="k", lw=0.8)
+    ax.set_yticks(range(len(rows)), [r["description"] for r in rows][::-1], fontsize=8)
+    ax.set_xlabel("bench / paper's hardware (dot: median over the forceps; line: range)")
+    fig.suptitle(
+        f"{summary['controller']}: bench / hardware, {len(summary['seeds'])} drawn forceps "
+        "(grey: the tolerance)",
+        fontsize=10,
+    )
+    ax.grid(axis="x", alpha=0.3)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def table(summary: dict) -> str:
