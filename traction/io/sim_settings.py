@@ -251,7 +251,7 @@ class PlantSettings:
     """Everything the simulated plant needs. ``forceps`` gives its geometry and spring (its
     ``kt``/``ct`` are the controller's nominal tissue and are not used by the truth)."""
 
-    preset: str = "bench"
+    preset: str = "custom"  # a name for the record; the presets set their own
     period_s: float = param(0.01, lo=0.0, hi=1.0, lo_open=True, unit="s", doc="control period")
     internal_step_s: float = param(0.001, lo=0.0, hi=0.001, lo_open=True, unit="s")
     forceps: ModelParams = dataclasses.field(default_factory=ModelParams)
