@@ -65,3 +65,20 @@ def test_settings_round_trip_through_plain_data():
         s = preset(name)
         data = to_dict(s)
         assert from_mapping(PlantSettings, data) == s
+
+
+@pytest.mark.parametrize(
+    "table,key,value",
+    [
+        ("camera", "drop_prob", 1.5),
+        ("gauge", "noise_N", -1.0),
+        ("camera", "latency_s", "fast"),
+        ("encoder", "resolution_mm", -0.1),
+        ("reference", "enabled", "no"),
+        ("departures", "series_compliance", "no"),
+    ],
+)
+def test_every_plant_table_checks_its_ranges_and_types(table, key, value):
+    """Issue 15, item 14: the sensor tables declared ranges and never checked them."""
+    with pytest.raises(SettingsError, match=key):
+        override(preset("bench"), {table: {key: value}}, "plant")

@@ -3,6 +3,7 @@
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -312,3 +313,29 @@ def test_nominal_runs_trigger_no_reaction_even_at_the_edge_of_the_spring_range(c
     ]
     assert reactions == []
     assert (log["sup_mode"] == 0).all()
+
+
+def test_out_of_order_camera_frames_hold_and_never_crash():
+    """Issue 15, item 1: frame ids 3, 5, 4 divided by zero in the lost-frames rate."""
+    from traction.estimation.paper import PaperEstimator
+    from traction.model.params import ModelParams
+
+    s, e = Supervisor(), PaperEstimator(ModelParams())
+    for k, f in enumerate([3, 5, 4, 4, 6]):
+        m = Measurement(0.01 * k, k, 1.0, 0.1, f, 0.01 * k, 0.0, 0.5)
+        s.step(m.time_s, m, e.update(m), Command(0, 0))
+    events = s.pop_events()
+    assert [ev.kind for ev in events].count("camera_out_of_order") == 1
+    assert "frame 4 after frame 5" in next(ev.message for ev in events if "order" in ev.kind)
+    assert s.mode == "hold"
+
+
+@pytest.mark.parametrize(
+    "u1", [np.array([1.0, 2.0]), "5", 1j, 10**400, True, None, [1.0], float("inf")]
+)
+def test_any_garbage_from_the_controller_is_a_hold_not_an_exception(u1):
+    """Issue 15, item 2: arrays, strings, complex and huge ints raised out of the loop."""
+    sup = Supervisor(S, T)
+    cmd = sup.step(0.0, meas(0.0), est(0.0), Command(u1, 0.0))
+    assert "controller_garbage" in kinds(sup) and sup.mode == "hold"
+    assert cmd.is_finite() and (cmd.u1_mm_s, cmd.u2_mm_s) == (0.0, 0.0)

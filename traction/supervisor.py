@@ -14,7 +14,8 @@ starts (with its cause and the reaction) and when it clears. Reactions, in prior
 - **back off** (F_p above F_p_max): ease the pull (u1 = -back-off speed) with the grasp held
   (u2 = 0): moving the instrument towards the tissue lowers F_p without loosening the grip.
 - **hold still** (the forces cannot be trusted or the controller failed): a NaN or
-  out-of-range sensor value, a saturated gauge, a stale or frozen camera, a gauge stuck or
+  out-of-range sensor value, a saturated gauge, a stale or frozen camera, camera frames out
+  of order (an id below the last), a gauge stuck or
   noisy beyond ``gauge_noise_N``, no fresh sensor frame (stale data), a spring force below
   its sensing range, a sudden force jump, the controller raising or returning
   garbage, or ``overrun_latch`` deadline overruns in a row: decelerate to zero within the
@@ -165,6 +166,7 @@ CONDITIONS = {
     "force_jump": "hold",
     "controller_error": "hold",
     "controller_garbage": "hold",
+    "camera_out_of_order": "hold",
     "deadline_overruns": "hold",
     "controller_fallback": "log",
     "frame_gap": "log",
@@ -291,14 +293,24 @@ class Supervisor:
             lambda: f"newest camera frame {age:.3f} s old",
         )
         prev = self._last_meas
+        backwards = False
         if prev is not None and m.cam_frame_id != prev.cam_frame_id:
             self._same_ts = self._same_ts + 1 if m.ts_mm == prev.ts_mm else 0
+            backwards = bool(self._frames) and m.cam_frame_id < self._frames[-1][0]
             self._frames.append((m.cam_frame_id, t))
+        self._set(
+            t,
+            "camera_out_of_order",
+            backwards,
+            lambda: f"camera frame {m.cam_frame_id} after frame {self._frames[-2][0]}",
+        )
         while self._frames and self._frames[0][1] < t - 2.0:
             self._frames.popleft()
         if len(self._frames) >= 2:
-            span = self._frames[-1][0] - self._frames[0][0] + 1
-            frac = 1.0 - len(self._frames) / span
+            # missing ids over the window's id range (ids out of order count once each)
+            ids = {f for f, _ in self._frames}
+            span = max(ids) - min(ids) + 1
+            frac = min(max(1.0 - len(ids) / span, 0.0), 1.0)
         else:
             frac = 0.0 if age <= s.camera_stale_s else 1.0
         self._set(
@@ -331,7 +343,9 @@ class Supervisor:
         )
         if math.isfinite(m.Fd_N):
             self._fd.append(m.Fd_N)
-        if len(self._fd) >= 10:
+        # at least 30 readings: over 10 (8 second differences) a white gauge at half the limit
+        # read above it once in a few thousand windows (a hypothesis test found one)
+        if len(self._fd) >= 30:
             f = list(self._fd)
             d2 = [f[i + 1] - 2 * f[i] + f[i - 1] for i in range(1, len(f) - 1)]
             rms = math.sqrt(sum(x * x for x in d2) / len(d2) / 6.0)  # std of white noise
@@ -446,7 +460,9 @@ class Supervisor:
             self._exc_run = 0
             self._set(t, "controller_error", False)
             garbage = not isinstance(cmd, Command) or not cmd.is_finite()
-            self._set(t, "controller_garbage", garbage, lambda: f"controller returned {cmd!r}")
+            self._set(
+                t, "controller_garbage", garbage, lambda: f"controller returned {cmd!r}"[:200]
+            )
             if garbage:
                 cmd = None
         self._set(

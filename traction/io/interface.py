@@ -11,6 +11,7 @@ import abc
 import dataclasses
 import enum
 import math
+import numbers
 from typing import Any
 
 
@@ -62,6 +63,15 @@ class Measurement:
         return self.time_s - self.cam_time_s
 
 
+def _finite_real(v: Any) -> bool:
+    if isinstance(v, bool) or not isinstance(v, numbers.Real):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except (OverflowError, TypeError, ValueError):
+        return False
+
+
 @dataclasses.dataclass(frozen=True)
 class Command:
     """Driver velocity command: u1 lower (whole instrument), u2 upper (cable), mm/s."""
@@ -75,7 +85,9 @@ class Command:
         return Command(0.0, 0.0, seq)
 
     def is_finite(self) -> bool:
-        return math.isfinite(self.u1_mm_s) and math.isfinite(self.u2_mm_s)
+        """Both velocities finite real numbers (an array, a string, a complex, a bool or an
+        int too large for a float is not: never an exception)."""
+        return _finite_real(self.u1_mm_s) and _finite_real(self.u2_mm_s)
 
 
 @dataclasses.dataclass(frozen=True)

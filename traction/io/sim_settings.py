@@ -46,6 +46,9 @@ class CameraSettings:
     noise_mm: float = param(0.003, lo=0.0, unit="mm", doc="std of white noise on t_s")
     drop_prob: float = param(0.02, lo=0.0, hi=1.0, doc="probability a frame never arrives")
 
+    def __post_init__(self) -> None:
+        validate(self)
+
 
 @dataclasses.dataclass(frozen=True)
 class GaugeSettings:
@@ -55,10 +58,16 @@ class GaugeSettings:
     resolution_N: float = param(0.001, lo=0.0, unit="N", doc="quantization step; 0 = none")
     range_N: float = param(20.0, lo=0.0, lo_open=True, unit="N", doc="saturates at +-range")
 
+    def __post_init__(self) -> None:
+        validate(self)
+
 
 @dataclasses.dataclass(frozen=True)
 class EncoderSettings:
     resolution_mm: float = param(0.0005, lo=0.0, unit="mm", doc="quantization; 0 = none")
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +85,9 @@ class ReferenceSensorSettings:
     # the order of a FlexiForce-type datasheet (linearity +-3 %, hysteresis < 4.5 % FS)
     Fg_gain_err: float = param(0.03, lo=0.0, hi=0.5)
     Fg_hyst_N: float = param(0.01, lo=0.0, hi=0.1, unit="N")
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 @dataclasses.dataclass(frozen=True)
