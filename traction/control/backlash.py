@@ -103,7 +103,7 @@ class BacklashInverse(Wrapper):
                     vi = vi + g / self.T
                 # every command of a compensated driver keeps its move and speed limits,
                 # measured from the last command sent (not the inner controller's)
-                du, um = float(self.du_max[i]), float(self.u_max[i])
+                du, um = self.du_max[i], self.u_max[i]
                 vi = min(max(vi, self.last[i] - du), self.last[i] + du)
                 vi = min(max(vi, -um), um)
             out.append(vi)

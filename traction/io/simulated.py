@@ -130,9 +130,11 @@ class SimulatedPlant(Plant):
         )
         self._x = 0.0  # the cable's jaw-side end relative to the lower driver (sheath model)
         self._Fprox = 0.0  # the cable force at the gauge (proximal end)
-        self._sheath = 0  # +1 sliding proximally, -1 distally, 0 sticking
         self._h_spring = 0.0  # the spring's elasto-plastic (guide friction) force
         self._Fd_filt = 0.0  # the gauge amplifier's low-passed force
+        tau = d.gauge_tau_s if d.sensor_imperfections else 0.0
+        self._gauge_a = math.exp(-self._h / tau) if tau > 0 else 0.0  # its decay per step
+        self._ref_play = 0.0  # the jaw pressure sensor's hysteresis state
         self._bite = 0.0  # squeeze the scissors took off the grasp (mm)
         self._applied = (0.0, 0.0)
         self._clipping = [0, 0]  # steps of the current clipping episode per driver
@@ -287,7 +289,6 @@ class SimulatedPlant(Plant):
         ref = s.reference
         self._ref_gain = 1.0 + (ref.Fg_gain_err * u[9] if cal else 0.0)
         self._ref_hyst = ref.Fg_hyst_N if cal else 0.0
-        self._ref_play = 0.0
         if cal:
             draws.update(
                 camera_scale=self._cam_scale,
@@ -354,11 +355,7 @@ class SimulatedPlant(Plant):
                 )
         ts_old = self._ts
         self._solve(dl_drv.out, du_drv.out)
-        tau = self.settings.departures.gauge_tau_s
-        if tau > 0 and self.settings.departures.sensor_imperfections:
-            self._Fd_filt = self._Fprox + (self._Fd_filt - self._Fprox) * math.exp(-h / tau)
-        else:
-            self._Fd_filt = self._Fprox
+        self._Fd_filt = self._Fprox + (self._Fd_filt - self._Fprox) * self._gauge_a
         self._k += 1
         self._check_grasp()
         if self.record_internal:
@@ -422,12 +419,13 @@ class SimulatedPlant(Plant):
             x, _ = _root_increasing(h, x, 1e-10, "sheath friction", self._k * self._h)
             t, Rv, contact, K = heads[x] if x in heads else self._head(dl, x)
             Fprox = bound(Rv[0], sigma)[0]
-        self._x, self._sheath, self._Fprox = x, sigma, Fprox
+        self._x, self._Fprox = x, Fprox
         self._commit(dl, t, Rv, contact)
 
     def _spring(self, t: float) -> tuple[float, float]:
         """The sensing spring's force at deformation t and its slope: k_s t, or with
-        ``spring_hysteresis`` k_s t (1 + n |t|) plus the stop element from its last state."""
+        ``spring_hysteresis`` k_s (t + n (t |t| - 3/4 T t)) plus the stop element from its
+        last committed state."""
         ks = self._ks
         dep = self.settings.departures
         if not dep.spring_hysteresis:
@@ -454,8 +452,7 @@ class SimulatedPlant(Plant):
         attached = self._attached
         tp = self._tissue_params()
         am, bm = self._relax_coeffs()
-        gap = (dep.jaw_travel_mm + self._bite) if dep.jaw_travel else 0.0
-        kr = dep.jaw_return_N_per_mm if dep.jaw_travel else 0.0
+        gap, kr = self._jaw()
         spring = self._spring
 
         def R(t: float) -> tuple[float, float, float, float]:
@@ -494,10 +491,17 @@ class SimulatedPlant(Plant):
             K = kp * Rv[1] / (kp + Rv[1])
         return t, Rv, contact, K
 
+    def _jaw(self) -> tuple[float, float]:
+        """(cable travel before the jaws squeeze, the scissors' bite included; the jaws'
+        return spring), both 0 without ``jaw_travel``."""
+        dep = self.settings.departures
+        if not dep.jaw_travel:
+            return 0.0, 0.0
+        return dep.jaw_travel_mm + self._bite, dep.jaw_return_N_per_mm
+
     def _commit(self, dl: float, t: float, Rv, contact: bool) -> None:
         dep = self.settings.departures
-        gap = (dep.jaw_travel_mm + self._bite) if dep.jaw_travel else 0.0
-        kr = dep.jaw_return_N_per_mm if dep.jaw_travel else 0.0
+        gap, kr = self._jaw()
         Rt, _, Ft, Fm = Rv
         Fs = self._spring(t)[0]
         if dep.spring_hysteresis:
