@@ -67,3 +67,24 @@ def test_summary_json_round_trips(quick_summary, tmp_path):
     assert "| ok |" in (tmp_path / "table.md").read_text()
     cal.plot(quick_summary, tmp_path / "calibration.png")
     assert (tmp_path / "calibration.png").stat().st_size > 10_000
+
+
+def test_no_figure_stands_on_a_troubled_run(quick_summary):
+    """The figures come from runs with no fallback, no supervisor reaction, no tissue
+    failure; a run with one is named in the summary and clears all_ok."""
+    assert quick_summary["troubled_runs"] == {}
+    clean = {"events": [(1.0, "camera_degraded", "")], "limits": {"fallback_steps": 0}}
+    held = {"events": [(2.0, "gauge_noisy", "x")], "limits": {"fallback_steps": 3}}
+    assert cal.troubles(clean) == []
+    assert cal.troubles(held) == ["gauge_noisy", "3 fallback steps"]
+    fake = dict(quick_summary, troubled_runs={"pull_x": ["gauge_noisy"]}, runs=4)
+    assert "1 of 4 runs" in cal.table(fake) and "pull_x (gauge_noisy)" in cal.table(fake)
+
+
+def test_out_naming_a_file_is_a_clear_error_before_any_run(tmp_path, capsys):
+    f = tmp_path / "a_file"
+    f.write_text("")
+    with pytest.raises(SystemExit) as exc:
+        main(["study", "calibration", "--quick", "--seeds", "1", "--out", str(f)])
+    assert exc.value.code == 2
+    assert "exists and is not a folder" in capsys.readouterr().err

@@ -20,6 +20,7 @@ since the first calibration). ``quick`` runs only the runs the headline figures 
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,11 @@ import numpy as np
 
 from traction.studies import grasp, pull, step
 from traction.studies.base import RunSpec, Study, fmt, run_specs, write_outputs
+from traction.supervisor import CONDITIONS
+
+#: events that make a run's figure untrustworthy: the supervisor stepping in (any reaction
+#: but logging) and the tissue failing
+TROUBLE = frozenset(k for k, v in CONDITIONS.items() if v != "log") | {"slip", "split", "break"}
 
 TOLERANCE = 0.30
 DEFAULT_SEEDS = 5
@@ -83,7 +89,7 @@ def specs(
         for kind, group in (("grasp", g), ("pull", p), ("step", st)):
             for s in group:
                 out.append(
-                    _with(
+                    dataclasses.replace(
                         s,
                         preset=preset,
                         label=f"{kind}_{s.label}_s{seed}",
@@ -92,12 +98,6 @@ def specs(
                     )
                 )
     return out
-
-
-def _with(spec: RunSpec, **changes: Any) -> RunSpec:
-    import dataclasses
-
-    return dataclasses.replace(spec, **changes)
 
 
 def _drift_ref(trace: dict) -> float:
@@ -141,7 +141,18 @@ def figures_of_seed(results: list[dict]) -> dict[str, float | None]:
     return f
 
 
-def summarize(controller: str, results: list[dict], out: Path) -> dict:
+def troubles(result: dict) -> list[str]:
+    """Why a run's figures are not to be trusted: fallback steps, a supervisor reaction, a
+    tissue failure (none: an empty list)."""
+    why = sorted({kind for _, kind, _ in result["events"] if kind in TROUBLE})
+    if result["limits"]["fallback_steps"]:
+        why.append(f"{result['limits']['fallback_steps']} fallback steps")
+    return why
+
+
+def summarize(
+    controller: str, results: list[dict], out: Path, meta: dict[str, Any] | None = None
+) -> dict:
     by_seed: dict[int, list[dict]] = {}
     for r in results:
         by_seed.setdefault(r["seed"], []).append(r)
@@ -164,13 +175,17 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
                 "ok": ratio is not None and abs(ratio - 1.0) <= tol,
             }
         )
+    troubled = {r["label"]: troubles(r) for r in results if troubles(r)}
     summary = {
         "study": "calibration",
         "controller": controller,
+        **(meta or {}),
         "seeds": sorted(per_seed),
         "table": rows,
         "per_seed": {str(k): v for k, v in per_seed.items()},
-        "all_ok": all(r["ok"] for r in rows),
+        "runs": len(results),
+        "troubled_runs": troubled,
+        "all_ok": all(r["ok"] for r in rows) and not troubled,
     }
     write_outputs(out, summary, table(summary), f"calibration against the hardware ({controller})")
     plot(summary, out / "calibration.png")
@@ -195,10 +210,7 @@ def run(
     out = Path(out)
     sp = specs(PAIR, str(out), seeds=seeds, preset=preset, quick=quick)
     results = run_specs(sp, workers, progress, desc="calibration", executor=executor)
-    summary = summarize(PAIR, results, out)
-    summary["preset"], summary["quick"] = preset, quick
-    write_outputs(out, summary, table(summary), f"calibration against the hardware ({PAIR})")
-    return summary
+    return summarize(PAIR, results, out, {"preset": preset, "quick": quick})
 
 
 def plot(summary: dict, path: Path) -> None:
@@ -244,6 +256,12 @@ def table(summary: dict) -> str:
         )
     n = len(summary["seeds"])
     lines.append(f"\n{n} seed(s); ok: median within 30 % of the paper (steps: 25 %).")
+    bad = summary.get("troubled_runs", {})
+    lines.append(
+        f"{len(bad)} of {summary.get('runs', '?')} runs with a fallback, a supervisor "
+        "reaction or a tissue failure"
+        + (": " + "; ".join(f"{k} ({', '.join(v)})" for k, v in bad.items()) if bad else ".")
+    )
     return "\n".join(lines) + "\n"
 
 
