@@ -663,6 +663,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if getattr(args, "command", None) == "study" and args.out is None:
         args.out = f"runs/study-{args.name}"
+    out = getattr(args, "out", None)
+    if out is not None and Path(out).exists() and not Path(out).is_dir():
+        ap.error(f"--out {out}: exists and is not a folder")
     if getattr(args, "workers", None) is not None and args.workers < 1:
         ap.error(f"--workers {args.workers}: must be at least 1")
     from traction.mpc.codegen import CodegenError
