@@ -49,14 +49,14 @@ def test_crc_is_ccitt_false():
 @given(MESSAGES)
 def test_every_message_type_round_trips(msg):
     frame = P.encode(msg)
-    assert frame.endswith(b"\x00") and b"\x00" not in frame[:-1]
-    assert P.decode_frame(frame[:-1]) == msg
+    assert frame[:1] == frame[-1:] == b"\x00" and b"\x00" not in frame[1:-1]
+    assert P.decode_frame(frame[1:-1]) == msg
     assert list(P.Decoder().feed(frame)) == [msg]
 
 
 def test_nan_survives_the_wire():
     m = P.Sensor(0, 0, 1.0, math.nan, math.nan, P.NO_FRAME, 0, 0.0, 0.0, math.nan, 0, 0, 0)
-    back = P.decode_frame(P.encode(m)[:-1])
+    back = P.decode_frame(P.encode(m)[1:-1])
     assert math.isnan(back.ts_mm) and math.isnan(back.Fg_ref_N) and back.cam_frame_id == P.NO_FRAME
 
 
@@ -70,10 +70,11 @@ def test_the_documents_example_frames_decode_to_what_it_says():
     assert {name for name, _ in frames} == {m.__name__ for m in P.MESSAGES.values()}
     for name, hexes in frames:
         raw = bytes.fromhex(hexes)
-        msg = P.decode_frame(raw[:-1])
+        assert raw[:1] == raw[-1:] == b"\x00", name  # a delimiter before and after
+        msg = P.decode_frame(raw[1:-1])
         assert type(msg).__name__ == name
         assert P.encode(msg) == raw
-    decoded = {name: P.decode_frame(bytes.fromhex(h)[:-1]) for name, h in frames}
+    decoded = {name: P.decode_frame(bytes.fromhex(h)[1:-1]) for name, h in frames}
     s = decoded["Sensor"]  # the values the document's prose gives
     assert (s.seq, s.time_us, s.Fd_N, s.ts_mm, s.cam_frame_id, s.cam_time_us) == (
         42,
@@ -105,7 +106,7 @@ def test_the_documents_example_frames_decode_to_what_it_says():
 def test_each_kind_of_bad_frame_is_rejected_and_counted(mutate, kind):
     from cobs import cobs
 
-    packet = cobs.decode(P.encode(P.Stop(0))[:-1])
+    packet = cobs.decode(P.encode(P.Stop(0))[1:-1])
     bad = mutate(packet)
     if kind != "crc":  # keep the CRC right so the check under test is the one that fires
         bad = bad[:-2] + struct.pack("<H", P.crc16(bad[:-2]))
@@ -124,7 +125,7 @@ def test_fuzzed_streams_never_raise_never_yield_a_bad_frame_and_resync(noise, ms
     for i in range(0, len(stream), max(1, cut)):
         out += list(dec.feed(stream[i : i + max(1, cut)]))  # never raises
     for m in out:  # whatever came out is a well-formed message that re-encodes and re-decodes
-        assert P.decode_frame(P.encode(m)[:-1]) == m
+        assert P.decode_frame(P.encode(m)[1:-1]) == m
     assert out[-len(msgs) :] == msgs if msgs else True
 
 
@@ -134,13 +135,14 @@ def test_mutated_valid_streams_drop_only_the_damaged_frames(msgs, data):
     frames = [P.encode(m) for m in msgs]
     k = data.draw(st.integers(0, len(frames) - 1))
     f = bytearray(frames[k])
-    pos = data.draw(st.integers(0, len(f) - 2))
+    pos = data.draw(st.integers(0, len(f) - 1))  # delimiters included
     f[pos] ^= data.draw(st.integers(1, 255))
     frames[k] = bytes(f)
     dec = P.Decoder()
-    out = list(dec.feed(b"".join(frames)))
+    out = list(dec.feed(b"".join(frames) + b"\x00"))  # a lone 0x00 flushes a cut last frame
     others = [m for i, m in enumerate(msgs) if i != k]
-    # the flip can only damage its own frame (a flip to 0x00 splits it in two): every other
+    # the flip can only damage its own frame (a flip to 0x00 splits it in two; a flipped
+    # delimiter merges it with the next frame's leading one, or the last frame's): every other
     # frame survives, in order; the damaged one is dropped and counted, or (when the flip
     # keeps the CRC right, about 1 in 65536) decodes to a different, well-formed message
     it = iter(out)

@@ -1,18 +1,22 @@
 """The wire protocol between the PC and the actuator board (see ``docs/protocol.md``).
 
-Pure encode/decode, no I/O. A frame on the wire is ``COBS(packet) + b"\\x00"`` where
+Pure encode/decode, no I/O. A frame on the wire is ``b"\\x00" + COBS(packet) + b"\\x00"``
+(a delimiter before and after: stray bytes on the line end at the leading one instead of
+corrupting the frame) where
 ``packet = version (u8) | type (u8) | body | crc16 (u16, little-endian)`` and the CRC is
 CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final xor; check value
 0x29B1 for b"123456789") over version, type and body. Bodies are fixed-layout little-endian
 structs, one per message type. :class:`Decoder` takes any byte stream and yields only
 frames whose CRC, version, type and length are right; everything else is counted and
-skipped up to the next delimiter.
+skipped up to the next delimiter. The decoder is a state machine over bytes: what it yields
+and counts does not depend on how the stream is cut into chunks.
 """
 
 from __future__ import annotations
 
 import binascii
 import dataclasses
+import math
 import struct
 from collections.abc import Iterator
 from typing import ClassVar
@@ -21,7 +25,7 @@ from cobs import cobs
 
 VERSION = 1
 DELIMITER = b"\x00"
-MAX_FRAME = 256  # bytes between delimiters; longer runs are garbage
+MAX_FRAME = 256  # bytes between delimiters; a longer run is dropped up to the next delimiter
 
 
 class ProtocolError(ValueError):
@@ -154,6 +158,35 @@ class Stop(Message):
     reason: int = 0
 
 
+def hello_problems(hello: Hello) -> list[str]:
+    """What is incoherent in a HELLO, one phrase per field that names it (empty: coherent).
+
+    Limits and calibration must be finite and positive, travel ranges non-empty (min < max),
+    and the camera rate and watchdog at least 1. A coherent HELLO may still claim limits
+    wider than the host's: the host caps them (``SupervisorSettings.from_hello``)."""
+    out = []
+    for name in (
+        "ks_N_per_mm",
+        "v1_max_mm_s",
+        "v2_max_mm_s",
+        "a1_max_mm_s2",
+        "a2_max_mm_s2",
+        "gauge_range_N",
+    ):
+        v = getattr(hello, name)
+        if not (math.isfinite(v) and v > 0):
+            out.append(f"{name} = {v!r} (must be finite and > 0)")
+    for d in ("dl", "du"):
+        lo, hi = getattr(hello, f"{d}_min_mm"), getattr(hello, f"{d}_max_mm")
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            out.append(f"{d}_min_mm..{d}_max_mm = {lo!r}..{hi!r} (must be finite with min < max)")
+    if hello.camera_rate_hz < 1:
+        out.append(f"camera_rate_hz = {hello.camera_rate_hz} (must be >= 1)")
+    if hello.watchdog_default_ms < 1:
+        out.append(f"watchdog_default_ms = {hello.watchdog_default_ms} (must be >= 1)")
+    return out
+
+
 MESSAGES: dict[int, type[Message]] = {
     m.TYPE: m for m in (HelloRequest, Hello, Start, Sensor, CommandMsg, Fault, Stop)
 }
@@ -171,10 +204,10 @@ NO_FRAME = 0xFFFFFFFF
 
 
 def encode(msg: Message) -> bytes:
-    """One frame on the wire, delimiter included."""
+    """One frame on the wire, both delimiters included: ``00 COBS(packet) 00``."""
     body = bytes([VERSION, msg.TYPE]) + msg.pack_body()
     packet = body + struct.pack("<H", crc16(body))
-    return cobs.encode(packet) + DELIMITER
+    return DELIMITER + cobs.encode(packet) + DELIMITER
 
 
 def decode_frame(frame: bytes) -> Message:
@@ -203,10 +236,15 @@ def decode_frame(frame: bytes) -> Message:
 
 
 class Decoder:
-    """Incremental stream decoder with error counters; resynchronizes on delimiters."""
+    """Incremental stream decoder with error counters; resynchronizes on delimiters.
+
+    A run of more than :data:`MAX_FRAME` bytes without a delimiter is counted once as
+    ``overlong`` when its byte ``MAX_FRAME + 1`` arrives, and it is dropped with everything
+    up to the next delimiter (that tail is not decoded as a frame of its own)."""
 
     def __init__(self) -> None:
         self._buf = bytearray()
+        self._discarding = False  # inside an over-long run: skip to the next delimiter
         self.frames = 0
         self.errors: dict[str, int] = {
             "crc": 0,
@@ -224,11 +262,11 @@ class Decoder:
 
     def feed(self, data: bytes) -> Iterator[Message]:
         """Messages completed by ``data``, in order."""
-        for chunk in self._split(data):
-            if not chunk:
+        for frame in self._split(bytes(data)):
+            if not frame:
                 continue  # back-to-back delimiters: resync filler
             try:
-                msg = decode_frame(chunk)
+                msg = decode_frame(frame)
             except ProtocolError as exc:
                 self.errors[exc.kind] += 1
                 self.last_error = str(exc)
@@ -237,13 +275,22 @@ class Decoder:
             yield msg
 
     def _split(self, data: bytes) -> Iterator[bytes]:
-        for b in data.split(DELIMITER)[:-1] if DELIMITER in data else []:
-            self._buf += b
+        """The frames (bytes between delimiters) that ``data`` completes."""
+        start, n = 0, len(data)
+        while start <= n:
+            end = data.find(DELIMITER, start)
+            piece = data[start:] if end < 0 else data[start:end]
+            if not self._discarding:
+                self._buf += piece
+                if len(self._buf) > MAX_FRAME:
+                    self.errors["overlong"] += 1
+                    self.last_error = f"more than {MAX_FRAME} bytes without a delimiter"
+                    self._buf = bytearray()
+                    self._discarding = True
+            if end < 0:
+                return
             frame, self._buf = bytes(self._buf), bytearray()
-            yield frame
-        tail = data.rsplit(DELIMITER, 1)[-1] if DELIMITER in data else data
-        self._buf += tail
-        if len(self._buf) > MAX_FRAME:  # garbage without delimiters: drop, count once
-            self.errors["overlong"] += 1
-            self.last_error = f"{len(self._buf)} bytes without a delimiter"
-            self._buf = bytearray()
+            skipped, self._discarding = self._discarding, False
+            start = end + 1
+            if not skipped:
+                yield frame
