@@ -30,8 +30,13 @@ and tissue), the output weights (they change with the mode), the disturbance gai
 and move bounds.
 
 ``GeneratedStep.load(out_dir, settings)`` refuses, with a message naming what differs, a
-library built for other compile-time settings, from other sources, or altered since; it never
-falls back silently. Input layout (doubles): p, x0, u_prev, y_meas, d_prev, first, L,
+library built for other compile-time settings, from other sources, or altered since, or one
+that does not export the step's calls (:class:`CodegenError` every time); it never falls back
+silently. These checks catch stale and mismatched builds, not tampering: whoever can write the
+library can also write its manifest, and a shared library's constructors run when it is loaded,
+before any check of what it exports.
+
+Input layout (doubles): p, x0, u_prev, y_meas, d_prev, first, L,
 refs (N x 2), u_bounds (N x 2), du_bounds (N x 2), dp_origins (2), Qw (2). Output: u (2),
 status, iterations, d (2), y_hat (2), Y_pred (N x 2), z (2N + 7). The library keeps one cache
 of the QP matrices (keyed by the parameters and weights): one thread at a time.
@@ -84,6 +89,8 @@ COMPILE_TIME = (
     "tissue_law",
     "actuator_tau_s",
 )
+#: the library's exported calls (``step.c``); a library without one of them is refused
+SYMBOLS = ("traction_mpc_hash", "traction_mpc_sizes", "traction_mpc_step", "traction_mpc_reset")
 STATUS_TEXT = {
     0: "solved",
     1: "iteration limit",
@@ -244,9 +251,14 @@ class GeneratedStep:
 
     def __init__(self, lib: ctypes.CDLL, manifest: dict, path: Path) -> None:
         self.manifest, self.path = manifest, path
+        missing = [name for name in SYMBOLS if not hasattr(lib, name)]
+        if missing:
+            raise CodegenError(f"{path}: the library does not export {missing}")
         sizes = (ctypes.c_int * 7)()
         lib.traction_mpc_sizes(sizes)
         self.n_in, self.n_out, self.N, self.nx, self.np, self.nz, self.nrows = list(sizes)
+        if not all(0 < n < 10**7 for n in sizes):
+            raise CodegenError(f"{path}: the library reports implausible sizes {list(sizes)}")
         self._lib = lib
         fn = lib.traction_mpc_step
         fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
@@ -311,10 +323,19 @@ class GeneratedStep:
             lib = ctypes.CDLL(str(lpath.resolve()))
         except OSError as exc:
             raise CodegenError(f"cannot load {lpath}: {exc}; {hint}") from exc
+        missing = [name for name in SYMBOLS if not hasattr(lib, name)]
+        if missing:
+            raise CodegenError(
+                f"{lpath} is not a traction MPC: it does not export {missing}; {hint}"
+            )
         lib.traction_mpc_hash.restype = ctypes.c_char_p
-        if lib.traction_mpc_hash().decode() != expected:
+        reported = lib.traction_mpc_hash()
+        if not isinstance(reported, bytes) or reported.decode(errors="replace") != expected:
             raise CodegenError(f"{lpath} reports another fingerprint than its manifest; {hint}")
-        return cls(lib, manifest, d)
+        try:
+            return cls(lib, manifest, d)
+        except CodegenError as exc:
+            raise CodegenError(f"{exc}; {hint}") from None
 
     def reset(self) -> None:
         self._lib.traction_mpc_reset()
