@@ -27,11 +27,28 @@ NAN = math.nan
 
 
 class LoopError(RuntimeError):
-    """The loop stopped early; ``.runlog`` holds everything recorded up to the failure."""
+    """The loop stopped early; ``.runlog`` holds everything recorded up to the failure.
 
-    def __init__(self, message: str, runlog: RunLog) -> None:
+    ``write_error`` is set when the log itself could not be written (disk full, folder
+    gone): ``.runlog`` is then what could be read back, or the rows still in memory.
+    """
+
+    def __init__(self, message: str, runlog: RunLog, write_error: OSError | None = None) -> None:
         super().__init__(message)
         self.runlog = runlog
+        self.write_error = write_error
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised by a handler (the CLI's) so the run ends like Ctrl-C: the log closed
+    with status ``terminated``, the plant closed (a device gets its STOP)."""
+
+
+def _finish(rec: Recorder, status: str) -> RunLog:
+    log = rec.finish(status)
+    if rec.write_error is not None:
+        raise LoopError(f"closed loop ended ({status}) but {rec.write_error}", log, rec.write_error)
+    return log
 
 
 def run_closed_loop(
@@ -55,7 +72,10 @@ def run_closed_loop(
     ``loop_error`` event and raised as :class:`LoopError` carrying the partial log. With
     ``out_dir`` the log is written as the run goes (flushed at least every second, metadata
     first), so a crash or a kill loses at most the last second; Ctrl-C finishes the log with
-    status ``interrupted`` and re-raises.
+    status ``interrupted`` and re-raises (:class:`Terminated`, a SIGTERM turned into an
+    exception by the caller: status ``terminated``). A log that cannot be written stops the
+    run: :class:`LoopError` with ``write_error`` set. A ``duration_s`` shorter than one
+    period is an error (no 0-row runs).
 
     Every command passes the :class:`~traction.supervisor.Supervisor` (default: the default
     settings, i.e. the bench's drivers); it also catches a controller's exceptions. The log
@@ -77,6 +97,10 @@ def run_closed_loop(
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration_s = {duration!r} must be a positive number of seconds")
     n = round(duration / plant.period_s)
+    if n < 1:
+        raise ValueError(
+            f"duration_s = {duration!r} is shorter than one control period ({plant.period_s} s)"
+        )
     rec = Recorder(
         out_dir=out_dir,
         meta={
@@ -172,12 +196,13 @@ def run_closed_loop(
             if stop is not None and stop():
                 if pacer is not None:
                     pacer.end()
-                return rec.finish("stopped")
-    except KeyboardInterrupt:
+                return _finish(rec, "stopped")
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Terminated)
         if pacer is not None:
             pacer.end()
-        rec.add_events([Event(rec.last_time(), "loop", "interrupted", "Ctrl-C")])
-        rec.finish("interrupted")
+        kind = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        rec.add_events([Event(rec.last_time(), "loop", kind, str(exc) or "Ctrl-C")])
+        rec.finish(kind)
         raise
     except Exception as exc:  # record, keep what we have, re-raise with the partial log
         if pacer is not None:
@@ -187,7 +212,7 @@ def run_closed_loop(
         )
         # a row whose command was never applied keeps NaN in the applied columns
         log = rec.finish(f"error: {type(exc).__name__}: {exc}")
-        raise LoopError(f"closed loop stopped: {exc}", log) from exc
+        raise LoopError(f"closed loop stopped: {exc}", log, rec.write_error) from exc
     if pacer is not None:
         pacer.end()
-    return rec.finish("complete")
+    return _finish(rec, "complete")
