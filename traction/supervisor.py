@@ -104,21 +104,36 @@ class SupervisorSettings:
 
     @staticmethod
     def from_hello(hello, **overrides: Any) -> SupervisorSettings:
-        """A device's own limits, from its HELLO."""
-        return SupervisorSettings(
-            **{
-                "v1_max_mm_s": hello.v1_max_mm_s,
-                "v2_max_mm_s": hello.v2_max_mm_s,
-                "a1_max_mm_s2": hello.a1_max_mm_s2,
-                "a2_max_mm_s2": hello.a2_max_mm_s2,
-                "dl_min_mm": hello.dl_min_mm,
-                "dl_max_mm": hello.dl_max_mm,
-                "du_min_mm": hello.du_min_mm,
-                "du_max_mm": hello.du_max_mm,
-                "gauge_range_N": hello.gauge_range_N,
-                **overrides,
-            }
-        )
+        """A device's limits from its HELLO, each capped by the configured one.
+
+        The configured limits are ``overrides`` where given, else the defaults. Speeds,
+        accelerations and the gauge range: the smaller of the device's and the configured;
+        travel: the intersection of the two ranges. A device can narrow a limit, never
+        widen it. A limit that is not finite and positive, an empty travel range, or one that
+        does not overlap the configured range raises ``ValueError`` naming the field."""
+        base = SupervisorSettings(**overrides)
+        out: dict[str, float] = {}
+        for name in ("v1_max_mm_s", "v2_max_mm_s", "a1_max_mm_s2", "a2_max_mm_s2", "gauge_range_N"):
+            v = float(getattr(hello, name))
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"device HELLO: {name} = {v!r} must be finite and > 0")
+            out[name] = min(v, getattr(base, name))
+        for d in ("dl", "du"):
+            lo, hi = float(getattr(hello, f"{d}_min_mm")), float(getattr(hello, f"{d}_max_mm"))
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ValueError(
+                    f"device HELLO: travel {d}_min_mm..{d}_max_mm = {lo!r}..{hi!r} must be "
+                    "finite with min < max"
+                )
+            c_lo, c_hi = getattr(base, f"{d}_min_mm"), getattr(base, f"{d}_max_mm")
+            lo, hi = max(lo, c_lo), min(hi, c_hi)
+            if not lo < hi:
+                raise ValueError(
+                    f"device HELLO: travel {d}_min_mm..{d}_max_mm does not overlap the "
+                    f"configured {c_lo}..{c_hi} mm"
+                )
+            out[f"{d}_min_mm"], out[f"{d}_max_mm"] = lo, hi
+        return dataclasses.replace(base, **out)
 
     @staticmethod
     def from_plant(settings, **overrides: Any) -> SupervisorSettings:

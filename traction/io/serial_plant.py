@@ -8,6 +8,12 @@ command). A frame older than ``stale_after_s`` is returned flagged ``STALE``; si
 than ``link_timeout_s``, a lost port or a device fault that stopped it end in a STOP sent to
 the device (when the link still works) and a :class:`SerialLinkError` to the loop, after up
 to ``reconnect_s`` of reconnection attempts. Nothing is ever replaced by a silent zero.
+
+The port is opened exclusively (a second program cannot open it and interleave its bytes
+with ours). The device's HELLO must be coherent (``protocol.hello_problems``: finite,
+positive limits, non-empty travel ranges); otherwise the run is refused with a
+:class:`SerialLinkError` that names the field. The limits it reports are capped by the
+host's own (``SupervisorSettings.from_hello``): a device can narrow them, never widen them.
 """
 
 from __future__ import annotations
@@ -26,6 +32,41 @@ from traction.io.interface import Command, Event, Flags, Measurement, Plant
 
 class SerialLinkError(RuntimeError):
     """The device cannot be reached or talked to; the message says why."""
+
+
+class _Reader(serial.threaded.ReaderThread):
+    """pyserial's reader thread, ending cleanly when the port goes away: a hung-up pty or
+    an unplugged adapter can raise a bare ``OSError`` (EIO from the ``in_waiting`` ioctl)
+    that pyserial's loop does not catch; here it becomes the lost connection's cause."""
+
+    def run(self) -> None:
+        if not hasattr(self.serial, "cancel_read"):
+            self.serial.timeout = 1
+        self.protocol = self.protocol_factory()
+        try:
+            self.protocol.connection_made(self)
+        except Exception as exc:  # noqa: BLE001 - as pyserial's own loop
+            self.alive = False
+            self.protocol.connection_lost(exc)
+            self._connection_made.set()
+            return
+        error: BaseException | None = None
+        self._connection_made.set()
+        while self.alive and self.serial.is_open:
+            try:
+                data = self.serial.read(self.serial.in_waiting or 1)
+            except (serial.SerialException, OSError) as exc:
+                error = exc
+                break
+            if data:
+                try:
+                    self.protocol.data_received(data)
+                except Exception as exc:  # noqa: BLE001 - reported as the loss's cause
+                    error = exc
+                    break
+        self.alive = False
+        self.protocol.connection_lost(error)
+        self.protocol = None
 
 
 class _Link(serial.threaded.Protocol):
@@ -89,8 +130,10 @@ class SerialPlant(Plant):
     # ---------------------------------------------------------------- link
     def _connect(self) -> None:
         try:
-            ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.05)
-        except (serial.SerialException, OSError) as exc:
+            ser = serial.serial_for_url(
+                self.port, baudrate=self.baudrate, timeout=0.05, exclusive=True
+            )
+        except (serial.SerialException, OSError, ValueError) as exc:
             raise SerialLinkError(f"cannot open {self.port}: {exc}") from None
         self.decoder = P.Decoder()
         self._newest: P.Sensor | None = None
@@ -98,7 +141,7 @@ class SerialPlant(Plant):
         self._hello: P.Hello | None = None
         self._last_seq: int | None = None
         self._lost: BaseException | None | bool = False
-        self._thread = serial.threaded.ReaderThread(ser, lambda: _Link(self))
+        self._thread = _Reader(ser, lambda: _Link(self))
         self._thread.start()
         self._thread.connect()
         hello = self._request(P.HelloRequest(0), lambda: self._hello)
@@ -109,6 +152,14 @@ class SerialPlant(Plant):
                 f"{self.decoder.frames} frames, errors {self.decoder.errors}"
                 + (f", last: {self.decoder.last_error}" if self.decoder.last_error else "")
                 + "); is a device of protocol version 1 there?"
+            )
+        problems = P.hello_problems(hello)
+        if problems:
+            self._close_thread()
+            raise SerialLinkError(
+                f"incoherent HELLO from {self.port} (device {hello.device_id:#x}): "
+                + "; ".join(problems)
+                + "; run refused"
             )
         self.hello = hello
         self._event(
