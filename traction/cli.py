@@ -12,16 +12,51 @@ from traction import __version__
 from traction.settings import SettingsError, load_toml, override
 
 
-def _plant_settings(args: argparse.Namespace):
-    from traction.io.sim_settings import preset
+class _DefaultPreset(str):
+    """``--preset``'s default, told apart from the same name given on the command line."""
 
-    settings = preset(args.preset)
-    if getattr(args, "config", None):
+
+#: the tables a ``--config`` file of ``simulate``/``run``/``model`` may hold
+CONFIG_TABLES = ("plant", "supervisor")
+
+
+def _config(args: argparse.Namespace) -> dict:
+    """The ``--config`` TOML (read once), its tables checked."""
+    if not getattr(args, "config", None):
+        return {}
+    if getattr(args, "_config_data", None) is None:
         data = load_toml(args.config)
-        unknown = sorted(set(data) - {"plant"})
+        unknown = sorted(set(data) - set(CONFIG_TABLES))
         if unknown:
-            raise SettingsError(f"{args.config}: unknown table(s) {unknown}; known: ['plant']")
-        settings = override(settings, data.get("plant", {}), "plant")
+            raise SettingsError(
+                f"{args.config}: unknown table(s) {unknown}; known: {list(CONFIG_TABLES)}"
+            )
+        for name in CONFIG_TABLES:
+            if not isinstance(data.get(name, {}), dict):
+                raise SettingsError(f"{args.config}: [{name}] must be a table of settings")
+        args._config_data = data
+    return args._config_data
+
+
+def _plant_settings(args: argparse.Namespace):
+    from traction.io.sim_settings import PRESETS, preset
+
+    table = dict(_config(args).get("plant", {}))
+    if "preset" in table:  # the base preset, as --preset would choose it
+        want = table.pop("preset")
+        if not isinstance(want, str) or want not in PRESETS:
+            raise SettingsError(
+                f"{args.config}: [plant] preset = {want!r} is not a preset; "
+                f"known: {sorted(PRESETS)}"
+            )
+        if not isinstance(args.preset, _DefaultPreset) and args.preset != want:
+            raise SettingsError(
+                f"{args.config}: [plant] preset = {want!r} but --preset {args.preset}: give one"
+            )
+        args.preset = want  # the rest of the run (e.g. the resection's tissue) follows it
+    settings = preset(args.preset)
+    if table:
+        settings = override(settings, table, "plant")
     if args.theta is not None:
         settings = override(settings, {"forceps": {"theta_deg": args.theta}}, "plant")
     if getattr(args, "paper_model", False):
@@ -32,6 +67,52 @@ def _plant_settings(args: argparse.Namespace):
             raise ValueError(f"--rate {rate}: must be a positive loop rate in Hz")
         settings = override(settings, {"period_s": 1.0 / rate}, "plant")
     return settings
+
+
+#: SupervisorSettings fields a device's HELLO sets: a configured value can only tighten them
+_DEVICE_MAX = ("v1_max_mm_s", "v2_max_mm_s", "a1_max_mm_s2", "a2_max_mm_s2", "dl_max_mm")
+_DEVICE_MAX += ("du_max_mm", "gauge_range_N")
+_DEVICE_MIN = ("dl_min_mm", "du_min_mm")
+
+
+def _supervisor_table(args: argparse.Namespace) -> dict:
+    """The supervisor's settings from ``--config``'s ``[supervisor]`` table and the
+    ``--Fg-max``/``--Fp-max`` flags (they win), checked now: before any run or port."""
+    from traction.supervisor import SupervisorSettings
+
+    table = dict(_config(args).get("supervisor", {}))
+    override(SupervisorSettings(), table, "supervisor")
+    for flag, key in (("Fg_max", "Fg_max_N"), ("Fp_max", "Fp_max_N")):
+        value = getattr(args, flag, None)
+        if value is not None:
+            try:
+                override(SupervisorSettings(), {key: value}, "supervisor")
+            except SettingsError as exc:
+                raise SettingsError(f"--{flag.replace('_', '-')} {value}: {exc}") from None
+            table[key] = value
+    return table
+
+
+def _supervisor_settings(args: argparse.Namespace, base, device: bool = False):
+    """``base`` (the plant's or the device's limits) with the configured settings; on a
+    device a configured driver limit can only tighten the device's own."""
+    table = _supervisor_table(args)
+    if device:
+        for key in _DEVICE_MAX:
+            if key in table:
+                table[key] = min(table[key], getattr(base, key))
+        for key in _DEVICE_MIN:
+            if key in table:
+                table[key] = max(table[key], getattr(base, key))
+    return override(base, table, "supervisor")
+
+
+def _check_duration(args: argparse.Namespace, settings) -> None:
+    d = getattr(args, "duration", None)
+    if d is not None and not d >= settings.period_s:
+        raise ValueError(
+            f"--duration {d}: must be at least one control period ({settings.period_s} s)"
+        )
 
 
 def _mpc_overrides(args: argparse.Namespace) -> dict:
@@ -75,17 +156,58 @@ def cmd_model(args: argparse.Namespace) -> int:
     return 0
 
 
+def _on_sigterm(signum, frame) -> None:
+    import signal
+
+    from traction.loop import Terminated
+
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the clean-up must not be cut short
+    raise Terminated("SIGTERM")
+
+
+def _save_tail(log) -> str:
+    """Where the rows and events still in memory went, when ``--out`` failed."""
+    import tempfile
+
+    try:
+        where = log.save(tempfile.mkdtemp(prefix="traction-log-tail-"))
+    except OSError as exc:
+        n, m = len(log), len(log.events)
+        return f"the {n} rows and {m} events in memory could not be saved ({exc})"
+    return f"the last {len(log)} rows and {len(log.events)} events in memory were saved to {where}"
+
+
 def _run_and_report(args, plant, settings, limits) -> int:
     """The closed loop of ``simulate`` and ``run``: stream the log to ``--out``, plot it,
-    report; a failure keeps the partial log (exit 1), Ctrl-C too (exit 130)."""
+    report; a failure keeps the partial log (exit 1), Ctrl-C too (exit 130), SIGTERM too
+    (exit 143); each way the plant is closed (a device gets its STOP)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return _run_and_report_inner(args, plant, settings, limits)
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        return _run_and_report_inner(args, plant, settings, limits)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run_and_report_inner(args, plant, settings, limits) -> int:
     from traction.control import default_estimator, make_controller
     from traction.estimation import make_estimator
-    from traction.loop import LoopError, run_closed_loop
+    from traction.loop import LoopError, Terminated, run_closed_loop
+    from traction.mpc import MPCSettings
     from traction.reference import make_profile
     from traction.supervisor import Supervisor
 
     stop = None
     overrides = _mpc_overrides(args)
+    if getattr(args, "controller", None) in ("mpc", "mpc-adaptive"):
+        mpc_default = MPCSettings()
+        for key in ("Fg_max_N", "Fp_max_N"):  # never plan past the supervisor's limit
+            if getattr(limits, key) < getattr(mpc_default, key):
+                overrides[key] = getattr(limits, key)
     if getattr(args, "resection", None):
         from traction.resection import ResectionSettings, SimulatedOperator, TerminalOperator
         from traction.resection import build as build_resection
@@ -153,19 +275,40 @@ def _run_and_report(args, plant, settings, limits) -> int:
                 stop=stop,
             )
     except LoopError as exc:
+        if exc.write_error is not None:
+            print(
+                f"\ntraction: error: {exc}; the run was stopped and the plant closed; "
+                f"{_save_tail(exc.runlog)}",
+                file=sys.stderr,
+            )
+            return 1
         print(f"\ntraction: error: {exc}; partial log written to {out}", file=sys.stderr)
-        if pacer is not None:
-            pacer.write(out)
+        _write_timing(pacer, out)
         return 1
+    except Terminated:
+        print(
+            f"\nterminated (SIGTERM); the plant was closed; the log so far is in {out}",
+            file=sys.stderr,
+        )
+        _write_timing(pacer, out)
+        return 143
     except KeyboardInterrupt:
         print(f"\ninterrupted; the log so far is in {out}", file=sys.stderr)
-        if pacer is not None:
-            pacer.write(out)
+        _write_timing(pacer, out)
         return 130
     if sys.stderr.isatty():
         print(file=sys.stderr)
-    log.write_parquet(out)
-    log.plot(out / "run.png")
+    try:
+        log.write_parquet(out)
+        log.plot(out / "run.png")
+    except OSError as exc:
+        print(
+            f"traction: error: the run ended ({log.meta.get('status')}) and its log "
+            f"(run.csv, events.csv, meta.json) is complete in {out}, but writing the "
+            f"parquet/figure failed: {exc}",
+            file=sys.stderr,
+        )
+        return 1
     events = [e for e in log.events if not e.kind.endswith(("_cleared", "clip_end"))]
     print(
         f"wrote {out / 'run.csv'} ({len(log)} rows), {out / 'events.csv'} "
@@ -179,7 +322,14 @@ def _run_and_report(args, plant, settings, limits) -> int:
     if counters is not None:
         print(f"link: {counters}, decoder errors {plant.decoder.errors}")
     if pacer is not None:
-        summary = pacer.write(out)
+        try:
+            summary = pacer.write(out)
+        except OSError as exc:
+            print(
+                f"traction: error: writing the timing report to {out} failed: {exc}",
+                file=sys.stderr,
+            )
+            return 1
         print(
             f"\nreal-time loop: {summary['cycles']} cycles at {summary['rate_hz']:g} Hz on the "
             f"{summary['clock']} clock; controller {args.controller}"
@@ -197,13 +347,25 @@ def _run_and_report(args, plant, settings, limits) -> int:
     return 0
 
 
+def _write_timing(pacer, out: Path) -> None:
+    """The timing report of a run that ended early, where it can be written."""
+    if pacer is None:
+        return
+    try:
+        pacer.write(out)
+    except OSError as exc:
+        print(f"traction: error: writing the timing report failed: {exc}", file=sys.stderr)
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from traction.io import SimulatedPlant
     from traction.supervisor import SupervisorSettings
 
     settings = _plant_settings(args)
+    _check_duration(args, settings)
+    limits = _supervisor_settings(args, SupervisorSettings.from_plant(settings))
     plant = SimulatedPlant(settings, seed=args.seed)
-    return _run_and_report(args, plant, settings, SupervisorSettings.from_plant(settings))
+    return _run_and_report(args, plant, settings, limits)
 
 
 def _print_step(summary: dict) -> None:
@@ -441,12 +603,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     from traction.supervisor import SupervisorSettings
 
     settings = _plant_settings(args)
+    _check_duration(args, settings)
+    _supervisor_table(args)  # a bad [supervisor] table or flag: an error before the port opens
     if args.plant == "sim":
         if args.resection:  # the bridge tissue, cut by the simulated operator
             plant = BridgePlant(settings, seed=args.seed)
         else:
             plant = SimulatedPlant(settings, seed=args.seed)
-        return _run_and_report(args, plant, settings, SupervisorSettings.from_plant(settings))
+        limits = _supervisor_settings(args, SupervisorSettings.from_plant(settings))
+        return _run_and_report(args, plant, settings, limits)
     if not args.port:
         raise ValueError("--plant serial needs --port PATH (the device or emulator path)")
     try:
@@ -471,6 +636,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         settings = override(settings, {"forceps": {"ks_N_per_mm": ks}})
     # on the wall clock a step must fit in its period: the supervisor checks the deadline
     limits = SupervisorSettings.from_hello(plant.hello, deadline_s=settings.period_s)
+    try:
+        limits = _supervisor_settings(args, limits, device=True)
+    except (SettingsError, ValueError):
+        plant.close()
+        raise
     return _run_and_report(args, plant, settings, limits)
 
 
@@ -489,12 +659,34 @@ def build_parser() -> argparse.ArgumentParser:
     def plant_args(p: argparse.ArgumentParser) -> None:
         p.add_argument(
             "--preset",
-            default="bench",
+            default=_DefaultPreset("bench"),
             choices=sorted(PRESETS),
             help="tissue preset of the simulated plant (default: bench)",
         )
         p.add_argument("--theta", type=float, default=None, help="grasping angle, deg")
-        p.add_argument("--config", help="TOML file with a [plant] table of overrides")
+        p.add_argument(
+            "--config",
+            help="TOML file with a [plant] table of overrides (simulate, run: and a "
+            "[supervisor] table of SupervisorSettings)",
+        )
+
+    def limit_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument(
+            "--Fg-max",
+            dest="Fg_max",
+            type=float,
+            default=None,
+            metavar="N",
+            help="the supervisor's grasping-force limit, N (default 1.0: tissue break)",
+        )
+        p.add_argument(
+            "--Fp-max",
+            dest="Fp_max",
+            type=float,
+            default=None,
+            metavar="N",
+            help="the supervisor's pulling-force limit, N (default 3.0: tissue split)",
+        )
 
     def mpc_args(p: argparse.ArgumentParser) -> None:
         p.add_argument("--rate", type=float, default=None, help="loop rate, Hz (default: 100)")
@@ -527,6 +719,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--out", required=True, help="output folder")
     mpc_args(s)
+    limit_args(s)
     s.set_defaults(func=cmd_simulate)
 
     from traction.studies import STUDIES
@@ -627,6 +820,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=float, default=None)
     r.add_argument("--out", required=True)
     mpc_args(r)
+    limit_args(r)
     r.add_argument(
         "--realtime",
         action="store_true",
@@ -668,6 +862,14 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--out {out}: exists and is not a folder")
     if getattr(args, "workers", None) is not None and args.workers < 1:
         ap.error(f"--workers {args.workers}: must be at least 1")
+    problem = _out_problem(out) if out is not None else None
+    seed = getattr(args, "seed", None)
+    if problem is None and args.command in ("simulate", "run") and not 0 <= seed < 2**32:
+        problem = f"--seed {seed}: must be an integer from 0 to {2**32 - 1}"
+    if problem is not None:
+        print(f"traction: error: {problem}", file=sys.stderr)
+        return 2
+    from traction.loop import Terminated
     from traction.mpc.codegen import CodegenError
 
     try:
@@ -675,3 +877,24 @@ def main(argv: list[str] | None = None) -> int:
     except (SettingsError, ValueError, CodegenError) as exc:
         print(f"traction: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the file system: a folder that cannot be made or written
+        print(f"traction: error: {exc}", file=sys.stderr)
+        return 1
+    except Terminated:  # SIGTERM outside the run itself
+        print("traction: terminated (SIGTERM)", file=sys.stderr)
+        return 143
+
+
+def _out_problem(out: str) -> str | None:
+    """Why ``--out`` cannot be written, found before any run (None: it can, it seems)."""
+    import os
+
+    path = Path(out).absolute()
+    probe = path
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent  # the nearest existing folder: the one a mkdir writes in
+    if not probe.is_dir():
+        return f"--out {out}: {probe} is not a folder"
+    if not os.access(probe, os.W_OK | os.X_OK):
+        return f"--out {out}: cannot write in {probe} (permission denied)"
+    return None

@@ -1,0 +1,190 @@
+"""The CLI: bad input and unwritable output are one `traction: error:` line (no traceback,
+nonzero exit); the supervisor's force limits come from the flags and the settings file."""
+
+import json
+import os
+
+import pytest
+
+from traction.cli import main
+from traction.io.runlog import RunLog
+
+
+def one_error_line(capsys, rc, *needles):
+    err = capsys.readouterr().err
+    assert rc != 0
+    assert "Traceback" not in err
+    lines = [ln for ln in err.splitlines() if ln.startswith("traction: error:")]
+    assert len(lines) == 1, err
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+    return lines[0]
+
+
+def test_out_under_a_file_is_a_clear_error(tmp_path, capsys):
+    f = tmp_path / "a_file"
+    f.write_text("")
+    rc = main(["simulate", "--duration", "0.1", "--out", str(f / "sub")])
+    one_error_line(capsys, rc, "--out", "is not a folder")
+    rc = main(["codegen", "--out", str(f / "sub")])
+    one_error_line(capsys, rc, "--out", "is not a folder")
+
+
+def test_codegen_out_naming_a_file_is_a_clear_error(tmp_path, capsys):
+    f = tmp_path / "a_file"
+    f.write_text("")
+    with pytest.raises(SystemExit) as exc:
+        main(["codegen", "--out", str(f)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "traction: error: --out" in err and "Traceback" not in err
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_out_in_a_read_only_folder_is_a_clear_error(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        rc = main(["simulate", "--duration", "0.1", "--out", str(ro / "run")])
+    finally:
+        ro.chmod(0o755)
+    one_error_line(capsys, rc, "--out", "permission denied")
+
+
+def test_an_unknown_preset_in_the_settings_file_is_a_clear_error(tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[plant]\npreset = "nonsense"\n')
+    rc = main(["simulate", "--config", str(cfg), "--duration", "0.1", "--out", str(tmp_path / "x")])
+    line = one_error_line(capsys, rc, "nonsense", "preset")
+    for name in ("bench", "chicken", "beef"):
+        assert name in line
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_preset_in_the_settings_file_chooses_the_tissue(tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[plant]\npreset = "chicken"\n')
+    out = tmp_path / "x"
+    assert main(["simulate", "--config", str(cfg), "--duration", "0.05", "--out", str(out)]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert '"preset": "chicken"' in json.dumps(meta["plant"])
+    rc = main(["simulate", "--config", str(cfg), "--preset", "beef", "--out", str(out)])
+    one_error_line(capsys, rc, "chicken", "beef")
+
+
+def test_a_duration_shorter_than_one_period_is_a_clear_error(tmp_path, capsys):
+    rc = main(["simulate", "--duration", "1e-6", "--out", str(tmp_path / "x")])
+    one_error_line(capsys, rc, "--duration", "period")
+    assert not (tmp_path / "x").exists()
+
+
+def test_no_controllers_is_a_clear_error(tmp_path, capsys):
+    for given in ("", ",", " , "):
+        rc = main(["compare", "--controllers", given, "--out", str(tmp_path / "c")])
+        line = one_error_line(capsys, rc, "no controllers")
+        assert "max_workers" not in line
+
+
+def test_a_negative_seed_names_the_option(tmp_path, capsys):
+    for cmd in ("simulate", "run"):
+        rc = main([cmd, "--seed", "-1", "--duration", "0.1", "--out", str(tmp_path / "x")])
+        one_error_line(capsys, rc, "--seed -1")
+
+
+def test_force_limits_from_the_flags_and_the_settings_file_reach_the_supervisor(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[supervisor]\nFg_max_N = 0.8\nFp_max_N = 2.0\njump_N = 0.7\n")
+    out = tmp_path / "a"
+    args = ["simulate", "--config", str(cfg), "--duration", "0.05", "--out", str(out)]
+    assert main(args) == 0
+    sup = RunLog.load(out).meta["supervisor"]["supervisor"]
+    assert (sup["Fg_max_N"], sup["Fp_max_N"], sup["jump_N"]) == (0.8, 2.0, 0.7)
+    out = tmp_path / "b"  # the flags win over the file
+    args = ["run", "--config", str(cfg), "--Fp-max", "1.2", "--duration", "0.05", "--out", str(out)]
+    assert main(args) == 0
+    sup = RunLog.load(out).meta["supervisor"]["supervisor"]
+    assert (sup["Fg_max_N"], sup["Fp_max_N"]) == (0.8, 1.2)
+
+
+@pytest.mark.parametrize(
+    "table, needle",
+    [
+        ("Fg_max_N = -1", "Fg_max_N"),
+        ('Fp_max_N = "high"', "Fp_max_N"),
+        ("bogus = 1", "bogus"),
+    ],
+)
+def test_a_bad_supervisor_table_is_a_one_line_error(tmp_path, capsys, table, needle):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f"[supervisor]\n{table}\n")
+    rc = main(["simulate", "--config", str(cfg), "--duration", "0.1", "--out", str(tmp_path / "x")])
+    one_error_line(capsys, rc, "supervisor", needle)
+
+
+def test_a_bad_limit_flag_names_the_flag(tmp_path, capsys):
+    rc = main(["simulate", "--Fg-max", "0", "--duration", "0.1", "--out", str(tmp_path / "x")])
+    one_error_line(capsys, rc, "--Fg-max")
+
+
+def test_a_figure_that_cannot_be_written_is_one_line_and_the_log_is_complete(tmp_path, capsys):
+    """Writing fails after the run (run.png blocked: a folder in its place, which stops root
+    too): one error line, exit 1, and the log on disk is complete with its final status."""
+    out = tmp_path / "x"
+    (out / "run.png").mkdir(parents=True)
+    rc = main(["simulate", "--duration", "0.5", "--out", str(out)])
+    one_error_line(capsys, rc, "complete")
+    log = RunLog.load(out)
+    assert log.meta["status"] == "complete" and len(log) == 50 and not log.truncated
+
+
+def test_a_log_on_a_full_disk_stops_the_run_closes_the_plant_and_saves_the_tail(
+    tmp_path, capsys, monkeypatch
+):
+    from traction.io import SimulatedPlant
+
+    closed = []
+    monkeypatch.setattr(SimulatedPlant, "close", lambda self: closed.append(True))
+    out = tmp_path / "x"
+    out.mkdir()
+    (out / "run.csv").symlink_to("/dev/full")  # ENOSPC on every write
+    rc = main(["simulate", "--duration", "300", "--out", str(out)])
+    line = one_error_line(capsys, rc, "No space", "saved to")
+    assert rc == 1 and closed
+    tail = RunLog.load(line.rsplit("saved to ", 1)[1].strip())
+    assert 0 < len(tail) < 30000 and tail.events[-1].kind == "loop_error"
+    assert json.loads((out / "meta.json").read_text())["status"].startswith("error")
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_an_out_folder_made_read_only_mid_run_is_one_line(tmp_path, capsys, monkeypatch):
+    from traction.io import SimulatedPlant
+
+    out = tmp_path / "x"
+    calls = []
+    read = SimulatedPlant.read
+
+    def read_then_lock(self):
+        calls.append(1)
+        if len(calls) == 20:
+            out.chmod(0o555)
+        return read(self)
+
+    monkeypatch.setattr(SimulatedPlant, "read", read_then_lock)
+    try:
+        rc = main(["simulate", "--duration", "0.5", "--out", str(out)])
+    finally:
+        out.chmod(0o755)
+    one_error_line(capsys, rc)
+    assert json.loads((out / "meta.json").read_text())["status"] == "complete"
+
+
+def test_a_lower_limit_also_bounds_the_mpcs_own_constraint(tmp_path):
+    """The MPC never plans past the supervisor's limit; a higher limit leaves its own."""
+    out = tmp_path / "lo"
+    args = ["simulate", "--controller", "mpc", "--Fg-max", "0.8", "--Fp-max", "4"]
+    assert main([*args, "--duration", "0.05", "--out", str(out)]) == 0
+    meta = RunLog.load(out).meta
+    assert meta["supervisor"]["supervisor"]["Fp_max_N"] == 4.0
+    mpc = meta["controller"]["settings"]
+    assert (mpc["Fg_max_N"], mpc["Fp_max_N"]) == (0.8, 3.0)
