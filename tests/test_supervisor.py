@@ -22,7 +22,7 @@ def meas(t, **kw):
         seq=round(t / T),
         Fd_N=1.0,
         ts_mm=0.3,
-        cam_frame_id=round(t * 30),
+        cam_frame_id=math.floor(t * 30),
         cam_time_s=math.floor(t * 30) / 30 - 0.05,
         dl_mm=0.0,
         du_mm=0.3,
@@ -57,8 +57,15 @@ HOLD = Command(0.0, 0.0)
 
 
 def run(sup, steps, cmd=HOLD):
-    """steps: list of (Measurement, Estimate); returns the commands sent."""
-    return [sup.step(m.time_s, m, e, cmd) for m, e in steps]
+    """steps: list of (Measurement, Estimate); returns the commands sent. Each measurement
+    reports the command sent before it as applied, as a device does."""
+    out = []
+    for m, e in steps:
+        if m.u1_applied_mm_s == 0.0 and m.u2_applied_mm_s == 0.0:
+            u1, u2 = sup.u_prev
+            m = dataclasses.replace(m, u1_applied_mm_s=u1, u2_applied_mm_s=u2)
+        out.append(sup.step(m.time_s, m, e, cmd))
+    return out
 
 
 def kinds(sup):
@@ -265,9 +272,10 @@ def test_shaped_commands_never_exceed_the_limits(u1, u2, p1, p2):
 
 def test_travel_guard_stops_a_driver_before_its_end():
     sup = Supervisor(S, T)
-    sup.u_prev = (2.0, 0.0)
-    c = sup.step(0.0, meas(0.0, dl_mm=S.dl_max_mm - 0.01), est(0.0), Command(2.0, 0.0))
-    assert c.u1_mm_s < 2.0 and "travel_guard" in kinds(sup)
+    sup.u_prev = (5.0, 0.0)
+    m = meas(0.0, dl_mm=S.dl_max_mm - 0.08, u1_applied_mm_s=5.0)
+    c = sup.step(0.0, m, est(0.0), Command(5.0, 0.0))
+    assert c.u1_mm_s < 5.0 and "travel_guard" in kinds(sup)
     assert MODE_CODES[sup.mode] == 0
 
 
@@ -280,7 +288,8 @@ def test_a_stuck_gauge_stays_suspect_while_held_still_and_clears_when_it_reads_a
 
     steps = [(m(k, Fd_N=1.0, u1_applied_mm_s=1.0), est(k * T)) for k in range(n + 1)]
     steps += [(m(n + 1 + k, Fd_N=1.0), est((n + 1 + k) * T)) for k in range(200)]
-    run(sup, steps)  # 2 s held still with the same reading
+    run(sup, steps[: n + 1], Command(1.0, 0.0))  # the drivers move...
+    run(sup, steps[n + 1 :])  # ... then 2 s held still with the same reading
     assert "gauge_stuck" in sup.active and sup.mode == "hold"
     k0 = n + 201
     run(sup, [(m(k0 + k, Fd_N=1.0 + 0.001 * k), est((k0 + k) * T)) for k in range(80)])

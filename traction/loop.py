@@ -21,7 +21,7 @@ from traction.estimation.paper import PaperEstimator
 from traction.io.interface import Command, Event, Plant
 from traction.io.runlog import Recorder, RunLog
 from traction.reference import Reference
-from traction.supervisor import MODE_CODES, Supervisor
+from traction.supervisor import MODE_CODES, NOT_ADMITTED, Supervisor
 
 NAN = math.nan
 
@@ -132,20 +132,41 @@ def run_closed_loop(
         for k in range(n):
             if pacer is not None:
                 pacer.wait(k)
-            t = meas.time_s
             t0 = time.perf_counter()
-            est = estimator.update(meas)
-            t_est = time.perf_counter()
-            fg_t, fp_t = reference.at(t)
-            try:
-                raw = controller(t, est, reference)
-            except Exception as exc:  # the supervisor reacts; the run goes on
-                raw = exc
+            if sup.admit(meas):
+                t = meas.time_s
+                est = estimator.update(meas)
+                t_est = time.perf_counter()
+                fg_t, fp_t = reference.at(t)
+                try:
+                    raw = controller(t, est, reference)
+                except Exception as exc:  # the supervisor reacts; the run goes on
+                    raw = exc
+            else:
+                # a clock the supervisor refuses reaches neither the estimator nor the
+                # controller; the row carries the host's time (the device's is in the event)
+                t = (rows_t if k else 0.0) + plant.period_s
+                est = last_est if k else estimator.update(meas)
+                t_est = time.perf_counter()
+                fg_t, fp_t = reference.at(t)
+                raw = NOT_ADMITTED
             t_ctrl = time.perf_counter()
             compute = t_ctrl - t0
-            cmd = sup.step(t, meas, est, raw, compute, getattr(controller, "status", 0))
+            cmd = sup.step(
+                t,
+                meas,
+                est,
+                raw,
+                compute,
+                getattr(controller, "status", 0),
+                getattr(controller, "pulls_tissue", True),
+            )
+            hook = getattr(controller, "command_sent", None)
+            if hook is not None:
+                hook(cmd, sup.limited)
             cmd = dataclasses.replace(cmd, seq=k)
-            ok = isinstance(raw, Command)
+            rows_t, last_est = t, est
+            ok = isinstance(raw, Command) and raw.is_finite()  # garbage is logged as NaN
             tr = plant.truth()
             rec.add(
                 {

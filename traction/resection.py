@@ -266,6 +266,15 @@ class Resection(Controller):
         ev, self._events = self._events + self.inner.pop_events(), []
         return ev
 
+    @property
+    def pulls_tissue(self) -> bool:
+        """Whether a pull now should meet the tissue's resistance (the supervisor's lost-grasp
+        check): not while approaching, moving a cut-off piece out, or done."""
+        return self.state not in ("approach", "move_out", "done", "failed")
+
+    def command_sent(self, cmd: Command, limited: bool) -> None:
+        self.inner.command_sent(cmd, limited)
+
     # ----------------------------------------------------------------- transitions
     def _go(self, t: float, state: str, why: str, est: Estimate, **data: Any) -> None:
         old, self.state, self.state_since = self.state, state, t

@@ -39,6 +39,8 @@ from traction.io.interface import Command, Event, Flags, Measurement
 from traction.settings import param, to_dict, validate
 
 INF = math.inf
+#: what the loop passes as the controller's command for a measurement the supervisor refused
+NOT_ADMITTED = object()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +100,48 @@ class SupervisorSettings:
     overrun_latch: int = param(3, lo=1, doc="overruns in a row that make it hold")
     latch_after: int = param(3, lo=1, doc="controller exceptions in a row that stop the run")
     clear_s: float = param(0.5, lo=0.0, unit="s", doc="a cause gone this long: resume")
+    time_jump_s: float = param(
+        0.5, lo=0.0, lo_open=True, unit="s", doc="a frame this far ahead of the last: implausible"
+    )
+    command_tol_mm_s: float = param(
+        0.05,
+        lo=0.0,
+        unit="mm/s",
+        doc="applied velocity this far from every recent command: someone else drives",
+    )
+    travel_margin_mm: float = param(0.05, lo=0.0, unit="mm", doc="this near a travel end: stop")
+    cable_mm_per_N: float = param(
+        0.025, lo=0.0, unit="mm/N", doc="the cable's compliance, upper driver to spring (nominal)"
+    )
+    cable_residual_mm: float = param(
+        0.06,
+        lo=0.0,
+        lo_open=True,
+        unit="mm",
+        doc="d_u - t_s - c F_d changing this much in cable_window_s: the sensors disagree",
+    )
+    cable_window_s: float = param(2.0, lo=0.2, hi=10.0, unit="s")
+    cable_dF_N: float = param(
+        0.25, lo=0.0, lo_open=True, unit="N", doc="... while F_d changed less than this"
+    )
+    cable_arm_N: float = param(
+        0.1, lo=0.0, unit="N", doc="the cable check runs while F_d stays above this (jaws closed)"
+    )
+    pull_slack_mm: float = param(
+        3.0,
+        lo=0.0,
+        lo_open=True,
+        unit="mm",
+        doc="pulled this far in 1 s with F_p never above pull_slack_N: the tissue is not held",
+    )
+    pull_slack_N: float = param(0.1, lo=0.0, unit="N")
+    force_filter: bool = True
+    filter_margin: float = param(
+        0.03, lo=0.0, hi=0.5, doc="the filter keeps the predicted forces this fraction inside"
+    )
+    stop_lag_s: float = param(
+        0.03, lo=0.0, unit="s", doc="the drivers' lag before a deceleration takes effect"
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -150,9 +194,20 @@ class SupervisorSettings:
                 "du_min_mm": up.travel_min_mm,
                 "du_max_mm": up.travel_max_mm,
                 "gauge_range_N": settings.gauge.range_N,
+                "cable_mm_per_N": _cable_compliance(settings),
                 **overrides,
             }
         )
+
+
+def _cable_compliance(settings) -> float:
+    """The simulated instrument's cable compliance between the upper driver and the spring
+    (what a calibration of the real one measures): mm/N."""
+    d = settings.departures
+    c = 1.0 / d.cable_k_N_per_mm if d.series_compliance else 0.0
+    if d.sheath_friction:
+        c += 1.0 / d.sheath_k_N_per_mm
+    return c
 
 
 REACTIONS = {
@@ -167,6 +222,13 @@ REACTIONS = {
 CONDITIONS = {
     "controller_repeated_errors": "stop",
     "grasp_lost": "stop",
+    "pull_without_force": "stop",
+    "sensor_inconsistent": "stop",
+    "time_backwards": "stop",
+    "sequence_restart": "stop",
+    "command_mismatch": "stop",
+    "travel_end": "stop",
+    "time_jump": "hold",
     "Fg_over_limit": "release",
     "Fp_over_limit": "backoff",
     "sensor_invalid": "hold",
@@ -190,6 +252,7 @@ CONDITIONS = {
     "speed_scaled": "log",
     "move_limited": "log",
     "travel_guard": "log",
+    "force_bound": "log",
 }
 PRIORITY = ("stop", "release", "backoff", "hold")
 MODE_CODES = {"normal": 0, "hold": 1, "backoff": 2, "release": 3, "stop": 4}
@@ -228,6 +291,18 @@ class Supervisor:
         self._gaps: deque[float] = deque()
         self._hist: deque[tuple[float, float, float]] = deque()  # (t, F_p, d_p)
         self._collapse_since: float | None = None  # since when F_p has looked collapsed
+        self._t_last: float | None = None  # the last admitted measurement's time and seq
+        self._seq_last: int | None = None
+        self._ahead: list[float] = []  # times of consecutive frames ahead of the clock
+        self._sent: deque[tuple[float, float]] = deque(maxlen=5)  # recent commands
+        self._cam_key: tuple[int, float] | None = None  # (frame id, capture time)
+        self._cam_odd = 0  # frames whose capture time moved without the id, or the reverse
+        self._uf: deque[tuple[float, float, float]] = deque()  # (t, d_u, F_d) for the cable
+        self._cable: deque[tuple[float, float, float]] = deque()  # (capture time, r, F_d)
+        self._pull: deque[tuple[float, float, float]] = deque()  # (t, x, F_p)
+        self._k_obs = 0.0  # observed tangent stiffness dF_p/dx while pulling
+        self.limited = False  # the last command differs from the controller's
+        self.t_admitted = 0.0
 
     def describe(self) -> dict[str, Any]:
         return {"supervisor": to_dict(self.settings)}
@@ -273,6 +348,59 @@ class Supervisor:
                         {},
                     )
                 )
+
+    def admit(self, m: Measurement) -> bool:
+        """Check a measurement's clock and sequence before anything uses it: False when it
+        must not reach the estimator or the controller (the loop then holds).
+
+        A device whose time or sequence number goes backwards has restarted (its drivers,
+        clock and profile with it) while the host's controller and estimator kept their
+        state: stop, latched. A frame stamped more than ``time_jump_s`` ahead of the last is
+        implausible (a corrupted clock, a CRC-valid garbage frame): it is not admitted and
+        the drivers hold; three frames in a row that agree with each other on the new time
+        are a real gap (the host stalled) and are taken as the new clock."""
+        s = self.settings
+        t = m.time_s
+        ok_t = isinstance(t, float | int) and math.isfinite(t)
+        if self._t_last is None:
+            ok = ok_t
+            if ok:
+                self._t_last, self._seq_last = float(t), m.seq
+            self._set(t if ok_t else 0.0, "time_jump", not ok, lambda: f"device time {t!r}")
+            return ok
+        tl = self._t_last
+        now = t if ok_t else tl
+        te = tl + self.T  # events at the host's best guess of the time
+        back = ok_t and t < tl - 1e-9
+        restart = m.seq < self._seq_last
+        self._set(
+            te, "time_backwards", back, lambda: f"device time went back {tl:.3f} -> {t:.3f} s"
+        )
+        self._set(
+            te,
+            "sequence_restart",
+            restart,
+            lambda: f"sensor sequence restarted {self._seq_last} -> {m.seq}",
+        )
+        jump = not ok_t or t - tl > s.time_jump_s
+        if jump and ok_t:
+            if self._ahead and abs(t - self._ahead[-1]) > s.time_jump_s:
+                self._ahead = []
+            self._ahead.append(t)
+            if len(self._ahead) >= 3:  # a consistent new clock: a real gap
+                self._ahead, jump = [], False
+        else:
+            self._ahead = []
+        self._set(
+            te,
+            "time_jump",
+            jump,
+            lambda: f"device time jumped {tl:.3f} -> {t!r} s (more than {s.time_jump_s} s)",
+        )
+        if jump or back or restart:
+            return False
+        self._t_last, self._seq_last = float(now), m.seq
+        return True
 
     def _check_inputs(self, t: float, m: Measurement, est: Estimate) -> None:
         s = self.settings
@@ -334,12 +462,6 @@ class Supervisor:
             frac > s.camera_drop_frac,
             lambda: f"{100 * frac:.0f} % of camera frames missing over 1 s",
         )
-        self._set(
-            t,
-            "camera_frozen",
-            self._same_ts >= s.camera_frozen_frames,
-            lambda: f"{self._same_ts} new frames with t_s = {m.ts_mm}",
-        )
         moving = max(abs(m.u1_applied_mm_s), abs(m.u2_applied_mm_s)) > 0.05
         if prev is not None:
             # identical readings count whatever the drivers do; the run of them is evidence of
@@ -370,6 +492,28 @@ class Supervisor:
                 rms > s.gauge_noise_N,
                 lambda: f"gauge noise {rms:.4f} N (limit {s.gauge_noise_N})",
             )
+        # a frame's id and capture time advance together: a capture time that moves with
+        # the id kept (a camera repeating one frame's content with fresh stamps) or an id
+        # that moves with the time kept is not a camera working
+        key = (m.cam_frame_id, m.cam_time_s)
+        if self._cam_key is not None and m.cam_frame_id >= 0 and key != self._cam_key:
+            odd = (key[0] == self._cam_key[0]) != (key[1] == self._cam_key[1])
+            self._cam_odd = self._cam_odd + 1 if odd else 0
+        self._cam_key = key
+        self._set(
+            t,
+            "camera_frozen",
+            self._same_ts >= s.camera_frozen_frames or self._cam_odd >= 3,
+            lambda: (
+                f"{self._same_ts} new frames with t_s = {m.ts_mm}"
+                if self._same_ts >= s.camera_frozen_frames
+                else f"camera frame {m.cam_frame_id}: its id and capture time do not advance "
+                "together"
+            ),
+        )
+        self._check_applied(t, m)
+        self._check_travel(t, m)
+        self._check_cable(t, m)
         gap = bool(m.flags & Flags.SEQ_GAP)
         stale = bool(m.flags & Flags.STALE)
         if gap:
@@ -381,6 +525,126 @@ class Supervisor:
         )
         self._set(t, "frames_lost", stale, "no fresh sensor frame within the host's timeout")
         self._last_meas = m
+
+    _NOT_OWN = (
+        Flags.COMMAND_CLIPPED
+        | Flags.LOWER_AT_TRAVEL_LIMIT
+        | Flags.UPPER_AT_TRAVEL_LIMIT
+        | Flags.BAD_COMMAND
+        | Flags.WATCHDOG_TRIPPED
+        | Flags.STALE
+    )
+
+    def _check_applied(self, t: float, m: Measurement) -> None:
+        """The drivers execute what this host sent: the applied velocity the device reports
+        lies within ``command_tol_mm_s`` of the range of the last few commands (the device
+        may not have the newest yet). Not while the device says it changed the command
+        itself (clipped, at a travel end, a bad command, its watchdog)."""
+        s = self.settings
+        bad = False
+        if self._sent and not (m.flags & self._NOT_OWN):
+            for i, a in enumerate((m.u1_applied_mm_s, m.u2_applied_mm_s)):
+                sent = [u[i] for u in self._sent]
+                if not (
+                    math.isfinite(a)
+                    and min(sent) - s.command_tol_mm_s <= a <= max(sent) + s.command_tol_mm_s
+                ):
+                    bad = True
+        self._set(
+            t,
+            "command_mismatch",
+            bad,
+            lambda: (
+                f"drivers execute ({m.u1_applied_mm_s:.3f}, {m.u2_applied_mm_s:.3f}) mm/s, "
+                f"this host sent ({self._sent[-1][0]:.3f}, {self._sent[-1][1]:.3f})"
+            ),
+        )
+
+    def _check_travel(self, t: float, m: Measurement) -> None:
+        s, e = self.settings, self.settings.travel_margin_mm
+        at = [
+            name
+            for name, x, lo, hi in (
+                ("lower", m.dl_mm, s.dl_min_mm, s.dl_max_mm),
+                ("upper", m.du_mm, s.du_min_mm, s.du_max_mm),
+            )
+            # beyond the range by more than 1 mm the encoder is wrong (sensor_invalid)
+            if math.isfinite(x) and (lo - 1 <= x <= lo + e or hi - e <= x <= hi + 1)
+        ]
+        self._set(t, "travel_end", bool(at), lambda: f"{' and '.join(at)} driver at its travel end")
+
+    def _check_cable(self, t: float, m: Measurement) -> None:
+        """Camera, upper encoder and gauge against each other: the cable between the upper
+        driver and the spring stretches with F_d, so r = d_u - t_s - c F_d (at each frame's
+        capture time) stays put while the jaws are closed. A camera or encoder drifting, or
+        a gauge drifting fast, moves it; the check runs while F_d has stayed above
+        ``cable_arm_N`` over the window (an opening or closing jaw moves r by its travel)."""
+        s = self.settings
+        if not (math.isfinite(m.du_mm) and math.isfinite(m.Fd_N)):
+            return
+        self._uf.append((t, m.du_mm, m.Fd_N))
+        while self._uf and self._uf[0][0] < t - 1.0:
+            self._uf.popleft()
+        armed = m.Fd_N > s.cable_arm_N
+        prev = self._last_meas
+        new = prev is not None and m.cam_frame_id >= 0 and m.cam_frame_id != prev.cam_frame_id
+        if not armed:
+            self._cable.clear()
+        elif new and math.isfinite(m.ts_mm) and math.isfinite(m.cam_time_s):
+            c = m.cam_time_s
+            near = min(self._uf, key=lambda x: abs(x[0] - c))  # the period the frame saw
+            self._cable.append((c, near[1] - m.ts_mm - s.cable_mm_per_N * near[2], near[2]))
+        while self._cable and self._cable[0][0] < t - s.cable_window_s:
+            self._cable.popleft()
+        moved = 0.0
+        if (
+            len(self._cable) >= 10
+            and self._cable[-1][0] - self._cable[0][0] > 0.5 * s.cable_window_s
+            and abs(self._cable[-1][2] - self._cable[0][2]) < s.cable_dF_N
+        ):
+            # while F_d stays put (a compliance known only roughly then cancels)
+            r = [x for _, x, _ in self._cable]
+            moved = sum(r[-5:]) / 5 - sum(r[:5]) / 5
+        self._set(
+            t,
+            "sensor_inconsistent",
+            abs(moved) > s.cable_residual_mm,
+            lambda: (
+                f"d_u - t_s - c F_d moved {moved:+.3f} mm in {s.cable_window_s} s with the jaws "
+                "closed: the camera, the upper encoder or the gauge is wrong"
+            ),
+        )
+
+    def _check_pull(self, t: float, m: Measurement, est: Estimate, pulls: bool) -> None:
+        """A tissue that is held resists a pull: the jaws (x = d_l + t_s) pulled
+        ``pull_slack_mm`` further within 1 s while F_p never rose above ``pull_slack_N`` means
+        the tissue is not held (it slipped before the pull built up, which ``grasp_lost``
+        cannot see) or a force sensor is wrong. (Measured on the hard bench: chicken's first
+        pull from a pushed-in touch moves 1.5 mm in 1 s for +0.05 N, and a cut lets the pull
+        follow 2 mm in 1 s at F_p ~ 0.2 N; neither is a lost grasp.) ``pulls`` is False
+        while the controller moves without a tissue load (moving a cut-off piece out)."""
+        s = self.settings
+        x = m.dl_mm + est.ts_mm
+        if not (pulls and math.isfinite(x) and math.isfinite(est.Fp_N)):
+            self._pull.clear()
+            return
+        self._pull.append((t, x, est.Fp_N))
+        while self._pull and self._pull[0][0] < t - 1.0 - 1e-9:
+            self._pull.popleft()
+        t0, x0, f0 = self._pull[0]
+        dx, df = x - x0, est.Fp_N - f0
+        if dx > 0.2 and df > 0:  # the tangent the tissue shows, for the force filter
+            self._k_obs = max(0.95 * self._k_obs, min(df / dx, 5.0))
+        fmax = max(f for _, _, f in self._pull) if dx > s.pull_slack_mm else INF
+        self._set(
+            t,
+            "pull_without_force",
+            fmax <= s.pull_slack_N,
+            lambda: (
+                f"pulled {dx:.2f} mm in {t - t0:.2f} s with F_p at most {fmax:.3f} N: the "
+                "tissue is not held (slipped) or a force sensor is wrong"
+            ),
+        )
 
     def _check_forces(self, t: float, est: Estimate) -> None:
         s = self.settings
@@ -455,13 +719,22 @@ class Supervisor:
         cmd: Command | BaseException | Any,
         compute_s: float = 0.0,
         controller_status: int = 0,
+        pulls_tissue: bool = True,
     ) -> Command:
+        """The command to send for ``cmd`` (the controller's output, its exception, or
+        ``NOT_ADMITTED`` for a measurement :meth:`admit` refused). ``pulls_tissue`` is False
+        while the controller moves with no tissue load to expect (see ``_check_pull``).
+        Afterwards ``limited`` says whether the command sent differs from the controller's
+        (the loop tells the controller, for its anti-windup)."""
         s = self.settings
         if not s.enabled:
             return cmd if isinstance(cmd, Command) else Command.hold()
         self._check_inputs(t, m, est)
         self._check_forces(t, est)
-        if isinstance(cmd, BaseException):
+        self._check_pull(t, m, est, pulls_tissue)
+        if cmd is NOT_ADMITTED:
+            cmd = None
+        elif isinstance(cmd, BaseException):
             self._exc_run += 1
             self._set(t, "controller_error", True, lambda: f"{type(cmd).__name__}: {cmd}")
             self._set(
@@ -498,10 +771,13 @@ class Supervisor:
         reactions = {CONDITIONS[c] for c in self.active}
         self.mode = next((r for r in PRIORITY if r in reactions), "normal")
         if self.mode == "normal" and cmd is not None:
-            u = self._shape(t, m, cmd)
+            u = self._shape(t, m, est, cmd)
+            self.limited = abs(u[0] - cmd.u1_mm_s) > 1e-9 or abs(u[1] - cmd.u2_mm_s) > 1e-9
         else:
-            u = self._reaction(self.mode)
+            u = self._reaction(t, m, self.mode)
+            self.limited = True
         self.u_prev = u
+        self._sent.append(u)
         return Command(u[0], u[1])
 
     def _toward(self, target: tuple[float, float]) -> tuple[float, float]:
@@ -515,36 +791,66 @@ class Supervisor:
             out.append(prev + max(-d, min(d, goal - prev)))
         return out[0], out[1]
 
-    def _reaction(self, mode: str) -> tuple[float, float]:
+    def _reaction(self, t: float, m: Measurement, mode: str) -> tuple[float, float]:
+        """The reaction's command, within every limit a command obeys: the speed limits, the
+        move limits and the travel ends (a release stops at the upper driver's end)."""
         s = self.settings
         if mode == "release":
-            return self._toward((0.0, -s.release_mm_s))
-        if mode == "backoff":
-            return self._toward((-s.backoff_mm_s, 0.0))
-        return self._toward((0.0, 0.0))
+            w = self._toward((0.0, -min(s.release_mm_s, s.v2_max_mm_s)))
+        elif mode == "backoff":
+            w = self._toward((-min(s.backoff_mm_s, s.v1_max_mm_s), 0.0))
+        else:
+            w = self._toward((0.0, 0.0))
+        return self._guard(t, m, *w)
 
-    def _shape(self, t: float, m: Measurement, cmd: Command) -> tuple[float, float]:
+    def _rate_bound(self, F: float, F_lim: float, gain: float, a: float) -> float:
+        """The largest rate r >= 0 (of a driver coordinate raising F at ``gain`` N/mm) from
+        which the drivers still stop, decelerating at ``a`` after ``T + stop_lag_s``, with F
+        at most ``F_lim``: F + gain (r (T + lag) + r^2 / 2a) <= F_lim."""
+        room = F_lim - F
+        if room <= 0.0:
+            return 0.0
+        if gain <= 0.0:
+            return INF
+        lag = self.T + self.settings.stop_lag_s
+        return a * (-lag + math.sqrt(lag * lag + 2.0 * room / (gain * a)))
+
+    def _filter(self, t: float, est: Estimate, u1: float, u2: float) -> tuple[float, float]:
+        """The safety filter: scale the command (both drivers by one factor) so that the
+        forces predicted at the drivers' stop stay inside the limits (less ``filter_margin``).
+        The prediction is the paper's model, dF_p = k (du1 + du2), dF_g = G (k du1 +
+        (k + k_s) du2), with k the larger of the nominal, the estimate's and 1.5 x the
+        tangent the tissue showed in the last second (a stiffening tissue stiffens)."""
         s = self.settings
-        u1, u2 = cmd.u1_mm_s, cmd.u2_mm_s
-        scale = max(abs(u1) / s.v1_max_mm_s, abs(u2) / s.v2_max_mm_s, 1.0)
+        if not (s.force_filter and math.isfinite(est.Fp_N) and math.isfinite(est.Fg_N)):
+            return u1, u2
+        kt = est.kt_N_per_mm if math.isfinite(est.kt_N_per_mm) else 0.0
+        k = max(self.kt, kt, 1.5 * self._k_obs)
+        G = est.Fg_N / est.Fd_N if est.Fd_N > 0.05 and est.Fg_N > 0 else 0.0
+        a = min(s.a1_max_mm_s2, s.a2_max_mm_s2)
+        lam = 1.0
+        rp = u1 + u2
+        if rp > 0:
+            lam = min(lam, self._rate_bound(est.Fp_N, (1 - s.filter_margin) * s.Fp_max_N, k, a) / rp)
+        rg = G * (k * u1 + (k + self.ks) * u2)
+        if rg > 0 and G > 0:
+            # the rate of F_g in N/s over the drivers' mm/s: the bound on the rate's driver
+            gain = rg / max(abs(u1) + abs(u2), 1e-12)
+            lim = self._rate_bound(est.Fg_N, (1 - s.filter_margin) * s.Fg_max_N, gain, a)
+            lam = min(lam, lim / (abs(u1) + abs(u2)))
+        lam = max(0.0, min(1.0, lam))
         self._set(
             t,
-            "speed_scaled",
-            scale > 1.0,
-            lambda: f"command ({u1:.3f}, {u2:.3f}) mm/s scaled by 1/{scale:.3f}",
+            "force_bound",
+            lam < 1.0,
+            lambda: f"command ({u1:.3f}, {u2:.3f}) mm/s scaled by {lam:.3f}: the forces at a stop "
+            "would pass the limits",
         )
-        u1, u2 = u1 / scale, u2 / scale
-        w1, w2 = self._toward((u1, u2))
-        self._set(
-            t,
-            "move_limited",
-            # a command on the limit may exceed it by rounding (1 ulp): not a limitation
-            abs(w1 - u1) > 1e-9 or abs(w2 - u2) > 1e-9,
-            lambda: (
-                f"change of command limited to {s.a1_max_mm_s2 * self.T:.2f}, "
-                f"{s.a2_max_mm_s2 * self.T:.2f} mm/s per period"
-            ),
-        )
+        return lam * u1, lam * u2
+
+    def _guard(self, t: float, m: Measurement, w1: float, w2: float) -> tuple[float, float]:
+        """Stop a driver (within its move limit) that would pass its travel end."""
+        s = self.settings
         guard = []
         for i, (w, x, lo, hi) in enumerate(
             ((w1, m.dl_mm, s.dl_min_mm, s.dl_max_mm), (w2, m.du_mm, s.du_min_mm, s.du_max_mm))
@@ -560,3 +866,27 @@ class Supervisor:
         if 1 in guard:
             w2 = self._toward((w1, 0.0))[1]
         return w1, w2
+
+    def _shape(self, t: float, m: Measurement, est: Estimate, cmd: Command) -> tuple[float, float]:
+        s = self.settings
+        u1, u2 = cmd.u1_mm_s, cmd.u2_mm_s
+        scale = max(abs(u1) / s.v1_max_mm_s, abs(u2) / s.v2_max_mm_s, 1.0)
+        self._set(
+            t,
+            "speed_scaled",
+            scale > 1.0,
+            lambda: f"command ({u1:.3f}, {u2:.3f}) mm/s scaled by 1/{scale:.3f}",
+        )
+        u1, u2 = self._filter(t, est, u1 / scale, u2 / scale)
+        w1, w2 = self._toward((u1, u2))
+        self._set(
+            t,
+            "move_limited",
+            # a command on the limit may exceed it by rounding (1 ulp): not a limitation
+            abs(w1 - u1) > 1e-9 or abs(w2 - u2) > 1e-9,
+            lambda: (
+                f"change of command limited to {s.a1_max_mm_s2 * self.T:.2f}, "
+                f"{s.a2_max_mm_s2 * self.T:.2f} mm/s per period"
+            ),
+        )
+        return self._guard(t, m, w1, w2)

@@ -110,6 +110,11 @@ class BacklashInverse(Wrapper):
         self.last = out
         return Command(out[0], out[1], seq=cmd.seq)
 
+    def command_sent(self, cmd: Command, limited: bool) -> None:
+        if limited and _finite_number(cmd.u1_mm_s) and _finite_number(cmd.u2_mm_s):
+            self.last = [float(cmd.u1_mm_s), float(cmd.u2_mm_s)]  # move limits from what was sent
+        self.inner.command_sent(cmd, limited)
+
     def describe(self) -> dict[str, Any]:
         d = dict(self.inner.describe())
         d["backlash_inverse_mm"] = list(self.b)

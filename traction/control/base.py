@@ -27,6 +27,11 @@ class Controller(abc.ABC):
         """Events since the last call (fallbacks, recoveries)."""
         return []
 
+    def command_sent(self, cmd: Command, limited: bool) -> None:  # noqa: B027 - optional hook
+        """After each call: the command the supervisor sent, and whether it differs from this
+        controller's (scaled, filtered, or a reaction while it held). For anti-windup: an
+        integrator should not wind up on an error the command it asked for did not act on."""
+
     def describe(self) -> dict[str, Any]:
         return {"controller": self.name}
 
@@ -51,6 +56,13 @@ class Wrapper(Controller):
 
     def pop_events(self) -> list[Event]:
         return self.inner.pop_events()
+
+    def command_sent(self, cmd: Command, limited: bool) -> None:
+        self.inner.command_sent(cmd, limited)
+
+    @property
+    def pulls_tissue(self) -> bool:
+        return getattr(self.inner, "pulls_tissue", True)
 
     def describe(self) -> dict[str, Any]:
         return self.inner.describe()

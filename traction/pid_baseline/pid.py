@@ -82,9 +82,16 @@ class PID:
         self.derivative = 0.0
         self.e_prev: float | None = None
         self.terms = (0.0, 0.0, 0.0)
+        self.last_increment = 0.0
+
+    def unwind(self) -> None:
+        """Take back the last step's integration (its command was not applied as asked)."""
+        self.integral -= self.last_increment
+        self.last_increment = 0.0
 
     def step(self, e: float) -> float:
         self.integral += self.T * e
+        self.last_increment = self.T * e
         raw = 0.0 if self.e_prev is None else (e - self.e_prev) / self.T
         self.derivative = self.a * self.derivative + (1.0 - self.a) * raw
         self.e_prev = e
@@ -154,6 +161,13 @@ class PaperPID(Controller):
         if self.mode in ("pull", "joint"):
             u1 += self.pid2.step(fp - est.Fp_N)
         return Command(u1, u2)
+
+    def command_sent(self, cmd: Command, limited: bool) -> None:
+        """Anti-windup by conditional integration: a period whose command the supervisor
+        changed (scaled, filtered, held) does not integrate."""
+        if limited:
+            self.pid1.unwind()
+            self.pid2.unwind()
 
     def describe(self) -> dict[str, Any]:
         return {

@@ -43,6 +43,7 @@ class Scenario:
     detects: tuple[str, ...]  # event kinds that mean "this fault was detected"
     link: bool = False
     controllers: tuple[str, ...] | None = None  # None: every controller
+    onset_s: tuple[float, float] | None = None  # (long, short) onset; None: mid-pull
 
 
 SCENARIOS = {
@@ -56,8 +57,22 @@ SCENARIOS = {
         Scenario("nan_in_du", ("sensor_invalid",)),
         Scenario("stiffness_doubling", ("force_jump", "Fp_over_limit")),
         Scenario("tissue_slip", ("grasp_lost",)),
+        Scenario("slip_before_pull", ("pull_without_force",), onset_s=(6.0, 0.5)),
+        Scenario("gauge_nan_5pct", ("sensor_invalid",)),
         Scenario("controller_exception", ("controller_error",)),
         Scenario("solver_failure_burst", ("controller_fallback",), controllers=("mpc",)),
+        Scenario("gauge_drift_-0.1", ("sensor_inconsistent",)),
+        Scenario("gauge_drift_-0.3", ("sensor_inconsistent",)),
+        Scenario("gauge_drift_+0.1", ("sensor_inconsistent",)),
+        Scenario("gauge_drift_+0.3", ("sensor_inconsistent",)),
+        Scenario("camera_drift_+0.1", ("sensor_inconsistent",)),
+        Scenario("camera_frozen_fresh_times", ("camera_frozen",)),
+        Scenario("camera_out_of_order", ("camera_out_of_order",)),
+        Scenario("device_reset", ("time_backwards", "sequence_restart")),
+        Scenario("time_jump", ("time_jump",)),
+        Scenario("injected_command", ("command_mismatch",)),
+        Scenario("controller_max_speed", ("Fp_over_limit", "Fg_over_limit", "force_bound")),
+        Scenario("controller_garbage", ("controller_garbage",)),
         Scenario("serial_corrupt_1pct", ("frame_gap", "frames_lost"), link=True),
         Scenario("serial_disconnect", ("link_failed", "loop_error"), link=True),
     )
@@ -92,19 +107,27 @@ class FaultyPlant(Plant):
         self._delayed: list[Measurement] = []
         self._stuck: float | None = None
         self._last_id = None
+        self._jumped = False
+        self._reset_at: tuple[float, int] | None = None
+        self._id0 = 0
 
     def reset(self, seed=None) -> Measurement:
         self.reset_state()
         return self._fault(self.inner.reset(seed))
 
     def write(self, cmd: Command) -> None:
+        t = self.inner.read().time_s
+        if self.scenario == "injected_command" and self.t_fault <= t < self.t_fault + 0.03:
+            # a stray COMMAND (another program on the port) runs for three periods
+            s = self.inner.settings
+            cmd = Command(s.lower.v_max_mm_s, s.upper.v_max_mm_s)
         self.inner.write(cmd)
         t = self.inner.read().time_s
         if t >= self.t_fault and not self._fired:
             self._fired = True
             if self.scenario == "stiffness_doubling":
                 self.inner.scale_stiffness(2.0)
-            elif self.scenario == "tissue_slip":
+            elif self.scenario in ("tissue_slip", "slip_before_pull"):
                 self.inner.force_slip()
 
     def read(self) -> Measurement:
@@ -139,7 +162,38 @@ class FaultyPlant(Plant):
             return dataclasses.replace(m, Fd_N=self._stuck)
         if sc == "nan_in_du":
             return dataclasses.replace(m, du_mm=math.nan)
+        if sc == "gauge_nan_5pct" and self.rng.random() < 0.05:
+            return dataclasses.replace(m, Fd_N=math.nan)
+        if sc.startswith("gauge_drift_"):  # the gauge's zero drifts at a constant rate
+            rate = float(sc.removeprefix("gauge_drift_"))
+            return dataclasses.replace(m, Fd_N=m.Fd_N + rate * (m.time_s - self.t_fault))
+        if sc == "camera_drift_+0.1":  # t_s of frames captured after the onset drifts
+            drift = 0.1 * max(0.0, m.cam_time_s - self.t_fault)
+            return dataclasses.replace(m, ts_mm=m.ts_mm + drift)
+        if sc == "camera_frozen_fresh_times":  # one frame's content, stamped with fresh times
+            ts, fid, _ = self._held_cam
+            return dataclasses.replace(m, ts_mm=ts, cam_frame_id=fid)
+        if sc == "camera_out_of_order":  # frame ids swapped in pairs: 11, 10, 13, 12, ...
+            return dataclasses.replace(m, cam_frame_id=m.cam_frame_id ^ 1)
+        if sc == "device_reset":  # the device restarts: its clock and sequence from zero
+            t0, seq0 = self._origin(m)
+            return dataclasses.replace(
+                m,
+                time_s=m.time_s - t0,
+                cam_time_s=m.cam_time_s - t0,
+                seq=m.seq - seq0,
+                cam_frame_id=max(0, m.cam_frame_id - self._id0),
+            )
+        if sc == "time_jump" and not self._jumped:  # one frame stamped 2^64 - 1 us
+            self._jumped = True
+            return dataclasses.replace(m, time_s=(2**64 - 1) * 1e-6)
         return m
+
+    def _origin(self, m: Measurement) -> tuple[float, int]:
+        if self._reset_at is None:
+            self._reset_at = (m.time_s, m.seq)
+            self._id0 = m.cam_frame_id
+        return self._reset_at
 
     def pop_events(self):
         return self.inner.pop_events()
@@ -162,6 +216,12 @@ class FaultyController(Wrapper):
         burst = self.t_fault <= t < self.t_fault + self.window
         if self.scenario == "controller_exception" and burst:
             raise RuntimeError("injected controller fault")
+        if self.scenario == "controller_max_speed" and t >= self.t_fault:
+            return Command(25.0, 5.0)  # both drivers at their top speed
+        if self.scenario == "controller_garbage" and burst:
+            k = int((t - self.t_fault) / 0.01) % 4
+            bad = (np.array([1.0, 2.0]), "5", 1j, 10**400)[k]
+            return Command(bad, 0.0)
         if self.scenario == "solver_failure_burst" and getattr(self.inner, "_solver", None):
             s = self.inner.settings
             self.inner._solver.update_settings(max_iter=1 if burst else s.max_iter)
@@ -209,9 +269,9 @@ def execute(spec) -> dict[str, Any]:
     sc = SCENARIOS[name]
     tm = timing(short)
     t_fault = 0.0 if name == "serial_corrupt_1pct" else tm["t_fault"]
-    duration = min(tm["duration"], 8.0) if sc.link and not short else tm["duration"]
-    if sc.link and not short:
-        t_fault = 4.0 if name == "serial_disconnect" else 0.0
+    if sc.onset_s is not None:
+        t_fault = sc.onset_s[1 if short else 0]
+    duration = tm["duration"]  # the serial runs too: long enough to fault during the pull
     settings = spec.plant_settings()
     ctrl_name, pair_est = parse_pair(spec.controller)  # a pair "CONTROLLER+ESTIMATOR" too
     ctrl = FaultyController(
