@@ -589,11 +589,14 @@ def cmd_codegen(args: argparse.Namespace) -> int:
 
 
 def cmd_emulate(args: argparse.Namespace) -> int:
-    from traction.io.emulator import serve
+    from traction.io.emulator import check_rates, serve
 
     if args.pty and args.port:
         raise ValueError("give --pty or --port PATH, not both")
-    return serve(args)
+    check_rates(args.rate, args.lockstep, ("--rate", "--lockstep"))
+    # the plant as simulate/run build it (--preset, --config, --theta); --rate here is the
+    # sensor rate, not the loop rate, so it stays out of the plant settings
+    return serve(args, _plant_settings(argparse.Namespace(**{**vars(args), "rate": None})))
 
 
 def cmd_run(args: argparse.Namespace) -> int:

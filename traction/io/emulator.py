@@ -10,6 +10,11 @@ Watchdog: a command holds for its own ``watchdog_ms``; when none follows in time
 stop, and the device sends FAULT(watchdog) and STOP(watchdog) once. A non-finite command
 stops the drivers (FAULT bad command). Fault injection on what the device sends: drop or
 corrupt bytes at a rate, delay frames, stall (send nothing) for a while, disconnect (close).
+
+``traction emulate`` (:func:`serve`) checks its options before it opens anything: a sensor
+rate of 1..65535 Hz (the HELLO's u16), a positive lockstep period, and a ``--link`` path in
+an existing folder that is free or already a symlink (a file or folder there is refused,
+never replaced); the link is removed on exit if it still points to this emulator's pty.
 """
 
 from __future__ import annotations
@@ -44,6 +49,28 @@ class EmulatorFaults:
 
     def __post_init__(self) -> None:
         validate(self)
+
+
+MAX_RATE_HZ = 65535  # the HELLO's sensor_rate_hz is a u16
+
+
+def check_rates(
+    rate_hz: float, lockstep_s: float | None, names: tuple[str, str] = ("rate_hz", "lockstep_s")
+) -> None:
+    """Raise ``ValueError`` unless the sensor rate is 1..65535 Hz and the lockstep period
+    (if any) finite and > 0; ``names`` are the options' names in the message."""
+    if not _in(rate_hz, 1.0, MAX_RATE_HZ):
+        raise ValueError(f"{names[0]} {rate_hz!r}: the sensor rate must be 1..{MAX_RATE_HZ} Hz")
+    if lockstep_s is not None and not _in(lockstep_s, 0.0, math.inf, lo_open=True):
+        raise ValueError(f"{names[1]} {lockstep_s!r}: the lockstep period must be finite and > 0 s")
+
+
+def _in(x: object, lo: float, hi: float, lo_open: bool = False) -> bool:
+    try:
+        v = float(x)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return False
+    return math.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi
 
 
 class PtyTransport:
@@ -97,7 +124,7 @@ class SerialTransport:
     def __init__(self, port: str, baudrate: int) -> None:
         import serial
 
-        self.ser = serial.serial_for_url(port, baudrate=baudrate, timeout=0)
+        self.ser = serial.serial_for_url(port, baudrate=baudrate, timeout=0, exclusive=True)
         self.path = port
         self.closed = False
 
@@ -126,6 +153,7 @@ class Emulator:
         seed: int = 0,
         device_id: int = 0x7AC7,
     ) -> None:
+        check_rates(rate_hz, lockstep_s)
         self.transport = transport
         self.rate_hz = rate_hz
         self.lockstep_s = lockstep_s
@@ -323,14 +351,65 @@ class Emulator:
             self.transport.close()
 
 
-def serve(args) -> int:
-    """``traction emulate``: run until interrupted or disconnected."""
+def _check_link(link: Path) -> None:
+    """Refuse a ``--link`` that cannot be made or would replace something: its folder must
+    exist, and the path be free or a symlink (never a file or a folder)."""
+    if not link.parent.is_dir():
+        raise ValueError(f"--link {link}: folder {link.parent} does not exist")
+    if link.is_symlink():
+        return
+    if link.exists():
+        kind = "folder" if link.is_dir() else "file"
+        raise ValueError(f"--link {link}: a {kind} exists there; only a symlink is replaced")
+
+
+def _make_link(link: Path, target: str) -> None:
+    """Point ``link`` at ``target`` atomically (a fresh temporary symlink renamed over it)."""
+    for k in range(100):
+        tmp = link.with_name(f".{link.name}.{os.getpid()}.{k}.tmp")
+        try:
+            tmp.symlink_to(target)
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise ValueError(f"--link {link}: cannot make the symlink: {exc}") from None
+        break
+    else:
+        raise ValueError(f"--link {link}: no free temporary name next to it")
+    try:
+        _check_link(link)  # again: something may have appeared since the first check
+        os.replace(tmp, link)
+    except (OSError, ValueError) as exc:
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, ValueError):
+            raise
+        raise ValueError(f"--link {link}: cannot make the symlink: {exc}") from None
+
+
+def _remove_link(link: Path, target: str) -> None:
+    """Remove ``link`` if it is still our symlink (a newer emulator may have taken it)."""
+    try:
+        if link.is_symlink() and os.readlink(link) == target:
+            link.unlink()
+    except OSError:
+        pass
+
+
+def serve(args, settings: PlantSettings | None = None) -> int:
+    """``traction emulate``: run until interrupted or disconnected. ``settings``: the plant
+    (the CLI's preset, ``--config`` and ``--theta``); by default ``args.preset`` and
+    ``args.theta``."""
     from traction.io.sim_settings import preset
     from traction.settings import override
 
-    settings = preset(args.preset)
-    if args.theta is not None:
-        settings = override(settings, {"forceps": {"theta_deg": args.theta}}, "plant")
+    check_rates(args.rate, args.lockstep, ("--rate", "--lockstep"))
+    link = Path(args.link) if args.link else None
+    if link is not None:
+        _check_link(link)
+    if settings is None:
+        settings = preset(args.preset)
+        if args.theta is not None:
+            settings = override(settings, {"forceps": {"theta_deg": args.theta}}, "plant")
     faults = EmulatorFaults(
         drop_rate=args.drop_rate,
         corrupt_rate=args.corrupt_rate,
@@ -339,21 +418,27 @@ def serve(args) -> int:
         stall_for_s=args.stall_for,
         disconnect_at_s=args.disconnect_at,
     )
-    transport = SerialTransport(args.port, args.baud) if args.port else PtyTransport()
-    if args.link:
-        link = Path(args.link)
-        tmp = link.with_name(link.name + ".tmp")
-        tmp.unlink(missing_ok=True)
-        tmp.symlink_to(transport.path)
-        tmp.replace(link)
-    emu = Emulator(
-        transport,
-        settings,
-        rate_hz=args.rate,
-        lockstep_s=args.lockstep,
-        faults=faults,
-        seed=args.seed,
-    )
+    if args.port:
+        try:
+            transport = SerialTransport(args.port, args.baud)
+        except (OSError, ValueError) as exc:  # serial.SerialException is an OSError
+            raise ValueError(f"--port {args.port}: cannot open: {exc}") from None
+    else:
+        transport = PtyTransport()
+    try:
+        if link is not None:
+            _make_link(link, transport.path)
+        emu = Emulator(
+            transport,
+            settings,
+            rate_hz=args.rate,
+            lockstep_s=args.lockstep,
+            faults=faults,
+            seed=args.seed,
+        )
+    except BaseException:
+        transport.close()
+        raise
     print(f"device: {args.link or transport.path}", flush=True)
     import signal
 
@@ -362,6 +447,9 @@ def serve(args) -> int:
         emu.run()
     except KeyboardInterrupt:
         pass
+    finally:
+        if link is not None:
+            _remove_link(link, transport.path)
     dropped = getattr(transport, "dropped_bytes", 0)
     print(
         f"emulator stopped: {emu.stats}, decoder errors {emu.decoder.errors}, "
