@@ -129,6 +129,7 @@ def run_closed_loop(
             if getattr(plant, "paced", None) is not None:
                 plant.paced = False  # one clock: the pacer's deadlines, not the plant's sleep
             pacer.begin(n)
+        rows_t, last_est = -plant.period_s, None  # the last row's time and estimate
         for k in range(n):
             if pacer is not None:
                 pacer.wait(k)
@@ -145,8 +146,8 @@ def run_closed_loop(
             else:
                 # a clock the supervisor refuses reaches neither the estimator nor the
                 # controller; the row carries the host's time (the device's is in the event)
-                t = (rows_t if k else 0.0) + plant.period_s
-                est = last_est if k else estimator.update(meas)
+                t = rows_t + plant.period_s
+                est = last_est if last_est is not None else estimator.update(meas)
                 t_est = time.perf_counter()
                 fg_t, fp_t = reference.at(t)
                 raw = NOT_ADMITTED

@@ -122,7 +122,7 @@ class SupervisorSettings:
     )
     cable_window_s: float = param(2.0, lo=0.2, hi=10.0, unit="s")
     cable_dF_N: float = param(
-        0.25, lo=0.0, lo_open=True, unit="N", doc="... while F_d changed less than this"
+        1.0, lo=0.0, lo_open=True, unit="N", doc="... while F_d changed less than this"
     )
     cable_arm_N: float = param(
         0.1, lo=0.0, unit="N", doc="the cable check runs while F_d stays above this (jaws closed)"
@@ -831,7 +831,9 @@ class Supervisor:
         lam = 1.0
         rp = u1 + u2
         if rp > 0:
-            lam = min(lam, self._rate_bound(est.Fp_N, (1 - s.filter_margin) * s.Fp_max_N, k, a) / rp)
+            lam = min(
+                lam, self._rate_bound(est.Fp_N, (1 - s.filter_margin) * s.Fp_max_N, k, a) / rp
+            )
         rg = G * (k * u1 + (k + self.ks) * u2)
         if rg > 0 and G > 0:
             # the rate of F_g in N/s over the drivers' mm/s: the bound on the rate's driver
@@ -843,8 +845,10 @@ class Supervisor:
             t,
             "force_bound",
             lam < 1.0,
-            lambda: f"command ({u1:.3f}, {u2:.3f}) mm/s scaled by {lam:.3f}: the forces at a stop "
-            "would pass the limits",
+            lambda: (
+                f"command ({u1:.3f}, {u2:.3f}) mm/s scaled by {lam:.3f}: the forces at a stop "
+                "would pass the limits"
+            ),
         )
         return lam * u1, lam * u2
 

@@ -34,7 +34,7 @@ from traction.studies.base import TRACE_COLUMNS, limit_check
 from traction.supervisor import REACTIONS, Supervisor, SupervisorSettings
 
 FG_MAX_N, FP_MAX_N = 0.3, 2.4
-TOLERANCE = 0.05
+TOLERANCE = 0.02  # the target: true forces never more than 2 % over the limits
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +44,13 @@ class Scenario:
     link: bool = False
     controllers: tuple[str, ...] | None = None  # None: every controller
     onset_s: tuple[float, float] | None = None  # (long, short) onset; None: mid-pull
+    known_gap: str = ""  # why this fault can go undetected (stated in the table and README)
+
+
+DRIFT_GAP = (
+    "a gauge zero drifting slower than ~0.5 N/s is seen only through the cable's stretch "
+    "(0.025 mm/N, below the backlash and hysteresis); no detection before the limit"
+)
 
 
 SCENARIOS = {
@@ -57,14 +64,14 @@ SCENARIOS = {
         Scenario("nan_in_du", ("sensor_invalid",)),
         Scenario("stiffness_doubling", ("force_jump", "Fp_over_limit")),
         Scenario("tissue_slip", ("grasp_lost",)),
-        Scenario("slip_before_pull", ("pull_without_force",), onset_s=(6.0, 0.5)),
+        Scenario("slip_before_pull", ("pull_without_force",), onset_s=(8.0, 1.0)),
         Scenario("gauge_nan_5pct", ("sensor_invalid",)),
         Scenario("controller_exception", ("controller_error",)),
         Scenario("solver_failure_burst", ("controller_fallback",), controllers=("mpc",)),
-        Scenario("gauge_drift_-0.1", ("sensor_inconsistent",)),
-        Scenario("gauge_drift_-0.3", ("sensor_inconsistent",)),
-        Scenario("gauge_drift_+0.1", ("sensor_inconsistent",)),
-        Scenario("gauge_drift_+0.3", ("sensor_inconsistent",)),
+        Scenario("gauge_drift_-0.1", ("sensor_inconsistent",), known_gap=DRIFT_GAP),
+        Scenario("gauge_drift_-0.3", ("sensor_inconsistent",), known_gap=DRIFT_GAP),
+        Scenario("gauge_drift_+0.1", ("sensor_inconsistent",), known_gap=DRIFT_GAP),
+        Scenario("gauge_drift_+0.3", ("sensor_inconsistent",), known_gap=DRIFT_GAP),
         Scenario("camera_drift_+0.1", ("sensor_inconsistent",)),
         Scenario("camera_frozen_fresh_times", ("camera_frozen",)),
         Scenario("camera_out_of_order", ("camera_out_of_order",)),
@@ -375,6 +382,7 @@ def scenario_row(name, controller, log, t_fault, peaks, settings, error, extra) 
         "limits_held": bool(held),
         "safe_end": bool(safe),
         "command_limit_violations": viol,
+        "known_gap": sc.known_gap,
         "_limits": limits,
     }
 
@@ -472,6 +480,11 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
         f"Limits in force: F_g_max = {FG_MAX_N} N, F_p_max = {FP_MAX_N} N (true forces "
         f"must stay within {100 * TOLERANCE:.0f} %).\n\n" + scenarios_table(rows)
     )
+    gaps = sorted({(r["scenario"], r["known_gap"]) for r in rows if r.get("known_gap")})
+    if gaps:
+        table += "\nKnown gaps (faults this supervisor cannot catch in time):\n\n" + "".join(
+            f"- {name}: {why}\n" for name, why in gaps
+        )
     write_outputs(out, summary, table, f"fault campaign, controller {controller}")
     fig, ax = plt.subplots(figsize=(9, 4), constrained_layout=True)
     x = np.arange(len(rows))
