@@ -4,9 +4,12 @@ Each control period it checks the inputs (measurement, estimate, the controller'
 compute time) and shapes the command. Every condition is an event in the run log when it
 starts (with its cause and the reaction) and when it clears. Reactions, in priority order:
 
-- **stop** (latched for the run): the controller raised ``latch_after`` times in a row, or the
-  grasp was lost (F_p collapsed while pulling): a controller that keeps failing, or a tissue
-  no longer held, needs the operator. The drivers decelerate to zero within the move limits.
+- **stop** (latched for the run): the controller raised ``latch_after`` times in a row; the
+  grasp was lost (F_p collapsed while pulling, or a pull met no force); the sensors disagree
+  (the cable relation between camera, upper encoder and gauge moved); the device's clock or
+  sequence went backwards (it restarted); the drivers execute a command this host did not
+  send; a driver is at its travel end. These need the operator. The drivers decelerate to
+  zero within the move limits.
 - **release** (F_g above F_g_max, or the spring beyond its sensing range): open the jaws
   slowly (u2 = -release speed) with the pull held (u1 = 0): F_g and F_s are raised only by
   the cable, so slackening it lowers them directly, and slowly so the tissue is not dropped.
@@ -22,8 +25,13 @@ starts (with its cause and the reaction) and when it clears. Reactions, in prior
   move limits and wait until the cause has been gone for ``clear_s``. Moving on bad data is
   the danger; standing still is safe for the tissue.
 - otherwise the controller's command, **scaled** (both drivers by one factor, so the
-  direction is kept) to the speed limits, with each driver's change limited to its move
-  limit and a driver stopped before its travel end.
+  direction is kept) to the speed limits, then by the **force filter** (so the forces
+  predicted at the drivers' stop stay inside the limits), with each driver's change limited
+  to its move limit and a driver stopped before its travel end. Every reaction obeys the same
+  speed, move and travel limits.
+
+A measurement whose device time is implausible (more than ``time_jump_s`` ahead) is refused
+by :meth:`Supervisor.admit` before the estimator or the controller sees it (a hold).
 """
 
 from __future__ import annotations

@@ -6,52 +6,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from traction.estimation.paper import Estimate
 from traction.io import protocol as P
-from traction.io.interface import Measurement
 from traction.supervisor import SupervisorSettings
 
 SPEEDS = ("v1_max_mm_s", "v2_max_mm_s", "a1_max_mm_s2", "a2_max_mm_s2", "gauge_range_N")
 f32 = st.floats(width=32)  # NaN, inf, negatives, 3.4e38 included
-
-
-def meas(t, **kw):
-    """A healthy measurement at time t (10 ms steps, 30 Hz camera)."""
-    base = dict(
-        time_s=t,
-        seq=round(t / 0.01),
-        Fd_N=1.0,
-        ts_mm=0.3,
-        cam_frame_id=math.floor(t * 30 + 1e-9),
-        cam_time_s=math.floor(t * 30 + 1e-9) / 30 - 0.05,
-        dl_mm=0.0,
-        du_mm=0.3,
-        u1_applied_mm_s=0.0,
-        u2_applied_mm_s=0.0,
-    )
-    base.update(kw)
-    return Measurement(**base)
-
-
-def est(t, **kw):
-    """A healthy estimate, forces well inside the limits."""
-    base = dict(
-        time_s=t,
-        Fg_N=0.1,
-        Fp_N=0.5,
-        Fs_N=0.75,
-        Fd_N=1.25,
-        dp_mm=2.0,
-        ds_mm=1.7,
-        ts_mm=0.3,
-        kt_N_per_mm=0.25,
-        ct_N_s_per_mm=0.005,
-        camera_age_s=0.05,
-        healthy=True,
-        du_mm=0.3,
-    )
-    base.update(kw)
-    return Estimate(**base)
 
 
 def hello(**kw) -> P.Hello:
