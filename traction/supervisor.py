@@ -309,7 +309,8 @@ class Supervisor:
         self._cable: deque[tuple[float, float, float]] = deque()  # (capture time, r, F_d)
         self._pull: deque[tuple[float, float, float]] = deque()  # (t, x, F_p)
         self._k_obs = 0.0  # observed tangent stiffness dF_p/dx while pulling
-        self.limited = False  # the last command differs from the controller's
+        self.limited = False  # the last command was overridden (see step)
+        self._overrode = False
         self.t_admitted = 0.0
 
     def describe(self) -> dict[str, Any]:
@@ -732,8 +733,9 @@ class Supervisor:
         """The command to send for ``cmd`` (the controller's output, its exception, or
         ``NOT_ADMITTED`` for a measurement :meth:`admit` refused). ``pulls_tissue`` is False
         while the controller moves with no tissue load to expect (see ``_check_pull``).
-        Afterwards ``limited`` says whether the command sent differs from the controller's
-        (the loop tells the controller, for its anti-windup)."""
+        Afterwards ``limited`` says whether the supervisor overrode the controller's command
+        (a reaction, speed scaling, the force filter, a travel end; not the move limit alone):
+        the loop tells the controller, for its anti-windup."""
         s = self.settings
         if not s.enabled:
             return cmd if isinstance(cmd, Command) else Command.hold()
@@ -780,7 +782,7 @@ class Supervisor:
         self.mode = next((r for r in PRIORITY if r in reactions), "normal")
         if self.mode == "normal" and cmd is not None:
             u = self._shape(t, m, est, cmd)
-            self.limited = abs(u[0] - cmd.u1_mm_s) > 1e-9 or abs(u[1] - cmd.u2_mm_s) > 1e-9
+            self.limited = self._overrode
         else:
             u = self._reaction(t, m, self.mode)
             self.limited = True
@@ -889,7 +891,12 @@ class Supervisor:
             scale > 1.0,
             lambda: f"command ({u1:.3f}, {u2:.3f}) mm/s scaled by 1/{scale:.3f}",
         )
-        u1, u2 = self._filter(t, est, u1 / scale, u2 / scale)
+        v1, v2 = self._filter(t, est, u1 / scale, u2 / scale)
+        # the controller is told when the supervisor overrode its command (scaled, filtered,
+        # stopped at a travel end), not for the move limit alone: the drivers' acceleration
+        # is the plant's own, which the published PID was tuned with
+        overrode = scale > 1.0 or (v1, v2) != (u1 / scale, u2 / scale)
+        u1, u2 = v1, v2
         w1, w2 = self._toward((u1, u2))
         self._set(
             t,
@@ -901,4 +908,6 @@ class Supervisor:
                 f"{s.a2_max_mm_s2 * self.T:.2f} mm/s per period"
             ),
         )
-        return self._guard(t, m, w1, w2)
+        g1, g2 = self._guard(t, m, w1, w2)
+        self._overrode = overrode or (g1, g2) != (w1, w2)
+        return g1, g2
