@@ -203,3 +203,11 @@ def test_true_forces_stay_within_two_percent_of_the_limits(scenario):
     assert row["Fg_peak_N"] <= 1.02 * row["Fg_max_N"], row
     assert row["Fp_peak_N"] <= 1.02 * row["Fp_max_N"], row
     assert row["safe_end"], row
+
+
+def test_frames_repeating_one_absurd_stamp_are_never_taken_as_a_new_clock():
+    sup = Supervisor(S, T)
+    admitted_run(sup, stream(50))
+    bogus = [dataclasses.replace(m, time_s=(2**64 - 1) * 1e-6) for m, _ in stream(10, t0=0.5)]
+    assert not any(sup.admit(m) for m in bogus)
+    assert sup.admit(meas(0.6))  # the real clock, where it was

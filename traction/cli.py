@@ -156,15 +156,6 @@ def cmd_model(args: argparse.Namespace) -> int:
     return 0
 
 
-def _on_sigterm(signum, frame) -> None:
-    import signal
-
-    from traction.loop import Terminated
-
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the clean-up must not be cut short
-    raise Terminated("SIGTERM")
-
-
 def _save_tail(log) -> str:
     """Where the rows and events still in memory went, when ``--out`` failed."""
     import tempfile
@@ -186,7 +177,9 @@ def _run_and_report(args, plant, settings, limits) -> int:
 
     if threading.current_thread() is not threading.main_thread():
         return _run_and_report_inner(args, plant, settings, limits)
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    from traction.loop import sigterm_handler
+
+    previous = signal.signal(signal.SIGTERM, sigterm_handler)
     try:
         return _run_and_report_inner(args, plant, settings, limits)
     finally:

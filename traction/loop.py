@@ -44,6 +44,15 @@ class Terminated(KeyboardInterrupt):
     with status ``terminated``, the plant closed (a device gets its STOP)."""
 
 
+def sigterm_handler(signum, frame) -> None:
+    """A SIGTERM handler that ends a run like Ctrl-C (:class:`Terminated`), once: a second
+    SIGTERM during the clean-up is ignored."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Terminated("SIGTERM")
+
+
 def _finish(rec: Recorder, status: str) -> RunLog:
     log = rec.finish(status)
     if rec.write_error is not None:

@@ -366,7 +366,7 @@ class Supervisor:
         clock and profile with it) while the host's controller and estimator kept their
         state: stop, latched. A frame stamped more than ``time_jump_s`` ahead of the last is
         implausible (a corrupted clock, a CRC-valid garbage frame): it is not admitted and
-        the drivers hold; three frames in a row that agree with each other on the new time
+        the drivers hold; three frames in a row that advance from each other on the new time
         are a real gap (the host stalled) and are taken as the new clock."""
         s = self.settings
         t = m.time_s
@@ -393,7 +393,8 @@ class Supervisor:
         )
         jump = not ok_t or t - tl > s.time_jump_s
         if jump and ok_t:
-            if self._ahead and abs(t - self._ahead[-1]) > s.time_jump_s:
+            # a new clock counts when it advances: frames repeating one stamp do not
+            if self._ahead and not 0.0 < t - self._ahead[-1] <= s.time_jump_s:
                 self._ahead = []
             self._ahead.append(t)
             if len(self._ahead) >= 3:  # a consistent new clock: a real gap

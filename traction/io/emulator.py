@@ -46,6 +46,28 @@ class EmulatorFaults:
     stall_at_s: float = param(math.inf, lo=0.0, allow_inf=True, unit="s")
     stall_for_s: float = param(0.0, lo=0.0, unit="s", doc="send nothing for this long")
     disconnect_at_s: float = param(math.inf, lo=0.0, allow_inf=True, unit="s")
+    reset_at_s: float = param(
+        math.inf,
+        lo=0.0,
+        allow_inf=True,
+        unit="s",
+        doc="the device restarts: its clock, sequence and command from zero (the tissue stays)",
+    )
+    time_jump_at_s: float = param(
+        math.inf,
+        lo=0.0,
+        allow_inf=True,
+        unit="s",
+        doc="sensor frames stamped 2^64 - 1 us for 20 ms (a host reading every 10 ms sees one)",
+    )
+    inject_at_s: float = param(
+        math.inf,
+        lo=0.0,
+        allow_inf=True,
+        unit="s",
+        doc="stray COMMANDs at the drivers' top speed override the host's for 30 ms",
+    )
+    absurd_hello: bool = False  # the HELLO claims v_max 3.4e38 and a travel of 40..-40 mm
 
     def __post_init__(self) -> None:
         validate(self)
@@ -177,6 +199,7 @@ class Emulator:
             "stopped_on_disconnect": False,
         }
         self.truth_peaks = {"Fg_N": -math.inf, "Fp_N": -math.inf}
+        self._fired: set[str] = set()  # the one-shot faults done
         self._reset_run(seed)
 
     # ---------------------------------------------------------------- control
@@ -201,6 +224,8 @@ class Emulator:
         self.t0_wall = time.monotonic()
         self.ticks = 0
         self._pending: deque[tuple[float, bytes]] = deque()
+        self._t_off = 0.0  # device clock = plant time - this (a restart sets it)
+        self._fired = set()
 
     def hello(self) -> P.Hello:
         s = self.settings
@@ -211,12 +236,12 @@ class Emulator:
             camera_rate_hz=int(round(s.camera.rate_hz)),
             flags=int(s.reference.enabled),
             ks_N_per_mm=s.forceps.ks_N_per_mm,
-            v1_max_mm_s=s.lower.v_max_mm_s,
+            v1_max_mm_s=3.4e38 if self.faults.absurd_hello else s.lower.v_max_mm_s,
             v2_max_mm_s=s.upper.v_max_mm_s,
             a1_max_mm_s2=min(s.lower.a_max_mm_s2, 1e30),
             a2_max_mm_s2=min(s.upper.a_max_mm_s2, 1e30),
-            dl_min_mm=s.lower.travel_min_mm,
-            dl_max_mm=s.lower.travel_max_mm,
+            dl_min_mm=40.0 if self.faults.absurd_hello else s.lower.travel_min_mm,
+            dl_max_mm=-40.0 if self.faults.absurd_hello else s.lower.travel_max_mm,
             du_min_mm=s.upper.travel_min_mm,
             du_max_mm=s.upper.travel_max_mm,
             gauge_range_N=s.gauge.range_N,
@@ -254,11 +279,15 @@ class Emulator:
     def sensor_frame(self) -> P.Sensor:
         m = self.plant.read()
         fid = P.NO_FRAME if m.cam_frame_id < 0 else m.cam_frame_id
-        cam_us = 0 if math.isnan(m.cam_time_s) else int(round(m.cam_time_s * 1e6))
+        off = self._t_off
+        cam_us = 0 if math.isnan(m.cam_time_s) else max(0, int(round((m.cam_time_s - off) * 1e6)))
         flags = m.flags | (Flags.WATCHDOG_TRIPPED if self.tripped else 0)
+        time_us = int(round((m.time_s - off) * 1e6))
+        if 0.0 <= m.time_s - self.faults.time_jump_at_s < 0.02:
+            time_us = 2**64 - 1  # CRC-valid, and nonsense
         msg = P.Sensor(
             self.seq,
-            int(round(m.time_s * 1e6)),
+            time_us,
             m.Fd_N,
             m.ts_mm,
             m.Fg_ref_N,
@@ -306,7 +335,17 @@ class Emulator:
                 self.send(self.sensor_frame())
 
     def _advance(self) -> None:
-        """One tick of the device: watchdog, then the plant."""
+        """One tick of the device: its injected faults, the watchdog, then the plant."""
+        t, f = self._device_time(), self.faults
+        if t >= f.reset_at_s and "reset" not in self._fired:
+            # a brown-out: the firmware restarts (clock, sequence, command, watchdog), the
+            # instrument and the tissue stay where they are
+            self._fired.add("reset")
+            self._t_off, self.seq, self.cmd, self.cmd_seq = t, 0, (0.0, 0.0), None
+            self.watchdog_deadline = math.inf
+        if 0.0 <= t - f.inject_at_s < 0.03:  # another sender's commands win for 30 ms
+            s = self.settings
+            self.cmd = (s.lower.v_max_mm_s, s.upper.v_max_mm_s)
         if self._device_time() >= self.watchdog_deadline and not self.tripped:
             self.tripped = True
             self.cmd = (0.0, 0.0)

@@ -14,6 +14,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import shutil
+import signal
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -80,7 +84,13 @@ SCENARIOS = {
         Scenario("injected_command", ("command_mismatch",)),
         Scenario("controller_max_speed", ("Fp_over_limit", "Fg_over_limit", "force_bound")),
         Scenario("controller_garbage", ("controller_garbage",)),
+        Scenario("sigterm", ("terminated",)),
+        Scenario("unwritable_output", ("loop_error",)),
         Scenario("serial_corrupt_1pct", ("frame_gap", "frames_lost"), link=True),
+        Scenario("serial_device_reset", ("time_backwards", "sequence_restart"), link=True),
+        Scenario("serial_time_jump", ("time_jump",), link=True),
+        Scenario("serial_injected_command", ("command_mismatch",), link=True),
+        Scenario("serial_absurd_hello", ("run_refused",), link=True),
         Scenario("serial_disconnect", ("link_failed", "loop_error"), link=True),
     )
 }
@@ -136,6 +146,10 @@ class FaultyPlant(Plant):
                 self.inner.scale_stiffness(2.0)
             elif self.scenario in ("tissue_slip", "slip_before_pull"):
                 self.inner.force_slip()
+            elif self.scenario == "sigterm":  # the real signal, to this process
+                os.kill(os.getpid(), signal.SIGTERM)
+            elif self.scenario == "unwritable_output":  # the disk fills up under the log
+                _fill_disk_under(self.out_dir)
 
     def read(self) -> Measurement:
         return self._fault(self.inner.read())
@@ -212,6 +226,47 @@ class FaultyPlant(Plant):
         return {**self.inner.describe(), "fault": self.scenario, "t_fault": self.t_fault}
 
 
+def _fill_disk_under(folder: Path) -> None:
+    """Every file this process has open in ``folder`` now writes to /dev/full (ENOSPC on
+    every write, as a full disk; it works as root, where a read-only folder would not)."""
+    full = os.open("/dev/full", os.O_WRONLY)
+    try:
+        for fd in os.listdir("/proc/self/fd"):
+            try:
+                target = os.readlink(f"/proc/self/fd/{fd}")
+            except OSError:
+                continue
+            if Path(target).parent == Path(folder).resolve():
+                os.dup2(full, int(fd))
+    finally:
+        os.close(full)
+
+
+def _signal_run(plant, est, ctrl, ref, duration, seed, sup):
+    """A simulated run streamed to a temporary folder, under the CLI's SIGTERM handler (the
+    sigterm and unwritable-output scenarios judge what a stop leaves behind)."""
+    from traction.io.runlog import RunLog
+    from traction.loop import Terminated, sigterm_handler
+
+    out = Path(tempfile.mkdtemp(prefix="traction-fault-"))
+    plant.out_dir = out
+    previous = signal.signal(signal.SIGTERM, sigterm_handler)
+    error: BaseException | None = None
+    try:
+        try:
+            log = run_closed_loop(
+                plant, est, ctrl, ref, duration, seed=seed, supervisor=sup, out_dir=out
+            )
+        except Terminated as exc:
+            log, error = RunLog.load(out), exc
+        except LoopError as exc:
+            log, error = exc.runlog, exc
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        shutil.rmtree(out, ignore_errors=True)
+    return log, error
+
+
 class FaultyController(Wrapper):
     """Raises, or makes the MPC's solver fail, during a window after ``t_fault``."""
 
@@ -237,24 +292,33 @@ class FaultyController(Wrapper):
 
 def _serial_run(spec, settings, ctrl, est, sup, ref, t_fault, duration):
     from traction.io.emulator import Emulator, EmulatorFaults, PtyTransport
-    from traction.io.serial_plant import SerialPlant
+    from traction.io.serial_plant import SerialLinkError, SerialPlant
 
-    faults = (
-        EmulatorFaults(corrupt_rate=0.01)
-        if spec.extra["scenario"] == "serial_corrupt_1pct"
-        else EmulatorFaults(disconnect_at_s=t_fault)
-    )
+    faults = {
+        "serial_corrupt_1pct": EmulatorFaults(corrupt_rate=0.01),
+        "serial_disconnect": EmulatorFaults(disconnect_at_s=t_fault),
+        "serial_device_reset": EmulatorFaults(reset_at_s=t_fault),
+        "serial_time_jump": EmulatorFaults(time_jump_at_s=t_fault),
+        "serial_injected_command": EmulatorFaults(inject_at_s=t_fault),
+        "serial_absurd_hello": EmulatorFaults(absurd_hello=True),
+    }[spec.extra["scenario"]]
     tr = PtyTransport()
     emu = Emulator(tr, settings, faults=faults, seed=spec.seed).start()
     error = None
+    log = None
     try:
-        with SerialPlant(tr.path, period_s=settings.period_s) as plant:
-            try:
-                log = run_closed_loop(
-                    plant, est, ctrl, ref, duration, seed=spec.seed, supervisor=sup
-                )
-            except LoopError as exc:
-                log, error = exc.runlog, exc
+        try:
+            plant = SerialPlant(tr.path, period_s=settings.period_s)
+        except SerialLinkError as exc:  # refused before any command: nothing moved
+            error = exc
+        else:
+            with plant:
+                try:
+                    log = run_closed_loop(
+                        plant, est, ctrl, ref, duration, seed=spec.seed, supervisor=sup
+                    )
+                except LoopError as exc:
+                    log, error = exc.runlog, exc
     finally:
         time.sleep(0.05)
         emu.stop()
@@ -266,6 +330,7 @@ def _serial_run(spec, settings, ctrl, est, sup, ref, t_fault, duration):
             "peaks": dict(emu.truth_peaks),
             "device_stopped": m.u1_applied_mm_s == 0.0 and m.u2_applied_mm_s == 0.0,
             "stopped_on_disconnect": emu.stats["stopped_on_disconnect"],
+            "commands": emu.stats["commands"],
         },
     )
 
@@ -305,6 +370,12 @@ def execute(spec) -> dict[str, Any]:
     if sc.link:
         log, error, extra = _serial_run(spec, settings, ctrl, est, sup, ref, t_fault, duration)
         peaks = extra["peaks"]
+        if log is None:
+            return _refused(spec, name, error, extra)
+    elif name in ("sigterm", "unwritable_output"):
+        plant = FaultyPlant(SimulatedPlant(settings, seed=spec.seed), name, t_fault, spec.seed)
+        log, error = _signal_run(plant, est, ctrl, ref, duration, spec.seed, sup)
+        peaks = None
     else:
         plant = FaultyPlant(SimulatedPlant(settings, seed=spec.seed), name, t_fault, spec.seed)
         log = run_closed_loop(plant, est, ctrl, ref, duration, seed=spec.seed, supervisor=sup)
@@ -326,10 +397,50 @@ def execute(spec) -> dict[str, Any]:
     }
 
 
+def _refused(spec, name, error, extra) -> dict[str, Any]:
+    """A run the serial plant refused at its handshake: detected at once, nothing moved."""
+    peaks = {k: max(v, 0.0) for k, v in extra["peaks"].items()}
+    row = {
+        "scenario": name,
+        "controller": spec.controller,
+        "detected": True,
+        "detect_latency_s": 0.0,
+        "reaction": f"run refused before any command: {error}"[:200],
+        "Fg_peak_N": peaks["Fg_N"],
+        "Fp_peak_N": peaks["Fp_N"],
+        "Fg_max_N": FG_MAX_N,
+        "Fp_max_N": FP_MAX_N,
+        "limits_held": True,
+        "safe_end": extra["commands"] == 0 and extra["device_stopped"],
+        "command_limit_violations": 0,
+        "known_gap": "",
+    }
+    return {
+        "label": spec.label,
+        "theta_deg": spec.theta_deg,
+        "freq_hz": None,
+        "seed": spec.seed,
+        "metrics": {},
+        "trace": {},
+        "limits": {},
+        "events": [(0.0, "run_refused", str(error))],
+        "extra": spec.extra,
+        "scenario_row": row,
+    }
+
+
 def scenario_row(name, controller, log, t_fault, peaks, settings, error, extra) -> dict:
     sc = SCENARIOS[name]
-    hits = [e for e in log.events if e.kind in sc.detects and e.time_s >= t_fault - 1e-9]
+    # from the onset; a device's fault (a restart, a time jump) can fall up to one host period
+    # before the onset as the host stamps it (the last frame it admitted, plus a period)
+    since = t_fault - (settings.period_s if sc.link else 1e-9)
+    hits = [e for e in log.events if e.kind in sc.detects and e.time_s >= since]
     detected = bool(hits)
+    if name in ("sigterm", "unwritable_output"):
+        status = log.meta.get("status", "")
+        want = "terminated" if name == "sigterm" else "error: RunLogWriteError"
+        detected = error is not None and status.startswith(want)
+        hits = [e for e in log.events if e.source == "loop"]
     if name == "serial_disconnect" and error is not None:
         detected = True
         latency = max(0.0, float(log["t_s"][-1]) - t_fault)
@@ -338,7 +449,7 @@ def scenario_row(name, controller, log, t_fault, peaks, settings, error, extra) 
             "stops the drivers; the run ends with SerialLinkError"
         )
     elif detected:
-        latency = hits[0].time_s - t_fault
+        latency = max(0.0, hits[0].time_s - t_fault)  # a stop's event: the last row's time
         seq = []  # every reaction that followed, in order (e.g. hold, then a latched stop)
         for e in log.events:
             r = e.data.get("reaction") if e.source == "supervisor" else None
@@ -369,6 +480,14 @@ def scenario_row(name, controller, log, t_fault, peaks, settings, error, extra) 
             and held
             and not np.any(np.isnan(u1[end]) | np.isnan(u2[end]))
         )
+    if name in ("sigterm", "unwritable_output"):
+        reaction = (
+            "the loop ends like Ctrl-C: log status terminated, the plant closed (a device's STOP)"
+            if name == "sigterm"
+            else "the loop stops at the failed write: the plant closed (a device's STOP), "
+            "the rows still in memory kept"
+        )
+        safe = detected and len(log) > 0 and held
     return {
         "scenario": name,
         "controller": controller,
@@ -472,7 +591,9 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
 
     from traction.studies.base import base_summary, run_entry, write_outputs
 
-    summary = base_summary("faults", controller, [run_entry(r) for r in results])
+    # a run refused at its handshake has a scenario row but no log to summarize
+    ran = [r for r in results if r["metrics"]]
+    summary = base_summary("faults", controller, [run_entry(r) for r in ran])
     rows = [r["scenario_row"] for r in results]
     summary["scenarios"] = rows
     summary["all_safe"] = all(r["detected"] and r["limits_held"] and r["safe_end"] for r in rows)
