@@ -275,3 +275,14 @@ def test_a_cut_that_ends_at_the_collapse_counts_once():
     for _ in range(round(plant.bridge.cut_duration_s / plant.period_s) + 2):
         plant.write(Command(0.0, 0.0))
     assert plant.cut_off and plant.cuts == 1
+
+
+def test_a_piece_cut_free_mid_pull_is_not_taken_for_a_lost_grasp():
+    """Beef, locked upper driver, seed 0: the bridge is cut through during a pull, F_p falls
+    to ~0 while the pull goes on until the machine stops it (found in review: the
+    supervisor's pull-without-force check stopped this resection at 22 s; it succeeds)."""
+    from traction.studies.resection import ResectionSpec, execute
+
+    r = execute(ResectionSpec("beef", "pid-locked", 0))
+    assert r["outcome"] == "success" and r["final_state"] == "done", r["outcome"]
+    assert not [e for e in r.get("events", []) if "pull_without_force" in str(e)]

@@ -272,9 +272,12 @@ def test_shaped_commands_never_exceed_the_limits(u1, u2, p1, p2):
 
 def test_travel_guard_stops_a_driver_before_its_end():
     sup = Supervisor(S, T)
-    sup.u_prev = (5.0, 0.0)
-    m = meas(0.0, dl_mm=S.dl_max_mm - 0.08, u1_applied_mm_s=5.0)
-    c = sup.step(0.0, m, est(0.0), Command(5.0, 0.0))
+    run(sup, [(meas(k * T, dl_mm=S.dl_max_mm - 5.0), est(k * T)) for k in range(3)], Command(5, 0))
+    assert sup.u_prev == (5.0, 0.0)
+    kinds(sup)
+    m = meas(3 * T, dl_mm=S.dl_max_mm - 0.2, u1_applied_mm_s=5.0)
+    c = sup.step(3 * T, m, est(3 * T), Command(5.0, 0.0))
+    # at 5 mm/s it needs 5 (T + lag) + 5^2 / 2a = 0.23 mm to stop: it starts now
     assert c.u1_mm_s < 5.0 and "travel_guard" in kinds(sup)
     assert MODE_CODES[sup.mode] == 0
 
@@ -286,7 +289,7 @@ def test_a_stuck_gauge_stays_suspect_while_held_still_and_clears_when_it_reads_a
     def m(k, **kw):  # a live camera (its t_s changes), so only the gauge is at fault
         return meas(k * T, ts_mm=0.3 + 1e-4 * k, **kw)
 
-    steps = [(m(k, Fd_N=1.0, u1_applied_mm_s=1.0), est(k * T)) for k in range(n + 1)]
+    steps = [(m(k, Fd_N=1.0, u1_applied_mm_s=float(k > 0)), est(k * T)) for k in range(n + 1)]
     steps += [(m(n + 1 + k, Fd_N=1.0), est((n + 1 + k) * T)) for k in range(200)]
     run(sup, steps[: n + 1], Command(1.0, 0.0))  # the drivers move...
     run(sup, steps[n + 1 :])  # ... then 2 s held still with the same reading

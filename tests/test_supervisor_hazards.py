@@ -8,10 +8,14 @@ simulated bench and judge the *true* forces.
 import dataclasses
 import math
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tests.test_supervisor import HOLD, S, T, est, kinds, meas, run
-from traction.io.interface import Command
+from traction.estimation.paper import Estimate
+from traction.io.interface import Command, Measurement
 from traction.supervisor import NOT_ADMITTED, Supervisor, SupervisorSettings
 
 
@@ -211,3 +215,113 @@ def test_frames_repeating_one_absurd_stamp_are_never_taken_as_a_new_clock():
     bogus = [dataclasses.replace(m, time_s=(2**64 - 1) * 1e-6) for m, _ in stream(10, t0=0.5)]
     assert not any(sup.admit(m) for m in bogus)
     assert sup.admit(meas(0.6))  # the real clock, where it was
+
+
+# ------------------------------------------------------------------ found in review
+def test_a_device_reporting_its_commands_late_is_no_mismatch_at_1_khz():
+    sup = Supervisor(S, 0.001)
+    sent = [(0.0, 0.0)]
+    for k in range(300):  # the device reports what it executes 16 periods (16 ms) late
+        a = sent[max(0, len(sent) - 17)]
+        m = live(k * 0.001, u1_applied_mm_s=a[0], u2_applied_mm_s=a[1], Fd_N=1.0 + 1e-4 * (k % 7))
+        c = sup.step(m.time_s, m, est(k * 0.001), Command(0.01 * k, 0.0))
+        sent.append((c.u1_mm_s, c.u2_mm_s))
+    assert "command_mismatch" not in sup.active and sup.mode == "normal"
+
+
+@pytest.mark.parametrize("v", [5.0, 25.0])
+def test_the_travel_guard_stops_a_fast_driver_before_its_end(v):
+    """Ideal drivers from 10 mm before the end at full speed: the guard decelerates in
+    time (it looks the stopping distance ahead), so the end is never reached."""
+    s = SupervisorSettings(stop_lag_s=0.0)
+    sup = Supervisor(s, T)
+    x, peak = s.dl_max_mm - 10.0, -math.inf
+    for k in range(300):
+        m = live(k * T, dl_mm=x, u1_applied_mm_s=sup.u_prev[0], u2_applied_mm_s=sup.u_prev[1])
+        # no tissue load to expect (else a pull meeting no force is a lost grasp)
+        e = est(k * T, Fp_N=0.0, Fg_N=0.0)
+        c = sup.step(m.time_s, m, e, Command(v, 0.0), pulls_tissue=False)
+        x += c.u1_mm_s * T
+        peak = max(peak, x)
+    assert peak < s.dl_max_mm - s.travel_margin_mm
+    assert sup.mode != "stop"
+
+
+def test_the_mpc_lag_model_decays_while_the_supervisor_holds_without_calling_it():
+    from traction.control import make_controller
+    from traction.io import preset
+    from traction.reference import step
+
+    s = preset("bench_ideal")
+    mpc = make_controller("mpc", s.forceps, s.period_s)
+    mpc.reset()
+    ref = step("Fp", 1.0, at_s=0.05, duration_s=1.0)
+    for k in range(3):
+        c = mpc(k * T, est(k * T, Fp_N=0.0), ref)
+        mpc.command_sent(c, False)
+    for _ in range(200):  # held: the MPC is not called, zero is sent
+        mpc.command_sent(HOLD, True)
+    assert np.allclose(mpc.v_hat, 0.0, atol=1e-6) and np.allclose(mpc.u_prev, 0.0)
+
+
+def test_a_reaction_on_an_overridden_period_takes_back_only_that_periods_integration():
+    from traction.control import make_controller
+    from traction.io import preset
+    from traction.reference import step
+
+    s = preset("bench_ideal")
+    pid = make_controller("pid", s.forceps, s.period_s)
+    ref = step("Fp", 1.0, at_s=0.05, duration_s=1.0)
+    c = pid(0.0, est(0.0, Fp_N=0.0), ref)
+    pid.command_sent(c, False)
+    kept = pid.pid2.integral
+    pid.command_sent(HOLD, True)  # a held period the PID was not called in
+    assert pid.pid2.integral == kept
+
+
+REALS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(min_value=-(10**400), max_value=10**400),
+    st.none(),
+    st.text(max_size=3),
+    st.complex_numbers(),
+    st.booleans(),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(field=st.sampled_from([f.name for f in dataclasses.fields(Measurement)]), value=REALS)
+def test_no_measurement_field_of_any_type_makes_the_supervisor_raise(field, value):
+    sup = Supervisor(S, T)
+    admitted_run(sup, stream(20))
+    m = dataclasses.replace(live(20 * T), **{field: value})
+    ok = sup.admit(m)
+    c = sup.step(20 * T, m, est(20 * T), Command(1.0, 0.0) if ok else NOT_ADMITTED)
+    assert math.isfinite(c.u1_mm_s) and math.isfinite(c.u2_mm_s)
+
+
+@settings(max_examples=300, deadline=None)
+@given(field=st.sampled_from([f.name for f in dataclasses.fields(Estimate)]), value=REALS)
+def test_no_estimate_field_of_any_type_makes_the_supervisor_raise(field, value):
+    sup = Supervisor(S, T)
+    admitted_run(sup, stream(20))
+    e = dataclasses.replace(est(20 * T), **{field: value})
+    c = sup.step(20 * T, live(20 * T), e, Command(1.0, 0.0))
+    assert math.isfinite(c.u1_mm_s) and math.isfinite(c.u2_mm_s)
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"dl_min_mm": 50.0},
+        {"du_max_mm": -6.0},
+        {"Fs_min_N": 9.0},
+        {"camera_frozen_frames": 2.5},
+        {"overrun_latch": True},
+    ],
+)
+def test_contradictory_or_mistyped_supervisor_settings_are_refused(kw):
+    from traction.settings import SettingsError
+
+    with pytest.raises(SettingsError):
+        SupervisorSettings(**kw)

@@ -269,8 +269,10 @@ class Resection(Controller):
     @property
     def pulls_tissue(self) -> bool:
         """Whether a pull now should meet the tissue's resistance (the supervisor's lost-grasp
-        check): not while approaching, moving a cut-off piece out, or done."""
-        return self.state not in ("approach", "move_out", "done", "failed")
+        check): in the grasp and the first pull. Not once a cut is made: a bridge cut through
+        pulls free (F_p ~ 0) before the machine knows it is off, and its own pull-distance
+        limits bound that pull; nor while approaching, moving a piece out, or done."""
+        return self.state in ("grasp", "pull", "hold") and self.cuts == 0
 
     def command_sent(self, cmd: Command, limited: bool) -> None:
         self.inner.command_sent(cmd, limited)

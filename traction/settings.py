@@ -88,7 +88,10 @@ def validate(obj: Any) -> None:
     owner = type(obj).__name__
     for f in dataclasses.fields(obj):
         if "lo" in f.metadata:
-            check_value(owner, f.name, getattr(obj, f.name), f.metadata)
+            v = getattr(obj, f.name)
+            if f.type in (int, "int") and (isinstance(v, bool) or not isinstance(v, int)):
+                raise SettingsError(f"{owner}.{f.name} = {v!r} must be a whole number")
+            check_value(owner, f.name, v, f.metadata)
         elif f.type in (bool, "bool") and not isinstance(getattr(obj, f.name), bool):
             v = getattr(obj, f.name)
             raise SettingsError(f"{owner}.{f.name} = {v!r} must be true or false")

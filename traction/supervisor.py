@@ -38,17 +38,107 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 from traction.estimation.paper import Estimate
 from traction.io.interface import Command, Event, Flags, Measurement
-from traction.settings import param, to_dict, validate
+from traction.settings import SettingsError, param, to_dict, validate
 
 INF = math.inf
 #: what the loop passes as the controller's command for a measurement the supervisor refused
 NOT_ADMITTED = object()
+
+_MEAS_REALS = (
+    "time_s",
+    "Fd_N",
+    "ts_mm",
+    "cam_time_s",
+    "dl_mm",
+    "du_mm",
+    "Fg_ref_N",
+    "Fp_ref_N",
+    "u1_applied_mm_s",
+    "u2_applied_mm_s",
+)
+_MEAS_WHOLE = {"seq": 0, "cam_frame_id": -1, "flags": 0}
+_EST_REALS = (
+    "time_s",
+    "Fg_N",
+    "Fp_N",
+    "Fs_N",
+    "Fd_N",
+    "dp_mm",
+    "ds_mm",
+    "ts_mm",
+    "kt_N_per_mm",
+    "ct_N_s_per_mm",
+    "camera_age_s",
+    "du_mm",
+)
+
+
+def _real(v: Any) -> float | None:
+    """``v`` as a float (NaN and inf included), or None for anything that is not a real
+    number (None, a string, a complex, a bool, an int too large for a float)."""
+    if isinstance(v, bool) or not isinstance(v, numbers.Real):
+        return None
+    try:
+        return float(v)
+    except (OverflowError, TypeError, ValueError):
+        return None
+
+
+def _whole(v: Any) -> int | None:
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, numbers.Integral):
+        return int(v)
+    f = _real(v)
+    return int(f) if f is not None and math.isfinite(f) and f == int(f) else None
+
+
+def sanitize(
+    m: Measurement, est: Estimate | None = None
+) -> tuple[Measurement, Estimate | None, list[str]]:
+    """Copies whose numeric fields are plain floats and ints, whatever a plant or an
+    estimator put there: a field that is not a number becomes NaN (an int field its neutral
+    value, the sequence the previous one's) and is named in the list returned."""
+    bad: list[str] = []
+    fix: dict[str, Any] = {}
+    for name in _MEAS_REALS:
+        v = getattr(m, name)
+        if type(v) is not float:
+            f = _real(v)
+            if f is None:
+                bad.append(name)
+            fix[name] = math.nan if f is None else f
+    for name, neutral in _MEAS_WHOLE.items():
+        v = getattr(m, name)
+        if type(v) is not int:
+            w = _whole(v)
+            if w is None:
+                bad.append(name)
+            fix[name] = neutral if w is None else w
+    if fix:
+        m = dataclasses.replace(m, **fix)
+    if est is not None:
+        efix: dict[str, Any] = {}
+        for name in _EST_REALS:
+            v = getattr(est, name)
+            if type(v) is not float:
+                f = _real(v)
+                if f is None:
+                    bad.append(f"estimate.{name}")
+                efix[name] = math.nan if f is None else f
+        if not isinstance(est.healthy, bool):
+            bad.append("estimate.healthy")
+            efix["healthy"] = False
+        if efix:
+            est = dataclasses.replace(est, **efix)
+    return m, est, bad
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,6 +207,9 @@ class SupervisorSettings:
         unit="mm/s",
         doc="applied velocity this far from every recent command: someone else drives",
     )
+    command_window_s: float = param(
+        0.1, lo=0.0, unit="s", doc="commands this recent (and the one before) may be executing"
+    )
     travel_margin_mm: float = param(0.05, lo=0.0, unit="mm", doc="this near a travel end: stop")
     cable_mm_per_N: float = param(
         0.025, lo=0.0, unit="mm/N", doc="the cable's compliance, upper driver to spring (nominal)"
@@ -144,15 +237,31 @@ class SupervisorSettings:
     )
     pull_slack_N: float = param(0.1, lo=0.0, unit="N")
     force_filter: bool = True
+    stiffening_per_mm: float = param(
+        0.5,
+        lo=0.0,
+        unit="1/mm",
+        doc="the fastest a tissue's tangent stiffens per mm pulled (exponential law's b)",
+    )
     filter_margin: float = param(
         0.03, lo=0.0, hi=0.5, doc="the filter keeps the predicted forces this fraction inside"
     )
     stop_lag_s: float = param(
-        0.03, lo=0.0, unit="s", doc="the drivers' lag before a deceleration takes effect"
+        0.1,
+        lo=0.0,
+        unit="s",
+        doc="before a deceleration shows: the drivers' lag and the estimate's (camera) latency",
     )
 
     def __post_init__(self) -> None:
         validate(self)
+        pairs = (("dl_min_mm", "dl_max_mm"), ("du_min_mm", "du_max_mm"), ("Fs_min_N", "Fs_max_N"))
+        for lo, hi in pairs:
+            if not getattr(self, lo) < getattr(self, hi):
+                raise SettingsError(
+                    f"SupervisorSettings.{lo} = {getattr(self, lo)} must be below "
+                    f"{hi} = {getattr(self, hi)}"
+                )
 
     @staticmethod
     def from_hello(hello, **overrides: Any) -> SupervisorSettings:
@@ -302,7 +411,9 @@ class Supervisor:
         self._t_last: float | None = None  # the last admitted measurement's time and seq
         self._seq_last: int | None = None
         self._ahead: list[float] = []  # times of consecutive frames ahead of the clock
-        self._sent: deque[tuple[float, float]] = deque(maxlen=5)  # recent commands
+        # recent commands (time, u1, u2), the resting state first: a device reports the
+        # command it executes with the link's latency
+        self._sent: deque[tuple[float, float, float]] = deque([(-INF, 0.0, 0.0)])
         self._cam_key: tuple[int, float] | None = None  # (frame id, capture time)
         self._cam_odd = 0  # frames whose capture time moved without the id, or the reverse
         self._uf: deque[tuple[float, float, float]] = deque()  # (t, d_u, F_d) for the cable
@@ -310,6 +421,7 @@ class Supervisor:
         self._pull: deque[tuple[float, float, float]] = deque()  # (t, x, F_p)
         self._k_obs = 0.0  # observed tangent stiffness dF_p/dx while pulling
         self.limited = False  # the last command was overridden (see step)
+        self._garbage: list[str] = []
         self._overrode = False
         self.t_admitted = 0.0
 
@@ -369,8 +481,11 @@ class Supervisor:
         the drivers hold; three frames in a row that advance from each other on the new time
         are a real gap (the host stalled) and are taken as the new clock."""
         s = self.settings
+        m, _, bad = sanitize(m)
+        if "seq" in bad and self._seq_last is not None:
+            m = dataclasses.replace(m, seq=self._seq_last)  # no number: no restart either
         t = m.time_s
-        ok_t = isinstance(t, float | int) and math.isfinite(t)
+        ok_t = math.isfinite(t)
         if self._t_last is None:
             ok = ok_t
             if ok:
@@ -429,8 +544,16 @@ class Supervisor:
         self._set(
             t,
             "sensor_invalid",
-            bool(bad or rng or not est.healthy),
-            lambda: f"non-finite {bad}" if bad else f"out of range {rng}" if rng else est.problem,
+            bool(bad or rng or self._garbage or not est.healthy),
+            lambda: (
+                f"not numbers {self._garbage}"
+                if self._garbage
+                else f"non-finite {bad}"
+                if bad
+                else f"out of range {rng}"
+                if rng
+                else est.problem
+            ),
         )
         sat = bool(m.flags & Flags.GAUGE_SATURATED) or (
             math.isfinite(m.Fd_N) and abs(m.Fd_N) >= s.gauge_range_N
@@ -552,9 +675,11 @@ class Supervisor:
         itself (clipped, at a travel end, a bad command, its watchdog)."""
         s = self.settings
         bad = False
-        if self._sent and not (m.flags & self._NOT_OWN):
+        while len(self._sent) > 1 and self._sent[1][0] < t - s.command_window_s:
+            self._sent.popleft()  # keep the newest command older than the window, too
+        if not (m.flags & self._NOT_OWN):
             for i, a in enumerate((m.u1_applied_mm_s, m.u2_applied_mm_s)):
-                sent = [u[i] for u in self._sent]
+                sent = [u[i + 1] for u in self._sent]
                 if not (
                     math.isfinite(a)
                     and min(sent) - s.command_tol_mm_s <= a <= max(sent) + s.command_tol_mm_s
@@ -566,7 +691,7 @@ class Supervisor:
             bad,
             lambda: (
                 f"drivers execute ({m.u1_applied_mm_s:.3f}, {m.u2_applied_mm_s:.3f}) mm/s, "
-                f"this host sent ({self._sent[-1][0]:.3f}, {self._sent[-1][1]:.3f})"
+                f"this host sent ({self._sent[-1][1]:.3f}, {self._sent[-1][2]:.3f})"
             ),
         )
 
@@ -643,8 +768,11 @@ class Supervisor:
             self._pull.popleft()
         t0, x0, f0 = self._pull[0]
         dx, df = x - x0, est.Fp_N - f0
-        if dx > 0.2 and df > 0:  # the tangent the tissue shows, for the force filter
-            self._k_obs = max(0.95 * self._k_obs, min(df / dx, 5.0))
+        # the tangent the tissue shows, for the force filter: remembered for ~10 s (a fast
+        # move makes the estimate lag, and the tangent look small, just when it matters)
+        self._k_obs *= math.exp(-self.T / 10.0)
+        if dx > 0.2 and df > 0:
+            self._k_obs = max(self._k_obs, min(df / dx, 5.0))
         fmax = max(f for _, _, f in self._pull) if dx > s.pull_slack_mm else INF
         self._set(
             t,
@@ -740,6 +868,12 @@ class Supervisor:
         s = self.settings
         if not s.enabled:
             return cmd if isinstance(cmd, Command) else Command.hold()
+        m, est, self._garbage = sanitize(m, est)
+        t = _real(t)
+        t = t if t is not None and math.isfinite(t) else m.time_s
+        if not math.isfinite(t):
+            t = self.t_admitted
+        self.t_admitted = t
         self._check_inputs(t, m, est)
         self._check_forces(t, est)
         self._check_pull(t, m, est, pulls_tissue)
@@ -788,7 +922,7 @@ class Supervisor:
             u = self._reaction(t, m, self.mode)
             self.limited = True
         self.u_prev = u
-        self._sent.append(u)
+        self._sent.append((t, u[0], u[1]))
         return Command(u[0], u[1])
 
     def _toward(self, target: tuple[float, float]) -> tuple[float, float]:
@@ -815,63 +949,91 @@ class Supervisor:
         return self._guard(t, m, *w)
 
     def _rate_bound(self, F: float, F_lim: float, gain: float, a: float) -> float:
-        """The largest rate r >= 0 (of a driver coordinate raising F at ``gain`` N/mm) from
-        which the drivers still stop, decelerating at ``a`` after ``T + stop_lag_s``, with F
-        at most ``F_lim``: F + gain (r (T + lag) + r^2 / 2a) <= F_lim."""
+        """The largest rate r >= 0 (of a driver coordinate raising F at ``gain`` N/mm now)
+        from which the drivers still stop, decelerating at ``a`` after ``T + stop_lag_s``,
+        with F at most ``F_lim``. Over the stopping distance d = r (T + lag) + r^2 / 2a the
+        tangent may stiffen as fast as ``stiffening_per_mm`` = b allows (dk/dx <= b k, the
+        exponential law's), so F rises at most (gain / b)(e^{b d} - 1): d stays below
+        ln(1 + b room / gain) / b."""
         room = F_lim - F
         if room <= 0.0:
             return 0.0
         if gain <= 0.0:
             return INF
+        b = self.settings.stiffening_per_mm
+        d = math.log1p(b * room / gain) / b if b > 0 else room / gain
         lag = self.T + self.settings.stop_lag_s
-        return a * (-lag + math.sqrt(lag * lag + 2.0 * room / (gain * a)))
+        return a * (-lag + math.sqrt(lag * lag + 2.0 * d / a))
 
     def _filter(self, t: float, est: Estimate, u1: float, u2: float) -> tuple[float, float]:
-        """The safety filter: scale the command (both drivers by one factor) so that the
-        forces predicted at the drivers' stop stay inside the limits (less ``filter_margin``).
-        The prediction is the paper's model, dF_p = k (du1 + du2), dF_g = G (k du1 +
-        (k + k_s) du2), with k the larger of the nominal, the estimate's and 1.5 x the
-        tangent the tissue showed in the last second (a stiffening tissue stiffens)."""
+        """The safety filter: the controller's command scaled (both drivers by one factor, so
+        its direction is kept) so that the forces, predicted at the drivers' stop, stay
+        inside the limits (less ``filter_margin``). The prediction is the paper's model:
+        dF_p/dt = n_p . u with n_p = k (1, 1), dF_g/dt = n_g . u with n_g = G (k, k + k_s);
+        k is the largest of the nominal, the estimate's and the tangent the tissue showed
+        (remembered ~10 s), stiffening on the way (see ``_rate_bound``); F_p is the estimate
+        plus its own rate over the estimate's latency. Each force's rate is bounded so that,
+        decelerating after ``T + stop_lag_s``, it stops inside its limit. (At a limit a
+        command raising that force is held to zero, whatever
+        else it does: a pull while F_g sits at its limit waits for the grasp to ease.)"""
         s = self.settings
         if not (s.force_filter and math.isfinite(est.Fp_N) and math.isfinite(est.Fg_N)):
             return u1, u2
         kt = est.kt_N_per_mm if math.isfinite(est.kt_N_per_mm) else 0.0
-        k = max(self.kt, kt, 1.5 * self._k_obs)
+        k = max(self.kt, kt, self._k_obs)
         G = est.Fg_N / est.Fd_N if est.Fd_N > 0.05 and est.Fg_N > 0 else 0.0
         a = min(s.a1_max_mm_s2, s.a2_max_mm_s2)
+        # the estimate is a camera frame's latency old: where F_p is now, from its own rate
+        Fp_now = est.Fp_N
+        if len(self._pull) >= 6:
+            t0, _, f0 = self._pull[-6]
+            if t - t0 > 0:
+                Fp_now += max(0.0, (est.Fp_N - f0) / (t - t0)) * s.stop_lag_s
+        rows = []  # half-planes n . u <= rho
+        for n, F, lim in (
+            ((k, k), Fp_now, s.Fp_max_N),
+            ((G * k, G * (k + self.ks)), est.Fg_N, s.Fg_max_N),
+        ):
+            norm = math.hypot(*n)
+            if norm > 0:
+                rho = norm * self._rate_bound(F, (1 - s.filter_margin) * lim, norm, a)
+                rows.append((n, rho))
+        # one factor for both drivers (the direction kept: a nearest point off the
+        # controller's direction opened the jaws at full speed to make room for a pull)
         lam = 1.0
-        rp = u1 + u2
-        if rp > 0:
-            lam = min(
-                lam, self._rate_bound(est.Fp_N, (1 - s.filter_margin) * s.Fp_max_N, k, a) / rp
-            )
-        rg = G * (k * u1 + (k + self.ks) * u2)
-        if rg > 0 and G > 0:
-            # the rate of F_g in N/s over the drivers' mm/s: the bound on the rate's driver
-            gain = rg / max(abs(u1) + abs(u2), 1e-12)
-            lim = self._rate_bound(est.Fg_N, (1 - s.filter_margin) * s.Fg_max_N, gain, a)
-            lam = min(lam, lim / (abs(u1) + abs(u2)))
-        lam = max(0.0, min(1.0, lam))
+        for n, rho in rows:
+            rate = n[0] * u1 + n[1] * u2
+            if rate > rho:
+                lam = min(lam, rho / rate)
+        v = (lam * u1, lam * u2)
+        changed = lam < 1.0
         self._set(
             t,
             "force_bound",
-            lam < 1.0,
+            changed,
             lambda: (
-                f"command ({u1:.3f}, {u2:.3f}) mm/s scaled by {lam:.3f}: the forces at a stop "
-                "would pass the limits"
+                f"command ({u1:.3f}, {u2:.3f}) mm/s filtered to ({v[0]:.3f}, {v[1]:.3f}): "
+                "the forces at a stop would pass the limits"
             ),
         )
-        return lam * u1, lam * u2
+        return v
 
     def _guard(self, t: float, m: Measurement, w1: float, w2: float) -> tuple[float, float]:
-        """Stop a driver (within its move limit) that would pass its travel end."""
+        """Decelerate a driver (within its move limit) that could not stop before its travel
+        end (less twice ``travel_margin_mm``, so a guarded stop is not ``travel_end``) from
+        the command ``w``: after this period and the drivers' lag, w^2 / 2a further."""
         s = self.settings
+        e = 2.0 * s.travel_margin_mm
+        lag = self.T + s.stop_lag_s
         guard = []
-        for i, (w, x, lo, hi) in enumerate(
-            ((w1, m.dl_mm, s.dl_min_mm, s.dl_max_mm), (w2, m.du_mm, s.du_min_mm, s.du_max_mm))
+        for i, (w, x, lo, hi, a) in enumerate(
+            (
+                (w1, m.dl_mm, s.dl_min_mm, s.dl_max_mm, s.a1_max_mm_s2),
+                (w2, m.du_mm, s.du_min_mm, s.du_max_mm, s.a2_max_mm_s2),
+            )
         ):
-            nxt = x + w * 2 * self.T
-            if (nxt > hi and w > 0) or (nxt < lo and w < 0):
+            reach = x + w * lag + w * abs(w) / (2.0 * a)
+            if (reach > hi - e and w > 0) or (reach < lo + e and w < 0):
                 guard.append(i)
         self._set(
             t, "travel_guard", bool(guard), lambda: f"driver(s) {guard} stopped at travel end"

@@ -366,6 +366,7 @@ class MPC(Controller):
     def _applied(self, u: np.ndarray) -> None:
         """Remember the command sent, and propagate the drivers' velocities through the lag."""
         self._v_before = self.v_hat
+        self._called = True
         self.u_prev = u
         self.v_hat = self.lag_a * self.v_hat + (1.0 - self.lag_a) * u
 
@@ -373,9 +374,15 @@ class MPC(Controller):
         """The supervisor changed the command: plan the next move, and propagate the drivers'
         lag, from what was sent (its move limits and the disturbance filter then see what
         the drivers do, not what the MPC asked for)."""
-        if limited and math.isfinite(cmd.u1_mm_s) and math.isfinite(cmd.u2_mm_s):
-            self.v_hat = getattr(self, "_v_before", self.v_hat)
-            self._applied(np.array([cmd.u1_mm_s, cmd.u2_mm_s], dtype=float))
+        called, self._called = getattr(self, "_called", False), False
+        if not (limited and math.isfinite(cmd.u1_mm_s) and math.isfinite(cmd.u2_mm_s)):
+            return
+        if called:  # undo this period's propagation of the MPC's own command
+            self.v_hat = self._v_before
+        # (not called: a period the supervisor held without asking the MPC; the drivers'
+        # lag still moves on, with what was sent)
+        self._applied(np.array([cmd.u1_mm_s, cmd.u2_mm_s], dtype=float))
+        self._called = False
 
     def __call__(self, t: float, est: Estimate, ref: Reference) -> Command:
         s = self.settings

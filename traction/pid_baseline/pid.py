@@ -164,10 +164,12 @@ class PaperPID(Controller):
 
     def command_sent(self, cmd: Command, limited: bool) -> None:
         """Anti-windup by conditional integration: a period whose command the supervisor
-        changed (scaled, filtered, held) does not integrate."""
+        changed (scaled, filtered, held) does not integrate (a period it held without
+        calling this controller integrated nothing to take back)."""
         if limited:
             self.pid1.unwind()
             self.pid2.unwind()
+        self.pid1.last_increment = self.pid2.last_increment = 0.0
 
     def describe(self) -> dict[str, Any]:
         return {
