@@ -120,7 +120,7 @@ def test_mpc_at_1khz_with_a_10ms_prediction_grid():
     for i, col in enumerate(("u1_ctrl_mm_s", "u2_ctrl_mm_s")):
         moves = np.abs(np.diff(log[col]))
         assert moves.max() <= ms.du_max[i] + 1e-9  # 0.4 mm/s per 1 ms period
-    assert np.mean(log["ctrl_status"] == 0) > 0.99
+    assert np.mean(np.isin(log["ctrl_status"], (0, 3))) > 0.99  # its own answers (3: re-solved)
     last = log["t_s"] > 2.5
     err = np.abs(log["Fg_target_N"] - log["Fg_true_N"])[last]
     assert err.max() < 0.02

@@ -901,7 +901,7 @@ class Supervisor:
         self._set(
             t,
             "controller_fallback",
-            controller_status != 0,
+            controller_status not in (0, 3),  # 3: the MPC's own answer, re-solved (not a fallback)
             lambda: f"controller status {controller_status} (its own fallback)",
         )
         over = compute_s > s.deadline_s

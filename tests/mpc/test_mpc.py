@@ -10,6 +10,7 @@ from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
 from traction.model import ModelParams, grasp_ratio
 from traction.mpc import MPC, STATUS_OK, STATUS_SOLVER_FALLBACK, MPCSettings
+from traction.mpc.controller import STATUS_RESOLVED
 from traction.mpc.qp import CondensedQP, prediction
 from traction.reference import PiecewiseLinear, step, traction_profile
 from traction.settings import SettingsError, override
@@ -103,7 +104,8 @@ def test_osqp_optimum_matches_an_independent_active_set_solve(case):
         tuple(rng.uniform(-0.5, 1.1 * s.Fp_max_N, 4)),
     )
     cmd = mpc(t0, estimate(x0, y), ref)
-    assert mpc.status == STATUS_OK, mpc.status_text
+    # its own answer: as OSQP gave it, or re-solved after the check (a failed polish)
+    assert mpc.status in (STATUS_OK, STATUS_RESOLVED), mpc.status_text
     U = mpc.solution[: 2 * N]
     np.testing.assert_allclose(U, active_set_solution(mpc, "qpoases"), atol=1e-4)
     # every hard constraint holds
@@ -231,7 +233,7 @@ def test_a_nonlinear_tissue_law_plugs_in_and_is_relinearized():
     assert max(seen) > 3 * tis.k0_N_per_mm
     late = log["t_s"] > 8.0
     assert np.abs(log["Fp_true_N"][late] - 1.5).max() < 0.02
-    assert np.all(log["ctrl_status"][log["t_s"] > 1.0] == STATUS_OK)
+    assert np.all(np.isin(log["ctrl_status"][log["t_s"] > 1.0], (STATUS_OK, STATUS_RESOLVED)))
 
 
 def test_adaptive_mpc_updates_the_qp_data_not_its_structure():

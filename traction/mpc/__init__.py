@@ -4,6 +4,7 @@ from traction.mpc.controller import (
     MPC,
     STATUS_ESTIMATE_FALLBACK,
     STATUS_OK,
+    STATUS_RESOLVED,
     STATUS_SOLVER_FALLBACK,
     MPCSettings,
 )
@@ -13,6 +14,7 @@ __all__ = [
     "MPC",
     "STATUS_ESTIMATE_FALLBACK",
     "STATUS_OK",
+    "STATUS_RESOLVED",
     "STATUS_SOLVER_FALLBACK",
     "CondensedQP",
     "Limits",

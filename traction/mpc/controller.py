@@ -56,6 +56,10 @@ from traction.settings import SettingsError, param, to_dict, validate
 STATUS_OK = 0
 STATUS_SOLVER_FALLBACK = 1
 STATUS_ESTIMATE_FALLBACK = 2
+#: OSQP's own answer, used after a check made it re-solve: its polishing had failed or it sat
+#: beyond a constraint row by more than ``residual_tol`` (not a fallback: the command is the
+#: QP's solution, to the tighter tolerance)
+STATUS_RESOLVED = 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,6 +123,16 @@ class MPCSettings:
     generated_dir: str = ""  # where `traction codegen` wrote the library (solver "generated")
     # OSQP's eps_abs: an unpolished solution may sit that far beyond a bound
     limit_tol: float = param(1e-4, lo=0.0, unit="mm/s", doc="solver tolerance on hard limits")
+    # OSQP at eps 1e-8 meets its rows to ~2e-6 (its criterion is scaled); the unchecked
+    # answers at eps 1e-4 were off by up to 4e-4 mm/s
+    residual_tol: float = param(
+        1e-5,
+        lo=0.0,
+        doc="an OSQP answer beyond any constraint row by more (mm/s, N, mm) is re-solved",
+    )
+    resolve_eps: float = param(
+        1e-8, lo=0.0, lo_open=True, doc="OSQP tolerance of the re-solve of an unchecked answer"
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -222,6 +236,7 @@ class MPC(Controller):
         self.solution: np.ndarray | None = None
         self.Y_pred: np.ndarray | None = None
         self.fallbacks = 0
+        self.resolves = 0  # OSQP answers that failed the check and were re-solved
         self._in_fallback = False
         self._governing = False
         self._events: list[Event] = []
@@ -437,6 +452,7 @@ class MPC(Controller):
         )
         if self._solver is None or changed or self._weights_dirty:
             P, A = self.qp.matrices(self._model, w)
+            self._P, self._A = P, A
             if self._solver is None:
                 self._solver = osqp.OSQP()
                 self._solver.setup(
@@ -467,9 +483,70 @@ class MPC(Controller):
         if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
             return self._fallback(STATUS_SOLVER_FALLBACK, f"OSQP: {res.info.status}")
         z = np.asarray(res.x, dtype=float)
-        return self._accept(
+        problem = self._unchecked(res, z, lo, hi)
+        status = STATUS_OK
+        if problem:
+            # the stated reaction: the same QP solved again by an interior-point method
+            # (Clarabel, exact to 1e-9: an ADMM answer a few 1e-6 inside a slack row's
+            # exact penalty moved the first move by 1e-3 mm/s); without Clarabel, by OSQP
+            # warm-started to resolve_eps. Used if its rows are within limit_tol, else the
+            # fallback
+            z, again = self._resolve(z, q, lo, hi)
+            self.resolves += 1
+            if again:
+                return self._fallback(
+                    STATUS_SOLVER_FALLBACK, f"unchecked answer ({problem}), re-solve: {again}"
+                )
+            status = STATUS_RESOLVED
+        cmd = self._accept(
             t, z, u_bounds[0], du_bounds[0], lambda: self.predicted_outputs(z, y_hat, x0)
         )
+        if status == STATUS_RESOLVED and self.status == STATUS_OK:
+            self.status, self.status_text = STATUS_RESOLVED, f"re-solved: {problem}"
+        return cmd
+
+    def _resolve(self, z, q, lo, hi) -> tuple[np.ndarray, str]:
+        """The QP of this step solved again (see ``__call__``): the answer and '' or why it
+        may not be used."""
+        s = self.settings
+        try:
+            import clarabel  # noqa: F401
+        except ImportError:
+            clarabel = None
+        if clarabel is not None:
+            from traction.mpc.qp import solve_interior_point
+
+            x, status = solve_interior_point(self._P, q, self._A, lo, hi)
+            if x is None:
+                return z, f"Clarabel: {status}"
+            viol = float(max(np.max(lo - self._A @ x), np.max(self._A @ x - hi), 0.0))
+            return x, "" if viol <= s.limit_tol else f"Clarabel: a row {viol:.2e} beyond"
+        self._solver.update_settings(eps_abs=s.resolve_eps, eps_rel=s.resolve_eps)
+        self._solver.warm_start(x=z)
+        res = self._solver.solve(raise_error=False)
+        self._solver.update_settings(eps_abs=s.eps_abs, eps_rel=s.eps_rel)
+        self.iterations += res.info.iter
+        z = np.asarray(res.x, dtype=float)
+        if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
+            return z, f"OSQP: {res.info.status}"
+        return z, self._unchecked(res, z, lo, hi, polished=False, tol=s.limit_tol)
+
+    def _unchecked(self, res, z, lo, hi, polished: bool = True, tol: float | None = None) -> str:
+        """Why OSQP's answer may not be taken as it is ('' if it may): its polishing failed
+        (``polished``: the answer at eps_abs needs it), or it lies beyond a constraint row by
+        more than ``tol`` (default ``residual_tol``). (A re-solve at resolve_eps is accurate
+        unpolished: a degenerate active set, slacks at zero, often defeats the polish; it is
+        used if every row is within ``limit_tol``, the tolerance the first move is held to.)"""
+        s = self.settings
+        if polished and s.polish and res.info.status_polish != 1:
+            return "polishing failed" if res.info.status_polish < 0 else "not polished"
+        if not np.isfinite(z).all():
+            return "non-finite"
+        Az = self._A @ z
+        viol = float(max(np.max(lo - Az), np.max(Az - hi), 0.0))
+        if viol > (s.residual_tol if tol is None else tol):
+            return f"a row {viol:.2e} beyond its bound"
+        return ""
 
     def _refs(self, t: float, ref: Reference) -> np.ndarray:
         """The reference preview on the prediction grid, as the mode and the limits have it."""

@@ -336,3 +336,25 @@ class SparseQP:
         lo[r0 + 4 :: k][:N], hi[r0 + 4 :: k][:N] = -INF, limits.dp_tot_max + dp_origins[1]
         lo[-NS:], hi[-NS:] = 0.0, INF
         return q, lo, hi
+
+
+def solve_interior_point(P, q, A, lo, hi, tol: float = 1e-9):
+    """min 1/2 z'Pz + q'z subject to lo <= Az <= hi by Clarabel (an interior-point method:
+    another family than OSQP's ADMM), as Az + s = b with s in a zero cone (equalities) and
+    a nonnegative cone (each finite side). Returns (z, status): z None unless solved."""
+    import clarabel
+
+    P = sp.triu(sp.csc_matrix(P)).tocsc()
+    A = sp.csr_matrix(A)
+    eq = np.isfinite(lo) & np.isfinite(hi) & (lo == hi)
+    up = np.isfinite(hi) & ~eq
+    dn = np.isfinite(lo) & ~eq
+    M = sp.vstack([A[eq], A[up], -A[dn]]).tocsc()
+    b = np.concatenate([hi[eq], hi[up], -lo[dn]])
+    cones = [clarabel.ZeroConeT(int(eq.sum())), clarabel.NonnegativeConeT(int(up.sum() + dn.sum()))]
+    s = clarabel.DefaultSettings()
+    s.verbose = False
+    s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = tol
+    sol = clarabel.DefaultSolver(P, np.asarray(q, dtype=float), M, b, cones, s).solve()
+    status = str(sol.status)
+    return (np.asarray(sol.x, dtype=float) if status == "Solved" else None), status

@@ -179,7 +179,10 @@ def limit_check(log, settings, peaks: dict[str, float] | None = None) -> dict[st
         }
     out["Fg_true_max_N"] = peaks["Fg_N"]
     out["Fp_true_max_N"] = peaks["Fp_N"]
-    out["fallback_steps"] = int(np.sum(log["ctrl_status"] != 0))
+    status = log["ctrl_status"]
+    # 3: the MPC's own answer after its check made it re-solve (counted apart, not a fallback)
+    out["fallback_steps"] = int(np.sum((status != 0) & (status != 3)))
+    out["resolved_steps"] = int(np.sum(status == 3))
     return out
 
 
@@ -255,6 +258,7 @@ def base_summary(study: str, controller: str, entries: list[dict[str, Any]]) -> 
             "input_limit_violations": sum(e["input_limit_violations"] for e in entries),
             "move_limit_violations": sum(e["move_limit_violations"] for e in entries),
             "fallback_steps": sum(e["fallback_steps"] for e in entries),
+            "resolved_steps": sum(e.get("resolved_steps", 0) for e in entries),
             "Fg_true_max_N": max(e["Fg_true_max_N"] for e in entries),
             "Fp_true_max_N": max(e["Fp_true_max_N"] for e in entries),
         },
