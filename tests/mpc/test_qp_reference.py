@@ -56,7 +56,9 @@ class Recorder(Wrapper):
 
 
 def clarabel_solve(P, q, A, lo, hi):
-    """min 1/2 z'Pz + q'z, lo <= Az <= hi, as Clarabel's Az + s = b, s in cones."""
+    """min 1/2 z'Pz + q'z, lo <= Az <= hi, as Clarabel's Az + s = b, s in cones. (Written
+    apart from traction.mpc.qp.solve_interior_point on purpose: the reference must not share
+    the code it checks.)"""
     P = sp.triu(sp.csc_matrix(P)).tocsc()
     A = sp.csr_matrix(A)
     eq = np.isfinite(lo) & np.isfinite(hi) & (lo == hi)
