@@ -289,24 +289,25 @@ REALS = st.one_of(
 )
 
 
-@settings(max_examples=300, deadline=None)
-@given(field=st.sampled_from([f.name for f in dataclasses.fields(Measurement)]), value=REALS)
-def test_no_measurement_field_of_any_type_makes_the_supervisor_raise(field, value):
+FIELDS = [("measurement", f.name) for f in dataclasses.fields(Measurement)] + [
+    ("estimate", f.name) for f in dataclasses.fields(Estimate)
+]
+
+
+@settings(max_examples=600, deadline=None)
+@given(where=st.sampled_from(FIELDS), value=REALS)
+def test_no_field_of_any_type_makes_the_supervisor_raise(where, value):
+    """Any field of the measurement or of the estimate, set to anything."""
+    (which, field) = where
     sup = Supervisor(S, T)
     admitted_run(sup, stream(20))
-    m = dataclasses.replace(live(20 * T), **{field: value})
+    m, e = live(20 * T), est(20 * T)
+    if which == "measurement":
+        m = dataclasses.replace(m, **{field: value})
+    else:
+        e = dataclasses.replace(e, **{field: value})
     ok = sup.admit(m)
-    c = sup.step(20 * T, m, est(20 * T), Command(1.0, 0.0) if ok else NOT_ADMITTED)
-    assert math.isfinite(c.u1_mm_s) and math.isfinite(c.u2_mm_s)
-
-
-@settings(max_examples=300, deadline=None)
-@given(field=st.sampled_from([f.name for f in dataclasses.fields(Estimate)]), value=REALS)
-def test_no_estimate_field_of_any_type_makes_the_supervisor_raise(field, value):
-    sup = Supervisor(S, T)
-    admitted_run(sup, stream(20))
-    e = dataclasses.replace(est(20 * T), **{field: value})
-    c = sup.step(20 * T, live(20 * T), e, Command(1.0, 0.0))
+    c = sup.step(20 * T, m, e, Command(1.0, 0.0) if ok else NOT_ADMITTED)
     assert math.isfinite(c.u1_mm_s) and math.isfinite(c.u2_mm_s)
 
 

@@ -139,6 +139,7 @@ def run_closed_loop(
                 plant.paced = False  # one clock: the pacer's deadlines, not the plant's sleep
             pacer.begin(n)
         rows_t, last_est = -plant.period_s, None  # the last row's time and estimate
+        hook = getattr(controller, "command_sent", None)  # anti-windup, if it listens
         for k in range(n):
             if pacer is not None:
                 pacer.wait(k)
@@ -171,7 +172,6 @@ def run_closed_loop(
                 getattr(controller, "status", 0),
                 getattr(controller, "pulls_tissue", True),
             )
-            hook = getattr(controller, "command_sent", None)
             if hook is not None:
                 hook(cmd, sup.limited)
             cmd = dataclasses.replace(cmd, seq=k)

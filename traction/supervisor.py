@@ -44,7 +44,7 @@ from collections.abc import Callable
 from typing import Any
 
 from traction.estimation.paper import Estimate
-from traction.io.interface import Command, Event, Flags, Measurement
+from traction.io.interface import Command, Event, Flags, Measurement, as_real
 from traction.settings import SettingsError, param, to_dict, validate
 
 INF = math.inf
@@ -80,41 +80,35 @@ _EST_REALS = (
 )
 
 
-def _real(v: Any) -> float | None:
-    """``v`` as a float (NaN and inf included), or None for anything that is not a real
-    number (None, a string, a complex, a bool, an int too large for a float)."""
-    if isinstance(v, bool) or not isinstance(v, numbers.Real):
-        return None
-    try:
-        return float(v)
-    except (OverflowError, TypeError, ValueError):
-        return None
-
-
 def _whole(v: Any) -> int | None:
     if isinstance(v, bool):
         return None
     if isinstance(v, numbers.Integral):
         return int(v)
-    f = _real(v)
+    f = as_real(v)
     return int(f) if f is not None and math.isfinite(f) and f == int(f) else None
 
 
-def sanitize(
-    m: Measurement, est: Estimate | None = None
-) -> tuple[Measurement, Estimate | None, list[str]]:
-    """Copies whose numeric fields are plain floats and ints, whatever a plant or an
-    estimator put there: a field that is not a number becomes NaN (an int field its neutral
-    value, the sequence the previous one's) and is named in the list returned."""
-    bad: list[str] = []
-    fix: dict[str, Any] = {}
-    for name in _MEAS_REALS:
-        v = getattr(m, name)
+def _reals(obj: Any, names: tuple[str, ...], bad: list[str], prefix: str = "") -> dict:
+    """The fields ``names`` of ``obj`` that are not plain floats, as floats (NaN where not
+    a number at all; those are added to ``bad``)."""
+    fix: dict[str, float] = {}
+    for name in names:
+        v = getattr(obj, name)
         if type(v) is not float:
-            f = _real(v)
+            f = as_real(v)
             if f is None:
-                bad.append(name)
+                bad.append(prefix + name)
             fix[name] = math.nan if f is None else f
+    return fix
+
+
+def sanitize_measurement(m: Measurement) -> tuple[Measurement, list[str]]:
+    """A copy whose numeric fields are plain floats and ints, whatever a plant put there: a
+    field that is not a number becomes NaN (an int field its neutral value) and is named in
+    the list returned."""
+    bad: list[str] = []
+    fix: dict[str, Any] = _reals(m, _MEAS_REALS, bad)
     for name, neutral in _MEAS_WHOLE.items():
         v = getattr(m, name)
         if type(v) is not int:
@@ -122,23 +116,18 @@ def sanitize(
             if w is None:
                 bad.append(name)
             fix[name] = neutral if w is None else w
-    if fix:
-        m = dataclasses.replace(m, **fix)
-    if est is not None:
-        efix: dict[str, Any] = {}
-        for name in _EST_REALS:
-            v = getattr(est, name)
-            if type(v) is not float:
-                f = _real(v)
-                if f is None:
-                    bad.append(f"estimate.{name}")
-                efix[name] = math.nan if f is None else f
-        if not isinstance(est.healthy, bool):
-            bad.append("estimate.healthy")
-            efix["healthy"] = False
-        if efix:
-            est = dataclasses.replace(est, **efix)
-    return m, est, bad
+    return (dataclasses.replace(m, **fix) if fix else m), bad
+
+
+def sanitize_estimate(est: Estimate) -> tuple[Estimate, list[str]]:
+    """As :func:`sanitize_measurement`, for an estimate (a ``healthy`` that is not a bool is
+    False)."""
+    bad: list[str] = []
+    fix: dict[str, Any] = _reals(est, _EST_REALS, bad, "estimate.")
+    if not isinstance(est.healthy, bool):
+        bad.append("estimate.healthy")
+        fix["healthy"] = False
+    return (dataclasses.replace(est, **fix) if fix else est), bad
 
 
 @dataclasses.dataclass(frozen=True)
@@ -422,6 +411,7 @@ class Supervisor:
         self._k_obs = 0.0  # observed tangent stiffness dF_p/dx while pulling
         self.limited = False  # the last command was overridden (see step)
         self._garbage: list[str] = []
+        self._admitted: tuple[Measurement, Measurement, list[str]] | None = None
         self._overrode = False
         self.t_admitted = 0.0
 
@@ -481,7 +471,9 @@ class Supervisor:
         the drivers hold; three frames in a row that advance from each other on the new time
         are a real gap (the host stalled) and are taken as the new clock."""
         s = self.settings
-        m, _, bad = sanitize(m)
+        raw = m
+        m, bad = sanitize_measurement(m)
+        self._admitted = (raw, m, bad)  # step() reuses it for the same measurement
         if "seq" in bad and self._seq_last is not None:
             m = dataclasses.replace(m, seq=self._seq_last)  # no number: no restart either
         t = m.time_s
@@ -868,8 +860,14 @@ class Supervisor:
         s = self.settings
         if not s.enabled:
             return cmd if isinstance(cmd, Command) else Command.hold()
-        m, est, self._garbage = sanitize(m, est)
-        t = _real(t)
+        if self._admitted is not None and self._admitted[0] is m:
+            m, bad_m = self._admitted[1], self._admitted[2]  # admit() sanitized it
+        else:
+            m, bad_m = sanitize_measurement(m)
+        self._admitted = None
+        est, bad_e = sanitize_estimate(est)
+        self._garbage = bad_m + bad_e
+        t = as_real(t)
         t = t if t is not None and math.isfinite(t) else m.time_s
         if not math.isfinite(t):
             t = self.t_admitted

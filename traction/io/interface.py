@@ -63,13 +63,20 @@ class Measurement:
         return self.time_s - self.cam_time_s
 
 
-def _finite_real(v: Any) -> bool:
+def as_real(v: Any) -> float | None:
+    """``v`` as a float (NaN and inf included), or None for anything that is not a real
+    number (None, a string, a complex, a bool, an int too large for a float)."""
     if isinstance(v, bool) or not isinstance(v, numbers.Real):
-        return False
+        return None
     try:
-        return math.isfinite(float(v))
+        return float(v)
     except (OverflowError, TypeError, ValueError):
-        return False
+        return None
+
+
+def _finite_real(v: Any) -> bool:
+    f = as_real(v)
+    return f is not None and math.isfinite(f)
 
 
 @dataclasses.dataclass(frozen=True)

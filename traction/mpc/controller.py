@@ -130,9 +130,6 @@ class MPCSettings:
         lo=0.0,
         doc="an OSQP answer beyond any constraint row by more (mm/s, N, mm) is re-solved",
     )
-    resolve_eps: float = param(
-        1e-8, lo=0.0, lo_open=True, doc="OSQP tolerance of the re-solve of an unchecked answer"
-    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -484,67 +481,44 @@ class MPC(Controller):
             return self._fallback(STATUS_SOLVER_FALLBACK, f"OSQP: {res.info.status}")
         z = np.asarray(res.x, dtype=float)
         problem = self._unchecked(res, z, lo, hi)
-        status = STATUS_OK
         if problem:
             # the stated reaction: the same QP solved again by an interior-point method
-            # (Clarabel, exact to 1e-9: an ADMM answer a few 1e-6 inside a slack row's
-            # exact penalty moved the first move by 1e-3 mm/s); without Clarabel, by OSQP
-            # warm-started to resolve_eps. Used if its rows are within limit_tol, else the
-            # fallback
-            z, again = self._resolve(z, q, lo, hi)
+            # (Clarabel, exact to 1e-9; an OSQP re-solve to 1e-8 left first moves 1e-3 mm/s
+            # off, a few 1e-6 inside a slack row's exact penalty), used if its rows are
+            # within limit_tol, else the fallback
+            from traction.mpc.qp import solve_interior_point
+
             self.resolves += 1
-            if again:
+            x, status = solve_interior_point(self._P, q, self._A, lo, hi)
+            viol = math.inf if x is None else self._row_violation(x, lo, hi)
+            if viol > s.limit_tol:
+                why = status if x is None else f"a row {viol:.2e} beyond its bound"
                 return self._fallback(
-                    STATUS_SOLVER_FALLBACK, f"unchecked answer ({problem}), re-solve: {again}"
+                    STATUS_SOLVER_FALLBACK, f"unchecked answer ({problem}), Clarabel: {why}"
                 )
-            status = STATUS_RESOLVED
+            z = x
         cmd = self._accept(
             t, z, u_bounds[0], du_bounds[0], lambda: self.predicted_outputs(z, y_hat, x0)
         )
-        if status == STATUS_RESOLVED and self.status == STATUS_OK:
+        if problem and self.status == STATUS_OK:
             self.status, self.status_text = STATUS_RESOLVED, f"re-solved: {problem}"
         return cmd
 
-    def _resolve(self, z, q, lo, hi) -> tuple[np.ndarray, str]:
-        """The QP of this step solved again (see ``__call__``): the answer and '' or why it
-        may not be used."""
-        s = self.settings
-        try:
-            import clarabel  # noqa: F401
-        except ImportError:
-            clarabel = None
-        if clarabel is not None:
-            from traction.mpc.qp import solve_interior_point
+    def _row_violation(self, z: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+        """How far ``z`` lies beyond its worst constraint row (0 inside them all)."""
+        Az = self._A @ z
+        return float(max(np.max(lo - Az), np.max(Az - hi), 0.0))
 
-            x, status = solve_interior_point(self._P, q, self._A, lo, hi)
-            if x is None:
-                return z, f"Clarabel: {status}"
-            viol = float(max(np.max(lo - self._A @ x), np.max(self._A @ x - hi), 0.0))
-            return x, "" if viol <= s.limit_tol else f"Clarabel: a row {viol:.2e} beyond"
-        self._solver.update_settings(eps_abs=s.resolve_eps, eps_rel=s.resolve_eps)
-        self._solver.warm_start(x=z)
-        res = self._solver.solve(raise_error=False)
-        self._solver.update_settings(eps_abs=s.eps_abs, eps_rel=s.eps_rel)
-        self.iterations += res.info.iter
-        z = np.asarray(res.x, dtype=float)
-        if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
-            return z, f"OSQP: {res.info.status}"
-        return z, self._unchecked(res, z, lo, hi, polished=False, tol=s.limit_tol)
-
-    def _unchecked(self, res, z, lo, hi, polished: bool = True, tol: float | None = None) -> str:
-        """Why OSQP's answer may not be taken as it is ('' if it may): its polishing failed
-        (``polished``: the answer at eps_abs needs it), or it lies beyond a constraint row by
-        more than ``tol`` (default ``residual_tol``). (A re-solve at resolve_eps is accurate
-        unpolished: a degenerate active set, slacks at zero, often defeats the polish; it is
-        used if every row is within ``limit_tol``, the tolerance the first move is held to.)"""
+    def _unchecked(self, res, z, lo, hi) -> str:
+        """Why OSQP's answer may not be taken as it is ('' if it may): its polishing failed,
+        or it lies beyond a constraint row by more than ``residual_tol``."""
         s = self.settings
-        if polished and s.polish and res.info.status_polish != 1:
+        if s.polish and res.info.status_polish != 1:
             return "polishing failed" if res.info.status_polish < 0 else "not polished"
         if not np.isfinite(z).all():
             return "non-finite"
-        Az = self._A @ z
-        viol = float(max(np.max(lo - Az), np.max(Az - hi), 0.0))
-        if viol > (s.residual_tol if tol is None else tol):
+        viol = self._row_violation(z, lo, hi)
+        if viol > s.residual_tol:
             return f"a row {viol:.2e} beyond its bound"
         return ""
 
