@@ -286,3 +286,14 @@ def test_a_piece_cut_free_mid_pull_is_not_taken_for_a_lost_grasp():
     r = execute(ResectionSpec("beef", "pid-locked", 0))
     assert r["outcome"] == "success" and r["final_state"] == "done", r["outcome"]
     assert not [e for e in r.get("events", []) if "pull_without_force" in str(e)]
+
+
+def test_a_cut_is_no_sensor_disagreement():
+    """Chicken, decoupled PID, seed 6: a cut's scissors close the jaws 0.03 mm and the grasp
+    loop follows, moving the cable relation 0.061 mm in 2 s; a 0.06 mm threshold stopped this
+    nominal resection (found running the README's compare from a fresh clone)."""
+    from traction.studies.resection import ResectionSpec, execute
+
+    r = execute(ResectionSpec("chicken", "pid-decoupled", 6))
+    assert r["outcome"] == "success", r["outcome"]
+    assert not [e for e in r.get("events", []) if "sensor_inconsistent" in str(e)]

@@ -203,8 +203,11 @@ class SupervisorSettings:
     cable_mm_per_N: float = param(
         0.025, lo=0.0, unit="mm/N", doc="the cable's compliance, upper driver to spring (nominal)"
     )
+    # 0.06 stopped a nominal chicken resection (0.061 mm over a cut: the scissors' bite
+    # closes the jaws 0.03 mm and the grasp loop follows); a camera drifting 0.1 mm/s moves
+    # it 0.2 mm in the window
     cable_residual_mm: float = param(
-        0.06,
+        0.1,
         lo=0.0,
         lo_open=True,
         unit="mm",
