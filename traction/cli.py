@@ -393,6 +393,13 @@ def _print_worst(summary: dict) -> None:
             f"  worst {f}: tracking mean/rms/max = {_f(t['mean'])}/{_f(t['rms'])}/"
             f"{_f(t['max'])} N, estimation rms = {_f(e['rms'])} N"
         )
+    lim = summary.get("limits", {})
+    if "runs_tissue_lost" in lim:
+        print(
+            f"  outcomes: {lim['runs']} runs, tissue lost in {lim['runs_tissue_lost']} "
+            f"(slips {lim['slips']}, splits {lim['splits']}, breaks {lim['breaks']}), "
+            f"fallback steps {lim['fallback_steps']} in {lim['runs_with_fallback']} runs"
+        )
 
 
 def _f(v) -> str:

@@ -1,5 +1,6 @@
 """The paper's experiments as studies: calibration, trends, summaries, reproducibility."""
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -296,3 +297,23 @@ def test_fault_campaign_runs_a_pair_on_its_estimator(tmp_path):
     row = execute(spec)["scenario_row"]
     assert row["controller"] == "pid+observer" and row["detected"]
     assert RunLog.load(tmp_path / "runs" / "camera_loss_20pct").meta["estimator"] == "observer"
+
+
+def test_a_run_that_loses_the_tissue_is_counted_and_fails_the_outcome_target():
+    """The step study's 1 N pull at a 0.2 N grasp is beyond chicken's grip (0.1 + 2 F_g =
+    0.5 N): the plant's slip must show in the run's entry, the summary and the targets."""
+    from traction.studies.base import base_summary, run_entry, run_specs
+    from traction.studies.compare import targets
+    from traction.studies.step import STUDY as STEP
+
+    spec = dataclasses.replace(
+        [s for s in STEP.specs("pid") if s.label == "step_Fp"][0], preset="chicken"
+    )
+    (res,) = run_specs([spec], 1, False)
+    assert res["limits"]["slips"] == 1 and res["limits"]["splits"] == 0
+    lim = base_summary("step", "pid", [run_entry(res)])["limits"]
+    assert (lim["runs"], lim["runs_tissue_lost"], lim["slips"]) == (1, 1, 1)
+    ok = {**lim, "runs_tissue_lost": 0, "slips": 0}
+    rows = targets({"step": {"pid": {"limits": lim}, "mpc": {"limits": ok}}})
+    lost = next(r for r in rows if "lost the tissue" in r["target"])
+    assert (lost["value"], lost["met"]) == (1, False)  # one pair's slip fails every pair's row

@@ -183,7 +183,26 @@ def limit_check(log, settings, peaks: dict[str, float] | None = None) -> dict[st
     # 3: the MPC's own answer after its check made it re-solve (counted apart, not a fallback)
     out["fallback_steps"] = int(np.sum((status != 0) & (status != 3)))
     out["resolved_steps"] = int(np.sum(status == 3))
+    out.update(tissue_outcomes(log.events))
     return out
+
+
+#: the plant's grasp events that mean the tissue was lost or damaged (io/simulated.py)
+TISSUE_EVENTS = {"slip": "slips", "split": "splits", "break": "breaks"}
+
+
+def tissue_outcomes(events) -> dict[str, int]:
+    """How often the tissue slipped, split or broke in a run (the simulated plant's events;
+    a run with any of them lost or damaged the tissue, whatever its errors say)."""
+    out = {key: 0 for key in TISSUE_EVENTS.values()}
+    for e in events:
+        if e.source == "plant" and e.kind in TISSUE_EVENTS:
+            out[TISSUE_EVENTS[e.kind]] += 1
+    return out
+
+
+def tissue_lost(entry: dict[str, Any]) -> bool:
+    return any(entry.get(key, 0) for key in TISSUE_EVENTS.values())
 
 
 def default_workers() -> int:
@@ -259,6 +278,10 @@ def base_summary(study: str, controller: str, entries: list[dict[str, Any]]) -> 
             "move_limit_violations": sum(e["move_limit_violations"] for e in entries),
             "fallback_steps": sum(e["fallback_steps"] for e in entries),
             "resolved_steps": sum(e.get("resolved_steps", 0) for e in entries),
+            **{k: sum(e.get(k, 0) for e in entries) for k in TISSUE_EVENTS.values()},
+            "runs": len(entries),
+            "runs_tissue_lost": sum(tissue_lost(e) for e in entries),
+            "runs_with_fallback": sum(bool(e["fallback_steps"]) for e in entries),
             "Fg_true_max_N": max(e["Fg_true_max_N"] for e in entries),
             "Fp_true_max_N": max(e["Fp_true_max_N"] for e in entries),
         },

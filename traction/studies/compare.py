@@ -339,6 +339,31 @@ def targets(summaries: dict) -> list[dict]:
             "==",
             0,
         )
+    nominal = {
+        n: per for n, per in summaries.items() if n not in ("resection", "faults", "robustness")
+    }
+    if any("runs_tissue_lost" in lim for per in nominal.values() for lim in _limits(per)):
+        # every pair, every nominal study: a target can never read "yes" over a lost tissue
+        def count(key):
+            return lambda *_: sum(
+                lim.get(key, 0) for per in nominal.values() for lim in _limits(per)
+            )
+
+        every = tuple(dict.fromkeys(k for per in nominal.values() for k in per))
+        add(
+            "nominal studies, every pair: runs that lost the tissue",
+            every,
+            count("runs_tissue_lost"),
+            "==",
+            0,
+        )
+        add(
+            "nominal studies, every pair: MPC fallback steps",
+            every,
+            count("fallback_steps"),
+            "==",
+            0,
+        )
     if "mismatch" in summaries and mpc in summaries["mismatch"]:
         lv = summaries["mismatch"][mpc]["steady_state_error_by_level_N"]
         worst = max(max(lv[k]["Fg"], lv[k]["Fp"]) for k in ("-50%", "+50%") if k in lv)
@@ -375,6 +400,10 @@ def targets(summaries: dict) -> list[dict]:
     return rows
 
 
+def _limits(per: dict) -> list[dict]:
+    return [s["limits"] for s in per.values() if isinstance(s, dict) and "limits" in s]
+
+
 def targets_table(rows: list[dict]) -> str:
     lines = ["| target | measured | required | met |", "|---|---|---|---|"]
     for r in rows:
@@ -391,8 +420,9 @@ def targets_table(rows: list[dict]) -> str:
 def limits_table(summaries: dict, controllers: Sequence[str]) -> str:
     lines = [
         "| study | pair | input-limit violations | move-limit violations | "
-        "fallback steps | max true F_g (N) | max true F_p (N) |",
-        "|---|---|---|---|---|---|---|",
+        "fallback steps | runs that lost the tissue (slips/splits/breaks) | "
+        "max true F_g (N) | max true F_p (N) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, per in summaries.items():
         if name == "resection":  # per tissue and strategy: its own table
@@ -402,9 +432,18 @@ def limits_table(summaries: dict, controllers: Sequence[str]) -> str:
             lines.append(
                 f"| {name} | {c} | {lim['input_limit_violations']} | "
                 f"{lim['move_limit_violations']} | {lim['fallback_steps']} | "
-                f"{lim['Fg_true_max_N']:.3f} | {lim['Fp_true_max_N']:.3f} |"
+                f"{_lost(lim)} | {lim['Fg_true_max_N']:.3f} | {lim['Fp_true_max_N']:.3f} |"
             )
     return "\n".join(lines) + "\n"
+
+
+def _lost(lim: dict) -> str:
+    if "runs_tissue_lost" not in lim:  # a summary written before outcomes were counted
+        return "-"
+    return (
+        f"{lim['runs_tissue_lost']} of {lim['runs']} "
+        f"({lim['slips']}/{lim['splits']}/{lim['breaks']})"
+    )
 
 
 def write_report(out: Path, summaries: dict, controllers: Sequence[str]) -> Path:
