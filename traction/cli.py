@@ -400,6 +400,11 @@ def _print_worst(summary: dict) -> None:
             f"(slips {lim['slips']}, splits {lim['splits']}, breaks {lim['breaks']}), "
             f"fallback steps {lim['fallback_steps']} in {lim['runs_with_fallback']} runs"
         )
+        if lim.get("Fp_scale_min", 1.0) < 1.0:
+            print(
+                f"  F_p targets scaled by down to {lim['Fp_scale_min']:.3f} to stay within "
+                "half the tissue's grip (studies.base.fit_to_grip)"
+            )
 
 
 def _f(v) -> str:

@@ -92,6 +92,37 @@ class Sinusoid(Reference):
         return {"type": "Sinusoid", **dataclasses.asdict(self)}
 
 
+@dataclasses.dataclass(frozen=True)
+class Scaled(Reference):
+    """Another reference with its F_p* multiplied by ``Fp_scale`` (and F_g* by ``Fg_scale``):
+    the same experiment at forces a weaker tissue can bear (``studies.base.fit_to_grip``)."""
+
+    inner: Reference
+    Fp_scale: float = 1.0
+    Fg_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        for k in ("Fp_scale", "Fg_scale"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"Scaled.{k} = {v!r} must be a finite number > 0")
+
+    @property
+    def duration_s(self) -> float:  # type: ignore[override]
+        return self.inner.duration_s
+
+    def preview(self, times_s: np.ndarray) -> np.ndarray:
+        return self.inner.preview(times_s) * np.array([self.Fg_scale, self.Fp_scale])
+
+    def describe(self) -> dict:
+        return {
+            "type": "Scaled",
+            "Fp_scale": self.Fp_scale,
+            "Fg_scale": self.Fg_scale,
+            "inner": self.inner.describe(),
+        }
+
+
 def traction_profile(Fg_N: float = 0.2, Fp_N: float = 2.0) -> PiecewiseLinear:
     """The paper's simultaneous traction profile: 0-5 s F_g* ramp, 5-8 s hold,
     8-18 s F_p* ramp with F_g* held, 18-25 s hold."""

@@ -160,7 +160,23 @@ def test_an_infeasible_request_is_met_at_the_limit_not_beyond():
     assert log.events_of("reference_limited")
 
 
-def test_solver_failure_falls_back_to_holding_still_within_limits():
+def test_an_osqp_failure_is_solved_again_by_clarabel_not_a_fallback():
+    """OSQP stopped at its iteration limit: the step is the interior-point answer (status 3),
+    the same first moves as OSQP's own answer when it is allowed to converge."""
+    mpc = MPC(preset("bench_ideal").forceps, MPCSettings(max_iter=1))
+    ref_mpc = MPC(preset("bench_ideal").forceps)
+    est = estimate([0.0, 0.0], [0.05, 0.02])
+    cmd, want = mpc(0.5, est, traction_profile()), ref_mpc(0.5, est, traction_profile())
+    assert mpc.status == STATUS_RESOLVED and ref_mpc.status == STATUS_OK
+    assert mpc.resolves == 1 and not mpc.pop_events()  # not a fallback: no event
+    assert (cmd.u1_mm_s, cmd.u2_mm_s) == pytest.approx((want.u1_mm_s, want.u2_mm_s), abs=1e-4)
+
+
+def test_solver_failure_falls_back_to_holding_still_within_limits(monkeypatch):
+    import traction.mpc.qp as qp
+
+    # both solvers fail: OSQP at its iteration limit, Clarabel (its re-solve) as well
+    monkeypatch.setattr(qp, "solve_interior_point", lambda *a: (None, "injected failure"))
     s = MPCSettings(max_iter=1)
     log, mpc = run(traction_profile(), 2.0, s)
     assert np.all(log["ctrl_status"] == STATUS_SOLVER_FALLBACK)

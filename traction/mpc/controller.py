@@ -14,8 +14,11 @@ steady-state error when the truth tissue differs from the model (the disturbance
 mismatch, as integral action would).
 
 Each step: build q, l, u (and P, A values when the model or the mode changed), warm-start
-from the shifted previous solution, solve, and check the status. Anything but ``solved``
-(including the iteration limit), a non-finite solution, or a first move outside the hard
+from the shifted previous solution, solve, and check the answer: OSQP's status (the
+iteration limit and "solved inaccurate" fail it), its polish and every constraint row within
+``residual_tol``. An answer that fails is solved again by Clarabel (interior point) and used
+if its rows are within ``limit_tol`` (status 3, counted as ``resolved_steps``). A failed
+re-solve, a non-finite solution, or a first move outside the hard
 limits by more than ``limit_tol`` triggers the fallback: **hold still** as fast as the move
 limits allow (u_k = u_{k-1} - clip(u_{k-1}, +-du_max)), never a command outside the limits;
 the step's status is set and an event is logged. A solution within ``limit_tol`` of a limit
@@ -477,10 +480,13 @@ class MPC(Controller):
             self._solver.warm_start(x=shifted)
         res = self._solver.solve(raise_error=False)
         self.iterations = res.info.iter
-        if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
-            return self._fallback(STATUS_SOLVER_FALLBACK, f"OSQP: {res.info.status}")
         z = np.asarray(res.x, dtype=float)
-        problem = self._unchecked(res, z, lo, hi)
+        if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
+            # the iteration limit or "solved inaccurate" (the cold start, a mode switch): the
+            # same reaction as for an unchecked answer, the fallback only if Clarabel fails too
+            problem = f"OSQP: {res.info.status}"
+        else:
+            problem = self._unchecked(res, z, lo, hi)
         if problem:
             # the stated reaction: the same QP solved again by an interior-point method
             # (Clarabel, exact to 1e-9; an OSQP re-solve to 1e-8 left first moves 1e-3 mm/s
@@ -493,9 +499,7 @@ class MPC(Controller):
             viol = math.inf if x is None else self._row_violation(x, lo, hi)
             if viol > s.limit_tol:
                 why = status if x is None else f"a row {viol:.2e} beyond its bound"
-                return self._fallback(
-                    STATUS_SOLVER_FALLBACK, f"unchecked answer ({problem}), Clarabel: {why}"
-                )
+                return self._fallback(STATUS_SOLVER_FALLBACK, f"{problem}, Clarabel: {why}")
             z = x
         cmd = self._accept(
             t, z, u_bounds[0], du_bounds[0], lambda: self.predicted_outputs(z, y_hat, x0)

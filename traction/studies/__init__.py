@@ -22,7 +22,7 @@ from traction.studies import (
     step,
     traction_profile,
 )
-from traction.studies.base import RunSpec, Study, run_specs
+from traction.studies.base import RunSpec, Study, fit_to_grip, run_specs
 
 STUDIES: dict[str, Study] = {
     s.name: s
@@ -62,8 +62,8 @@ def run_study(
     out = Path(out)
     plant = options.pop("preset", None)
     specs = study.specs(controller, str(out), **options)
-    if plant is not None:
-        specs = [dataclasses.replace(s, preset=plant) for s in specs]
+    if plant is not None:  # the same experiment on another tissue, within its grip
+        specs = [fit_to_grip(dataclasses.replace(s, preset=plant)) for s in specs]
     results = run_specs(specs, workers, progress, desc=f"{name} ({controller})")
     return study.summarize(controller, results, out)
 

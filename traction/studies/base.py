@@ -28,7 +28,7 @@ from traction.io import SimulatedPlant, preset
 from traction.io.runlog import _jsonable
 from traction.loop import run_closed_loop
 from traction.metrics import run_metrics, worst_case
-from traction.reference import Reference
+from traction.reference import Reference, Scaled
 from traction.settings import override
 
 #: log columns a worker sends back for figures and study-specific figures
@@ -86,6 +86,37 @@ class RunSpec:
         s = preset(self.preset)
         s = override(s, self.plant_overrides, "plant") if self.plant_overrides else s
         return override(s, {"forceps": {"theta_deg": self.theta_deg}}, "plant")
+
+
+#: a study's pull on a tissue preset stays below this fraction of the grip at its F_g*: the
+#: true F_g lags its target and falls with F_p (the coupling: up to 0.12 N on the paper's
+#: hardware), and the grip falls with it
+GRIP_MARGIN = 0.5
+
+
+def fit_to_grip(spec: RunSpec, margin: float = GRIP_MARGIN) -> RunSpec:
+    """The spec with its F_p* scaled down, if needed, so that it never exceeds ``margin`` of
+    the grip its preset's tissue gives at F_g* (slip: F_p > F0 + mu F_g): the bench's
+    experiments (a 2 N pull at a 0.2 N grasp) ask more than chicken or beef can hold, and a
+    slip there is the experiment's, not the controller's. The scale is recorded in
+    ``extra["Fp_scale"]``; on a tissue that cannot slip (the bench) nothing changes."""
+    tis = spec.plant_settings().tissue
+    if not math.isfinite(tis.slip_F0_N):
+        return spec
+    t = np.arange(0.0, spec.duration_s + 1e-9, 0.01)
+    fg, fp = spec.reference.preview(t).T
+    pulls = fp > 1e-9
+    if not pulls.any():
+        return spec
+    grip = margin * (tis.slip_F0_N + tis.slip_mu * np.maximum(fg[pulls], 0.0))
+    scale = float(min(1.0, np.min(grip / fp[pulls])))
+    if scale >= 1.0:
+        return spec
+    return dataclasses.replace(
+        spec,
+        reference=Scaled(spec.reference, Fp_scale=scale),
+        extra={**spec.extra, "Fp_scale": scale},
+    )
 
 
 def execute(spec: RunSpec) -> dict[str, Any]:
@@ -258,6 +289,7 @@ def run_entry(result: dict[str, Any], **extra: Any) -> dict[str, Any]:
         **({"freq_hz": result["freq_hz"]} if result["freq_hz"] is not None else {}),
         "Fg": result["metrics"]["Fg"],
         "Fp": result["metrics"]["Fp"],
+        **({"Fp_scale": result["extra"]["Fp_scale"]} if "Fp_scale" in result["extra"] else {}),
         **extra,
     }
     return entry
@@ -282,6 +314,8 @@ def base_summary(study: str, controller: str, entries: list[dict[str, Any]]) -> 
             "runs": len(entries),
             "runs_tissue_lost": sum(tissue_lost(e) for e in entries),
             "runs_with_fallback": sum(bool(e["fallback_steps"]) for e in entries),
+            # the targets' F_p scale on a weaker tissue (fit_to_grip); 1 = as specified
+            "Fp_scale_min": min((e.get("Fp_scale", 1.0) for e in entries), default=1.0),
             "Fg_true_max_N": max(e["Fg_true_max_N"] for e in entries),
             "Fp_true_max_N": max(e["Fp_true_max_N"] for e in entries),
         },
