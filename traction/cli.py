@@ -462,13 +462,13 @@ def cmd_study(args: argparse.Namespace) -> int:
         summary = cal.run(
             out,
             seeds=args.seeds if args.seeds is not None else cal.DEFAULT_SEEDS,
-            preset=args.preset,
+            preset=args.preset or "bench",
             quick=args.quick,
             workers=args.workers,
             progress=not args.quiet,
             executor=_executor(args),
         )
-        print(f"study calibration ({summary['controller']} on {args.preset}): -> {out}")
+        print(f"study calibration ({summary['controller']} on {args.preset or 'bench'}): -> {out}")
         print(cal.table(summary))
         return 0
     if args.name == "robustness":  # pairs x seeded draws: its own run, like resection
@@ -479,7 +479,7 @@ def cmd_study(args: argparse.Namespace) -> int:
             pairs=args.controllers,
             draws=rb.parse_count(args.draws),
             base_seed=rb.parse_count(args.seed, "--seed", rb.DEFAULT_SEED, lo=0),
-            preset=args.preset,
+            preset=args.preset or "bench",
             workers=args.workers,
             progress=not args.quiet,
             executor=_executor(args),
@@ -487,13 +487,15 @@ def cmd_study(args: argparse.Namespace) -> int:
         print(f"study robustness: {len(summary['runs'])} runs -> {out / 'summary.json'}")
         print("\n".join([rb.table(summary), *rb.lines(summary)]))
         return 0
+    # no --preset: the study's own plants (the identification study runs four presets;
+    # before, the default "bench" silently replaced its chicken and beef)
     summary = run_study(
         args.name,
         args.controller,
         out,
         workers=args.workers,
         progress=not args.quiet,
-        preset=args.preset,
+        **({} if args.preset is None else {"preset": args.preset}),
     )
     print(
         f"study {args.name} ({args.controller}): {len(summary['runs'])} runs -> "
@@ -756,7 +758,11 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--controllers", default=None, help="robustness: comma-separated pairs")
     st.add_argument("--seed", default=None, help="robustness: the first draw's seed (1)")
     st.add_argument(
-        "--preset", default="bench", choices=sorted(PRESETS), help="the plant preset (bench)"
+        "--preset",
+        default=None,
+        choices=sorted(PRESETS),
+        help="the plant preset (default: the study's own, bench for most; forces scaled "
+        "to half the tissue's grip on chicken and beef)",
     )
     st.set_defaults(func=cmd_study)
 

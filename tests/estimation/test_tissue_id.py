@@ -1,4 +1,7 @@
-"""Online tissue identification: RLS against known parameters; cut and cut-off detection."""
+"""Online tissue identification: both regressions against known parameters (closed-form
+tissue laws, and the simulated plant's own), cut and cut-off detection."""
+
+import math
 
 import numpy as np
 import pytest
@@ -7,6 +10,7 @@ from traction.estimation.paper import Estimate
 from traction.estimation.tissue_id import TissueID, TissueIDSettings
 
 T = 0.01
+KV = TissueIDSettings(model="kelvin_voigt")
 
 
 def est(t, Fp, dp):
@@ -27,7 +31,7 @@ def est(t, Fp, dp):
     )
 
 
-def pull(kt, ct, f0, n=600, noise=0.0, seed=0, kt_after=None, at=None, settings=None):
+def pull(kt, ct, f0, n=600, noise=0.0, seed=0, kt_after=None, at=None, settings=KV):
     """A pull with a varying speed (so stiffness and damping are both excited)."""
     rng = np.random.default_rng(seed)
     tid = TissueID(settings)
@@ -44,7 +48,7 @@ def pull(kt, ct, f0, n=600, noise=0.0, seed=0, kt_after=None, at=None, settings=
 
 def test_noise_free_data_gives_the_parameters_exactly():
     # with an uninformative prior RLS is batch least squares: exact on noise-free data
-    tid = pull(0.3, 0.02, -0.1, settings=TissueIDSettings(p0=1e8))
+    tid = pull(0.3, 0.02, -0.1, settings=TissueIDSettings(model="kelvin_voigt", p0=1e8))
     assert tid.kt == pytest.approx(0.3, rel=1e-7)
     assert tid.ct == pytest.approx(0.02, rel=1e-5)
     assert tid.theta[2] == pytest.approx(-0.1, abs=1e-7)
@@ -63,7 +67,7 @@ def test_noisy_data_within_a_stated_bound(seed):
 def test_forgetting_follows_a_step_change():
     tid = pull(0.3, 0.02, 0.0, n=900, kt_after=0.45, at=3.0)
     assert tid.kt == pytest.approx(0.45, rel=0.05)
-    no_forgetting = TissueID(TissueIDSettings(lam=1.0))
+    no_forgetting = TissueID(TissueIDSettings(model="kelvin_voigt", lam=1.0))
     dp = 0.0
     for k in range(900):
         t, v = k * T, 1.0 + 0.6 * np.sin(2 * np.pi * 0.7 * k * T)
@@ -80,8 +84,9 @@ def test_a_30_percent_drop_is_detected_and_noise_alone_is_not_a_cut(seed):
     assert clean.cuts == []
 
 
-def test_cut_off_when_the_tissue_no_longer_resists():
-    tid = TissueID()
+@pytest.mark.parametrize("model", ["kelvin_voigt", "viscoelastic"])
+def test_cut_off_when_the_tissue_no_longer_resists(model):
+    tid = TissueID(TissueIDSettings(model=model))
     dp = 0.0
     for k in range(400):
         t = k * T
@@ -89,7 +94,76 @@ def test_cut_off_when_the_tissue_no_longer_resists():
         Fp = 0.3 * dp if t < 2.0 else 0.0  # cut off at 2 s: nothing pulls back any more
         tid.update(est(t, Fp, dp), 1.0)
     assert tid.cut_off and 2.0 <= tid.cut_off_at <= 3.0
-    held = TissueID()
+    held = TissueID(TissueIDSettings(model=model))
     for k in range(400):  # holding still with a small force is not a cut-off
         held.update(est(k * T, 0.01, 1.0), 0.0)
     assert not held.cut_off
+
+
+def viscoelastic_pull(
+    n=1200, noise=0.0, seed=0, drop_at=None, k0=0.08, b=0.08, kr=0.03, model=None
+):
+    """A pull at a varying speed of a strain-stiffening tissue with a Maxwell branch
+    (chicken's law, F = k0 (e^{b d} - 1) / b + c v + F_r, F_r' = k_r v - F_r / tau), its
+    relaxation integrated exactly for piecewise-constant speed; the truth tangent k0 e^{b d}
+    (times 0.7 after ``drop_at``). Returns the identifier and (time, tangent, true) series."""
+    rng = np.random.default_rng(seed)
+    tid = TissueID(TissueIDSettings(model=model or "viscoelastic", kt_init=0.08, ct_init=0.02))
+    c, tau, d, Fr, out = 0.02, 2.0, 0.0, 0.0, []
+    for k in range(n):
+        t = k * T
+        v = 0.4 + 0.3 * np.sin(2 * np.pi * 0.5 * t)
+        d += v * T
+        Fr = Fr * math.exp(-T / tau) + kr * v * tau * (1 - math.exp(-T / tau))
+        scale = 0.7 if drop_at is not None and t >= drop_at else 1.0
+        F = scale * (k0 * math.expm1(b * d) / b + Fr) + c * v + noise * rng.standard_normal()
+        tid.update(est(t, F, d), v)
+        out.append((t, tid.kt, scale * k0 * math.exp(b * d)))
+    return tid, np.array(out)
+
+
+def test_the_viscoelastic_regression_follows_the_elastic_tangent_of_a_relaxing_tissue():
+    """The Kelvin-Voigt regression fits the elastic and the relaxation branch as one spring
+    (k0 + k_r at first: 37 % high on chicken); the viscoelastic one separates them."""
+    _, s = viscoelastic_pull()
+    late = s[:, 0] >= 2.0  # the issue's target: within 10 % from 2 s of pulling on
+    rel = np.abs(s[late, 1] - s[late, 2]) / s[late, 2]
+    assert rel.max() < 0.1 and np.median(rel) < 0.03, (rel.max(), np.median(rel))
+    # (k_r alone is poorly determined: over a pull its regressor is nearly a combination of
+    # d and d^2; the tangent, the figure the controller uses, is not)
+    _, kv = viscoelastic_pull(model="kelvin_voigt")
+    rel_kv = np.abs(kv[late, 1] - kv[late, 2]) / kv[late, 2]
+    assert rel_kv.max() > 0.1  # the first round's regression misses it on the same data
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_viscoelastic_cut_detected_and_noise_alone_is_not_a_cut(seed):
+    cut, _ = viscoelastic_pull(noise=0.003, seed=seed, drop_at=8.0)
+    assert cut.cuts and 8.0 <= cut.cuts[0] < 8.5
+    clean, _ = viscoelastic_pull(noise=0.003, seed=seed)
+    assert clean.cuts == []
+
+
+def test_no_identification_while_the_jaws_hold_nothing():
+    tid = TissueID()
+    for k in range(300):
+        e = est(k * T, 0.3 * k * T, k * T)
+        tid.update(Estimate(**{**e.__dict__, "Fg_N": 0.0}), 1.0)
+    assert tid.updates == 0 and tid.kt == tid.settings.kt_init
+
+
+def test_on_the_plants_true_signals_the_viscoelastic_regression_finds_chickens_tangent():
+    """A closed-loop chicken pull (the identification study's run, PID in the loop): fed the
+    plant's true F_p and d_p, the viscoelastic regression follows the elastic tangent
+    k0 e^{b d} to a few % over the pull; the Kelvin-Voigt one, on the same signals, does not
+    (it fits the relaxation branch into its spring)."""
+    from traction.studies import identification as ident
+    from traction.studies.base import run_specs
+
+    spec = next(s for s in ident.specs("pid") if s.label == "chicken_nocut")
+    (run,) = run_specs([spec], 1, False)
+    err = {}
+    for method in ("viscoelastic", "kelvin_voigt"):
+        kt, tid = ident.identify(run, method, "truth")
+        err[method] = ident.figures(run, kt, tid)["kt_rel_err"]
+    assert err["viscoelastic"] < 0.06 and err["kelvin_voigt"] > 0.1, err

@@ -20,11 +20,11 @@ from traction.estimation import make_estimator
 from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
 from traction.model import grasp_ratio
-from traction.mpc import MPC, MPCSettings
+from traction.mpc import MPC, STATUS_RESOLVED, MPCSettings
 from traction.mpc.codegen import CodegenError, GeneratedStep, QPRecorder, generate, symbolic
 from traction.mpc.qp import CondensedQP, prediction
 from traction.mpc.symbolic import zoh
-from traction.reference import traction_profile
+from traction.reference import PiecewiseLinear, traction_profile
 from traction.settings import override
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
@@ -87,12 +87,40 @@ def test_equivalence_on_1000_recorded_steps(gen_dir, recorded):
         assert np.all(np.abs(U) <= r["u_bounds"] + 1e-9)
         assert np.all(np.abs(np.diff(np.vstack([r["u_prev"], U]), axis=0)) <= lim.du_max + 1e-9)
         moves.append(u)
+    _same_answers(statuses, moves, recorded)
+
+
+def _same_answers(statuses, moves, recorded) -> None:
+    """The same steps solved (the Python MPC's own answer or its Clarabel re-solve, status
+    3) and, where solved, the same first moves within MOVE_TOL."""
     statuses = np.array(statuses)
     py_status = np.array([r["status"] for r in recorded])
-    assert np.array_equal(statuses == 0, py_status == 0)
-    ok = py_status == 0
-    diff = np.abs(np.array(moves) - np.array([r["u"] for r in recorded]))[ok]
+    py_solved = np.isin(py_status, (0, STATUS_RESOLVED))
+    assert np.array_equal(statuses == 0, py_solved)
+    diff = np.abs(np.array(moves) - np.array([r["u"] for r in recorded]))[py_solved]
     assert diff.max() <= MOVE_TOL, f"max first-move difference {diff.max():.3g} mm/s"
+
+
+def test_equivalence_with_the_grasp_limit_binding(tmp_path):
+    """The safety case: F_g* = 0.2 N beyond a soft limit F_g <= 0.19 N, so the limit binds in
+    the horizon of most steps (at least 100 of the 300 recorded); the generated library's
+    first moves are the Python MPC's (OSQP checked, else Clarabel) there too."""
+    s, ms = bench30(), MPCSettings(Fg_max_N=0.19)
+    rec = QPRecorder(MPC(s.forceps, ms))
+    ref = PiecewiseLinear((0.0, 1.0, 1.5, 3.0), (0.0, 0.2, 0.2, 0.2), (0.0, 0.0, 0.0, 0.6))
+    run_closed_loop(SimulatedPlant(s), make_estimator("observer", s.forceps), rec, ref, 3.0, seed=3)
+    generate(ms, tmp_path)
+    gen = GeneratedStep.load(tmp_path, ms)
+    recorded = [r for r in rec.steps if "x0" in r]
+    statuses, moves, binding = [], [], 0
+    for r in recorded:
+        gen.set_recorded(r)
+        statuses.append(gen.call())
+        res = gen.result()
+        moves.append(res.u)
+        binding += bool(res.Y_pred[:, 0].max() >= ms.Fg_max_N - 1e-3)
+    assert len(recorded) == 300 and binding >= 100, binding
+    _same_answers(statuses, moves, recorded)
 
 
 class Shadow(Wrapper):
@@ -185,6 +213,7 @@ def test_symbolic_qp_equals_the_numpy_condensed_qp():
     lin = sym.model.linearize(s.forceps, (0.3, 0.01), x0, u_prev).discretize(ms.period_s)
     pred = prediction(lin.A, lin.B, lin.C, lin.D, 20)
     cq = CondensedQP(20, grasp_ratio(s.forceps), nx=4)
+    mpc.contact = True  # the jaws hold: both forces weighted, as Q above
     w = mpc.weights()
     P, A = cq.matrices(pred, w)
     P = P.toarray()

@@ -168,7 +168,8 @@ def test_an_osqp_failure_is_solved_again_by_clarabel_not_a_fallback():
     est = estimate([0.0, 0.0], [0.05, 0.02])
     cmd, want = mpc(0.5, est, traction_profile()), ref_mpc(0.5, est, traction_profile())
     assert mpc.status == STATUS_RESOLVED and ref_mpc.status == STATUS_OK
-    assert mpc.resolves == 1 and not mpc.pop_events()  # not a fallback: no event
+    assert mpc.resolves == 1  # not a fallback: no fallback event
+    assert [e.kind for e in mpc.pop_events()] == ["mpc_contact"]
     assert (cmd.u1_mm_s, cmd.u2_mm_s) == pytest.approx((want.u1_mm_s, want.u2_mm_s), abs=1e-4)
 
 
@@ -276,3 +277,38 @@ def test_adaptive_mpc_updates_the_qp_data_not_its_structure():
     assert ctrl.updates >= 1 and ctrl.mpc.tissue[0] == pytest.approx(0.25, rel=0.1)
     assert len(set(solvers[1:])) == 1  # one OSQP problem, set up once; later only updated
     assert np.abs(log["Fp_true_N"][log["t_s"] > 11.5] - 1.5).max() < 0.02
+
+
+def _chicken_grasp(contact_N: float):
+    """The start of the traction profile on chicken (theta 10, seed 4): the run where the MPC
+    pulled while the jaws were still closing and the tissue slipped at 0.196 s."""
+    from traction.control import make_controller
+    from traction.estimation import make_estimator
+    from traction.io import SimulatedPlant
+    from traction.loop import run_closed_loop
+    from traction.reference import Scaled
+    from traction.settings import override
+
+    settings = override(preset("chicken"), {"forceps": {"theta_deg": 10.0}}, "plant")
+    ctrl = make_controller(
+        "mpc", settings.forceps, settings.period_s, plant=settings, mpc={"contact_Fg_N": contact_N}
+    )
+    return run_closed_loop(
+        SimulatedPlant(settings, seed=4),
+        make_estimator("observer", settings.forceps),
+        ctrl,
+        Scaled(traction_profile(), Fp_scale=0.125),
+        1.5,
+        seed=4,
+    )
+
+
+def test_the_mpc_does_not_pull_before_the_jaws_hold():
+    log = _chicken_grasp(0.05)
+    (contact,) = log.events_of("mpc_contact")
+    assert not log.events_of("slip")
+    before = log["t_s"] < contact.time_s
+    assert np.all(log["u1_mm_s"][before] == 0.0)  # the lower driver held while they close
+    assert np.any(log["u1_mm_s"][~before] != 0.0)  # and free once they hold
+    # without the gate (the first round's MPC) the same run loses the tissue
+    assert _chicken_grasp(0.0).events_of("slip")

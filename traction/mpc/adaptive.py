@@ -1,9 +1,13 @@
 """The adaptive MPC: the MPC fed with the tissue identified online (``mpc-adaptive``).
 
-Each step the :class:`~traction.estimation.tissue_id.TissueID` is updated from the estimate
-and the drivers' velocities; when it is confident, its k_t, c_t (kept within
-[``lo``, ``hi``] times the nominal values, and changed only when they moved by more than
-``min_change``) become the MPC's model: only the QP's data change, its structure does not.
+Each step the :class:`~traction.estimation.tissue_id.TissueID` (the viscoelastic
+regression, its prior the nominal tissue) is updated from the estimate; when it is confident,
+the stiffness the horizon sees becomes the MPC's k_t: the elastic tangent at the present
+displacement (the strain-stiffening law relinearized where the jaws are) plus the relaxation
+branch's k_r (the horizon, 0.2 s, is short against the branch's 2.5 s: there it acts as a
+spring), and the identified c_t. Both are kept within [``lo``, ``hi``] times the nominal
+values and changed only when k_t moved by more than ``min_change``: only the QP's data
+change, its structure does not (the OSQP and the generated paths alike).
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from typing import Any
 from traction.control.base import Controller
 from traction.control.modes import ModeSchedule
 from traction.estimation.paper import Estimate
-from traction.estimation.tissue_id import TissueID
+from traction.estimation.tissue_id import TissueID, TissueIDSettings
 from traction.io.interface import Command
 from traction.model.params import ModelParams
 from traction.mpc.controller import MPC, MPCSettings
@@ -34,7 +38,13 @@ class AdaptiveMPC(Controller):
     ) -> None:
         self.params = params
         self.mpc = MPC(params, settings, schedule)
-        self.tid = TissueID()
+        self.tid = TissueID(
+            TissueIDSettings(
+                kt_init=params.kt_N_per_mm,
+                ct_init=params.ct_N_s_per_mm,
+                period_s=self.mpc.settings.period_s,
+            )
+        )
         self.lo, self.hi, self.min_change = lo, hi, min_change
         self.reset()
 
@@ -57,7 +67,7 @@ class AdaptiveMPC(Controller):
         self.tid.update(est, float(v))
         if self.tid.confident:
             kt0, ct0 = self.params.kt_N_per_mm, self.params.ct_N_s_per_mm
-            kt = min(max(self.tid.kt, self.lo * kt0), self.hi * kt0)
+            kt = min(max(self.tid.kt_short, self.lo * kt0), self.hi * kt0)
             ct = min(max(self.tid.ct, 0.0), self.hi * ct0)
             if abs(kt - self._used[0]) > self.min_change * self._used[0]:
                 self.mpc.set_tissue((kt, ct))

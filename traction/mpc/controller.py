@@ -33,6 +33,10 @@ entering the mode (the jaws kept still in force terms); ``pull`` tracks F_p with
 driver locked (u2 brought to 0 within the move limits, F_g not weighted). With
 ``grasp_lock_lower`` the ``grasp`` mode locks the lower driver instead and leaves F_p
 unweighted (the resection's grasp: F_p's estimate is poor while the jaws close).
+
+The grasp before the pull (every mode but ``pull``): until the F_g estimate first reaches
+``contact_Fg_N`` the jaws are still closing, so F_p is unweighted and the lower driver held
+(event ``mpc_contact`` when they hold); the MPC never pulls on jaws that hold nothing.
 """
 
 from __future__ import annotations
@@ -122,6 +126,12 @@ class MPCSettings:
     # grasp mode: False = F_p held at its value on entering the mode; True = the lower driver
     # locked and F_p not weighted (for a grasp whose F_p estimate is poor while the jaws close)
     grasp_lock_lower: bool = False
+    # the grasp before the pull: until the F_g estimate first reaches this, the jaws are
+    # still closing (F_p's estimate means nothing yet): F_p unweighted, the lower driver held;
+    # 0 = no gate. On chicken the MPC pulled while the jaws closed and slipped the tissue
+    contact_Fg_N: float = param(
+        0.05, lo=0.0, unit="N", doc="F_g estimate that marks contact; before it, no pull"
+    )
     solver: str = "osqp"  # "osqp" (Python package, sparse form) or "generated" (compiled C)
     generated_dir: str = ""  # where `traction codegen` wrote the library (solver "generated")
     # OSQP's eps_abs: an unpolished solution may sit that far beyond a bound
@@ -229,6 +239,7 @@ class MPC(Controller):
         self.v_hat = np.zeros(2)  # the drivers' velocities, propagated through the lag model
         self.d_hat: np.ndarray | None = None
         self.Fp_hold = 0.0
+        self.contact = self.settings.contact_Fg_N == 0.0  # the jaws closed on the tissue
         self.dp_origins = (0.0, 0.0)
         self.status = STATUS_OK
         self.status_text = "not run"
@@ -286,7 +297,7 @@ class MPC(Controller):
         q = np.array([s.q_Fg, s.q_Fp])
         if self.mode == "pull":
             q[0] = 0.0
-        elif self.mode == "grasp" and s.grasp_lock_lower:
+        elif self._locks_lower():
             q[1] = 0.0
         return Weights(q, np.array([s.r_du1, s.r_du2]), np.full(2, s.w_u), s.rho1, s.rho2)
 
@@ -362,7 +373,9 @@ class MPC(Controller):
         return b
 
     def _locks_lower(self) -> bool:
-        return self.mode == "grasp" and self.settings.grasp_lock_lower
+        if self.mode == "pull":
+            return False
+        return not self.contact or (self.mode == "grasp" and self.settings.grasp_lock_lower)
 
     def _fallback(self, status: int, why: str) -> Command:
         du = self.limits.du_max
@@ -405,6 +418,11 @@ class MPC(Controller):
         self.set_mode(self.schedule.at(t), est)
         if not est.healthy:
             return self._fallback(STATUS_ESTIMATE_FALLBACK, f"unhealthy estimate: {est.problem}")
+        if not self.contact and est.Fg_N >= s.contact_Fg_N:
+            self.contact, self._weights_dirty = True, True
+            self._events.append(
+                Event(t, "mpc", "mpc_contact", f"F_g {est.Fg_N:.3f} N: the jaws hold", {})
+            )
         x0 = np.array([est.dp_mm, est.ds_mm])
         if self.model.nx == 4:
             x0 = np.concatenate([x0, self.v_hat])

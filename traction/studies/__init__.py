@@ -61,6 +61,11 @@ def run_study(
     study = get_study(name)
     out = Path(out)
     plant = options.pop("preset", None)
+    if plant is not None and name == "identification":
+        raise ValueError(
+            "the identification study runs its own presets (bench_kv, bench, chicken, beef): "
+            "--preset does not apply to it"
+        )
     specs = study.specs(controller, str(out), **options)
     if plant is not None:  # the same experiment on another tissue, within its grip
         specs = [fit_to_grip(dataclasses.replace(s, preset=plant)) for s in specs]

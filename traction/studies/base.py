@@ -135,6 +135,9 @@ def execute(spec: RunSpec) -> dict[str, Any]:
     model = settings.forceps
     if spec.controller_options.get("model_params"):
         model = model.with_(**spec.controller_options["model_params"])
+    if spec.controller_options.get("model_scale"):  # relative to the plant preset's own
+        scale = spec.controller_options["model_scale"]
+        model = model.with_(**{k: f * getattr(model, k) for k, f in scale.items()})
     # spec.controller may be a pair "CONTROLLER+ESTIMATOR" (traction.control.pairs)
     ctrl_name, pair_est = parse_pair(spec.controller)
     ctrl = make_controller(ctrl_name, model, settings.period_s, spec.schedule, plant=settings)

@@ -5,7 +5,10 @@ twice: without a cut, and with a scripted 30 % stiffness drop mid-pull. The iden
 (:class:`traction.estimation.tissue_id.TissueID`) is replayed on the observer's estimates of
 the same measurements. Truth: the elastic tangent stiffness k0 exp(b d_p) (k0 for
 Kelvin-Voigt) times the scripted drop; the presets' relaxation branch is not counted in it.
-Figures: ``kt_converge_s`` (from the start of the pull until k_t stays within 10 %),
+Two regressions (``TissueIDSettings.model``: viscoelastic, the default, and the first
+round's Kelvin-Voigt) are replayed on the estimates and on the plant's true signals, so the
+identifier's own error and the sensing chain's are told apart. Figures: ``kt_converge_s``
+(from the start of the pull until k_t stays within 10 %),
 ``kt_rel_err`` (median relative error from then until the cut), ``cut_detect_s`` (detection
 after the drop) and ``false_cuts`` (detections in the run without a cut). ``bench_kv`` is the
 bench with a Kelvin-Voigt elastic: the case the 10 % / 2 s target is stated for.
@@ -24,7 +27,7 @@ import numpy as np  # noqa: E402
 
 from traction.control.modes import ModeSchedule  # noqa: E402
 from traction.estimation import make_estimator  # noqa: E402
-from traction.estimation.tissue_id import TissueID  # noqa: E402
+from traction.estimation.tissue_id import MODELS, TissueID, TissueIDSettings  # noqa: E402
 from traction.io import preset  # noqa: E402
 from traction.io.runlog import measurements  # noqa: E402
 from traction.reference import PiecewiseLinear  # noqa: E402
@@ -86,18 +89,45 @@ def true_kt(case: str, t: np.ndarray, dp: np.ndarray, cut: bool) -> np.ndarray:
     return k * np.where(cut & (t >= CUT_AT), DROP, 1.0)
 
 
-def identify(result: dict):
+#: the regressions compared (TissueIDSettings.model), the default first
+METHODS = MODELS
+
+
+def _true_estimates(tr: dict):
+    """The plant's true F_p, d_p and F_g as estimates: what an identifier fed with perfect
+    sensing would see (separates its own error from the sensing chain's)."""
+    from traction.estimation.paper import Estimate
+
+    nan = math.nan
+    for t, Fp, dp, Fg in zip(
+        tr["t_s"], tr["Fp_true_N"], tr["dp_true_mm"], tr["Fg_true_N"], strict=True
+    ):
+        yield Estimate(
+            float(t), float(Fg), float(Fp), nan, nan, float(dp), nan, nan, nan, nan, nan, True
+        )
+
+
+def identify(result: dict, method: str = METHODS[0], source: str = "estimate"):
+    """Replay identifier ``method`` on the run's observer estimates (``source`` "estimate")
+    or on the plant's true signals ("truth"); (k_t series, the identifier)."""
     tr = result["trace"]
     case = result["extra"]["case"]
     name, _, _, ov = CASES[case]
     params = preset(name).forceps.with_(theta_deg=result["theta_deg"])
     if "tissue" in ov:
         params = params.with_(kt_N_per_mm=ov["tissue"]["k0_N_per_mm"])
-    est, tid = make_estimator("observer", params), TissueID()
+    tid = TissueID(
+        TissueIDSettings(model=method, kt_init=params.kt_N_per_mm, ct_init=params.ct_N_s_per_mm)
+    )
     kts = []
-    for m in measurements(tr):
-        e = est.update(m)
-        tid.update(e, m.u1_applied_mm_s + m.u2_applied_mm_s)
+    v = tr["u1_applied_mm_s"] + tr["u2_applied_mm_s"]
+    if source == "truth":
+        stream = _true_estimates(tr)
+    else:
+        est = make_estimator("observer", params)
+        stream = (est.update(m) for m in measurements(tr))
+    for e, vi in zip(stream, v, strict=True):
+        tid.update(e, float(vi))
         kts.append(tid.kt)
     return np.array(kts), tid
 
@@ -132,60 +162,75 @@ def figures(result: dict, kt: np.ndarray, tid: TissueID) -> dict:
 def summarize(controller: str, results: list[dict], out: Path) -> dict:
     summary = base_summary("identification", controller, [run_entry(r) for r in results])
     per: dict[str, dict] = {}
+    methods: dict[str, dict] = {}
     fig, axes = plt.subplots(
         len(results) // 2,
         2,
         figsize=(11, 2.6 * (len(results) // 2)),
         squeeze=False,
+        sharex=True,
         constrained_layout=True,
     )
     for i, r in enumerate(results):
-        kt, tid = identify(r)
-        f = figures(r, kt, tid)
-        case = r["extra"]["case"]
-        row = per.setdefault(case, {})
-        if r["extra"]["cut"]:
-            row["cut_detect_s"] = f["cut_detect_s"]
-            row["false_cuts_before_cut"] = f["cuts_before"]
-        else:
-            row.update(
-                kt_converge_s=f["kt_converge_s"],
-                kt_rel_err=f["kt_rel_err"],
-                false_cuts=f["false_cuts"],
-            )
+        case, cut = r["extra"]["case"], r["extra"]["cut"]
         tr = r["trace"]
         ax = axes[i // 2][i % 2]
-        ax.plot(
-            tr["t_s"],
-            true_kt(case, tr["t_s"], tr["dp_true_mm"], r["extra"]["cut"]),
-            "k",
-            lw=1.2,
-            label="truth (elastic tangent)",
-        )
-        ax.plot(tr["t_s"], kt, color="C0", lw=0.9, label="RLS k_t")
-        for c in tid.cuts:
-            ax.axvline(c, color="r", lw=0.8, alpha=0.7)
+        truth = true_kt(case, tr["t_s"], tr["dp_true_mm"], cut)
+        ax.plot(tr["t_s"], truth, "k", lw=1.2, label="truth (elastic tangent)")
+        for m, method in enumerate(METHODS):
+            for source in ("estimate", "truth"):
+                kt, tid = identify(r, method, source)
+                f = figures(r, kt, tid)
+                row = methods.setdefault(f"{method}/{source}", {}).setdefault(case, {})
+                if cut:
+                    row["cut_detect_s"] = f["cut_detect_s"]
+                    row["false_cuts_before_cut"] = f["cuts_before"]
+                else:
+                    row.update(
+                        kt_converge_s=f["kt_converge_s"],
+                        kt_rel_err=f["kt_rel_err"],
+                        false_cuts=f["false_cuts"],
+                    )
+                if source == "estimate":
+                    ax.plot(tr["t_s"], kt, color=f"C{m}", lw=0.9, label=f"{method} RLS")
+                    if m == 0:
+                        for c in tid.cuts:
+                            ax.axvline(c, color="r", lw=0.8, alpha=0.7)
+        ax.axvline(PULL_START, color="0.5", ls=":", lw=0.8)
         ax.set_ylim(0, 2.5 * float(np.nanmax(true_kt(case, tr["t_s"], tr["dp_true_mm"], False))))
         ax.set_title(r["label"], fontsize=9)
         ax.set_ylabel("k_t (N/mm)")
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=7)
-    fig.suptitle(f"Online identification of k_t ({controller} in the loop; red: cuts detected)")
+        ax.legend(fontsize=7, loc="upper left")
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s); dotted: the pull starts")
+    fig.suptitle(
+        f"Online identification of the tangent k_t from the observer's estimates ({controller} "
+        "in the loop; red: cuts detected by the default regression)"
+    )
     fig.savefig(out / "identification_kt.png", dpi=100)
     plt.close(fig)
+    per = methods[f"{METHODS[0]}/estimate"]  # the default, under the first round's keys
     summary["presets"] = per
+    summary["methods"] = methods
     lines = [
-        "| preset | k_t converged (s of pulling) | k_t rel. error | cut detected after (s) |"
-        " false cuts |",
-        "|---|---|---|---|---|",
+        "k_t of the elastic tangent: converged = s of pulling until it stays within 10 %; "
+        "rel. error = median from then (or over the pull); on the estimates (the observer's, "
+        "what the controller has) and on the plant's true signals (perfect sensing).",
+        "",
+        "| preset | regression | input | k_t converged (s) | k_t rel. error | "
+        "cut detected after (s) | false cuts |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for case, v in per.items():
-        conv = "-" if v.get("kt_converge_s") is None else f"{v['kt_converge_s']:.2f}"
-        det = "-" if v.get("cut_detect_s") is None else f"{v['cut_detect_s']:.2f}"
-        lines.append(
-            f"| {case} | {conv} | {v.get('kt_rel_err', float('nan')):.3f} | {det} | "
-            f"{v.get('false_cuts')} |"
-        )
+    for key, rows in methods.items():
+        method, source = key.split("/")
+        for case, v in rows.items():
+            conv = "-" if v.get("kt_converge_s") is None else f"{v['kt_converge_s']:.2f}"
+            det = "-" if v.get("cut_detect_s") is None else f"{v['cut_detect_s']:.2f}"
+            lines.append(
+                f"| {case} | {method} | {source} | {conv} | "
+                f"{v.get('kt_rel_err', float('nan')):.3f} | {det} | {v.get('false_cuts')} |"
+            )
     write_outputs(out, summary, "\n".join(lines) + "\n", f"identification ({controller})")
     return summary
 

@@ -1,10 +1,13 @@
 """Model mismatch: the controller's tissue parameters (k_t, c_t) off by -50, -25, 0, +25, +50 %
-against the bench's nominal values, on the traction profile, theta 10, 30, 50 deg.
+against the plant preset's nominal values, on the traction profile, theta 10, 30, 50 deg.
 
-The truth tissue is the bench's (strain-stiffening) elastic whatever the level; only the
-controller's model changes (the PID uses none, so its runs do not depend on the level). The
-steady-state error of a hold phase is the mean |F* - F^e| over its last second (7-8 s for the
-grasp hold, 24-25 s for the final hold), per force; the truth's figure beside it.
+The truth tissue is the preset's (bench: a strain-stiffening elastic; chicken and beef:
+strain-stiffening and relaxing, the profile's F_p scaled to half their grip) whatever the
+level; only the controller's model changes (the PID's gains do not use k_t, so its row is the
+same at every level). The steady-state error of a hold phase is the mean |F* - F^e| over its
+last second (7-8 s for the grasp hold, 24-25 s for the final hold), per force; the truth's
+figure beside it. ``Fp_true_rms_by_level_N``: the true-force F_p RMS over the pulling phase,
+worst over theta (the adaptive MPC's target figure).
 """
 
 from __future__ import annotations
@@ -18,7 +21,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from traction.control.modes import ModeSchedule  # noqa: E402
-from traction.io import preset  # noqa: E402
 from traction.metrics import window_mask  # noqa: E402
 from traction.reference import traction_profile  # noqa: E402
 from traction.studies.base import (  # noqa: E402
@@ -43,14 +45,11 @@ def specs(
     levels=LEVELS,
     seed: int = 1,
 ) -> list[RunSpec]:
-    nominal = preset("bench").forceps
     out = []
     for th in thetas:
         for lv in levels:
-            model = {
-                "kt_N_per_mm": (1 + lv) * nominal.kt_N_per_mm,
-                "ct_N_s_per_mm": (1 + lv) * nominal.ct_N_s_per_mm,
-            }
+            # relative to the preset the run is on (base.execute), so --preset keeps its sense
+            model = {"kt_N_per_mm": 1 + lv, "ct_N_s_per_mm": 1 + lv}
             out.append(
                 RunSpec(
                     study="mismatch",
@@ -63,7 +62,7 @@ def specs(
                     duration_s=25.0,
                     window=PULL_PHASE,
                     out_dir=out_dir,
-                    controller_options={"model_params": model},
+                    controller_options={"model_scale": model},
                     extra={"mismatch": lv},
                 )
             )
@@ -103,15 +102,23 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
             cur[ch] = max(cur[ch], e["steady_state_error_N"][ch])
             cur[f"{ch}_true"] = max(cur[f"{ch}_true"], e["steady_state_error_true_N"][ch])
     summary["steady_state_error_by_level_N"] = by_level
+    rms: dict[str, float] = {}
+    for e in entries:
+        key = f"{100 * e['mismatch']:+.0f}%"
+        rms[key] = max(rms.get(key, 0.0), e["Fp"]["tracking_true"]["rms"])
+    summary["Fp_true_rms_by_level_N"] = rms
+    summary["Fp_true_rms_worst_N"] = max(rms.values())
     summary["worst_steady_state_error_N"] = max(max(v["Fg"], v["Fp"]) for v in by_level.values())
     table = metrics_table(summary)
     table += (
         "\n| model error | F_g steady state (N) | F_p steady state (N) | truth F_g | truth F_p |"
+        " true F_p RMS, pull phase (N) |"
     )
-    table += "\n|---|---|---|---|---|\n"
+    table += "\n|---|---|---|---|---|---|\n"
     for k, v in by_level.items():
         table += (
-            f"| {k} | {v['Fg']:.4f} | {v['Fp']:.4f} | {v['Fg_true']:.4f} | {v['Fp_true']:.4f} |\n"
+            f"| {k} | {v['Fg']:.4f} | {v['Fp']:.4f} | {v['Fg_true']:.4f} | {v['Fp_true']:.4f} |"
+            f" {rms[k]:.4f} |\n"
         )
     write_outputs(out, summary, table, f"mismatch study, controller {controller}")
     grid_figure(
