@@ -18,9 +18,10 @@ squares is exact, cheap (5 x 5 at most) and has no linearization to go wrong:
   relaxing one it fits a secant over its memory.
 
 Why these and not an EKF on the law's own parameters (k0, b, the rest position, c, k_r):
-on the plant's true signals both the EKF and the viscoelastic RLS recover the tangent, but on
-the estimates (their offsets jump when the friction turns) the EKF's exponent ran away in 5
-of 8 runs (median tangent error 0.3 to 20x); measured side by side in the README.
+``benchmarks/identifiers.py`` replays all three on the identification study's runs. On the
+observer's estimates (their offset jumps when the sheath's friction turns) the EKF ran away
+in all four runs with the MPC in the loop (median tangent error 5.6-13x) and on the true
+signals in three of them; the viscoelastic RLS stayed within 1.4-13 % (median) everywhere.
 
 Confidence: the standard deviation of the tangent from the RLS covariance scaled by the
 residual variance; ``confident`` when it is below ``confident_rel`` of k_t. A cut (a sudden

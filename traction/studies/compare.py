@@ -397,6 +397,26 @@ def targets(summaries: dict) -> list[dict]:
                 "<=",
                 0.999,
             )
+            ra = summaries["mismatch"][ad].get("Fp_true_rms_by_level_N")
+            rp = summaries["mismatch"][mpc].get("Fp_true_rms_by_level_N")
+            if ra and rp:  # issue 14's figures: the pull's true F_p RMS, worst over theta
+                ends = [k for k in ("-50%", "+50%") if k in ra and k in rp]
+                worst_a, worst_p = max(ra[k] for k in ends), max(rp[k] for k in ends)
+                add(
+                    "mismatch +-50 %: adaptive / plain MPC true F_p RMS of the pull (worst)",
+                    (ADAPTIVE, CHALLENGER),
+                    lambda *_: worst_a / worst_p,
+                    "<=",
+                    0.7,
+                )
+                if "+0%" in ra:
+                    add(
+                        "mismatch +-50 %: adaptive MPC true F_p RMS, worst / its own at 0 %",
+                        (ADAPTIVE,),
+                        lambda *_: worst_a / ra["+0%"],
+                        "<=",
+                        1.2,
+                    )
     return rows
 
 

@@ -205,8 +205,8 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     for ax in axes[-1]:
         ax.set_xlabel("time (s); dotted: the pull starts")
     fig.suptitle(
-        f"Online identification of the tangent k_t from the observer's estimates ({controller} "
-        "in the loop; red: cuts detected by the default regression)"
+        f"Online identification of the tangent k_t from the observer's estimates\n({controller} "
+        "in the loop; red: cuts detected by the default, viscoelastic regression)"
     )
     fig.savefig(out / "identification_kt.png", dpi=100)
     plt.close(fig)
