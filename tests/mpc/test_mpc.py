@@ -126,9 +126,13 @@ def test_default_limits_agree_with_the_simulated_drivers():
         MPCSettings(horizon=0)
 
 
-def run(ref, duration, settings=None, plant_settings=None, schedule=None, model=None, seed=2):
+def run(
+    ref, duration, settings=None, plant_settings=None, schedule=None, model=None, seed=2, **attrs
+):
     ps = plant_settings or preset("bench_ideal")
     mpc = MPC(model or ps.forceps, settings or MPCSettings(), schedule)
+    for k, v in attrs.items():  # e.g. resolver: the re-solve, replaced
+        setattr(mpc, k, v)
     plant = SimulatedPlant(ps, seed=seed)
     log = run_closed_loop(plant, CompensatedEstimator(ps.forceps), mpc, ref, duration, seed=seed)
     return log, mpc
@@ -173,18 +177,20 @@ def test_an_osqp_failure_is_solved_again_by_clarabel_not_a_fallback():
     assert (cmd.u1_mm_s, cmd.u2_mm_s) == pytest.approx((want.u1_mm_s, want.u2_mm_s), abs=1e-4)
 
 
-def test_solver_failure_falls_back_to_holding_still_within_limits(monkeypatch):
-    import traction.mpc.qp as qp
+def _failing(*_args):
+    return None, "injected failure"
 
+
+def test_solver_failure_falls_back_to_holding_still_within_limits():
     # both solvers fail: OSQP at its iteration limit, Clarabel (its re-solve) as well
-    monkeypatch.setattr(qp, "solve_interior_point", lambda *a: (None, "injected failure"))
     s = MPCSettings(max_iter=1)
-    log, mpc = run(traction_profile(), 2.0, s)
+    log, mpc = run(traction_profile(), 2.0, s, resolver=_failing)
     assert np.all(log["ctrl_status"] == STATUS_SOLVER_FALLBACK)
     assert log.events_of("mpc_fallback")
     assert np.all(log["u1_mm_s"] == 0.0) and np.all(log["u2_mm_s"] == 0.0)
     # from motion, the fallback decelerates at the move limit: never a jump beyond it
     mpc = MPC(preset("bench_ideal").forceps, MPCSettings(max_iter=1))
+    mpc.resolver = _failing
     mpc.u_prev = np.array([10.0, -3.0])
     cmd = mpc(0.0, estimate([0.0, 0.0], [0.1, 0.1]), traction_profile())
     assert cmd.u1_mm_s == pytest.approx(10.0 - 4.0) and cmd.u2_mm_s == pytest.approx(0.0)

@@ -106,7 +106,7 @@ def test_cli_parses_the_study_options():
         "3",
         "pid,mpc",
         "4",
-        "bench",
+        None,  # no --preset: the study's own (robustness: bench)
     )
     assert rb.parse_pairs(ns.controllers) == ["pid+paper", "mpc+observer"]
     assert rb.parse_pairs(None) == list(rb.DEFAULT_PAIRS)

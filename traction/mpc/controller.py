@@ -56,7 +56,7 @@ from traction.model.geometry import grasp_ratio
 from traction.model.params import ModelParams
 from traction.model.statespace import TractionModel
 from traction.model.tissue import KelvinVoigt, get_law
-from traction.mpc.qp import Limits, SparseQP, Weights
+from traction.mpc.qp import Limits, SparseQP, Weights, solve_interior_point
 from traction.reference import Reference
 from traction.settings import SettingsError, param, to_dict, validate
 
@@ -219,6 +219,8 @@ class MPC(Controller):
         self.lag_a = math.exp(-s.period_s / s.actuator_tau_s) if s.actuator_tau_s else 0.0
         self.linear_law = isinstance(self.model.law, KelvinVoigt)
         self.tissue = tissue
+        #: the re-solve of an answer that failed its check (an injection point for faults)
+        self.resolver = solve_interior_point
         self.G = grasp_ratio(params)
         self.qp = SparseQP(s.horizon, self.G, nx=self.model.nx)
         self.limits = s.limits()
@@ -510,10 +512,8 @@ class MPC(Controller):
             # (Clarabel, exact to 1e-9; an OSQP re-solve to 1e-8 left first moves 1e-3 mm/s
             # off, a few 1e-6 inside a slack row's exact penalty), used if its rows are
             # within limit_tol, else the fallback
-            from traction.mpc.qp import solve_interior_point
-
             self.resolves += 1
-            x, status = solve_interior_point(self._P, q, self._A, lo, hi)
+            x, status = self.resolver(self._P, q, self._A, lo, hi)
             viol = math.inf if x is None else self._row_violation(x, lo, hi)
             if viol > s.limit_tol:
                 why = status if x is None else f"a row {viol:.2e} beyond its bound"

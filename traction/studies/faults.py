@@ -33,6 +33,7 @@ from traction.io import SimulatedPlant
 from traction.io.interface import Command, Measurement, Plant
 from traction.loop import LoopError, run_closed_loop
 from traction.metrics import run_metrics
+from traction.mpc.qp import solve_interior_point
 from traction.reference import PiecewiseLinear, traction_profile
 from traction.studies.base import TRACE_COLUMNS, limit_check
 from traction.supervisor import REACTIONS, Supervisor, SupervisorSettings
@@ -285,9 +286,21 @@ class FaultyController(Wrapper):
             bad = (np.array([1.0, 2.0]), "5", 1j, 10**400)[k]
             return Command(bad, 0.0)
         if self.scenario == "solver_failure_burst" and getattr(self.inner, "_solver", None):
-            s = self.inner.settings
+            # both solvers fail: OSQP at one iteration, and the Clarabel re-solve as well
+            s, mpc = self.inner.settings, _innermost(self.inner)
             self.inner._solver.update_settings(max_iter=1 if burst else s.max_iter)
+            mpc.resolver = _failing_resolve if burst else solve_interior_point
         return self.inner(t, est, ref)
+
+
+def _innermost(ctrl: Controller) -> Controller:
+    while isinstance(ctrl, Wrapper):
+        ctrl = ctrl.inner
+    return ctrl
+
+
+def _failing_resolve(*_args):
+    return None, "injected solver failure"
 
 
 def _serial_run(spec, settings, ctrl, est, sup, ref, t_fault, duration):
