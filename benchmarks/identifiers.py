@@ -11,8 +11,10 @@ in the loop) are replayed through
   Jacobian by CasADi; random-walk parameters, measurement noise ``--ekf-sigma``,
 
 each fed the observer's estimates (what a controller has) and the plant's true signals
-(perfect sensing). Printed per run: seconds of pulling until k_t stays within 10 % of the
-elastic tangent k0 e^{b d} ("-": never) and the median relative error over the pull.
+(perfect sensing), each started from the nominal tissue off by +50 %
+(``identification.PRIOR_ERROR``). Printed per run: seconds of pulling until k_t stays
+within 10 % of the elastic tangent k0 e^{b d} ("-": never) and the median relative error
+(from then, or over the pull).
 
     python benchmarks/identifiers.py            # about a minute on two cores
     python benchmarks/identifiers.py --json identifiers.json
@@ -31,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from traction.estimation import make_estimator
-from traction.estimation.tissue_id import TissueID, TissueIDSettings
+from traction.estimation.tissue_id import TissueID
 from traction.io import preset
 from traction.io.runlog import measurements
 from traction.model.tissue import StrainStiffening
@@ -85,7 +87,8 @@ def replay(run: dict, method: str, source: str, sigma_N: float) -> np.ndarray:
     params = preset(name).forceps.with_(theta_deg=run["theta_deg"])
     if "tissue" in ov:
         params = params.with_(kt_N_per_mm=ov["tissue"]["k0_N_per_mm"])
-    ekf = LawEKF(params.kt_N_per_mm, params.ct_N_s_per_mm, sigma_N)
+    off = 1.0 + ident.PRIOR_ERROR  # the same prior as the regressions'
+    ekf = LawEKF(off * params.kt_N_per_mm, off * params.ct_N_s_per_mm, sigma_N)
     if source == "truth":
         rows = zip(tr["Fp_true_N"], tr["dp_true_mm"], tr["Fg_true_N"], strict=True)
         return np.array([ekf.update(*map(float, r)) for r in rows])
@@ -105,7 +108,6 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     specs = [s for c in ("pid", "mpc") for s in ident.specs(c) if not s.extra["cut"]]
     runs = run_specs(specs, args.workers, progress=True, desc="identification runs")
-    TissueIDSettings()  # the defaults are the ones compared
     out: dict = {}
     print("| run | input | " + " | ".join(("viscoelastic", "kelvin_voigt", "ekf")) + " |")
     print("|---|---|---|---|---|")
@@ -114,7 +116,9 @@ def main(argv: list[str] | None = None) -> int:
             cells = []
             for method in ("viscoelastic", "kelvin_voigt", "ekf"):
                 kt = replay(run, method, source, args.ekf_sigma)
+                # (convergence and error only: the cut figures need the identifier's own cuts)
                 f = ident.figures(run, kt, TissueID())
+                f = {k: f[k] for k in ("kt_converge_s", "kt_rel_err")}
                 out.setdefault(f"{spec.controller}/{run['label']}", {}).setdefault(source, {})[
                     method
                 ] = f

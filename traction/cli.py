@@ -402,7 +402,7 @@ def _print_worst(summary: dict) -> None:
         )
         if lim.get("Fp_scale_min", 1.0) < 1.0:
             print(
-                f"  F_p targets scaled by down to {lim['Fp_scale_min']:.3f} to stay within "
+                f"  F_p targets scaled by as little as {lim['Fp_scale_min']:.3f} to stay within "
                 "half the tissue's grip (studies.base.fit_to_grip)"
             )
 
@@ -761,8 +761,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--preset",
         default=None,
         choices=sorted(PRESETS),
-        help="the plant preset (default: the study's own, bench for most; forces scaled "
-        "to half the tissue's grip on chicken and beef)",
+        help="the plant preset (default: the study's own, bench for most; on chicken and "
+        "beef the studies' and robustness' F_p targets are scaled to half the tissue's grip; "
+        "calibration runs the paper's forces; the resection and identification run their own)",
     )
     st.set_defaults(func=cmd_study)
 

@@ -108,7 +108,8 @@ def viscoelastic_pull(
     relaxation integrated exactly for piecewise-constant speed; the truth tangent k0 e^{b d}
     (times 0.7 after ``drop_at``). Returns the identifier and (time, tangent, true) series."""
     rng = np.random.default_rng(seed)
-    tid = TissueID(TissueIDSettings(model=model or "viscoelastic", kt_init=0.08, ct_init=0.02))
+    # the prior: chicken's nominal off by +50 % (the identifier must find the tissue)
+    tid = TissueID(TissueIDSettings(model=model or "viscoelastic", kt_init=0.12, ct_init=0.03))
     c, tau, d, Fr, out = 0.02, 2.0, 0.0, 0.0, []
     for k in range(n):
         t = k * T
@@ -122,18 +123,26 @@ def viscoelastic_pull(
     return tid, np.array(out)
 
 
+def _converged_s(series, tol=0.1):
+    """The time from which k_t stays within ``tol`` of the truth (None: never)."""
+    ok = np.abs(series[:, 1] - series[:, 2]) / series[:, 2] < tol
+    return next((float(series[i, 0]) for i in range(len(ok)) if ok[i:].all()), None)
+
+
 def test_the_viscoelastic_regression_follows_the_elastic_tangent_of_a_relaxing_tissue():
-    """The Kelvin-Voigt regression fits the elastic and the relaxation branch as one spring
-    (k0 + k_r at first: 37 % high on chicken); the viscoelastic one separates them."""
+    """From a prior 50 % off, on a relaxing, stiffening tissue: within 10 % of the elastic
+    tangent from under 4 s of pulling on, and to 3 % at the end; the Kelvin-Voigt regression,
+    on the same data, fits the relaxation branch into its spring and ends farther off."""
     _, s = viscoelastic_pull()
-    late = s[:, 0] >= 2.0  # the issue's target: within 10 % from 2 s of pulling on
-    rel = np.abs(s[late, 1] - s[late, 2]) / s[late, 2]
-    assert rel.max() < 0.1 and np.median(rel) < 0.03, (rel.max(), np.median(rel))
+    rel = np.abs(s[:, 1] - s[:, 2]) / s[:, 2]
+    conv = _converged_s(s)
+    assert conv is not None and conv < 4.0, conv
+    assert rel[-1] < 0.03, rel[-1]
     # (k_r alone is poorly determined: over a pull its regressor is nearly a combination of
     # d and d^2; the tangent, the figure the controller uses, is not)
     _, kv = viscoelastic_pull(model="kelvin_voigt")
-    rel_kv = np.abs(kv[late, 1] - kv[late, 2]) / kv[late, 2]
-    assert rel_kv.max() > 0.1  # the first round's regression misses it on the same data
+    rel_kv = np.abs(kv[:, 1] - kv[:, 2]) / kv[:, 2]
+    assert rel_kv[-1] > 2 * rel[-1], (rel_kv[-1], rel[-1])
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -167,3 +176,23 @@ def test_on_the_plants_true_signals_the_viscoelastic_regression_finds_chickens_t
         kt, tid = ident.identify(run, method, "truth")
         err[method] = ident.figures(run, kt, tid)["kt_rel_err"]
     assert err["viscoelastic"] < 0.06 and err["kelvin_voigt"] > 0.1, err
+
+
+def _friction_turn(hold_s: float) -> TissueID:
+    """A steady pull (F = 0.1 d) whose upper cable turns at 4 s, after which the estimate's
+    offset drops by 0.1 N within 30 ms (the sheath's friction turning with the cable)."""
+    tid = TissueID(TissueIDSettings(kt_init=0.15, ct_init=0.0, reversal_hold_s=hold_s))
+    d = 0.0
+    for k in range(800):
+        t = k * T
+        d += 0.4 * T
+        du = 1.0 + (0.2 * t if t < 4.0 else 0.8 - 0.2 * (t - 4.0))
+        offset = -0.1 * min(max((t - 4.1) / 0.03, 0.0), 1.0)
+        e = est(t, 0.1 * d + offset, d)
+        tid.update(Estimate(**{**e.__dict__, "du_mm": du}), 0.4)
+    return tid
+
+
+def test_a_force_drop_as_the_upper_cable_turns_is_not_a_cut():
+    assert _friction_turn(1.0).cuts == []
+    assert _friction_turn(0.0).cuts  # without the hold the same drop reads as a cut

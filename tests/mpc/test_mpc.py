@@ -318,3 +318,12 @@ def test_the_mpc_does_not_pull_before_the_jaws_hold():
     assert np.any(log["u1_mm_s"][~before] != 0.0)  # and free once they hold
     # without the gate (the first round's MPC) the same run loses the tissue
     assert _chicken_grasp(0.0).events_of("slip")
+
+
+def test_a_pull_asked_without_contact_is_said_not_silently_held():
+    # F_g* 0.04 N stays below the contact level: the gate holds the pull, and says so once
+    ref = PiecewiseLinear((0.0, 1.0, 3.0), (0.0, 0.04, 0.04), (0.0, 0.0, 0.5))
+    log, mpc = run(ref, 3.0)
+    assert not mpc.contact
+    (said,) = log.events_of("mpc_no_contact")
+    assert 1.0 <= said.time_s < 1.1 and np.all(log["u1_mm_s"] == 0.0)

@@ -20,8 +20,8 @@ squares is exact, cheap (5 x 5 at most) and has no linearization to go wrong:
 Why these and not an EKF on the law's own parameters (k0, b, the rest position, c, k_r):
 ``benchmarks/identifiers.py`` replays all three on the identification study's runs. On the
 observer's estimates (their offset jumps when the sheath's friction turns) the EKF ran away
-in all four runs with the MPC in the loop (median tangent error 5.6-13x) and on the true
-signals in three of them; the viscoelastic RLS stayed within 1.4-13 % (median) everywhere.
+in all four runs with the MPC in the loop (median tangent error 8.5-32x) and on the true
+signals in two of them; the viscoelastic RLS's median error stayed within 0.3-19 %.
 
 Confidence: the standard deviation of the tangent from the RLS covariance scaled by the
 residual variance; ``confident`` when it is below ``confident_rel`` of k_t. A cut (a sudden
@@ -49,7 +49,10 @@ MODELS = ("viscoelastic", "kelvin_voigt")
 class TissueIDSettings:
     model: str = "viscoelastic"
     lam: float = param(0.995, lo=0.9, hi=1.0, doc="forgetting factor per sample")
+    # Kelvin-Voigt only: the viscoelastic prior's covariance is set by kt_init, ct_init
     p0: float = param(10.0, lo=0.0, lo_open=True, doc="initial covariance scale")
+    # Kelvin-Voigt: update only while moving; viscoelastic: the upper cable's speed that
+    # counts as motion when its reversals are watched
     min_motion_mm_s: float = param(0.05, lo=0.0, unit="mm/s", doc="update only while moving")
     confident_rel: float = param(0.05, lo=0.0, lo_open=True)
     cut_N: float = param(0.05, lo=0.0, lo_open=True, unit="N")
@@ -64,8 +67,8 @@ class TissueIDSettings:
     prefilter_s: float = param(0.1, lo=0.0, unit="s", doc="F_p, d_p low-pass; 0 = none")
     velocity_tau_s: float = param(0.1, lo=0.0, lo_open=True, unit="s")
     contact_Fg_N: float = param(0.05, lo=0.0, unit="N", doc="identify only while F_g is above")
-    # the sheath's friction turns with the upper cable: the force estimate's offset then
-    # moves by up to 0.13 N (chicken, beef) within a second, which is not a cut
+    # viscoelastic only: the sheath's friction turns with the upper cable, and the force
+    # estimate's offset then moves by up to 0.13 N (chicken, beef) within a second: not a cut
     reversal_hold_s: float = param(1.0, lo=0.0, unit="s", doc="no cut this long after")
     period_s: float = param(0.01, lo=0.0, lo_open=True, hi=1.0, unit="s")
 
@@ -109,6 +112,7 @@ class TissueID:
         self.d = 0.0  # the (filtered) jaw displacement of the last update
         self._filt: list[float] | None = None  # two cascaded low-passes of [F_p, d_p]
         self._d_prev: float | None = None
+        self._t_prev: float | None = None
         self._v = 0.0
         self._z = 0.0
         self._du: tuple[float, float, int] | None = None  # (d_u, its rate, its direction)
@@ -157,11 +161,13 @@ class TissueID:
         if not (est.healthy and math.isfinite(est.Fp_N) and math.isfinite(est.dp_mm)):
             return
         self._watch_cut_off(est)
-        self._watch_reversal(est)
         if self.viscoelastic:
+            self._watch_reversal(est)
             if not est.Fg_N >= self.settings.contact_Fg_N:
+                self._filt, self._d_prev, self._t_prev = None, None, None  # released
+                self._v = self._z = 0.0
                 return
-            phi, F = self._viscoelastic_regressor(est.Fp_N, est.dp_mm)
+            phi, F = self._viscoelastic_regressor(est.Fp_N, est.dp_mm, est.time_s)
             # a cut is a drop of the force at the same place: seen at once on the unfiltered
             # force and displacement (the prefilter would spread it over its time constant)
             raw = phi.copy()
@@ -199,15 +205,20 @@ class TissueID:
             self._du = (du, 0.0, 0)
             return
         prev, rate, sign = self._du
-        h = s.period_s
+        h = s.period_s  # a rate for its sign only: the nominal step is enough
         rate += h / (s.velocity_tau_s + h) * ((du - prev) / h - rate)
         now = 1 if rate > s.min_motion_mm_s else -1 if rate < -s.min_motion_mm_s else 0
         if now and sign and now != sign:
             self._hold_until = est.time_s + s.reversal_hold_s
         self._du = (du, rate, now or sign)
 
-    def _viscoelastic_regressor(self, Fp: float, dp: float) -> tuple[np.ndarray, float]:
-        s, h = self.settings, self.settings.period_s
+    def _viscoelastic_regressor(self, Fp: float, dp: float, t: float) -> tuple[np.ndarray, float]:
+        s = self.settings
+        # the estimates' own time step (``period_s`` until there are two, or if it is not one)
+        h = t - self._t_prev if self._t_prev is not None else s.period_s
+        if not (math.isfinite(h) and h > 0.0):
+            h = s.period_s
+        self._t_prev = t
         if s.prefilter_s > 0.0:
             if self._filt is None:
                 self._filt = [Fp, dp, Fp, dp]

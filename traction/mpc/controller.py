@@ -242,6 +242,7 @@ class MPC(Controller):
         self.d_hat: np.ndarray | None = None
         self.Fp_hold = 0.0
         self.contact = self.settings.contact_Fg_N == 0.0  # the jaws closed on the tissue
+        self._told_no_contact = False
         self.dp_origins = (0.0, 0.0)
         self.status = STATUS_OK
         self.status_text = "not run"
@@ -374,6 +375,28 @@ class MPC(Controller):
         b[:, lock] = np.maximum(0.0, abs(self.u_prev[lock]) - np.cumsum(dub[:, lock]))
         return b
 
+    def _watch_contact(self, t: float, est: Estimate, ref: Reference) -> None:
+        """Contact when the F_g estimate first reaches ``contact_Fg_N``; said once if a pull
+        is asked for while there is none (the gate would otherwise hold it silently)."""
+        s = self.settings
+        if est.Fg_N >= s.contact_Fg_N:
+            self.contact, self._weights_dirty = True, True
+            self._events.append(
+                Event(t, "mpc", "mpc_contact", f"F_g {est.Fg_N:.3f} N: the jaws hold", {})
+            )
+        elif not self._told_no_contact and ref.at(t)[1] > 0.0:
+            self._told_no_contact = True
+            self._events.append(
+                Event(
+                    t,
+                    "mpc",
+                    "mpc_no_contact",
+                    f"F_p* {ref.at(t)[1]:.3f} N asked, but F_g {est.Fg_N:.3f} N < "
+                    f"contact_Fg_N {s.contact_Fg_N} N: the jaws hold nothing, no pull",
+                    {"Fg_N": est.Fg_N},
+                )
+            )
+
     def _locks_lower(self) -> bool:
         if self.mode == "pull":
             return False
@@ -420,11 +443,8 @@ class MPC(Controller):
         self.set_mode(self.schedule.at(t), est)
         if not est.healthy:
             return self._fallback(STATUS_ESTIMATE_FALLBACK, f"unhealthy estimate: {est.problem}")
-        if not self.contact and est.Fg_N >= s.contact_Fg_N:
-            self.contact, self._weights_dirty = True, True
-            self._events.append(
-                Event(t, "mpc", "mpc_contact", f"F_g {est.Fg_N:.3f} N: the jaws hold", {})
-            )
+        if not self.contact:
+            self._watch_contact(t, est, ref)
         x0 = np.array([est.dp_mm, est.ds_mm])
         if self.model.nx == 4:
             x0 = np.concatenate([x0, self.v_hat])

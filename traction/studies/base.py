@@ -110,6 +110,11 @@ def fit_to_grip(spec: RunSpec, margin: float = GRIP_MARGIN) -> RunSpec:
         return spec
     grip = margin * (tis.slip_F0_N + tis.slip_mu * np.maximum(fg[pulls], 0.0))
     scale = float(min(1.0, np.min(grip / fp[pulls])))
+    if not scale > 0.0:
+        raise ValueError(
+            f"{spec.label}: the tissue holds no pull where F_g* = 0 (slip_F0_N = "
+            f"{tis.slip_F0_N}): this experiment cannot run on it"
+        )
     if scale >= 1.0:
         return spec
     return dataclasses.replace(

@@ -7,7 +7,8 @@ the same measurements. Truth: the elastic tangent stiffness k0 exp(b d_p) (k0 fo
 Kelvin-Voigt) times the scripted drop; the presets' relaxation branch is not counted in it.
 Two regressions (``TissueIDSettings.model``: viscoelastic, the default, and the first
 round's Kelvin-Voigt) are replayed on the estimates and on the plant's true signals, so the
-identifier's own error and the sensing chain's are told apart. Figures: ``kt_converge_s``
+identifier's own error and the sensing chain's are told apart; both start from the nominal
+tissue off by ``PRIOR_ERROR`` (+50 %). Figures: ``kt_converge_s``
 (from the start of the pull until k_t stays within 10 %),
 ``kt_rel_err`` (median relative error from then until the cut), ``cut_detect_s`` (detection
 after the drop) and ``false_cuts`` (detections in the run without a cut). ``bench_kv`` is the
@@ -91,6 +92,9 @@ def true_kt(case: str, t: np.ndarray, dp: np.ndarray, cut: bool) -> np.ndarray:
 
 #: the regressions compared (TissueIDSettings.model), the default first
 METHODS = MODELS
+#: the identifiers start from the nominal tissue off by this much: the presets' nominal k_t
+#: is their truth's k0, and a prior on the truth would make "converged at 0 s" a given
+PRIOR_ERROR = 0.5
 
 
 def _true_estimates(tr: dict):
@@ -116,8 +120,11 @@ def identify(result: dict, method: str = METHODS[0], source: str = "estimate"):
     params = preset(name).forceps.with_(theta_deg=result["theta_deg"])
     if "tissue" in ov:
         params = params.with_(kt_N_per_mm=ov["tissue"]["k0_N_per_mm"])
+    off = 1.0 + PRIOR_ERROR  # the identifier must find the tissue, not be told it
     tid = TissueID(
-        TissueIDSettings(model=method, kt_init=params.kt_N_per_mm, ct_init=params.ct_N_s_per_mm)
+        TissueIDSettings(
+            model=method, kt_init=off * params.kt_N_per_mm, ct_init=off * params.ct_N_s_per_mm
+        )
     )
     kts = []
     v = tr["u1_applied_mm_s"] + tr["u2_applied_mm_s"]
@@ -216,7 +223,8 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     lines = [
         "k_t of the elastic tangent: converged = s of pulling until it stays within 10 %; "
         "rel. error = median from then (or over the pull); on the estimates (the observer's, "
-        "what the controller has) and on the plant's true signals (perfect sensing).",
+        "what the controller has) and on the plant's true signals (perfect sensing); the "
+        f"prior: the nominal k_t, c_t {100 * PRIOR_ERROR:+.0f} %.",
         "",
         "| preset | regression | input | k_t converged (s) | k_t rel. error | "
         "cut detected after (s) | false cuts |",

@@ -35,7 +35,7 @@ from traction.control.pairs import pair_name
 from traction.io import preset as plant_preset
 from traction.metrics import error_stats, window_mask
 from traction.reference import traction_profile
-from traction.studies.base import RunSpec, fmt, write_outputs
+from traction.studies.base import RunSpec, fit_to_grip, fmt, write_outputs
 from traction.studies.traction_profile import PULL_PHASE
 from traction.supervisor import SupervisorSettings
 
@@ -150,7 +150,7 @@ def specs(
                     out_dir=out_dir,
                 )
             )
-    return out
+    return [fit_to_grip(s) for s in out]  # chicken, beef: the pull within half the grip
 
 
 # ---------------------------------------------------------------------------- per run
