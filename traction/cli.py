@@ -516,6 +516,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         headline_table,
         targets,
         targets_table,
+        timing_line,
     )
 
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
@@ -539,6 +540,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
         executor=_executor(args),
     )
     print(f"report: {out / 'report.md'}")
+    timing = json.loads((out / "summary.json").read_text()).get("timing")
+    if timing:
+        print(f"compare: {timing_line(timing)}")
     if "traction" in summaries:
         print("\nsimultaneous traction, pulling phase, worst case over theta and repeats:")
         print(headline_table(summaries, controllers))

@@ -250,6 +250,11 @@ def test_compare_keys_follow_the_names_given_and_pairs_run_their_estimator(tmp_p
         assert RunLog.load(run).meta["estimator"] == est  # what really ran
     report = (tmp_path / "report.md").read_text()
     assert "| pid+observer |" in report and "Controller x estimator pairs" in report
+    # the run time, wall and CPU, in the report and the summary (4 runs: 2 steps x 2 pairs)
+    timing = json.loads((tmp_path / "summary.json").read_text())["timing"]
+    assert timing["runs"] == 4 and timing["workers"] == 1
+    assert timing["wall_s"] > 0 and timing["cpu_s"] > 0
+    assert "## Run time" in report and "CPU-minutes" in report
 
 
 def test_compare_resection_strategies_follow_the_pairs_controllers():
@@ -317,3 +322,17 @@ def test_a_run_that_loses_the_tissue_is_counted_and_fails_the_outcome_target():
     rows = targets({"step": {"pid": {"limits": lim}, "mpc": {"limits": ok}}})
     lost = next(r for r in rows if "lost the tissue" in r["target"])
     assert (lost["value"], lost["met"]) == (1, False)  # one pair's slip fails every pair's row
+
+
+def test_the_report_shows_the_studies_own_tables_and_figures(tmp_path):
+    """The estimator comparison and the identification table were only in per-pair
+    table.md files; the report now carries them, and links every figure a study wrote."""
+    compare(tmp_path, ["pid"], ["identification", "estimation"], workers=1, progress=False)
+    report = (tmp_path / "report.md").read_text()
+    assert "| chicken | viscoelastic | estimate |" in report
+    assert "| beef | kelvin_voigt | truth |" in report
+    assert "![identification pid identification_kt](pid/identification/identification_kt.png)" in (
+        report
+    )
+    for link in re.findall(r"\]\(([^)]+\.png)\)", report):
+        assert (tmp_path / link).exists(), link  # every figure linked exists

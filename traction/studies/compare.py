@@ -104,6 +104,7 @@ def compare(
             out_dir=str(out / "resection"),
         )
     flat = [s for *_, specs in jobs for s in specs] + res_specs
+    clock = _Clock()
     results = run_specs(flat, workers, progress, desc="compare", executor=executor)
     summaries: dict[str, dict[str, dict[str, Any]]] = {}
     i = 0
@@ -112,8 +113,55 @@ def compare(
         summaries.setdefault(name, {})[ctrl] = get_study(name).summarize(ctrl, chunk, folder)
     if res_specs:
         summaries["resection"] = resection.summarize(results[i:], out / "resection")
-    write_report(out, summaries, controllers)
+    timing = clock.read(len(flat), workers, executor is not None)
+    write_report(out, summaries, controllers, timing)
     return summaries
+
+
+class _Clock:
+    """Wall and CPU time of the runs (this process and its reaped workers: a local pool's
+    processes are reaped when it shuts down; an executor's elsewhere are not counted)."""
+
+    def __init__(self) -> None:
+        import time
+
+        self._wall0 = time.perf_counter()
+        self._cpu0 = self._cpu()
+
+    @staticmethod
+    def _cpu() -> float:
+        import resource
+
+        total = 0.0
+        for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN):
+            r = resource.getrusage(who)
+            total += r.ru_utime + r.ru_stime
+        return total
+
+    def read(self, runs: int, workers: int | None, remote: bool) -> dict[str, Any]:
+        import time
+
+        from traction.studies.base import default_workers
+
+        return {
+            "runs": runs,
+            "wall_s": round(time.perf_counter() - self._wall0, 1),
+            # None where the runs' CPU is on another machine (a Dask cluster)
+            "cpu_s": None if remote else round(self._cpu() - self._cpu0, 1),
+            "workers": default_workers() if workers is None else workers,
+        }
+
+
+def timing_line(timing: dict[str, Any]) -> str:
+    cpu = (
+        "CPU time not measured (the runs' executor is elsewhere)"
+        if timing.get("cpu_s") is None
+        else f"{timing['cpu_s']:.0f} s of CPU ({timing['cpu_s'] / 60:.1f} CPU-minutes)"
+    )
+    return (
+        f"{timing['runs']} runs in {timing['wall_s']:.0f} s of wall time on "
+        f"{timing['workers']} workers, {cpu}"
+    )
 
 
 #: ``traction compare --quick``: a first look in under a minute (one theta, one repeat, short
@@ -457,6 +505,21 @@ def limits_table(summaries: dict, controllers: Sequence[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: studies whose own table (not only the worst case) belongs in the report
+OWN_TABLES = ("estimation", "identification")
+
+
+def _figures(out: Path, name: str, controllers: Sequence[str]) -> list[str]:
+    """Markdown image links to every figure a study wrote, per pair."""
+    lines: list[str] = []
+    for c in controllers:
+        folder = Path(c) / name
+        pngs = sorted((out / folder).glob("*.png"))
+        lines += [f"![{name} {c} {p.stem}]({(folder / p.name).as_posix()})" for p in pngs]
+        lines.append("")
+    return lines
+
+
 def _lost(lim: dict) -> str:
     if "runs_tissue_lost" not in lim:  # a summary written before outcomes were counted
         return "-"
@@ -466,7 +529,9 @@ def _lost(lim: dict) -> str:
     )
 
 
-def write_report(out: Path, summaries: dict, controllers: Sequence[str]) -> Path:
+def write_report(
+    out: Path, summaries: dict, controllers: Sequence[str], timing: dict | None = None
+) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     pairs_text = ", ".join(
         c if c == pair_name(c) else f"{c} (= {pair_name(c)})" for c in controllers
@@ -526,13 +591,15 @@ def write_report(out: Path, summaries: dict, controllers: Sequence[str]) -> Path
     if "faults" in summaries:
         from traction.studies.faults import FG_MAX_N, FP_MAX_N, scenarios_table
 
-        rows = [r for c in controllers for r in summaries["faults"][c]["scenarios"]]
+        fault_rows = [r for c in controllers for r in summaries["faults"][c]["scenarios"]]
         parts += [
             "## Fault campaign (supervisor in the loop)",
             "",
             f"Limits in force: F_g_max = {FG_MAX_N} N, F_p_max = {FP_MAX_N} N; true forces.",
             "",
-            scenarios_table(rows),
+            scenarios_table(fault_rows),
+            "",
+            *_figures(out, "faults", controllers),
         ]
     if "resection" in summaries:
         res = summaries["resection"]
@@ -558,12 +625,24 @@ def write_report(out: Path, summaries: dict, controllers: Sequence[str]) -> Path
             study_table(name, summaries, controllers),
             "",
         ]
-        for c in controllers:
-            folder = Path(c) / name
-            pngs = sorted((out / folder).glob("*.png"))
-            parts += [f"![{name} {c} {p.stem}]({(folder / p.name).as_posix()})" for p in pngs]
-            parts.append("")
+        if name == "mismatch":
+            parts += [
+                "The PID's gains do not use the tissue model, so its rows are the same at "
+                "every level.",
+                "",
+            ]
+        if name in OWN_TABLES:  # the study's own figures (estimators, identifiers) per pair
+            for c in controllers:
+                table = out / c / name / "table.md"
+                if table.exists():
+                    body = table.read_text().split("\n", 2)[-1].strip()
+                    parts += [f"### {titles.get(name, name)}: {c}", "", body, ""]
+        parts += _figures(out, name, controllers)
+    if timing is not None:
+        parts += ["## Run time", "", timing_line(timing) + ".", ""]
     (out / "report.md").write_text("\n".join(parts))
     payload = {"summaries": summaries, "targets": rows, "contributions": contrib}
+    if timing is not None:
+        payload["timing"] = timing
     (out / "summary.json").write_text(json.dumps(payload, indent=2, default=str) + "\n")
     return out / "report.md"
