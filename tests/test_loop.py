@@ -188,6 +188,14 @@ def test_cli_simulate_writes_run_and_figure(tmp_path, capsys):
     assert (out / "run.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     log = RunLog.load(out)
     assert log.meta["plant"]["settings"]["forceps"]["theta_deg"] == 30.0
+    # the run's own summary: printed, and in summary.json, from the log's columns
+    printed = capsys.readouterr().out
+    assert "F_p: tracking rms/max" in printed and "true rms/max" in printed
+    summary = json.loads((out / "summary.json").read_text())
+    err = log["Fp_target_N"] - log["Fp_true_N"]
+    assert summary["Fp"]["tracking_true"]["max"] == pytest.approx(np.nanmax(np.abs(err)))
+    assert summary["Fg_true_max_N"] == pytest.approx(np.nanmax(log["Fg_true_N"]))
+    assert (summary["slips"], summary["fallback_steps"]) == (0, 0)
 
 
 def test_cli_reports_bad_input_clearly(tmp_path, capsys):

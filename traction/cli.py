@@ -311,6 +311,11 @@ def _run_and_report_inner(args, plant, settings, limits) -> int:
         print(f"  event t={e.time_s:7.3f} s  {e.kind}: {e.message}")
     if len(events) > 10:
         print(f"  ... {len(events) - 10} more in events.csv")
+    try:
+        print("\n".join(_run_summary(log, out)))
+    except OSError as exc:
+        print(f"traction: error: writing {out / 'summary.json'} failed: {exc}", file=sys.stderr)
+        return 1
     counters = getattr(plant, "counters", None)
     if counters is not None:
         print(f"link: {counters}, decoder errors {plant.decoder.errors}")
@@ -383,6 +388,51 @@ def _print_step(summary: dict) -> None:
                 f"  {ch} {names[key]:>13}: {sim:>6} {units[key]:<2} paper {c['paper']:<4} "
                 f"{units[key]:<2} {dev}  {ok}".rstrip()
             )
+
+
+def _run_summary(log, out: Path) -> list[str]:
+    """The run's errors (whole run), peaks, fallbacks and tissue outcome: printed, and written
+    to ``out/summary.json`` for scripts."""
+    import numpy as np
+
+    from traction.metrics import run_metrics
+    from traction.studies.base import tissue_outcomes
+
+    m = run_metrics(log.columns)
+    status = np.asarray(log["ctrl_status"])
+    lost = tissue_outcomes(log.events)
+    peaks = {}
+    for f in ("Fg", "Fp"):
+        col = np.asarray(log[f"{f}_true_N"], dtype=float)
+        peaks[f"{f}_true_max_N"] = float(np.nanmax(col)) if np.isfinite(col).any() else None
+    summary = {
+        **m,
+        **peaks,
+        "fallback_steps": int(np.sum((status != 0) & (status != 3))),
+        "resolved_steps": int(np.sum(status == 3)),
+        **lost,
+        "events": len(log.events),
+        "status": log.meta.get("status"),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    lines = ["errors over the run (N; tracking = F* - F^e, true = F* - F_true):"]
+    for f, name in (("Fg", "F_g"), ("Fp", "F_p")):
+        t, tt = m[f]["tracking"], m[f].get("tracking_true")
+        line = f"  {name}: tracking rms/max {_f(t['rms'])}/{_f(t['max'])}"
+        if tt and tt["rms"] is not None:
+            line += f", true rms/max {_f(tt['rms'])}/{_f(tt['max'])}"
+        lines.append(line)
+    lost_text = ", ".join(f"{k} {v}" for k, v in lost.items())
+    peak_text = ", ".join(
+        f"true {f} max {v:.3f} N"
+        for f, v in (("F_g", peaks["Fg_true_max_N"]), ("F_p", peaks["Fp_true_max_N"]))
+        if v is not None
+    )
+    lines.append(
+        f"  {peak_text + '; ' if peak_text else ''}fallback steps {summary['fallback_steps']}; "
+        f"tissue: {lost_text} -> {out / 'summary.json'}"
+    )
+    return lines
 
 
 def _print_worst(summary: dict) -> None:
