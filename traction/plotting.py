@@ -14,38 +14,62 @@ GRASP_EVENTS = ("slip", "break", "split")
 
 
 def plot_run(log, path: str | Path | None = None, title: str | None = None):
-    """Four stacked panels sharing time; grasp events marked. Saves to ``path`` if given."""
+    """Six stacked panels sharing time: each force with its error panel (target minus the
+    estimate and minus the truth: where the lines coincide above, the errors still show),
+    the drivers' commands (the applied velocity drawn only where it differs from the request:
+    a clip, the supervisor's override), the displacements; grasp events marked."""
     c = log.columns
     t = c["t_s"]
-    fig, ax = plt.subplots(4, 1, figsize=(9, 10), sharex=True, constrained_layout=True)
-    for a, ch, label in (
-        (ax[0], "Fg", "grasping force $F_g$"),
-        (ax[1], "Fp", "pulling force $F_p$"),
+    fig, ax = plt.subplots(
+        6,
+        1,
+        figsize=(9, 13),
+        sharex=True,
+        constrained_layout=True,
+        gridspec_kw={"height_ratios": [2, 1, 2, 1, 1.5, 1.5]},
+    )
+    for a, ae, ch, label in (
+        (ax[0], ax[1], "Fg", "grasping force $F_g$"),
+        (ax[2], ax[3], "Fp", "pulling force $F_p$"),
     ):
-        a.plot(t, c[f"{ch}_target_N"], "k--", lw=1.2, label="target")
+        target = c[f"{ch}_target_N"]
+        a.plot(t, target, "k--", lw=1.2, label="target")
         a.plot(t, c[f"{ch}_est_N"], color="C0", lw=1.0, label="estimate")
         if np.isfinite(c[f"{ch}_ref_N"]).any():
             a.plot(t, c[f"{ch}_ref_N"], color="C2", lw=0.8, alpha=0.8, label="reference sensor")
+        ae.plot(t, target - c[f"{ch}_est_N"], color="C0", lw=0.8, label="target - estimate")
         if np.isfinite(c[f"{ch}_true_N"]).any():
             a.plot(t, c[f"{ch}_true_N"], color="C3", lw=0.8, alpha=0.8, label="truth")
+            ae.plot(t, target - c[f"{ch}_true_N"], color="C3", lw=0.8, label="target - truth")
+        ae.axhline(0.0, color="k", lw=0.6)
         a.set_ylabel(f"{label} (N)")
-        a.legend(loc="best", fontsize=8)
-        a.grid(alpha=0.3)
+        ae.set_ylabel("error (N)")
+        for x in (a, ae):
+            x.legend(loc="upper left", fontsize=8, ncol=2)
+            x.grid(alpha=0.3)
     for i, color in ((1, "C0"), (2, "C1")):
-        ax[2].plot(t, c[f"u{i}_mm_s"], color=color, lw=0.8, alpha=0.6, label=f"$u_{i}$ requested")
-        ax[2].plot(
-            t, c[f"u{i}_applied_mm_s"], color=color, lw=1.2, ls=":", label=f"$u_{i}$ applied"
-        )
-    ax[2].set_ylabel("driver velocity (mm/s)")
-    ax[2].legend(loc="best", fontsize=8, ncol=2)
-    ax[2].grid(alpha=0.3)
-    ax[3].plot(t, c["dl_mm"], label="$d_l$ lower driver")
-    ax[3].plot(t, c["du_mm"], label="$d_u$ upper driver")
-    ax[3].plot(t, c["ts_mm"], label="$t_s$ camera", lw=0.8)
-    ax[3].set_ylabel("displacement (mm)")
-    ax[3].set_xlabel("time (s)")
-    ax[3].legend(loc="best", fontsize=8)
-    ax[3].grid(alpha=0.3)
+        req, app = np.asarray(c[f"u{i}_mm_s"]), np.asarray(c[f"u{i}_applied_mm_s"])
+        ax[4].plot(t, req, color=color, lw=0.8, label=f"$u_{i}$ requested")
+        differs = np.abs(app - req) > 1e-6
+        if differs.any():
+            ax[4].plot(
+                t[differs],
+                app[differs],
+                "x",
+                color=color,
+                ms=3,
+                label=f"$u_{i}$ applied, where it differs ({int(differs.sum())} periods)",
+            )
+    ax[4].set_ylabel("driver velocity (mm/s)")
+    ax[4].legend(loc="upper left", fontsize=8, ncol=2)
+    ax[4].grid(alpha=0.3)
+    ax[5].plot(t, c["dl_mm"], label="$d_l$ lower driver")
+    ax[5].plot(t, c["du_mm"], label="$d_u$ upper driver")
+    ax[5].plot(t, c["ts_mm"], label="$t_s$ camera", lw=0.8)
+    ax[5].set_ylabel("displacement (mm)")
+    ax[5].set_xlabel("time (s)")
+    ax[5].legend(loc="upper left", fontsize=8, ncol=3)
+    ax[5].grid(alpha=0.3)
     for e in log.events:
         if e.kind in GRASP_EVENTS:
             for a in ax:
