@@ -32,8 +32,29 @@ def _default_col(r: dict[str, Any]):
     return r["freq_hz"] if r["freq_hz"] is not None else r["seed"]
 
 
+def hz(f: float) -> str:
+    """A frequency as the paper writes it: 1/30 Hz where its period is a whole number."""
+    period = 1.0 / f
+    if abs(period - round(period)) < 1e-6 * period and round(period) > 1:
+        return f"1/{round(period)} Hz"
+    return f"{f:.4g} Hz"
+
+
 def _default_col_label(r: dict[str, Any], key) -> str:
-    return f"f = {key:.4g} Hz" if r["freq_hz"] is not None else f"seed {key}"
+    return f"f = {hz(key)}" if r["freq_hz"] is not None else f"seed {key}"
+
+
+def _plot_errors(ax, tr: dict[str, np.ndarray], ch: str, truth: bool) -> None:
+    """The error under a force panel: where target, estimate and truth coincide above, their
+    differences still show here."""
+    t, target = tr["t_s"], tr[f"{ch}_target_N"]
+    ax.plot(t, target - tr[f"{ch}_est_N"], color="C0", lw=0.8, label="target - estimate")
+    if truth:
+        ax.plot(t, target - tr[f"{ch}_true_N"], color="C3", lw=0.8, label="target - truth")
+    elif np.isfinite(tr[f"{ch}_ref_N"]).any():
+        ax.plot(t, target - tr[f"{ch}_ref_N"], color="C2", lw=0.8, label="target - reference")
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.grid(alpha=0.3)
 
 
 def grid_figure(
@@ -45,27 +66,36 @@ def grid_figure(
     col=_default_col,
     col_label=_default_col_label,
 ) -> None:
-    """Rows: theta; columns: ``col(run)`` (frequency, else seed); one run per panel."""
+    """Rows: theta, each a force panel over its error panel; columns: ``col(run)``
+    (frequency, else seed); one run per panel, time shared down a column; one legend."""
     thetas = sorted({r["theta_deg"] for r in results})
     cols = sorted({col(r) for r in results})
     fig, axes = plt.subplots(
-        len(thetas),
+        2 * len(thetas),
         len(cols),
-        figsize=(4 * len(cols), 2.6 * len(thetas)),
+        figsize=(4 * len(cols), 3.4 * len(thetas) + 0.6),
         squeeze=False,
+        sharex="col",
+        gridspec_kw={"height_ratios": [2, 1] * len(thetas)},
         constrained_layout=True,
     )
     for r in results:
         key = col(r)
-        ax = axes[thetas.index(r["theta_deg"])][cols.index(key)]
-        _plot_forces(ax, r["trace"], ch, truth)
-        sub = col_label(r, key)
-        ax.set_title(f"theta = {r['theta_deg']:.0f} deg, {sub}", fontsize=9)
+        i, j = 2 * thetas.index(r["theta_deg"]), cols.index(key)
+        _plot_forces(axes[i][j], r["trace"], ch, truth)
+        _plot_errors(axes[i + 1][j], r["trace"], ch, truth)
+        axes[i][j].set_title(f"theta = {r['theta_deg']:.0f} deg, {col_label(r, key)}", fontsize=9)
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
-    for row in axes:
-        row[0].set_ylabel(LABELS[ch])
-    axes[0][0].legend(fontsize=7, loc="best")
+    for k in range(len(thetas)):
+        axes[2 * k][0].set_ylabel(LABELS[ch])
+        axes[2 * k + 1][0].set_ylabel("error (N)")
+    handles, labels = [], []
+    for ax in (axes[0][0], axes[1][0]):
+        h, lab = ax.get_legend_handles_labels()
+        handles += h
+        labels += lab
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=8)
     fig.suptitle(title)
     fig.savefig(path, dpi=100)
     plt.close(fig)
