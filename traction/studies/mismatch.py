@@ -129,22 +129,38 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
         col=lambda r: r["extra"]["mismatch"],
         col_label=lambda r, k: f"model k_t, c_t {100 * k:+.0f} %",
     )
-    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
     levels = sorted({e["mismatch"] for e in entries})
+    x = [100 * lv for lv in levels]
     for ch, marker in (("Fg", "o"), ("Fp", "s")):
         ax.plot(
-            [100 * lv for lv in levels],
+            x,
             [by_level[f"{100 * lv:+.0f}%"][ch] for lv in levels],
             marker=marker,
-            label=f"{ch}, worst over theta",
+            label=f"{ch}, target - estimate",
         )
-    ax.axhline(0.01, color="r", ls="--", lw=0.8, label="0.01 N target")
-    ax.set_xlabel("error of the model's tissue parameters (%)")
-    ax.set_ylabel("steady-state error of the holds (N)")
-    ax.set_yscale("log")
+        ax.plot(
+            x,
+            [by_level[f"{100 * lv:+.0f}%"][f"{ch}_true"] for lv in levels],
+            marker=marker,
+            ls=":",
+            label=f"{ch}, target - truth",
+        )
+    if controller.startswith("mpc"):  # the MPC's offset-free target (the PID has none)
+        ax.axhline(0.01, color="r", ls="--", lw=0.8, label="0.01 N (MPC target)")
+    ax.set_ylim(bottom=0.0)  # linear: the values span less than a decade
+    ax.set_xticks(x)
+    ax.set_xlabel("error of the model's tissue parameters k_t, c_t (%)")
+    ax.set_ylabel("steady-state error of the holds, worst over theta (N)")
     ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, which="both")
-    ax.set_title(f"Steady-state error vs model mismatch ({controller})")
+    ax.grid(alpha=0.3)
+    ax2.plot(x, [rms[f"{100 * lv:+.0f}%"] for lv in levels], marker="s", color="C3")
+    ax2.set_ylim(bottom=0.0)
+    ax2.set_xticks(x)
+    ax2.set_xlabel("error of the model's tissue parameters k_t, c_t (%)")
+    ax2.set_ylabel("true F_p RMS of the pull, worst over theta (N)")
+    ax2.grid(alpha=0.3)
+    fig.suptitle(f"Steady state and pull vs model mismatch ({controller})")
     fig.savefig(out / "mismatch_steady_state.png", dpi=100)
     plt.close(fig)
     return summary
