@@ -265,9 +265,10 @@ class Pacer:
                 ax.hist(x, bins=bins, log=True, color="tab:blue")
                 ax.axvline(np.percentile(x, 99.9), color="tab:orange", ls="--", label="p99.9")
             if title.startswith("cycle"):
-                ax.axvline(T_us, color="tab:red", label=f"period {T_us:.0f} us")
-            ax.set_xlabel("us")
-            ax.set_ylabel("cycles")
+                ax.axvline(T_us, color="tab:red", label=f"period {T_us:.0f} µs")
+            ax.set_xlabel(f"{title} (µs)")
+            ax.ticklabel_format(axis="x", style="plain", useOffset=False)  # no "1e6" factor
+            ax.set_ylabel("cycles (log)")
             ax.set_title(title)
             if ax.get_legend_handles_labels()[0]:
                 ax.legend()

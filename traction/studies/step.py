@@ -157,7 +157,7 @@ def plot_steps(results: list[dict], summary: dict, path: Path, controller: str) 
         ax.set_xlabel("time (s)")
         ax.set_ylabel(f"{ch} (N)")
         ax2 = ax.twinx()
-        ax2.plot(t, tr[x["driver"]], color="C1", lw=0.9, label=x["driver"])
+        ax2.plot(t, tr[x["driver"]], color="C1", lw=0.9, label=f"{x['driver'][:2]} (right axis)")
         ax2.set_ylabel(f"{x['driver'][:2]} (mm)", color="C1")
         s = summary["step"][ch]
         ax.set_title(
@@ -165,7 +165,9 @@ def plot_steps(results: list[dict], summary: dict, path: Path, controller: str) 
             f"{fmt(s['displacement_mm'], 2)} mm (paper {PAPER[ch]['displacement_mm']})",
             fontsize=9,
         )
-        ax.legend(loc="lower right", fontsize=8)
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, loc="lower right", fontsize=8)  # both axes in one legend
         ax.grid(alpha=0.3)
     fig.suptitle(
         f"Step responses on the simulated bench ({controller}, "
