@@ -43,7 +43,16 @@ TISSUES = ("chicken", "beef")
 OUTCOMES = ("success", "slip", "split", "break", "incomplete")
 FAILURE_EVENTS = ("slip", "split", "break")
 DEFAULT_SEEDS = 8
-TRACE = ("t_s", "Fg_true_N", "Fp_true_N", "Fg_target_N", "Fp_target_N", "dp_true_mm")
+TRACE = (
+    "t_s",
+    "Fg_true_N",
+    "Fp_true_N",
+    "Fg_est_N",
+    "Fp_est_N",
+    "Fg_target_N",
+    "Fp_target_N",
+    "dp_true_mm",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -257,37 +266,43 @@ def plot_outcomes(summary: dict, path: Path) -> None:
 
 
 def plot_runs(results: Sequence[dict[str, Any]], path: Path) -> None:
-    """F_g, F_p (truth and target) and d_p over time, one column per strategy, cuts marked."""
+    """F_g and F_p (truth, estimate, target) and d_p over time, one column per strategy,
+    time and each row's scale shared, cuts marked, one legend. The target is drawn thin and
+    behind: the MPC strategies' F_p target follows their estimate and is noisy."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     n = len(results)
-    fig, axes = plt.subplots(3, n, figsize=(3.6 * n, 7), sharex="col", squeeze=False)
+    fig, axes = plt.subplots(
+        3, n, figsize=(3.6 * n, 7.5), sharex=True, sharey="row", squeeze=False,
+        constrained_layout=True,
+    )  # fmt: skip
     for j, r in enumerate(results):
         tr = r["trace"]
         t = tr["t_s"]
-        rows = (
-            ("F_g (N)", tr["Fg_true_N"], tr["Fg_target_N"]),
-            ("F_p (N)", tr["Fp_true_N"], tr["Fp_target_N"]),
-            ("d_p (mm)", tr["dp_true_mm"], None),
-        )
-        for i, (name, y, target) in enumerate(rows):
+        rows = (("F_g (N)", "Fg"), ("F_p (N)", "Fp"), ("d_p (mm)", None))
+        for i, (name, ch) in enumerate(rows):
             ax = axes[i][j]
-            ax.plot(t, y, lw=1, label="truth")
-            if target is not None:
-                ax.plot(t, target, lw=1, ls="--", label="target")
+            if ch is None:
+                ax.plot(t, tr["dp_true_mm"], color="C3", lw=1, label="truth")
+            else:
+                ax.plot(t, tr[f"{ch}_target_N"], color="0.5", lw=0.7, ls="--", label="target")
+                if f"{ch}_est_N" in tr:
+                    ax.plot(t, tr[f"{ch}_est_N"], color="C0", lw=0.7, label="estimate")
+                ax.plot(t, tr[f"{ch}_true_N"], color="C3", lw=1.1, label="truth")
             for tc in r["cut_times_s"]:
                 ax.axvline(tc, color="k", lw=0.6, alpha=0.4)
+            ax.grid(alpha=0.3)
             if j == 0:
                 ax.set_ylabel(name)
             if i == 0:
                 ax.set_title(f"{r['strategy']}: {r['outcome']}", fontsize=9)
         axes[-1][j].set_xlabel("t (s)")
-    axes[0][0].legend(fontsize=7)
+    handles, labels = axes[1][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=8)
     fig.suptitle(f"resection on {results[0]['tissue']}, seed {results[0]['seed']} (cuts: lines)")
-    fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
