@@ -108,8 +108,11 @@ def error_boxplot(
     title: str,
     window: tuple[float | None, float | None] = (None, None),
     kind: str = "tracking",
+    group=None,
 ) -> None:
-    """Box plot of the per-sample error (tracking F* - F^e, or estimation F^e - F^r) per run."""
+    """Box plot of the per-sample error (tracking F* - F^e, estimation F^e - F^r, or
+    ``tracking_true`` F* - F_true) per run, or per ``group(run)`` with the runs' samples pooled
+    (repeats that differ only by seed say more together than as near-identical boxes)."""
     fig, axes = plt.subplots(
         1,
         len(channels),
@@ -118,20 +121,26 @@ def error_boxplot(
         constrained_layout=True,
     )
     for ax, ch in zip(axes[0], channels, strict=True):
-        data, names = [], []
+        pooled: dict[str, list[np.ndarray]] = {}
         for r in results:
             tr = r["trace"]
             m = window_mask(tr["t_s"], *window)
             if kind == "tracking":
                 e = tr[f"{ch}_target_N"][m] - tr[f"{ch}_est_N"][m]
+            elif kind == "tracking_true":
+                e = tr[f"{ch}_target_N"][m] - tr[f"{ch}_true_N"][m]
             else:
                 e = tr[f"{ch}_est_N"][m] - tr[f"{ch}_ref_N"][m]
-            data.append(e[np.isfinite(e)])
-            names.append(r["label"])
+            key = r["label"] if group is None else group(r)
+            pooled.setdefault(key, []).append(e[np.isfinite(e)])
+        names = list(pooled)
+        data = [np.concatenate(v) for v in pooled.values()]
         ax.boxplot(data, showfliers=False)
-        ax.set_xticks(range(1, len(names) + 1), names, rotation=70, fontsize=7)
+        ax.set_xticks(
+            range(1, len(names) + 1), names, rotation=70 if group is None else 0, fontsize=7
+        )
         ax.axhline(0.0, color="k", lw=0.6)
-        ax.set_ylabel(f"{kind} error of {LABELS[ch]}")
+        ax.set_ylabel(f"{kind.replace('_', ' ')} error of {LABELS[ch]}")
         ax.grid(alpha=0.3, axis="y")
     fig.suptitle(title)
     fig.savefig(path, dpi=100)

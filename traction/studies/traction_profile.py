@@ -58,13 +58,19 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
             out / f"traction_{ch}.png",
             f"Simultaneous traction, {ch} ({controller}, first seed)",
         )
-    error_boxplot(
-        results,
-        ["Fg", "Fp"],
-        out / "traction_errors.png",
-        f"Traction tracking error, pulling phase ({controller})",
-        window=PULL_PHASE,
-    )
+    for kind, name, what in (
+        ("tracking", "traction_errors.png", "F* - F^e"),
+        ("tracking_true", "traction_true_errors.png", "F* - F_true"),
+    ):
+        error_boxplot(
+            results,
+            ["Fg", "Fp"],
+            out / name,
+            f"Traction, pulling phase: {what} per theta, seeds pooled ({controller})",
+            window=PULL_PHASE,
+            kind=kind,
+            group=lambda r: f"theta {r['theta_deg']:g} deg",
+        )
     return summary
 
 
