@@ -608,7 +608,9 @@ def write_report(
             "",
             "Outcomes per tissue and strategy over the seeds (success: cut off and moved out "
             "with no slip, split or break); F_g drift: |F_g - F_g*| / F_g* at the end of each "
-            "cut, mean; F_p overshoot: the largest F_p above a pull target.",
+            "cut, mean; F_p overshoot: the largest true F_p above the algorithm's pull target "
+            "F_p*(i), from each pull to the next (the same schedule for every strategy, "
+            "whatever target its controller tracks meanwhile).",
             "",
             resection.table(res),
             "",
