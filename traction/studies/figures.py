@@ -60,12 +60,12 @@ def _plot_errors(ax, tr: dict[str, np.ndarray], ch: str, truth: bool) -> None:
 def grid_figure(
     results: Sequence[dict[str, Any]],
     ch: str,
-    path: Path,
+    path: Path | None,
     title: str,
     truth: bool = False,
     col=_default_col,
     col_label=_default_col_label,
-) -> None:
+):
     """Rows: theta, each a force panel over its error panel; columns: ``col(run)``
     (frequency, else seed); one run per panel, time shared down a column; one legend."""
     thetas = sorted({r["theta_deg"] for r in results})
@@ -97,8 +97,11 @@ def grid_figure(
         labels += lab
     fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=8)
     fig.suptitle(title)
+    if path is None:  # for inspection (tests)
+        return fig
     fig.savefig(path, dpi=100)
     plt.close(fig)
+    return None
 
 
 def error_boxplot(

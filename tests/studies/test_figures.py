@@ -1,0 +1,79 @@
+"""The figures carry information: every panel has data, a labelled axis with its unit and a
+legend (its own or the figure's), and where lines coincide an error panel shows them apart."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from traction.control import make_controller  # noqa: E402
+from traction.estimation import make_estimator  # noqa: E402
+from traction.io import SimulatedPlant, preset  # noqa: E402
+from traction.loop import run_closed_loop  # noqa: E402
+from traction.plotting import plot_run  # noqa: E402
+from traction.reference import traction_profile  # noqa: E402
+from traction.studies.base import TRACE_COLUMNS  # noqa: E402
+from traction.studies.figures import grid_figure, hz  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def log():
+    s = preset("bench")
+    ctrl = make_controller("pid", s.forceps, s.period_s, plant=s)
+    return run_closed_loop(
+        SimulatedPlant(s, seed=1), make_estimator("paper", s.forceps), ctrl, traction_profile(),
+        12.0, seed=1,
+    )  # fmt: skip
+
+
+def _check_axes(fig):
+    """Every panel has data; every row of panels a y label with a unit (a row may share
+    one); a legend somewhere."""
+    legends = bool(fig.legends)
+    rows: dict[int, list[str]] = {}
+    for ax in fig.axes:
+        lines = [ln for ln in ax.get_lines() if len(ln.get_xdata()) > 1]
+        assert lines, f"an empty panel: {ax.get_title()!r}"
+        rows.setdefault(ax.get_subplotspec().rowspan.start, []).append(ax.get_ylabel())
+        legends = legends or ax.get_legend() is not None
+    for labels in rows.values():
+        assert any("(" in x and ")" in x for x in labels), f"no unit in {labels}"
+    assert legends
+
+
+def test_the_run_figure_shows_the_errors_the_force_panels_hide(log):
+    fig = plot_run(log)
+    _check_axes(fig)
+    force, error = fig.axes[0], fig.axes[1]
+    assert all(ax.get_legend() is not None for ax in fig.axes)
+    # the error panel's lines are the differences of the force panel's: not all zero, and
+    # at their largest well below the forces themselves (that is why they get a panel)
+    errs = [np.asarray(ln.get_ydata()) for ln in error.get_lines() if len(ln.get_xdata()) > 2]
+    forces = [np.asarray(ln.get_ydata()) for ln in force.get_lines()]
+    assert all(np.nanmax(np.abs(e)) > 0 for e in errs)
+    assert max(np.nanmax(np.abs(e)) for e in errs) < 0.5 * max(np.nanmax(f) for f in forces)
+
+
+def test_the_study_grid_has_an_error_row_per_theta_and_one_legend(log):
+    trace = {c: log[c] for c in TRACE_COLUMNS}
+    runs = [
+        {"theta_deg": th, "freq_hz": f, "seed": 1, "trace": trace, "label": "x"}
+        for th in (10.0, 30.0)
+        for f in (1 / 30, 1 / 10)
+    ]
+    fig = grid_figure(runs, "Fg", None, "test", truth=True)
+    _check_axes(fig)
+    assert len(fig.axes) == 8 and len(fig.legends) == 1
+    titles = [ax.get_title() for ax in fig.axes if ax.get_title()]
+    assert "theta = 10 deg, f = 1/30 Hz" in titles and "theta = 30 deg, f = 1/10 Hz" in titles
+
+
+def test_frequencies_are_written_as_the_paper_writes_them():
+    assert (hz(1 / 30), hz(1 / 15), hz(0.1), hz(0.37)) == (
+        "1/30 Hz",
+        "1/15 Hz",
+        "1/10 Hz",
+        "0.37 Hz",
+    )
