@@ -448,7 +448,8 @@ def _print_worst(summary: dict) -> None:
         print(
             f"  outcomes: {lim['runs']} runs, tissue lost in {lim['runs_tissue_lost']} "
             f"(slips {lim['slips']}, splits {lim['splits']}, breaks {lim['breaks']}), "
-            f"fallback steps {lim['fallback_steps']} in {lim['runs_with_fallback']} runs"
+            f"fallback steps {lim['fallback_steps']} in {lim['runs_with_fallback']} runs, "
+            f"supervisor reactions {lim.get('supervisor_reactions', 0)}"
         )
         if lim.get("Fp_scale_min", 1.0) < 1.0:
             print(

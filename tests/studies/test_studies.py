@@ -316,6 +316,8 @@ def test_a_run_that_loses_the_tissue_is_counted_and_fails_the_outcome_target():
     )
     (res,) = run_specs([spec], 1, False)
     assert res["limits"]["slips"] == 1 and res["limits"]["splits"] == 0
+    # the supervisor sees the lost grasp too: its reactions are counted beside the slip
+    assert res["limits"]["supervisor_reactions"] >= 1
     lim = base_summary("step", "pid", [run_entry(res)])["limits"]
     assert (lim["runs"], lim["runs_tissue_lost"], lim["slips"]) == (1, 1, 1)
     ok = {**lim, "runs_tissue_lost": 0, "slips": 0}

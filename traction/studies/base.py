@@ -223,6 +223,10 @@ def limit_check(log, settings, peaks: dict[str, float] | None = None) -> dict[st
     out["fallback_steps"] = int(np.sum((status != 0) & (status != 3)))
     out["resolved_steps"] = int(np.sum(status == 3))
     out.update(tissue_outcomes(log.events))
+    # the supervisor's reactions (its events, each once: not the "cleared" that ends one)
+    out["supervisor_reactions"] = sum(
+        1 for e in log.events if e.source == "supervisor" and not e.kind.endswith("_cleared")
+    )
     return out
 
 
@@ -322,6 +326,7 @@ def base_summary(study: str, controller: str, entries: list[dict[str, Any]]) -> 
             "runs": len(entries),
             "runs_tissue_lost": sum(tissue_lost(e) for e in entries),
             "runs_with_fallback": sum(bool(e["fallback_steps"]) for e in entries),
+            "supervisor_reactions": sum(e.get("supervisor_reactions", 0) for e in entries),
             # the targets' F_p scale on a weaker tissue (fit_to_grip); 1 = as specified
             "Fp_scale_min": min((e.get("Fp_scale", 1.0) for e in entries), default=1.0),
             "Fg_true_max_N": max(e["Fg_true_max_N"] for e in entries),

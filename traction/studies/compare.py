@@ -489,8 +489,8 @@ def limits_table(summaries: dict, controllers: Sequence[str]) -> str:
     lines = [
         "| study | pair | input-limit violations | move-limit violations | "
         "fallback steps | runs that lost the tissue (slips/splits/breaks) | "
-        "max true F_g (N) | max true F_p (N) |",
-        "|---|---|---|---|---|---|---|---|",
+        "supervisor reactions | max true F_g (N) | max true F_p (N) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, per in summaries.items():
         if name == "resection":  # per tissue and strategy: its own table
@@ -500,7 +500,8 @@ def limits_table(summaries: dict, controllers: Sequence[str]) -> str:
             lines.append(
                 f"| {name} | {c} | {lim['input_limit_violations']} | "
                 f"{lim['move_limit_violations']} | {lim['fallback_steps']} | "
-                f"{_lost(lim)} | {lim['Fg_true_max_N']:.3f} | {lim['Fp_true_max_N']:.3f} |"
+                f"{_lost(lim)} | {lim.get('supervisor_reactions', '-')} | "
+                f"{lim['Fg_true_max_N']:.3f} | {lim['Fp_true_max_N']:.3f} |"
             )
     return "\n".join(lines) + "\n"
 
