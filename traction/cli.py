@@ -396,10 +396,9 @@ def _run_summary(log, out: Path) -> list[str]:
     import numpy as np
 
     from traction.metrics import run_metrics
-    from traction.studies.base import tissue_outcomes
+    from traction.studies.base import solver_steps, tissue_outcomes
 
     m = run_metrics(log.columns)
-    status = np.asarray(log["ctrl_status"])
     lost = tissue_outcomes(log.events)
     peaks = {}
     for f in ("Fg", "Fp"):
@@ -408,8 +407,7 @@ def _run_summary(log, out: Path) -> list[str]:
     summary = {
         **m,
         **peaks,
-        "fallback_steps": int(np.sum((status != 0) & (status != 3))),
-        "resolved_steps": int(np.sum(status == 3)),
+        **solver_steps(log["ctrl_status"]),
         **lost,
         "events": len(log.events),
         "status": log.meta.get("status"),

@@ -117,7 +117,6 @@ class TissueID:
         self._z = 0.0
         self._du: tuple[float, float, int] | None = None  # (d_u, its rate, its direction)
         self._hold_until = -math.inf
-        self._F_raw = math.nan
         self._recent: deque[float] = deque(maxlen=self.settings.cut_samples + 1)
 
     @property
@@ -172,14 +171,13 @@ class TissueID:
             # force and displacement (the prefilter would spread it over its time constant)
             raw = phi.copy()
             raw[0], raw[1] = est.dp_mm, est.dp_mm**2
-            cut_residual = float(est.Fp_N - raw @ self.theta)
-            self._F_raw = est.Fp_N
+            cut = (float(est.Fp_N - raw @ self.theta), est.Fp_N)
         else:
             if abs(v_mm_s) < self.settings.min_motion_mm_s:
                 return
             phi, F = np.array([est.dp_mm, v_mm_s, 1.0]), est.Fp_N
-            cut_residual = None
-        self._step(est.time_s, phi, F, cut_residual)
+            cut = None
+        self._step(est.time_s, phi, F, cut)
 
     # ----------------------------------------------------------------- internals
     def _watch_cut_off(self, est: Estimate) -> None:
@@ -236,17 +234,18 @@ class TissueID:
         self._d_prev = self.d = dp
         return np.array([dp, dp * dp, self._v, self._z, 1.0]), Fp
 
-    def _step(self, t: float, phi: np.ndarray, F: float, cut_residual: float | None) -> None:
+    def _step(self, t: float, phi: np.ndarray, F: float, cut: tuple[float, float] | None) -> None:
+        """One RLS update; ``cut``: the (residual, force) a cut is judged on, where that is
+        not the regression's own (the viscoelastic model's unfiltered ones)."""
         s = self.settings
         self.residual = float(F - phi @ self.theta)
-        r = self.residual if cut_residual is None else cut_residual
+        r, F_now = (self.residual, F) if cut is None else cut
         threshold = max(s.cut_N, s.cut_rel * abs(F))
         held = t < self._hold_until  # the friction turning, not the tissue
-        F_now = F if cut_residual is None else self._F_raw
         self._recent.append(F_now)
         # a cut makes the force fall; a force that only fails to rise while the jaws move is
         # the sheath sticking (the proximal gauge sees nothing until it slips), not a cut
-        fell = cut_residual is None or (F_now - self._recent[0]) < -0.5 * threshold
+        fell = cut is None or (F_now - self._recent[0]) < -0.5 * threshold
         self._below = self._below + 1 if (r < -threshold and not held and fell) else 0
         if self._below == s.cut_samples and self.updates > 50:
             self.cuts.append(t)

@@ -384,14 +384,14 @@ class MPC(Controller):
             self._events.append(
                 Event(t, "mpc", "mpc_contact", f"F_g {est.Fg_N:.3f} N: the jaws hold", {})
             )
-        elif not self._told_no_contact and ref.at(t)[1] > 0.0:
+        elif not self._told_no_contact and (Fp_target := ref.at(t)[1]) > 0.0:
             self._told_no_contact = True
             self._events.append(
                 Event(
                     t,
                     "mpc",
                     "mpc_no_contact",
-                    f"F_p* {ref.at(t)[1]:.3f} N asked, but F_g {est.Fg_N:.3f} N < "
+                    f"F_p* {Fp_target:.3f} N asked, but F_g {est.Fg_N:.3f} N < "
                     f"contact_Fg_N {s.contact_Fg_N} N: the jaws hold nothing, no pull",
                     {"Fg_N": est.Fg_N},
                 )

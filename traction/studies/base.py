@@ -218,16 +218,23 @@ def limit_check(log, settings, peaks: dict[str, float] | None = None) -> dict[st
         }
     out["Fg_true_max_N"] = peaks["Fg_N"]
     out["Fp_true_max_N"] = peaks["Fp_N"]
-    status = log["ctrl_status"]
-    # 3: the MPC's own answer after its check made it re-solve (counted apart, not a fallback)
-    out["fallback_steps"] = int(np.sum((status != 0) & (status != 3)))
-    out["resolved_steps"] = int(np.sum(status == 3))
+    out.update(solver_steps(log["ctrl_status"]))
     out.update(tissue_outcomes(log.events))
     # the supervisor's reactions (its events, each once: not the "cleared" that ends one)
     out["supervisor_reactions"] = sum(
         1 for e in log.events if e.source == "supervisor" and not e.kind.endswith("_cleared")
     )
     return out
+
+
+def solver_steps(status) -> dict[str, int]:
+    """Fallback steps (any non-zero controller status but 3) and re-solved steps (3: the
+    MPC's own answer after its check made it re-solve, counted apart, not a fallback)."""
+    status = np.asarray(status)
+    return {
+        "fallback_steps": int(np.sum((status != 0) & (status != 3))),
+        "resolved_steps": int(np.sum(status == 3)),
+    }
 
 
 #: the plant's grasp events that mean the tissue was lost or damaged (io/simulated.py)

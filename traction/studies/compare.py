@@ -634,7 +634,7 @@ def write_report(
                 "every level.",
                 "",
             ]
-        if name in OWN_TABLES:  # the study's own figures (estimators, identifiers) per pair
+        if name in OWN_TABLES:  # the study's own tables (estimators, identifiers) per pair
             for c in controllers:
                 table = out / c / name / "table.md"
                 if table.exists():

@@ -111,15 +111,27 @@ def _true_estimates(tr: dict):
         )
 
 
-def identify(result: dict, method: str = METHODS[0], source: str = "estimate"):
-    """Replay identifier ``method`` on the run's observer estimates (``source`` "estimate")
-    or on the plant's true signals ("truth"); (k_t series, the identifier)."""
-    tr = result["trace"]
-    case = result["extra"]["case"]
-    name, _, _, ov = CASES[case]
+def _nominal(result: dict):
+    """The controller's nominal forceps and tissue for a run's case."""
+    name, _, _, ov = CASES[result["extra"]["case"]]
     params = preset(name).forceps.with_(theta_deg=result["theta_deg"])
     if "tissue" in ov:
         params = params.with_(kt_N_per_mm=ov["tissue"]["k0_N_per_mm"])
+    return params
+
+
+def observer_estimates(result: dict) -> list:
+    """The observer's estimates, replayed on the run's measurements."""
+    est = make_estimator("observer", _nominal(result))
+    return [est.update(m) for m in measurements(result["trace"])]
+
+
+def identify(result: dict, method: str = METHODS[0], source: str = "estimate", estimates=None):
+    """Replay identifier ``method`` on the run's observer estimates (``source`` "estimate";
+    ``estimates``: the replay already made, else it is made here) or on the plant's true
+    signals ("truth"); (k_t series, the identifier)."""
+    tr = result["trace"]
+    params = _nominal(result)
     off = 1.0 + PRIOR_ERROR  # the identifier must find the tissue, not be told it
     tid = TissueID(
         TissueIDSettings(
@@ -131,8 +143,7 @@ def identify(result: dict, method: str = METHODS[0], source: str = "estimate"):
     if source == "truth":
         stream = _true_estimates(tr)
     else:
-        est = make_estimator("observer", params)
-        stream = (est.update(m) for m in measurements(tr))
+        stream = observer_estimates(result) if estimates is None else estimates
     for e, vi in zip(stream, v, strict=True):
         tid.update(e, float(vi))
         kts.append(tid.kt)
@@ -184,9 +195,10 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
         ax = axes[i // 2][i % 2]
         truth = true_kt(case, tr["t_s"], tr["dp_true_mm"], cut)
         ax.plot(tr["t_s"], truth, "k", lw=1.2, label="truth (elastic tangent)")
+        estimates = observer_estimates(r)  # once per run, for both regressions
         for m, method in enumerate(METHODS):
             for source in ("estimate", "truth"):
-                kt, tid = identify(r, method, source)
+                kt, tid = identify(r, method, source, estimates)
                 f = figures(r, kt, tid)
                 row = methods.setdefault(f"{method}/{source}", {}).setdefault(case, {})
                 if cut:
