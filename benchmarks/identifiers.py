@@ -106,6 +106,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ekf-sigma", type=float, default=0.05, help="EKF force noise, N (0.05)")
     ap.add_argument("--workers", type=int, default=None)
     args = ap.parse_args(argv)
+    if not (math.isfinite(args.ekf_sigma) and args.ekf_sigma > 0):
+        ap.error(f"--ekf-sigma {args.ekf_sigma}: must be a force noise > 0 N")
+    if args.workers is not None and args.workers < 1:
+        ap.error(f"--workers {args.workers}: must be >= 1")
     specs = [s for c in ("pid", "mpc") for s in ident.specs(c) if not s.extra["cut"]]
     runs = run_specs(specs, args.workers, progress=True, desc="identification runs")
     out: dict = {}

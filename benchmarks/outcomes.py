@@ -21,6 +21,8 @@ import json
 import sys
 import time
 
+from traction.control.pairs import parse_pair
+from traction.io.sim_settings import PRESETS
 from traction.studies import STUDIES, get_study
 from traction.studies.base import fit_to_grip, run_specs, tissue_lost
 
@@ -62,6 +64,16 @@ def main(argv: list[str] | None = None) -> int:
     for s in studies:
         if s not in STUDIES:
             ap.error(f"unknown study {s!r}; known: {', '.join(NOMINAL)}")
+    for p in args.presets.split(","):
+        if p not in PRESETS:
+            ap.error(f"unknown preset {p!r}; known: {', '.join(sorted(PRESETS))}")
+    for c in args.controllers.split(","):
+        try:
+            parse_pair(c)  # a controller, or a CONTROLLER+ESTIMATOR pair
+        except ValueError as exc:
+            ap.error(f"--controllers: {exc}")
+    if args.workers is not None and args.workers < 1:
+        ap.error(f"--workers {args.workers}: must be >= 1")
     rows = []
     print(
         "| study | preset | controller | runs | lost (slip/split/break) | fallback steps "

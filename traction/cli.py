@@ -372,11 +372,14 @@ def _print_step(summary: dict) -> None:
     names = {"rise_s": "rise 10-90 %", "displacement_mm": "displacement"}
     units = {"rise_s": "s", "displacement_mm": "mm"}
     est = summary.get("estimator", "paper")
-    judge = summary["controller"] == "pid" and est == "paper"  # the calibrated pair
+    # the calibrated pair, on the experiment as the paper ran it (not scaled to a tissue's grip)
+    scaled = summary.get("limits", {}).get("Fp_scale_min", 1.0) < 1.0
+    judge = summary["controller"] == "pid" and est == "paper" and not scaled
+    why = "; F_p* scaled to the tissue's grip, not the paper's experiment" if scaled else ""
     print(
         f"step responses at theta = {summary['theta_deg']:g} deg "
         f"(controller {summary['controller']}+{est}"
-        + ("" if judge else "; beside the paper's PID, not a calibration")
+        + ("" if judge else (why or "; beside the paper's PID, not a calibration"))
         + "):"
     )
     for ch, figs in summary["calibration"].items():

@@ -338,3 +338,11 @@ def test_the_report_shows_the_studies_own_tables_and_figures(tmp_path):
     )
     for link in re.findall(r"\]\(([^)]+\.png)\)", report):
         assert (tmp_path / link).exists(), link  # every figure linked exists
+
+
+def test_a_step_scaled_to_a_tissues_grip_is_not_judged_against_the_paper(tmp_path, capsys):
+    assert main(["study", "step", "--preset", "chicken", "--out", str(tmp_path), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "F_p* scaled to the tissue's grip" in out and "scaled by as little as 0.250" in out
+    step_lines = [ln for ln in out.splitlines() if "paper" in ln and "rise" in ln]
+    assert step_lines and not any(ln.rstrip().endswith(("ok", "OUTSIDE 25 %")) for ln in step_lines)
