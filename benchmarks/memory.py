@@ -26,12 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-from traction.control import make_controller
 from traction.estimation import PaperEstimator
 from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
 from traction.realtime import Pacer, RealtimeSettings
 from traction.reference import traction_profile
+from traction.registry import make_controller
 from traction.settings import override
 
 PAGE = os.sysconf("SC_PAGE_SIZE")

@@ -19,13 +19,14 @@ import time
 
 import numpy as np
 
-from traction.control import ModeSchedule, default_estimator, make_controller
+from traction.control import ModeSchedule, default_estimator
 from traction.control.base import Wrapper
 from traction.estimation import make_estimator
 from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
 from traction.mpc import MPC, MPCSettings
 from traction.reference import traction_profile
+from traction.registry import make_controller
 from traction.settings import override
 
 

@@ -12,7 +12,6 @@ import time
 
 import numpy as np
 
-from traction.control import make_controller
 from traction.estimation import PaperEstimator
 from traction.io import Command, Flags, SimulatedPlant, preset
 from traction.io.emulator import Emulator, EmulatorFaults, PtyTransport
@@ -20,6 +19,7 @@ from traction.io.serial_plant import SerialPlant
 from traction.loop import LoopError, run_closed_loop
 from traction.metrics import run_metrics
 from traction.reference import traction_profile
+from traction.registry import make_controller
 
 
 def pid_run(plant, duration=None):

@@ -179,12 +179,23 @@ def test_an_out_folder_made_read_only_mid_run_is_one_line(tmp_path, capsys, monk
     assert json.loads((out / "meta.json").read_text())["status"] == "complete"
 
 
-def test_a_lower_limit_also_bounds_the_mpcs_own_constraint(tmp_path):
-    """The MPC never plans past the supervisor's limit; a higher limit leaves its own."""
+def test_the_mpc_plans_inside_the_supervisors_limits_one_owner(tmp_path, capsys):
+    """The MPC's force limits are the supervisor's (one owner); a lab file's [mpc] may plan
+    tighter, never wider: that is a one-line error naming both values."""
     out = tmp_path / "lo"
     args = ["simulate", "--controller", "mpc", "--Fg-max", "0.8", "--Fp-max", "4"]
     assert main([*args, "--duration", "0.05", "--out", str(out)]) == 0
     meta = RunLog.load(out).meta
     assert meta["supervisor"]["supervisor"]["Fp_max_N"] == 4.0
     mpc = meta["controller"]["settings"]
+    assert (mpc["Fg_max_N"], mpc["Fp_max_N"]) == (0.8, 4.0)
+    lab = tmp_path / "lab.toml"
+    lab.write_text("[mpc]\nFp_max_N = 3.0\n")
+    out2 = tmp_path / "tight"
+    assert main([*args, "--config", str(lab), "--duration", "0.05", "--out", str(out2)]) == 0
+    mpc = RunLog.load(out2).meta["controller"]["settings"]
     assert (mpc["Fg_max_N"], mpc["Fp_max_N"]) == (0.8, 3.0)
+    lab.write_text("[mpc]\nFp_max_N = 5.0\n")
+    rc = main([*args, "--config", str(lab), "--duration", "0.05", "--out", str(tmp_path / "x")])
+    msg = one_error_line(capsys, rc)
+    assert "Fp_max_N = 5.0" in msg and "4.0" in msg

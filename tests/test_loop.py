@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from traction.cli import main
-from traction.control import DecoupledP, Feedforward, make_controller
+from traction.control import DecoupledP, Feedforward
 from traction.control.base import Controller
 from traction.estimation import PaperEstimator
 from traction.io import SimulatedPlant, preset
@@ -16,6 +16,7 @@ from traction.io.runlog import COLUMNS, RunLog
 from traction.loop import LoopError, run_closed_loop
 from traction.model import grasp_ratio
 from traction.reference import PiecewiseLinear, make_profile, step, traction_profile
+from traction.registry import make_controller
 from traction.supervisor import Supervisor, SupervisorSettings
 
 REQUIRED = (

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from traction.cli import main
-from traction.control import ModeSchedule, make_controller
+from traction.control import ModeSchedule
 from traction.control.base import Wrapper
 from traction.estimation import make_estimator
 from traction.io import SimulatedPlant, preset
@@ -17,6 +17,7 @@ from traction.loop import run_closed_loop
 from traction.mpc import MPC, MPCSettings
 from traction.realtime import PHASES, Pacer, RealtimeSettings
 from traction.reference import step, traction_profile
+from traction.registry import make_controller
 from traction.settings import SettingsError, override
 
 

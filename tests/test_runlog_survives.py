@@ -10,12 +10,12 @@ import time
 import numpy as np
 import pytest
 
-from traction.control import make_controller
 from traction.estimation import PaperEstimator
 from traction.io import SimulatedPlant, preset
 from traction.io.runlog import COLUMNS, RunLog
 from traction.loop import LoopError, run_closed_loop
 from traction.reference import traction_profile
+from traction.registry import make_controller
 
 CHILD = textwrap.dedent(
     """

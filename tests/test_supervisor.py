@@ -303,11 +303,12 @@ def test_a_stuck_gauge_stays_suspect_while_held_still_and_clears_when_it_reads_a
 def test_nominal_runs_trigger_no_reaction_even_at_the_edge_of_the_spring_range(controller):
     """theta = 10 deg needs F_s ~ 4.9 N for F_g = 0.2 N: the supervisor must not get in the
     way of a fault-free run (only logged conditions, e.g. move limiting)."""
-    from traction.control import default_estimator, make_controller
+    from traction.control import default_estimator
     from traction.estimation import make_estimator
     from traction.io import SimulatedPlant, preset
     from traction.loop import run_closed_loop
     from traction.reference import traction_profile
+    from traction.registry import make_controller
     from traction.settings import override
 
     s = override(preset("bench"), {"forceps": {"theta_deg": 10.0}})

@@ -248,9 +248,9 @@ def test_the_travel_guard_stops_a_fast_driver_before_its_end(v):
 
 
 def test_the_mpc_lag_model_decays_while_the_supervisor_holds_without_calling_it():
-    from traction.control import make_controller
     from traction.io import preset
     from traction.reference import step
+    from traction.registry import make_controller
 
     s = preset("bench_ideal")
     mpc = make_controller("mpc", s.forceps, s.period_s)
@@ -265,9 +265,9 @@ def test_the_mpc_lag_model_decays_while_the_supervisor_holds_without_calling_it(
 
 
 def test_a_reaction_on_an_overridden_period_takes_back_only_that_periods_integration():
-    from traction.control import make_controller
     from traction.io import preset
     from traction.reference import step
+    from traction.registry import make_controller
 
     s = preset("bench_ideal")
     pid = make_controller("pid", s.forceps, s.period_s)

@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from traction import __version__
+from traction._version import __version__
 from traction.settings import SettingsError, load_toml, override
 
 
@@ -16,47 +16,62 @@ class _DefaultPreset(str):
     """``--preset``'s default, told apart from the same name given on the command line."""
 
 
-#: the tables a ``--config`` file of ``simulate``/``run``/``model`` may hold
-CONFIG_TABLES = ("plant", "supervisor")
-
-
 def _config(args: argparse.Namespace) -> dict:
-    """The ``--config`` TOML (read once), its tables checked."""
+    """The ``--config`` lab settings file (read and checked once: traction.lab)."""
     if not getattr(args, "config", None):
         return {}
     if getattr(args, "_config_data", None) is None:
-        data = load_toml(args.config)
-        unknown = sorted(set(data) - set(CONFIG_TABLES))
-        if unknown:
-            raise SettingsError(
-                f"{args.config}: unknown table(s) {unknown}; known: {list(CONFIG_TABLES)}"
-            )
-        for name in CONFIG_TABLES:
-            if not isinstance(data.get(name, {}), dict):
-                raise SettingsError(f"{args.config}: [{name}] must be a table of settings")
-        args._config_data = data
+        from traction import lab
+
+        args._config_data = lab.load(args.config)
     return args._config_data
 
 
-def _plant_settings(args: argparse.Namespace):
-    from traction.io.sim_settings import PRESETS, preset
+def _from_run(args: argparse.Namespace):
+    """``--from RUN_DIR``: the spec its ``meta.json`` recorded (``"rig"``), or None."""
+    run_dir = getattr(args, "from_run", None)
+    if not run_dir:
+        return None
+    from traction.rig import RigSpec
 
-    table = dict(_config(args).get("plant", {}))
-    if "preset" in table:  # the base preset, as --preset would choose it
-        want = table.pop("preset")
-        if not isinstance(want, str) or want not in PRESETS:
-            raise SettingsError(
-                f"{args.config}: [plant] preset = {want!r} is not a preset; "
-                f"known: {sorted(PRESETS)}"
-            )
-        if not isinstance(args.preset, _DefaultPreset) and args.preset != want:
+    meta = Path(run_dir) / "meta.json"
+    try:
+        data = json.loads(meta.read_text())
+    except OSError as exc:
+        raise SettingsError(f"--from {run_dir}: cannot read {meta}: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise SettingsError(f"--from {run_dir}: {meta} is not valid JSON ({exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("rig"), dict):
+        raise SettingsError(
+            f'--from {run_dir}: {meta} records no run spec ("rig"): a log from before '
+            "traction recorded its settings cannot be repeated"
+        )
+    try:
+        return RigSpec.from_dict(data["rig"])
+    except (SettingsError, ValueError, TypeError, KeyError) as exc:
+        raise SettingsError(f"--from {run_dir}: {meta}: {exc}") from None
+
+
+def _plant_settings(args: argparse.Namespace, base=None):
+    """The plant's settings: ``base`` (a ``--from`` run's) or the ``--config`` [plant] table
+    on its preset, then the flags given (--preset, --theta, --paper-model, --rate)."""
+    from traction.io.sim_settings import preset
+
+    explicit = not isinstance(args.preset, _DefaultPreset)
+    if base is not None:
+        if explicit:
+            raise SettingsError(f"--preset {args.preset} with --from: the run's plant is its own")
+        settings = base
+    else:
+        table = dict(_config(args).get("plant", {}))
+        want = table.pop("preset", None)
+        if want is not None and explicit and args.preset != want:
             raise SettingsError(
                 f"{args.config}: [plant] preset = {want!r} but --preset {args.preset}: give one"
             )
-        args.preset = want  # the rest of the run (e.g. the resection's tissue) follows it
-    settings = preset(args.preset)
-    if table:
-        settings = override(settings, table, "plant")
+        settings = preset(want or args.preset)
+        if table:
+            settings = override(settings, table, "plant")
     if args.theta is not None:
         settings = override(settings, {"forceps": {"theta_deg": args.theta}}, "plant")
     if getattr(args, "paper_model", False):
@@ -69,19 +84,12 @@ def _plant_settings(args: argparse.Namespace):
     return settings
 
 
-#: SupervisorSettings fields a device's HELLO sets: a configured value can only tighten them
-_DEVICE_MAX = ("v1_max_mm_s", "v2_max_mm_s", "a1_max_mm_s2", "a2_max_mm_s2", "dl_max_mm")
-_DEVICE_MAX += ("du_max_mm", "gauge_range_N")
-_DEVICE_MIN = ("dl_min_mm", "du_min_mm")
-
-
-def _supervisor_table(args: argparse.Namespace) -> dict:
-    """The supervisor's settings from ``--config``'s ``[supervisor]`` table and the
+def _supervisor_table(args: argparse.Namespace, base: dict | None = None) -> dict:
+    """The supervisor's settings: ``base`` (the file's or the run's), then the
     ``--Fg-max``/``--Fp-max`` flags (they win), checked now: before any run or port."""
     from traction.supervisor import SupervisorSettings
 
-    table = dict(_config(args).get("supervisor", {}))
-    override(SupervisorSettings(), table, "supervisor")
+    table = dict(base or {})
     for flag, key in (("Fg_max", "Fg_max_N"), ("Fp_max", "Fp_max_N")):
         value = getattr(args, flag, None)
         if value is not None:
@@ -93,22 +101,38 @@ def _supervisor_table(args: argparse.Namespace) -> dict:
     return table
 
 
-def _supervisor_settings(args: argparse.Namespace, base, device: bool = False):
-    """``base`` (the plant's or the device's limits) with the configured settings; on a
-    device a configured driver limit can only tighten the device's own."""
-    table = _supervisor_table(args)
-    if device:
-        for key in _DEVICE_MAX:
-            if key in table:
-                table[key] = min(table[key], getattr(base, key))
-        for key in _DEVICE_MIN:
-            if key in table:
-                table[key] = max(table[key], getattr(base, key))
-    return override(base, table, "supervisor")
+def _spec(args: argparse.Namespace):
+    """The run's :class:`~traction.rig.RigSpec`: ``--from RUN_DIR``'s, else the ``--config``
+    file's (traction.lab), else the defaults; then every flag given on the command line."""
+    from traction import lab
+    from traction.rig import RigSpec
+
+    base = _from_run(args)
+    if base is not None and getattr(args, "config", None):
+        raise SettingsError("give --from RUN_DIR or --config FILE, not both")
+    if base is None:
+        base = lab.spec(_config(args)) if getattr(args, "config", None) else RigSpec()
+        plant = _plant_settings(args)
+    else:
+        plant = _plant_settings(args, base.plant_settings())
+    changes: dict = {"plant": plant, "supervisor": _supervisor_table(args, base.supervisor)}
+    for flag, key in (("controller", "controller"), ("seed", "seed"), ("duration", "duration_s")):
+        if getattr(args, flag, None) is not None:
+            changes[key] = getattr(args, flag)
+    if getattr(args, "profile", None) is not None:
+        changes["reference"] = args.profile
+    if getattr(args, "resection", None):
+        changes["resection"] = args.resection
+    mpc = _mpc_overrides(args)
+    if mpc:
+        changes["mpc"] = {**base.mpc, **mpc}
+    spec = base.replace(**changes)
+    spec.pair()  # an unknown controller, estimator or strategy: an error before any port
+    return spec
 
 
-def _check_duration(args: argparse.Namespace, settings) -> None:
-    d = getattr(args, "duration", None)
+def _check_duration(args: argparse.Namespace, settings, d=None) -> None:
+    d = getattr(args, "duration", None) if d is None else d
     if d is not None and not d >= settings.period_s:
         raise ValueError(
             f"--duration {d}: must be at least one control period ({settings.period_s} s)"
@@ -168,74 +192,46 @@ def _save_tail(log) -> str:
     return f"the last {len(log)} rows and {len(log.events)} events in memory were saved to {where}"
 
 
-def _run_and_report(args, plant, settings, limits) -> int:
-    """The closed loop of ``simulate`` and ``run``: stream the log to ``--out``, plot it,
-    report; a failure keeps the partial log (exit 1), Ctrl-C too (exit 130), SIGTERM too
-    (exit 143); each way the plant is closed (a device gets its STOP)."""
+def _run_and_report(args, spec, plant) -> int:
+    """The closed loop of ``simulate`` and ``run``: assemble ``spec`` on ``plant``
+    (traction.rig), stream the log to ``--out``, plot it, report; a failure keeps the partial
+    log (exit 1), Ctrl-C too (exit 130), SIGTERM too (exit 143); each way the plant is closed
+    (a device gets its STOP)."""
     import signal
     import threading
 
     if threading.current_thread() is not threading.main_thread():
-        return _run_and_report_inner(args, plant, settings, limits)
+        return _run_and_report_inner(args, spec, plant)
     from traction.loop import sigterm_handler
 
     previous = signal.signal(signal.SIGTERM, sigterm_handler)
     try:
-        return _run_and_report_inner(args, plant, settings, limits)
+        return _run_and_report_inner(args, spec, plant)
     finally:
         signal.signal(signal.SIGTERM, previous)
 
 
-def _run_and_report_inner(args, plant, settings, limits) -> int:
-    from traction.control import default_estimator, make_controller
-    from traction.estimation import make_estimator
-    from traction.loop import LoopError, Terminated, run_closed_loop
-    from traction.mpc import MPCSettings
-    from traction.reference import make_profile
-    from traction.supervisor import Supervisor
+def _run_and_report_inner(args, spec, plant) -> int:
+    from traction.loop import LoopError, Terminated
+    from traction.rig import assemble
 
-    stop = None
-    overrides = _mpc_overrides(args)
-    if getattr(args, "controller", None) in ("mpc", "mpc-adaptive"):
-        mpc_default = MPCSettings()
-        for key in ("Fg_max_N", "Fp_max_N"):  # never plan past the supervisor's limit
-            if getattr(limits, key) < getattr(mpc_default, key):
-                overrides[key] = getattr(limits, key)
-    if getattr(args, "resection", None):
-        from traction.resection import ResectionSettings, SimulatedOperator, TerminalOperator
-        from traction.resection import build as build_resection
-
-        operator = SimulatedOperator(plant) if hasattr(plant, "begin_cut") else TerminalOperator()
-        controller, reference = build_resection(
-            args.resection,
-            settings.forceps,
-            settings.period_s,
-            operator,
-            ResectionSettings.for_tissue(args.preset),
-        )
-        estimator = make_estimator("observer", settings.forceps)
-        args.duration = args.duration or 120.0
-        stop = lambda: controller.finished  # noqa: E731
-    else:
-        reference = make_profile(args.profile)
-        controller = make_controller(
-            args.controller,
-            settings.forceps,
-            settings.period_s,
-            mpc=overrides or None,
-            plant=settings,
-        )
-        estimator = make_estimator(default_estimator(args.controller), settings.forceps)
-    supervisor = Supervisor(
-        limits, settings.period_s, settings.forceps.ks_N_per_mm, settings.forceps.kt_N_per_mm
-    )
+    try:
+        rig = assemble(spec, plant=plant)
+    except BaseException:
+        plant.close()  # a device gets its STOP before the error is reported
+        raise
+    for note in rig.notes:
+        print(f"note: {note}", file=sys.stderr)
+    settings = rig.settings
+    overrides = dict(spec.mpc)
+    what = f"resection ({spec.resection})" if spec.resection else _ref_name(spec.reference)
     out = Path(args.out)
 
     def progress(frac: float) -> None:
         if sys.stderr.isatty():
-            print(f"\r  running {args.profile}: {100 * frac:5.1f} %", end="", file=sys.stderr)
+            print(f"\r  running {what}: {100 * frac:5.1f} %", end="", file=sys.stderr)
 
-    meta = {"profile": args.profile, "command": sys.argv}
+    meta = {"profile": what, "command": sys.argv}
     pacer = None
     if getattr(args, "realtime", False):
         from traction.realtime import Pacer, RealtimeSettings
@@ -253,20 +249,7 @@ def _run_and_report_inner(args, plant, settings, limits) -> int:
         meta["realtime"] = dataclasses.asdict(pacer.s)
     try:
         with plant:
-            log = run_closed_loop(
-                plant,
-                estimator,
-                controller,
-                reference,
-                args.duration,
-                seed=args.seed,
-                meta=meta,
-                progress=progress,
-                out_dir=out,
-                supervisor=supervisor,
-                pacer=pacer,
-                stop=stop,
-            )
+            log = rig.run(out_dir=out, progress=progress, pacer=pacer, meta=meta)
     except LoopError as exc:
         if exc.write_error is not None:
             print(
@@ -330,7 +313,7 @@ def _run_and_report_inner(args, plant, settings, limits) -> int:
             return 1
         print(
             f"\nreal-time loop: {summary['cycles']} cycles at {summary['rate_hz']:g} Hz on the "
-            f"{summary['clock']} clock; controller {args.controller}"
+            f"{summary['clock']} clock; controller {rig.spec.pair()[0]}"
             + (f" ({overrides})" if overrides else "")
         )
         print(pacer.table(summary))
@@ -355,15 +338,16 @@ def _write_timing(pacer, out: Path) -> None:
         print(f"traction: error: writing the timing report failed: {exc}", file=sys.stderr)
 
 
-def cmd_simulate(args: argparse.Namespace) -> int:
-    from traction.io import SimulatedPlant
-    from traction.supervisor import SupervisorSettings
+def _ref_name(ref) -> str:
+    return ref if isinstance(ref, str) else ref.describe().get("name", type(ref).__name__)
 
-    settings = _plant_settings(args)
-    _check_duration(args, settings)
-    limits = _supervisor_settings(args, SupervisorSettings.from_plant(settings))
-    plant = SimulatedPlant(settings, seed=args.seed)
-    return _run_and_report(args, plant, settings, limits)
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from traction.rig import open_plant
+
+    spec = _spec(args)
+    _check_duration(args, spec.plant_settings(), spec.duration_s)
+    return _run_and_report(args, spec, open_plant(spec))
 
 
 def _print_step(summary: dict) -> None:
@@ -652,32 +636,44 @@ def cmd_codegen(args: argparse.Namespace) -> int:
 
 
 def cmd_emulate(args: argparse.Namespace) -> int:
-    from traction.io.emulator import check_rates, serve
+    from traction.io.emulator import EmulatorFaults, ServeSettings, check_rates, serve
 
     if args.pty and args.port:
         raise ValueError("give --pty or --port PATH, not both")
     check_rates(args.rate, args.lockstep, ("--rate", "--lockstep"))
-    # the plant as simulate/run build it (--preset, --config, --theta); --rate here is the
-    # sensor rate, not the loop rate, so it stays out of the plant settings
-    return serve(args, _plant_settings(argparse.Namespace(**{**vars(args), "rate": None})))
+    # the plant as simulate/run build it (--preset, --config's [plant], --theta); --rate here
+    # is the sensor rate, not the loop rate, so it stays out of the plant settings
+    plant = _plant_settings(argparse.Namespace(**{**vars(args), "rate": None}))
+    faults = EmulatorFaults(
+        drop_rate=args.drop_rate,
+        corrupt_rate=args.corrupt_rate,
+        delay_s=args.delay,
+        stall_at_s=args.stall_at,
+        stall_for_s=args.stall_for,
+        disconnect_at_s=args.disconnect_at,
+    )
+    settings = ServeSettings(
+        rate_hz=args.rate,
+        lockstep_s=args.lockstep,
+        seed=args.seed,
+        port=args.port,
+        baud=args.baud,
+        link=args.link,
+        faults=faults,
+    )
+    # serve prints to stdout and, from the main thread, stops cleanly on SIGTERM
+    return serve(settings, plant)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from traction.io import SimulatedPlant
-    from traction.io.bridge import BridgePlant
     from traction.io.serial_plant import SerialLinkError, SerialPlant
-    from traction.supervisor import SupervisorSettings
+    from traction.rig import open_plant
 
-    settings = _plant_settings(args)
-    _check_duration(args, settings)
-    _supervisor_table(args)  # a bad [supervisor] table or flag: an error before the port opens
-    if args.plant == "sim":
-        if args.resection:  # the bridge tissue, cut by the simulated operator
-            plant = BridgePlant(settings, seed=args.seed)
-        else:
-            plant = SimulatedPlant(settings, seed=args.seed)
-        limits = _supervisor_settings(args, SupervisorSettings.from_plant(settings))
-        return _run_and_report(args, plant, settings, limits)
+    spec = _spec(args)  # every setting checked before the port opens
+    settings = spec.plant_settings()
+    _check_duration(args, settings, spec.duration_s)
+    if args.plant == "sim":  # a resection: the bridge tissue, cut by the simulated operator
+        return _run_and_report(args, spec, open_plant(spec))
     if not args.port:
         raise ValueError("--plant serial needs --port PATH (the device or emulator path)")
     try:
@@ -692,26 +688,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     except SerialLinkError as exc:
         print(f"traction: error: {exc}", file=sys.stderr)
         return 2
-    ks = plant.hello.ks_N_per_mm
-    if abs(ks - settings.forceps.ks_N_per_mm) > 1e-6:
-        print(
-            f"note: the device's spring is {ks} N/mm, the model's "
-            f"{settings.forceps.ks_N_per_mm}; using the device's",
-            file=sys.stderr,
-        )
-        settings = override(settings, {"forceps": {"ks_N_per_mm": ks}})
-    # on the wall clock a step must fit in its period: the supervisor checks the deadline
-    limits = SupervisorSettings.from_hello(plant.hello, deadline_s=settings.period_s)
-    try:
-        limits = _supervisor_settings(args, limits, device=True)
-    except (SettingsError, ValueError):
-        plant.close()
-        raise
-    return _run_and_report(args, plant, settings, limits)
+    # the device's HELLO sets the limits (capped by the configured) and the spring: rig.assemble
+    return _run_and_report(args, spec, plant)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from traction.control import CONTROLLERS
     from traction.io.sim_settings import PRESETS
     from traction.reference import PROFILES
 
@@ -732,8 +713,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--theta", type=float, default=None, help="grasping angle, deg")
         p.add_argument(
             "--config",
-            help="TOML file with a [plant] table of overrides (simulate, run: and a "
-            "[supervisor] table of SupervisorSettings)",
+            help="a lab settings file (TOML: [run] [plant] [pid] [mpc] [estimator] [supervisor] "
+            "[resection] [reference]; see docs/lab.toml); model and emulate use its [plant]",
         )
 
     def limit_args(p: argparse.ArgumentParser) -> None:
@@ -766,6 +747,23 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--horizon", type=int, default=None, help="MPC prediction steps")
         p.add_argument("--prediction-dt", type=float, default=None, help="MPC interval, s")
 
+    def run_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument(
+            "--profile", default=None, choices=sorted(PROFILES), help="target profile (traction)"
+        )
+        p.add_argument(
+            "--controller", default=None, type=_pair_arg, help="a controller or a pair (pid)"
+        )
+        p.add_argument("--seed", type=int, default=None, help="the plant's seed (0)")
+        p.add_argument("--duration", type=float, default=None, help="s (default: the profile's)")
+        p.add_argument(
+            "--from",
+            dest="from_run",
+            default=None,
+            metavar="RUN_DIR",
+            help="repeat the run logged in RUN_DIR (its meta.json's settings; flags given win)",
+        )
+
     m = sub.add_parser("model", help="print the derived state space at a grasping angle")
     plant_args(m)
     m.add_argument("--dt", type=float, default=None, help="also print the ZOH form, period s")
@@ -774,10 +772,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="closed-loop run on the simulated plant")
     plant_args(s)
-    s.add_argument("--profile", default="traction", choices=sorted(PROFILES))
-    s.add_argument("--controller", default="pid", choices=list(CONTROLLERS))
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--duration", type=float, default=None, help="s (default: the profile's)")
+    run_args(s)
     s.add_argument(
         "--paper-model",
         action="store_true",
@@ -885,10 +880,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--lockstep", action="store_true", help="the device runs in lockstep")
     r.add_argument("--watchdog-ms", type=int, default=100)
     r.add_argument("--reconnect", type=float, default=0.0, help="s of reconnection attempts")
-    r.add_argument("--profile", default="traction", choices=sorted(PROFILES))
-    r.add_argument("--controller", default="pid", choices=list(CONTROLLERS))
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--duration", type=float, default=None)
+    run_args(r)
     r.add_argument("--out", required=True)
     mpc_args(r)
     limit_args(r)
@@ -935,7 +927,12 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--workers {args.workers}: must be at least 1")
     problem = _out_problem(out) if out is not None else None
     seed = getattr(args, "seed", None)
-    if problem is None and args.command in ("simulate", "run") and not 0 <= seed < 2**32:
+    if (
+        problem is None
+        and args.command in ("simulate", "run")
+        and seed is not None
+        and not 0 <= seed < 2**32
+    ):
         problem = f"--seed {seed}: must be an integer from 0 to {2**32 - 1}"
     if problem is not None:
         print(f"traction: error: {problem}", file=sys.stderr)

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from traction import __version__
+from traction._version import __version__
 from traction.control.base import Controller
 from traction.estimation.paper import PaperEstimator
 from traction.io.interface import Command, Event, Plant

@@ -160,3 +160,49 @@ def make_profile(name: str) -> Reference:
         return PROFILES[name]()
     except KeyError:
         raise ValueError(f"unknown profile {name!r}; known: {sorted(PROFILES)}") from None
+
+
+def from_dict(data: dict) -> Reference:
+    """A reference from its :meth:`Reference.describe` (a run's ``meta.json``), so a run can be
+    repeated: ``PiecewiseLinear``, ``Sinusoid`` and ``Scaled`` round-trip exactly."""
+    if not isinstance(data, dict) or "type" not in data:
+        raise ValueError(f"reference {data!r}: expected a table with a 'type'")
+    d = {k: v for k, v in data.items() if k != "type"}
+    kind = data["type"]
+    if kind == "PiecewiseLinear":
+        return PiecewiseLinear(
+            tuple(map(float, d["times_s"])),
+            tuple(map(float, d["Fg_N"])),
+            tuple(map(float, d["Fp_N"])),
+            name=str(d.get("name", "piecewise")),
+        )
+    if kind == "Sinusoid":
+        return Sinusoid(**d)
+    if kind == "Scaled":
+        return Scaled(from_dict(d["inner"]), Fp_scale=d["Fp_scale"], Fg_scale=d["Fg_scale"])
+    raise ValueError(f"reference type {kind!r} cannot be rebuilt from a description")
+
+
+def from_csv(path) -> PiecewiseLinear:
+    """A target profile from a CSV file with the header ``t_s,Fg_N,Fp_N`` (knots, linear
+    between them, held after the last); a bad file is a one-line ``ValueError``."""
+    import csv
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        with p.open(newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as exc:
+        raise ValueError(f"{p}: cannot read the reference CSV: {exc}") from None
+    need = ("t_s", "Fg_N", "Fp_N")
+    if not rows or any(k not in rows[0] for k in need):
+        raise ValueError(f"{p}: a reference CSV needs the header {','.join(need)} and rows")
+    try:
+        cols = [tuple(float(r[k]) for r in rows) for k in need]
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{p}: not a number in the reference CSV ({exc})") from None
+    try:
+        return PiecewiseLinear(*cols, name=p.stem)
+    except ValueError as exc:
+        raise ValueError(f"{p}: {exc}") from None

@@ -413,10 +413,12 @@ def build(
     operator: Operator,
     settings: ResectionSettings | None = None,
     plant=None,
+    limits=None,
+    mpc: dict | None = None,
 ) -> tuple[Resection, LiveReference]:
     """A resection machine for a named strategy; returns it and the reference it sets (pass
     that reference to the loop, so the log's targets are the machine's)."""
-    from traction.control import make_controller
+    from traction.registry import make_controller
 
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown resection strategy {strategy!r}; known: {list(STRATEGIES)}")
@@ -424,6 +426,11 @@ def build(
     live, ref = LiveSchedule(), LiveReference()
     # the MPCs grasp with the lower driver locked: while the jaws close, F_p's estimate is
     # too poor to hold (measured: holding it pulled the tissue out of the jaws)
-    mpc = {"grasp_lock_lower": True} if st.controller.startswith("mpc") else None
-    inner = make_controller(st.controller, params, period_s, live, mpc=mpc, plant=plant)
+    if st.controller.startswith("mpc"):
+        mpc = {"grasp_lock_lower": True, **(mpc or {})}
+    elif mpc:
+        raise ValueError(f"MPC settings {sorted(mpc)} given for the {strategy!r} resection")
+    inner = make_controller(
+        st.controller, params, period_s, live, mpc=mpc or None, plant=plant, limits=limits
+    )
     return Resection(inner, live, ref, st, operator, settings), ref

@@ -6,11 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from traction.control import ModeSchedule, make_controller
+from traction.control import ModeSchedule
 from traction.estimation import ObserverEstimator, PaperEstimator
 from traction.io import SimulatedPlant, preset
 from traction.io.runlog import measurements
 from traction.loop import run_closed_loop
+from traction.registry import make_controller
 from traction.settings import override
 from traction.studies import run_study
 from traction.studies.pull import pull_reference

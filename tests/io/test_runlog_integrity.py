@@ -8,7 +8,6 @@ import warnings
 import numpy as np
 import pytest
 
-from traction.control import make_controller
 from traction.estimation import PaperEstimator
 from traction.io import SimulatedPlant, preset
 from traction.io.interface import Event
@@ -22,6 +21,7 @@ from traction.io.runlog import (
 )
 from traction.loop import LoopError, run_closed_loop
 from traction.reference import traction_profile
+from traction.registry import make_controller
 
 
 def pid_run(duration=1.0, out_dir=None):

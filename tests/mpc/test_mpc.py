@@ -288,11 +288,11 @@ def test_adaptive_mpc_updates_the_qp_data_not_its_structure():
 def _chicken_grasp(contact_N: float):
     """The start of the traction profile on chicken (theta 10, seed 4): the run where the MPC
     pulled while the jaws were still closing and the tissue slipped at 0.196 s."""
-    from traction.control import make_controller
     from traction.estimation import make_estimator
     from traction.io import SimulatedPlant
     from traction.loop import run_closed_loop
     from traction.reference import Scaled
+    from traction.registry import make_controller
     from traction.settings import override
 
     settings = override(preset("chicken"), {"forceps": {"theta_deg": 10.0}}, "plant")

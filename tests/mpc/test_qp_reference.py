@@ -15,7 +15,6 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from traction.control import make_controller
 from traction.control.base import Wrapper
 from traction.control.modes import ModeSchedule
 from traction.estimation import make_estimator
@@ -24,6 +23,7 @@ from traction.loop import run_closed_loop
 from traction.mpc.controller import STATUS_OK, STATUS_RESOLVED
 from traction.mpc.qp import NS, OUT_ROWS
 from traction.reference import traction_profile
+from traction.registry import make_controller
 
 
 class Recorder(Wrapper):

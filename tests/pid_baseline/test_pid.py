@@ -6,13 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from traction.control import ModeSchedule, make_controller
+from traction.control import ModeSchedule
 from traction.estimation import ObserverEstimator, PaperEstimator
 from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
 from traction.model import gain_schedule
 from traction.pid_baseline import PID, PaperPID, PIDSettings
 from traction.reference import PiecewiseLinear, traction_profile
+from traction.registry import make_controller
 
 
 def test_pid_terms_against_a_hand_computed_sequence():

@@ -1,39 +1,13 @@
-"""The Controller interface shared by the trivial controllers, the PID and the MPC."""
+"""The Controller interface (defined in :mod:`traction.contracts`) and :class:`Wrapper`, the
+base of controllers around another (timing, recording, fault injection)."""
 
 from __future__ import annotations
 
-import abc
 from typing import Any
 
-from traction.estimation.paper import Estimate
-from traction.io.interface import Command, Event
-from traction.reference import Reference
+from traction.contracts import Command, Controller, Estimate, Event, Reference
 
-
-class Controller(abc.ABC):
-    """``controller(t, estimate, reference) -> Command``; ``reset()`` before a run."""
-
-    name: str = "controller"
-    #: 0 when the last command is the controller's own; nonzero codes mean a fallback
-    status: int = 0
-
-    @abc.abstractmethod
-    def __call__(self, t: float, est: Estimate, ref: Reference) -> Command: ...
-
-    def reset(self) -> None:  # noqa: B027 - optional hook
-        """Forget any internal state (integrators, warm starts)."""
-
-    def pop_events(self) -> list[Event]:
-        """Events since the last call (fallbacks, recoveries)."""
-        return []
-
-    def command_sent(self, cmd: Command, limited: bool) -> None:  # noqa: B027 - optional hook
-        """After each call: the command the supervisor sent, and whether it differs from this
-        controller's (scaled, filtered, or a reaction while it held). For anti-windup: an
-        integrator should not wind up on an error the command it asked for did not act on."""
-
-    def describe(self) -> dict[str, Any]:
-        return {"controller": self.name}
+__all__ = ["Controller", "Wrapper"]
 
 
 class Wrapper(Controller):

@@ -1,21 +1,45 @@
 """Raw sensors -> forces, model state and tissue parameters."""
 
+from collections.abc import Mapping
+from typing import Any
+
+from traction.contracts import Estimate
 from traction.estimation.compensated import CompensatedEstimator, CompensatedSettings
 from traction.estimation.observer import ObserverEstimator, ObserverSettings
-from traction.estimation.paper import Estimate, PaperEstimator
+from traction.estimation.paper import PaperEstimator
 from traction.model.params import ModelParams
+from traction.settings import SettingsError, override
 
 ESTIMATORS = ("paper", "compensated", "observer")
 
 
-def make_estimator(name: str, params: ModelParams):
-    """An estimator by name for the model ``params``."""
+def make_estimator(name: str, params: ModelParams, settings: Mapping[str, Any] | None = None):
+    """An estimator by name for the model ``params``.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`ESTIMATORS`.
+    params : ModelParams
+        The model the estimator assumes.
+    settings : mapping, optional
+        Fields of the estimator's settings (``CompensatedSettings``, ``ObserverSettings``;
+        the paper's estimator has none).
+
+    Raises
+    ------
+    ValueError
+        An unknown name; a ``SettingsError`` (a ``ValueError``) for a bad setting.
+    """
+    settings = dict(settings or {})
     if name == "paper":
+        if settings:
+            raise SettingsError(f"[estimator] the paper's estimator has no settings: {settings}")
         return PaperEstimator(params)
     if name == "compensated":
-        return CompensatedEstimator(params)
+        return CompensatedEstimator(params, override(CompensatedSettings(), settings, "estimator"))
     if name == "observer":
-        return ObserverEstimator(params)
+        return ObserverEstimator(params, override(ObserverSettings(), settings, "estimator"))
     raise ValueError(f"unknown estimator {name!r}; known: {list(ESTIMATORS)}")
 
 

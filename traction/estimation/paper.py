@@ -2,38 +2,11 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
-from traction.io.interface import Measurement
+from traction.contracts import Estimate, Measurement
 from traction.model.geometry import grasp_ratio
 from traction.model.params import ModelParams
-
-
-@dataclasses.dataclass(frozen=True)
-class Estimate:
-    """Forces, model state and tissue parameters as the controller sees them.
-
-    ``healthy`` is False when a force could not be formed (no camera frame yet, a NaN
-    sensor value); controllers must not act on an unhealthy estimate. ``du_mm`` is the upper
-    driver's encoder d_u as measured (not a model state: under the paper's kinematics
-    d_u = d_p - d_s, under the observer's d_p - d_s = t_s); NaN where none was given.
-    """
-
-    time_s: float
-    Fg_N: float
-    Fp_N: float
-    Fs_N: float
-    Fd_N: float
-    dp_mm: float
-    ds_mm: float
-    ts_mm: float
-    kt_N_per_mm: float
-    ct_N_s_per_mm: float
-    camera_age_s: float
-    healthy: bool
-    problem: str = ""
-    du_mm: float = math.nan
 
 
 class PaperEstimator:

@@ -34,7 +34,7 @@ STUDIES: dict[str, Study] = {
         mismatch.STUDY,
         estimation.STUDY,
         identification.STUDY,
-        faults._study(),
+        faults.STUDY,
     )
 }
 

@@ -20,15 +20,14 @@ from typing import Any
 
 import numpy as np
 
-from traction.control import make_controller
 from traction.control.modes import ModeSchedule
 from traction.control.pairs import parse_pair
-from traction.estimation import make_estimator
 from traction.io import SimulatedPlant, preset
 from traction.io.runlog import _jsonable
-from traction.loop import run_closed_loop
 from traction.metrics import run_metrics, worst_case
+from traction.model.params import ModelParams
 from traction.reference import Reference, Scaled
+from traction.rig import RigSpec, assemble
 from traction.settings import override
 
 #: log columns a worker sends back for figures and study-specific figures
@@ -82,10 +81,39 @@ class RunSpec:
     estimator: str | None = None  # default: the controller's own (control.default_estimator)
     controller_options: dict[str, Any] = dataclasses.field(default_factory=dict)
 
+    def run(self) -> dict[str, Any]:
+        """Execute this run (in any process): its result dict."""
+        return execute_run(self)
+
     def plant_settings(self):
         s = preset(self.preset)
         s = override(s, self.plant_overrides, "plant") if self.plant_overrides else s
         return override(s, {"forceps": {"theta_deg": self.theta_deg}}, "plant")
+
+    def model(self) -> ModelParams:
+        """The controller's model: the plant's forceps and tissue, or as the spec's
+        ``controller_options`` set it (``model_params``; ``model_scale``: factors on the
+        plant preset's own)."""
+        model = self.plant_settings().forceps
+        if self.controller_options.get("model_params"):
+            model = model.with_(**self.controller_options["model_params"])
+        if self.controller_options.get("model_scale"):
+            scale = self.controller_options["model_scale"]
+            model = model.with_(**{k: f * getattr(model, k) for k, f in scale.items()})
+        return model
+
+    def rig_spec(self) -> RigSpec:
+        """The run as the composition root takes it (``controller`` may be a pair)."""
+        return RigSpec(
+            plant=self.plant_settings(),
+            controller=self.controller,
+            estimator=self.estimator,
+            reference=self.reference,
+            duration_s=self.duration_s,
+            seed=self.seed,
+            schedule=self.schedule,
+            model=self.model(),
+        )
 
 
 #: a study's pull on a tissue preset stays below this fraction of the grip at its F_g*: the
@@ -124,47 +152,26 @@ def fit_to_grip(spec: RunSpec, margin: float = GRIP_MARGIN) -> RunSpec:
     )
 
 
-def execute(spec: RunSpec) -> dict[str, Any]:
-    """Run one spec; save its log under ``out_dir/runs/label``; return metrics and traces.
-    A spec of another kind (the resection's) runs itself."""
-    if not isinstance(spec, RunSpec):
-        return spec.run()
-    if "scenario" in spec.extra:  # a fault-campaign run
-        from traction.studies import faults
+def execute(spec) -> dict[str, Any]:
+    """Run one spec in this process: every spec runs itself (``spec.run()``: a
+    :class:`RunSpec` by :func:`execute_run`, a fault-campaign or a resection spec by its own
+    study)."""
+    return spec.run()
 
-        return faults.execute(spec)
-    settings = spec.plant_settings()
-    plant = SimulatedPlant(settings, seed=spec.seed)
-    if spec.extra.get("stiffness_events"):
-        plant = _ScheduledStiffness(plant, spec.extra["stiffness_events"])
-    model = settings.forceps
-    if spec.controller_options.get("model_params"):
-        model = model.with_(**spec.controller_options["model_params"])
-    if spec.controller_options.get("model_scale"):  # relative to the plant preset's own
-        scale = spec.controller_options["model_scale"]
-        model = model.with_(**{k: f * getattr(model, k) for k, f in scale.items()})
-    # spec.controller may be a pair "CONTROLLER+ESTIMATOR" (traction.control.pairs)
-    ctrl_name, pair_est = parse_pair(spec.controller)
-    ctrl = make_controller(ctrl_name, model, settings.period_s, spec.schedule, plant=settings)
-    est_name = spec.estimator or pair_est
+
+def execute_run(spec: RunSpec) -> dict[str, Any]:
+    """Run one spec; save its log under ``out_dir/runs/label``; return metrics and traces."""
+    rig = assemble(spec.rig_spec(), plant=_plant(spec))
+    settings = rig.settings
     meta = {
         "study": spec.study,
         "label": spec.label,
         "theta_deg": spec.theta_deg,
         "freq_hz": spec.freq_hz,
         "schedule": spec.schedule.describe(),
-        "estimator": est_name,
-        "controller_model": dataclasses.asdict(model),
+        "controller_model": dataclasses.asdict(rig.model),
     }
-    log = run_closed_loop(
-        plant,
-        make_estimator(est_name, model),
-        ctrl,
-        spec.reference,
-        spec.duration_s,
-        seed=spec.seed,
-        meta=meta,
-    )
+    log = rig.run(meta=meta)
     if spec.out_dir is not None:
         log.save(Path(spec.out_dir) / "runs" / spec.label, compress=True)
     return {
@@ -178,6 +185,14 @@ def execute(spec: RunSpec) -> dict[str, Any]:
         "events": [(e.time_s, e.kind, e.message) for e in log.events],
         "extra": spec.extra,
     }
+
+
+def _plant(spec: RunSpec):
+    """The spec's simulated plant; with scripted stiffness changes where it asks for them."""
+    plant = SimulatedPlant(spec.plant_settings(), seed=spec.seed)
+    if spec.extra.get("stiffness_events"):
+        plant = _ScheduledStiffness(plant, spec.extra["stiffness_events"])
+    return plant
 
 
 class _ScheduledStiffness(SimulatedPlant):

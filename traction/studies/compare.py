@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from traction import __version__
+from traction._version import __version__
 from traction.control.pairs import pair_name, parse_pair
 from traction.resection import STRATEGIES
 from traction.studies import STUDIES, get_study, resection

@@ -24,21 +24,30 @@ from typing import Any
 
 import numpy as np
 
-from traction.control import make_controller
 from traction.control.base import Controller, Wrapper
 from traction.control.modes import ModeSchedule
 from traction.control.pairs import parse_pair
-from traction.estimation import make_estimator
 from traction.io import SimulatedPlant
 from traction.io.interface import Command, Measurement, Plant
 from traction.loop import LoopError, run_closed_loop
 from traction.metrics import run_metrics
 from traction.mpc.qp import solve_interior_point
 from traction.reference import PiecewiseLinear, traction_profile
-from traction.studies.base import TRACE_COLUMNS, limit_check
-from traction.supervisor import REACTIONS, Supervisor, SupervisorSettings
+from traction.rig import assemble
+from traction.studies.base import TRACE_COLUMNS, RunSpec, Study, limit_check
+from traction.supervisor import REACTIONS
 
 FG_MAX_N, FP_MAX_N = 0.3, 2.4
+
+
+@dataclasses.dataclass(frozen=True)
+class FaultSpec(RunSpec):
+    """A fault-campaign run (``extra``: scenario, short): it runs itself (:func:`execute`)."""
+
+    def run(self) -> dict[str, Any]:
+        return execute(self)
+
+
 TOLERANCE = 0.02  # the issue's target: true forces never more than 2 % over the limits
 
 
@@ -348,6 +357,22 @@ def _serial_run(spec, settings, ctrl, est, sup, ref, t_fault, duration):
     )
 
 
+class _NoPlant(Plant):
+    """A placeholder while the rig is assembled: a scenario opens its own plant (a faulty
+    simulated one, or the serial plant on the emulator's pty)."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+
+    def reset(self, seed=None):
+        raise RuntimeError("placeholder plant")
+
+    read = reset
+
+    def write(self, cmd) -> None:
+        raise RuntimeError("placeholder plant")
+
+
 def execute(spec) -> dict[str, Any]:
     """Run one scenario spec (``spec.extra``: scenario, short); the study's result dict."""
     name, short = spec.extra["scenario"], spec.extra.get("short", False)
@@ -357,26 +382,12 @@ def execute(spec) -> dict[str, Any]:
     if sc.onset_s is not None:
         t_fault = sc.onset_s[1 if short else 0]
     duration = tm["duration"]  # the serial runs too: long enough to fault during the pull
-    settings = spec.plant_settings()
-    ctrl_name, pair_est = parse_pair(spec.controller)  # a pair "CONTROLLER+ESTIMATOR" too
-    ctrl = FaultyController(
-        make_controller(
-            ctrl_name,
-            settings.forceps,
-            settings.period_s,
-            ModeSchedule.constant("joint"),
-            plant=settings,
-        ),
-        name,
-        t_fault,
+    rig = assemble(
+        spec.rig_spec().replace(supervisor={"Fg_max_N": FG_MAX_N, "Fp_max_N": FP_MAX_N}),
+        plant=_NoPlant(spec.plant_settings().period_s),  # each scenario opens its own
     )
-    est = make_estimator(spec.estimator or pair_est, settings.forceps)
-    sup = Supervisor(
-        SupervisorSettings.from_plant(settings, Fg_max_N=FG_MAX_N, Fp_max_N=FP_MAX_N),
-        settings.period_s,
-        settings.forceps.ks_N_per_mm,
-        settings.forceps.kt_N_per_mm,
-    )
+    settings, est, sup = rig.settings, rig.estimator, rig.supervisor
+    ctrl = FaultyController(rig.controller, name, t_fault)
     ref = reference(short)
     extra: dict[str, Any] = {}
     error = None
@@ -527,15 +538,13 @@ def specs(
     seed: int = 1,
     theta_deg: float = 30.0,
 ):
-    from traction.studies.base import RunSpec
-
     out = []
     for name in scenarios or SCENARIOS:
         sc = SCENARIOS[name]
         if sc.controllers is not None and parse_pair(controller)[0] not in sc.controllers:
             continue
         out.append(
-            RunSpec(
+            FaultSpec(
                 study="faults",
                 controller=controller,
                 label=name,
@@ -634,7 +643,4 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     return summary
 
 
-def _study():
-    from traction.studies.base import Study
-
-    return Study("faults", "Fault campaign (supervisor)", specs, summarize)
+STUDY = Study("faults", "Fault campaign (supervisor)", specs, summarize)

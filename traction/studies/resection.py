@@ -32,11 +32,10 @@ from typing import Any
 
 import numpy as np
 
-from traction.estimation import make_estimator
 from traction.io.bridge import BridgePlant, BridgeSettings
 from traction.io.sim_settings import preset
-from traction.loop import run_closed_loop
-from traction.resection import STRATEGIES, ResectionSettings, SimulatedOperator, build
+from traction.resection import STRATEGIES
+from traction.rig import RigSpec, assemble
 from traction.studies.base import fmt, limit_check
 
 TISSUES = ("chicken", "beef")
@@ -76,27 +75,19 @@ class ResectionSpec:
 
 
 def execute(spec: ResectionSpec) -> dict[str, Any]:
-    settings = preset(spec.tissue)
-    plant = BridgePlant(settings, BridgeSettings(), seed=spec.seed)
-    rs = ResectionSettings.for_tissue(spec.tissue)
-    machine, ref = build(
-        spec.strategy,
-        settings.forceps,
-        settings.period_s,
-        SimulatedOperator(plant),
-        rs,
-        plant=settings,
+    rig = assemble(
+        RigSpec(
+            plant=spec.tissue,
+            estimator=spec.estimator,
+            resection=spec.strategy,
+            duration_s=spec.max_duration_s,
+            seed=spec.seed,
+        ),
+        plant=BridgePlant(preset(spec.tissue), BridgeSettings(), seed=spec.seed),
     )
-    log = run_closed_loop(
-        plant,
-        make_estimator(spec.estimator, settings.forceps),
-        machine,
-        ref,
-        spec.max_duration_s,
-        seed=spec.seed,
-        meta={"study": "resection", "tissue": spec.tissue, "strategy": spec.strategy},
-        stop=lambda: machine.finished or not plant._attached,
-    )
+    plant, machine, settings = rig.plant, rig.controller, rig.settings
+    rs = machine.settings
+    log = rig.run(meta={"study": "resection", "tissue": spec.tissue, "strategy": spec.strategy})
     if spec.out_dir is not None:
         log.save(Path(spec.out_dir) / "runs" / spec.label, compress=True)
     failures = [e.kind for e in log.events if e.source == "plant" and e.kind in FAILURE_EVENTS]

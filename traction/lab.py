@@ -1,0 +1,220 @@
+"""One lab settings file: every setting of a run, validated, -> a :class:`~traction.rig.RigSpec`.
+
+``traction run|simulate --config lab.toml`` reads these tables (each optional)::
+
+    [run]         controller (a name or a pair), estimator, duration_s, seed
+    [plant]       preset, then any PlantSettings field (period_s, forceps.theta_deg, ...)
+    [pid]         PIDSettings (gains; period_s, if given, must be the plant's)
+    [mpc]         MPCSettings (weights, horizon, solver; limits only tighter than the
+                  supervisor's; period_s, if given, the plant's)
+    [estimator]   name, then the estimator's own settings (ObserverSettings, ...)
+    [supervisor]  SupervisorSettings (force limits, thresholds; on a device its HELLO caps
+                  the drivers' limits)
+    [resection]   strategy, then ResectionSettings (over the tissue's own)
+    [reference]   profile = NAME, or csv = PATH (t_s,Fg_N,Fp_N; relative to the file), or
+                  knots times_s = [...], Fg_N = [...], Fp_N = [...] (name optional)
+
+Every value is checked when the file is read: an unknown table or key, a wrong type or a
+value out of range is a :class:`~traction.settings.SettingsError` naming the file, the table,
+the field, the value and the allowed range. ``docs/lab.toml`` is an example a test runs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from traction.settings import SettingsError, load_toml, override
+
+SECTIONS = ("run", "plant", "pid", "mpc", "estimator", "supervisor", "resection", "reference")
+#: [run] key -> (type, description)
+RUN_KEYS = {
+    "controller": (str, "a controller or a pair CONTROLLER+ESTIMATOR"),
+    "estimator": (str, "an estimator name"),
+    "duration_s": (float, "a duration > 0, s"),
+    "seed": (int, "a whole number >= 0"),
+}
+
+
+def load(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read and check a lab settings file; returns its tables (a CSV reference's path made
+    absolute).
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    dict
+        Table name -> its settings, each checked.
+
+    Raises
+    ------
+    SettingsError
+        The file unreadable or not TOML, an unknown table or key, a value of the wrong type
+        or out of range: the message names the file, table, field, value and range.
+    """
+    path = Path(path)
+    data = load_toml(path)
+    check(data, str(path), base_dir=path.parent)
+    ref = data.get("reference", {})
+    if "csv" in ref:
+        data["reference"] = {**ref, "csv": str((path.parent / ref["csv"]).resolve())}
+    return data
+
+
+def check(data: Mapping[str, Any], where: str = "settings", base_dir: Path | None = None) -> None:
+    """Check every table of ``data`` (see the module docstring); raises ``SettingsError``."""
+    unknown = sorted(set(data) - set(SECTIONS))
+    if unknown:
+        raise SettingsError(f"{where}: unknown table(s) {unknown}; known: {list(SECTIONS)}")
+    for name in SECTIONS:
+        if not isinstance(data.get(name, {}), Mapping):
+            raise SettingsError(f"{where}: [{name}] must be a table of settings")
+    try:
+        _check_tables(data, base_dir)
+    except SettingsError as exc:
+        raise SettingsError(f"{where}: {exc}") from None
+    except ValueError as exc:  # an unknown name (preset, estimator, strategy, profile)
+        raise SettingsError(f"{where}: {exc}") from None
+
+
+def _check_tables(data: Mapping[str, Any], base_dir: Path | None) -> None:
+    from traction.control.pairs import parse_pair
+    from traction.estimation import ESTIMATORS, make_estimator
+    from traction.io.sim_settings import PRESETS, preset
+    from traction.model.params import ModelParams
+    from traction.mpc import MPCSettings
+    from traction.pid_baseline import PIDSettings
+    from traction.resection import STRATEGIES, ResectionSettings
+    from traction.supervisor import SupervisorSettings
+
+    run = dict(data.get("run", {}))
+    for key, value in run.items():
+        if key not in RUN_KEYS:
+            raise SettingsError(f"[run] unknown setting {key!r}; known: {sorted(RUN_KEYS)}")
+        kind, text = RUN_KEYS[key]
+        ok = isinstance(value, kind) and not isinstance(value, bool)
+        if kind is float:
+            ok = isinstance(value, int | float) and not isinstance(value, bool)
+            ok = ok and math.isfinite(value) and value > 0
+        if kind is int:
+            ok = ok and value >= 0
+        if not ok:
+            raise SettingsError(f"[run] {key} = {value!r}: expected {text}")
+    if "controller" in run:
+        parse_pair(run["controller"])
+    if "estimator" in run and run["estimator"] not in ESTIMATORS:
+        raise SettingsError(f"[run] estimator = {run['estimator']!r}; known: {list(ESTIMATORS)}")
+    plant = dict(data.get("plant", {}))
+    name = plant.pop("preset", "bench")
+    if not isinstance(name, str) or name not in PRESETS:
+        raise SettingsError(f"[plant] preset = {name!r} is not a preset; known: {sorted(PRESETS)}")
+    override(preset(name), plant, "plant")
+    override(PIDSettings(), data.get("pid", {}), "pid")
+    override(MPCSettings(), data.get("mpc", {}), "mpc")
+    override(SupervisorSettings(), data.get("supervisor", {}), "supervisor")
+    est = dict(data.get("estimator", {}))
+    est_name = est.pop("name", None)
+    if est_name is not None:
+        if est_name not in ESTIMATORS:
+            raise SettingsError(f"[estimator] name = {est_name!r}; known: {list(ESTIMATORS)}")
+        make_estimator(est_name, ModelParams(), est)
+    elif est:
+        raise SettingsError("[estimator] settings need the estimator's name (name = ...)")
+    res = dict(data.get("resection", {}))
+    strategy = res.pop("strategy", None)
+    if strategy is not None and strategy not in STRATEGIES:
+        raise SettingsError(f"[resection] strategy = {strategy!r}; known: {list(STRATEGIES)}")
+    override(ResectionSettings(), res, "resection")
+    reference(data.get("reference", {}), base_dir)
+
+
+def reference(table: Mapping[str, Any], base_dir: Path | None = None):
+    """The [reference] table as a Reference (``None`` when the table is empty)."""
+    from traction.reference import PiecewiseLinear, from_csv, make_profile
+
+    t = dict(table)
+    forms = [k for k in ("profile", "csv", "times_s") if k in t]
+    if not t:
+        return None
+    if len(forms) != 1:
+        raise SettingsError(
+            "[reference] give one of: profile = NAME, csv = PATH, or the knots times_s, "
+            f"Fg_N, Fp_N (got {sorted(t)})"
+        )
+    form = forms[0]
+    allowed = {
+        "profile": {"profile"},
+        "csv": {"csv"},
+        "times_s": {"times_s", "Fg_N", "Fp_N", "name"},
+    }
+    extra = sorted(set(t) - allowed[form])
+    if extra:
+        raise SettingsError(f"[reference] unknown setting(s) {extra} with {form}")
+    if form == "profile":
+        return make_profile(t["profile"])
+    if form == "csv":
+        p = Path(t["csv"])
+        return from_csv(p if p.is_absolute() or base_dir is None else base_dir / p)
+    for k in ("times_s", "Fg_N", "Fp_N"):
+        v = t.get(k)
+        if (
+            not isinstance(v, list)
+            or not v
+            or any(isinstance(x, bool) or not isinstance(x, int | float) for x in v)
+        ):
+            raise SettingsError(f"[reference] {k} = {v!r}: expected a list of numbers")
+    if not len(t["times_s"]) == len(t["Fg_N"]) == len(t["Fp_N"]):
+        raise SettingsError("[reference] times_s, Fg_N and Fp_N must have the same length")
+    try:
+        return PiecewiseLinear(
+            tuple(map(float, t["times_s"])),
+            tuple(map(float, t["Fg_N"])),
+            tuple(map(float, t["Fp_N"])),
+            name=str(t.get("name", "lab")),
+        )
+    except ValueError as exc:
+        raise SettingsError(f"[reference] {exc}") from None
+
+
+def plant_settings(data: Mapping[str, Any]):
+    """The [plant] table as PlantSettings (its preset, then its fields)."""
+    from traction.io.sim_settings import preset
+
+    plant = dict(data.get("plant", {}))
+    return override(preset(plant.pop("preset", "bench")), plant, "plant")
+
+
+def spec(data: Mapping[str, Any]):
+    """A checked lab file's tables as a :class:`~traction.rig.RigSpec`."""
+    from traction.rig import RigSpec
+
+    run = data.get("run", {})
+    est = dict(data.get("estimator", {}))
+    est_name = est.pop("name", None) or run.get("estimator")
+    res = dict(data.get("resection", {}))
+    strategy = res.pop("strategy", None)
+    ref = reference(data.get("reference", {}))
+    fields: dict[str, Any] = {
+        "plant": plant_settings(data),
+        "controller": run.get("controller", "pid"),
+        "estimator": est_name,
+        "duration_s": float(run["duration_s"]) if "duration_s" in run else None,
+        "seed": int(run.get("seed", 0)),
+        "pid": dict(data.get("pid", {})),
+        "mpc": dict(data.get("mpc", {})),
+        "estimator_settings": est,
+        "supervisor": dict(data.get("supervisor", {})),
+        "resection": strategy,
+        "resection_settings": res,
+    }
+    if ref is not None:
+        fields["reference"] = ref
+    return RigSpec(**fields)
+
+
+__all__ = ["RUN_KEYS", "SECTIONS", "check", "load", "plant_settings", "reference", "spec"]

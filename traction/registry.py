@@ -1,0 +1,161 @@
+"""Controllers by name, built on the one owner of the drivers' limits and the period.
+
+The MPCs plan inside the limits the run's supervisor enforces (:class:`~traction.supervisor.
+SupervisorSettings`, derived from the plant's settings or a device's HELLO: see
+:func:`traction.rig.limits`): their input and move bounds and their force limits are those
+limits, a configured MPC value may only be tighter, and a controller's period is the plant's.
+A configured value that disagrees is a :class:`~traction.settings.SettingsError` naming both.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from traction.contracts import Controller
+from traction.control import CONTROLLERS, DEFAULT_ESTIMATORS, default_estimator
+from traction.control.modes import ModeSchedule
+from traction.control.simple import DecoupledP, Feedforward, Hold
+from traction.model.params import ModelParams
+from traction.settings import SettingsError, override
+
+#: MPCSettings field -> the limit it is bounded by (SupervisorSettings field)
+MPC_LIMITS = {
+    "u1_max_mm_s": "v1_max_mm_s",
+    "u2_max_mm_s": "v2_max_mm_s",
+    "a1_max_mm_s2": "a1_max_mm_s2",
+    "a2_max_mm_s2": "a2_max_mm_s2",
+    "Fg_max_N": "Fg_max_N",
+    "Fp_max_N": "Fp_max_N",
+}
+
+
+def check_period(what: str, period_s: float, plant_period_s: float) -> None:
+    """A controller's period must be the plant's: a ``SettingsError`` naming both."""
+    if abs(float(period_s) - float(plant_period_s)) > 1e-12:
+        raise SettingsError(
+            f"{what}.period_s = {period_s} s but the plant's period is {plant_period_s} s: "
+            "a controller runs at its plant's period (leave period_s out to inherit it)"
+        )
+
+
+def mpc_overrides(
+    period_s: float, limits: Any | None = None, given: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The MPC's settings derived from the period and the ``limits`` (a
+    ``SupervisorSettings``), with the ``given`` ones; a given limit wider than the
+    supervisor's, or a given period other than the plant's, is a ``SettingsError``."""
+    given = dict(given or {})
+    if "period_s" in given:
+        check_period("[mpc]", given["period_s"], period_s)
+    out: dict[str, Any] = {"period_s": period_s}
+    if limits is not None:
+        for key, lim in MPC_LIMITS.items():
+            bound = float(getattr(limits, lim))
+            if key in given and isinstance(given[key], int | float) and given[key] > bound:
+                raise SettingsError(
+                    f"[mpc] {key} = {given[key]} is beyond the supervisor's {lim} = {bound}: "
+                    "the MPC may plan inside the run's limits, never past them"
+                )
+            out[key] = min(bound, 1e9)  # an unchecked limit (inf) is no constraint
+    return {**out, **given}
+
+
+def make_controller(
+    name: str,
+    params: ModelParams,
+    period_s: float,
+    schedule: ModeSchedule | None = None,
+    mpc: dict | None = None,
+    plant=None,
+    limits=None,
+    pid: dict | None = None,
+) -> Controller:
+    """A controller by name for the nominal model ``params`` at ``period_s``.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`traction.control.CONTROLLERS`.
+    params : ModelParams
+        The controller's model of the forceps and tissue.
+    period_s : float
+        The plant's control period, s.
+    schedule : ModeSchedule, optional
+        The modes over time for controllers that have modes (default: joint).
+    mpc : dict, optional
+        :class:`~traction.mpc.MPCSettings` fields for the MPCs (e.g.
+        ``{"solver": "generated", "generated_dir": "build/mpc"}``).
+    plant : PlantSettings, optional
+        A simulated plant's settings: the MPCs' backlash inverse gets the drivers' nominal
+        dead band where the plant's ``departures.backlash`` is on (an explicit ``mpc`` value
+        wins).
+    limits : SupervisorSettings, optional
+        The run's limits: the MPCs' input, move and force limits (see :data:`MPC_LIMITS`).
+    pid : dict, optional
+        :class:`~traction.pid_baseline.PIDSettings` fields for the PID.
+
+    Returns
+    -------
+    Controller
+
+    Raises
+    ------
+    ValueError
+        An unknown name, or settings given for a controller that does not take them.
+    SettingsError
+        A setting out of range, a period other than ``period_s``, an MPC limit beyond
+        ``limits``.
+    """
+    is_mpc = name in ("mpc", "mpc-adaptive")
+    if mpc and not is_mpc:
+        raise ValueError(f"MPC settings {sorted(mpc)} given for controller {name!r}")
+    if pid and name != "pid":
+        raise ValueError(f"PID settings {sorted(pid)} given for controller {name!r}")
+    if name == "pid":
+        from traction.pid_baseline import PaperPID, PIDSettings
+
+        pid = dict(pid or {})
+        if "period_s" in pid:
+            check_period("[pid]", pid["period_s"], period_s)
+        s = override(PIDSettings(), {**pid, "period_s": period_s}, "pid")
+        return PaperPID(params, s, schedule)
+    if is_mpc:
+        from traction.mpc import MPC, MPCSettings
+        from traction.mpc.adaptive import AdaptiveMPC
+
+        given = dict(mpc or {})
+        if plant is not None:
+            d = plant.departures
+            b = (d.backlash_lower_mm, d.backlash_upper_mm) if d.backlash else (0.0, 0.0)
+            given = {"backlash_lower_mm": b[0], "backlash_upper_mm": b[1], **given}
+        s = override(MPCSettings(), mpc_overrides(period_s, limits, given), "mpc")
+        cls = MPC if name == "mpc" else AdaptiveMPC
+        return _with_backlash_inverse(cls(params, s, schedule), s)
+    if name == "decoupled-p":
+        return DecoupledP(params)
+    if name == "feedforward":
+        return Feedforward(params, period_s)
+    if name == "hold":
+        return Hold()
+    raise ValueError(f"unknown controller {name!r}; known: {list(CONTROLLERS)}")
+
+
+def _with_backlash_inverse(ctrl: Controller, s) -> Controller:
+    """The MPC with the drivers' dead band crossed (control/backlash.py), where it has one."""
+    b = (s.backlash_lower_mm, s.backlash_upper_mm)
+    if not any(b):
+        return ctrl
+    from traction.control.backlash import BacklashInverse
+
+    return BacklashInverse(ctrl, b, s.period_s, tuple(s.u_max), tuple(s.du_max))
+
+
+__all__ = [
+    "CONTROLLERS",
+    "DEFAULT_ESTIMATORS",
+    "MPC_LIMITS",
+    "check_period",
+    "default_estimator",
+    "make_controller",
+    "mpc_overrides",
+]
