@@ -1,0 +1,320 @@
+"""The :class:`Recorder`: a run's rows and events collected, or streamed to its folder.
+
+Streaming, a background thread (:class:`_BackgroundFile`) does the writes so the loop never
+waits on the disk; a failed write is kept and raised once (:class:`RunLogWriteError`), and
+:meth:`Recorder.finish` returns what it can. The folder's format is
+:mod:`traction.io.runlog_folder`'s.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import threading
+import warnings
+from collections import deque
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from traction.io.interface import Event
+from traction.io.runlog_folder import (
+    CHECK_COLUMN,
+    COLUMNS,
+    EVENT_COLUMNS,
+    RunLog,
+    RunLogError,
+    RunLogWarning,
+    _event_fields,
+    _jsonable,
+    _row_fields,
+)
+
+
+class _BackgroundFile:
+    """A text file whose writes happen on a background thread.
+
+    The loop thread only appends strings to a list (no system call, so a disk that stalls
+    the writer - dirty-page throttling can take milliseconds - never stalls the loop); the
+    thread writes them out and flushes them to the OS at least every ``flush_s``.
+    """
+
+    def __init__(self, path: Path, flush_s: float) -> None:
+        self._f = path.open("w", newline="")
+        self._pending: list[str] = []
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._closing = False
+        self._error: BaseException | None = None
+        self.flush_s = flush_s
+        self._thread = threading.Thread(target=self._run, name=f"log-{path.name}", daemon=True)
+        self._thread.start()
+
+    def write(self, text: str) -> None:
+        if self._error is not None:
+            raise OSError(f"writing {self._f.name} failed: {self._error}") from self._error
+        with self._lock:
+            self._pending.append(text)
+
+    def flush(self) -> None:
+        """Ask the thread to write out now (returns at once)."""
+        self._wake.set()
+
+    def _drain(self) -> None:
+        with self._lock:
+            chunk, self._pending = self._pending, []
+        if chunk:
+            self._f.write("".join(chunk))
+        self._f.flush()
+
+    def _run(self) -> None:
+        try:  # small, frequent chunks: the thread holds the GIL only briefly each time
+            while not self._closing:
+                self._wake.wait(min(self.flush_s, 0.05))
+                self._wake.clear()
+                self._drain()
+        except BaseException as exc:  # reported to the loop at its next write or close
+            self._error = exc
+
+    def close(self) -> None:
+        self._closing = True
+        self._wake.set()
+        self._thread.join()
+        try:
+            if self._error is None:
+                self._drain()
+        except OSError as exc:
+            self._error = exc
+        try:
+            self._f.close()
+        except OSError as exc:  # its buffer could not be written out
+            self._error = self._error or exc
+        if self._error is not None:
+            raise OSError(f"writing {self._f.name} failed: {self._error}") from self._error
+
+    @property
+    def closed(self) -> bool:
+        return self._f.closed
+
+
+class RunLogWriteError(OSError):
+    """Writing the run folder failed (disk full, folder gone or read-only, I/O error)."""
+
+
+class Recorder:
+    """Collects rows during a run; :meth:`finish` returns the :class:`RunLog`.
+
+    With ``out_dir`` the log is written as it goes: ``meta.json`` first (status
+    ``running``), then each row once its applied command is known, ``run.csv`` and
+    ``events.csv`` flushed to the OS at least every ``flush_s`` seconds by a background
+    thread (the loop never waits on the disk), so a crash or a killed process loses at most
+    that much; :meth:`finish` rewrites ``meta.json`` with the final status and returns the
+    log read back from the folder. Memory stays flat however long the run: only the newest
+    ``tail_rows`` rows and ``tail_events`` events are kept in memory (the disk has the rest).
+    Without ``out_dir`` every row is kept in memory.
+
+    A failed write (disk full, a folder gone) is kept in ``write_error`` and raised
+    (:class:`RunLogWriteError`) once, from the next :meth:`add`: the loop stops there. From
+    then on rows and events go to the in-memory tail only; :meth:`finish` never raises and
+    returns what it can: the folder read back, or else the tail (``truncated``, saying so).
+    A folder that became read-only still takes the open files and an in-place ``meta.json``.
+    """
+
+    def __init__(
+        self,
+        meta: Mapping[str, Any],
+        out_dir: str | Path | None = None,
+        flush_s: float = 1.0,
+        tail_rows: int = 4096,
+        tail_events: int = 4096,
+    ) -> None:
+        self.meta = dict(meta)
+        self.out_dir = None if out_dir is None else Path(out_dir)
+        self.flush_s = flush_s
+        self.write_error: OSError | None = None
+        self.n_rows = 0
+        self.n_events = 0
+        self._data_ok = True  # run.csv and events.csv hold everything so far
+        self._reported = False
+        self._finished: RunLog | None = None
+        if self.out_dir is None:
+            self._rows: dict[str, list[float]] = {c: [] for c in COLUMNS}
+            self.events: list[Event] | deque[Event] = []
+            return
+        # streaming: the newest row (its applied command comes later), then a bounded tail
+        self._pending: list[float] | None = None
+        self._tail: deque[list[float]] = deque(maxlen=max(1, tail_rows))
+        self.events = deque(maxlen=max(1, tail_events))
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._write_meta("running")
+        self._run = _BackgroundFile(self.out_dir / "run.csv", flush_s)
+        try:
+            self._ev = _BackgroundFile(self.out_dir / "events.csv", flush_s)
+        except BaseException:
+            self._run.close()
+            raise
+        self._run_w, self._ev_w = csv.writer(self._run), csv.writer(self._ev)
+        self._run_w.writerow([*COLUMNS, CHECK_COLUMN])
+        self._ev_w.writerow([*EVENT_COLUMNS, CHECK_COLUMN])
+        self._flush()
+
+    @property
+    def streaming(self) -> bool:
+        return self.out_dir is not None
+
+    def _write_meta(self, status: str) -> None:
+        text = json.dumps(_jsonable({**self.meta, "status": status}), indent=2) + "\n"
+        tmp = self.out_dir / "meta.json.tmp"
+        try:
+            tmp.write_text(text)
+            tmp.replace(self.out_dir / "meta.json")
+        except OSError:
+            # a folder that no longer takes new files (read-only, full of inodes): the
+            # existing meta.json may still be writable in place (not atomic, but truthful)
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:
+                pass
+            path = self.out_dir / "meta.json"
+            with path.open("r+" if path.exists() else "w") as fh:
+                fh.write(text)
+                fh.truncate()
+
+    def _flush(self) -> None:
+        self._run.flush()
+        self._ev.flush()
+
+    def _failed(self, exc: Exception) -> None:
+        self._data_ok = False
+        if self.write_error is None:
+            self.write_error = RunLogWriteError(f"writing the log to {self.out_dir} failed: {exc}")
+            self.write_error.__cause__ = exc
+
+    def _write_row(self, values: list[float]) -> None:
+        if self._data_ok:
+            try:
+                self._run_w.writerow(_row_fields(values))
+            except OSError as exc:
+                self._failed(exc)
+
+    def _write_events(self, events: list[Event]) -> None:
+        if self._data_ok:
+            try:
+                for e in events:
+                    self._ev_w.writerow(_event_fields(e))
+            except OSError as exc:
+                self._failed(exc)
+
+    def add(self, row: Mapping[str, float]) -> None:
+        self.n_rows += 1
+        if not self.streaming:
+            for c in COLUMNS:
+                self._rows[c].append(row[c])
+            return
+        prev, self._pending = self._pending, [row[c] for c in COLUMNS]
+        if prev is not None:  # the previous row is complete now
+            self._tail.append(prev)
+            self._write_row(prev)
+        if self.write_error is not None and not self._reported:
+            self._reported = True  # once: the loop stops; its exit path must not fail again
+            raise self.write_error
+
+    def set_last(self, **values: float) -> None:
+        """Fill columns of the newest row known only after the command went out."""
+        if not self.streaming:
+            for c, v in values.items():
+                self._rows[c][-1] = v
+            return
+        for c, v in values.items():
+            self._pending[_INDEX[c]] = v
+
+    def last_time(self) -> float:
+        if not self.streaming:
+            return self._rows["t_s"][-1] if self._rows["t_s"] else 0.0
+        last = self._pending if self._pending is not None else (self._tail or [None])[-1]
+        return 0.0 if last is None else last[0]
+
+    def add_events(self, events: Iterable[Event]) -> None:
+        events = list(events)
+        self.n_events += len(events)
+        self.events.extend(events)
+        if self.streaming and events:
+            self._write_events(events)
+
+    def memory_rows(self) -> int:
+        """Rows held in memory now (bounded when streaming)."""
+        if not self.streaming:
+            return len(self._rows["t_s"])
+        return len(self._tail) + (self._pending is not None)
+
+    def finish(self, status: str | None = None) -> RunLog:
+        """Close the log with ``status`` and return it (never raises on a write failure: see
+        ``write_error``). Calling it again returns the same log."""
+        if self._finished is not None:
+            return self._finished
+        if status is not None:
+            self.meta["status"] = status
+        status = self.meta.get("status", "complete")
+        if not self.streaming:
+            cols = {c: np.asarray(v, dtype=float) for c, v in self._rows.items()}
+            self._finished = RunLog(cols, list(self.events), self.meta)
+            return self._finished
+        if self._pending is not None:
+            self._tail.append(self._pending)
+            self._write_row(self._pending)
+            self._pending = None
+        for f in (self._run, self._ev):
+            try:
+                f.close()
+            except OSError as exc:
+                self._failed(exc)
+        meta_error = None
+        try:
+            self._write_meta(status)
+        except OSError as exc:
+            meta_error = exc
+            if self.write_error is None:
+                self.write_error = RunLogWriteError(
+                    f"writing {self.out_dir / 'meta.json'} failed: {exc}"
+                )
+        log = None
+        if self._data_ok:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RunLogWarning)
+                    log = RunLog.load(self.out_dir)
+            except (RunLogError, OSError) as exc:
+                self._failed(exc)
+        if log is not None:  # the whole run, from disk
+            log.meta = self.meta  # as given (the disk has its JSON form)
+            notes = (
+                []
+                if meta_error is None
+                else [
+                    f"{self.out_dir / 'meta.json'} could not be updated ({meta_error}): on disk it "
+                    "still says 'running'"
+                ]
+            )
+            log.truncated, log.truncation = bool(notes), "; ".join(notes)
+        else:
+            log = self._tail_log(status)
+        self._finished = log
+        return log
+
+    def _tail_log(self, status: str) -> RunLog:
+        """The rows and events still in memory, when the folder cannot give the run back."""
+        data = np.array(list(self._tail), dtype=float).reshape(len(self._tail), len(COLUMNS))
+        cols = {c: data[:, i].copy() for i, c in enumerate(COLUMNS)}
+        n, m = len(self._tail), len(self.events)
+        span = f", t = {data[0, 0]:.3f} .. {data[-1, 0]:.3f} s" if n else ""
+        note = (
+            f"{self.write_error}; this log holds only what was still in memory: the last {n} "
+            f"of {self.n_rows} rows{span} and the last {m} of {self.n_events} events"
+        )
+        meta = {**self.meta, "status": status, "log_write_error": str(self.write_error)}
+        return RunLog(cols, list(self.events), meta, truncated=True, truncation=note)
+
+
+_INDEX = {c: i for i, c in enumerate(COLUMNS)}
