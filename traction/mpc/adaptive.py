@@ -14,11 +14,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from traction.contracts import Command, Estimate
 from traction.control.base import Controller
 from traction.control.modes import ModeSchedule
-from traction.estimation.paper import Estimate
 from traction.estimation.tissue_id import TissueID, TissueIDSettings
-from traction.io.interface import Command
 from traction.model.params import ModelParams
 from traction.mpc.controller import MPC, MPCSettings
 from traction.reference import Reference

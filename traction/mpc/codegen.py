@@ -58,7 +58,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from traction import __version__
+from traction._version import __version__
 from traction.control.base import Wrapper
 from traction.model.statespace import TractionModel
 from traction.model.tissue import KelvinVoigt, get_law

@@ -41,165 +41,42 @@ The grasp before the pull (every mode but ``pull``): until the F_g estimate firs
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Any
 
 import numpy as np
 import osqp
 
+from traction.contracts import Command, Estimate, Event
 from traction.control.base import Controller
 from traction.control.modes import ModeSchedule, check_mode
-from traction.estimation.paper import Estimate
-from traction.io.interface import Command, Event
 from traction.model.geometry import grasp_ratio
 from traction.model.params import ModelParams
 from traction.model.statespace import TractionModel
 from traction.model.tissue import KelvinVoigt, get_law
-from traction.mpc.qp import Limits, SparseQP, Weights, solve_interior_point
+from traction.mpc.qp import SparseQP, Weights, solve_interior_point
+from traction.mpc.settings import (
+    STATUS_ESTIMATE_FALLBACK,
+    STATUS_OK,
+    STATUS_RESOLVED,
+    STATUS_SOLVER_FALLBACK,
+    MPCSettings,
+)
+from traction.mpc.solve import SolverSteps
 from traction.reference import Reference
-from traction.settings import SettingsError, param, to_dict, validate
+from traction.settings import to_dict
 
-STATUS_OK = 0
-STATUS_SOLVER_FALLBACK = 1
-STATUS_ESTIMATE_FALLBACK = 2
-#: OSQP's own answer, used after a check made it re-solve: its polishing had failed or it sat
-#: beyond a constraint row by more than ``residual_tol`` (not a fallback: the command is the
-#: QP's solution, to the tighter tolerance)
-STATUS_RESOLVED = 3
-
-
-@dataclasses.dataclass(frozen=True)
-class MPCSettings:
-    """Horizon, weights, limits and solver settings. Limits default to the simulated drivers'."""
-
-    horizon: int = param(20, lo=1, hi=400, doc="prediction steps N")
-    period_s: float = param(0.01, lo=0.0, lo_open=True, hi=1.0, unit="s")
-    prediction_dt_s: float = param(
-        0.0, lo=0.0, hi=1.0, unit="s", doc="prediction interval; 0 = the loop period"
-    )
-    q_Fg: float = param(4.0e4, lo=0.0, unit="1/N^2", doc="F_g tracking weight")
-    q_Fp: float = param(1.0e4, lo=0.0, unit="1/N^2", doc="F_p tracking weight")
-    # move weights 30x the first round's (20, 50): on the hard bench (driver backlash, the
-    # gauge's low-pass) those drove a 4 Hz limit cycle that set off the supervisor (true F_p
-    # RMS 0.42-0.52 N on the traction profile); 30x is stable there and still damped with the
-    # tissue's k_t off by -50 % (100x was not), see issue 13's note
-    r_du1: float = param(600.0, lo=0.0, unit="(s/mm)^2", doc="lower driver move weight")
-    r_du2: float = param(1500.0, lo=0.0, unit="(s/mm)^2", doc="upper driver move weight")
-    w_u: float = param(1e-4, lo=0.0, unit="(s/mm)^2", doc="input weight")
-    # the exact penalty must exceed the constraints' multipliers, which grow with the move
-    # weights: 1e4 let F_g overshoot a 0.3 N soft limit by 0.048 N once r_du was raised
-    rho1: float = param(2e5, lo=0.0, lo_open=True, doc="exact (L1) penalty on slacks")
-    # a quadratic slack weight keeps targets on a soft bound (F_g* = 0) from being a
-    # degenerate L1 corner for OSQP; exactness rests on rho1 alone
-    rho2: float = param(1e4, lo=0.0, lo_open=True, doc="quadratic penalty on slacks")
-    u1_max_mm_s: float = param(25.0, lo=0.0, lo_open=True, unit="mm/s")
-    u2_max_mm_s: float = param(5.0, lo=0.0, lo_open=True, unit="mm/s")
-    a1_max_mm_s2: float = param(
-        400.0, lo=0.0, lo_open=True, unit="mm/s^2", doc="move limit per step = a_max * period"
-    )
-    a2_max_mm_s2: float = param(400.0, lo=0.0, lo_open=True, unit="mm/s^2")
-    Fg_max_N: float = param(1.0, lo=0.0, lo_open=True, unit="N", doc="tissue break")
-    Fp_max_N: float = param(3.0, lo=0.0, lo_open=True, unit="N", doc="tissue split")
-    Fs_min_N: float = param(0.0, unit="N", doc="spring sensing range")
-    Fs_max_N: float = param(5.0, unit="N")
-    dp_inc_max_mm: float = param(20.0, lo=0.0, lo_open=True, unit="mm")
-    dp_tot_max_mm: float = param(30.0, lo=0.0, lo_open=True, unit="mm")
-    dist_q_N2: float = param(
-        1e-4, lo=0.0, lo_open=True, unit="N^2", doc="disturbance random-walk variance per step"
-    )
-    dist_r_N2: float = param(
-        1e-5, lo=0.0, lo_open=True, unit="N^2", doc="force-estimate noise variance"
-    )
-    tissue_law: str = "kelvin_voigt"
-    actuator_tau_s: float = param(
-        0.02, lo=0.0, unit="s", doc="drivers' velocity lag in the model; 0 = not modelled"
-    )
-    # the drivers' dead band, crossed by a backlash inverse (traction/control/backlash.py);
-    # 0 = none; make_controller(plant=...) takes the plant's nominal
-    backlash_lower_mm: float = param(0.0, lo=0.0, hi=1.0, unit="mm")
-    backlash_upper_mm: float = param(0.0, lo=0.0, hi=1.0, unit="mm")
-    max_iter: int = param(20000, lo=1, hi=10**6)  # 4000 fell short at the cold start
-    eps_abs: float = param(1e-4, lo=0.0, lo_open=True, doc="OSQP tolerance (then polished)")
-    eps_rel: float = param(1e-4, lo=0.0, lo_open=True)
-    polish: bool = True
-    # grasp mode: False = F_p held at its value on entering the mode; True = the lower driver
-    # locked and F_p not weighted (for a grasp whose F_p estimate is poor while the jaws close)
-    grasp_lock_lower: bool = False
-    # the grasp before the pull: until the F_g estimate first reaches this, the jaws are
-    # still closing (F_p's estimate means nothing yet): F_p unweighted, the lower driver held;
-    # 0 = no gate. On chicken the MPC pulled while the jaws closed and slipped the tissue
-    contact_Fg_N: float = param(
-        0.05, lo=0.0, unit="N", doc="F_g estimate that marks contact; before it, no pull"
-    )
-    solver: str = "osqp"  # "osqp" (Python package, sparse form) or "generated" (compiled C)
-    generated_dir: str = ""  # where `traction codegen` wrote the library (solver "generated")
-    # OSQP's eps_abs: an unpolished solution may sit that far beyond a bound
-    limit_tol: float = param(1e-4, lo=0.0, unit="mm/s", doc="solver tolerance on hard limits")
-    # OSQP at eps 1e-8 meets its rows to ~2e-6 (its criterion is scaled); the unchecked
-    # answers at eps 1e-4 were off by up to 4e-4 mm/s
-    residual_tol: float = param(
-        1e-5,
-        lo=0.0,
-        doc="an OSQP answer beyond any constraint row by more (mm/s, N, mm) is re-solved",
-    )
-
-    def __post_init__(self) -> None:
-        validate(self)
-        if isinstance(self.horizon, float) or isinstance(self.max_iter, float):
-            raise SettingsError("MPCSettings.horizon and max_iter must be integers")
-        if not self.Fs_min_N < self.Fs_max_N:
-            raise SettingsError(
-                f"MPCSettings: Fs_min_N = {self.Fs_min_N} must be below Fs_max_N = {self.Fs_max_N}"
-            )
-        get_law(self.tissue_law)
-        if self.solver not in ("osqp", "generated"):
-            raise SettingsError(
-                f"MPCSettings.solver = {self.solver!r}: choose 'osqp' or 'generated'"
-            )
-        if self.solver == "generated" and not self.generated_dir:
-            raise SettingsError(
-                "MPCSettings.solver = 'generated' needs generated_dir (the directory "
-                "`traction codegen --out DIR` wrote)"
-            )
-        if self.prediction_dt_s and self.prediction_dt_s < self.period_s:
-            raise SettingsError(
-                f"MPCSettings.prediction_dt_s = {self.prediction_dt_s} must be 0 (the loop "
-                f"period) or at least period_s = {self.period_s}"
-            )
-
-    @property
-    def dt_pred_s(self) -> float:
-        """The prediction interval (the loop period unless set coarser)."""
-        return self.prediction_dt_s or self.period_s
-
-    @property
-    def u_max(self) -> np.ndarray:
-        return np.array([self.u1_max_mm_s, self.u2_max_mm_s])
-
-    @property
-    def du_max(self) -> np.ndarray:
-        return np.array([self.a1_max_mm_s2, self.a2_max_mm_s2]) * self.period_s
-
-    def limits(self) -> Limits:
-        return Limits(
-            self.u_max,
-            self.du_max,
-            self.Fg_max_N,
-            self.Fp_max_N,
-            self.Fs_min_N,
-            self.Fs_max_N,
-            self.dp_inc_max_mm,
-            self.dp_tot_max_mm,
-        )
-
-    def disturbance_gain(self) -> float:
-        q, r = self.dist_q_N2, self.dist_r_N2
-        prior = (q + math.sqrt(q * q + 4 * q * r)) / 2
-        return prior / (prior + r)
+__all__ = [
+    "MPC",
+    "STATUS_ESTIMATE_FALLBACK",
+    "STATUS_OK",
+    "STATUS_RESOLVED",
+    "STATUS_SOLVER_FALLBACK",
+    "MPCSettings",
+]
 
 
-class MPC(Controller):
+class MPC(SolverSteps, Controller):
     """See the module docstring. ``tissue`` overrides the law's parameters (default: the
     params' k_t, c_t for Kelvin-Voigt)."""
 
@@ -402,20 +279,6 @@ class MPC(Controller):
             return False
         return not self.contact or (self.mode == "grasp" and self.settings.grasp_lock_lower)
 
-    def _fallback(self, status: int, why: str) -> Command:
-        du = self.limits.du_max
-        u = self.u_prev - np.clip(self.u_prev, -du, du)
-        self.status, self.status_text = status, why
-        self.fallbacks += 1
-        if not self._in_fallback:
-            self._events.append(
-                Event(self._t, "mpc", "mpc_fallback", f"MPC holds still: {why}", {"status": status})
-            )
-        self._in_fallback = True
-        self._applied(u)
-        self.solution = None
-        return Command(float(u[0]), float(u[1]))
-
     def _applied(self, u: np.ndarray) -> None:
         """Remember the command sent, and propagate the drivers' velocities through the lag."""
         self._v_before = self.v_hat
@@ -438,7 +301,6 @@ class MPC(Controller):
         self._called = False
 
     def __call__(self, t: float, est: Estimate, ref: Reference) -> Command:
-        s = self.settings
         self._t = t
         self.set_mode(self.schedule.at(t), est)
         if not est.healthy:
@@ -451,118 +313,7 @@ class MPC(Controller):
         y_meas = np.array([est.Fg_N, est.Fp_N])
         if self._gen is not None:
             return self._call_generated(t, x0, y_meas, ref)
-        d_prev = None if self.d_hat is None else self.d_hat.copy()
-        changed = self._linearize(x0)
-        y_mod = self._y_model(x0, self.u_prev)
-        d_meas = y_meas - y_mod
-        self.d_hat = d_meas if self.d_hat is None else self.d_hat + self.L * (d_meas - self.d_hat)
-        y_hat = y_mod + self.d_hat
-        N = s.horizon
-        refs = self._refs(t, ref)
-        w = self.weights()
-        du_bounds = self._du_bounds()
-        u_bounds = self._u_bounds(du_bounds)
-        #: the last QP's inputs, for inspection (tests rebuild the same problem from them)
-        self.last_qp = {
-            "y_hat": y_hat,
-            "y_meas": y_meas,
-            "d_prev": d_prev,
-            "x0": x0,
-            "u_prev": self.u_prev.copy(),
-            "refs": refs,
-            "u_bounds": u_bounds,
-            "du_bounds": du_bounds,
-            "weights": w,
-            "model": self._model,
-            "dp_origins": self.dp_origins,
-            "p": self.model.param_vector(self.params, self.tissue),
-            "L": self.L,
-        }
-        q, lo, hi = self.qp.vectors(
-            self._model,
-            w,
-            self.limits,
-            y_hat,
-            x0,
-            self.u_prev,
-            refs,
-            u_bounds,
-            self.dp_origins,
-            du_bounds,
-        )
-        if self._solver is None or changed or self._weights_dirty:
-            P, A = self.qp.matrices(self._model, w)
-            self._P, self._A = P, A
-            if self._solver is None:
-                self._solver = osqp.OSQP()
-                self._solver.setup(
-                    P,
-                    q,
-                    A,
-                    lo,
-                    hi,
-                    verbose=False,
-                    polishing=s.polish,
-                    eps_abs=s.eps_abs,
-                    eps_rel=s.eps_rel,
-                    max_iter=s.max_iter,
-                    warm_starting=True,
-                )
-            else:
-                self._solver.update(Px=P.data, Ax=A.data, q=q, l=lo, u=hi)
-            self._weights_dirty = False
-        else:
-            self._solver.update(q=q, l=lo, u=hi)
-        if self.solution is not None:
-            z, n = self.solution, self.model.nx
-            U, X = z[: 2 * N], z[2 * N : (2 + n) * N]
-            shifted = np.concatenate([U[2:], U[-2:], X[n:], X[-n:], z[(2 + n) * N :]])
-            self._solver.warm_start(x=shifted)
-        res = self._solver.solve(raise_error=False)
-        self.iterations = res.info.iter
-        z = np.asarray(res.x, dtype=float)
-        if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
-            # the iteration limit or "solved inaccurate" (the cold start, a mode switch): the
-            # same reaction as for an unchecked answer, the fallback only if Clarabel fails too
-            problem = f"OSQP: {res.info.status}"
-        else:
-            problem = self._unchecked(res, z, lo, hi)
-        if problem:
-            # the stated reaction: the same QP solved again by an interior-point method
-            # (Clarabel, exact to 1e-9; an OSQP re-solve to 1e-8 left first moves 1e-3 mm/s
-            # off, a few 1e-6 inside a slack row's exact penalty), used if its rows are
-            # within limit_tol, else the fallback
-            self.resolves += 1
-            x, status = self.resolver(self._P, q, self._A, lo, hi)
-            viol = math.inf if x is None else self._row_violation(x, lo, hi)
-            if viol > s.limit_tol:
-                why = status if x is None else f"a row {viol:.2e} beyond its bound"
-                return self._fallback(STATUS_SOLVER_FALLBACK, f"{problem}, Clarabel: {why}")
-            z = x
-        cmd = self._accept(
-            t, z, u_bounds[0], du_bounds[0], lambda: self.predicted_outputs(z, y_hat, x0)
-        )
-        if problem and self.status == STATUS_OK:
-            self.status, self.status_text = STATUS_RESOLVED, f"re-solved: {problem}"
-        return cmd
-
-    def _row_violation(self, z: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
-        """How far ``z`` lies beyond its worst constraint row (0 inside them all)."""
-        Az = self._A @ z
-        return float(max(np.max(lo - Az), np.max(Az - hi), 0.0))
-
-    def _unchecked(self, res, z, lo, hi) -> str:
-        """Why OSQP's answer may not be taken as it is ('' if it may): its polishing failed,
-        or it lies beyond a constraint row by more than ``residual_tol``."""
-        s = self.settings
-        if s.polish and res.info.status_polish != 1:
-            return "polishing failed" if res.info.status_polish < 0 else "not polished"
-        if not np.isfinite(z).all():
-            return "non-finite"
-        viol = self._row_violation(z, lo, hi)
-        if viol > s.residual_tol:
-            return f"a row {viol:.2e} beyond its bound"
-        return ""
+        return self._call_osqp(t, x0, y_meas, ref)
 
     def _refs(self, t: float, ref: Reference) -> np.ndarray:
         """The reference preview on the prediction grid, as the mode and the limits have it."""
@@ -571,66 +322,3 @@ class MPC(Controller):
         if self.mode == "grasp":
             refs[:, 1] = self.Fp_hold
         return self._govern(refs)
-
-    def _accept(self, t, z, ub0, du0, y_pred) -> Command:
-        """Check a solution's first move against the hard limits and send it, or fall back.
-        (Plain floats for the two inputs: this runs in the 1 kHz loop.)"""
-        if not np.isfinite(z).all():
-            return self._fallback(STATUS_SOLVER_FALLBACK, "non-finite solution")
-        tol = self.settings.limit_tol
-        u = [0.0, 0.0]
-        for i in range(2):
-            ui, up, b, d = float(z[i]), float(self.u_prev[i]), float(ub0[i]), float(du0[i])
-            lo_i, hi_i = max(-b, up - d), min(b, up + d)
-            if ui < lo_i - tol or ui > hi_i + tol:
-                return self._fallback(
-                    STATUS_SOLVER_FALLBACK, f"first move {z[:2]} outside the limits"
-                )
-            u[i] = min(max(ui, lo_i), hi_i)  # within solver tolerance of a limit: put it on it
-        u = np.array(u)
-        if self._in_fallback:
-            self._events.append(Event(t, "mpc", "mpc_recovered", "MPC solves again", {}))
-            self._in_fallback = False
-        self.status, self.status_text = STATUS_OK, "solved"
-        self.solution = z
-        self.Y_pred = y_pred()
-        self._applied(u)
-        return Command(float(u[0]), float(u[1]))
-
-    def _call_generated(self, t: float, x0: np.ndarray, y_meas: np.ndarray, ref) -> Command:
-        """The same step by the compiled library: filter, QP data, solve in one C call."""
-        from traction.mpc.codegen import STATUS_TEXT
-
-        gen = self._gen
-        if self._p is None:
-            self._p = self.model.param_vector(self.params, self.tissue)
-            gen.set("p", self._p)
-            gen.set("L", self.L)
-            gen.set("du_bounds", self._du_bounds())
-        refs = self._refs(t, ref)
-        if self._weights_dirty:
-            gen.set("Qw", self.weights().Q)
-            self._weights_dirty = False
-        du_bounds = self._du_bounds()
-        u_bounds = self._u_bounds(du_bounds)
-        gen.set("x0", x0)
-        gen.set("u_prev", self.u_prev)
-        gen.set("y_meas", y_meas)
-        first = self.d_hat is None
-        gen.set("d_prev", np.zeros(2) if first else self.d_hat)
-        gen.set("first", 1.0 if first else 0.0)
-        gen.set("refs", refs)
-        gen.set("u_bounds", u_bounds)
-        gen.set("dp_origins", self.dp_origins)
-        rc = gen.call()
-        out = gen.out
-        self.d_hat = out[4:6].copy()
-        self.iterations = int(out[3])
-        if rc != 0:
-            why = STATUS_TEXT.get(rc, f"error {rc}")
-            return self._fallback(STATUS_SOLVER_FALLBACK, f"generated QP: {why}")
-        N2 = 2 * self.settings.horizon
-        z = out[8 + N2 :].copy()
-        return self._accept(
-            t, z, u_bounds[0], du_bounds[0], lambda: out[8 : 8 + N2].reshape(-1, 2).copy()
-        )

@@ -1,0 +1,342 @@
+"""The supervisor's watch on its inputs: each control period the measurement and the estimate
+are checked (sensor values, camera, gauge, the commands the drivers execute, travel ends, the
+cable relation between the sensors, the forces and the pull) and each condition set on or off.
+"""
+
+from __future__ import annotations
+
+import math
+
+from traction.contracts import Estimate, Flags, Measurement
+from traction.supervisor.settings import INF, SupervisorSettings
+
+
+class ConditionChecks:
+    """The condition checks of :class:`~traction.supervisor.core.Supervisor`, which this is
+    mixed into: the state they read and keep is made in ``Supervisor.reset``, and each
+    condition is set with ``Supervisor._set``."""
+
+    settings: SupervisorSettings
+    T: float
+    kt: float
+
+    def _check_inputs(self, t: float, m: Measurement, est: Estimate) -> None:
+        s = self.settings
+        vals = {"F_d": m.Fd_N, "d_l": m.dl_mm, "d_u": m.du_mm}
+        if m.cam_frame_id >= 0:
+            vals["t_s"] = m.ts_mm
+        bad = [k for k, v in vals.items() if not math.isfinite(v)]
+        rng = [
+            k
+            for k, v, lo, hi in (
+                ("d_l", m.dl_mm, s.dl_min_mm - 1, s.dl_max_mm + 1),
+                ("d_u", m.du_mm, s.du_min_mm - 1, s.du_max_mm + 1),
+            )
+            if math.isfinite(v) and not lo <= v <= hi
+        ]
+        self._set(
+            t,
+            "sensor_invalid",
+            bool(bad or rng or self._garbage or not est.healthy),
+            lambda: (
+                f"not numbers {self._garbage}"
+                if self._garbage
+                else f"non-finite {bad}"
+                if bad
+                else f"out of range {rng}"
+                if rng
+                else est.problem
+            ),
+        )
+        sat = bool(m.flags & Flags.GAUGE_SATURATED) or (
+            math.isfinite(m.Fd_N) and abs(m.Fd_N) >= s.gauge_range_N
+        )
+        self._set(
+            t, "gauge_saturated", sat, lambda: f"gauge at {m.Fd_N:.3f} N (range {s.gauge_range_N})"
+        )
+        age = m.camera_age_s
+        self._set(
+            t,
+            "camera_stale",
+            math.isfinite(age) and age > s.camera_stale_s,
+            lambda: f"newest camera frame {age:.3f} s old",
+        )
+        prev = self._last_meas
+        backwards = False
+        if prev is not None and m.cam_frame_id != prev.cam_frame_id:
+            self._same_ts = self._same_ts + 1 if m.ts_mm == prev.ts_mm else 0
+            backwards = bool(self._frames) and m.cam_frame_id < self._frames[-1][0]
+            self._frames.append((m.cam_frame_id, t))
+        self._set(
+            t,
+            "camera_out_of_order",
+            backwards,
+            lambda: f"camera frame {m.cam_frame_id} after frame {self._frames[-2][0]}",
+        )
+        while self._frames and self._frames[0][1] < t - 2.0:
+            self._frames.popleft()
+        if len(self._frames) >= 2:
+            # missing ids over the window's id range (ids out of order count once each)
+            ids = {f for f, _ in self._frames}
+            span = max(ids) - min(ids) + 1
+            frac = min(max(1.0 - len(ids) / span, 0.0), 1.0)
+        else:
+            frac = 0.0 if age <= s.camera_stale_s else 1.0
+        self._set(
+            t,
+            "camera_degraded",
+            frac > s.camera_drop_frac,
+            lambda: f"{100 * frac:.0f} % of camera frames missing over 1 s",
+        )
+        moving = max(abs(m.u1_applied_mm_s), abs(m.u2_applied_mm_s)) > 0.05
+        if prev is not None:
+            # identical readings count whatever the drivers do; the run of them is evidence of
+            # a stuck gauge only if the drivers moved meanwhile. It clears only when the gauge
+            # reads something new (holding still must not make a stuck gauge look fine)
+            if m.Fd_N == prev.Fd_N:
+                self._same_fd += 1
+                self._moved_same = self._moved_same or moving
+            else:
+                self._same_fd, self._moved_same = 0, moving
+        self._set(
+            t,
+            "gauge_stuck",
+            self._same_fd >= s.gauge_stuck_periods and self._moved_same,
+            lambda: f"gauge at {m.Fd_N} N for {self._same_fd} periods while the drivers move",
+        )
+        if math.isfinite(m.Fd_N):
+            self._fd.append(m.Fd_N)
+        # at least 30 readings: over 10 (8 second differences) a white gauge at half the limit
+        # read above it once in a few thousand windows (a hypothesis test found one)
+        if len(self._fd) >= 30:
+            f = list(self._fd)
+            d2 = [f[i + 1] - 2 * f[i] + f[i - 1] for i in range(1, len(f) - 1)]
+            rms = math.sqrt(sum(x * x for x in d2) / len(d2) / 6.0)  # std of white noise
+            self._set(
+                t,
+                "gauge_noisy",
+                rms > s.gauge_noise_N,
+                lambda: f"gauge noise {rms:.4f} N (limit {s.gauge_noise_N})",
+            )
+        # a frame's id and capture time advance together: a capture time that moves with
+        # the id kept (a camera repeating one frame's content with fresh stamps) or an id
+        # that moves with the time kept is not a camera working
+        key = (m.cam_frame_id, m.cam_time_s)
+        if self._cam_key is not None and m.cam_frame_id >= 0 and key != self._cam_key:
+            odd = (key[0] == self._cam_key[0]) != (key[1] == self._cam_key[1])
+            self._cam_odd = self._cam_odd + 1 if odd else 0
+        self._cam_key = key
+        self._set(
+            t,
+            "camera_frozen",
+            self._same_ts >= s.camera_frozen_frames or self._cam_odd >= 3,
+            lambda: (
+                f"{self._same_ts} new frames with t_s = {m.ts_mm}"
+                if self._same_ts >= s.camera_frozen_frames
+                else f"camera frame {m.cam_frame_id}: its id and capture time do not advance "
+                "together"
+            ),
+        )
+        self._check_applied(t, m)
+        self._check_travel(t, m)
+        self._check_cable(t, m)
+        gap = bool(m.flags & Flags.SEQ_GAP)
+        stale = bool(m.flags & Flags.STALE)
+        if gap:
+            self._gaps.append(t)
+        while self._gaps and self._gaps[0] < t - 1.0:
+            self._gaps.popleft()
+        self._set(
+            t, "frame_gap", gap, lambda: f"sensor frames lost ({len(self._gaps)} gaps in 1 s)"
+        )
+        self._set(t, "frames_lost", stale, "no fresh sensor frame within the host's timeout")
+        self._last_meas = m
+
+    _NOT_OWN = (
+        Flags.COMMAND_CLIPPED
+        | Flags.LOWER_AT_TRAVEL_LIMIT
+        | Flags.UPPER_AT_TRAVEL_LIMIT
+        | Flags.BAD_COMMAND
+        | Flags.WATCHDOG_TRIPPED
+        | Flags.STALE
+    )
+
+    def _check_applied(self, t: float, m: Measurement) -> None:
+        """The drivers execute what this host sent: the applied velocity the device reports
+        lies within ``command_tol_mm_s`` of the range of the last few commands (the device
+        may not have the newest yet). Not while the device says it changed the command
+        itself (clipped, at a travel end, a bad command, its watchdog)."""
+        s = self.settings
+        bad = False
+        while len(self._sent) > 1 and self._sent[1][0] < t - s.command_window_s:
+            self._sent.popleft()  # keep the newest command older than the window, too
+        if not (m.flags & self._NOT_OWN):
+            for i, a in enumerate((m.u1_applied_mm_s, m.u2_applied_mm_s)):
+                sent = [u[i + 1] for u in self._sent]
+                if not (
+                    math.isfinite(a)
+                    and min(sent) - s.command_tol_mm_s <= a <= max(sent) + s.command_tol_mm_s
+                ):
+                    bad = True
+        self._set(
+            t,
+            "command_mismatch",
+            bad,
+            lambda: (
+                f"drivers execute ({m.u1_applied_mm_s:.3f}, {m.u2_applied_mm_s:.3f}) mm/s, "
+                f"this host sent ({self._sent[-1][1]:.3f}, {self._sent[-1][2]:.3f})"
+            ),
+        )
+
+    def _check_travel(self, t: float, m: Measurement) -> None:
+        s, e = self.settings, self.settings.travel_margin_mm
+        at = [
+            name
+            for name, x, lo, hi in (
+                ("lower", m.dl_mm, s.dl_min_mm, s.dl_max_mm),
+                ("upper", m.du_mm, s.du_min_mm, s.du_max_mm),
+            )
+            # beyond the range by more than 1 mm the encoder is wrong (sensor_invalid)
+            if math.isfinite(x) and (lo - 1 <= x <= lo + e or hi - e <= x <= hi + 1)
+        ]
+        self._set(t, "travel_end", bool(at), lambda: f"{' and '.join(at)} driver at its travel end")
+
+    def _check_cable(self, t: float, m: Measurement) -> None:
+        """Camera, upper encoder and gauge against each other: the cable between the upper
+        driver and the spring stretches with F_d, so r = d_u - t_s - c F_d (at each frame's
+        capture time) stays put while the jaws are closed. A camera or encoder drifting, or
+        a gauge drifting fast, moves it; the check runs while F_d has stayed above
+        ``cable_arm_N`` over the window (an opening or closing jaw moves r by its travel)."""
+        s = self.settings
+        if not (math.isfinite(m.du_mm) and math.isfinite(m.Fd_N)):
+            return
+        self._uf.append((t, m.du_mm, m.Fd_N))
+        while self._uf and self._uf[0][0] < t - 1.0:
+            self._uf.popleft()
+        armed = m.Fd_N > s.cable_arm_N
+        prev = self._last_meas
+        new = prev is not None and m.cam_frame_id >= 0 and m.cam_frame_id != prev.cam_frame_id
+        if not armed:
+            self._cable.clear()
+        elif new and math.isfinite(m.ts_mm) and math.isfinite(m.cam_time_s):
+            c = m.cam_time_s
+            near = min(self._uf, key=lambda x: abs(x[0] - c))  # the period the frame saw
+            self._cable.append((c, near[1] - m.ts_mm - s.cable_mm_per_N * near[2], near[2]))
+        while self._cable and self._cable[0][0] < t - s.cable_window_s:
+            self._cable.popleft()
+        moved = 0.0
+        if (
+            len(self._cable) >= 10
+            and self._cable[-1][0] - self._cable[0][0] > 0.5 * s.cable_window_s
+            and abs(self._cable[-1][2] - self._cable[0][2]) < s.cable_dF_N
+        ):
+            # while F_d stays put (a compliance known only roughly then cancels)
+            r = [x for _, x, _ in self._cable]
+            moved = sum(r[-5:]) / 5 - sum(r[:5]) / 5
+        self._set(
+            t,
+            "sensor_inconsistent",
+            abs(moved) > s.cable_residual_mm,
+            lambda: (
+                f"d_u - t_s - c F_d moved {moved:+.3f} mm in {s.cable_window_s} s with the jaws "
+                "closed: the camera, the upper encoder or the gauge is wrong"
+            ),
+        )
+
+    def _check_pull(self, t: float, m: Measurement, est: Estimate, pulls: bool) -> None:
+        """A tissue that is held resists a pull: the jaws (x = d_l + t_s) pulled
+        ``pull_slack_mm`` further within 1 s while F_p never rose above ``pull_slack_N`` means
+        the tissue is not held (it slipped before the pull built up, which ``grasp_lost``
+        cannot see) or a force sensor is wrong. (Measured on the hard bench: chicken's first
+        pull from a pushed-in touch moves 1.5 mm in 1 s for +0.05 N, and a cut lets the pull
+        follow 2 mm in 1 s at F_p ~ 0.2 N; neither is a lost grasp.) ``pulls`` is False
+        while the controller moves without a tissue load (moving a cut-off piece out)."""
+        s = self.settings
+        x = m.dl_mm + est.ts_mm
+        if not (pulls and math.isfinite(x) and math.isfinite(est.Fp_N)):
+            self._pull.clear()
+            return
+        self._pull.append((t, x, est.Fp_N))
+        while self._pull and self._pull[0][0] < t - 1.0 - 1e-9:
+            self._pull.popleft()
+        t0, x0, f0 = self._pull[0]
+        dx, df = x - x0, est.Fp_N - f0
+        # the tangent the tissue shows, for the force filter: remembered for ~10 s (a fast
+        # move makes the estimate lag, and the tangent look small, just when it matters)
+        self._k_obs *= math.exp(-self.T / 10.0)
+        if dx > 0.2 and df > 0:
+            self._k_obs = max(self._k_obs, min(df / dx, 5.0))
+        fmax = max(f for _, _, f in self._pull) if dx > s.pull_slack_mm else INF
+        self._set(
+            t,
+            "pull_without_force",
+            fmax <= s.pull_slack_N,
+            lambda: (
+                f"pulled {dx:.2f} mm in {t - t0:.2f} s with F_p at most {fmax:.3f} N: the "
+                "tissue is not held (slipped) or a force sensor is wrong"
+            ),
+        )
+
+    def _check_forces(self, t: float, est: Estimate) -> None:
+        s = self.settings
+        if not (math.isfinite(est.Fg_N) and math.isfinite(est.Fp_N)):
+            return
+        self._set(
+            t,
+            "Fg_over_limit",
+            est.Fg_N > s.Fg_max_N,
+            lambda: f"F_g {est.Fg_N:.3f} N > {s.Fg_max_N} N",
+        )
+        self._set(
+            t,
+            "Fp_over_limit",
+            est.Fp_N > s.Fp_max_N,
+            lambda: f"F_p {est.Fp_N:.3f} N > {s.Fp_max_N} N",
+        )
+        self._set(
+            t,
+            "spring_over_range",
+            est.Fs_N > s.Fs_max_N,
+            lambda: f"F_s {est.Fs_N:.3f} N above the sensing range ({s.Fs_max_N} N)",
+        )
+        self._set(
+            t,
+            "spring_under_range",
+            est.Fs_N < s.Fs_min_N,
+            lambda: f"F_s {est.Fs_N:.3f} N below the sensing range ({s.Fs_min_N} N)",
+        )
+        self._hist.append((t, est.Fp_N, est.dp_mm))
+        while self._hist and self._hist[0][0] < t - 0.1 - 1e-9:
+            self._hist.popleft()
+        t0, fp0, dp0 = self._hist[0]
+        unexplained = (est.Fp_N - fp0) - self.kt * (est.dp_mm - dp0)
+        self._set(
+            t,
+            "force_jump",
+            abs(unexplained) > s.jump_N and (est.Fp_N - fp0) > 0,
+            lambda: (
+                f"F_p rose {est.Fp_N - fp0:+.3f} N in {t - t0:.2f} s, the motion explains "
+                f"{self.kt * (est.dp_mm - dp0):+.3f} N"
+            ),
+        )
+        # only a pull can be lost, and only as much of it as there was: a pull of at least
+        # grasp_lost_N that collapses (a push into the tissue, the touch, or an estimate
+        # swinging negative while the jaws close is not a lost grasp), and stays collapsed for
+        # grasp_lost_s (measured on the hard bench: the observer's F_p dips by 0.26 N for
+        # 20-30 ms at theta 10 while the backlash inverse works; the truth does not)
+        collapsed = (
+            fp0 > s.grasp_lost_N
+            and fp0 - est.Fp_N > s.grasp_lost_N
+            and est.Fp_N < 0.5 * fp0
+            and est.dp_mm >= dp0 - 0.05
+        )
+        if not collapsed:
+            self._collapse_since = None
+        elif self._collapse_since is None:
+            self._collapse_since = t
+        self._set(
+            t,
+            "grasp_lost",
+            collapsed and t - self._collapse_since >= s.grasp_lost_s - 1e-9,
+            lambda: f"F_p fell {fp0:.3f} -> {est.Fp_N:.3f} N in {t - t0:.2f} s while pulling",
+        )
