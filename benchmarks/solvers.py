@@ -30,6 +30,7 @@ Python MPC's recorded one.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import json
 import platform
@@ -44,29 +45,47 @@ import osqp
 import scipy.sparse as sp
 
 from traction.control import ModeSchedule
-from traction.estimation import make_estimator
-from traction.io import SimulatedPlant, preset
-from traction.loop import run_closed_loop
+from traction.io import preset
 from traction.model import grasp_ratio
-from traction.mpc import MPC, MPCSettings
+from traction.mpc import MPCSettings
 from traction.mpc.codegen import GeneratedStep, QPRecorder, generate
 from traction.mpc.qp import SparseQP
 from traction.reference import traction_profile
+from traction.rig import RigSpec, assemble
 from traction.settings import override
 
 
 def record(settings: MPCSettings, plant_settings):
-    mpc = MPC(plant_settings.forceps, settings, ModeSchedule.constant("joint"))
-    rec = QPRecorder(mpc)
-    run_closed_loop(
-        SimulatedPlant(plant_settings),
-        make_estimator("observer", plant_settings.forceps),
-        rec,
-        traction_profile(),
-        25.0,
-        seed=1,
+    rig = assemble(
+        RigSpec(
+            plant=plant_settings,
+            controller="mpc",
+            reference=traction_profile(),
+            duration_s=25.0,
+            seed=1,
+            schedule=ModeSchedule.constant("joint"),
+            # the settings' own dead band (none by default): the MPC's QP, not the inverse
+            mpc={
+                "backlash_lower_mm": settings.backlash_lower_mm,
+                "backlash_upper_mm": settings.backlash_upper_mm,
+                **changed(settings),
+            },
+        )
     )
+    mpc = rig.controller
+    rig.controller = rec = QPRecorder(mpc)
+    rig.run()
     return [q for q in rec.steps if "x0" in q and q["status"] == 0], mpc
+
+
+def changed(settings: MPCSettings) -> dict:
+    """The MPC settings that differ from the defaults (what a RigSpec's ``mpc`` holds)."""
+    base = MPCSettings()
+    return {
+        f.name: getattr(settings, f.name)
+        for f in dataclasses.fields(settings)
+        if getattr(settings, f.name) != getattr(base, f.name)
+    }
 
 
 def generated_solver(settings, folder):

@@ -9,15 +9,12 @@ import numpy as np
 import pytest
 
 from traction.cli import main
-from traction.control import ModeSchedule
 from traction.control.base import Wrapper
-from traction.estimation import make_estimator
-from traction.io import SimulatedPlant, preset
-from traction.loop import run_closed_loop
-from traction.mpc import MPC, MPCSettings
+from traction.io import preset
+from traction.mpc import MPCSettings
 from traction.realtime import PHASES, Pacer, RealtimeSettings
 from traction.reference import step, traction_profile
-from traction.registry import make_controller
+from traction.rig import RigSpec, assemble
 from traction.settings import SettingsError, override
 
 
@@ -45,18 +42,11 @@ class SlowOnce(Wrapper):
 
 def test_wall_clock_deadlines_and_an_injected_overrun(tmp_path):
     s = plant_at(500)
-    ctrl = SlowOnce(make_controller("pid", s.forceps, s.period_s), cycle=100, stall_s=0.006)
+    rig = assemble(RigSpec(s, "pid", reference=step("Fg", 0.3), duration_s=0.6, seed=1))
+    rig.controller = SlowOnce(rig.controller, cycle=100, stall_s=0.006)
     pacer = Pacer(RealtimeSettings(rate_hz=500, lock_memory=False))
     t0 = time.perf_counter()
-    run_closed_loop(
-        SimulatedPlant(s),
-        make_estimator("paper", s.forceps),
-        ctrl,
-        step("Fg", 0.3),
-        0.6,
-        seed=1,
-        pacer=pacer,
-    )
+    rig.run(pacer=pacer)
     elapsed = time.perf_counter() - t0
     n = 300
     assert pacer.n_done == n
@@ -82,15 +72,7 @@ def test_wall_clock_deadlines_and_an_injected_overrun(tmp_path):
 def test_sim_clock_records_compute_but_no_latency():
     s = plant_at(100)
     pacer = Pacer(RealtimeSettings(rate_hz=100, clock="sim", lock_memory=False))
-    run_closed_loop(
-        SimulatedPlant(s),
-        make_estimator("paper", s.forceps),
-        make_controller("pid", s.forceps, s.period_s),
-        step("Fg", 0.3),
-        1.0,
-        seed=1,
-        pacer=pacer,
-    )
+    assemble(RigSpec(s, "pid", reference=step("Fg", 0.3), duration_s=1.0, seed=1)).run(pacer=pacer)
     summary = pacer.summary()
     assert summary["cycles"] == 100
     assert summary["wakeup_latency"] is None and summary["deadline_misses"] is None
@@ -109,15 +91,12 @@ def test_mpc_at_1khz_with_a_10ms_prediction_grid():
     move limit, the later ones the per-interval one, and the step is tracked."""
     s = plant_at(1000)
     ms = MPCSettings(period_s=0.001, prediction_dt_s=0.01)
-    mpc = MPC(s.forceps, ms, ModeSchedule.constant("joint"))
-    log = run_closed_loop(
-        SimulatedPlant(s),
-        make_estimator("observer", s.forceps),
-        mpc,
-        traction_profile(),
-        3.0,
-        seed=2,
-    )
+    spec = RigSpec(s, "mpc", reference=traction_profile(), duration_s=3.0, seed=2)
+    # the MPC's own QP, no backlash inverse around it (the bench's dead band set to none)
+    mpc = {"prediction_dt_s": 0.01, "backlash_lower_mm": 0.0, "backlash_upper_mm": 0.0}
+    rig = assemble(spec.replace(mpc=mpc))
+    assert rig.controller.settings == ms
+    log = rig.run()
     for i, col in enumerate(("u1_ctrl_mm_s", "u2_ctrl_mm_s")):
         moves = np.abs(np.diff(log[col]))
         assert moves.max() <= ms.du_max[i] + 1e-9  # 0.4 mm/s per 1 ms period

@@ -21,7 +21,7 @@ def _config(args: argparse.Namespace) -> dict:
     if not getattr(args, "config", None):
         return {}
     if getattr(args, "_config_data", None) is None:
-        from traction import lab
+        import traction.lab as lab
 
         args._config_data = lab.load(args.config)
     return args._config_data
@@ -104,7 +104,7 @@ def _supervisor_table(args: argparse.Namespace, base: dict | None = None) -> dic
 def _spec(args: argparse.Namespace):
     """The run's :class:`~traction.rig.RigSpec`: ``--from RUN_DIR``'s, else the ``--config``
     file's (traction.lab), else the defaults; then every flag given on the command line."""
-    from traction import lab
+    import traction.lab as lab
     from traction.rig import RigSpec
 
     base = _from_run(args)
@@ -124,10 +124,12 @@ def _spec(args: argparse.Namespace):
     if getattr(args, "resection", None):
         changes["resection"] = args.resection
     mpc = _mpc_overrides(args)
-    if mpc:
-        changes["mpc"] = {**base.mpc, **mpc}
     spec = base.replace(**changes)
-    spec.pair()  # an unknown controller, estimator or strategy: an error before any port
+    ctrl = spec.pair()[0]  # an unknown controller, estimator or strategy: an error now
+    if mpc:
+        if ctrl not in ("mpc", "mpc-adaptive"):
+            raise ValueError(f"MPC settings {sorted(mpc)} given for controller {ctrl!r}")
+        spec = spec.replace(mpc={**base.mpc, **mpc})
     return spec
 
 

@@ -4,13 +4,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 GRASP_EVENTS = ("slip", "break", "split")
+
+
+def subplots(nrows: int = 1, ncols: int = 1, *, figsize=None, layout=None, **kw):
+    """``(figure, axes)`` like ``pyplot.subplots``, but a bare :class:`~matplotlib.figure.Figure`
+    outside pyplot: no backend is chosen or switched (a notebook keeps its own), no window
+    opens, nothing stays registered once the figure is saved and dropped."""
+    if kw.pop("constrained_layout", False):
+        layout = "constrained"
+    fig = Figure(figsize=figsize, layout=layout)
+    return fig, fig.subplots(nrows, ncols, **kw)
 
 
 def plot_run(log, path: str | Path | None = None, title: str | None = None):
@@ -20,7 +27,7 @@ def plot_run(log, path: str | Path | None = None, title: str | None = None):
     a clip, the supervisor's override), the displacements; grasp events marked."""
     c = log.columns
     t = c["t_s"]
-    fig, ax = plt.subplots(
+    fig, ax = subplots(
         6,
         1,
         figsize=(9, 13),
@@ -83,5 +90,4 @@ def plot_run(log, path: str | Path | None = None, title: str | None = None):
     )
     if path is not None:
         fig.savefig(path, dpi=110)
-        plt.close(fig)
     return fig

@@ -246,12 +246,10 @@ class Pacer:
         return summary
 
     def plot(self, path: str | Path, n: int, misses: int | None) -> None:
-        import matplotlib
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        from traction.plotting import subplots
 
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        fig, axes = subplots(1, 2, figsize=(11, 4))
         T_us = self.T * 1e6
         for ax, (x, title) in zip(
             axes,
@@ -278,4 +276,3 @@ class Pacer:
         fig.suptitle(f"{n} cycles at {self.s.rate_hz:g} Hz ({self.s.clock} clock){miss}")
         fig.tight_layout()
         fig.savefig(path, dpi=110)
-        plt.close(fig)

@@ -65,7 +65,8 @@ class RigSpec:
         The controller's and estimator's model; default the plant's forceps and tissue.
     pid, mpc, estimator_settings, supervisor : mapping
         Fields of ``PIDSettings``, ``MPCSettings``, the estimator's settings and
-        ``SupervisorSettings`` (only those that differ from the defaults).
+        ``SupervisorSettings`` (only those that differ from the defaults). The controller
+        that runs takes its own table (a lab file holds both the PID's and the MPC's).
     resection : str, optional
         A resection strategy (``traction.resection.STRATEGIES``): Algorithm 1 drives the run.
     resection_settings : mapping
@@ -322,15 +323,16 @@ def assemble(spec: RigSpec, plant: Plant | None = None, operator: Any = None) ->
         reference = (
             make_profile(spec.reference) if isinstance(spec.reference, str) else spec.reference
         )
+        # a lab file holds both controllers' tables: the one that runs takes its own
         controller = make_controller(
             ctrl_name,
             model,
             T,
             spec.schedule,
-            mpc=dict(spec.mpc) or None,
+            mpc=dict(spec.mpc) if ctrl_name in ("mpc", "mpc-adaptive") and spec.mpc else None,
             plant=settings,
             limits=lim,
-            pid=dict(spec.pid) or None,
+            pid=dict(spec.pid) if ctrl_name == "pid" and spec.pid else None,
         )
         duration = reference.duration_s if spec.duration_s is None else spec.duration_s
     estimator = make_estimator(est_name, model, spec.estimator_settings)

@@ -16,15 +16,14 @@ from hypothesis import strategies as st
 
 from traction.control import ModeSchedule
 from traction.control.base import Wrapper
-from traction.estimation import make_estimator
-from traction.io import SimulatedPlant, preset
-from traction.loop import run_closed_loop
+from traction.io import preset
 from traction.model import grasp_ratio
 from traction.mpc import MPC, STATUS_RESOLVED, MPCSettings
 from traction.mpc.codegen import CodegenError, GeneratedStep, QPRecorder, generate, symbolic
 from traction.mpc.qp import CondensedQP, prediction
 from traction.mpc.symbolic import zoh
 from traction.reference import PiecewiseLinear, traction_profile
+from traction.rig import RigSpec, assemble
 from traction.settings import override
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
@@ -54,16 +53,11 @@ def recorded():
     then joint traction (every mode, jaw contact, move limits active)."""
     s = bench30()
     sched = ModeSchedule([(0.0, "grasp"), (3.0, "pull"), (5.0, "joint")])
-    mpc = MPC(s.forceps, MPCSettings(), sched)
-    rec = QPRecorder(mpc)
-    run_closed_loop(
-        SimulatedPlant(s),
-        make_estimator("observer", s.forceps),
-        rec,
-        traction_profile(),
-        10.0,
-        seed=3,
+    rig = assemble(
+        RigSpec(s, "mpc", reference=traction_profile(), duration_s=10.0, seed=3, schedule=sched)
     )
+    rig.controller = rec = QPRecorder(rig.controller)
+    rig.run()
     assert len(rec.steps) == 1000
     return rec.steps
 
@@ -106,9 +100,13 @@ def test_equivalence_with_the_grasp_limit_binding(tmp_path):
     the horizon of most steps (at least 100 of the 300 recorded); the generated library's
     first moves are the Python MPC's (OSQP checked, else Clarabel) there too."""
     s, ms = bench30(), MPCSettings(Fg_max_N=0.19)
-    rec = QPRecorder(MPC(s.forceps, ms))
     ref = PiecewiseLinear((0.0, 1.0, 1.5, 3.0), (0.0, 0.2, 0.2, 0.2), (0.0, 0.0, 0.0, 0.6))
-    run_closed_loop(SimulatedPlant(s), make_estimator("observer", s.forceps), rec, ref, 3.0, seed=3)
+    # the run's grasp limit: the supervisor's, and so the MPC's (one owner)
+    spec = RigSpec(s, "mpc", reference=ref, duration_s=3.0, seed=3, supervisor={"Fg_max_N": 0.19})
+    rig = assemble(spec)
+    assert rig.controller.settings == ms
+    rig.controller = rec = QPRecorder(rig.controller)
+    rig.run()
     generate(ms, tmp_path)
     gen = GeneratedStep.load(tmp_path, ms)
     recorded = [r for r in rec.steps if "x0" in r]
@@ -154,15 +152,9 @@ def test_generated_mpc_in_the_loop_matches_osqp(gen_dir):
     sched = ModeSchedule([(0.0, "grasp"), (2.0, "pull"), (3.0, "joint")])
     gen = MPC(s.forceps, MPCSettings(solver="generated", generated_dir=str(gen_dir)), sched)
     py = MPC(s.forceps, MPCSettings(), sched)
-    sh = Shadow(gen, py)
-    run_closed_loop(
-        SimulatedPlant(s),
-        make_estimator("observer", s.forceps),
-        sh,
-        traction_profile(),
-        5.0,
-        seed=5,
-    )
+    rig = assemble(RigSpec(s, "mpc", reference=traction_profile(), duration_s=5.0, seed=5))
+    rig.controller = sh = Shadow(gen, py)
+    rig.run()
     pairs = np.array(sh.pairs)
     assert len(pairs) == 500
     assert np.all(pairs[:, 0] == 0), "the generated MPC fell back"
@@ -356,3 +348,13 @@ def test_generated_step_refuses_nonfinite_input(gen_dir):
     gen.set("y_meas", [np.nan, 0.0])
     assert gen.call() == 4
     assert gen.result().status == 4
+
+
+def test_a_library_built_for_other_limits_is_refused_when_the_run_is_assembled(gen_dir):
+    """One owner: the run's supervisor limit (0.5 N) is the MPC's, so a library compiled for
+    the default 1.0 N is refused, naming both values; the same run with the default loads."""
+    mpc = {"solver": "generated", "generated_dir": str(gen_dir)}
+    spec = RigSpec(bench30(), "mpc", mpc=mpc)
+    assert assemble(spec).controller.settings.solver == "generated"
+    with pytest.raises(CodegenError, match=r"Fg_max_N: built 1\.0, asked 0\.5"):
+        assemble(spec.replace(supervisor={"Fg_max_N": 0.5}))

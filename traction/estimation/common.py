@@ -6,8 +6,8 @@ import bisect
 import math
 from collections import deque
 
+from traction.contracts import Measurement
 from traction.estimation.paper import Estimate
-from traction.io.interface import Measurement
 from traction.model.params import ModelParams
 
 

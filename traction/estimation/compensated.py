@@ -18,9 +18,9 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from traction.contracts import Measurement
 from traction.estimation.common import History, estimate_from_spring, nonfinite
 from traction.estimation.paper import Estimate
-from traction.io.interface import Measurement
 from traction.model.geometry import grasp_ratio
 from traction.model.params import ModelParams
 from traction.settings import param, validate

@@ -22,9 +22,9 @@ import math
 
 import numpy as np
 
+from traction.contracts import Measurement
 from traction.estimation.common import History, estimate_from_spring, nonfinite
 from traction.estimation.paper import Estimate
-from traction.io.interface import Measurement
 from traction.model.geometry import grasp_ratio
 from traction.model.params import ModelParams
 from traction.settings import param, validate

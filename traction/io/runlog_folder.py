@@ -123,9 +123,20 @@ class RunLog:
         return pd.DataFrame(self.columns)
 
     def plot(self, path: str | Path | None = None):
+        """The run's figure (forces with their errors, commands, drivers); written to
+        ``path`` if given, else returned (a matplotlib Figure: a notebook shows it)."""
         from traction.plotting import plot_run
 
         return plot_run(self, path)
+
+    def metrics(self, t_from: float | None = None, t_to: float | None = None) -> dict:
+        """Tracking and estimation errors of F_g and F_p over ``[t_from, t_to]`` s (default
+        the whole run): ``m["Fp"]["tracking"]["rms"]`` (target - estimate, N),
+        ``["tracking_true"]`` (target - truth, on a simulated plant), ``["estimation"]``
+        (estimate - reference sensor); each with mean, rms, max."""
+        from traction.metrics import run_metrics
+
+        return run_metrics(self.columns, t_from, t_to)
 
     # ------------------------------------------------------------------ disk
     def save(self, out: str | Path, compress: bool = False) -> Path:

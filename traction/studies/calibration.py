@@ -216,17 +216,16 @@ def run(
 def plot(summary: dict, path: Path) -> None:
     """Each figure's bench / paper ratio (median, and the range over the forceps) against the
     tolerance band: where the bench stands for the hardware and where it does not."""
-    import matplotlib
+    from matplotlib.patches import Rectangle
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from traction.plotting import subplots
 
     rows = [r for r in summary["table"] if r["bench"] is not None]
-    fig, ax = plt.subplots(figsize=(9, 0.45 * len(rows) + 1.5), constrained_layout=True)
+    fig, ax = subplots(figsize=(9, 0.45 * len(rows) + 1.5), constrained_layout=True)
     for i, r in enumerate(rows):
         y = len(rows) - 1 - i
         tol = r["tolerance"]
-        ax.add_patch(plt.Rectangle((1 - tol, y - 0.4), 2 * tol, 0.8, color="0.9", zorder=0))
+        ax.add_patch(Rectangle((1 - tol, y - 0.4), 2 * tol, 0.8, color="0.9", zorder=0))
         lo, hi = r["bench_min"] / r["paper"], r["bench_max"] / r["paper"]
         ax.plot([lo, hi], [y, y], color="0.4", lw=1.5)
         ax.plot(r["ratio"], y, "o", color="C2" if r["ok"] else "C3", ms=7)
@@ -240,7 +239,6 @@ def plot(summary: dict, path: Path) -> None:
     )
     ax.grid(axis="x", alpha=0.3)
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def table(summary: dict) -> str:

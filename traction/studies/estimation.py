@@ -12,25 +12,22 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from traction.control.modes import ModeSchedule  # noqa: E402
-from traction.estimation import make_estimator  # noqa: E402
-from traction.io import preset  # noqa: E402
-from traction.io.runlog import measurements  # noqa: E402
-from traction.reference import traction_profile  # noqa: E402
-from traction.studies.base import (  # noqa: E402
+from traction.control.modes import ModeSchedule
+from traction.estimation import make_estimator
+from traction.io import preset
+from traction.io.runlog import measurements
+from traction.plotting import subplots
+from traction.reference import traction_profile
+from traction.studies.base import (
     RunSpec,
     Study,
     base_summary,
     run_entry,
     write_outputs,
 )
-from traction.studies.pull import PULL_START_S, pull_reference  # noqa: E402
+from traction.studies.pull import PULL_START_S, pull_reference
 
 ESTIMATORS = ("paper", "observer")
 MAX_LAG_S = 0.3
@@ -161,7 +158,7 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     write_outputs(out, summary, table, f"estimation study (loop controller {controller})")
     r = next(x for x in results if x["label"] == "pull_th30")
     tr = r["trace"]
-    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
+    fig, ax = subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
     ax[0].plot(tr["t_s"], tr["Fp_true_N"], "k", lw=1.2, label="truth")
     for n in ESTIMATORS:
         ax[0].plot(tr["t_s"], scored["pull_th30"][n]["_series"]["Fp"], lw=0.8, label=n)
@@ -179,7 +176,6 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
         a.legend(fontsize=8)
     fig.suptitle("F_p estimates on the same measurements, 1/10 Hz pull, theta 30 deg")
     fig.savefig(out / "estimation_Fp.png", dpi=100)
-    plt.close(fig)
     return summary
 
 

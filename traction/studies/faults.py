@@ -606,11 +606,8 @@ def scenarios_table(rows: list[dict]) -> str:
 
 
 def summarize(controller: str, results: list[dict], out: Path) -> dict:
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    from traction.plotting import subplots
     from traction.studies.base import base_summary, run_entry, write_outputs
 
     # a run refused at its handshake has a scenario row but no log to summarize
@@ -629,7 +626,7 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
             f"- {name}: {why}\n" for name, why in gaps
         )
     write_outputs(out, summary, table, f"fault campaign, controller {controller}")
-    fig, ax = plt.subplots(figsize=(9, 4), constrained_layout=True)
+    fig, ax = subplots(figsize=(9, 4), constrained_layout=True)
     x = np.arange(len(rows))
     ax.bar(x - 0.2, [r["Fg_peak_N"] / FG_MAX_N for r in rows], 0.4, label="F_g peak / F_g_max")
     ax.bar(x + 0.2, [r["Fp_peak_N"] / FP_MAX_N for r in rows], 0.4, label="F_p peak / F_p_max")
@@ -639,7 +636,6 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     ax.legend(fontsize=8)
     ax.set_title(f"Fault campaign: peak forces against the limits ({controller})")
     fig.savefig(out / "faults_peaks.png", dpi=100)
-    plt.close(fig)
     return summary
 
 

@@ -6,13 +6,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from traction.metrics import window_mask  # noqa: E402
+from traction.metrics import window_mask
+from traction.plotting import subplots
 
 LABELS = {"Fg": "$F_g$ (N)", "Fp": "$F_p$ (N)"}
 
@@ -70,7 +67,7 @@ def grid_figure(
     (frequency, else seed); one run per panel, time shared down a column; one legend."""
     thetas = sorted({r["theta_deg"] for r in results})
     cols = sorted({col(r) for r in results})
-    fig, axes = plt.subplots(
+    fig, axes = subplots(
         2 * len(thetas),
         len(cols),
         figsize=(4 * len(cols), 3.4 * len(thetas) + 0.6),
@@ -100,7 +97,6 @@ def grid_figure(
     if path is None:  # for inspection (tests)
         return fig
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return None
 
 
@@ -116,7 +112,7 @@ def error_boxplot(
     """Box plot of the per-sample error (tracking F* - F^e, estimation F^e - F^r, or
     ``tracking_true`` F* - F_true) per run, or per ``group(run)`` with the runs' samples pooled
     (repeats that differ only by seed say more together than as near-identical boxes)."""
-    fig, axes = plt.subplots(
+    fig, axes = subplots(
         1,
         len(channels),
         figsize=(max(6, 0.6 * len(results)) * len(channels) / max(1, len(channels) - 0.3), 4),
@@ -147,4 +143,3 @@ def error_boxplot(
         ax.grid(alpha=0.3, axis="y")
     fig.suptitle(title)
     fig.savefig(path, dpi=100)
-    plt.close(fig)

@@ -20,19 +20,16 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from traction.control.modes import ModeSchedule  # noqa: E402
-from traction.estimation import make_estimator  # noqa: E402
-from traction.estimation.tissue_id import MODELS, TissueID, TissueIDSettings  # noqa: E402
-from traction.io import preset  # noqa: E402
-from traction.io.runlog import measurements  # noqa: E402
-from traction.reference import PiecewiseLinear  # noqa: E402
-from traction.studies.base import RunSpec, Study, base_summary, run_entry, write_outputs  # noqa: E402
+from traction.control.modes import ModeSchedule
+from traction.estimation import make_estimator
+from traction.estimation.tissue_id import MODELS, TissueID, TissueIDSettings
+from traction.io import preset
+from traction.io.runlog import measurements
+from traction.plotting import subplots
+from traction.reference import PiecewiseLinear
+from traction.studies.base import RunSpec, Study, base_summary, run_entry, write_outputs
 
 CASES = {  # preset: (F_g*, F_p* at the end of the pull, plant overrides)
     "bench_kv": ("bench", 0.2, 1.2, {"tissue": {"law": "kelvin_voigt", "k0_N_per_mm": 0.25}}),
@@ -181,7 +178,7 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     summary = base_summary("identification", controller, [run_entry(r) for r in results])
     per: dict[str, dict] = {}
     methods: dict[str, dict] = {}
-    fig, axes = plt.subplots(
+    fig, axes = subplots(
         len(results) // 2,
         2,
         figsize=(11, 2.6 * (len(results) // 2)),
@@ -228,7 +225,6 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
         "in the loop; red: cuts detected by the default, viscoelastic regression)"
     )
     fig.savefig(out / "identification_kt.png", dpi=100)
-    plt.close(fig)
     per = methods[f"{METHODS[0]}/estimate"]  # the default, under the first round's keys
     summary["presets"] = per
     summary["methods"] = methods

@@ -14,16 +14,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from traction.control.modes import ModeSchedule  # noqa: E402
-from traction.metrics import window_mask  # noqa: E402
-from traction.reference import traction_profile  # noqa: E402
-from traction.studies.base import (  # noqa: E402
+from traction.control.modes import ModeSchedule
+from traction.metrics import window_mask
+from traction.plotting import subplots
+from traction.reference import traction_profile
+from traction.studies.base import (
     RunSpec,
     Study,
     base_summary,
@@ -31,8 +28,8 @@ from traction.studies.base import (  # noqa: E402
     run_entry,
     write_outputs,
 )
-from traction.studies.figures import grid_figure  # noqa: E402
-from traction.studies.traction_profile import PULL_PHASE  # noqa: E402
+from traction.studies.figures import grid_figure
+from traction.studies.traction_profile import PULL_PHASE
 
 LEVELS = (-0.5, -0.25, 0.0, 0.25, 0.5)
 HOLD_ENDS = ((7.0, 8.0), (24.0, 25.0))
@@ -129,7 +126,7 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
         col=lambda r: r["extra"]["mismatch"],
         col_label=lambda r, k: f"model k_t, c_t {100 * k:+.0f} %",
     )
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    fig, (ax, ax2) = subplots(1, 2, figsize=(11, 4), constrained_layout=True)
     levels = sorted({e["mismatch"] for e in entries})
     x = [100 * lv for lv in levels]
     for ch, marker in (("Fg", "o"), ("Fp", "s")):
@@ -162,7 +159,6 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     ax2.grid(alpha=0.3)
     fig.suptitle(f"Steady state and pull vs model mismatch ({controller})")
     fig.savefig(out / "mismatch_steady_state.png", dpi=100)
-    plt.close(fig)
     return summary
 
 

@@ -230,13 +230,11 @@ def table(summary: dict) -> str:
 
 
 def plot_outcomes(summary: dict, path: Path) -> None:
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from traction.plotting import subplots
 
     tissues = list(summary["outcomes"])
-    fig, axes = plt.subplots(1, len(tissues), figsize=(6 * len(tissues), 4), squeeze=False)
+    fig, axes = subplots(1, len(tissues), figsize=(6 * len(tissues), 4), squeeze=False)
     colors = {"success": "tab:green", "slip": "tab:orange", "split": "tab:red",
               "break": "tab:purple", "incomplete": "tab:gray"}  # fmt: skip
     for ax, tissue in zip(axes[0], tissues, strict=True):
@@ -253,20 +251,17 @@ def plot_outcomes(summary: dict, path: Path) -> None:
     axes[0][-1].legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_runs(results: Sequence[dict[str, Any]], path: Path) -> None:
     """F_g and F_p (truth, estimate, target) and d_p over time, one column per strategy,
     time and each row's scale shared, cuts marked, one legend. The target is drawn thin and
     behind: the MPC strategies' F_p target follows their estimate and is noisy."""
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from traction.plotting import subplots
 
     n = len(results)
-    fig, axes = plt.subplots(
+    fig, axes = subplots(
         3, n, figsize=(3.6 * n, 7.5), sharex=True, sharey="row", squeeze=False,
         constrained_layout=True,
     )  # fmt: skip
@@ -295,7 +290,6 @@ def plot_runs(results: Sequence[dict[str, Any]], path: Path) -> None:
     fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=8)
     fig.suptitle(f"resection on {results[0]['tissue']}, seed {results[0]['seed']} (cuts: lines)")
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def run(

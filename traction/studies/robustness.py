@@ -341,13 +341,11 @@ def _values(summary: dict[str, Any], pair: str, key: str) -> np.ndarray:
 
 def plot_boxes(summary: dict[str, Any], path: Path) -> None:
     """A box per pair for each figure metric, the draws as dots."""
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from traction.plotting import subplots
 
     pairs = list(summary["pairs"])
-    fig, axes = plt.subplots(
+    fig, axes = subplots(
         1,
         len(FIGURE_METRICS),
         figsize=(max(3.2, 1.3 * len(pairs)) * len(FIGURE_METRICS), 4),
@@ -368,18 +366,16 @@ def plot_boxes(summary: dict[str, Any], path: Path) -> None:
         f"preset {summary['preset']})"
     )
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def plot_ecdf(summary: dict[str, Any], path: Path) -> None:
     """Empirical CDFs per pair of each figure metric."""
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.ticker import MaxNLocator
 
-    fig, axes = plt.subplots(
+    from traction.plotting import subplots
+
+    fig, axes = subplots(
         1, len(FIGURE_METRICS), figsize=(4 * len(FIGURE_METRICS), 3.6), squeeze=False,
         constrained_layout=True,
     )  # fmt: skip
@@ -398,7 +394,6 @@ def plot_ecdf(summary: dict[str, Any], path: Path) -> None:
     axes[0][0].legend(fontsize=7, loc="lower right")
     fig.suptitle(f"Robustness over {summary['draws']} draws: ECDF per pair (dotted: p95)")
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 # ---------------------------------------------------------------------------- entry point

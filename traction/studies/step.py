@@ -15,16 +15,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from traction.control.modes import ModeSchedule  # noqa: E402
-from traction.metrics import rise_time  # noqa: E402
-from traction.reference import PiecewiseLinear  # noqa: E402
-from traction.studies.base import (  # noqa: E402
+from traction.control.modes import ModeSchedule
+from traction.metrics import rise_time
+from traction.plotting import subplots
+from traction.reference import PiecewiseLinear
+from traction.studies.base import (
     RunSpec,
     Study,
     base_summary,
@@ -146,7 +143,7 @@ def calibration_table(summary: dict) -> str:
 
 
 def plot_steps(results: list[dict], summary: dict, path: Path, controller: str) -> None:
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    fig, axes = subplots(1, 2, figsize=(11, 4), constrained_layout=True)
     for ax, r in zip(axes, results, strict=True):
         x, tr = r["extra"], r["trace"]
         ch = x["channel"]
@@ -174,7 +171,6 @@ def plot_steps(results: list[dict], summary: dict, path: Path, controller: str) 
         f"theta = {summary['theta_deg']:g} deg)"
     )
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 STUDY = Study("step", "Step responses (bench calibration)", specs, summarize)

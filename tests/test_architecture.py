@@ -1,0 +1,162 @@
+"""The package's shape: no import cycle, no upward import, no module above 400 lines, and
+the contracts importable without anything heavy. Read from the source (every import
+statement, the ones inside functions too), not from what a test run happened to load."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1] / "traction"
+MAX_LINES = 400
+
+#: each part of traction and its layer: a module may import its own part and lower layers only
+#: (the contracts at the bottom, the command line at the top)
+LAYERS = {
+    "_version": 0,
+    "contracts": 0,
+    "settings": 0,
+    "model": 1,
+    "reference": 2,
+    "metrics": 2,
+    "plotting": 2,
+    "estimation": 3,
+    "io": 3,
+    "control": 4,
+    "pid_baseline": 5,
+    "mpc": 5,
+    "supervisor": 5,
+    "realtime": 5,
+    "registry": 6,
+    "loop": 7,
+    "resection": 7,
+    "rig": 8,
+    "lab": 9,
+    "studies": 10,
+    "cli": 11,
+    "__main__": 12,
+    "": 12,  # the package itself: the Python API, which nothing inside imports
+}
+
+
+def module_name(path: Path) -> str:
+    parts = ("traction", *path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def part(module: str) -> str:
+    bits = module.split(".")
+    return bits[1] if len(bits) > 1 else ""
+
+
+def imports(path: Path, module: str) -> set[str]:
+    """The traction modules ``path`` imports (absolute and relative, at any depth)."""
+    out: set[str] = set()
+    is_pkg = path.name == "__init__.py"
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name.split(".")[0] == "traction"}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = module.split(".")[: len(module.split(".")) - node.level + is_pkg]
+                name = ".".join([*base, *([node.module] if node.module else [])])
+            else:
+                name = node.module or ""
+            if name.split(".")[0] != "traction":
+                continue
+            out.add(name)
+            for a in node.names:  # "from traction.io import simulated": a module
+                if (ROOT.parent / (name + "." + a.name).replace(".", "/")).with_suffix(
+                    ".py"
+                ).exists():
+                    out.add(f"{name}.{a.name}")
+    return out
+
+
+def graph() -> dict[str, set[str]]:
+    mods = {module_name(p): p for p in ROOT.rglob("*.py")}
+    return {m: {i for i in imports(p, m) if i in mods and i != m} for m, p in mods.items()}
+
+
+def cycles(g: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components with more than one module (Tarjan)."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+    counter = [0]
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in sorted(g[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    sys.setrecursionlimit(10_000)
+    for v in sorted(g):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_checker_sees_a_cycle_and_an_upward_import():
+    """The checks can fail: a made-up graph with a cycle and an upward edge is caught."""
+    g = {"traction.a": {"traction.b"}, "traction.b": {"traction.a"}, "traction.c": set()}
+    assert cycles(g) == [["traction.a", "traction.b"]]
+    assert LAYERS[part("traction.loop.x")] > LAYERS[part("traction.model")]
+
+
+def test_no_import_cycle():
+    assert cycles(graph()) == []
+
+
+def test_no_upward_import():
+    bad = []
+    for m, deps in sorted(graph().items()):
+        for d in sorted(deps):
+            a, b = part(m), part(d)
+            assert a in LAYERS and b in LAYERS, f"{m} or {d}: add its part to LAYERS"
+            if a != b and LAYERS[b] >= LAYERS[a]:
+                bad.append(f"{m} (layer {LAYERS[a]}) imports {d} (layer {LAYERS[b]})")
+    assert bad == []
+
+
+@pytest.mark.parametrize("path", sorted(ROOT.rglob("*.py")), ids=lambda p: module_name(p))
+def test_no_module_above_400_lines(path):
+    n = len(path.read_text().splitlines())
+    assert n <= MAX_LINES, f"{module_name(path)}: {n} lines"
+
+
+def test_contracts_and_the_package_import_nothing_heavy():
+    """``import traction`` and ``traction.contracts`` load no CasADi, numpy or matplotlib, and
+    the API's names resolve; importing the studies leaves matplotlib's backend alone."""
+    code = (
+        "import sys, traction, traction.contracts\n"
+        "heavy = [m for m in ('casadi', 'numpy', 'matplotlib') if m in sys.modules]\n"
+        "assert not heavy, heavy\n"
+        "import matplotlib\n"
+        "matplotlib.use('svg')\n"
+        "import traction.studies, traction.studies.compare, traction.plotting\n"
+        "assert matplotlib.get_backend() == 'svg', matplotlib.get_backend()\n"
+        "missing = [n for n in traction.__all__ if getattr(traction, n, None) is None]\n"
+        "assert not missing, missing\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr

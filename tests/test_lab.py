@@ -1,0 +1,133 @@
+"""The lab settings file (traction.lab) and repeating a run from its log (--from)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from traction.cli import main
+from traction.io.runlog import RunLog
+from traction.lab import load, spec
+from traction.settings import SettingsError
+
+DOCS_LAB = Path(__file__).resolve().parents[1] / "docs" / "lab.toml"
+
+
+def one_error_line(capsys, rc) -> str:
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err, err
+    lines = [ln for ln in err.splitlines() if ln.startswith("traction: error:")]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def test_the_example_lab_file_loads_runs_and_repeats_bit_for_bit(tmp_path, capsys):
+    """docs/lab.toml runs; every table reaches its part; the log's meta.json repeats it."""
+    first, again = tmp_path / "lab", tmp_path / "again"
+    assert (
+        main(["simulate", "--config", str(DOCS_LAB), "--duration", "2", "--out", str(first)]) == 0
+    )
+    meta = json.loads((first / "meta.json").read_text())
+    lab = load(DOCS_LAB)
+    assert meta["seed"] == lab["run"]["seed"] == 3
+    assert meta["controller"]["controller"] == "mpc"
+    mpc = meta["controller"]["settings"]
+    # the MPC plans inside the supervisor's limits: one owner
+    assert (
+        (mpc["Fg_max_N"], mpc["Fp_max_N"])
+        == (0.8, 2.5)
+        == (
+            lab["supervisor"]["Fg_max_N"],
+            lab["supervisor"]["Fp_max_N"],
+        )
+    )
+    assert mpc["horizon"] == lab["mpc"]["horizon"]
+    assert meta["rig"]["estimator_settings"] == {"r_mm2": lab["estimator"]["r_mm2"]}
+    assert meta["reference"]["name"] == "lab-pull"
+    assert meta["rig"]["plant"]["forceps"]["theta_deg"] == 30.0
+    capsys.readouterr()
+    assert main(["run", "--from", str(first), "--out", str(again)]) == 0
+    a, b = RunLog.load(first), RunLog.load(again)
+    assert len(a) == len(b) == 200
+    for col in ("Fg_true_N", "Fp_true_N", "Fg_est_N", "Fp_est_N", "u1_mm_s", "u2_mm_s"):
+        np.testing.assert_array_equal(a[col], b[col], err_msg=col)
+    # a flag given wins over the repeated run's settings, and changes the run
+    other = tmp_path / "other"
+    assert main(["run", "--from", str(first), "--seed", "4", "--out", str(other)]) == 0
+    assert not np.array_equal(RunLog.load(other)["Fd_N"], a["Fd_N"])
+
+
+@pytest.mark.parametrize(
+    "text, needles",
+    [
+        ("[pidd]\nkp1 = 1.0\n", ["unknown table", "pidd"]),
+        ("[pid]\nkp9 = 1.0\n", ["pid", "kp9", "known"]),
+        ("[pid]\nkp1 = -1.0\n", ["pid", "kp1 = -1.0", ">= 0.0"]),
+        ("[mpc]\nhorizon = 0\n", ["mpc", "horizon = 0", ">= 1"]),
+        ("[mpc]\nq_Fg = 'big'\n", ["mpc", "q_Fg", "'big'", "number"]),
+        ("[run]\nseed = -2\n", ["run", "seed = -2", "whole number >= 0"]),
+        ("[run]\nduration_s = 0\n", ["run", "duration_s = 0"]),
+        ("[run]\ncontroller = 'lqr'\n", ["lqr", "known"]),
+        ("[plant]\npreset = 'pork'\n", ["plant", "pork", "known"]),
+        ("[plant]\nforceps.theta_deg = 99.0\n", ["plant", "theta_deg"]),
+        ("[supervisor]\nFg_max_N = 0.0\n", ["supervisor", "Fg_max_N = 0.0", "> 0.0"]),
+        ("[estimator]\nr_mm2 = 1.0\n", ["estimator", "name"]),
+        ("[estimator]\nname = 'observer'\nr_mm3 = 1.0\n", ["estimator", "r_mm3"]),
+        ("[estimator]\nname = 'kalman'\n", ["estimator", "kalman"]),
+        ("[resection]\nstrategy = 'laser'\n", ["resection", "laser"]),
+        ("[resection]\nrho = 1.5\n", ["resection", "rho = 1.5", "< 1"]),
+        ("[reference]\nprofile = 'traction'\ncsv = 'x.csv'\n", ["reference", "one of"]),
+        ("[reference]\ntimes_s = [0, 1]\nFg_N = [0]\nFp_N = [0, 0]\n", ["same length"]),
+        ("[reference]\ntimes_s = [0, 1]\nFg_N = [0, 'a']\nFp_N = [0, 0]\n", ["Fg_N"]),
+        ("[reference]\ntimes_s = [1, 0]\nFg_N = [0, 0]\nFp_N = [0, 0]\n", ["increase"]),
+        ("[reference]\ncsv = 'missing.csv'\n", ["missing.csv"]),
+        ("plant = 3\n", ["[plant] must be a table"]),
+        ("[pid\n", ["not valid TOML"]),
+    ],
+)
+def test_a_bad_lab_file_is_one_line_naming_file_table_field_value(tmp_path, capsys, text, needles):
+    cfg = tmp_path / "lab.toml"
+    cfg.write_text(text)
+    with pytest.raises(SettingsError) as exc:
+        load(cfg)
+    msg = str(exc.value)
+    assert str(cfg) in msg and "\n" not in msg
+    for n in needles:
+        assert n in msg, (n, msg)
+    rc = main(["simulate", "--config", str(cfg), "--out", str(tmp_path / "x")])
+    assert one_error_line(capsys, rc) == f"traction: error: {msg}"
+    assert not (tmp_path / "x" / "run.csv").exists()
+
+
+def test_a_period_other_than_the_plants_is_an_error_naming_both(tmp_path, capsys):
+    cfg = tmp_path / "lab.toml"
+    cfg.write_text("[plant]\nperiod_s = 0.01\n[pid]\nperiod_s = 0.02\n")
+    rc = main(["simulate", "--config", str(cfg), "--out", str(tmp_path / "x")])
+    msg = one_error_line(capsys, rc)
+    assert "0.02" in msg and "0.01" in msg and "period" in msg
+
+
+def test_a_csv_reference_relative_to_the_file(tmp_path):
+    (tmp_path / "targets.csv").write_text("t_s,Fg_N,Fp_N\n0,0,0\n1,0.2,0\n2,0.2,0.5\n")
+    cfg = tmp_path / "lab.toml"
+    cfg.write_text("[run]\ncontroller = 'pid'\n[reference]\ncsv = 'targets.csv'\n")
+    s = spec(load(cfg))
+    assert s.reference.duration_s == 2.0
+    np.testing.assert_allclose(s.reference.preview(np.array([0.5, 1.5])), [[0.1, 0.0], [0.2, 0.25]])
+    out = tmp_path / "run"
+    assert main(["simulate", "--config", str(cfg), "--out", str(out)]) == 0
+    log = RunLog.load(out)
+    assert len(log) == 200
+    np.testing.assert_allclose(log["Fp_target_N"][150], 0.25)
+
+
+def test_from_a_log_without_a_spec_is_refused(tmp_path, capsys):
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "meta.json").write_text(json.dumps({"seed": 0}))
+    rc = main(["run", "--from", str(tmp_path / "old"), "--out", str(tmp_path / "x")])
+    assert "records no run spec" in one_error_line(capsys, rc)
+    rc = main(["run", "--from", str(tmp_path / "nothing"), "--out", str(tmp_path / "x")])
+    assert "cannot read" in one_error_line(capsys, rc)
