@@ -70,9 +70,11 @@ def imports(path: Path, module: str) -> set[str]:
                 continue
             out.add(name)
             for a in node.names:  # "from traction.io import simulated": a module
-                if (ROOT.parent / (name + "." + a.name).replace(".", "/")).with_suffix(
-                    ".py"
-                ).exists():
+                if (
+                    (ROOT.parent / (name + "." + a.name).replace(".", "/"))
+                    .with_suffix(".py")
+                    .exists()
+                ):
                     out.add(f"{name}.{a.name}")
     return out
 
