@@ -162,3 +162,22 @@ def test_contracts_and_the_package_import_nothing_heavy():
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_the_public_functions_have_numpydoc_sections():
+    """Every function the package exports documents its Parameters and its Returns."""
+    import inspect
+
+    import traction
+
+    missing = []
+    for name in traction.__all__:
+        obj = getattr(traction, name)
+        if not inspect.isfunction(obj):
+            continue
+        doc = inspect.getdoc(obj) or ""
+        takes = [p for p in inspect.signature(obj).parameters.values() if p.name != "self"]
+        for section in (["Parameters"] if takes else []) + ["Returns"]:
+            if f"{section}\n---" not in doc:
+                missing.append(f"{name}: {section}")
+    assert missing == []

@@ -31,3 +31,18 @@ def test_readme_main_command_uses_existing_cli_options():
     args = main_cmd.split("&& traction ")[1].split()
     ns = build_parser().parse_args(args)
     assert ns.command == "compare" and ns.out == "runs/compare"
+
+
+def test_the_from_python_quickstart_runs_verbatim(tmp_path, monkeypatch, capsys):
+    """The README's "From Python" block, as written, in at most 15 lines: it simulates the
+    PID and the MPC, compares them, plots, and assembles a spec whose limit reaches the MPC."""
+    text = (ROOT / "README.md").read_text()
+    section = text.split("### From Python", 1)[1]
+    code = re.search(r"```python\n(.+?)\n```", section, re.S).group(1)
+    assert len(code.splitlines()) <= 15
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "README.md", "exec"), {})
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("pid: true F_p error rms") and out[1].startswith("mpc:")
+    assert out[2] == "2.5 300"
+    assert (tmp_path / "mpc.png").stat().st_size > 10_000

@@ -190,7 +190,23 @@ def plant_settings(data: Mapping[str, Any]):
 
 
 def spec(data: Mapping[str, Any]):
-    """A checked lab file's tables as a :class:`~traction.rig.RigSpec`."""
+    """A checked lab file's tables as a run spec.
+
+    Parameters
+    ----------
+    data : mapping
+        The tables :func:`load` returned.
+
+    Returns
+    -------
+    RigSpec
+        Its fields from the tables; what the file leaves out keeps ``RigSpec``'s default.
+
+    Raises
+    ------
+    SettingsError
+        A table the file did not pass through :func:`load` and that is wrong.
+    """
     from traction.rig import RigSpec
 
     run = data.get("run", {})

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from traction._version import __version__
+from traction.contracts import Estimator
 from traction.control.base import Controller
-from traction.estimation.paper import PaperEstimator
 from traction.io.interface import Command, Event, Plant
 from traction.io.runlog import Recorder, RunLog
 from traction.reference import Reference
@@ -62,7 +62,7 @@ def _finish(rec: Recorder, status: str) -> RunLog:
 
 def run_closed_loop(
     plant: Plant,
-    estimator: PaperEstimator,
+    estimator: Estimator,
     controller: Controller,
     reference: Reference,
     duration_s: float | None = None,
@@ -95,6 +95,35 @@ def run_closed_loop(
     ``pacer`` (a :class:`traction.realtime.Pacer`) puts each cycle on an absolute deadline
     and records its timing. ``stop`` (called after each period) ends the run early when it
     returns True (the log's status says ``stopped``).
+
+    Most callers want :func:`traction.rig.assemble` (one spec -> plant, estimator,
+    controller, supervisor and reference, the limits derived once) and ``Rig.run``.
+
+    Parameters
+    ----------
+    plant : Plant
+    estimator : Estimator
+    controller : Controller
+    reference : Reference
+    duration_s : float, optional
+    seed : int, optional
+    meta : dict, optional
+        Added to the log's ``meta.json``.
+    progress, out_dir, supervisor, pacer, stop
+        As above.
+
+    Returns
+    -------
+    RunLog
+
+    Raises
+    ------
+    LoopError
+        The loop failed or its log could not be written (``.runlog``: the partial log).
+    ValueError
+        A duration that is not positive or shorter than one period.
+    KeyboardInterrupt
+        Ctrl-C (or :class:`Terminated`), after the log was finished.
     """
     params = getattr(estimator, "params", None)
     sup = supervisor or Supervisor(

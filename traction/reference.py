@@ -125,7 +125,17 @@ class Scaled(Reference):
 
 def traction_profile(Fg_N: float = 0.2, Fp_N: float = 2.0) -> PiecewiseLinear:
     """The paper's simultaneous traction profile: 0-5 s F_g* ramp, 5-8 s hold,
-    8-18 s F_p* ramp with F_g* held, 18-25 s hold."""
+    8-18 s F_p* ramp with F_g* held, 18-25 s hold.
+
+    Parameters
+    ----------
+    Fg_N, Fp_N : float
+        The grasping and pulling targets reached, N.
+
+    Returns
+    -------
+    PiecewiseLinear
+    """
     return PiecewiseLinear(
         (0.0, 5.0, 8.0, 18.0, 25.0),
         (0.0, Fg_N, Fg_N, Fg_N, Fg_N),
@@ -137,7 +147,26 @@ def traction_profile(Fg_N: float = 0.2, Fp_N: float = 2.0) -> PiecewiseLinear:
 def step(
     channel: str, size_N: float, at_s: float = 1.0, duration_s: float = 5.0, other_N: float = 0.0
 ) -> PiecewiseLinear:
-    """A step of ``size_N`` on ``channel`` at ``at_s`` (1 ms edge), the other held."""
+    """A step of ``size_N`` on ``channel`` at ``at_s`` (1 ms edge), the other held.
+
+    Parameters
+    ----------
+    channel : {"Fg", "Fp"}
+    size_N : float
+    at_s, duration_s : float
+        The step's time and the profile's length, s.
+    other_N : float
+        The other channel's constant target, N.
+
+    Returns
+    -------
+    PiecewiseLinear
+
+    Raises
+    ------
+    ValueError
+        An unknown channel.
+    """
     if channel not in ("Fg", "Fp"):
         raise ValueError(f"step channel {channel!r}; must be 'Fg' or 'Fp'")
     times = (0.0, at_s, at_s + 1e-3, duration_s)
@@ -155,7 +184,22 @@ PROFILES = {
 
 
 def make_profile(name: str) -> Reference:
-    """A named reference profile."""
+    """A named reference profile.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`PROFILES` (``traction``, ``step-grasp``, ``step-pull``).
+
+    Returns
+    -------
+    Reference
+
+    Raises
+    ------
+    ValueError
+        An unknown name.
+    """
     try:
         return PROFILES[name]()
     except KeyError:
@@ -184,8 +228,22 @@ def from_dict(data: dict) -> Reference:
 
 
 def from_csv(path) -> PiecewiseLinear:
-    """A target profile from a CSV file with the header ``t_s,Fg_N,Fp_N`` (knots, linear
-    between them, held after the last); a bad file is a one-line ``ValueError``."""
+    """A target profile from a CSV file with the header ``t_s,Fg_N,Fp_N``.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    PiecewiseLinear
+        The rows as knots: linear between them, held after the last.
+
+    Raises
+    ------
+    ValueError
+        The file unreadable, a header or a number missing, times not increasing: one line.
+    """
     import csv
     from pathlib import Path
 

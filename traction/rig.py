@@ -354,9 +354,27 @@ def assemble(spec: RigSpec, plant: Plant | None = None, operator: Any = None) ->
 
 
 def simulate(spec: RigSpec | None = None, out_dir: str | Path | None = None, **fields: Any):
-    """Assemble and run a spec on the simulated plant; returns the run's log.
+    """Assemble a spec and run it on the simulated plant.
 
-    ``simulate(controller="mpc")`` is ``simulate(RigSpec(controller="mpc"))``.
+    Parameters
+    ----------
+    spec : RigSpec, optional
+        The run (default: ``RigSpec()``, the PID on the bench's traction profile).
+    out_dir : str or Path, optional
+        Stream the log to this folder as the run goes.
+    **fields
+        :class:`RigSpec` fields replacing the spec's: ``simulate(controller="mpc")`` is
+        ``simulate(RigSpec(controller="mpc"))``.
+
+    Returns
+    -------
+    RunLog
+        The run's log (``.metrics()``, ``.plot()``, ``.to_pandas()``).
+
+    Raises
+    ------
+    SettingsError, ValueError
+        As :func:`assemble`; ``LoopError`` (with the partial log) if the loop failed.
     """
     spec = (spec or RigSpec()).replace(**fields) if fields else (spec or RigSpec())
     rig = assemble(spec)

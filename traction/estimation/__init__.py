@@ -26,6 +26,11 @@ def make_estimator(name: str, params: ModelParams, settings: Mapping[str, Any] |
         Fields of the estimator's settings (``CompensatedSettings``, ``ObserverSettings``;
         the paper's estimator has none).
 
+    Returns
+    -------
+    Estimator
+        ``update(measurement) -> Estimate`` once per period.
+
     Raises
     ------
     ValueError

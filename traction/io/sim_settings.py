@@ -374,7 +374,23 @@ PRESETS = {"bench": _bench, "bench_ideal": _bench_ideal, "chicken": _chicken, "b
 
 
 def preset(name: str) -> PlantSettings:
-    """Plant settings of a named tissue preset."""
+    """Plant settings of a named preset.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`PRESETS`: ``bench`` (the calibrated cable-driven bench),
+        ``bench_ideal`` (the paper's model), ``chicken``, ``beef``.
+
+    Returns
+    -------
+    PlantSettings
+
+    Raises
+    ------
+    SettingsError
+        An unknown name.
+    """
     try:
         return PRESETS[name]()
     except KeyError:

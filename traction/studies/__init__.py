@@ -54,8 +54,34 @@ def run_study(
     progress: bool = True,
     **options: Any,
 ) -> dict[str, Any]:
-    """Run study ``name`` for ``controller``; write its outputs to ``out``; return the summary.
-    ``preset=NAME`` (an option every study takes) runs it on another plant preset."""
+    """Run study ``name`` for ``controller``; write its outputs to ``out``.
+
+    Parameters
+    ----------
+    name : str
+        A study of :data:`STUDIES`.
+    controller : str
+        A controller or a pair ``CONTROLLER+ESTIMATOR``.
+    out : str or Path
+        The study's folder: run logs, figures, ``table.md``, ``summary.json``.
+    workers : int, optional
+        Processes (default: every core); the results do not depend on it.
+    progress : bool
+        A progress bar on stderr.
+    **options
+        The study's own options; ``preset=NAME`` (every study but identification takes it)
+        runs it on another plant preset, F_p* scaled to half the tissue's grip.
+
+    Returns
+    -------
+    dict
+        The summary (also in ``out/summary.json``).
+
+    Raises
+    ------
+    ValueError
+        An unknown study, controller or option.
+    """
     import dataclasses
 
     study = get_study(name)
