@@ -131,3 +131,23 @@ def test_from_a_log_without_a_spec_is_refused(tmp_path, capsys):
     assert "records no run spec" in one_error_line(capsys, rc)
     rc = main(["run", "--from", str(tmp_path / "nothing"), "--out", str(tmp_path / "x")])
     assert "cannot read" in one_error_line(capsys, rc)
+
+
+def test_codegen_builds_for_the_lab_files_limits(tmp_path, capsys):
+    """One owner reaches the compiled library: built from the file's [supervisor] limit, it
+    loads for a run with that file and is refused, naming both values, for a run without."""
+    cfg = tmp_path / "lab.toml"
+    cfg.write_text("[supervisor]\nFg_max_N = 0.8\n[mpc]\nhorizon = 10\n")
+    gen = tmp_path / "gen"
+    assert main(["codegen", "--config", str(cfg), "--out", str(gen)]) == 0
+    assert json.loads((gen / "manifest.json").read_text())["settings"]["Fg_max_N"] == 0.8
+    run = ["simulate", "--controller", "mpc", "--solver", "generated", "--generated", str(gen)]
+    run += ["--duration", "0.5"]
+    assert main([*run, "--config", str(cfg), "--out", str(tmp_path / "ok")]) == 0
+    capsys.readouterr()
+    rc = main([*run, "--horizon", "10", "--out", str(tmp_path / "no")])
+    assert "Fg_max_N: built 0.8, asked 1.0" in one_error_line(capsys, rc)
+    cfg.write_text("[plant]\nperiod_s = 0.01\n")
+    rc = main(["codegen", "--config", str(cfg), "--period", "0.002", "--out", str(gen)])
+    msg = one_error_line(capsys, rc)
+    assert "0.002" in msg and "0.01" in msg

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from traction._version import __version__
-from traction.settings import SettingsError, load_toml, override
+from traction.settings import SettingsError, override
 
 
 class _DefaultPreset(str):
@@ -605,15 +605,25 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     from traction.mpc import MPCSettings
     from traction.mpc.codegen import CodegenError, generate
 
-    data = {"horizon": args.horizon, "period_s": args.period}
-    if args.prediction_dt is not None:
-        data["prediction_dt_s"] = args.prediction_dt
-    if args.config:
-        cfg = load_toml(args.config)
-        unknown = sorted(set(cfg) - {"mpc"})
-        if unknown:
-            raise SettingsError(f"{args.config}: unknown table(s) {unknown}; known: ['mpc']")
-        data = {**cfg.get("mpc", {}), **data}
+    data: dict = {}
+    if args.config:  # a lab file: the library's compile-time limits are the run's (one owner)
+        import traction.lab as lab
+        from traction.registry import check_period, mpc_overrides
+        from traction.rig import limits
+
+        tables = lab.load(args.config)
+        plant = lab.plant_settings(tables)
+        if args.period is not None:
+            check_period("--period", args.period, plant.period_s)
+        lim = limits(plant, tables.get("supervisor", {}))
+        data = mpc_overrides(plant.period_s, lim, tables.get("mpc", {}))
+    for key, value in (
+        ("horizon", args.horizon),
+        ("period_s", args.period),
+        ("prediction_dt_s", args.prediction_dt),
+    ):
+        if value is not None:
+            data[key] = value
     settings = override(MPCSettings(), data, "mpc")
     t0 = time.perf_counter()
     try:
@@ -905,12 +915,15 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser(
         "codegen", help="generate and compile the MPC step as C (a shared library + manifest)"
     )
-    g.add_argument("--horizon", type=int, default=20, help="prediction steps N")
-    g.add_argument("--period", type=float, default=0.01, help="loop period, s")
+    g.add_argument("--horizon", type=int, default=None, help="prediction steps N (20)")
+    g.add_argument("--period", type=float, default=None, help="loop period, s (0.01)")
     g.add_argument(
         "--prediction-dt", type=float, default=None, help="prediction interval, s (default: period)"
     )
-    g.add_argument("--config", help="TOML file with an [mpc] table of MPCSettings")
+    g.add_argument(
+        "--config",
+        help="a lab settings file: its [mpc], and the limits of its [plant] and [supervisor]",
+    )
     g.add_argument("--cflags", default=None, help="compiler flags (default: -O3 -fPIC -shared)")
     g.add_argument("--out", required=True, help="output folder")
     g.set_defaults(func=cmd_codegen)
