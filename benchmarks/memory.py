@@ -26,12 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from traction.estimation import PaperEstimator
 from traction.io import SimulatedPlant, preset
-from traction.loop import run_closed_loop
 from traction.realtime import Pacer, RealtimeSettings
-from traction.reference import traction_profile
-from traction.registry import make_controller
+from traction.rig import RigSpec, assemble
 from traction.settings import override
 
 PAGE = os.sysconf("SC_PAGE_SIZE")
@@ -59,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="the log folder (default: a temporary one)")
     args = ap.parse_args(argv)
 
+    if not args.seconds >= 10.0:
+        ap.error(f"--seconds {args.seconds}: at least 10 (the slope is fitted after a warm-up)")
     period = 1.0 / args.rate
     s = override(preset("bench"), {"period_s": period})
     plant = SimulatedPlant(s, seed=1)
@@ -72,17 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="traction-mem-") as tmp:
         out = Path(args.out or tmp)
         rss0 = rss_mb()
-        log = run_closed_loop(
-            plant,
-            PaperEstimator(s.forceps),
-            make_controller("pid", s.forceps, period),
-            traction_profile(),
-            args.seconds,
-            seed=1,
-            progress=progress,
-            out_dir=out,
-            pacer=pacer,
-        )
+        spec = RigSpec(plant=s, controller="pid", duration_s=args.seconds, seed=1)
+        log = assemble(spec, plant=plant).run(out_dir=out, progress=progress, pacer=pacer)
         rss_end = rss_mb()
         rows = len(log)
         del log

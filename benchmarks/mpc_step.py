@@ -19,14 +19,10 @@ import time
 
 import numpy as np
 
-from traction.control import ModeSchedule, default_estimator
 from traction.control.base import Wrapper
-from traction.estimation import make_estimator
-from traction.io import SimulatedPlant, preset
-from traction.loop import run_closed_loop
-from traction.mpc import MPC, MPCSettings
+from traction.io import preset
 from traction.reference import traction_profile
-from traction.registry import make_controller
+from traction.rig import RigSpec, assemble
 from traction.settings import override
 
 
@@ -45,16 +41,14 @@ class Timed(Wrapper):
 
 
 def configs():
+    """(name, N, spec): the PID and the MPC at three horizons, each the MPC's own QP (no
+    backlash inverse around it: the step is what is timed)."""
     s = override(preset("bench"), {"forceps": {"theta_deg": 30.0}})
-    out = [("pid", None, lambda: make_controller("pid", s.forceps, s.period_s))]
+    base = RigSpec(plant=s, reference=traction_profile(), seed=1)
+    out = [("pid", None, base.replace(controller="pid"))]
     for N in (10, 20, 40):
-        out.append(
-            (
-                "mpc",
-                N,
-                lambda N=N: MPC(s.forceps, MPCSettings(horizon=N), ModeSchedule.constant("joint")),
-            )
-        )
+        mpc = {"horizon": N, "backlash_lower_mm": 0.0, "backlash_upper_mm": 0.0}
+        out.append(("mpc", N, base.replace(controller="mpc", mpc=mpc)))
     return s, out
 
 
@@ -67,11 +61,11 @@ def main() -> None:
     tracking = {}
     fallbacks = {}
     for _ in range(args.repeats):
-        for name, N, make in cfgs:  # interleaved: each repeat visits every configuration
-            ctrl = Timed(make())
-            est = make_estimator(default_estimator(name), s.forceps)
+        for name, N, spec in cfgs:  # interleaved: each repeat visits every configuration
+            rig = assemble(spec)
+            rig.controller = ctrl = Timed(rig.controller)
             gc.collect()
-            log = run_closed_loop(SimulatedPlant(s, seed=1), est, ctrl, traction_profile(), seed=1)
+            log = rig.run()
             times[(name, N)] += ctrl.times
             pull = log["t_s"] >= 8.0
             e_p = (log["Fp_target_N"] - log["Fp_est_N"])[pull]

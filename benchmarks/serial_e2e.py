@@ -12,26 +12,18 @@ import time
 
 import numpy as np
 
-from traction.estimation import PaperEstimator
 from traction.io import Command, Flags, SimulatedPlant, preset
 from traction.io.emulator import Emulator, EmulatorFaults, PtyTransport
 from traction.io.serial_plant import SerialPlant
-from traction.loop import LoopError, run_closed_loop
+from traction.loop import LoopError
 from traction.metrics import run_metrics
-from traction.reference import traction_profile
-from traction.registry import make_controller
+from traction.rig import RigSpec, assemble
 
 
 def pid_run(plant, duration=None):
-    s = preset("bench")
-    return run_closed_loop(
-        plant,
-        PaperEstimator(s.forceps),
-        make_controller("pid", s.forceps, s.period_s),
-        traction_profile(),
-        duration,
-        seed=1,
-    )
+    """The PID on the traction profile, assembled for ``plant`` (a device: its HELLO's
+    limits) by the composition root."""
+    return assemble(RigSpec(plant="bench", duration_s=duration, seed=1), plant=plant).run()
 
 
 def device(lockstep=None, faults=None):
