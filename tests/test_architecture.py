@@ -147,10 +147,12 @@ def test_no_module_above_400_lines(path):
 
 
 def test_contracts_and_the_package_import_nothing_heavy():
-    """``import traction`` and ``traction.contracts`` load no CasADi, numpy or matplotlib, and
+    """``import traction``, ``traction.contracts`` and the contract types from ``traction.io``
+    load no CasADi, numpy or matplotlib, and
     the API's names resolve; importing the studies leaves matplotlib's backend alone."""
     code = (
         "import sys, traction, traction.contracts\n"
+        "from traction.io import Command, Measurement\n"
         "heavy = [m for m in ('casadi', 'numpy', 'matplotlib') if m in sys.modules]\n"
         "assert not heavy, heavy\n"
         "import matplotlib\n"
