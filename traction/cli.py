@@ -478,72 +478,21 @@ def _pair_arg(text: str) -> str:
 
 
 def cmd_study(args: argparse.Namespace) -> int:
-    from traction.studies import run_study
+    from traction.studies import get_study, run_study
 
     out = Path(args.out)
-    if args.name == "resection":
-        from traction.studies import resection
-
-        summary = resection.run(
-            out,
-            seeds=args.seeds if args.seeds is not None else 8,
-            workers=args.workers,
-            progress=not args.quiet,
-            executor=_executor(args),
-        )
-        print(f"study resection: {len(summary['runs'])} runs -> {out / 'summary.json'}")
-        print(resection.table(summary))
-        return 0
-    if args.name == "calibration":  # the hard bench against the paper's hardware figures
-        from traction.studies import calibration as cal
-
-        summary = cal.run(
-            out,
-            seeds=args.seeds if args.seeds is not None else cal.DEFAULT_SEEDS,
-            preset=args.preset or "bench",
-            quick=args.quick,
-            workers=args.workers,
-            progress=not args.quiet,
-            executor=_executor(args),
-        )
-        print(f"study calibration ({summary['controller']} on {args.preset or 'bench'}): -> {out}")
-        print(cal.table(summary))
-        return 0
-    if args.name == "robustness":  # pairs x seeded draws: its own run, like resection
-        from traction.studies import robustness as rb
-
-        summary = rb.run(
-            out,
-            pairs=args.controllers,
-            draws=rb.parse_count(args.draws),
-            base_seed=rb.parse_count(args.seed, "--seed", rb.DEFAULT_SEED, lo=0),
-            preset=args.preset or "bench",
-            workers=args.workers,
-            progress=not args.quiet,
-            executor=_executor(args),
-        )
-        print(f"study robustness: {len(summary['runs'])} runs -> {out / 'summary.json'}")
-        print("\n".join([rb.table(summary), *rb.lines(summary)]))
-        return 0
-    # no --preset: the study's own plants (the identification study runs four presets;
-    # before, the default "bench" silently replaced its chicken and beef)
+    study = get_study(args.name)
+    options = study.cli_options(args)  # its flags; a bad one: a one-line error before any run
     summary = run_study(
         args.name,
         args.controller,
         out,
         workers=args.workers,
         progress=not args.quiet,
-        **({} if args.preset is None else {"preset": args.preset}),
+        executor=_executor(args),
+        **options,
     )
-    print(
-        f"study {args.name} ({args.controller}): {len(summary['runs'])} runs -> "
-        f"{out / 'summary.json'}, {out / 'table.md'}, figures in {out}"
-    )
-    if args.name == "step":
-        _print_step(summary)
-    _print_worst(summary)
-    if args.name == "pull":
-        print(f"  worst F_g coupling drift: {summary['worst_coupling_drift_N']:.4f} N")
+    print("\n".join(study.lines(args.controller, summary, out)))
     return 0
 
 
@@ -589,8 +538,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
         print("targets (the MPC against the PID, per pair):")
         print(targets_table(rows))
     if "step" in summaries:
+        from traction.studies.step import step_lines
+
         for c in controllers:
-            _print_step(summaries["step"][c])
+            print("\n".join(step_lines(summaries["step"][c])))
     if "resection" in summaries:
         from traction.studies.resection import table
 

@@ -1,10 +1,12 @@
 """The paper's experiments as studies, and ``traction compare`` over every controller.
 
-Each study module defines its runs and its summary; :func:`run_study` executes one study for
-one controller and writes run logs, figures, ``table.md`` and ``summary.json`` to a folder.
-``resection`` and ``robustness`` (controller x estimator pairs over seeded draws) are not
-in :data:`STUDIES` (one controller each, all run by ``traction compare``): each has its own
-``run`` and CLI branch.
+Every study is a :class:`~traction.studies.protocol.Study` in :data:`REGISTRY`: its runs
+(``specs``), its summary (``summarize``) and its part of the compare report (``report``).
+:func:`run_study` runs one and writes its run logs, figures, ``table.md`` and
+``summary.json`` to a folder; ``traction study NAME`` and ``traction compare`` go through the
+registry alone. Most studies run per controller (:data:`STUDIES`); the resection (every
+strategy), the robustness (pairs x draws) and the calibration (``pid+paper``) run once for
+all controllers (``per_controller = False``).
 """
 
 from __future__ import annotations
@@ -13,18 +15,23 @@ from pathlib import Path
 from typing import Any
 
 from traction.studies import (
+    calibration,
     estimation,
     faults,
     grasp,
     identification,
     mismatch,
     pull,
+    resection,
+    robustness,
     step,
     traction_profile,
 )
-from traction.studies.base import RunSpec, Study, fit_to_grip, run_specs
+from traction.studies.base import RunSpec, run_specs
+from traction.studies.protocol import RunStudy, Study
 
-STUDIES: dict[str, Study] = {
+#: every study, by name (``traction study NAME``), in the order compare runs and reports them
+REGISTRY: dict[str, Study] = {
     s.name: s
     for s in (
         step.STUDY,
@@ -35,15 +42,21 @@ STUDIES: dict[str, Study] = {
         estimation.STUDY,
         identification.STUDY,
         faults.STUDY,
+        resection.STUDY,
+        robustness.STUDY,
+        calibration.STUDY,
     )
 }
+
+#: the studies run once per controller (a pair)
+STUDIES: dict[str, Study] = {n: s for n, s in REGISTRY.items() if s.per_controller}
 
 
 def get_study(name: str) -> Study:
     try:
-        return STUDIES[name]
+        return REGISTRY[name]
     except KeyError:
-        raise ValueError(f"unknown study {name!r}; known: {sorted(STUDIES)}") from None
+        raise ValueError(f"unknown study {name!r}; known: {sorted(REGISTRY)}") from None
 
 
 def run_study(
@@ -52,6 +65,7 @@ def run_study(
     out: str | Path,
     workers: int | None = None,
     progress: bool = True,
+    executor=None,
     **options: Any,
 ) -> dict[str, Any]:
     """Run study ``name`` for ``controller``; write its outputs to ``out``.
@@ -59,44 +73,43 @@ def run_study(
     Parameters
     ----------
     name : str
-        A study of :data:`STUDIES`.
+        A study of :data:`REGISTRY`.
     controller : str
-        A controller or a pair ``CONTROLLER+ESTIMATOR``.
+        A controller or a pair ``CONTROLLER+ESTIMATOR``; not used by a study run once for all
+        controllers (``per_controller = False``), which takes them as the option
+        ``controllers``.
     out : str or Path
-        The study's folder: run logs, figures, ``table.md``, ``summary.json``.
+        The output folder: run logs, figures, ``table.md`` and ``summary.json``.
     workers : int, optional
-        Processes (default: every core); the results do not depend on it.
+        Processes (default: every core); the summary does not depend on it.
     progress : bool
         A progress bar on stderr.
+    executor : concurrent.futures.Executor, optional
+        Where the runs go (e.g. a Dask client's), instead of a local process pool.
     **options
-        The study's own options; ``preset=NAME`` (every study but identification takes it)
-        runs it on another plant preset, F_p* scaled to half the tissue's grip.
+        The study's own (``Study.specs``); ``preset=NAME`` runs a study of closed-loop runs
+        on another plant preset.
 
     Returns
     -------
     dict
-        The summary (also in ``out/summary.json``).
-
-    Raises
-    ------
-    ValueError
-        An unknown study, controller or option.
+        The study's summary (as in ``summary.json``).
     """
-    import dataclasses
-
     study = get_study(name)
     out = Path(out)
-    plant = options.pop("preset", None)
-    if plant is not None and name == "identification":
-        raise ValueError(
-            "the identification study runs its own presets (bench_kv, bench, chicken, beef): "
-            "--preset does not apply to it"
-        )
     specs = study.specs(controller, str(out), **options)
-    if plant is not None:  # the same experiment on another tissue, within its grip
-        specs = [fit_to_grip(dataclasses.replace(s, preset=plant)) for s in specs]
-    results = run_specs(specs, workers, progress, desc=f"{name} ({controller})")
+    desc = f"{name} ({controller})" if study.per_controller else name
+    results = run_specs(specs, workers, progress, desc=desc, executor=executor)
     return study.summarize(controller, results, out)
 
 
-__all__ = ["STUDIES", "RunSpec", "Study", "get_study", "run_specs", "run_study"]
+__all__ = [
+    "REGISTRY",
+    "STUDIES",
+    "RunSpec",
+    "RunStudy",
+    "Study",
+    "get_study",
+    "run_specs",
+    "run_study",
+]

@@ -1,19 +1,19 @@
-"""Study machinery: run specifications, a reproducible parallel runner, summaries and tables.
+"""Study machinery: run specifications and a reproducible parallel runner.
 
-A study is a list of :class:`RunSpec` (one closed-loop run each, fully described, seeded) and
-a summarizer. :func:`execute` runs one spec in any process; :func:`run_specs` runs many in a
-process pool with a progress bar and returns results in spec order, so the same specs give the
-same summary whatever the number of workers.
+A study (:class:`traction.studies.protocol.Study`) is a list of specs (one run each, fully
+described, seeded) and a summarizer. :func:`execute` runs one spec in any process;
+:func:`run_specs` runs many in a process pool with a progress bar and returns results in spec
+order, so the same specs give the same summary whatever the number of workers. The summaries'
+helpers (:mod:`traction.studies.summary`) are importable from here too.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
@@ -21,14 +21,24 @@ from typing import Any
 import numpy as np
 
 from traction.control.modes import ModeSchedule
-from traction.control.pairs import parse_pair
 from traction.io import SimulatedPlant, preset
-from traction.io.runlog import _jsonable
-from traction.metrics import run_metrics, worst_case
+from traction.metrics import run_metrics
 from traction.model.params import ModelParams
 from traction.reference import Reference, Scaled
 from traction.rig import RigSpec, assemble
 from traction.settings import override
+from traction.studies.summary import (  # noqa: F401 (the summaries' helpers, importable here)
+    TISSUE_EVENTS,
+    base_summary,
+    finite,
+    fmt,
+    metrics_table,
+    run_entry,
+    solver_steps,
+    tissue_lost,
+    tissue_outcomes,
+    write_outputs,
+)
 
 #: log columns a worker sends back for figures and study-specific figures
 TRACE_COLUMNS = (
@@ -242,34 +252,6 @@ def limit_check(log, settings, peaks: dict[str, float] | None = None) -> dict[st
     return out
 
 
-def solver_steps(status) -> dict[str, int]:
-    """Fallback steps (any non-zero controller status but 3) and re-solved steps (3: the
-    MPC's own answer after its check made it re-solve, counted apart, not a fallback)."""
-    status = np.asarray(status)
-    return {
-        "fallback_steps": int(np.sum((status != 0) & (status != 3))),
-        "resolved_steps": int(np.sum(status == 3)),
-    }
-
-
-#: the plant's grasp events that mean the tissue was lost or damaged (io/simulated.py)
-TISSUE_EVENTS = {"slip": "slips", "split": "splits", "break": "breaks"}
-
-
-def tissue_outcomes(events) -> dict[str, int]:
-    """How often the tissue slipped, split or broke in a run (the simulated plant's events;
-    a run with any of them lost or damaged the tissue, whatever its errors say)."""
-    out = {key: 0 for key in TISSUE_EVENTS.values()}
-    for e in events:
-        if e.source == "plant" and e.kind in TISSUE_EVENTS:
-            out[TISSUE_EVENTS[e.kind]] += 1
-    return out
-
-
-def tissue_lost(entry: dict[str, Any]) -> bool:
-    return any(entry.get(key, 0) for key in TISSUE_EVENTS.values())
-
-
 def default_workers() -> int:
     return max(1, os.cpu_count() or 1)
 
@@ -311,100 +293,3 @@ def run_specs(
     finally:
         bar.close()
     return [r for r in results if r is not None]
-
-
-# ---------------------------------------------------------------------------- summaries
-def run_entry(result: dict[str, Any], **extra: Any) -> dict[str, Any]:
-    entry = {
-        **result["limits"],
-        "label": result["label"],
-        "theta_deg": result["theta_deg"],
-        "seed": result["seed"],
-        **({"freq_hz": result["freq_hz"]} if result["freq_hz"] is not None else {}),
-        "Fg": result["metrics"]["Fg"],
-        "Fp": result["metrics"]["Fp"],
-        **({"Fp_scale": result["extra"]["Fp_scale"]} if "Fp_scale" in result["extra"] else {}),
-        **extra,
-    }
-    return entry
-
-
-def base_summary(study: str, controller: str, entries: list[dict[str, Any]]) -> dict[str, Any]:
-    """The common summary; ``controller`` may be a pair, recorded as its parsed parts
-    (``"controller"``, ``"estimator"``) so a reader knows what ran."""
-    ctrl, est = parse_pair(controller)
-    return {
-        "study": study,
-        "controller": ctrl,
-        "estimator": est,
-        "runs": entries,
-        "worst": worst_case(entries),
-        "limits": {
-            "input_limit_violations": sum(e["input_limit_violations"] for e in entries),
-            "move_limit_violations": sum(e["move_limit_violations"] for e in entries),
-            "fallback_steps": sum(e["fallback_steps"] for e in entries),
-            "resolved_steps": sum(e.get("resolved_steps", 0) for e in entries),
-            **{k: sum(e.get(k, 0) for e in entries) for k in TISSUE_EVENTS.values()},
-            "runs": len(entries),
-            "runs_tissue_lost": sum(tissue_lost(e) for e in entries),
-            "runs_with_fallback": sum(bool(e["fallback_steps"]) for e in entries),
-            "supervisor_reactions": sum(e.get("supervisor_reactions", 0) for e in entries),
-            # the targets' F_p scale on a weaker tissue (fit_to_grip); 1 = as specified
-            "Fp_scale_min": min((e.get("Fp_scale", 1.0) for e in entries), default=1.0),
-            "Fg_true_max_N": max(e["Fg_true_max_N"] for e in entries),
-            "Fp_true_max_N": max(e["Fp_true_max_N"] for e in entries),
-        },
-    }
-
-
-def fmt(v: Any, digits: int = 4) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.{digits}f}"
-    return str(v)
-
-
-def metrics_table(summary: dict[str, Any], extra_cols: Sequence[tuple[str, str]] = ()) -> str:
-    """Markdown table: one row per run plus the worst case, errors in N."""
-    head = ["run", "theta (deg)", "f (Hz)", "seed"]
-    cols = []
-    for f in ("Fg", "Fp"):
-        for s in ("mean", "rms", "max"):
-            cols.append((f, "tracking", s))
-        cols.append((f, "estimation", "rms"))
-    head += [f"{f} {k[:5]}. {s}" for f, k, s in cols] + [name for name, _ in extra_cols]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in summary["runs"]:
-        row = [r["label"], fmt(r["theta_deg"], 0), fmt(r.get("freq_hz"), 4), str(r["seed"])]
-        row += [fmt(r[f][k][s]) for f, k, s in cols]
-        row += [fmt(r.get(key)) for _, key in extra_cols]
-        lines.append("| " + " | ".join(row) + " |")
-    w = summary["worst"]
-    row = ["**worst**", "", "", ""] + [f"**{fmt(w[f][k][s])}**" for f, k, s in cols]
-    row += [f"**{fmt(summary.get('worst_' + key))}**" for _, key in extra_cols]
-    lines.append("| " + " | ".join(row) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def write_outputs(out: Path, summary: dict[str, Any], table_md: str, title: str) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
-    (out / "table.md").write_text(f"# {title}\n\n{table_md}")
-
-
-# ---------------------------------------------------------------------------- registry
-@dataclasses.dataclass(frozen=True)
-class Study:
-    """A named study: ``specs(controller, out_dir, **options)`` and
-    ``summarize(controller, results, out_dir) -> summary``."""
-
-    name: str
-    title: str
-    specs: Callable[..., list[RunSpec]]
-    summarize: Callable[[str, list[dict[str, Any]], Path], dict[str, Any]]
-
-
-def finite(x: np.ndarray) -> np.ndarray:
-    x = np.asarray(x, dtype=float)
-    return x[np.isfinite(x)]

@@ -26,8 +26,11 @@ from typing import Any
 
 import numpy as np
 
-from traction.studies import grasp, pull, step
-from traction.studies.base import RunSpec, Study, fmt, run_specs, write_outputs
+import traction.studies.grasp as grasp
+import traction.studies.pull as pull
+import traction.studies.step as step
+from traction.studies.base import RunSpec, fmt, run_specs, write_outputs
+from traction.studies.protocol import Study
 from traction.supervisor import CONDITIONS
 
 #: events that make a run's figure untrustworthy: the supervisor stepping in (any reaction
@@ -93,7 +96,7 @@ def specs(
                         s,
                         preset=preset,
                         label=f"{kind}_{s.label}_s{seed}",
-                        extra={**s.extra, "kind": kind},
+                        extra={**s.extra, "kind": kind, "preset": preset, "quick": quick},
                         out_dir=out_dir,
                     )
                 )
@@ -203,14 +206,18 @@ def run(
 ) -> dict:
     """Run the calibration for ``pid+paper`` on ``preset``; write ``summary.json`` and
     ``table.md`` to ``out``; return the summary."""
-    from traction.io.sim_settings import PRESETS
-
-    if preset not in PRESETS:
-        raise ValueError(f"calibration: unknown preset {preset!r}; known: {sorted(PRESETS)}")
+    check_preset(preset)
     out = Path(out)
     sp = specs(PAIR, str(out), seeds=seeds, preset=preset, quick=quick)
     results = run_specs(sp, workers, progress, desc="calibration", executor=executor)
     return summarize(PAIR, results, out, {"preset": preset, "quick": quick})
+
+
+def check_preset(preset: str) -> None:
+    from traction.io.sim_settings import PRESETS
+
+    if preset not in PRESETS:
+        raise ValueError(f"calibration: unknown preset {preset!r}; known: {sorted(PRESETS)}")
 
 
 def plot(summary: dict, path: Path) -> None:
@@ -263,4 +270,48 @@ def table(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-STUDY = Study("calibration", "The bench against the paper's hardware (pid+paper)", specs, summarize)
+class CalibrationStudy(Study):
+    """Once, for :data:`PAIR` whatever the controllers: ``seeds`` drawn forceps on
+    ``preset`` (``quick``: the headline runs only)."""
+
+    name = "calibration"
+    title = "The bench against the paper's hardware (pid+paper)"
+    per_controller = False
+    in_compare = False
+    nominal = False
+    report_order = 60
+
+    def specs(
+        self,
+        controller: str | None,
+        out_dir: str | None = None,
+        controllers=None,
+        seeds: int = DEFAULT_SEEDS,
+        preset: str = "bench",
+        quick: bool = False,
+    ) -> list[RunSpec]:
+        check_preset(preset)
+        return specs(PAIR, out_dir, seeds=seeds, preset=preset, quick=quick)
+
+    def summarize(self, controller: str | None, results: list[dict], out_dir: Path) -> dict:
+        x = results[0]["extra"]  # every run's spec says how the study ran
+        return summarize(PAIR, results, out_dir, {"preset": x["preset"], "quick": x["quick"]})
+
+    def report(self, summary: dict, out: Path) -> str:
+        figure = f"![{self.name}]({self.name}/calibration.png)"
+        return "\n".join([f"## {self.title}", "", table(summary), figure, ""])
+
+    def cli_options(self, args) -> dict[str, Any]:
+        seeds = getattr(args, "seeds", None)
+        return {
+            "seeds": DEFAULT_SEEDS if seeds is None else seeds,
+            "preset": getattr(args, "preset", None) or "bench",
+            "quick": bool(getattr(args, "quick", False)),
+        }
+
+    def lines(self, controller: str, summary: dict, out: Path) -> list[str]:
+        head = f"study calibration ({summary['controller']} on {summary['preset']}): -> {out}"
+        return [head, table(summary)]
+
+
+STUDY = CalibrationStudy()

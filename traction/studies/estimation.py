@@ -22,11 +22,11 @@ from traction.plotting import subplots
 from traction.reference import traction_profile
 from traction.studies.base import (
     RunSpec,
-    Study,
     base_summary,
     run_entry,
     write_outputs,
 )
+from traction.studies.protocol import RunStudy
 from traction.studies.pull import PULL_START_S, pull_reference
 
 ESTIMATORS = ("paper", "observer")
@@ -179,4 +179,10 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     return summary
 
 
-STUDY = Study("estimation", "Estimators on the same data (paper vs observer)", specs, summarize)
+STUDY = RunStudy(
+    "estimation",
+    "Estimators on the same data (paper vs observer)",
+    specs,
+    summarize,
+    own_table=True,
+)

@@ -13,13 +13,13 @@ from traction.control.modes import ModeSchedule
 from traction.reference import Sinusoid
 from traction.studies.base import (
     RunSpec,
-    Study,
     base_summary,
     metrics_table,
     run_entry,
     write_outputs,
 )
 from traction.studies.figures import error_boxplot, grid_figure
+from traction.studies.protocol import RunStudy
 
 AMPLITUDES = {10.0: 0.2, 30.0: 0.25, 50.0: 0.3}
 FREQS = (1 / 30, 1 / 15, 1 / 10)
@@ -87,4 +87,6 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     return summary
 
 
-STUDY = Study("grasp", "Grasp tracking (sinusoidal F_g*, Mode I)", specs, summarize)
+STUDY = RunStudy(
+    "grasp", "Grasp tracking (sinusoidal F_g*, Mode I)", specs, summarize, forces=("Fg",)
+)

@@ -29,7 +29,8 @@ from traction.io import preset
 from traction.io.runlog import measurements
 from traction.plotting import subplots
 from traction.reference import PiecewiseLinear
-from traction.studies.base import RunSpec, Study, base_summary, run_entry, write_outputs
+from traction.studies.base import RunSpec, base_summary, run_entry, write_outputs
+from traction.studies.protocol import RunStudy
 
 CASES = {  # preset: (F_g*, F_p* at the end of the pull, plant overrides)
     "bench_kv": ("bench", 0.2, 1.2, {"tissue": {"law": "kelvin_voigt", "k0_N_per_mm": 0.25}}),
@@ -251,6 +252,11 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     return summary
 
 
-STUDY = Study(
-    "identification", "Online tissue identification (RLS, cut detection)", specs, summarize
+STUDY = RunStudy(
+    "identification",
+    "Online tissue identification (RLS, cut detection)",
+    specs,
+    summarize,
+    own_table=True,
+    own_presets="bench_kv, bench, chicken, beef",
 )

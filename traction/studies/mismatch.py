@@ -22,13 +22,14 @@ from traction.plotting import subplots
 from traction.reference import traction_profile
 from traction.studies.base import (
     RunSpec,
-    Study,
     base_summary,
+    fmt,
     metrics_table,
     run_entry,
     write_outputs,
 )
 from traction.studies.figures import grid_figure
+from traction.studies.protocol import RunStudy
 from traction.studies.traction_profile import PULL_PHASE
 
 LEVELS = (-0.5, -0.25, 0.0, 0.25, 0.5)
@@ -162,6 +163,36 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     return summary
 
 
-STUDY = Study(
-    "mismatch", "Model mismatch (wrong tissue parameters), traction profile", specs, summarize
+def mismatch_table(per: dict[str, dict]) -> str:
+    """Markdown: the holds' steady-state error per level, one row per pair and force."""
+    levels = list(next(iter(per.values()))["steady_state_error_by_level_N"])
+    lines = [
+        "| controller | force | " + " | ".join(levels) + " |",
+        "|---|---|" + "---|" * len(levels),
+    ]
+    for c, s in per.items():
+        lv = s["steady_state_error_by_level_N"]
+        for ch in ("Fg", "Fp"):
+            lines.append(f"| {c} | {ch} | " + " | ".join(fmt(lv[k][ch]) for k in levels) + " |")
+    return "\n".join(lines) + "\n"
+
+
+class MismatchStudy(RunStudy):
+    def report(self, summary: dict[str, dict], out: Path) -> str:
+        return "\n".join(
+            [
+                "## Mismatch: steady-state error of the holds (N), worst over theta",
+                "",
+                mismatch_table(summary),
+            ]
+        )
+
+
+STUDY = MismatchStudy(
+    "mismatch",
+    "Model mismatch (wrong tissue parameters), traction profile",
+    specs,
+    summarize,
+    note="The PID's gains do not use the tissue model, so its rows are the same at every level.",
+    report_order=10,
 )

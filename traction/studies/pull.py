@@ -17,7 +17,6 @@ from traction.control.modes import ModeSchedule
 from traction.reference import PiecewiseLinear, Reference
 from traction.studies.base import (
     RunSpec,
-    Study,
     base_summary,
     metrics_table,
     run_entry,
@@ -25,6 +24,7 @@ from traction.studies.base import (
 )
 from traction.studies.figures import error_boxplot, grid_figure
 from traction.studies.grasp import FREQS
+from traction.studies.protocol import RunStudy
 
 PULL_START_S = 5.0
 GRASP_N = 0.2
@@ -97,4 +97,19 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     return summary
 
 
-STUDY = Study("pull", "Pull tracking (sinusoidal F_p*, Mode II, upper locked)", specs, summarize)
+class PullStudy(RunStudy):
+    def summary_lines(self, summary: dict) -> list[str]:
+        return [
+            *super().summary_lines(summary),
+            f"  worst F_g coupling drift: {summary['worst_coupling_drift_N']:.4f} N",
+        ]
+
+
+STUDY = PullStudy(
+    "pull",
+    "Pull tracking (sinusoidal F_p*, Mode II, upper locked)",
+    specs,
+    summarize,
+    forces=("Fp",),
+    error_columns=(("F_g coupling drift, worst (N)", "worst_coupling_drift_N"),),
+)

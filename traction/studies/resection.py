@@ -32,11 +32,13 @@ from typing import Any
 
 import numpy as np
 
+from traction.control.pairs import parse_pair
 from traction.io.bridge import BridgePlant, BridgeSettings
 from traction.io.sim_settings import preset
 from traction.resection import STRATEGIES
 from traction.rig import RigSpec, assemble
-from traction.studies.base import fmt, limit_check
+from traction.studies.base import fmt, limit_check, run_specs
+from traction.studies.protocol import Study
 
 TISSUES = ("chicken", "beef")
 OUTCOMES = ("success", "slip", "split", "break", "incomplete")
@@ -301,8 +303,69 @@ def run(
     progress: bool = True,
     executor=None,
 ) -> dict:
-    from traction.studies.base import run_specs
-
     sp = specs(seeds, tissues, strategies, str(out))
     results = run_specs(sp, workers, progress, desc="resection", executor=executor)
     return summarize(results, out)
+
+
+def strategies_for(controllers: Sequence[str]) -> list[str]:
+    """The strategies built on the controllers of ``controllers`` (pairs or bare names; every
+    strategy reads the observer, whatever a pair's estimator)."""
+    ctrls = {parse_pair(c)[0] for c in controllers}
+    return [k for k, v in STRATEGIES.items() if v.controller in ctrls]
+
+
+class ResectionStudy(Study):
+    """Once for all controllers: every strategy built on theirs (option ``controllers``; none
+    given: every strategy), on each tissue, over ``seeds`` seeds."""
+
+    name = "resection"
+    title = "Automatic resection (Algorithm 1) on the bridge tissue"
+    per_controller = False
+    report_order = 40
+
+    def specs(
+        self,
+        controller: str | None,
+        out_dir: str | None = None,
+        controllers: Sequence[str] | None = None,
+        seeds: int = DEFAULT_SEEDS,
+        tissues: Sequence[str] = TISSUES,
+        strategies: Sequence[str] | None = None,
+    ) -> list[ResectionSpec]:
+        if strategies is None:
+            strategies = tuple(STRATEGIES) if controllers is None else strategies_for(controllers)
+        return specs(seeds, tissues, strategies, out_dir)
+
+    def summarize(self, controller: str | None, results: list[dict], out_dir: Path) -> dict:
+        return summarize(results, out_dir)
+
+    def report(self, summary: dict, out: Path) -> str:
+        return "\n".join(
+            [
+                f"## {self.title}",
+                "",
+                "Outcomes per tissue and strategy over the seeds (success: cut off and moved "
+                "out with no slip, split or break); F_g drift: |F_g - F_g*| / F_g* at the end "
+                "of each cut, mean; F_p overshoot: the largest true F_p above the algorithm's "
+                "pull target F_p*(i), from each pull to the next (the same schedule for every "
+                "strategy, whatever target its controller tracks meanwhile).",
+                "",
+                table(summary),
+                "",
+                f"![outcomes]({self.name}/outcomes.png)",
+                "",
+                *[f"![{t}]({self.name}/resection_{t}.png)" for t in summary["outcomes"]],
+                "",
+            ]
+        )
+
+    def cli_options(self, args) -> dict:
+        seeds = getattr(args, "seeds", None)
+        return {} if seeds is None else {"seeds": seeds}
+
+    def lines(self, controller: str, summary: dict, out: Path) -> list[str]:
+        return [*super().lines(controller, summary, out), table(summary)]
+
+
+STUDY = ResectionStudy()

@@ -16,9 +16,8 @@ median, p95 and worst of each metric over the draws, and the draws (count and fr
 a limit exceeded or a tissue event. ``summary.json``: ``{"study", "draws", "seeds", "pairs":
 {PAIR: {METRIC: {median, p95, worst}, COUNT: {count, fraction}}}, "paired", "runs"}``.
 
-Not in :data:`traction.studies.STUDIES` (whose studies take one controller and which
-``traction compare`` runs in full): like ``resection`` it has its own :func:`run` and CLI
-branch.
+One study for all the pairs (:class:`RobustnessStudy`, ``per_controller = False``: the pairs
+are its option ``controllers``); ``traction compare`` runs it only when ``--studies`` names it.
 """
 
 from __future__ import annotations
@@ -35,7 +34,9 @@ from traction.control.pairs import pair_name
 from traction.io import preset as plant_preset
 from traction.metrics import error_stats, window_mask
 from traction.reference import traction_profile
-from traction.studies.base import RunSpec, fit_to_grip, fmt, write_outputs
+from traction.studies.base import RunSpec, fit_to_grip, fmt, run_specs, write_outputs
+from traction.studies.protocol import Study
+from traction.studies.robustness_figures import FIGURE_METRICS, plot_boxes, plot_ecdf  # noqa: F401
 from traction.studies.traction_profile import PULL_PHASE
 from traction.supervisor import SupervisorSettings
 
@@ -146,7 +147,7 @@ def specs(
                     duration_s=duration,
                     window=window,
                     preset=preset,
-                    extra={"pair": pair, "draw": i, "window_s": window},
+                    extra={"pair": pair, "draw": i, "window_s": window, "preset": preset},
                     out_dir=out_dir,
                 )
             )
@@ -324,78 +325,6 @@ def lines(summary: dict[str, Any]) -> list[str]:
     return out
 
 
-# ---------------------------------------------------------------------------- figures
-FIGURE_METRICS = (
-    ("Fp_track_true_rms_N", "true $F_p$ tracking RMS (N)"),
-    ("Fg_track_true_max_N", "true $F_g$ tracking max error (N)"),
-    ("Fp_est_err_rms_N", "$F_p$ estimation error RMS (N)"),
-    ("Fg_est_err_rms_N", "$F_g$ estimation error RMS (N)"),
-)
-
-
-def _values(summary: dict[str, Any], pair: str, key: str) -> np.ndarray:
-    x = [e[key] for e in summary["runs"] if e["pair"] == pair and e[key] is not None]
-    x = np.asarray(x, dtype=float)
-    return x[np.isfinite(x)]
-
-
-def plot_boxes(summary: dict[str, Any], path: Path) -> None:
-    """A box per pair for each figure metric, the draws as dots."""
-
-    from traction.plotting import subplots
-
-    pairs = list(summary["pairs"])
-    fig, axes = subplots(
-        1,
-        len(FIGURE_METRICS),
-        figsize=(max(3.2, 1.3 * len(pairs)) * len(FIGURE_METRICS), 4),
-        squeeze=False,
-        constrained_layout=True,
-    )
-    rng = np.random.default_rng(0)  # jitter of the dots only
-    for ax, (key, label) in zip(axes[0], FIGURE_METRICS, strict=True):
-        data = [_values(summary, p, key) for p in pairs]
-        ax.boxplot(data, showfliers=False, whis=(5, 95))
-        for j, x in enumerate(data, start=1):
-            ax.plot(j + rng.uniform(-0.12, 0.12, x.size), x, ".", color="C0", ms=3, alpha=0.6)
-        ax.set_xticks(range(1, len(pairs) + 1), pairs, rotation=20, fontsize=8)
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3, axis="y")
-    fig.suptitle(
-        f"Robustness over {summary['draws']} draws (whiskers p5-p95, pulling phase, "
-        f"preset {summary['preset']})"
-    )
-    fig.savefig(path, dpi=100)
-
-
-def plot_ecdf(summary: dict[str, Any], path: Path) -> None:
-    """Empirical CDFs per pair of each figure metric."""
-
-    from matplotlib.ticker import MaxNLocator
-
-    from traction.plotting import subplots
-
-    fig, axes = subplots(
-        1, len(FIGURE_METRICS), figsize=(4 * len(FIGURE_METRICS), 3.6), squeeze=False,
-        constrained_layout=True,
-    )  # fmt: skip
-    for ax, (key, label) in zip(axes[0], FIGURE_METRICS, strict=True):
-        for j, pair in enumerate(summary["pairs"]):
-            x = np.sort(_values(summary, pair, key))
-            if x.size:
-                y = np.arange(0, x.size + 1) / x.size
-                ax.step(np.r_[x[0], x], y, where="post", color=f"C{j}", lw=1.2, label=pair)
-        ax.axhline(0.95, color="k", lw=0.6, ls=":")
-        ax.set_ylim(0.0, 1.02)
-        ax.xaxis.set_major_locator(MaxNLocator(4))
-        ax.set_xlabel(label)
-        ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("fraction of draws")
-    axes[0][0].legend(fontsize=7, loc="lower right")
-    fig.suptitle(f"Robustness over {summary['draws']} draws: ECDF per pair (dotted: p95)")
-    fig.savefig(path, dpi=100)
-
-
 # ---------------------------------------------------------------------------- entry point
 def run(
     out: str | Path,
@@ -409,8 +338,53 @@ def run(
     executor=None,
 ) -> dict[str, Any]:
     """Run the study and write its outputs to ``out``; return the summary."""
-    from traction.studies.base import run_specs
-
     sp = specs(parse_pairs(pairs), draws, base_seed, preset, duration_s, str(out))
     results = run_specs(sp, workers, progress, desc=NAME, executor=executor)
     return summarize(results, out, base_seed, preset)
+
+
+class RobustnessStudy(Study):
+    """Once for all the pairs (option ``controllers``: comma-separated or listed; default
+    :data:`DEFAULT_PAIRS`), ``draws`` draws from ``base_seed`` on ``preset``."""
+
+    name = NAME
+    title = "Robustness over the plant's seeded departures"
+    per_controller = False
+    in_compare = False
+    nominal = False
+    report_order = 50
+
+    def specs(
+        self,
+        controller: str | None,
+        out_dir: str | None = None,
+        controllers: Sequence[str] | str | None = None,
+        draws: int = DEFAULT_DRAWS,
+        base_seed: int = DEFAULT_SEED,
+        preset: str = "bench",
+        duration_s: float | None = None,
+    ) -> list[RunSpec]:
+        return specs(parse_pairs(controllers), draws, base_seed, preset, duration_s, out_dir)
+
+    def summarize(self, controller: str | None, results: list[dict], out_dir: Path) -> dict:
+        # the base seed is the first draw's; the preset is in every run's spec
+        return summarize(results, out_dir, None, results[0]["extra"]["preset"])
+
+    def report(self, summary: dict[str, Any], out: Path) -> str:
+        figs = [f"![{self.name} {f}]({self.name}/{self.name}_{f}.png)" for f in ("boxes", "ecdf")]
+        items = [f"- {line}" for line in lines(summary)]
+        return "\n".join([f"## {self.title}", "", table(summary), "", *items, "", *figs, ""])
+
+    def cli_options(self, args) -> dict[str, Any]:
+        return {
+            "controllers": getattr(args, "controllers", None),
+            "draws": parse_count(getattr(args, "draws", None)),
+            "base_seed": parse_count(getattr(args, "seed", None), "--seed", DEFAULT_SEED, lo=0),
+            "preset": getattr(args, "preset", None) or "bench",
+        }
+
+    def lines(self, controller: str, summary: dict, out: Path) -> list[str]:
+        return [*super().lines(controller, summary, out), table(summary), *lines(summary)]
+
+
+STUDY = RobustnessStudy()

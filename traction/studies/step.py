@@ -23,13 +23,13 @@ from traction.plotting import subplots
 from traction.reference import PiecewiseLinear
 from traction.studies.base import (
     RunSpec,
-    Study,
     base_summary,
     fmt,
     metrics_table,
     run_entry,
     write_outputs,
 )
+from traction.studies.protocol import RunStudy
 
 PAPER = {
     "Fg": {"rise_s": 1.5, "displacement_mm": 1.6},
@@ -173,4 +173,56 @@ def plot_steps(results: list[dict], summary: dict, path: Path, controller: str) 
     fig.savefig(path, dpi=100)
 
 
-STUDY = Study("step", "Step responses (bench calibration)", specs, summarize)
+def step_lines(summary: dict) -> list[str]:
+    """The four step figures beside the paper's; the 25 % verdict is the PID's calibration
+    (another controller's figures are its own response, shown beside the paper's PID)."""
+    names = {"rise_s": "rise 10-90 %", "displacement_mm": "displacement"}
+    units = {"rise_s": "s", "displacement_mm": "mm"}
+    est = summary.get("estimator", "paper")
+    # the calibrated pair, on the experiment as the paper ran it (not scaled to a tissue's grip)
+    scaled = summary.get("limits", {}).get("Fp_scale_min", 1.0) < 1.0
+    judge = summary["controller"] == "pid" and est == "paper" and not scaled
+    why = "; F_p* scaled to the tissue's grip, not the paper's experiment" if scaled else ""
+    out = [
+        f"step responses at theta = {summary['theta_deg']:g} deg "
+        f"(controller {summary['controller']}+{est}"
+        + ("" if judge else (why or "; beside the paper's PID, not a calibration"))
+        + "):"
+    ]
+    for ch, figs in summary["calibration"].items():
+        for key, c in figs.items():
+            sim = "n/a" if c["sim"] is None else f"{c['sim']:.3f}"
+            dev = "" if c["deviation"] is None else f"{100 * c['deviation']:+5.1f} %"
+            ok = ("ok" if c["within_25pct"] else "OUTSIDE 25 %") if judge else ""
+            out.append(
+                f"  {ch} {names[key]:>13}: {sim:>6} {units[key]:<2} paper {c['paper']:<4} "
+                f"{units[key]:<2} {dev}  {ok}".rstrip()
+            )
+    return out
+
+
+def step_table(per: dict[str, dict]) -> str:
+    """Markdown: the step figures of every pair (``per``: pair -> summary) beside the paper's."""
+    controllers = list(per)
+    lines = [
+        "| figure | paper | " + " | ".join(controllers) + " |",
+        "|---|---|" + "---|" * len(controllers),
+    ]
+    names = {"rise_s": "rise 10-90 % (s)", "displacement_mm": "displacement (mm)"}
+    first = per[controllers[0]]
+    for ch, figs in first["paper"].items():
+        for key, ref in figs.items():
+            vals = [fmt(per[c]["step"][ch][key], 3) for c in controllers]
+            lines.append(f"| {ch} step {names[key]} | {ref} | " + " | ".join(vals) + " |")
+    return "\n".join(lines) + "\n"
+
+
+class StepStudy(RunStudy):
+    def report(self, summary: dict[str, dict], out: Path) -> str:
+        return "\n".join(["## Step responses (calibration of the bench)", "", step_table(summary)])
+
+    def summary_lines(self, summary: dict) -> list[str]:
+        return [*step_lines(summary), *super().summary_lines(summary)]
+
+
+STUDY = StepStudy("step", "Step responses (bench calibration)", specs, summarize, report_order=20)

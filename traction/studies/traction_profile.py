@@ -14,13 +14,13 @@ from traction.control.modes import ModeSchedule
 from traction.reference import traction_profile
 from traction.studies.base import (
     RunSpec,
-    Study,
     base_summary,
     metrics_table,
     run_entry,
     write_outputs,
 )
 from traction.studies.figures import error_boxplot, grid_figure
+from traction.studies.protocol import RunStudy
 
 PULL_PHASE = (8.0, 25.0)
 
@@ -74,4 +74,4 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     return summary
 
 
-STUDY = Study("traction", "Simultaneous traction profile", specs, summarize)
+STUDY = RunStudy("traction", "Simultaneous traction profile", specs, summarize)

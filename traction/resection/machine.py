@@ -1,41 +1,9 @@
-"""Automatic traction-assisted resection: the paper's Algorithm 1 as a state machine.
-
-States and their transitions (every one is an event in the run log, source ``resection``):
-
-    approach --F_p < touch--> grasp --F_g >= F_g*--> pull(0) --F_p >= F_p*(i) or a distance
-    limit--> hold(i) --cut made--> [F_p >= cutoff] pull(i+1) with F_p*(i+1) = rho F_p*(i)
-                                   [F_p <  cutoff, or F_p*(i+1) < cutoff]
-                                         check --cut off--> move_out --> done
-                                                         --not yet--> hold (another cut)
-
-* **approach**: move forward (lower driver at ``-approach_mm_s``) while F_p >= F_p^t.
-* **grasp**: Mode I (the controller's ``grasp`` mode) until F_g reaches F_g*.
-* **pull(i)**: the strategy's pull mode toward (F_g*, F_p*(i)) until F_p reaches F_p*(i), or
-  the pull since this phase began reaches ``dp_inc_max_mm``, or since the first pull
-  ``dp_tot_max_mm`` (then it holds and says which limit stopped it).
-* **hold(i)**: hold still for the cut (the strategy's hold mode: both drivers still, or F_g
-  kept by Mode I with the lower driver compensating). The operator reports the cut.
-* **check**: F_p fell below the cutoff (or the next target would be below it: ours, so that
-  a biased F_p estimate cannot keep the loop going on air): the operator says whether the
-  piece is off; if not, one more cut (at most ``max_extra_cuts``), then ``failed``.
-* **move_out**: the grasp kept, pull back ``move_out_mm`` at ``move_out_mm_s``; then done.
-
-"Reaches" means within ``reach_tol`` (relative) of the target. The strategy (see
-:data:`STRATEGIES`) picks the controller's modes in pull and hold; ``distance`` pulls a fixed
-``distance_per_cut_mm`` per cut with no F_p control (the paper's first variant).
-
-The machine is itself a :class:`~traction.control.base.Controller` wrapping the strategy's
-controller: it sets that controller's mode (through a :class:`LiveSchedule`) and targets
-(through a :class:`LiveReference`), and overrides the drivers where the algorithm moves by
-distance. The operator is a hook: :class:`SimulatedOperator` answers from the truth and makes
-the plant's cuts; :class:`TerminalOperator` asks a person, without blocking the loop.
-"""
+"""Algorithm 1's state machine (:class:`Resection`, a controller over the strategy's) with the
+schedule and reference it sets, the operator it asks (:class:`Operator`), and :func:`build`."""
 
 from __future__ import annotations
 
 import dataclasses
-import select
-import sys
 from typing import Any, Protocol
 
 import numpy as np
@@ -45,71 +13,8 @@ from traction.control.modes import check_mode
 from traction.estimation.paper import Estimate
 from traction.io.interface import Command, Event
 from traction.reference import Reference
-from traction.settings import SettingsError, param, to_dict, validate
-
-STATES = ("approach", "grasp", "pull", "hold", "check", "move_out", "done", "failed")
-
-
-@dataclasses.dataclass(frozen=True)
-class ResectionSettings:
-    """Algorithm 1's parameters; defaults are the paper's (chicken). :meth:`beef` is the
-    paper's variant for tougher tissue."""
-
-    touch_Fp_N: float = param(-0.05, hi=0.0, unit="N", doc="touch threshold (pushing < 0)")
-    Fg_target_N: float = param(0.3, lo=0.0, lo_open=True, unit="N")
-    Fp0_N: float = param(0.25, lo=0.0, lo_open=True, unit="N", doc="first pull target")
-    rho: float = param(0.8, lo=0.0, lo_open=True, hi=1.0, hi_open=True, doc="target reduction")
-    dp_inc_max_mm: float = param(20.0, lo=0.0, lo_open=True, unit="mm")
-    dp_tot_max_mm: float = param(30.0, lo=0.0, lo_open=True, unit="mm")
-    cutoff_Fp_N: float = param(0.05, lo=0.0, lo_open=True, unit="N")
-    reach_tol: float = param(0.05, lo=0.0, hi=0.5, doc="a force reached within this fraction")
-    limit_tol_mm: float = param(0.1, lo=0.0, hi=5.0, unit="mm", doc="a pull limit reached within")
-    approach_mm_s: float = param(1.0, lo=0.0, lo_open=True, unit="mm/s")
-    approach_max_mm: float = param(10.0, lo=0.0, lo_open=True, unit="mm", doc="give up after")
-    distance_per_cut_mm: float = param(10.0, lo=0.0, lo_open=True, unit="mm")
-    distance_mm_s: float = param(4.0, lo=0.0, lo_open=True, unit="mm/s")
-    max_extra_cuts: int = param(3, lo=0, hi=100)
-    move_out_mm: float = param(5.0, lo=0.0, unit="mm")
-    move_out_mm_s: float = param(2.0, lo=0.0, lo_open=True, unit="mm/s")
-
-    def __post_init__(self) -> None:
-        validate(self)
-        if self.cutoff_Fp_N >= self.Fp0_N:
-            raise SettingsError(
-                f"ResectionSettings: cutoff_Fp_N = {self.cutoff_Fp_N} must be below "
-                f"Fp0_N = {self.Fp0_N}"
-            )
-        if self.dp_inc_max_mm > self.dp_tot_max_mm:
-            raise SettingsError("ResectionSettings: dp_inc_max_mm exceeds dp_tot_max_mm")
-
-    @staticmethod
-    def beef() -> ResectionSettings:
-        return ResectionSettings(Fp0_N=0.3, rho=0.9, Fg_target_N=0.35)
-
-    @staticmethod
-    def for_tissue(name: str) -> ResectionSettings:
-        return ResectionSettings.beef() if name == "beef" else ResectionSettings()
-
-
-@dataclasses.dataclass(frozen=True)
-class Strategy:
-    controller: str  # make_controller name
-    pull_mode: str  # the controller's mode while pulling
-    # while holding for a cut: "still" (both drivers stopped), "grasp" (Mode I; the lower
-    # driver compensates, so the jaws stay put) or "follow" (joint mode with the F_p target
-    # following the estimate: F_g kept, F_p not restored, so the MPC does not pull on)
-    hold_mode: str
-    by_distance: bool = False
-
-
-#: The strategies compared: the paper's three variants and the two MPCs.
-STRATEGIES = {
-    "distance": Strategy("pid", "grasp", "grasp", by_distance=True),
-    "pid-locked": Strategy("pid", "pull", "still"),
-    "pid-decoupled": Strategy("pid", "joint", "grasp"),
-    "mpc": Strategy("mpc", "joint", "follow"),
-    "mpc-adaptive": Strategy("mpc-adaptive", "joint", "follow"),
-}
+from traction.resection.settings import STRATEGIES, ResectionSettings, Strategy
+from traction.settings import to_dict
 
 
 class LiveSchedule:
@@ -149,65 +54,6 @@ class Operator(Protocol):
 
     def is_cut_off(self, t: float, machine: Resection) -> bool | None:
         """Called every period in ``check``: True/False when decided, None while asking."""
-
-
-class SimulatedOperator:
-    """The surgeon in simulation: starts a cut ``reaction_s`` after the hold begins, reports
-    it when the plant's cut ends, and judges 'cut off' from the plant's truth."""
-
-    def __init__(self, plant, reaction_s: float = 0.8) -> None:
-        self.plant, self.reaction_s = plant, reaction_s
-        self._started = False
-
-    def cut(self, t: float, machine: Resection) -> bool:
-        if not self._started and self.plant.cut_off:
-            return True  # nothing left to cut: the surgeon says so at once
-        if not self._started:
-            if t - machine.state_since >= self.reaction_s and not self.plant.cut_off:
-                self.plant.begin_cut()
-                self._started = True
-            return False
-        if self.plant.cutting:
-            return False
-        self._started = False
-        return True
-
-    def is_cut_off(self, t: float, machine: Resection) -> bool | None:
-        return bool(self.plant.cut_off)
-
-
-class TerminalOperator:
-    """A person at the terminal: Enter after each cut; y/n at the check. Polls stdin without
-    blocking, so the loop keeps its period while waiting."""
-
-    def __init__(self, stream=None, out=None) -> None:
-        self.stream = stream or sys.stdin
-        self.out = out or sys.stderr
-        self._prompted: str | None = None
-
-    def _line(self) -> str | None:
-        ready, _, _ = select.select([self.stream], [], [], 0.0)
-        return self.stream.readline().strip().lower() if ready else None
-
-    def _prompt(self, key: str, text: str) -> None:
-        if self._prompted != key:
-            print(text, file=self.out, flush=True)
-            self._prompted = key
-
-    def cut(self, t: float, machine: Resection) -> bool:
-        self._prompt(f"cut{machine.cuts}", f"[t={t:.1f} s] holding: cut, then press Enter")
-        if self._line() is None:
-            return False
-        self._prompted = None
-        return True
-
-    def is_cut_off(self, t: float, machine: Resection) -> bool | None:
-        self._prompt(f"check{machine.cuts}", f"[t={t:.1f} s] F_p below cutoff: cut off? [y/n]")
-        ans = self._line()
-        if ans is None:
-            return None
-        self._prompted = None
-        return ans.startswith("y")
 
 
 class Resection(Controller):
