@@ -151,3 +151,45 @@ def test_codegen_builds_for_the_lab_files_limits(tmp_path, capsys):
     rc = main(["codegen", "--config", str(cfg), "--period", "0.002", "--out", str(gen)])
     msg = one_error_line(capsys, rc)
     assert "0.002" in msg and "0.01" in msg
+
+
+def test_a_lab_file_reaches_every_run_of_a_study_under_the_studys_own(tmp_path, capsys):
+    """study|compare --config: the file's settings in every run, the study's own winning (its
+    theta, its campaign limits); [run], [reference] and a [plant] preset do not apply."""
+    from traction.rig import assemble
+    from traction.studies import get_study
+    from traction.studies.base import with_lab
+    from traction.studies.resection import specs as resection_specs
+
+    cfg = tmp_path / "lab.toml"
+    cfg.write_text(
+        "[plant]\nforceps.theta_deg = 10.0\ncamera.latency_s = 0.05\n[pid]\nkp1 = 12.0\n"
+        "[supervisor]\nFg_max_N = 0.9\n[estimator]\nname = 'observer'\nr_mm2 = 2.0e-5\n"
+        "[resection]\nrho = 0.7\n"
+    )
+    from traction.lab import for_studies
+
+    tables = for_studies(cfg)
+    step = with_lab(get_study("step").specs("pid", str(tmp_path)), tables)
+    rig = assemble(step[0].rig_spec())
+    assert rig.controller.settings.kp1 == 12.0 and rig.supervisor.settings.Fg_max_N == 0.9
+    assert rig.settings.camera.latency_s == 0.05
+    assert rig.settings.forceps.theta_deg == step[0].theta_deg != 10.0  # the study's theta
+    faults = with_lab(get_study("faults").specs("pid+observer", str(tmp_path)), tables)
+    fs = faults[0].rig_spec()
+    assert fs.estimator_settings == {"r_mm2": 2.0e-5} and fs.supervisor["Fg_max_N"] == 0.9
+    res = with_lab(resection_specs(1, ("chicken",), ("mpc",)), tables)[0]
+    assert res.lab["resection"] == {"rho": 0.7}
+    from traction.lab import apply
+    from traction.rig import RigSpec
+
+    machine = assemble(apply(RigSpec(plant="chicken", resection="mpc"), res.lab)).controller
+    assert machine.settings.rho == 0.7 and machine.settings.Fp0_N == 0.25  # chicken's own
+    for text, needle in (
+        ("[run]\nseed = 1\n", "[run]"),
+        ("[reference]\nprofile = 'traction'\n", "[reference]"),
+        ("[plant]\npreset = 'beef'\n", "preset"),
+    ):
+        cfg.write_text(text)
+        rc = main(["study", "step", "--config", str(cfg), "--out", str(tmp_path / "s")])
+        assert needle in one_error_line(capsys, rc)

@@ -233,4 +233,63 @@ def spec(data: Mapping[str, Any]):
     return RigSpec(**fields)
 
 
-__all__ = ["RUN_KEYS", "SECTIONS", "check", "load", "plant_settings", "reference", "spec"]
+def plant_overrides(settings, tables: Mapping[str, Any]):
+    """``settings`` with the [plant] table's fields (not its preset: a study runs its own)."""
+    plant = dict(tables.get("plant", {}))
+    plant.pop("preset", None)
+    return override(settings, plant, "plant") if plant else settings
+
+
+def apply(spec, tables: Mapping[str, Any]):
+    """A study's run with a lab file's tables under the study's own settings: [pid], [mpc]
+    and [supervisor] fields, [estimator]'s settings where the run uses that estimator,
+    [resection]'s on a resection ([plant]: :func:`plant_overrides`, applied by the study
+    before its own overrides). The study's own settings win: they are its experiment."""
+    if not tables:
+        return spec
+    est = dict(tables.get("estimator", {}))
+    name = est.pop("name", None)
+    res = dict(tables.get("resection", {}))
+    res.pop("strategy", None)
+    changes: dict[str, Any] = {
+        "pid": {**tables.get("pid", {}), **spec.pid},
+        "mpc": {**tables.get("mpc", {}), **spec.mpc},
+        "supervisor": {**tables.get("supervisor", {}), **spec.supervisor},
+        "resection_settings": {**res, **spec.resection_settings},
+    }
+    if name is not None and spec.pair()[1] == name:
+        changes["estimator_settings"] = {**est, **spec.estimator_settings}
+    return spec.replace(**changes)
+
+
+def for_studies(path) -> dict[str, dict[str, Any]]:
+    """A lab file for ``traction study|compare --config``: checked; its [run] and [reference]
+    are refused (a study defines its own runs and targets)."""
+    tables = load(path)
+    if "preset" in tables.get("plant", {}):
+        raise SettingsError(
+            f"{path}: [plant] preset does not apply to a study (it runs its own presets; "
+            "--preset NAME runs it on another)"
+        )
+    extra = sorted(set(tables) & {"run", "reference"})
+    if extra:
+        raise SettingsError(
+            f"{path}: {', '.join(f'[{t}]' for t in extra)} do not apply to a study (it sets its "
+            "own runs and targets); the studies use [plant] [pid] [mpc] [estimator] "
+            "[supervisor] [resection]"
+        )
+    return tables
+
+
+__all__ = [
+    "RUN_KEYS",
+    "SECTIONS",
+    "apply",
+    "check",
+    "for_studies",
+    "load",
+    "plant_overrides",
+    "plant_settings",
+    "reference",
+    "spec",
+]

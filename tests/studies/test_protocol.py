@@ -112,7 +112,7 @@ def test_traction_study_dispatches_through_the_registry(toy, tmp_path, monkeypat
     argv = ["study", "step", "--seeds", "4", "--out", str(tmp_path), "--quiet", "--workers", "1"]
     args = parser.parse_args(argv)
     args.name = "toy"  # the parser's choices are its own: the dispatch is the registry's
-    assert cli.cmd_study(args) == 0
+    assert args.func(args) == 0
     out = capsys.readouterr().out
     assert out == f"study toy: 4 runs -> {tmp_path / 'summary.json'}\n"
 

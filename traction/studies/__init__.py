@@ -27,7 +27,7 @@ from traction.studies import (
     step,
     traction_profile,
 )
-from traction.studies.base import RunSpec, run_specs
+from traction.studies.base import RunSpec, run_specs, with_lab
 from traction.studies.protocol import RunStudy, Study
 
 #: every study, by name (``traction study NAME``), in the order compare runs and reports them
@@ -88,7 +88,8 @@ def run_study(
         Where the runs go (e.g. a Dask client's), instead of a local process pool.
     **options
         The study's own (``Study.specs``); ``preset=NAME`` runs a study of closed-loop runs
-        on another plant preset.
+        on another plant preset; ``lab=TABLES`` (``traction.lab.for_studies``) gives every
+        run a lab file's settings, under the study's own.
 
     Returns
     -------
@@ -97,7 +98,8 @@ def run_study(
     """
     study = get_study(name)
     out = Path(out)
-    specs = study.specs(controller, str(out), **options)
+    lab = options.pop("lab", None)
+    specs = with_lab(study.specs(controller, str(out), **options), lab)
     desc = f"{name} ({controller})" if study.per_controller else name
     results = run_specs(specs, workers, progress, desc=desc, executor=executor)
     return study.summarize(controller, results, out)

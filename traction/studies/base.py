@@ -22,6 +22,8 @@ import numpy as np
 
 from traction.control.modes import ModeSchedule
 from traction.io import SimulatedPlant, preset
+from traction.lab import apply as lab_apply
+from traction.lab import plant_overrides as lab_plant
 from traction.metrics import run_metrics
 from traction.model.params import ModelParams
 from traction.reference import Reference, Scaled
@@ -90,13 +92,16 @@ class RunSpec:
     out_dir: str | None = None
     estimator: str | None = None  # default: the controller's own (control.default_estimator)
     controller_options: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: a lab settings file's tables (traction.lab): the lab's defaults under the study's own
+    lab: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def run(self) -> dict[str, Any]:
         """Execute this run (in any process): its result dict."""
         return execute_run(self)
 
     def plant_settings(self):
-        s = preset(self.preset)
+        """The preset, the lab file's [plant] fields, the study's own overrides, theta."""
+        s = lab_plant(preset(self.preset), self.lab)
         s = override(s, self.plant_overrides, "plant") if self.plant_overrides else s
         return override(s, {"forceps": {"theta_deg": self.theta_deg}}, "plant")
 
@@ -114,7 +119,7 @@ class RunSpec:
 
     def rig_spec(self) -> RigSpec:
         """The run as the composition root takes it (``controller`` may be a pair)."""
-        return RigSpec(
+        spec = RigSpec(
             plant=self.plant_settings(),
             controller=self.controller,
             estimator=self.estimator,
@@ -124,12 +129,25 @@ class RunSpec:
             schedule=self.schedule,
             model=self.model(),
         )
+        return lab_apply(spec, self.lab)
 
 
 #: a study's pull on a tissue preset stays below this fraction of the grip at its F_g*: the
 #: true F_g lags its target and falls with F_p (the coupling: up to 0.12 N on the paper's
 #: hardware), and the grip falls with it
 GRIP_MARGIN = 0.5
+
+
+def with_lab(specs: Sequence[Any], lab: dict[str, Any] | None) -> list[Any]:
+    """The specs with a lab file's tables (every spec type has a ``lab`` field)."""
+    if not lab:
+        return list(specs)
+    out = []
+    for s in specs:
+        if not hasattr(s, "lab"):
+            raise ValueError(f"{type(s).__name__} takes no lab settings file")
+        out.append(dataclasses.replace(s, lab=dict(lab)))
+    return out
 
 
 def fit_to_grip(spec: RunSpec, margin: float = GRIP_MARGIN) -> RunSpec:

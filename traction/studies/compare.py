@@ -22,7 +22,7 @@ from typing import Any
 from traction._version import __version__
 from traction.control.pairs import pair_name, parse_pair
 from traction.studies import REGISTRY, get_study, resection
-from traction.studies.base import default_workers, run_specs
+from traction.studies.base import default_workers, run_specs, with_lab
 from traction.studies.targets import (  # noqa: F401 (importable from here too)
     ADAPTIVE,
     BASELINE,
@@ -68,6 +68,7 @@ def compare(
     options: dict[str, dict[str, Any]] | None = None,
     resection_seeds: int = resection.DEFAULT_SEEDS,
     executor=None,
+    lab: dict[str, Any] | None = None,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """Run the studies (default: every one with ``in_compare``) for the controllers (pairs
     ``CONTROLLER+ESTIMATOR`` or bare controller names), ``options[STUDY]`` given to each;
@@ -75,7 +76,8 @@ def compare(
     resection: every strategy built on their controllers, ``resection_seeds`` seeds per
     tissue). Write the report; return summaries[study][name] with the names as given (and
     summaries[study] = its summary for a study run once). All runs go through one pool
-    (``executor``, or a local process pool)."""
+    (``executor``, or a local process pool). ``lab``: a lab file's tables
+    (``traction.lab.for_studies``), the lab's defaults under every study's own settings."""
     out = Path(out)
     controllers = list(check_controllers(controllers))  # a bad pair fails before any run
     names = list(studies or [n for n, s in REGISTRY.items() if s.in_compare])
@@ -97,6 +99,7 @@ def compare(
             specs = study.specs(None, str(folder), **opts)
             if specs:  # none (no strategy for these controllers): nothing to summarize
                 jobs.append((study, None, folder, specs))
+    jobs = [(st, c, f, with_lab(specs, lab)) for st, c, f, specs in jobs]
     flat = [s for *_, specs in jobs for s in specs]
     clock = _Clock()
     results = run_specs(flat, workers, progress, desc="compare", executor=executor)

@@ -127,8 +127,9 @@ def execute(spec) -> dict[str, Any]:
     if sc.onset_s is not None:
         t_fault = sc.onset_s[1 if short else 0]
     duration = tm["duration"]  # the serial runs too: long enough to fault during the pull
+    rs = spec.rig_spec()  # the campaign's limits over a lab file's
     rig = assemble(
-        spec.rig_spec().replace(supervisor={"Fg_max_N": FG_MAX_N, "Fp_max_N": FP_MAX_N}),
+        rs.replace(supervisor={**rs.supervisor, "Fg_max_N": FG_MAX_N, "Fp_max_N": FP_MAX_N}),
         plant=_NoPlant(spec.plant_settings().period_s),  # each scenario opens its own
     )
     settings, est, sup = rig.settings, rig.estimator, rig.supervisor

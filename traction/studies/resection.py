@@ -35,6 +35,8 @@ import numpy as np
 from traction.control.pairs import parse_pair
 from traction.io.bridge import BridgePlant, BridgeSettings
 from traction.io.sim_settings import preset
+from traction.lab import apply as lab_apply
+from traction.lab import plant_overrides as lab_plant
 from traction.resection import STRATEGIES
 from traction.rig import RigSpec, assemble
 from traction.studies.base import fmt, limit_check, run_specs
@@ -67,6 +69,8 @@ class ResectionSpec:
     estimator: str = "observer"
     out_dir: str | None = None
     keep_trace: bool = False
+    #: a lab settings file's tables (traction.lab): the lab's defaults under the study's own
+    lab: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def label(self) -> str:
@@ -77,15 +81,16 @@ class ResectionSpec:
 
 
 def execute(spec: ResectionSpec) -> dict[str, Any]:
+    settings = lab_plant(preset(spec.tissue), spec.lab)
+    rs = RigSpec(
+        plant=settings,
+        estimator=spec.estimator,
+        resection=spec.strategy,
+        duration_s=spec.max_duration_s,
+        seed=spec.seed,
+    )
     rig = assemble(
-        RigSpec(
-            plant=spec.tissue,
-            estimator=spec.estimator,
-            resection=spec.strategy,
-            duration_s=spec.max_duration_s,
-            seed=spec.seed,
-        ),
-        plant=BridgePlant(preset(spec.tissue), BridgeSettings(), seed=spec.seed),
+        lab_apply(rs, spec.lab), plant=BridgePlant(settings, BridgeSettings(), seed=spec.seed)
     )
     plant, machine, settings = rig.plant, rig.controller, rig.settings
     rs = machine.settings

@@ -1,0 +1,179 @@
+"""The command line's settings: a run's spec from ``--from``, ``--config`` and the flags."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from traction.settings import SettingsError, override
+
+
+class _DefaultPreset(str):
+    """``--preset``'s default, told apart from the same name given on the command line."""
+
+
+def _config(args: argparse.Namespace) -> dict:
+    """The ``--config`` lab settings file (read and checked once: traction.lab)."""
+    if not getattr(args, "config", None):
+        return {}
+    if getattr(args, "_config_data", None) is None:
+        import traction.lab as lab
+
+        args._config_data = lab.load(args.config)
+    return args._config_data
+
+
+def _from_run(args: argparse.Namespace):
+    """``--from RUN_DIR``: the spec its ``meta.json`` recorded (``"rig"``), or None."""
+    run_dir = getattr(args, "from_run", None)
+    if not run_dir:
+        return None
+    from traction.rig import RigSpec
+
+    meta = Path(run_dir) / "meta.json"
+    try:
+        data = json.loads(meta.read_text())
+    except OSError as exc:
+        raise SettingsError(f"--from {run_dir}: cannot read {meta}: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise SettingsError(f"--from {run_dir}: {meta} is not valid JSON ({exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("rig"), dict):
+        raise SettingsError(
+            f'--from {run_dir}: {meta} records no run spec ("rig"): a log from before '
+            "traction recorded its settings cannot be repeated"
+        )
+    try:
+        return RigSpec.from_dict(data["rig"])
+    except (SettingsError, ValueError, TypeError, KeyError) as exc:
+        raise SettingsError(f"--from {run_dir}: {meta}: {exc}") from None
+
+
+def _plant_settings(args: argparse.Namespace, base=None):
+    """The plant's settings: ``base`` (a ``--from`` run's) or the ``--config`` [plant] table
+    on its preset, then the flags given (--preset, --theta, --paper-model, --rate)."""
+    from traction.io.sim_settings import preset
+
+    explicit = not isinstance(args.preset, _DefaultPreset)
+    if base is not None:
+        if explicit:
+            raise SettingsError(f"--preset {args.preset} with --from: the run's plant is its own")
+        settings = base
+    else:
+        table = dict(_config(args).get("plant", {}))
+        want = table.pop("preset", None)
+        if want is not None and explicit and args.preset != want:
+            raise SettingsError(
+                f"{args.config}: [plant] preset = {want!r} but --preset {args.preset}: give one"
+            )
+        settings = preset(want or args.preset)
+        if table:
+            settings = override(settings, table, "plant")
+    if args.theta is not None:
+        settings = override(settings, {"forceps": {"theta_deg": args.theta}}, "plant")
+    if getattr(args, "paper_model", False):
+        settings = settings.paper_model()
+    rate = getattr(args, "rate", None)
+    if rate is not None:
+        if not rate > 0:
+            raise ValueError(f"--rate {rate}: must be a positive loop rate in Hz")
+        settings = override(settings, {"period_s": 1.0 / rate}, "plant")
+    return settings
+
+
+def _supervisor_table(args: argparse.Namespace, base: dict | None = None) -> dict:
+    """The supervisor's settings: ``base`` (the file's or the run's), then the
+    ``--Fg-max``/``--Fp-max`` flags (they win), checked now: before any run or port."""
+    from traction.supervisor import SupervisorSettings
+
+    table = dict(base or {})
+    for flag, key in (("Fg_max", "Fg_max_N"), ("Fp_max", "Fp_max_N")):
+        value = getattr(args, flag, None)
+        if value is not None:
+            try:
+                override(SupervisorSettings(), {key: value}, "supervisor")
+            except SettingsError as exc:
+                raise SettingsError(f"--{flag.replace('_', '-')} {value}: {exc}") from None
+            table[key] = value
+    return table
+
+
+def _spec(args: argparse.Namespace):
+    """The run's :class:`~traction.rig.RigSpec`: ``--from RUN_DIR``'s, else the ``--config``
+    file's (traction.lab), else the defaults; then every flag given on the command line."""
+    import traction.lab as lab
+    from traction.rig import RigSpec
+
+    base = _from_run(args)
+    if base is not None and getattr(args, "config", None):
+        raise SettingsError("give --from RUN_DIR or --config FILE, not both")
+    if base is None:
+        base = lab.spec(_config(args)) if getattr(args, "config", None) else RigSpec()
+        plant = _plant_settings(args)
+    else:
+        plant = _plant_settings(args, base.plant_settings())
+    changes: dict = {"plant": plant, "supervisor": _supervisor_table(args, base.supervisor)}
+    for flag, key in (("controller", "controller"), ("seed", "seed"), ("duration", "duration_s")):
+        if getattr(args, flag, None) is not None:
+            changes[key] = getattr(args, flag)
+    if getattr(args, "profile", None) is not None:
+        if args.profile.endswith(".csv"):  # one's own targets: t_s,Fg_N,Fp_N
+            from traction.reference import from_csv
+
+            changes["reference"] = from_csv(args.profile)
+        else:
+            changes["reference"] = args.profile
+    if getattr(args, "resection", None):
+        changes["resection"] = args.resection
+    mpc = _mpc_overrides(args)
+    spec = base.replace(**changes)
+    ctrl = spec.pair()[0]  # an unknown controller, estimator or strategy: an error now
+    if mpc:
+        if ctrl not in ("mpc", "mpc-adaptive"):
+            raise ValueError(f"MPC settings {sorted(mpc)} given for controller {ctrl!r}")
+        spec = spec.replace(mpc={**base.mpc, **mpc})
+    return spec
+
+
+def _check_duration(args: argparse.Namespace, settings, d=None) -> None:
+    d = getattr(args, "duration", None) if d is None else d
+    if d is not None and not d >= settings.period_s:
+        raise ValueError(
+            f"--duration {d}: must be at least one control period ({settings.period_s} s)"
+        )
+
+
+def _mpc_overrides(args: argparse.Namespace) -> dict:
+    """MPC settings from the command line (only those given)."""
+    out = {}
+    if getattr(args, "solver", None):
+        out["solver"] = args.solver
+        if args.solver == "generated":
+            out["generated_dir"] = args.generated
+    if getattr(args, "horizon", None) is not None:
+        out["horizon"] = args.horizon
+    if getattr(args, "prediction_dt", None) is not None:
+        out["prediction_dt_s"] = args.prediction_dt
+    return out
+
+
+def _profile_arg(text: str) -> str:
+    """argparse type: a named profile or a CSV file of knots (read when the spec is made)."""
+    from traction.reference import PROFILES
+
+    if text in PROFILES or text.endswith(".csv"):
+        return text
+    raise argparse.ArgumentTypeError(
+        f"unknown profile {text!r}; known: {sorted(PROFILES)}, or a FILE.csv (t_s,Fg_N,Fp_N)"
+    )
+
+
+def _pair_arg(text: str) -> str:
+    """argparse type: a controller or a CONTROLLER+ESTIMATOR pair, checked."""
+    from traction.control.pairs import parse_pair
+
+    try:
+        parse_pair(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text

@@ -1,0 +1,255 @@
+"""``traction simulate`` and ``traction run``: one assembled run, streamed, plotted, summarized."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from traction.cli.config import _check_duration, _spec
+
+
+def _save_tail(log) -> str:
+    """Where the rows and events still in memory went, when ``--out`` failed."""
+    import tempfile
+
+    try:
+        where = log.save(tempfile.mkdtemp(prefix="traction-log-tail-"))
+    except OSError as exc:
+        n, m = len(log), len(log.events)
+        return f"the {n} rows and {m} events in memory could not be saved ({exc})"
+    return f"the last {len(log)} rows and {len(log.events)} events in memory were saved to {where}"
+
+
+def _run_and_report(args, spec, plant) -> int:
+    """The closed loop of ``simulate`` and ``run``: assemble ``spec`` on ``plant``
+    (traction.rig), stream the log to ``--out``, plot it, report; a failure keeps the partial
+    log (exit 1), Ctrl-C too (exit 130), SIGTERM too (exit 143); each way the plant is closed
+    (a device gets its STOP)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return _run_and_report_inner(args, spec, plant)
+    from traction.loop import sigterm_handler
+
+    previous = signal.signal(signal.SIGTERM, sigterm_handler)
+    try:
+        return _run_and_report_inner(args, spec, plant)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run_and_report_inner(args, spec, plant) -> int:
+    from traction.loop import LoopError, Terminated
+    from traction.rig import assemble
+
+    try:
+        rig = assemble(spec, plant=plant)
+    except BaseException:
+        plant.close()  # a device gets its STOP before the error is reported
+        raise
+    for note in rig.notes:
+        print(f"note: {note}", file=sys.stderr)
+    settings = rig.settings
+    overrides = dict(spec.mpc)
+    what = f"resection ({spec.resection})" if spec.resection else _ref_name(spec.reference)
+    out = Path(args.out)
+
+    def progress(frac: float) -> None:
+        if sys.stderr.isatty():
+            print(f"\r  running {what}: {100 * frac:5.1f} %", end="", file=sys.stderr)
+
+    meta = {"profile": what, "command": sys.argv}
+    pacer = None
+    if getattr(args, "realtime", False):
+        from traction.realtime import Pacer, RealtimeSettings
+
+        pacer = Pacer(
+            RealtimeSettings(
+                rate_hz=1.0 / settings.period_s,
+                clock=args.clock,
+                **({} if args.spin_us is None else {"spin_s": args.spin_us * 1e-6}),
+                cpu=args.cpu,
+                fifo_priority=args.fifo,
+                yield_gil=getattr(plant, "paced", None) is not None,  # a serial reader thread
+            )
+        )
+        meta["realtime"] = dataclasses.asdict(pacer.s)
+    try:
+        with plant:
+            log = rig.run(out_dir=out, progress=progress, pacer=pacer, meta=meta)
+    except LoopError as exc:
+        if exc.write_error is not None:
+            print(
+                f"\ntraction: error: {exc}; the run was stopped and the plant closed; "
+                f"{_save_tail(exc.runlog)}",
+                file=sys.stderr,
+            )
+            return 1
+        print(f"\ntraction: error: {exc}; partial log written to {out}", file=sys.stderr)
+        _write_timing(pacer, out)
+        return 1
+    except Terminated:
+        print(
+            f"\nterminated (SIGTERM); the plant was closed; the log so far is in {out}",
+            file=sys.stderr,
+        )
+        _write_timing(pacer, out)
+        return 143
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; the log so far is in {out}", file=sys.stderr)
+        _write_timing(pacer, out)
+        return 130
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
+    try:
+        log.write_parquet(out)
+        log.plot(out / "run.png")
+    except OSError as exc:
+        print(
+            f"traction: error: the run ended ({log.meta.get('status')}) and its log "
+            f"(run.csv, events.csv, meta.json) is complete in {out}, but writing the "
+            f"parquet/figure failed: {exc}",
+            file=sys.stderr,
+        )
+        return 1
+    events = [e for e in log.events if not e.kind.endswith(("_cleared", "clip_end"))]
+    print(
+        f"wrote {out / 'run.csv'} ({len(log)} rows), {out / 'events.csv'} "
+        f"({len(log.events)} events), {out / 'meta.json'}, {out / 'run.png'}"
+    )
+    for e in events[:10]:
+        print(f"  event t={e.time_s:7.3f} s  {e.kind}: {e.message}")
+    if len(events) > 10:
+        print(f"  ... {len(events) - 10} more in events.csv")
+    try:
+        print("\n".join(_run_summary(log, out)))
+    except OSError as exc:
+        print(f"traction: error: writing {out / 'summary.json'} failed: {exc}", file=sys.stderr)
+        return 1
+    counters = getattr(plant, "counters", None)
+    if counters is not None:
+        print(f"link: {counters}, decoder errors {plant.decoder.errors}")
+    if pacer is not None:
+        try:
+            summary = pacer.write(out)
+        except OSError as exc:
+            print(
+                f"traction: error: writing the timing report to {out} failed: {exc}",
+                file=sys.stderr,
+            )
+            return 1
+        print(
+            f"\nreal-time loop: {summary['cycles']} cycles at {summary['rate_hz']:g} Hz on the "
+            f"{summary['clock']} clock; controller {rig.spec.pair()[0]}"
+            + (f" ({overrides})" if overrides else "")
+        )
+        print(pacer.table(summary))
+        if summary["deadline_misses"] is not None:
+            print(
+                f"deadline misses: {summary['deadline_misses']} of {summary['cycles']} "
+                f"({100 * summary['miss_rate']:.3f} %)"
+            )
+        for k, v in summary["process"].items():
+            print(f"  {k}: {v}")
+        print(f"timing: {out / 'timing.csv'}, {out / 'timing.json'}, {out / 'timing.png'}")
+    return 0
+
+
+def _write_timing(pacer, out: Path) -> None:
+    """The timing report of a run that ended early, where it can be written."""
+    if pacer is None:
+        return
+    try:
+        pacer.write(out)
+    except OSError as exc:
+        print(f"traction: error: writing the timing report failed: {exc}", file=sys.stderr)
+
+
+def _ref_name(ref) -> str:
+    return ref if isinstance(ref, str) else ref.describe().get("name", type(ref).__name__)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from traction.rig import open_plant
+
+    spec = _spec(args)
+    _check_duration(args, spec.plant_settings(), spec.duration_s)
+    return _run_and_report(args, spec, open_plant(spec))
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from traction.io.serial_plant import SerialLinkError, SerialPlant
+    from traction.rig import open_plant
+
+    spec = _spec(args)  # every setting checked before the port opens
+    settings = spec.plant_settings()
+    _check_duration(args, settings, spec.duration_s)
+    if args.plant == "sim":  # a resection: the bridge tissue, cut by the simulated operator
+        return _run_and_report(args, spec, open_plant(spec))
+    if not args.port:
+        raise ValueError("--plant serial needs --port PATH (the device or emulator path)")
+    try:
+        plant = SerialPlant(
+            args.port,
+            period_s=settings.period_s,
+            baudrate=args.baud,
+            watchdog_ms=args.watchdog_ms,
+            lockstep=args.lockstep,
+            reconnect_s=args.reconnect,
+        )
+    except SerialLinkError as exc:
+        print(f"traction: error: {exc}", file=sys.stderr)
+        return 2
+    # the device's HELLO sets the limits (capped by the configured) and the spring: rig.assemble
+    return _run_and_report(args, spec, plant)
+
+
+def _run_summary(log, out: Path) -> list[str]:
+    """The run's errors (whole run), peaks, fallbacks and tissue outcome: printed, and written
+    to ``out/summary.json`` for scripts."""
+    import numpy as np
+
+    from traction.metrics import run_metrics
+    from traction.studies.base import solver_steps, tissue_outcomes
+
+    m = run_metrics(log.columns)
+    lost = tissue_outcomes(log.events)
+    peaks = {}
+    for f in ("Fg", "Fp"):
+        col = np.asarray(log[f"{f}_true_N"], dtype=float)
+        peaks[f"{f}_true_max_N"] = float(np.nanmax(col)) if np.isfinite(col).any() else None
+    summary = {
+        **m,
+        **peaks,
+        **solver_steps(log["ctrl_status"]),
+        **lost,
+        "events": len(log.events),
+        "status": log.meta.get("status"),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    lines = ["errors over the run (N; tracking = F* - F^e, true = F* - F_true):"]
+    for f, name in (("Fg", "F_g"), ("Fp", "F_p")):
+        t, tt = m[f]["tracking"], m[f].get("tracking_true")
+        line = f"  {name}: tracking rms/max {_f(t['rms'])}/{_f(t['max'])}"
+        if tt and tt["rms"] is not None:
+            line += f", true rms/max {_f(tt['rms'])}/{_f(tt['max'])}"
+        lines.append(line)
+    lost_text = ", ".join(f"{k} {v}" for k, v in lost.items())
+    peak_text = ", ".join(
+        f"true {f} max {v:.3f} N"
+        for f, v in (("F_g", peaks["Fg_true_max_N"]), ("F_p", peaks["Fp_true_max_N"]))
+        if v is not None
+    )
+    lines.append(
+        f"  {peak_text + '; ' if peak_text else ''}fallback steps {summary['fallback_steps']}; "
+        f"tissue: {lost_text} -> {out / 'summary.json'}"
+    )
+    return lines
+
+
+def _f(v) -> str:
+    return "-" if v is None else f"{v:.4f}"
