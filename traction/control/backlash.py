@@ -23,9 +23,8 @@ import math
 import numbers
 from typing import Any
 
+from traction.contracts import Command, Estimate
 from traction.control.base import Controller, Wrapper
-from traction.estimation.paper import Estimate
-from traction.io.interface import Command
 from traction.reference import Reference
 
 

@@ -12,9 +12,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from traction.contracts import Command, Estimate
 from traction.control.base import Controller
-from traction.estimation.paper import Estimate
-from traction.io.interface import Command
 from traction.model.geometry import grasp_ratio
 from traction.model.params import ModelParams
 from traction.reference import Reference

@@ -36,10 +36,9 @@ import dataclasses
 import math
 from typing import Any
 
+from traction.contracts import Command, Estimate
 from traction.control.base import Controller
 from traction.control.modes import ModeSchedule, check_mode
-from traction.estimation.paper import Estimate
-from traction.io.interface import Command
 from traction.model.geometry import gain_schedule
 from traction.model.params import ModelParams
 from traction.reference import Reference

@@ -8,10 +8,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from traction.contracts import Command, Estimate, Event
 from traction.control.base import Controller
 from traction.control.modes import check_mode
-from traction.estimation.paper import Estimate
-from traction.io.interface import Command, Event
 from traction.reference import Reference
 from traction.resection.settings import STRATEGIES, ResectionSettings, Strategy
 from traction.settings import to_dict
