@@ -85,6 +85,11 @@ def test_the_example_lab_file_loads_runs_and_repeats_bit_for_bit(tmp_path, capsy
         ("[reference]\ntimes_s = [1, 0]\nFg_N = [0, 0]\nFp_N = [0, 0]\n", ["increase"]),
         ("[reference]\ncsv = 'missing.csv'\n", ["missing.csv"]),
         ("plant = 3\n", ["[plant] must be a table"]),
+        ("[realtime]\nenabled = 1\n", ["realtime", "enabled = 1", "true or false"]),
+        ("[realtime]\nrate_hz = 500.0\n", ["realtime", "rate_hz", "period_s"]),
+        ("[realtime]\nfifo_priority = 120\n", ["realtime", "fifo_priority = 120", "<= 99"]),
+        ("[serial]\nbaud = 'fast'\n", ["serial", "baud = 'fast'", "whole number"]),
+        ("[serial]\nparity = 'E'\n", ["serial", "parity", "known"]),
         ("[pid\n", ["not valid TOML"]),
     ],
 )
@@ -100,6 +105,19 @@ def test_a_bad_lab_file_is_one_line_naming_file_table_field_value(tmp_path, caps
     rc = main(["simulate", "--config", str(cfg), "--out", str(tmp_path / "x")])
     assert one_error_line(capsys, rc) == f"traction: error: {msg}"
     assert not (tmp_path / "x" / "run.csv").exists()
+
+
+def test_the_real_time_runner_from_the_file_flags_winning(tmp_path):
+    cfg = tmp_path / "lab.toml"
+    cfg.write_text("[plant]\nperiod_s = 0.002\n[realtime]\nenabled = true\nclock = 'sim'\n")
+    out = tmp_path / "rt"
+    assert main(["run", "--config", str(cfg), "--duration", "0.2", "--out", str(out)]) == 0
+    timing = json.loads((out / "timing.json").read_text())
+    assert (timing["rate_hz"], timing["clock"], timing["cycles"]) == (500.0, "sim", 100)
+    assert json.loads((out / "meta.json").read_text())["realtime"]["clock"] == "sim"
+    off = tmp_path / "off"  # simulate runs on the plant's own clock: [realtime] is run's
+    assert main(["simulate", "--config", str(cfg), "--duration", "0.2", "--out", str(off)]) == 0
+    assert not (off / "timing.json").exists()
 
 
 def test_a_period_other_than_the_plants_is_an_error_naming_both(tmp_path, capsys):

@@ -13,6 +13,11 @@
     [resection]   strategy, then ResectionSettings (over the tissue's own)
     [reference]   profile = NAME, or csv = PATH (t_s,Fg_N,Fp_N; relative to the file), or
                   knots times_s = [...], Fg_N = [...], Fp_N = [...] (name optional)
+    [realtime]    ``traction run``'s real-time runner: enabled (as --realtime), then
+                  RealtimeSettings (clock, spin_s, cpu, fifo_priority, ...; the rate is the
+                  plant's period)
+    [serial]      ``traction run --plant serial``: port, baud, watchdog_ms, lockstep,
+                  reconnect_s
 
 Every value is checked when the file is read: an unknown table or key, a wrong type or a
 value out of range is a :class:`~traction.settings.SettingsError` naming the file, the table,
@@ -28,7 +33,26 @@ from typing import Any
 
 from traction.settings import SettingsError, load_toml, override
 
-SECTIONS = ("run", "plant", "pid", "mpc", "estimator", "supervisor", "resection", "reference")
+SECTIONS = (
+    "run",
+    "plant",
+    "pid",
+    "mpc",
+    "estimator",
+    "supervisor",
+    "resection",
+    "reference",
+    "realtime",
+    "serial",
+)
+#: [serial] key -> (type, description, check)
+SERIAL_KEYS = {
+    "port": (str, "a device path", lambda v: bool(v)),
+    "baud": (int, "a whole number > 0", lambda v: v > 0),
+    "watchdog_ms": (int, "a whole number > 0, ms", lambda v: v > 0),
+    "lockstep": (bool, "true or false", lambda v: True),
+    "reconnect_s": (float, "a number >= 0, s", lambda v: math.isfinite(v) and v >= 0),
+}
 #: [run] key -> (type, description)
 RUN_KEYS = {
     "controller": (str, "a controller or a pair CONTROLLER+ESTIMATOR"),
@@ -131,6 +155,24 @@ def _check_tables(data: Mapping[str, Any], base_dir: Path | None) -> None:
         raise SettingsError(f"[resection] strategy = {strategy!r}; known: {list(STRATEGIES)}")
     override(ResectionSettings(), res, "resection")
     reference(data.get("reference", {}), base_dir)
+    rt = dict(data.get("realtime", {}))
+    enabled = rt.pop("enabled", False)
+    if not isinstance(enabled, bool):
+        raise SettingsError(f"[realtime] enabled = {enabled!r}: expected true or false")
+    if "rate_hz" in rt:
+        raise SettingsError("[realtime] rate_hz: the rate is the plant's ([plant] period_s)")
+    from traction.realtime import RealtimeSettings
+
+    override(RealtimeSettings(), rt, "realtime")
+    for key, value in data.get("serial", {}).items():
+        if key not in SERIAL_KEYS:
+            raise SettingsError(f"[serial] unknown setting {key!r}; known: {sorted(SERIAL_KEYS)}")
+        kind, text, ok = SERIAL_KEYS[key]
+        good = isinstance(value, kind) and (kind is bool or not isinstance(value, bool))
+        if kind is float:
+            good = isinstance(value, int | float) and not isinstance(value, bool)
+        if not (good and ok(value)):
+            raise SettingsError(f"[serial] {key} = {value!r}: expected {text}")
 
 
 def reference(table: Mapping[str, Any], base_dir: Path | None = None):
@@ -271,7 +313,7 @@ def for_studies(path) -> dict[str, dict[str, Any]]:
             f"{path}: [plant] preset does not apply to a study (it runs its own presets; "
             "--preset NAME runs it on another)"
         )
-    extra = sorted(set(tables) & {"run", "reference"})
+    extra = sorted(set(tables) & {"run", "reference", "realtime", "serial"})
     if extra:
         raise SettingsError(
             f"{path}: {', '.join(f'[{t}]' for t in extra)} do not apply to a study (it sets its "

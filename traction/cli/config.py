@@ -135,6 +135,45 @@ def _spec(args: argparse.Namespace):
     return spec
 
 
+def _realtime(args: argparse.Namespace, period_s: float, yield_gil: bool):
+    """The real-time runner's settings (``--realtime`` or ``[realtime] enabled``; the flags
+    win over the file's table), or None for a run on the plant's own clock."""
+    table = dict(_config(args).get("realtime", {}))
+    enabled = table.pop("enabled", False)
+    if getattr(args, "realtime", None) is not None:
+        enabled = args.realtime
+    if not enabled:
+        return None
+    from traction.realtime import RealtimeSettings
+
+    flags = {
+        "clock": getattr(args, "clock", None),
+        "cpu": getattr(args, "cpu", None),
+        "fifo_priority": getattr(args, "fifo", None),
+        "spin_s": None if getattr(args, "spin_us", None) is None else args.spin_us * 1e-6,
+    }
+    table.update({k: v for k, v in flags.items() if v is not None})
+    table.setdefault("yield_gil", yield_gil)  # a serial reader thread needs the GIL
+    return override(RealtimeSettings(rate_hz=1.0 / period_s), table, "realtime")
+
+
+def _serial(args: argparse.Namespace) -> dict:
+    """The serial link's settings: the flags given, over the file's [serial], over the
+    defaults."""
+    out = {"port": None, "baud": 921600, "watchdog_ms": 100, "lockstep": False, "reconnect_s": 0.0}
+    out.update(_config(args).get("serial", {}))
+    for flag, key in (
+        ("port", "port"),
+        ("baud", "baud"),
+        ("watchdog_ms", "watchdog_ms"),
+        ("lockstep", "lockstep"),
+        ("reconnect", "reconnect_s"),
+    ):
+        if getattr(args, flag, None) is not None:
+            out[key] = getattr(args, flag)
+    return out
+
+
 def _check_duration(args: argparse.Namespace, settings, d=None) -> None:
     d = getattr(args, "duration", None) if d is None else d
     if d is not None and not d >= settings.period_s:

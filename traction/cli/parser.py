@@ -210,10 +210,12 @@ def build_parser() -> argparse.ArgumentParser:
         "surgeon; serial: you cut, and answer on the terminal)",
     )
     r.add_argument("--port", help="the device (or emulator) path for --plant serial")
-    r.add_argument("--baud", type=int, default=921600)
-    r.add_argument("--lockstep", action="store_true", help="the device runs in lockstep")
-    r.add_argument("--watchdog-ms", type=int, default=100)
-    r.add_argument("--reconnect", type=float, default=0.0, help="s of reconnection attempts")
+    r.add_argument("--baud", type=int, default=None, help="(default 921600)")
+    r.add_argument(
+        "--lockstep", action="store_true", default=None, help="the device runs in lockstep"
+    )
+    r.add_argument("--watchdog-ms", type=int, default=None, help="(default 100)")
+    r.add_argument("--reconnect", type=float, default=None, help="s of reconnection attempts (0)")
     run_args(r)
     r.add_argument("--out", required=True)
     mpc_args(r)
@@ -221,11 +223,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--realtime",
         action="store_true",
+        default=None,
         help="absolute deadlines, GC off, per-cycle timing report (timing.json/.csv/.png)",
     )
-    r.add_argument("--clock", choices=["wall", "sim"], default="wall", help="with --realtime")
-    r.add_argument("--cpu", type=int, default=-1, help="pin to this CPU (with --realtime)")
-    r.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority, where permitted")
+    r.add_argument("--clock", choices=["wall", "sim"], default=None, help="with --realtime (wall)")
+    r.add_argument("--cpu", type=int, default=None, help="pin to this CPU (with --realtime)")
+    r.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority, where permitted")
     r.add_argument(
         "--spin-us",
         type=float,

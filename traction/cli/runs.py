@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from traction.cli.config import _check_duration, _spec
+from traction.cli.config import _check_duration, _realtime, _serial, _spec
 
 
 def _save_tail(log) -> str:
@@ -64,19 +64,13 @@ def _run_and_report_inner(args, spec, plant) -> int:
 
     meta = {"profile": what, "command": sys.argv}
     pacer = None
-    if getattr(args, "realtime", False):
-        from traction.realtime import Pacer, RealtimeSettings
+    rt = None  # the real-time runner is `run`'s (simulate: the plant's own clock)
+    if args.command == "run":
+        rt = _realtime(args, settings.period_s, getattr(plant, "paced", None) is not None)
+    if rt is not None:
+        from traction.realtime import Pacer
 
-        pacer = Pacer(
-            RealtimeSettings(
-                rate_hz=1.0 / settings.period_s,
-                clock=args.clock,
-                **({} if args.spin_us is None else {"spin_s": args.spin_us * 1e-6}),
-                cpu=args.cpu,
-                fifo_priority=args.fifo,
-                yield_gil=getattr(plant, "paced", None) is not None,  # a serial reader thread
-            )
-        )
+        pacer = Pacer(rt)
         meta["realtime"] = dataclasses.asdict(pacer.s)
     try:
         with plant:
@@ -188,18 +182,22 @@ def cmd_run(args: argparse.Namespace) -> int:
     spec = _spec(args)  # every setting checked before the port opens
     settings = spec.plant_settings()
     _check_duration(args, settings, spec.duration_s)
+    _realtime(args, settings.period_s, False)
     if args.plant == "sim":  # a resection: the bridge tissue, cut by the simulated operator
         return _run_and_report(args, spec, open_plant(spec))
-    if not args.port:
-        raise ValueError("--plant serial needs --port PATH (the device or emulator path)")
+    link = _serial(args)
+    if not link["port"]:
+        raise ValueError(
+            "--plant serial needs --port PATH (the device or emulator path) or [serial] port"
+        )
     try:
         plant = SerialPlant(
-            args.port,
+            link["port"],
             period_s=settings.period_s,
-            baudrate=args.baud,
-            watchdog_ms=args.watchdog_ms,
-            lockstep=args.lockstep,
-            reconnect_s=args.reconnect,
+            baudrate=link["baud"],
+            watchdog_ms=link["watchdog_ms"],
+            lockstep=link["lockstep"],
+            reconnect_s=link["reconnect_s"],
         )
     except SerialLinkError as exc:
         print(f"traction: error: {exc}", file=sys.stderr)
