@@ -68,7 +68,13 @@ def test_the_example_lab_file_loads_runs_and_repeats_bit_for_bit(tmp_path, capsy
         ("[pid]\nkp1 = -1.0\n", ["pid", "kp1 = -1.0", ">= 0.0"]),
         ("[mpc]\nhorizon = 0\n", ["mpc", "horizon = 0", ">= 1"]),
         ("[mpc]\nq_Fg = 'big'\n", ["mpc", "q_Fg", "'big'", "number"]),
-        ("[run]\nseed = -2\n", ["run", "seed = -2", "whole number >= 0"]),
+        ("[run]\nseed = -2\n", ["run", "seed = -2", "whole number from 0"]),
+        ("[run]\nseed = 99999999999999999\n", ["run", "seed = 99999999999999999"]),
+        ("[run]\nduration_s = 1e300\n", ["run", "duration_s", "a day"]),
+        ("[reference.profile]\nx = 1\n", ["reference", "profile", "expected a string"]),
+        ("[reference]\ncsv = 5\n", ["reference", "csv = 5", "expected a string"]),
+        ("[reference]\ntimes_s = [0, 1]\nFg_N = [0, 1e300]\nFp_N = [0, 0]\n", ["Fg_N", "1e+300"]),
+        ("[reference]\ntimes_s = [0, 1]\nFg_N = [0, -5]\nFp_N = [0, 0]\n", ["Fg_N", "-5"]),
         ("[run]\nduration_s = 0\n", ["run", "duration_s = 0"]),
         ("[run]\ncontroller = 'lqr'\n", ["lqr", "known"]),
         ("[plant]\npreset = 'pork'\n", ["plant", "pork", "known"]),
@@ -203,11 +209,65 @@ def test_a_lab_file_reaches_every_run_of_a_study_under_the_studys_own(tmp_path, 
 
     machine = assemble(apply(RigSpec(plant="chicken", resection="mpc"), res.lab)).controller
     assert machine.settings.rho == 0.7 and machine.settings.Fp0_N == 0.25  # chicken's own
-    for text, needle in (
-        ("[run]\nseed = 1\n", "[run]"),
-        ("[reference]\nprofile = 'traction'\n", "[reference]"),
-        ("[plant]\npreset = 'beef'\n", "preset"),
-    ):
-        cfg.write_text(text)
-        rc = main(["study", "step", "--config", str(cfg), "--out", str(tmp_path / "s")])
-        assert needle in one_error_line(capsys, rc)
+    notes = []
+    cfg.write_text("[run]\nseed = 1\n[plant]\npreset = 'beef'\ncamera.latency_s = 0.05\n")
+    assert for_studies(cfg, note=notes.append) == {"plant": {"camera": {"latency_s": 0.05}}}
+    assert "[run], [plant] preset left out" in notes[0]
+    assert set(for_studies(DOCS_LAB)) == {
+        "plant",
+        "pid",
+        "mpc",
+        "estimator",
+        "supervisor",
+        "resection",
+    }
+    cfg.write_text("[pid]\nkp1 = -1.0\n")
+    rc = main(["study", "step", "--config", str(cfg), "--out", str(tmp_path / "s")])
+    assert "kp1 = -1.0" in one_error_line(capsys, rc)
+
+
+@pytest.mark.parametrize(
+    "rig, needle",
+    [
+        ({}, "no 'plant'"),
+        ({"plant": 5, "controller": "pid"}, "RigSpec.plant = 5"),
+        ({"plant": "bench", "controller": "pid", "pid": [1, 2]}, "RigSpec.pid"),
+        ({"plant": "bench", "controller": "pid", "reference": 42}, "RigSpec.reference = 42"),
+        ({"plant": "bench", "controller": "pid", "seed": "a"}, "RigSpec.seed = 'a'"),
+        ({"plant": "bench", "controller": "pid", "seed": 2**70}, "RigSpec.seed"),
+        ({"plant": "bench", "controller": "pid", "duration_s": "x"}, "RigSpec.duration_s"),
+        (
+            {"plant": "bench", "controller": "pid", "reference": {"type": "PiecewiseLinear"}},
+            "'times_s'",
+        ),
+        ({"plant": "bench", "controller": "pid", "supervisor": "x"}, "RigSpec.supervisor"),
+        ({"plant": "bench", "controller": "pid", "mpc": {"horizon": "x"}}, "horizon"),
+        ({"plant": "bench", "controller": "pid", "color": 1}, "unknown key"),
+    ],
+)
+def test_from_a_tampered_log_is_one_line(tmp_path, capsys, rig, needle):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "meta.json").write_text(json.dumps({"rig": rig}))
+    rc = main(["simulate", "--from", str(run), "--out", str(tmp_path / "x")])
+    assert needle in one_error_line(capsys, rc)
+
+
+def test_from_is_refused_where_it_would_mislead(tmp_path, capsys):
+    """A binary file, the log's own folder as --out, a fault-campaign log, a resection with a
+    --controller: each one line, nothing run."""
+    (tmp_path / "bin.toml").write_bytes(bytes(range(256)))
+    rc = main(["simulate", "--config", str(tmp_path / "bin.toml"), "--out", str(tmp_path / "x")])
+    assert "not a text file" in one_error_line(capsys, rc)
+    first = tmp_path / "first"
+    assert main(["simulate", "--duration", "0.1", "--out", str(first)]) == 0
+    capsys.readouterr()
+    rc = main(["simulate", "--from", str(first), "--out", str(first)])
+    assert "overwrite" in one_error_line(capsys, rc)
+    fault = tmp_path / "fault"
+    fault.mkdir()
+    (fault / "meta.json").write_text(json.dumps({"scenario": "gauge_stuck", "seed": 1}))
+    rc = main(["simulate", "--from", str(fault), "--out", str(tmp_path / "y")])
+    assert "traction study faults" in one_error_line(capsys, rc)
+    rc = main(["run", "--resection", "mpc", "--controller", "pid", "--out", str(tmp_path / "z")])
+    assert "--controller with a resection" in one_error_line(capsys, rc)

@@ -109,3 +109,45 @@ def test_one_assembly_for_a_study_run_and_a_cli_run(tmp_path):
     cli = RunLog.load(out)
     np.testing.assert_array_equal(study["trace"]["Fg_true_N"], cli["Fg_true_N"])
     np.testing.assert_array_equal(study["trace"]["u2_mm_s"], cli["u2_mm_s"])
+
+
+def test_a_configured_limit_narrows_the_simulated_drivers_never_widens_them():
+    rig = assemble(RigSpec(controller="mpc", supervisor={"v1_max_mm_s": 1e300, "v2_max_mm_s": 2.0}))
+    own = preset("bench")
+    assert rig.supervisor.settings.v1_max_mm_s == own.lower.v_max_mm_s  # the plant's 25 mm/s
+    assert rig.controller.inner.settings.u1_max_mm_s == own.lower.v_max_mm_s
+    assert rig.supervisor.settings.v2_max_mm_s == rig.controller.inner.settings.u2_max_mm_s == 2.0
+    # the spring's range: the MPC's inside the supervisor's
+    rig = assemble(RigSpec(controller="mpc", supervisor={"Fs_max_N": 3.0}))
+    assert rig.controller.inner.settings.Fs_max_N == 3.0
+
+
+@pytest.mark.parametrize(
+    "fields, needle",
+    [
+        ({"plant": 3}, "RigSpec.plant = 3"),
+        ({"reference": 42}, "RigSpec.reference = 42"),
+        ({"schedule": "joint"}, "RigSpec.schedule"),
+        ({"model": 5}, "RigSpec.model = 5"),
+        ({"pid": 5}, "RigSpec.pid = 5"),
+        ({"seed": -1}, "RigSpec.seed = -1"),
+        ({"duration_s": "5"}, "RigSpec.duration_s = '5'"),
+        ({"controller": 5}, "RigSpec.controller = 5"),
+        ({"controller": "mpc+paper", "estimator": "observer"}, "give it once"),
+    ],
+)
+def test_a_bad_spec_is_a_one_line_settings_error(fields, needle):
+    with pytest.raises(SettingsError, match=None) as exc:
+        RigSpec(**fields)
+    assert needle in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_the_parts_each_take_their_own_table():
+    """A resection's PID takes [pid] (and no [mpc]: a lab file holds both); a pair on the
+    command line wins over a file's estimator; assemble refuses what is not a spec."""
+    spec = RigSpec(plant="chicken", resection="pid-locked", pid={"kp1": 7.0}, mpc={"horizon": 10})
+    assert assemble(spec).controller.inner.settings.kp1 == 7.0
+    with pytest.raises(TypeError, match="takes a RigSpec"):
+        assemble("bench")
+    with pytest.raises(SettingsError, match="kp1"):
+        assemble(RigSpec(controller="mpc", pid={"kp1": float("nan")}))

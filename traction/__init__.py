@@ -11,8 +11,9 @@ The Python API. Build a run from one spec and run it::
 :class:`RigSpec` names every part of a run (plant, controller, estimator, supervisor,
 reference, resection); :func:`assemble` builds it (:class:`Rig`, whose parts can be wrapped),
 :func:`simulate` builds and runs it on the simulated plant; :func:`load_lab` reads a lab
-settings file into a spec. The names are loaded on first use: ``import traction`` itself
-loads nothing heavy (no CasADi, no matplotlib, no backend switch).
+settings file into a spec (``lab_tables``: its checked tables; ``lab_spec``: tables -> a
+spec). The names are loaded on first use: ``import traction`` itself loads nothing heavy (no
+CasADi, no matplotlib, no backend switch).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ _API = {
     "simulate": "traction.rig",
     "limits": "traction.rig",
     "load_lab": "traction.lab",
+    "lab_tables": "traction.lab",
     "lab_spec": "traction.lab",
     # contracts
     "Measurement": "traction.contracts",
@@ -73,7 +75,12 @@ _API = {
     "run_study": "traction.studies",
     "STUDIES": "traction.studies",
 }
-_RENAMED = {"load_lab": "load", "lab_spec": "spec", "reference_from_csv": "from_csv"}
+_RENAMED = {
+    "load_lab": "load_spec",
+    "lab_tables": "load",
+    "lab_spec": "spec",
+    "reference_from_csv": "from_csv",
+}
 
 __all__ = ["__version__", *_API]
 

@@ -57,8 +57,8 @@ SERIAL_KEYS = {
 RUN_KEYS = {
     "controller": (str, "a controller or a pair CONTROLLER+ESTIMATOR"),
     "estimator": (str, "an estimator name"),
-    "duration_s": (float, "a duration > 0, s"),
-    "seed": (int, "a whole number >= 0"),
+    "duration_s": (float, "a duration > 0 and at most a day (86400), s"),
+    "seed": (int, "a whole number from 0 to 2**32 - 1"),
 }
 
 
@@ -124,9 +124,9 @@ def _check_tables(data: Mapping[str, Any], base_dir: Path | None) -> None:
         ok = isinstance(value, kind) and not isinstance(value, bool)
         if kind is float:
             ok = isinstance(value, int | float) and not isinstance(value, bool)
-            ok = ok and math.isfinite(value) and value > 0
+            ok = ok and math.isfinite(value) and 0 < value <= 86400.0
         if kind is int:
-            ok = ok and value >= 0
+            ok = ok and 0 <= value < 2**32
         if not ok:
             raise SettingsError(f"[run] {key} = {value!r}: expected {text}")
     if "controller" in run:
@@ -189,6 +189,8 @@ def reference(table: Mapping[str, Any], base_dir: Path | None = None):
             f"Fg_N, Fp_N (got {sorted(t)})"
         )
     form = forms[0]
+    if form in ("profile", "csv") and not isinstance(t[form], str):
+        raise SettingsError(f"[reference] {form} = {t[form]!r}: expected a string")
     allowed = {
         "profile": {"profile"},
         "csv": {"csv"},
@@ -212,6 +214,12 @@ def reference(table: Mapping[str, Any], base_dir: Path | None = None):
             raise SettingsError(f"[reference] {k} = {v!r}: expected a list of numbers")
     if not len(t["times_s"]) == len(t["Fg_N"]) == len(t["Fp_N"]):
         raise SettingsError("[reference] times_s, Fg_N and Fp_N must have the same length")
+    from traction.reference import check_targets
+
+    try:
+        check_targets(t["Fg_N"], t["Fp_N"])
+    except ValueError as exc:
+        raise SettingsError(f"[reference] {exc}") from None
     try:
         return PiecewiseLinear(
             tuple(map(float, t["times_s"])),
@@ -229,6 +237,25 @@ def plant_settings(data: Mapping[str, Any]):
 
     plant = dict(data.get("plant", {}))
     return override(preset(plant.pop("preset", "bench")), plant, "plant")
+
+
+def load_spec(path: str | Path):
+    """A lab settings file as a run spec: :func:`load` then :func:`spec`.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    RigSpec
+
+    Raises
+    ------
+    SettingsError
+        As :func:`load`.
+    """
+    return spec(load(path))
 
 
 def spec(data: Mapping[str, Any]):
@@ -251,6 +278,7 @@ def spec(data: Mapping[str, Any]):
     """
     from traction.rig import RigSpec
 
+    check(data)
     run = data.get("run", {})
     est = dict(data.get("estimator", {}))
     est_name = est.pop("name", None) or run.get("estimator")
@@ -304,27 +332,35 @@ def apply(spec, tables: Mapping[str, Any]):
     return spec.replace(**changes)
 
 
-def for_studies(path) -> dict[str, dict[str, Any]]:
-    """A lab file for ``traction study|compare --config``: checked; its [run] and [reference]
-    are refused (a study defines its own runs and targets)."""
+#: what a study takes from a lab file (it sets its own runs, targets and presets)
+STUDY_SECTIONS = ("plant", "pid", "mpc", "estimator", "supervisor", "resection")
+
+
+def for_studies(path, note=None) -> dict[str, dict[str, Any]]:
+    """A lab file for ``traction study|compare --config``: checked, whole; a study takes its
+    [plant] fields (not the preset: a study runs its own; --preset runs it on another),
+    [pid] [mpc] [estimator] [supervisor] [resection]. What it leaves out ([run],
+    [reference], [realtime], [serial], the preset) is named to ``note`` (a callable)."""
     tables = load(path)
-    if "preset" in tables.get("plant", {}):
-        raise SettingsError(
-            f"{path}: [plant] preset does not apply to a study (it runs its own presets; "
-            "--preset NAME runs it on another)"
-        )
-    extra = sorted(set(tables) & {"run", "reference", "realtime", "serial"})
-    if extra:
-        raise SettingsError(
-            f"{path}: {', '.join(f'[{t}]' for t in extra)} do not apply to a study (it sets its "
-            "own runs and targets); the studies use [plant] [pid] [mpc] [estimator] "
-            "[supervisor] [resection]"
-        )
-    return tables
+    left = [f"[{t}]" for t in tables if t not in STUDY_SECTIONS]
+    plant = dict(tables.get("plant", {}))
+    if "preset" in plant:
+        left.append("[plant] preset")
+        plant.pop("preset")
+    out = {t: v for t, v in tables.items() if t in STUDY_SECTIONS}
+    if plant:
+        out["plant"] = plant
+    else:
+        out.pop("plant", None)
+    if left and note is not None:
+        note(f"{path}: {', '.join(left)} left out: a study sets its own runs, targets and presets")
+    return out
 
 
 __all__ = [
     "RUN_KEYS",
+    "STUDY_SECTIONS",
+    "load_spec",
     "SECTIONS",
     "apply",
     "check",

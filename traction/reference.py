@@ -206,6 +206,20 @@ def make_profile(name: str) -> Reference:
         raise ValueError(f"unknown profile {name!r}; known: {sorted(PROFILES)}") from None
 
 
+#: the largest target a profile may ask, N: the gauge's range (a larger one is a typo)
+MAX_TARGET_N = 20.0
+
+
+def check_targets(Fg_N, Fp_N) -> None:
+    """Targets a forceps can be asked for: F_g* in [0, 20] N (a grasp cannot pull the jaws
+    apart), F_p* in [-20, 20] N (negative: pushing, as the resection's touch does); a
+    ``ValueError`` naming the first that is not."""
+    for name, values, lo in (("Fg_N", Fg_N, 0.0), ("Fp_N", Fp_N, -MAX_TARGET_N)):
+        for v in values:
+            if not (math.isfinite(v) and lo <= v <= MAX_TARGET_N):
+                raise ValueError(f"{name} target {v!r} is outside [{lo:g}, {MAX_TARGET_N:g}] N")
+
+
 def from_dict(data: dict) -> Reference:
     """A reference from its :meth:`Reference.describe` (a run's ``meta.json``), so a run can be
     repeated: ``PiecewiseLinear``, ``Sinusoid`` and ``Scaled`` round-trip exactly."""
@@ -249,18 +263,25 @@ def from_csv(path) -> PiecewiseLinear:
 
     p = Path(path)
     try:
-        with p.open(newline="") as fh:
-            rows = list(csv.DictReader(fh))
+        with p.open(newline="", encoding="utf-8-sig") as fh:  # a spreadsheet's BOM too
+            rows = list(csv.reader(fh, skipinitialspace=True))
     except OSError as exc:
         raise ValueError(f"{p}: cannot read the reference CSV: {exc}") from None
-    need = ("t_s", "Fg_N", "Fp_N")
-    if not rows or any(k not in rows[0] for k in need):
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise ValueError(f"{p}: not a CSV text file ({exc})") from None
+    need = ["t_s", "Fg_N", "Fp_N"]
+    rows = [r for r in rows if r]
+    if len(rows) < 2 or [h.strip() for h in rows[0]] != need:
         raise ValueError(f"{p}: a reference CSV needs the header {','.join(need)} and rows")
+    for i, r in enumerate(rows[1:], start=2):
+        if len(r) != 3:
+            raise ValueError(f"{p}: line {i} has {len(r)} fields, the header 3")
     try:
-        cols = [tuple(float(r[k]) for r in rows) for k in need]
-    except (TypeError, ValueError) as exc:
+        cols = [tuple(float(r[k]) for r in rows[1:]) for k in range(3)]
+    except ValueError as exc:
         raise ValueError(f"{p}: not a number in the reference CSV ({exc})") from None
     try:
+        check_targets(cols[1], cols[2])
         return PiecewiseLinear(*cols, name=p.stem)
     except ValueError as exc:
         raise ValueError(f"{p}: {exc}") from None

@@ -31,10 +31,13 @@ MPC_LIMITS = {
 
 def check_period(what: str, period_s: float, plant_period_s: float) -> None:
     """A controller's period must be the plant's: a ``SettingsError`` naming both."""
+    if isinstance(period_s, bool) or not isinstance(period_s, int | float):
+        raise SettingsError(f"{what} period_s = {period_s!r}: expected a number of seconds")
     if abs(float(period_s) - float(plant_period_s)) > 1e-12:
         raise SettingsError(
-            f"{what}.period_s = {period_s} s but the plant's period is {plant_period_s} s: "
-            "a controller runs at its plant's period (leave period_s out to inherit it)"
+            f"{what} period_s = {period_s} s but the plant's settings say period_s = "
+            f"{plant_period_s} s: "
+            "a controller runs at its plant's period (leave it out to inherit it)"
         )
 
 
@@ -44,6 +47,8 @@ def mpc_overrides(
     """The MPC's settings derived from the period and the ``limits`` (a
     ``SupervisorSettings``), with the ``given`` ones; a given limit wider than the
     supervisor's, or a given period other than the plant's, is a ``SettingsError``."""
+    from traction.mpc.settings import MPCSettings
+
     given = dict(given or {})
     if "period_s" in given:
         check_period("[mpc]", given["period_s"], period_s)
@@ -53,11 +58,16 @@ def mpc_overrides(
             bound = float(getattr(limits, lim))
             if key in given and isinstance(given[key], int | float) and given[key] > bound:
                 raise SettingsError(
-                    f"[mpc] {key} = {given[key]} is beyond the supervisor's {lim} = {bound}: "
+                    f"[mpc] {key} = {given[key]} is beyond the run's limit {lim} = {bound} (the "
+                    "plant's or the device's, narrowed by [supervisor] and --Fg-max/--Fp-max): "
                     "the MPC may plan inside the run's limits, never past them"
                 )
             out[key] = min(bound, 1e9)  # an unchecked limit (inf) is no constraint
-    return {**out, **given}
+        # the spring's range: the MPC's (the sensing range) inside the supervisor's
+        base = MPCSettings()
+        out["Fs_max_N"] = min(given.get("Fs_max_N", base.Fs_max_N), float(limits.Fs_max_N))
+        out["Fs_min_N"] = max(given.get("Fs_min_N", base.Fs_min_N), float(limits.Fs_min_N))
+    return {**{k: v for k, v in given.items() if k not in ("Fs_max_N", "Fs_min_N")}, **out}
 
 
 def make_controller(

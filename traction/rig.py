@@ -35,9 +35,11 @@ from traction.registry import check_period, make_controller
 from traction.settings import SettingsError, override, to_dict
 from traction.supervisor import Supervisor, SupervisorSettings
 
-#: the resection's longest run on the simulated plant when no duration is given, s (a device
-#: runs until the procedure ends)
+#: the resection's longest run when no duration is given, s (on a device too, for now: a run
+#: without a clock, ended by the procedure alone, is issue 17's)
 RESECTION_MAX_S = 120.0
+#: the longest run a spec may ask for, s (a day: beyond it, a typo, not an experiment)
+MAX_DURATION_S = 86400.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,6 +90,47 @@ class RigSpec:
     resection: str | None = None
     resection_settings: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        """Every field of the right kind: a one-line ``SettingsError`` naming it otherwise."""
+
+        def bad(name: str, want: str) -> None:
+            raise SettingsError(f"RigSpec.{name} = {getattr(self, name)!r}: expected {want}")
+
+        if not isinstance(self.plant, str | PlantSettings):
+            bad("plant", "a preset name or PlantSettings")
+        if not isinstance(self.controller, str):
+            bad("controller", "a controller name or a pair CONTROLLER+ESTIMATOR")
+        for name in ("estimator", "resection"):
+            if getattr(self, name) is not None and not isinstance(getattr(self, name), str):
+                bad(name, "a name or None")
+        ref = self.reference
+        if not isinstance(ref, str) and not (
+            callable(getattr(ref, "preview", None)) and hasattr(ref, "duration_s")
+        ):
+            bad("reference", "a profile name or a Reference")
+        d = self.duration_s
+        if d is not None and (
+            isinstance(d, bool) or not isinstance(d, int | float) or not 0 < d <= MAX_DURATION_S
+        ):
+            bad("duration_s", f"None or a number of seconds in (0, {MAX_DURATION_S:g}]")
+        s = self.seed
+        if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < 2**32:
+            bad("seed", "a whole number from 0 to 2**32 - 1")
+        if self.schedule is not None and not isinstance(self.schedule, ModeSchedule):
+            bad("schedule", "None or a ModeSchedule")
+        if self.model is not None and not isinstance(self.model, ModelParams):
+            bad("model", "None or ModelParams")
+        for name in ("pid", "mpc", "estimator_settings", "supervisor", "resection_settings"):
+            if not isinstance(getattr(self, name), Mapping):
+                bad(name, "a table (mapping) of settings")
+        if self.estimator is not None and "+" in self.controller:
+            pair_est = self.controller.split("+", 1)[1].strip()
+            if pair_est != self.estimator:
+                raise SettingsError(
+                    f"RigSpec: controller {self.controller!r} names the estimator "
+                    f"{pair_est!r} but estimator = {self.estimator!r}: give it once"
+                )
+
     def plant_settings(self) -> PlantSettings:
         """The plant's settings (a preset name resolved)."""
         return preset(self.plant) if isinstance(self.plant, str) else self.plant
@@ -133,19 +176,30 @@ class RigSpec:
     @staticmethod
     def from_dict(data: Mapping[str, Any]) -> RigSpec:
         """A spec from :meth:`to_dict`'s data (e.g. ``meta.json["rig"]``)."""
+        if not isinstance(data, Mapping):
+            raise SettingsError(f"rig spec: expected a table, got {type(data).__name__}")
         d = dict(data)
+        for key in ("plant", "controller"):
+            if d.get(key) is None:
+                raise SettingsError(f"rig spec: no {key!r} recorded")
         known = {f.name for f in dataclasses.fields(RigSpec)}
         unknown = sorted(set(d) - known)
         if unknown:
             raise SettingsError(f"rig spec: unknown key(s) {unknown}; known: {sorted(known)}")
-        if isinstance(d.get("plant"), Mapping):
-            d["plant"] = override(PlantSettings(), _tuples(d["plant"]), "plant")
-        if isinstance(d.get("reference"), Mapping):
-            d["reference"] = reference_from_dict(dict(d["reference"]))
-        if d.get("schedule") is not None:
-            d["schedule"] = ModeSchedule(tuple((float(t), str(m)) for t, m in d["schedule"]))
-        if d.get("model") is not None:
-            d["model"] = override(ModelParams(), d["model"], "model")
+        try:
+            if isinstance(d.get("plant"), Mapping):
+                d["plant"] = override(PlantSettings(), _tuples(d["plant"]), "plant")
+            if isinstance(d.get("reference"), Mapping):
+                d["reference"] = reference_from_dict(dict(d["reference"]))
+            if d.get("schedule") is not None:
+                d["schedule"] = ModeSchedule(tuple((float(t), str(m)) for t, m in d["schedule"]))
+            if isinstance(d.get("model"), Mapping):
+                d["model"] = override(ModelParams(), d["model"], "model")
+        except SettingsError:
+            raise
+        except (KeyError, TypeError, ValueError) as exc:
+            what = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
+            raise SettingsError(f"rig spec: {what}") from None
         return RigSpec(**d)
 
 
@@ -173,7 +227,9 @@ def limits(
         ``SupervisorSettings`` fields from the settings file or the command line.
     hello : Hello, optional
         A device's HELLO: its limits, each capped by the configured one; the deadline is then
-        the period (a step must fit in its period on the wall clock).
+        the period (a step must fit in its period on the wall clock). Without one, the
+        simulated plant's drivers, travel and gauge are the device's: a configured limit can
+        narrow them, never widen them.
 
     Returns
     -------
@@ -188,8 +244,9 @@ def limits(
     """
     table = dict(configured or {})
     override(SupervisorSettings(), table, "supervisor")  # name the bad field first
-    if hello is None:
-        return override(SupervisorSettings.from_plant(settings), table, "supervisor")
+    if hello is None:  # the simulated drivers are the device: a limit only narrows theirs
+        own = SupervisorSettings.from_plant(settings)
+        return SupervisorSettings.from_hello(own, **{"cable_mm_per_N": own.cable_mm_per_N, **table})
     return SupervisorSettings.from_hello(hello, **{"deadline_s": settings.period_s, **table})
 
 
@@ -282,9 +339,18 @@ def assemble(spec: RigSpec, plant: Plant | None = None, operator: Any = None) ->
     ValueError
         An unknown controller, estimator, profile or strategy.
     """
+    if not isinstance(spec, RigSpec):
+        raise TypeError(f"assemble() takes a RigSpec, got {type(spec).__name__}")
     settings = spec.plant_settings()
     notes: list[str] = []
     plant = open_plant(spec) if plant is None else plant
+    own = getattr(plant, "settings", None)
+    if isinstance(own, PlantSettings) and own != settings:  # the log must say what ran
+        check_period("the opened plant's", own.period_s, settings.period_s)
+        raise SettingsError(
+            f"the opened plant's settings (preset {own.preset!r}) are not the spec's (preset "
+            f"{settings.preset!r}): give the spec the plant's, RigSpec(plant=plant.settings)"
+        )
     hello = getattr(plant, "hello", None)
     if hello is not None and abs(hello.ks_N_per_mm - settings.forceps.ks_N_per_mm) > 1e-6:
         notes.append(
@@ -293,7 +359,8 @@ def assemble(spec: RigSpec, plant: Plant | None = None, operator: Any = None) ->
         )
         settings = override(settings, {"forceps": {"ks_N_per_mm": hello.ks_N_per_mm}})
     T = settings.period_s
-    check_period("plant", plant.period_s, T)
+    check_period("the opened plant's", plant.period_s, T)
+    _check_tables(spec, T)  # every table, used by this run or not: nonsense is never kept
     lim = limits(settings, spec.supervisor, hello)
     model = spec.model or settings.forceps
     if hello is not None and spec.model is not None:
@@ -311,8 +378,17 @@ def assemble(spec: RigSpec, plant: Plant | None = None, operator: Any = None) ->
         rs = override(
             ResectionSettings.for_tissue(settings.preset), spec.resection_settings, "resection"
         )
+        mpc_strategy = ctrl_name in ("mpc", "mpc-adaptive")  # the strategy's own table
         controller, reference = build_resection(
-            spec.resection, model, T, operator, rs, plant=settings, limits=lim, mpc=spec.mpc
+            spec.resection,
+            model,
+            T,
+            operator,
+            rs,
+            plant=settings,
+            limits=lim,
+            mpc=dict(spec.mpc) if mpc_strategy and spec.mpc else None,
+            pid=dict(spec.pid) if ctrl_name == "pid" and spec.pid else None,
         )
         duration = RESECTION_MAX_S if spec.duration_s is None else spec.duration_s
 
@@ -351,6 +427,19 @@ def assemble(spec: RigSpec, plant: Plant | None = None, operator: Any = None) ->
         stop,
         notes,
     )
+
+
+def _check_tables(spec: RigSpec, period_s: float) -> None:
+    """The PID's and the MPC's tables checked whichever controller runs (a lab file holds
+    both), their period against the plant's."""
+    from traction.mpc import MPCSettings
+    from traction.pid_baseline import PIDSettings
+
+    for name, cls in (("pid", PIDSettings), ("mpc", MPCSettings)):
+        table = dict(getattr(spec, name))
+        if "period_s" in table:
+            check_period(f"[{name}]", table["period_s"], period_s)
+        override(cls(), table, name)
 
 
 def simulate(spec: RigSpec | None = None, out_dir: str | Path | None = None, **fields: Any):

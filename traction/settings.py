@@ -148,6 +148,8 @@ def load_toml(path: str | Path) -> dict[str, Any]:
             return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise SettingsError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise SettingsError(f"{path}: not a text file (TOML is UTF-8 text)") from None
     except OSError as exc:
         raise SettingsError(f"{path}: cannot read settings file: {exc}") from None
 

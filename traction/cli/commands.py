@@ -61,7 +61,9 @@ def _lab(args: argparse.Namespace) -> dict:
         return {}
     import traction.lab as lab
 
-    return {"lab": lab.for_studies(args.config)}
+    return {
+        "lab": lab.for_studies(args.config, note=lambda m: print(f"note: {m}", file=sys.stderr))
+    }
 
 
 def cmd_study(args: argparse.Namespace) -> int:
@@ -182,7 +184,9 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     print(f"  compiler:    {manifest['compiler_version']}  ({manifest['cflags']})")
     print(
         f"use it with:  traction simulate --controller mpc --solver generated "
-        f"--generated {out} --out runs/sim"
+        f"--generated {out}"
+        + (f" --config {args.config}" if args.config else "")
+        + " --out runs/sim"
     )
     return 0
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from traction.settings import SettingsError, override
@@ -27,26 +28,44 @@ def _config(args: argparse.Namespace) -> dict:
 def _from_run(args: argparse.Namespace):
     """``--from RUN_DIR``: the spec its ``meta.json`` recorded (``"rig"``), or None."""
     run_dir = getattr(args, "from_run", None)
-    if not run_dir:
+    if run_dir is None:
         return None
+    if not run_dir.strip():
+        raise SettingsError("--from: give the run folder to repeat")
+    from traction._version import __version__
     from traction.rig import RigSpec
 
+    if getattr(args, "out", None) and Path(args.out).resolve() == Path(run_dir).resolve():
+        raise SettingsError(f"--from {run_dir} --out {args.out}: the repeat would overwrite it")
     meta = Path(run_dir) / "meta.json"
     try:
         data = json.loads(meta.read_text())
     except OSError as exc:
         raise SettingsError(f"--from {run_dir}: cannot read {meta}: {exc}") from None
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise SettingsError(f"--from {run_dir}: {meta} is not valid JSON ({exc})") from None
+    if isinstance(data, dict) and data.get("scenario") is not None:
+        raise SettingsError(
+            f"--from {run_dir}: a fault-campaign run ({data['scenario']}): its faults are the "
+            "study's, not a run spec's; repeat it with traction study faults"
+        )
     if not isinstance(data, dict) or not isinstance(data.get("rig"), dict):
         raise SettingsError(
             f'--from {run_dir}: {meta} records no run spec ("rig"): a log from before '
             "traction recorded its settings cannot be repeated"
         )
     try:
-        return RigSpec.from_dict(data["rig"])
+        spec = RigSpec.from_dict(data["rig"])
     except (SettingsError, ValueError, TypeError, KeyError) as exc:
         raise SettingsError(f"--from {run_dir}: {meta}: {exc}") from None
+    version = data.get("traction_version")
+    if version != __version__:
+        print(
+            f"note: {run_dir} was run by traction {version}, this is {__version__}: a default "
+            "that changed in between changes the repeat",
+            file=sys.stderr,
+        )
+    return spec
 
 
 def _plant_settings(args: argparse.Namespace, base=None):
@@ -104,9 +123,9 @@ def _spec(args: argparse.Namespace):
     import traction.lab as lab
     from traction.rig import RigSpec
 
-    base = _from_run(args)
-    if base is not None and getattr(args, "config", None):
+    if getattr(args, "from_run", None) is not None and getattr(args, "config", None):
         raise SettingsError("give --from RUN_DIR or --config FILE, not both")
+    base = _from_run(args)
     if base is None:
         base = lab.spec(_config(args)) if getattr(args, "config", None) else RigSpec()
         plant = _plant_settings(args)
@@ -116,15 +135,24 @@ def _spec(args: argparse.Namespace):
     for flag, key in (("controller", "controller"), ("seed", "seed"), ("duration", "duration_s")):
         if getattr(args, flag, None) is not None:
             changes[key] = getattr(args, flag)
+    if "+" in (getattr(args, "controller", None) or ""):
+        changes["estimator"] = None  # the flag's pair names its estimator: it wins
+    if getattr(args, "resection", None):
+        changes["resection"] = args.resection
+    if changes.get("resection") or base.resection:
+        given = [f"--{f}" for f in ("controller", "profile") if getattr(args, f, None) is not None]
+        if given:
+            raise SettingsError(
+                f"{' and '.join(given)} with a resection: its strategy chooses the controller "
+                "and sets the targets"
+            )
     if getattr(args, "profile", None) is not None:
-        if args.profile.endswith(".csv"):  # one's own targets: t_s,Fg_N,Fp_N
+        if args.profile.lower().endswith(".csv"):  # one's own targets: t_s,Fg_N,Fp_N
             from traction.reference import from_csv
 
             changes["reference"] = from_csv(args.profile)
         else:
             changes["reference"] = args.profile
-    if getattr(args, "resection", None):
-        changes["resection"] = args.resection
     mpc = _mpc_overrides(args)
     spec = base.replace(**changes)
     ctrl = spec.pair()[0]  # an unknown controller, estimator or strategy: an error now
@@ -175,11 +203,20 @@ def _serial(args: argparse.Namespace) -> dict:
 
 
 def _check_duration(args: argparse.Namespace, settings, d=None) -> None:
-    d = getattr(args, "duration", None) if d is None else d
+    flag = getattr(args, "duration", None)
+    d = flag if d is None else d
     if d is not None and not d >= settings.period_s:
-        raise ValueError(
-            f"--duration {d}: must be at least one control period ({settings.period_s} s)"
-        )
+        name = f"--duration {d}" if flag is not None else f"{_source(args)}: duration_s = {d}"
+        raise ValueError(f"{name}: must be at least one control period ({settings.period_s} s)")
+
+
+def _source(args: argparse.Namespace) -> str:
+    """Where the run's settings came from, for an error found when it is assembled."""
+    if getattr(args, "from_run", None):
+        return f"--from {args.from_run}"
+    if getattr(args, "config", None):
+        return str(args.config)
+    return "the command line"
 
 
 def _mpc_overrides(args: argparse.Namespace) -> dict:
@@ -187,8 +224,8 @@ def _mpc_overrides(args: argparse.Namespace) -> dict:
     out = {}
     if getattr(args, "solver", None):
         out["solver"] = args.solver
-        if args.solver == "generated":
-            out["generated_dir"] = args.generated
+        if args.solver == "generated":  # absolute: a --from repeat may run elsewhere
+            out["generated_dir"] = str(Path(args.generated).absolute())
     if getattr(args, "horizon", None) is not None:
         out["horizon"] = args.horizon
     if getattr(args, "prediction_dt", None) is not None:
@@ -200,7 +237,7 @@ def _profile_arg(text: str) -> str:
     """argparse type: a named profile or a CSV file of knots (read when the spec is made)."""
     from traction.reference import PROFILES
 
-    if text in PROFILES or text.endswith(".csv"):
+    if text in PROFILES or text.lower().endswith(".csv"):
         return text
     raise argparse.ArgumentTypeError(
         f"unknown profile {text!r}; known: {sorted(PROFILES)}, or a FILE.csv (t_s,Fg_N,Fp_N)"

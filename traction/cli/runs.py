@@ -8,7 +8,8 @@ import json
 import sys
 from pathlib import Path
 
-from traction.cli.config import _check_duration, _realtime, _serial, _spec
+from traction.cli.config import _check_duration, _realtime, _serial, _source, _spec
+from traction.settings import SettingsError
 
 
 def _save_tail(log) -> str:
@@ -48,8 +49,11 @@ def _run_and_report_inner(args, spec, plant) -> int:
 
     try:
         rig = assemble(spec, plant=plant)
-    except BaseException:
+    except SettingsError as exc:  # found where the parts meet: name where the settings came from
         plant.close()  # a device gets its STOP before the error is reported
+        raise SettingsError(f"{_source(args)}: {exc}") from None
+    except BaseException:
+        plant.close()
         raise
     for note in rig.notes:
         print(f"note: {note}", file=sys.stderr)

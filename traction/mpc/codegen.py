@@ -294,7 +294,12 @@ class GeneratedStep:
     def load(cls, out_dir: str | Path, settings) -> GeneratedStep:
         d = Path(out_dir)
         mpath, lpath = d / MANIFEST, d / LIBRARY
-        hint = f"rebuild it with: traction codegen --horizon {settings.horizon} --out {d}"
+        pred = f" --prediction-dt {settings.dt_pred_s:g}" if settings.prediction_dt_s else ""
+        hint = (
+            f"rebuild it for this run: traction codegen --out {d} --config LAB.toml (the run's "
+            "lab file: its [mpc], [plant] and [supervisor] set the library's compile-time "
+            f"settings), or --horizon {settings.horizon} --period {settings.period_s:g}{pred}"
+        )
         if not mpath.is_file() or not lpath.is_file():
             raise CodegenError(f"no generated MPC in {d} (missing {MANIFEST} or {LIBRARY}); {hint}")
         try:

@@ -260,6 +260,7 @@ def build(
     plant=None,
     limits=None,
     mpc: dict | None = None,
+    pid: dict | None = None,
 ) -> tuple[Resection, LiveReference]:
     """A resection machine for a named strategy; returns it and the reference it sets (pass
     that reference to the loop, so the log's targets are the machine's)."""
@@ -276,6 +277,6 @@ def build(
     elif mpc:
         raise ValueError(f"MPC settings {sorted(mpc)} given for the {strategy!r} resection")
     inner = make_controller(
-        st.controller, params, period_s, live, mpc=mpc or None, plant=plant, limits=limits
+        st.controller, params, period_s, live, mpc=mpc or None, plant=plant, limits=limits, pid=pid
     )
     return Resection(inner, live, ref, st, operator, settings), ref

@@ -32,7 +32,7 @@ from traction.studies.fault_injection import (
 from traction.supervisor import REACTIONS
 
 
-def _signal_run(plant, est, ctrl, ref, duration, seed, sup):
+def _signal_run(plant, est, ctrl, ref, duration, seed, sup, meta=None):
     """A simulated run streamed to a temporary folder, under the CLI's SIGTERM handler (the
     sigterm and unwritable-output scenarios judge what a stop leaves behind)."""
     from traction.io.runlog import RunLog
@@ -45,7 +45,7 @@ def _signal_run(plant, est, ctrl, ref, duration, seed, sup):
     try:
         try:
             log = run_closed_loop(
-                plant, est, ctrl, ref, duration, seed=seed, supervisor=sup, out_dir=out
+                plant, est, ctrl, ref, duration, seed=seed, supervisor=sup, out_dir=out, meta=meta
             )
         except Terminated as exc:
             log, error = RunLog.load(out), exc
@@ -57,7 +57,7 @@ def _signal_run(plant, est, ctrl, ref, duration, seed, sup):
     return log, error
 
 
-def _serial_run(spec, settings, ctrl, est, sup, ref, t_fault, duration):
+def _serial_run(spec, settings, ctrl, est, sup, ref, t_fault, duration, meta=None):
     from traction.io.emulator import Emulator, EmulatorFaults, PtyTransport
     from traction.io.serial_plant import SerialLinkError, SerialPlant
 
@@ -82,7 +82,7 @@ def _serial_run(spec, settings, ctrl, est, sup, ref, t_fault, duration):
             with plant:
                 try:
                     log = run_closed_loop(
-                        plant, est, ctrl, ref, duration, seed=spec.seed, supervisor=sup
+                        plant, est, ctrl, ref, duration, seed=spec.seed, supervisor=sup, meta=meta
                     )
                 except LoopError as exc:
                     log, error = exc.runlog, exc
@@ -127,28 +127,36 @@ def execute(spec) -> dict[str, Any]:
     if sc.onset_s is not None:
         t_fault = sc.onset_s[1 if short else 0]
     duration = tm["duration"]  # the serial runs too: long enough to fault during the pull
-    rs = spec.rig_spec()  # the campaign's limits over a lab file's
+    rs = spec.rig_spec()  # the campaign's limits over a lab file's, its MPC's planning too
+    campaign = {"Fg_max_N": FG_MAX_N, "Fp_max_N": FP_MAX_N}
+    mpc = {**rs.mpc, **{k: min(v, rs.mpc.get(k, v)) for k, v in campaign.items()}}
     rig = assemble(
-        rs.replace(supervisor={**rs.supervisor, "Fg_max_N": FG_MAX_N, "Fp_max_N": FP_MAX_N}),
+        rs.replace(supervisor={**rs.supervisor, **campaign}, mpc=mpc if rs.mpc else {}),
         plant=_NoPlant(spec.plant_settings().period_s),  # each scenario opens its own
     )
     settings, est, sup = rig.settings, rig.estimator, rig.supervisor
     ctrl = FaultyController(rig.controller, name, t_fault)
     ref = reference(short)
+    # the log says what ran, but holds no "rig": its faults are the study's, not a spec's
+    meta = {"study": "faults", "scenario": name, "label": spec.label}
     extra: dict[str, Any] = {}
     error = None
     if sc.link:
-        log, error, extra = _serial_run(spec, settings, ctrl, est, sup, ref, t_fault, duration)
+        log, error, extra = _serial_run(
+            spec, settings, ctrl, est, sup, ref, t_fault, duration, meta
+        )
         peaks = extra["peaks"]
         if log is None:
             return _refused(spec, name, error, extra)
     elif name in ("sigterm", "unwritable_output"):
         plant = FaultyPlant(SimulatedPlant(settings, seed=spec.seed), name, t_fault, spec.seed)
-        log, error = _signal_run(plant, est, ctrl, ref, duration, spec.seed, sup)
+        log, error = _signal_run(plant, est, ctrl, ref, duration, spec.seed, sup, meta)
         peaks = None
     else:
         plant = FaultyPlant(SimulatedPlant(settings, seed=spec.seed), name, t_fault, spec.seed)
-        log = run_closed_loop(plant, est, ctrl, ref, duration, seed=spec.seed, supervisor=sup)
+        log = run_closed_loop(
+            plant, est, ctrl, ref, duration, seed=spec.seed, supervisor=sup, meta=meta
+        )
         peaks = None
     if spec.out_dir is not None:
         log.save(Path(spec.out_dir) / "runs" / spec.label, compress=True)
