@@ -70,7 +70,7 @@ def test_the_example_lab_file_loads_runs_and_repeats_bit_for_bit(tmp_path, capsy
         ("[mpc]\nq_Fg = 'big'\n", ["mpc", "q_Fg", "'big'", "number"]),
         ("[run]\nseed = -2\n", ["run", "seed = -2", "whole number from 0"]),
         ("[run]\nseed = 99999999999999999\n", ["run", "seed = 99999999999999999"]),
-        ("[run]\nduration_s = 1e300\n", ["run", "duration_s", "a day"]),
+        ("[run]\nduration_s = 1e300\n", ["run", "duration_s", "a week"]),
         ("[reference.profile]\nx = 1\n", ["reference", "profile", "expected a string"]),
         ("[reference]\ncsv = 5\n", ["reference", "csv = 5", "expected a string"]),
         ("[reference]\ntimes_s = [0, 1]\nFg_N = [0, 1e300]\nFp_N = [0, 0]\n", ["Fg_N", "1e+300"]),

@@ -57,7 +57,7 @@ SERIAL_KEYS = {
 RUN_KEYS = {
     "controller": (str, "a controller or a pair CONTROLLER+ESTIMATOR"),
     "estimator": (str, "an estimator name"),
-    "duration_s": (float, "a duration > 0 and at most a day (86400), s"),
+    "duration_s": (float, "a duration > 0 and at most a week (604800), s"),
     "seed": (int, "a whole number from 0 to 2**32 - 1"),
 }
 
@@ -124,7 +124,7 @@ def _check_tables(data: Mapping[str, Any], base_dir: Path | None) -> None:
         ok = isinstance(value, kind) and not isinstance(value, bool)
         if kind is float:
             ok = isinstance(value, int | float) and not isinstance(value, bool)
-            ok = ok and math.isfinite(value) and 0 < value <= 86400.0
+            ok = ok and math.isfinite(value) and 0 < value <= 604800.0
         if kind is int:
             ok = ok and 0 <= value < 2**32
         if not ok:

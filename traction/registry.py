@@ -67,7 +67,8 @@ def mpc_overrides(
         base = MPCSettings()
         out["Fs_max_N"] = min(given.get("Fs_max_N", base.Fs_max_N), float(limits.Fs_max_N))
         out["Fs_min_N"] = max(given.get("Fs_min_N", base.Fs_min_N), float(limits.Fs_min_N))
-    return {**{k: v for k, v in given.items() if k not in ("Fs_max_N", "Fs_min_N")}, **out}
+    spring = {k: out.pop(k) for k in ("Fs_max_N", "Fs_min_N") if k in out}
+    return {**out, **given, **spring}  # a given limit (checked: inside) wins over the bound
 
 
 def make_controller(

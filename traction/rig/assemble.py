@@ -1,0 +1,275 @@
+"""One spec -> one assembled run: the limits derived once, every part built, checked."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from traction.contracts import Controller, Estimator, Plant, Reference
+from traction.estimation import make_estimator
+from traction.io.sim_settings import PlantSettings
+from traction.model.params import ModelParams
+from traction.reference import make_profile
+from traction.registry import check_period, make_controller
+from traction.rig.spec import RESECTION_MAX_S, RigSpec
+from traction.settings import SettingsError, override
+from traction.supervisor import Supervisor, SupervisorSettings
+
+
+def limits(
+    settings: PlantSettings, configured: Mapping[str, Any] | None = None, hello: Any = None
+) -> SupervisorSettings:
+    """The run's limits: the one owner of the drivers' and the forces' limits.
+
+    Parameters
+    ----------
+    settings : PlantSettings
+        The simulated plant's drivers, travel, spring range and gauge.
+    configured : mapping, optional
+        ``SupervisorSettings`` fields from the settings file or the command line.
+    hello : Hello, optional
+        A device's HELLO: its limits, each capped by the configured one; the deadline is then
+        the period (a step must fit in its period on the wall clock). Without one, the
+        simulated plant's drivers, travel and gauge are the device's: a configured limit can
+        narrow them, never widen them.
+
+    Returns
+    -------
+    SupervisorSettings
+
+    Raises
+    ------
+    SettingsError
+        A configured field unknown or out of range.
+    ValueError
+        A device's HELLO with an implausible limit.
+    """
+    table = dict(configured or {})
+    override(SupervisorSettings(), table, "supervisor")  # name the bad field first
+    if hello is None:  # the simulated drivers are the device: a limit only narrows theirs
+        own = SupervisorSettings.from_plant(settings)
+        return SupervisorSettings.from_hello(own, **{"cable_mm_per_N": own.cable_mm_per_N, **table})
+    return SupervisorSettings.from_hello(hello, **{"deadline_s": settings.period_s, **table})
+
+
+@dataclasses.dataclass
+class Rig:
+    """An assembled run: call :meth:`run`. Its parts may be wrapped before (fault injection
+    wraps ``plant`` and ``controller``)."""
+
+    spec: RigSpec
+    plant: Plant
+    settings: PlantSettings
+    limits: SupervisorSettings
+    model: ModelParams
+    estimator: Estimator
+    controller: Controller
+    supervisor: Supervisor
+    reference: Reference
+    duration_s: float
+    stop: Callable[[], bool] | None = None
+    notes: list[str] = dataclasses.field(default_factory=list)
+
+    def meta(self) -> dict[str, Any]:
+        """What the run's ``meta.json`` records of its assembly (``"rig"``: the spec, every
+        setting resolved, so ``traction run --from RUN_DIR`` repeats it)."""
+        return {"rig": self.spec.to_dict(), "estimator": self.spec.pair()[1]}
+
+    def run(
+        self,
+        out_dir: str | Path | None = None,
+        progress: Callable[[float], None] | None = None,
+        pacer: Any = None,
+        meta: Mapping[str, Any] | None = None,
+    ):
+        """Run the closed loop (:func:`traction.loop.run_closed_loop`) and return its
+        :class:`~traction.io.runlog.RunLog`; ``out_dir`` streams the log as it goes."""
+        from traction.loop import run_closed_loop
+
+        return run_closed_loop(
+            self.plant,
+            self.estimator,
+            self.controller,
+            self.reference,
+            self.duration_s,
+            seed=self.spec.seed,
+            meta={**self.meta(), **(meta or {})},
+            progress=progress,
+            out_dir=out_dir,
+            supervisor=self.supervisor,
+            pacer=pacer,
+            stop=self.stop,
+        )
+
+
+def open_plant(spec: RigSpec) -> Plant:
+    """The simulated plant a spec asks for: the bridge tissue (cut by the simulated operator)
+    for a resection, else the plant on the spec's preset, seeded."""
+    settings = spec.plant_settings()
+    if spec.resection is not None:
+        from traction.io.bridge import BridgePlant
+
+        return BridgePlant(settings, seed=spec.seed)
+    from traction.io.simulated import SimulatedPlant
+
+    return SimulatedPlant(settings, seed=spec.seed)
+
+
+def assemble(spec: RigSpec, plant: Plant | None = None, operator: Any = None) -> Rig:
+    """One run from one spec.
+
+    Parameters
+    ----------
+    spec : RigSpec
+    plant : Plant, optional
+        An opened plant (a :class:`~traction.io.serial_plant.SerialPlant`, a wrapped
+        simulated plant); default :func:`open_plant`. A device's HELLO sets the limits
+        (capped by the configured) and its spring constant the model's.
+    operator : optional
+        The resection's operator; default the simulated one on a simulated plant, else the
+        terminal.
+
+    Returns
+    -------
+    Rig
+
+    Raises
+    ------
+    SettingsError
+        A setting out of range, unknown, or disagreeing with the one owner (a period other
+        than the plant's, an MPC limit beyond the supervisor's).
+    ValueError
+        An unknown controller, estimator, profile or strategy.
+    """
+    if not isinstance(spec, RigSpec):
+        raise TypeError(f"assemble() takes a RigSpec, got {type(spec).__name__}")
+    settings = spec.plant_settings()
+    notes: list[str] = []
+    plant = open_plant(spec) if plant is None else plant
+    own = getattr(plant, "settings", None)
+    if isinstance(own, PlantSettings) and own != settings:  # the log must say what ran
+        check_period("the opened plant's", own.period_s, settings.period_s)
+        raise SettingsError(
+            f"the opened plant's settings (preset {own.preset!r}) are not the spec's (preset "
+            f"{settings.preset!r}): give the spec the plant's, RigSpec(plant=plant.settings)"
+        )
+    hello = getattr(plant, "hello", None)
+    if hello is not None and abs(hello.ks_N_per_mm - settings.forceps.ks_N_per_mm) > 1e-6:
+        notes.append(
+            f"the device's spring is {hello.ks_N_per_mm} N/mm, the model's "
+            f"{settings.forceps.ks_N_per_mm}; using the device's"
+        )
+        settings = override(settings, {"forceps": {"ks_N_per_mm": hello.ks_N_per_mm}})
+    T = settings.period_s
+    check_period("the opened plant's", plant.period_s, T)
+    _check_tables(spec, T)  # every table, used by this run or not: nonsense is never kept
+    lim = limits(settings, spec.supervisor, hello)
+    model = spec.model or settings.forceps
+    if hello is not None and spec.model is not None:
+        model = model.with_(ks_N_per_mm=settings.forceps.ks_N_per_mm)
+    ctrl_name, est_name = spec.pair()
+    stop = None
+    if spec.resection is not None:
+        from traction.resection import ResectionSettings, SimulatedOperator, TerminalOperator
+        from traction.resection import build as build_resection
+
+        if operator is None:
+            operator = (
+                SimulatedOperator(plant) if hasattr(plant, "begin_cut") else TerminalOperator()
+            )
+        rs = override(
+            ResectionSettings.for_tissue(settings.preset), spec.resection_settings, "resection"
+        )
+        mpc_strategy = ctrl_name in ("mpc", "mpc-adaptive")  # the strategy's own table
+        controller, reference = build_resection(
+            spec.resection,
+            model,
+            T,
+            operator,
+            rs,
+            plant=settings,
+            limits=lim,
+            mpc=dict(spec.mpc) if mpc_strategy and spec.mpc else None,
+            pid=dict(spec.pid) if ctrl_name == "pid" and spec.pid else None,
+        )
+        duration = RESECTION_MAX_S if spec.duration_s is None else spec.duration_s
+
+        def stop() -> bool:  # the procedure ended, or the tissue left the jaws
+            return controller.finished or not getattr(plant, "_attached", True)
+
+    else:
+        reference = (
+            make_profile(spec.reference) if isinstance(spec.reference, str) else spec.reference
+        )
+        # a lab file holds both controllers' tables: the one that runs takes its own
+        controller = make_controller(
+            ctrl_name,
+            model,
+            T,
+            spec.schedule,
+            mpc=dict(spec.mpc) if ctrl_name in ("mpc", "mpc-adaptive") and spec.mpc else None,
+            plant=settings,
+            limits=lim,
+            pid=dict(spec.pid) if ctrl_name == "pid" and spec.pid else None,
+        )
+        duration = reference.duration_s if spec.duration_s is None else spec.duration_s
+    estimator = make_estimator(est_name, model, spec.estimator_settings)
+    supervisor = Supervisor(lim, T, model.ks_N_per_mm, model.kt_N_per_mm)
+    return Rig(
+        spec,
+        plant,
+        settings,
+        lim,
+        model,
+        estimator,
+        controller,
+        supervisor,
+        reference,
+        duration,
+        stop,
+        notes,
+    )
+
+
+def _check_tables(spec: RigSpec, period_s: float) -> None:
+    """The PID's and the MPC's tables checked whichever controller runs (a lab file holds
+    both), their period against the plant's."""
+    from traction.mpc import MPCSettings
+    from traction.pid_baseline import PIDSettings
+
+    for name, cls in (("pid", PIDSettings), ("mpc", MPCSettings)):
+        table = dict(getattr(spec, name))
+        if "period_s" in table:
+            check_period(f"[{name}]", table["period_s"], period_s)
+        override(cls(), table, name)
+
+
+def simulate(spec: RigSpec | None = None, out_dir: str | Path | None = None, **fields: Any):
+    """Assemble a spec and run it on the simulated plant.
+
+    Parameters
+    ----------
+    spec : RigSpec, optional
+        The run (default: ``RigSpec()``, the PID on the bench's traction profile).
+    out_dir : str or Path, optional
+        Stream the log to this folder as the run goes.
+    **fields
+        :class:`RigSpec` fields replacing the spec's: ``simulate(controller="mpc")`` is
+        ``simulate(RigSpec(controller="mpc"))``.
+
+    Returns
+    -------
+    RunLog
+        The run's log (``.metrics()``, ``.plot()``, ``.to_pandas()``).
+
+    Raises
+    ------
+    SettingsError, ValueError
+        As :func:`assemble`; ``LoopError`` (with the partial log) if the loop failed.
+    """
+    spec = (spec or RigSpec()).replace(**fields) if fields else (spec or RigSpec())
+    rig = assemble(spec)
+    with rig.plant:
+        return rig.run(out_dir=out_dir)
