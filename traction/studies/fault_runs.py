@@ -207,17 +207,11 @@ def _refused(spec, name, error, extra) -> dict[str, Any]:
     }
 
 
-#: how far before a link fault's onset the host's stamp of it may fall, s (10 periods: a
-#: restart or a time jump seen in the CI's full test run was stamped 2 periods early)
-LINK_STAMP_S = 0.1
-
-
 def scenario_row(name, controller, log, t_fault, peaks, settings, error, extra) -> dict:
     sc = SCENARIOS[name]
-    # from the onset; a device's fault (a restart, a time jump) is stamped by the host at the
-    # last frame it admitted plus a period, and on a loaded machine that frame can be several
-    # periods old (the host reads behind the device): up to LINK_STAMP_S before the onset
-    since = t_fault - (max(settings.period_s, LINK_STAMP_S) if sc.link else 1e-9)
+    # from the onset; a device's fault (a restart, a time jump) can fall up to one host period
+    # before the onset as the host stamps it (the last frame it admitted, plus a period)
+    since = t_fault - (settings.period_s if sc.link else 1e-9)
     hits = [e for e in log.events if e.kind in sc.detects and e.time_s >= since]
     detected = bool(hits)
     if name in ("sigterm", "unwritable_output"):
