@@ -206,3 +206,32 @@ def test_a_device_claiming_no_limits_is_capped_by_the_configured_ones(odd_device
     assert np.all(np.abs(u2) <= configured.v2_max_mm_s + 1e-9)
     assert np.all(np.abs(np.diff(u1)) <= configured.a1_max_mm_s2 * T + 1e-9)
     assert np.abs(u2).max() == pytest.approx(configured.v2_max_mm_s)  # moving at the cap
+
+
+def test_the_start_answer_is_the_seq_0_frame_not_a_frame_stamped_near_zero():
+    """A device started 19 ms before the host's START sends frames stamped 19 ms: one of them
+    arriving after START was sent is not the START's answer (taking it made the device's
+    clock go back at the next frame: a latched stop, seen once in a loaded CI run). The
+    answer is SENSOR seq 0 (docs/protocol.md, start-up)."""
+    import threading
+
+    from traction.io import protocol as P
+    from traction.io.serial_plant import SerialPlant
+
+    plant = object.__new__(SerialPlant)  # the link's state only: no port
+    plant._cond = threading.Condition()
+    plant.decoder, plant.counters, plant._gap = P.Decoder(), {"frames": 0}, False
+    plant._newest, plant._newest_at, plant._start_frame, plant._last_seq = None, 0.0, None, None
+
+    def frame(seq: int, time_us: int) -> bytes:
+        nan = float("nan")
+        return P.encode(
+            P.Sensor(seq, time_us, 0.0, nan, nan, 0xFFFFFFFF, 0, 0.0, 0.0, nan, 0.0, 0.0, 0)
+        )
+
+    plant._on_bytes(frame(19, 19_000))  # in flight from before the START
+    assert plant._fresh_start_frame() is None
+    plant._on_bytes(frame(0, 0))  # the START's answer
+    assert plant._fresh_start_frame().seq == 0
+    plant._on_bytes(frame(1, 1_000))
+    assert plant._fresh_start_frame().seq == 0  # the answer, not the newest

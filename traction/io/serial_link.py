@@ -86,6 +86,7 @@ class _SerialLink:
         self.decoder = P.Decoder()
         self._newest: P.Sensor | None = None
         self._newest_at = 0.0
+        self._start_frame: P.Sensor | None = None  # the device's SENSOR seq 0: START's answer
         self._hello: P.Hello | None = None
         self._last_seq: int | None = None
         self._lost: BaseException | None | bool = False
@@ -138,6 +139,8 @@ class _SerialLink:
                         self._gap = True
                     self._last_seq = m.seq
                     self._newest, self._newest_at = m, now
+                    if m.seq == 0:  # only a START (or a device's restart) numbers a frame 0
+                        self._start_frame = m
                     self.counters["frames"] += 1
                 elif isinstance(m, P.Hello):
                     self._hello = m
@@ -181,9 +184,16 @@ class _SerialLink:
         return None
 
     def _fresh_start_frame(self) -> P.Sensor | None:
-        """A sensor frame from after our START: the device clock restarted near zero."""
-        f = self._newest
-        return f if f is not None and f.time_us <= 200_000 else None
+        """The device's answer to our START: SENSOR seq 0 (docs/protocol.md, start-up). Not
+        "a frame stamped near zero": a device started less than that before our START sends
+        such frames too, and taking one made the clock go back at the next frame (a stop)."""
+        return self._start_frame
+
+    def _start(self) -> P.Sensor | None:
+        """Send START until its answer arrives; the answer, or None."""
+        with self._cond:
+            self._start_frame = None
+        return self._request(P.Start(self._seed), self._fresh_start_frame)
 
     def _wait(self, pred, timeout: float):
         end = time.monotonic() + timeout
@@ -221,9 +231,10 @@ class _SerialLink:
                 continue
             self.counters["reconnects"] += 1
             self._event("reconnected", f"{why}; reconnected to {self.port}")
-            if self._request(P.Start(self._seed), self._fresh_start_frame) is None:
+            first = self._start()
+            if first is None:
                 break
             self._last_read_seq = -1
-            self._meas = self._take(self._newest)
+            self._meas = self._take(first)
             return
         self._fail(why)

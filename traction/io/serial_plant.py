@@ -84,7 +84,7 @@ class SerialPlant(_SerialLink, Plant):
         with self._cond:
             self._newest = None
             self._last_seq = None
-        first = self._request(P.Start(self._seed), self._fresh_start_frame)
+        first = self._start()
         if first is None:
             self._fail(f"no sensor frame from {self.port} after START")
         self._cmd_seq = 0
