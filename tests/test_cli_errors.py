@@ -199,3 +199,26 @@ def test_the_mpc_plans_inside_the_supervisors_limits_one_owner(tmp_path, capsys)
     rc = main([*args, "--config", str(lab), "--duration", "0.05", "--out", str(tmp_path / "x")])
     msg = one_error_line(capsys, rc)
     assert "Fp_max_N = 5.0" in msg and "4.0" in msg
+
+
+def test_a_run_ends_with_its_errors_per_phase_and_json_on_request(tmp_path, capsys):
+    """The summary splits the profile at its knots (a step's 1 ms edge is not a phase), and
+    --json makes stdout the summary alone, valid JSON (no NaN): the whole run's errors equal
+    the log's own, each phase's the log's over its window."""
+    from traction.metrics import run_metrics
+
+    out = tmp_path / "step"
+    args = ["simulate", "--profile", "step-pull", "--duration", "3", "--json", "--out", str(out)]
+    assert main(args) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert "per phase" in captured.err
+    assert [(p["phase"], p["t_from_s"], p["t_to_s"]) for p in summary["phases"]] == [
+        ("hold", 0.0, 1.0),
+        ("F_p* step response", 1.001, 3.0),
+    ]
+    log = RunLog.load(out)
+    want = run_metrics(log.columns, 1.001, 3.0)["Fp"]["tracking_true"]["rms"]
+    assert summary["phases"][1]["Fp"]["tracking_true"]["rms"] == pytest.approx(want, rel=1e-12)
+    assert summary["Fp"]["tracking"]["rms"] == pytest.approx(log.metrics()["Fp"]["tracking"]["rms"])
+    assert json.loads((out / "summary.json").read_text())["phases"] == summary["phases"]

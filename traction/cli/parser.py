@@ -80,6 +80,11 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--seed", type=int, default=None, help="the plant's seed (0)")
         p.add_argument("--duration", type=float, default=None, help="s (default: the profile's)")
         p.add_argument(
+            "--json",
+            action="store_true",
+            help="print the run's summary as JSON on stdout (the other lines go to stderr)",
+        )
+        p.add_argument(
             "--from",
             dest="from_run",
             default=None,

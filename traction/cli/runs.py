@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from traction.cli.config import _check_duration, _realtime, _serial, _source, _spec
+from traction.cli.summary import run_summary
 from traction.settings import SettingsError
 
 
@@ -115,19 +116,24 @@ def _run_and_report_inner(args, spec, plant) -> int:
         )
         return 1
     events = [e for e in log.events if not e.kind.endswith(("_cleared", "clip_end"))]
+    text = sys.stderr if getattr(args, "json", False) else sys.stdout  # --json: stdout is JSON
     print(
         f"wrote {out / 'run.csv'} ({len(log)} rows), {out / 'events.csv'} "
-        f"({len(log.events)} events), {out / 'meta.json'}, {out / 'run.png'}"
+        f"({len(log.events)} events), {out / 'meta.json'}, {out / 'run.png'}",
+        file=text,
     )
     for e in events[:10]:
-        print(f"  event t={e.time_s:7.3f} s  {e.kind}: {e.message}")
+        print(f"  event t={e.time_s:7.3f} s  {e.kind}: {e.message}", file=text)
     if len(events) > 10:
-        print(f"  ... {len(events) - 10} more in events.csv")
+        print(f"  ... {len(events) - 10} more in events.csv", file=text)
     try:
-        print("\n".join(_run_summary(log, out)))
+        summary, lines = run_summary(log, out)
     except OSError as exc:
         print(f"traction: error: writing {out / 'summary.json'} failed: {exc}", file=sys.stderr)
         return 1
+    print("\n".join(lines), file=text)
+    if getattr(args, "json", False):
+        print(json.dumps(summary, indent=2))
     counters = getattr(plant, "counters", None)
     if counters is not None:
         print(f"link: {counters}, decoder errors {plant.decoder.errors}")
@@ -208,50 +214,3 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 2
     # the device's HELLO sets the limits (capped by the configured) and the spring: rig.assemble
     return _run_and_report(args, spec, plant)
-
-
-def _run_summary(log, out: Path) -> list[str]:
-    """The run's errors (whole run), peaks, fallbacks and tissue outcome: printed, and written
-    to ``out/summary.json`` for scripts."""
-    import numpy as np
-
-    from traction.metrics import run_metrics
-    from traction.studies.base import solver_steps, tissue_outcomes
-
-    m = run_metrics(log.columns)
-    lost = tissue_outcomes(log.events)
-    peaks = {}
-    for f in ("Fg", "Fp"):
-        col = np.asarray(log[f"{f}_true_N"], dtype=float)
-        peaks[f"{f}_true_max_N"] = float(np.nanmax(col)) if np.isfinite(col).any() else None
-    summary = {
-        **m,
-        **peaks,
-        **solver_steps(log["ctrl_status"]),
-        **lost,
-        "events": len(log.events),
-        "status": log.meta.get("status"),
-    }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    lines = ["errors over the run (N; tracking = F* - F^e, true = F* - F_true):"]
-    for f, name in (("Fg", "F_g"), ("Fp", "F_p")):
-        t, tt = m[f]["tracking"], m[f].get("tracking_true")
-        line = f"  {name}: tracking rms/max {_f(t['rms'])}/{_f(t['max'])}"
-        if tt and tt["rms"] is not None:
-            line += f", true rms/max {_f(tt['rms'])}/{_f(tt['max'])}"
-        lines.append(line)
-    lost_text = ", ".join(f"{k} {v}" for k, v in lost.items())
-    peak_text = ", ".join(
-        f"true {f} max {v:.3f} N"
-        for f, v in (("F_g", peaks["Fg_true_max_N"]), ("F_p", peaks["Fp_true_max_N"]))
-        if v is not None
-    )
-    lines.append(
-        f"  {peak_text + '; ' if peak_text else ''}fallback steps {summary['fallback_steps']}; "
-        f"tissue: {lost_text} -> {out / 'summary.json'}"
-    )
-    return lines
-
-
-def _f(v) -> str:
-    return "-" if v is None else f"{v:.4f}"
