@@ -338,6 +338,12 @@ def test_the_report_shows_the_studies_own_tables_and_figures(tmp_path):
     )
     for link in re.findall(r"\]\(([^)]+\.png)\)", report):
         assert (tmp_path / link).exists(), link  # every figure linked exists
+    # the estimators side by side, one row per pair, their numbers the study's own
+    est = json.loads((tmp_path / "pid" / "estimation" / "summary.json").read_text())
+    assert "## Estimators side by side" in report
+    row = next(ln for ln in report.splitlines() if ln.startswith("| pid | "))
+    assert f"{est['estimators']['observer']['Fp']['rms']:.4f}" in row
+    assert f"{est['observer_over_paper_Fp_rms']:.3f}" in row
 
 
 def test_a_step_scaled_to_a_tissues_grip_is_not_judged_against_the_paper(tmp_path, capsys):

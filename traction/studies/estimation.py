@@ -179,10 +179,48 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     return summary
 
 
-STUDY = RunStudy(
+def side_by_side(summaries: dict[str, dict]) -> str:
+    """The estimators in one table: per pair whose loop recorded the measurements, each
+    estimator's F_p and F_g error against the truth (RMS, max, delay), 1/10 Hz pull, worst
+    over theta; and the observer's F_p RMS over the paper estimator's."""
+    head = ["recorded with", *(f"{e}: F_p RMS / max (N), delay (s)" for e in ESTIMATORS)]
+    head += [f"{e}: F_g RMS (N)" for e in ESTIMATORS] + ["observer / paper, F_p RMS"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for pair, s in summaries.items():
+        est = s.get("estimators", {})
+        row = [pair]
+        for e in ESTIMATORS:
+            f = est.get(e, {}).get("Fp", {})
+            row.append(f"{_n(f.get('rms'))} / {_n(f.get('max'))}, {_n(f.get('delay_s'), 2)}")
+        row += [_n(est.get(e, {}).get("Fg", {}).get("rms")) for e in ESTIMATORS]
+        row.append(_n(s.get("observer_over_paper_Fp_rms"), 3))
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def _n(v, digits: int = 4) -> str:
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+class EstimationStudy(RunStudy):
+    def report(self, summary: dict[str, dict], out: Path) -> str:
+        return "\n".join(
+            [
+                "## Estimators side by side (the same measurements, scored against the truth)",
+                "",
+                side_by_side(summary),
+                "",
+                "Each row replays both estimators on the measurements its pair's loop recorded; "
+                "the estimators' own tables per pair follow in the estimation section below.",
+            ]
+        )
+
+
+STUDY = EstimationStudy(
     "estimation",
     "Estimators on the same data (paper vs observer)",
     specs,
     summarize,
     own_table=True,
+    report_order=25,
 )
