@@ -341,7 +341,8 @@ def test_the_report_shows_the_studies_own_tables_and_figures(tmp_path):
     # the estimators side by side, one row per pair, their numbers the study's own
     est = json.loads((tmp_path / "pid" / "estimation" / "summary.json").read_text())
     assert "## Estimators side by side" in report
-    row = next(ln for ln in report.splitlines() if ln.startswith("| pid | "))
+    section = report.split("## Estimators side by side", 1)[1]
+    row = next(ln for ln in section.splitlines() if ln.startswith("| pid | "))
     assert f"{est['estimators']['observer']['Fp']['rms']:.4f}" in row
     assert f"{est['observer_over_paper_Fp_rms']:.3f}" in row
 
