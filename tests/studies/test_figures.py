@@ -43,6 +43,29 @@ def _check_axes(fig):
     assert legends
 
 
+def capture_figures(monkeypatch) -> list:
+    """Every figure saved while the test runs (the studies save theirs): (path, figure)."""
+    from matplotlib.figure import Figure
+
+    saved, save = [], Figure.savefig
+
+    def spy(self, fname, *args, **kwargs):
+        saved.append((str(fname), self))
+        return save(self, fname, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", spy)
+    return saved
+
+
+def check_figure(fig, name: str = "") -> None:
+    """What a test can check of any study figure: each panel has data, each row a y label
+    with its unit, a legend somewhere (``_check_axes``); ``name`` in the failure."""
+    try:
+        _check_axes(fig)
+    except AssertionError as exc:
+        raise AssertionError(f"{name}: {exc}") from None
+
+
 def test_the_run_figure_shows_the_errors_the_force_panels_hide(log):
     fig = plot_run(log)
     _check_axes(fig)

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import pathlib
 import re
 from pathlib import Path
 
@@ -237,8 +238,14 @@ def test_targets_and_contributions_on_pair_keys():
     assert "not compared: no pid+observer" in contributions_table([est, ctrl, both])
 
 
-def test_compare_keys_follow_the_names_given_and_pairs_run_their_estimator(tmp_path):
+def test_compare_keys_follow_the_names_given_and_pairs_run_their_estimator(tmp_path, monkeypatch):
+    from tests.studies.test_figures import capture_figures, check_figure
+
+    figures = capture_figures(monkeypatch)
     s = compare(tmp_path, ["pid+paper", "pid+observer"], ["step"], workers=1, progress=False)
+    assert figures  # the step study's figures, each checked
+    for path, fig in figures:
+        check_figure(fig, path)
     assert list(s["step"]) == ["pid+paper", "pid+observer"]
     saved = json.loads((tmp_path / "summary.json").read_text())["summaries"]
     for name, est in (("pid+paper", "paper"), ("pid+observer", "observer")):
@@ -326,10 +333,18 @@ def test_a_run_that_loses_the_tissue_is_counted_and_fails_the_outcome_target():
     assert (lost["value"], lost["met"]) == (1, False)  # one pair's slip fails every pair's row
 
 
-def test_the_report_shows_the_studies_own_tables_and_figures(tmp_path):
+def test_the_report_shows_the_studies_own_tables_and_figures(tmp_path, monkeypatch):
     """The estimator comparison and the identification table were only in per-pair
-    table.md files; the report now carries them, and links every figure a study wrote."""
+    table.md files; the report now carries them, and links every figure a study wrote;
+    every figure the two studies drew has data in each panel, units and a legend."""
+    from tests.studies.test_figures import capture_figures, check_figure
+
+    figures = capture_figures(monkeypatch)
     compare(tmp_path, ["pid"], ["identification", "estimation"], workers=1, progress=False)
+    names = {pathlib.Path(path).name for path, _ in figures}
+    assert {"identification_kt.png", "estimation_Fp.png"} <= names
+    for path, fig in figures:
+        check_figure(fig, path)
     report = (tmp_path / "report.md").read_text()
     assert "| chicken | viscoelastic | estimate |" in report
     assert "| beef | kelvin_voigt | truth |" in report
