@@ -29,18 +29,25 @@ def log():
 
 
 def _check_axes(fig):
-    """Every panel has data; every row of panels a y label with a unit (a row may share
-    one); a legend somewhere."""
+    """Every panel has data (lines, bars or boxes, points, an image); every row of panels an
+    axis label with a unit (a row may share one); a legend somewhere where a panel draws more
+    than one series."""
     legends = bool(fig.legends)
     rows: dict[int, list[str]] = {}
+    several = False
     for ax in fig.axes:
         lines = [ln for ln in ax.get_lines() if len(ln.get_xdata()) > 1]
-        assert lines, f"an empty panel: {ax.get_title()!r}"
-        rows.setdefault(ax.get_subplotspec().rowspan.start, []).append(ax.get_ylabel())
+        others = list(ax.patches) + list(ax.collections) + list(ax.images)
+        assert lines or others, f"an empty panel: {ax.get_title()!r}"
+        labelled = [a for a in [*lines, *ax.containers] if not a.get_label().startswith("_")]
+        several = several or len(labelled) > 1
+        rows.setdefault(ax.get_subplotspec().rowspan.start, []).extend(
+            [ax.get_ylabel(), ax.get_xlabel()]
+        )
         legends = legends or ax.get_legend() is not None
     for labels in rows.values():
         assert any("(" in x and ")" in x for x in labels), f"no unit in {labels}"
-    assert legends
+    assert legends or not several, "several series and no legend"
 
 
 def capture_figures(monkeypatch) -> list:
@@ -100,3 +107,23 @@ def test_frequencies_are_written_as_the_paper_writes_them():
         "1/10 Hz",
         "0.37 Hz",
     )
+
+
+def test_the_figure_check_can_fail():
+    """An empty panel, a row without a unit, two series without a legend: each refused."""
+    from traction.plotting import subplots
+
+    fig, ax = subplots()
+    ax.set_ylabel("force (N)")
+    with pytest.raises(AssertionError, match="empty panel"):
+        check_figure(fig)
+    ax.plot([0, 1], [0, 1], label="a")
+    ax.set_ylabel("force")
+    with pytest.raises(AssertionError, match="no unit"):
+        check_figure(fig)
+    ax.set_ylabel("force (N)")
+    ax.plot([0, 1], [1, 0], label="b")
+    with pytest.raises(AssertionError, match="no legend"):
+        check_figure(fig)
+    ax.legend()
+    check_figure(fig)

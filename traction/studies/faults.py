@@ -145,7 +145,7 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     ax.bar(x + 0.2, [r["Fp_peak_N"] / FP_MAX_N for r in rows], 0.4, label="F_p peak / F_p_max")
     ax.axhline(1 + TOLERANCE, color="r", ls="--", lw=0.8, label="limit + 5 %")
     ax.set_xticks(x, [r["scenario"] for r in rows], rotation=45, ha="right", fontsize=8)
-    ax.set_ylabel("peak true force / limit")
+    ax.set_ylabel("peak true force / limit (ratio)")
     ax.legend(fontsize=8)
     ax.set_title(f"Fault campaign: peak forces against the limits ({controller})")
     fig.savefig(out / "faults_peaks.png", dpi=100)
