@@ -31,6 +31,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from traction.rig.spec import MAX_DURATION_S
 from traction.settings import SettingsError, load_toml, override
 
 SECTIONS = (
@@ -53,13 +54,34 @@ SERIAL_KEYS = {
     "lockstep": (bool, "true or false", lambda v: True),
     "reconnect_s": (float, "a number >= 0, s", lambda v: math.isfinite(v) and v >= 0),
 }
-#: [run] key -> (type, description)
+#: [run] key -> (type, description, check)
 RUN_KEYS = {
-    "controller": (str, "a controller or a pair CONTROLLER+ESTIMATOR"),
-    "estimator": (str, "an estimator name"),
-    "duration_s": (float, "a duration > 0 and at most a week (604800), s"),
-    "seed": (int, "a whole number from 0 to 2**32 - 1"),
+    "controller": (str, "a controller or a pair CONTROLLER+ESTIMATOR", lambda v: True),
+    "estimator": (str, "an estimator name", lambda v: True),
+    "duration_s": (
+        float,
+        f"a duration > 0 and at most a week ({MAX_DURATION_S:g}), s",
+        lambda v: math.isfinite(v) and 0 < v <= MAX_DURATION_S,
+    ),
+    "seed": (int, "a whole number from 0 to 2**32 - 1", lambda v: 0 <= v < 2**32),
 }
+
+
+def _check_keys(section: str, table: Mapping[str, Any], keys: Mapping[str, tuple]) -> None:
+    """A table of plain values (not a settings class): each key known, of its type (a float
+    takes an int; a bool is never a number), passing its check."""
+    for key, value in table.items():
+        if key not in keys:
+            raise SettingsError(f"[{section}] unknown setting {key!r}; known: {sorted(keys)}")
+        kind, text, ok = keys[key]
+        if kind is float:
+            good = isinstance(value, int | float) and not isinstance(value, bool)
+        elif kind is bool:
+            good = isinstance(value, bool)
+        else:
+            good = isinstance(value, kind) and not isinstance(value, bool)
+        if not (good and ok(value)):
+            raise SettingsError(f"[{section}] {key} = {value!r}: expected {text}")
 
 
 def load(path: str | Path) -> dict[str, dict[str, Any]]:
@@ -117,18 +139,7 @@ def _check_tables(data: Mapping[str, Any], base_dir: Path | None) -> None:
     from traction.supervisor import SupervisorSettings
 
     run = dict(data.get("run", {}))
-    for key, value in run.items():
-        if key not in RUN_KEYS:
-            raise SettingsError(f"[run] unknown setting {key!r}; known: {sorted(RUN_KEYS)}")
-        kind, text = RUN_KEYS[key]
-        ok = isinstance(value, kind) and not isinstance(value, bool)
-        if kind is float:
-            ok = isinstance(value, int | float) and not isinstance(value, bool)
-            ok = ok and math.isfinite(value) and 0 < value <= 604800.0
-        if kind is int:
-            ok = ok and 0 <= value < 2**32
-        if not ok:
-            raise SettingsError(f"[run] {key} = {value!r}: expected {text}")
+    _check_keys("run", run, RUN_KEYS)
     if "controller" in run:
         parse_pair(run["controller"])
     if "estimator" in run and run["estimator"] not in ESTIMATORS:
@@ -164,15 +175,7 @@ def _check_tables(data: Mapping[str, Any], base_dir: Path | None) -> None:
     from traction.realtime import RealtimeSettings
 
     override(RealtimeSettings(), rt, "realtime")
-    for key, value in data.get("serial", {}).items():
-        if key not in SERIAL_KEYS:
-            raise SettingsError(f"[serial] unknown setting {key!r}; known: {sorted(SERIAL_KEYS)}")
-        kind, text, ok = SERIAL_KEYS[key]
-        good = isinstance(value, kind) and (kind is bool or not isinstance(value, bool))
-        if kind is float:
-            good = isinstance(value, int | float) and not isinstance(value, bool)
-        if not (good and ok(value)):
-            raise SettingsError(f"[serial] {key} = {value!r}: expected {text}")
+    _check_keys("serial", data.get("serial", {}), SERIAL_KEYS)
 
 
 def reference(table: Mapping[str, Any], base_dir: Path | None = None):
@@ -235,8 +238,7 @@ def plant_settings(data: Mapping[str, Any]):
     """The [plant] table as PlantSettings (its preset, then its fields)."""
     from traction.io.sim_settings import preset
 
-    plant = dict(data.get("plant", {}))
-    return override(preset(plant.pop("preset", "bench")), plant, "plant")
+    return plant_overrides(preset(data.get("plant", {}).get("preset", "bench")), data)
 
 
 def load_spec(path: str | Path):
@@ -255,16 +257,19 @@ def load_spec(path: str | Path):
     SettingsError
         As :func:`load`.
     """
-    return spec(load(path))
+    return spec(load(path), checked=True)
 
 
-def spec(data: Mapping[str, Any]):
-    """A checked lab file's tables as a run spec.
+def spec(data: Mapping[str, Any], checked: bool = False):
+    """A lab file's tables as a run spec.
 
     Parameters
     ----------
     data : mapping
-        The tables :func:`load` returned.
+        The tables (as :func:`load` returns them, or built by hand).
+    checked : bool
+        True when ``data`` comes from :func:`load`, which checked it already (a CSV
+        reference read once more, not twice).
 
     Returns
     -------
@@ -278,7 +283,8 @@ def spec(data: Mapping[str, Any]):
     """
     from traction.rig import RigSpec
 
-    check(data)
+    if not checked:
+        check(data)
     run = data.get("run", {})
     est = dict(data.get("estimator", {}))
     est_name = est.pop("name", None) or run.get("estimator")

@@ -53,6 +53,7 @@ def mpc_overrides(
     if "period_s" in given:
         check_period("[mpc]", given["period_s"], period_s)
     out: dict[str, Any] = {"period_s": period_s}
+    spring: dict[str, float] = {}
     if limits is not None:
         for key, lim in MPC_LIMITS.items():
             bound = float(getattr(limits, lim))
@@ -65,9 +66,8 @@ def mpc_overrides(
             out[key] = min(bound, 1e9)  # an unchecked limit (inf) is no constraint
         # the spring's range: the MPC's (the sensing range) inside the supervisor's
         base = MPCSettings()
-        out["Fs_max_N"] = min(given.get("Fs_max_N", base.Fs_max_N), float(limits.Fs_max_N))
-        out["Fs_min_N"] = max(given.get("Fs_min_N", base.Fs_min_N), float(limits.Fs_min_N))
-    spring = {k: out.pop(k) for k in ("Fs_max_N", "Fs_min_N") if k in out}
+        spring["Fs_max_N"] = min(given.get("Fs_max_N", base.Fs_max_N), float(limits.Fs_max_N))
+        spring["Fs_min_N"] = max(given.get("Fs_min_N", base.Fs_min_N), float(limits.Fs_min_N))
     return {**out, **given, **spring}  # a given limit (checked: inside) wins over the bound
 
 

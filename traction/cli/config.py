@@ -79,15 +79,14 @@ def _plant_settings(args: argparse.Namespace, base=None):
             raise SettingsError(f"--preset {args.preset} with --from: the run's plant is its own")
         settings = base
     else:
-        table = dict(_config(args).get("plant", {}))
-        want = table.pop("preset", None)
+        import traction.lab as lab
+
+        want = _config(args).get("plant", {}).get("preset")
         if want is not None and explicit and args.preset != want:
             raise SettingsError(
                 f"{args.config}: [plant] preset = {want!r} but --preset {args.preset}: give one"
             )
-        settings = preset(want or args.preset)
-        if table:
-            settings = override(settings, table, "plant")
+        settings = lab.plant_overrides(preset(want or args.preset), _config(args))
     if args.theta is not None:
         settings = override(settings, {"forceps": {"theta_deg": args.theta}}, "plant")
     if getattr(args, "paper_model", False):
@@ -127,7 +126,7 @@ def _spec(args: argparse.Namespace):
         raise SettingsError("give --from RUN_DIR or --config FILE, not both")
     base = _from_run(args)
     if base is None:
-        base = lab.spec(_config(args)) if getattr(args, "config", None) else RigSpec()
+        base = lab.spec(_config(args), checked=True) if getattr(args, "config", None) else RigSpec()
         plant = _plant_settings(args)
     else:
         plant = _plant_settings(args, base.plant_settings())

@@ -269,7 +269,9 @@ def simulate(spec: RigSpec | None = None, out_dir: str | Path | None = None, **f
     SettingsError, ValueError
         As :func:`assemble`; ``LoopError`` (with the partial log) if the loop failed.
     """
-    spec = (spec or RigSpec()).replace(**fields) if fields else (spec or RigSpec())
+    spec = spec or RigSpec()
+    if fields:
+        spec = spec.replace(**fields)
     rig = assemble(spec)
     with rig.plant:
         return rig.run(out_dir=out_dir)

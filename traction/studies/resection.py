@@ -33,7 +33,6 @@ from typing import Any
 import numpy as np
 
 from traction.control.pairs import parse_pair
-from traction.io.bridge import BridgePlant, BridgeSettings
 from traction.io.sim_settings import preset
 from traction.lab import apply as lab_apply
 from traction.lab import plant_overrides as lab_plant
@@ -89,9 +88,7 @@ def execute(spec: ResectionSpec) -> dict[str, Any]:
         duration_s=spec.max_duration_s,
         seed=spec.seed,
     )
-    rig = assemble(
-        lab_apply(rs, spec.lab), plant=BridgePlant(settings, BridgeSettings(), seed=spec.seed)
-    )
+    rig = assemble(lab_apply(rs, spec.lab))  # a resection's plant: the bridge tissue
     plant, machine, settings = rig.plant, rig.controller, rig.settings
     rs = machine.settings
     log = rig.run(meta={"study": "resection", "tissue": spec.tissue, "strategy": spec.strategy})
