@@ -1,4 +1,4 @@
-"""``traction model``, ``study``, ``compare``, ``codegen`` and ``emulate``."""
+"""``traction model``, ``study``, ``compare``, ``codegen``, ``emulate`` and ``export``."""
 
 from __future__ import annotations
 
@@ -219,3 +219,41 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     )
     # serve prints to stdout and, from the main thread, stops cleanly on SIGTERM
     return serve(settings, plant)
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    import warnings
+
+    from traction.io.export import (
+        EVENTS_TOPIC,
+        RUN_TOPIC,
+        default_out,
+        events_path,
+        export,
+        read_run,
+    )
+
+    out = default_out(args.run_dir, args.fmt)  # checks the format before the run is read
+    with warnings.catch_warnings(record=True) as caught:  # rows the loader skipped: a note
+        warnings.simplefilter("always")
+        log = read_run(args.run_dir)
+    for w in caught:
+        print(f"note: {w.message}", file=sys.stderr)
+    if log.truncated:
+        print(f"note: {args.run_dir}: {log.truncation}", file=sys.stderr)
+    out = export(log, args.fmt, args.export_out or out)
+    rows, events = len(log), len(log.events)
+    if args.fmt == "parquet":
+        print(f"wrote {out} ({rows} rows; the meta in its schema metadata)")
+        print(f"wrote {events_path(out)} ({events} events)")
+    elif args.fmt == "mcap":
+        print(f"wrote {out} ({rows} rows on {RUN_TOPIC}, {events} events on {EVENTS_TOPIC})")
+    else:
+        print(f"wrote {out} ({rows} rows, a variable per column; {events} events; meta)")
+    if "t_unix_ns" not in log.columns:
+        print(
+            f"note: {args.run_dir} has no t_unix_ns (an older log): its wall-clock times are "
+            "derived from meta created_utc + t_s (export_info says so)",
+            file=sys.stderr,
+        )
+    return 0

@@ -5,7 +5,14 @@ from __future__ import annotations
 import argparse
 
 from traction._version import __version__
-from traction.cli.commands import cmd_codegen, cmd_compare, cmd_emulate, cmd_model, cmd_study
+from traction.cli.commands import (
+    cmd_codegen,
+    cmd_compare,
+    cmd_emulate,
+    cmd_export,
+    cmd_model,
+    cmd_study,
+)
 from traction.cli.config import _DefaultPreset, _pair_arg, _profile_arg
 from traction.cli.runs import cmd_run, cmd_simulate
 
@@ -257,4 +264,26 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--cflags", default=None, help="compiler flags (default: -O3 -fPIC -shared)")
     g.add_argument("--out", required=True, help="output folder")
     g.set_defaults(func=cmd_codegen)
+
+    x = sub.add_parser(
+        "export",
+        help="a run's log as Parquet, MCAP (Foxglove, PlotJuggler) or MATLAB "
+        "(pip install 'traction[export]')",
+    )
+    x.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (simulate, run, a study's)")
+    x.add_argument(
+        "--format",
+        dest="fmt",
+        required=True,
+        metavar="parquet|mcap|mat",
+        help="parquet (the events in a second file beside it), mcap or mat",
+    )
+    x.add_argument(  # dest: not "out", which main() checks as a folder
+        "--out",
+        dest="export_out",
+        default=None,
+        metavar="PATH",
+        help="the file to write (default: RUN_DIR/run.parquet, run.mcap or run.mat)",
+    )
+    x.set_defaults(func=cmd_export)
     return ap
