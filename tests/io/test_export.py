@@ -195,6 +195,12 @@ def run_dir(log, tmp_path_factory):
     return log.save(tmp_path_factory.mktemp("export") / "run")
 
 
+@pytest.fixture(scope="module")
+def old_dir(old_log, tmp_path_factory):
+    """A run folder without t_unix_ns (the error tests need no int64 column on disk)."""
+    return old_log.save(tmp_path_factory.mktemp("export") / "old")
+
+
 def test_the_cli_writes_each_format_beside_the_log_and_says_how_much(run_dir, log, capsys):
     for fmt in ("parquet", "mcap", "mat"):
         assert main(["export", str(run_dir), "--format", fmt]) == 0
@@ -208,10 +214,9 @@ def test_the_cli_writes_each_format_beside_the_log_and_says_how_much(run_dir, lo
     assert not list(run_dir.glob(".*.part"))
 
 
-def test_the_cli_writes_an_old_log_and_notes_the_derived_times(old_log, tmp_path, capsys):
-    folder = old_log.save(tmp_path / "old")
+def test_the_cli_writes_an_old_log_and_notes_the_derived_times(old_dir, old_log, tmp_path, capsys):
     out = tmp_path / "x" / "old.mcap"
-    assert main(["export", str(folder), "--format", "mcap", "--out", str(out)]) == 0
+    assert main(["export", str(old_dir), "--format", "mcap", "--out", str(out)]) == 0
     captured = capsys.readouterr()
     assert f"wrote {out} ({len(old_log)} rows" in captured.out
     assert "no t_unix_ns" in captured.err and "created_utc" in captured.err
@@ -226,29 +231,29 @@ def one_error_line(capsys, rc, code, *needles):
         assert n in err, (n, err)
 
 
-def test_bad_input_is_one_line(run_dir, tmp_path, capsys):
+def test_bad_input_is_one_line(old_dir, tmp_path, capsys):
     rc = main(["export", str(tmp_path / "nowhere"), "--format", "mat"])
     one_error_line(capsys, rc, 2, "nowhere: no such folder")
     (tmp_path / "empty").mkdir()
     rc = main(["export", str(tmp_path / "empty"), "--format", "mat"])
     one_error_line(capsys, rc, 2, "not a run folder", "meta.json")
-    rc = main(["export", str(run_dir), "--format", "hdf5"])
+    rc = main(["export", str(old_dir), "--format", "hdf5"])
     one_error_line(capsys, rc, 2, "unknown format 'hdf5'", "parquet, mcap or mat")
-    rc = main(["export", str(run_dir), "--format", "mat", "--out", str(tmp_path)])
+    rc = main(["export", str(old_dir), "--format", "mat", "--out", str(tmp_path)])
     one_error_line(capsys, rc, 2, "is a folder")
 
 
-def test_an_output_that_cannot_be_written_is_one_line(run_dir, tmp_path, capsys):
+def test_an_output_that_cannot_be_written_is_one_line(old_dir, tmp_path, capsys):
     (tmp_path / "a_file").write_text("")
     for fmt in ("parquet", "mcap", "mat"):
         out = tmp_path / "a_file" / f"run.{fmt}"
-        rc = main(["export", str(run_dir), "--format", fmt, "--out", str(out)])
+        rc = main(["export", str(old_dir), "--format", fmt, "--out", str(out)])
         one_error_line(capsys, rc, 1, f"cannot write {out}")
     assert (tmp_path / "a_file").read_text() == ""
 
 
 def test_a_write_that_fails_midway_leaves_the_old_file_whole(
-    run_dir, tmp_path, capsys, monkeypatch
+    old_dir, tmp_path, capsys, monkeypatch
 ):
     import errno
     import os
@@ -260,7 +265,7 @@ def test_a_write_that_fails_midway_leaves_the_old_file_whole(
     monkeypatch.setattr(sio, "savemat", full_disk)
     out = tmp_path / "run.mat"
     out.write_bytes(b"the previous export")
-    rc = main(["export", str(run_dir), "--format", "mat", "--out", str(out)])
+    rc = main(["export", str(old_dir), "--format", "mat", "--out", str(out)])
     one_error_line(capsys, rc, 1, f"cannot write {out}", os.strerror(errno.ENOSPC))
     assert out.read_bytes() == b"the previous export"
     assert [p.name for p in tmp_path.iterdir()] == ["run.mat"]
@@ -268,11 +273,11 @@ def test_a_write_that_fails_midway_leaves_the_old_file_whole(
 
 @pytest.mark.parametrize(("fmt", "module"), [("parquet", "pyarrow"), ("mcap", "mcap")])
 def test_a_missing_optional_library_names_the_pip_command(
-    run_dir, tmp_path, capsys, monkeypatch, fmt, module
+    old_dir, tmp_path, capsys, monkeypatch, fmt, module
 ):
     for name in [m for m in sys.modules if m == module or m.startswith(module + ".")]:
         monkeypatch.setitem(sys.modules, name, None)  # import raises ImportError
     out = tmp_path / f"run.{fmt}"
-    rc = main(["export", str(run_dir), "--format", fmt, "--out", str(out)])
+    rc = main(["export", str(old_dir), "--format", fmt, "--out", str(out)])
     one_error_line(capsys, rc, 2, module, "pip install 'traction[export]'")
     assert not out.exists()
