@@ -32,6 +32,7 @@ LAYERS = {
     "supervisor": 5,
     "realtime": 5,
     "registry": 6,
+    "console": 6,  # the operator's controls, the live feed and its page (traction.console)
     "loop": 7,
     "resection": 7,
     "rig": 8,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import itertools
 import math
 import platform
 import time
@@ -72,19 +73,20 @@ def run_closed_loop(
     out_dir: str | Path | None = None,
     supervisor: Supervisor | None = None,
     pacer=None,
-    stop: Callable[[], bool] | None = None,
+    stop: Callable[[], bool | str] | None = None,
+    taps: list[Any] | None = None,
 ) -> RunLog:
     """Run one closed-loop experiment and return its log.
 
     ``duration_s`` defaults to the reference's duration; ``progress`` is called with the
-    fraction done about once a simulated second. A failure inside the loop is recorded as a
-    ``loop_error`` event and raised as :class:`LoopError` carrying the partial log. With
-    ``out_dir`` the log is written as the run goes (flushed at least every second, metadata
-    first), so a crash or a kill loses at most the last second; Ctrl-C finishes the log with
-    status ``interrupted`` and re-raises (:class:`Terminated`, a SIGTERM turned into an
-    exception by the caller: status ``terminated``). A log that cannot be written stops the
-    run: :class:`LoopError` with ``write_error`` set. A ``duration_s`` shorter than one
-    period is an error (no 0-row runs).
+    fraction done about once a simulated second (NaN in a run without a duration). A failure
+    inside the loop is recorded as a ``loop_error`` event and raised as :class:`LoopError`
+    carrying the partial log. With ``out_dir`` the log is written as the run goes (flushed at
+    least every second, metadata first), so a crash or a kill loses at most the last second;
+    Ctrl-C finishes the log with status ``interrupted`` and re-raises (:class:`Terminated`, a
+    SIGTERM turned into an exception by the caller: status ``terminated``). A log that cannot be
+    written stops the run: :class:`LoopError` with ``write_error`` set. A ``duration_s`` shorter
+    than one period is an error (no 0-row runs).
 
     Every command passes the :class:`~traction.supervisor.Supervisor` (default: the default
     settings, i.e. the bench's drivers); it also catches a controller's exceptions. The log
@@ -94,7 +96,13 @@ def run_closed_loop(
 
     ``pacer`` (a :class:`traction.realtime.Pacer`) puts each cycle on an absolute deadline
     and records its timing. ``stop`` (called after each period) ends the run early when it
-    returns True (the log's status says ``stopped``).
+    returns True (the log's status says ``stopped``) or a string (the status, e.g.
+    ``aborted``). ``duration_s = math.inf`` runs until ``stop`` ends it (a procedure with a
+    person in it: the resection on a device); it needs a ``stop``.
+
+    The row's ``t_unix_ns`` is the host's wall clock when its cycle began (``time.time_ns``):
+    on a simulated plant faster than real time it says when the row was computed, not the
+    plant's time (that is ``t_s``).
 
     Most callers want :func:`traction.rig.assemble` (one spec -> plant, estimator,
     controller, supervisor and reference, the limits derived once) and ``Rig.run``.
@@ -111,6 +119,9 @@ def run_closed_loop(
         Added to the log's ``meta.json``.
     progress, out_dir, supervisor, pacer, stop
         As above.
+    taps : list, optional
+        Readers of each completed row and the events (:attr:`Recorder.taps`; the console's
+        feed).
 
     Returns
     -------
@@ -132,10 +143,14 @@ def run_closed_loop(
         kt_N_per_mm=params.kt_N_per_mm if params else 0.25,
     )
     duration = reference.duration_s if duration_s is None else duration_s
-    if not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration_s = {duration!r} must be a positive number of seconds")
-    n = round(duration / plant.period_s)
-    if n < 1:
+    unbounded = duration == math.inf and stop is not None  # until stop() ends it
+    if not unbounded and not (math.isfinite(duration) and duration > 0):
+        raise ValueError(
+            f"duration_s = {duration!r} must be a positive number of seconds"
+            + (" (math.inf needs a stop condition)" if duration == math.inf else "")
+        )
+    n = None if unbounded else round(duration / plant.period_s)
+    if n is not None and n < 1:
         raise ValueError(
             f"duration_s = {duration!r} is shorter than one control period ({plant.period_s} s)"
         )
@@ -147,7 +162,7 @@ def run_closed_loop(
             "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             "seed": seed,
             "period_s": plant.period_s,
-            "duration_s": n * plant.period_s,
+            "duration_s": None if n is None else n * plant.period_s,
             "estimator": getattr(estimator, "name", type(estimator).__name__),
             "controller": controller.describe(),
             "supervisor": sup.describe(),
@@ -156,6 +171,7 @@ def run_closed_loop(
             **(meta or {}),
         },
     )
+    rec.taps = list(taps or [])
     every = max(1, round(1.0 / plant.period_s))
     try:
         meas = plant.reset(seed)
@@ -169,10 +185,11 @@ def run_closed_loop(
             pacer.begin(n)
         rows_t, last_est = -plant.period_s, None  # the last row's time and estimate
         hook = getattr(controller, "command_sent", None)  # anti-windup, if it listens
-        for k in range(n):
+        for k in range(n) if n is not None else itertools.count():
             if pacer is not None:
                 pacer.wait(k)
             t0 = time.perf_counter()
+            wall_ns = time.time_ns()
             if sup.admit(meas):
                 t = meas.time_s
                 est = estimator.update(meas)
@@ -239,6 +256,8 @@ def run_closed_loop(
                     "u2_ctrl_mm_s": raw.u2_mm_s if ok else NAN,
                     "sup_mode": float(MODE_CODES[sup.mode]),
                     "compute_s": compute,
+                    "t_unix_ns": wall_ns,
+                    "dp_est_mm": est.dp_mm,
                 }
             )
             rec.add_events(controller.pop_events())
@@ -252,11 +271,11 @@ def run_closed_loop(
             rec.set_last(u1_applied_mm_s=meas.u1_applied_mm_s, u2_applied_mm_s=meas.u2_applied_mm_s)
             rec.add_events(plant.pop_events())
             if progress is not None and (k + 1) % every == 0:
-                progress((k + 1) / n)
-            if stop is not None and stop():
+                progress(math.nan if n is None else (k + 1) / n)
+            if stop is not None and (why := stop()):
                 if pacer is not None:
                     pacer.end()
-                return _finish(rec, "stopped")
+                return _finish(rec, why if isinstance(why, str) else "stopped")
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Terminated)
         if pacer is not None:
             pacer.end()

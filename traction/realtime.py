@@ -120,16 +120,30 @@ class Pacer:
         self.notes: dict[str, str] = {}
         self._alloc(0)
 
-    def _alloc(self, n: int) -> None:
+    #: cycles recorded before the record first grows (a run without a duration: 10 min)
+    FIRST_S = 600.0
+
+    def _alloc(self, n: int | None) -> None:
         self.n = n
         self.n_done = 0
-        self.latency = np.full(n, np.nan)
-        self.phase = {p: np.zeros(n) for p in PHASES}
-        self.busy = np.zeros(n)
-        self.miss = np.zeros(n, dtype=bool)
+        self.misses = 0  # so far (read live by the console)
+        cap = round(self.FIRST_S / self.T) if n is None else n
+        self.latency = np.full(cap, np.nan)
+        self.phase = {p: np.zeros(cap) for p in PHASES}
+        self.busy = np.zeros(cap)
+        self.miss = np.zeros(cap, dtype=bool)
 
-    def begin(self, n: int) -> None:
-        """Before cycle 0 of ``n``: prepare the process, switch GC off, fix the deadlines."""
+    def _grow(self) -> None:
+        """Double the record (a run without a duration; rare: once per doubling)."""
+        cap = len(self.busy)
+        self.latency = np.concatenate([self.latency, np.full(cap, np.nan)])
+        self.phase = {p: np.concatenate([x, np.zeros(cap)]) for p, x in self.phase.items()}
+        self.busy = np.concatenate([self.busy, np.zeros(cap)])
+        self.miss = np.concatenate([self.miss, np.zeros(cap, dtype=bool)])
+
+    def begin(self, n: int | None) -> None:
+        """Before cycle 0 of ``n`` (None: until the loop stops): prepare the process, switch
+        GC off, fix the deadlines."""
         self._alloc(n)
         self.notes = _prepare_process(self.s)
         gc.collect()
@@ -145,6 +159,8 @@ class Pacer:
         gc.unfreeze()
 
     def wait(self, k: int) -> None:
+        if k >= len(self.busy):
+            self._grow()
         if self.s.clock == "sim":
             self._wake = time.perf_counter()
             return
@@ -169,8 +185,9 @@ class Pacer:
         self.phase["other"][k] = t_other - t_ctrl
         self.phase["io"][k] = t_end - t_other
         self.busy[k] = t_end - w
-        if self.s.clock == "wall":
-            self.miss[k] = t_end > self.start + (k + 1) * self.T
+        if self.s.clock == "wall" and t_end > self.start + (k + 1) * self.T:
+            self.miss[k] = True
+            self.misses += 1
         self.n_done = k + 1
 
     # ------------------------------------------------------------------ report

@@ -44,7 +44,7 @@ def truth():
 
 
 #: every column but the wall-clock compute time is the same in two runs of one seed
-SAME = [c for c in COLUMNS if c != "compute_s"]
+SAME = [c for c in COLUMNS if c not in ("compute_s", "t_unix_ns")]  # the host's clocks
 
 
 @pytest.fixture

@@ -92,6 +92,14 @@ def build_parser() -> argparse.ArgumentParser:
             help="print the run's summary as JSON on stdout (the other lines go to stderr)",
         )
         p.add_argument(
+            "--console",
+            default=None,
+            metavar="[HOST:]PORT",
+            help="serve the operator's console, a live web page with the controls, on "
+            "HOST:PORT (HOST default 127.0.0.1: this machine only; PORT 0: any free port); "
+            "the run goes on the wall clock; needs traction[console]",
+        )
+        p.add_argument(
             "--from",
             dest="from_run",
             default=None,

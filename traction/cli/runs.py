@@ -48,8 +48,23 @@ def _run_and_report_inner(args, spec, plant) -> int:
     from traction.loop import LoopError, Terminated
     from traction.rig import assemble
 
+    address = getattr(args, "console", None)
+    controls = None
+    if address is not None:
+        from traction.console import Controls
+        from traction.console.server import parse_address
+        from traction.resection import TerminalOperator
+
+        try:
+            address = parse_address(address)
+        except ValueError:
+            plant.close()
+            raise
+        controls = Controls()
+        if sys.stdin.isatty():  # the lab PC's keyboard too: p, r, a, Enter, y/n
+            controls.sources.append(TerminalOperator())
     try:
-        rig = assemble(spec, plant=plant)
+        rig = assemble(spec, plant=plant, controls=controls)
     except SettingsError as exc:  # found where the parts meet: name where the settings came from
         plant.close()  # a device gets its STOP before the error is reported
         raise SettingsError(f"{_source(args)}: {exc}") from None
@@ -63,23 +78,59 @@ def _run_and_report_inner(args, spec, plant) -> int:
     what = f"resection ({spec.resection})" if spec.resection else _ref_name(spec.reference)
     out = Path(args.out)
 
+    from traction.console.terminal import StatusLine
+
+    line = StatusLine.of(sys.stderr)
+    machine = getattr(rig.controller, "machine", None) or (
+        rig.controller if spec.resection else None
+    )
+
     def progress(frac: float) -> None:
-        if sys.stderr.isatty():
-            print(f"\r  running {what}: {100 * frac:5.1f} %", end="", file=sys.stderr)
+        if not line.tty:
+            return
+        done = "" if frac != frac else f"{100 * frac:5.1f} %"  # NaN: until the procedure ends
+        state = ""
+        if machine is not None:
+            state = f"{machine.state}, {machine.cuts} cuts"
+        phase = getattr(rig.controller, "phase", "run")
+        bits = [b for b in (done, state, "" if phase == "run" else phase) if b]
+        line.status(f"  running {what}: " + ", ".join(bits))
 
     meta = {"profile": what, "command": sys.argv}
     pacer = None
     rt = None  # the real-time runner is `run`'s (simulate: the plant's own clock)
+    serial = getattr(plant, "paced", None) is not None
     if args.command == "run":
-        rt = _realtime(args, settings.period_s, getattr(plant, "paced", None) is not None)
+        rt = _realtime(args, settings.period_s, serial or controls is not None)
+    if rt is None and controls is not None:  # a live page: the wall clock
+        from traction.realtime import RealtimeSettings
+
+        rt = RealtimeSettings(rate_hz=1.0 / settings.period_s, yield_gil=True)
     if rt is not None:
         from traction.realtime import Pacer
 
         pacer = Pacer(rt)
         meta["realtime"] = dataclasses.asdict(pacer.s)
+    console, taps = None, []
+    if controls is not None:
+        from traction.console.server import ConsoleError
+        from traction.console.session import open_console
+
+        try:
+            console, feed = open_console(rig, *address, pacer=pacer)
+        except ConsoleError as exc:
+            plant.close()
+            print(f"traction: error: {exc}", file=sys.stderr)
+            return 2
+        taps.append(feed)
+        line.say(
+            f"console: {console.url}?token={console.token}  (the token gives control; "
+            f"without it the page views only)"
+        )
+        meta["console"] = {"url": console.url}
     try:
         with plant:
-            log = rig.run(out_dir=out, progress=progress, pacer=pacer, meta=meta)
+            log = rig.run(out_dir=out, progress=progress, pacer=pacer, meta=meta, taps=taps)
     except LoopError as exc:
         if exc.write_error is not None:
             print(
@@ -102,8 +153,10 @@ def _run_and_report_inner(args, spec, plant) -> int:
         print(f"\ninterrupted; the log so far is in {out}", file=sys.stderr)
         _write_timing(pacer, out)
         return 130
-    if sys.stderr.isatty():
-        print(file=sys.stderr)
+    finally:
+        line.end()
+        if console is not None:
+            console.stop()
     try:
         log.write_parquet(out)
         log.plot(out / "run.png")

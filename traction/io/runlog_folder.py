@@ -56,7 +56,14 @@ COLUMNS = (
     "u2_ctrl_mm_s",
     "sup_mode",
     "compute_s",
+    "t_unix_ns",
+    "dp_est_mm",
 )
+
+#: Columns held as exact integers (int64 in memory, written as integers): ``t_unix_ns`` is the
+#: host's wall clock when the row's cycle began, ns since the Unix epoch (a float would round
+#: it to 256 ns). Logs written before it existed load without it.
+INT_COLUMNS = ("t_unix_ns",)
 
 EVENT_COLUMNS = ("t_s", "source", "kind", "message", "data")
 
@@ -72,7 +79,7 @@ def _crc(fields: list[str]) -> str:
 
 
 def _row_fields(values: Iterable[float]) -> list[str]:
-    fields = [repr(float(v)) for v in values]
+    fields = [str(v) if isinstance(v, int | np.integer) else repr(float(v)) for v in values]
     fields.append(_crc(fields))
     return fields
 
@@ -225,8 +232,12 @@ def _read_rows(fh, path: Path) -> tuple[list[str], dict[str, np.ndarray], list[s
     checked = header[-1] == CHECK_COLUMN
     names = header[:-1] if checked else header
     m = len(names)
+    ints = [j for j, n in enumerate(names) if n in INT_COLUMNS]
+    as_float = [False] * len(ints)
     chunks: list[np.ndarray] = []
+    int_chunks: list[np.ndarray] = []
     buf: list[list[float]] = []
+    ibuf: list[list[int]] = []
     notes: list[str] = []
     skipped: list[str] = []
     bad: tuple[int, list[str]] | None = None  # the newest bad row: the last one is a cut
@@ -241,13 +252,23 @@ def _read_rows(fh, path: Path) -> tuple[list[str], dict[str, np.ndarray], list[s
                 vals = [float(v) for v in (r[:-1] if checked else r)]
             except ValueError:
                 vals = None
+            ivals = []
+            if vals is not None and len(vals) == m:
+                for n_int, j in enumerate(ints):
+                    try:
+                        ivals.append(int(r[j]))
+                    except ValueError:  # written as a float (a log made by hand): keep it so
+                        ivals.append(0)
+                        as_float[n_int] = True
         if vals is None or len(vals) != m:
             bad = (i, r)
             continue
         buf.append(vals)
+        ibuf.append(ivals)
         if len(buf) == _CHUNK:
             chunks.append(np.array(buf, dtype=float))
-            buf = []
+            int_chunks.append(np.array(ibuf, dtype=np.int64).reshape(len(ibuf), len(ints)))
+            buf, ibuf = [], []
     if bad is not None:
         if bad[0] == i:  # the last row: cut off by a crash; drop it, say so
             notes.append(f"last row {i} incomplete and dropped")
@@ -255,9 +276,14 @@ def _read_rows(fh, path: Path) -> tuple[list[str], dict[str, np.ndarray], list[s
             skipped.append(_bad_row_text(*bad))
     if buf:
         chunks.append(np.array(buf, dtype=float))
+        int_chunks.append(np.array(ibuf, dtype=np.int64).reshape(len(ibuf), len(ints)))
     if not chunks:
         chunks = [np.zeros((0, m))]
+        int_chunks = [np.zeros((0, len(ints)), dtype=np.int64)]
     columns = {n: np.concatenate([c[:, j] for c in chunks]) for j, n in enumerate(names)}
+    for i_col, j in enumerate(ints):
+        if not as_float[i_col]:
+            columns[names[j]] = np.concatenate([c[:, i_col] for c in int_chunks])
     return names, columns, notes, skipped
 
 

@@ -24,6 +24,7 @@ from traction.io.runlog_folder import (
     CHECK_COLUMN,
     COLUMNS,
     EVENT_COLUMNS,
+    INT_COLUMNS,
     RunLog,
     RunLogError,
     RunLogWarning,
@@ -136,6 +137,10 @@ class Recorder:
         self.write_error: OSError | None = None
         self.n_rows = 0
         self.n_events = 0
+        #: readers of the rows as they complete (the console's feed): ``tap.row(values)``
+        #: with the row's values in COLUMNS order, ``tap.events(list)``; called in the loop's
+        #: thread, so a tap only hands the data over (see traction.console.feed)
+        self.taps: list[Any] = []
         self._data_ok = True  # run.csv and events.csv hold everything so far
         self._reported = False
         self._finished: RunLog | None = None
@@ -212,11 +217,17 @@ class Recorder:
         if not self.streaming:
             for c in COLUMNS:
                 self._rows[c].append(row[c])
+            if self.taps and self.n_rows > 1:  # the previous row is complete now
+                prev = [self._rows[c][-2] for c in COLUMNS]
+                for tap in self.taps:
+                    tap.row(prev)
             return
         prev, self._pending = self._pending, [row[c] for c in COLUMNS]
         if prev is not None:  # the previous row is complete now
             self._tail.append(prev)
             self._write_row(prev)
+            for tap in self.taps:
+                tap.row(prev)
         if self.write_error is not None and not self._reported:
             self._reported = True  # once: the loop stops; its exit path must not fail again
             raise self.write_error
@@ -240,6 +251,9 @@ class Recorder:
         events = list(events)
         self.n_events += len(events)
         self.events.extend(events)
+        if events:
+            for tap in self.taps:
+                tap.events(events)
         if self.streaming and events:
             self._write_events(events)
 
@@ -258,7 +272,10 @@ class Recorder:
             self.meta["status"] = status
         status = self.meta.get("status", "complete")
         if not self.streaming:
-            cols = {c: np.asarray(v, dtype=float) for c, v in self._rows.items()}
+            cols = {
+                c: np.asarray(v, dtype=np.int64 if c in INT_COLUMNS else float)
+                for c, v in self._rows.items()
+            }
             self._finished = RunLog(cols, list(self.events), self.meta)
             return self._finished
         if self._pending is not None:
@@ -307,6 +324,9 @@ class Recorder:
         """The rows and events still in memory, when the folder cannot give the run back."""
         data = np.array(list(self._tail), dtype=float).reshape(len(self._tail), len(COLUMNS))
         cols = {c: data[:, i].copy() for i, c in enumerate(COLUMNS)}
+        for i, c in enumerate(COLUMNS):
+            if c in INT_COLUMNS:
+                cols[c] = np.array([r[i] for r in self._tail], dtype=np.int64)
         n, m = len(self._tail), len(self.events)
         span = f", t = {data[0, 0]:.3f} .. {data[-1, 0]:.3f} s" if n else ""
         note = (

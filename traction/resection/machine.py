@@ -82,6 +82,7 @@ class Resection(Controller):
         self.cuts = 0
         self.extra_cuts = 0
         self.target_Fp = self.settings.Fp0_N
+        self.Fg_target = self.settings.Fg_target_N  # the operator may set it (and target_Fp)
         self.targets: list[float] = []  # F_p*(i) per pull phase
         self.dp_start = 0.0  # jaw displacement where the approach, pull or move-out began
         self.dp_first_pull: float | None = None
@@ -159,8 +160,8 @@ class Resection(Controller):
             elif self.dp_start - est.dp_mm > s.approach_max_mm:
                 self._go(t, "failed", f"no touch within {s.approach_max_mm} mm", est)
         elif self.state == "grasp":
-            if self._reached(est.Fg_N, s.Fg_target_N):
-                self._enter_pull(t, est, f"F_g {est.Fg_N:.3f} N reached {s.Fg_target_N} N")
+            if self._reached(est.Fg_N, self.Fg_target):
+                self._enter_pull(t, est, f"F_g {est.Fg_N:.3f} N reached {self.Fg_target} N")
         elif self.state == "pull":
             inc = est.dp_mm - self.dp_start
             tot = est.dp_mm - (self.dp_first_pull or 0.0)
@@ -222,7 +223,7 @@ class Resection(Controller):
             return Command(0.0, 0.0)
         if state == "approach":
             return Command(-s.approach_mm_s, 0.0)
-        Fg = s.Fg_target_N
+        Fg = self.Fg_target
         if state == "grasp":
             self.live.mode = "grasp"
             self.ref.Fg_N, self.ref.Fp_N = Fg, 0.0

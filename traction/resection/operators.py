@@ -6,6 +6,7 @@ from __future__ import annotations
 import select
 import sys
 
+from traction.console.terminal import StatusLine
 from traction.resection.machine import Resection
 
 
@@ -35,21 +36,42 @@ class SimulatedOperator:
 
 
 class TerminalOperator:
-    """A person at the terminal: Enter after each cut; y/n at the check. Polls stdin without
-    blocking, so the loop keeps its period while waiting."""
+    """A person at the terminal. Standing alone (the :class:`Operator` calls): Enter after each
+    cut, y/n at the check, stdin polled without blocking so the loop keeps its period.
+
+    As a source of a run's controls (``controls.sources``, polled by
+    :class:`traction.console.controls.Operated` every ``poll_s``), it reads whole lines:
+    Enter = cut done (in hold), ``y``/``n`` = cut off (in check), ``p`` pause, ``r`` resume,
+    ``a`` abort, ``fg X`` / ``fp X`` new targets in N; the prompts and the answers go through
+    the terminal's :class:`~traction.console.terminal.StatusLine`, above the progress line."""
+
+    HELP = "Enter: cut done, y/n: cut off, p: pause, r: resume, a: abort, fg/fp X: targets"
 
     def __init__(self, stream=None, out=None) -> None:
         self.stream = stream or sys.stdin
         self.out = out or sys.stderr
+        self.line = StatusLine.of(self.out)
         self._prompted: str | None = None
+        self.eof = False
 
     def _line(self) -> str | None:
+        """A typed line (stripped, lower case), or None: nothing typed, or the stream ended
+        (then it is not read again: an ended stdin reads as ready for ever)."""
+        if self.eof:
+            return None
         ready, _, _ = select.select([self.stream], [], [], 0.0)
-        return self.stream.readline().strip().lower() if ready else None
+        if not ready:
+            return None
+        raw = self.stream.readline()
+        if raw == "":
+            self.eof = True
+            self.line.say("the terminal's input ended: the page (if any) operates from now")
+            return None
+        return raw.strip().lower()
 
     def _prompt(self, key: str, text: str) -> None:
         if self._prompted != key:
-            print(text, file=self.out, flush=True)
+            self.line.say(text)
             self._prompted = key
 
     def cut(self, t: float, machine: Resection) -> bool:
@@ -66,3 +88,38 @@ class TerminalOperator:
             return None
         self._prompted = None
         return ans.startswith("y")
+
+    # ------------------------------------------------------------- as a source
+    def poll(self, t: float, operated) -> None:
+        """Prompt for the machine's state and turn each typed line into an action."""
+        from traction.console.controls import Action
+
+        m = operated.machine
+        state = getattr(m, "state", None)
+        if state == "hold":
+            self._prompt(f"cut{m.cuts}{m.extra_cuts}", f"[t={t:.1f} s] holding: cut, then Enter")
+        elif state == "check":
+            self._prompt(f"check{m.cuts}", f"[t={t:.1f} s] F_p below cutoff: cut off? [y/n]")
+        while (text := self._line()) is not None:
+            words = text.split()
+            word = words[0] if words else ""
+            if word in ("", "c") and state == "hold":
+                act = Action("cut_done", "terminal")
+            elif word in ("y", "yes", "n", "no"):
+                act = Action("cut_off", "terminal", word.startswith("y"))
+            elif word in ("p", "pause", "r", "resume", "a", "abort"):
+                kind = {"p": "pause", "r": "resume", "a": "abort"}.get(word, word)
+                act = Action(kind, "terminal")
+            elif word in ("fg", "fp") and len(words) == 2:
+                try:
+                    value = float(words[1])
+                except ValueError:
+                    self.line.say(f"not a force: {words[1]!r} (N)")
+                    continue
+                act = Action("set_targets", "terminal", {f"F{word[1]}_N": value})
+            else:
+                self.line.say(f"? {text!r}: {self.HELP}")
+                continue
+            if act.kind in ("cut_done", "cut_off"):
+                self._prompted = None
+            operated.controls.submit(act)

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from traction.console.controls import ActionOperator, Controls, Operated, SteeredReference
 from traction.contracts import Controller, Estimator, Plant, Reference
 from traction.estimation import make_estimator
 from traction.io.sim_settings import PlantSettings
@@ -69,7 +71,7 @@ class Rig:
     supervisor: Supervisor
     reference: Reference
     duration_s: float
-    stop: Callable[[], bool] | None = None
+    stop: Callable[[], bool | str] | None = None
     notes: list[str] = dataclasses.field(default_factory=list)
 
     def meta(self) -> dict[str, Any]:
@@ -83,9 +85,11 @@ class Rig:
         progress: Callable[[float], None] | None = None,
         pacer: Any = None,
         meta: Mapping[str, Any] | None = None,
+        taps: list[Any] | None = None,
     ):
         """Run the closed loop (:func:`traction.loop.run_closed_loop`) and return its
-        :class:`~traction.io.runlog.RunLog`; ``out_dir`` streams the log as it goes."""
+        :class:`~traction.io.runlog.RunLog`; ``out_dir`` streams the log as it goes, ``taps``
+        read its rows as they complete (the console's feed)."""
         from traction.loop import run_closed_loop
 
         return run_closed_loop(
@@ -101,6 +105,7 @@ class Rig:
             supervisor=self.supervisor,
             pacer=pacer,
             stop=self.stop,
+            taps=taps,
         )
 
 
@@ -117,7 +122,9 @@ def open_plant(spec: RigSpec) -> Plant:
     return SimulatedPlant(settings, seed=spec.seed)
 
 
-def assemble(spec: RigSpec, plant: Plant | None = None, operator: Any = None) -> Rig:
+def assemble(
+    spec: RigSpec, plant: Plant | None = None, operator: Any = None, controls: Any = None
+) -> Rig:
     """One run from one spec.
 
     Parameters
@@ -129,7 +136,13 @@ def assemble(spec: RigSpec, plant: Plant | None = None, operator: Any = None) ->
         (capped by the configured) and its spring constant the model's.
     operator : optional
         The resection's operator; default the simulated one on a simulated plant, else the
-        terminal.
+        person at the terminal (through ``controls``).
+    controls : traction.console.controls.Controls, optional
+        The operator's controls (the console, the terminal): the controller is wrapped in
+        :class:`~traction.console.controls.Operated` (pause, resume, abort, new targets; in
+        a resection cut done and cut off, the simulated plant's cuts made on "cut done").
+        A resection with a person in it (controls, or a device) has no duration unless the
+        spec gives one: it runs until the procedure ends (done, failed, aborted).
 
     Returns
     -------
@@ -171,14 +184,17 @@ def assemble(spec: RigSpec, plant: Plant | None = None, operator: Any = None) ->
         model = model.with_(ks_N_per_mm=settings.forceps.ks_N_per_mm)
     ctrl_name, est_name = spec.pair()
     stop = None
+    person = False  # a person answers the resection: it runs until the procedure ends
     if spec.resection is not None:
         from traction.resection import ResectionSettings, SimulatedOperator, TerminalOperator
         from traction.resection import build as build_resection
 
+        if operator is None and controls is None and not hasattr(plant, "begin_cut"):
+            controls = Controls()  # a device: the person at the terminal
+            controls.sources.append(TerminalOperator())
         if operator is None:
-            operator = (
-                SimulatedOperator(plant) if hasattr(plant, "begin_cut") else TerminalOperator()
-            )
+            person = controls is not None
+            operator = ActionOperator(plant) if person else SimulatedOperator(plant)
         rs = override(
             ResectionSettings.for_tissue(settings.preset), spec.resection_settings, "resection"
         )
@@ -194,10 +210,13 @@ def assemble(spec: RigSpec, plant: Plant | None = None, operator: Any = None) ->
             mpc=dict(spec.mpc) if mpc_strategy and spec.mpc else None,
             pid=dict(spec.pid) if ctrl_name == "pid" and spec.pid else None,
         )
-        duration = RESECTION_MAX_S if spec.duration_s is None else spec.duration_s
+        duration = spec.duration_s
+        if duration is None:
+            duration = math.inf if person else RESECTION_MAX_S
+        machine = controller
 
         def stop() -> bool:  # the procedure ended, or the tissue left the jaws
-            return controller.finished or not getattr(plant, "_attached", True)
+            return machine.finished or not getattr(plant, "_attached", True)
 
     else:
         reference = (
@@ -217,6 +236,18 @@ def assemble(spec: RigSpec, plant: Plant | None = None, operator: Any = None) ->
         duration = reference.duration_s if spec.duration_s is None else spec.duration_s
     estimator = make_estimator(est_name, model, spec.estimator_settings)
     supervisor = Supervisor(lim, T, model.ks_N_per_mm, model.kt_N_per_mm)
+    if controls is not None:
+        controller = Operated(
+            controller,
+            controls,
+            supervisor,
+            lim,
+            operator if isinstance(operator, ActionOperator) else None,
+            period_s=T,
+        )
+        if spec.resection is None:
+            reference = SteeredReference(reference)
+        stop = _operated_stop(controller, stop)
     return Rig(
         spec,
         plant,
@@ -231,6 +262,20 @@ def assemble(spec: RigSpec, plant: Plant | None = None, operator: Any = None) ->
         stop,
         notes,
     )
+
+
+def _operated_stop(operated: Operated, inner: Callable[[], bool] | None):
+    """The run's stop: the abort done ('aborted'); while aborting, nothing else (the tissue
+    leaving the opened jaws is the point of it); else the run's own condition."""
+
+    def stop() -> bool | str:
+        if operated.ended:
+            return operated.ended
+        if operated.phase in ("release", "move_out"):
+            return False
+        return inner is not None and inner()
+
+    return stop
 
 
 def _check_tables(spec: RigSpec, period_s: float) -> None:

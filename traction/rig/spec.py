@@ -14,8 +14,8 @@ from traction.model.params import ModelParams
 from traction.reference import from_dict as reference_from_dict
 from traction.settings import SettingsError, override, to_dict
 
-#: the resection's longest run when no duration is given, s (on a device too, for now: a run
-#: without a clock, ended by the procedure alone, is issue 17's)
+#: the resection's longest run when no duration is given and the simulated operator cuts, s
+#: (with a person in it, on a device or at the console, it runs until the procedure ends)
 RESECTION_MAX_S = 120.0
 
 #: the longest run a spec may ask for, s (a week: beyond it, a typo, not an experiment)
@@ -38,7 +38,8 @@ class RigSpec:
     reference : Reference or str
         A target profile (``traction.reference``) or a profile name.
     duration_s : float, optional
-        Default: the reference's duration (the resection's: :data:`RESECTION_MAX_S`).
+        Default: the reference's duration (the resection's: until the procedure ends with a
+        person operating, :data:`RESECTION_MAX_S` with the simulated operator).
     seed : int
         The simulated plant's seed.
     schedule : ModeSchedule, optional

@@ -122,6 +122,23 @@ class Supervisor(ConditionChecks, CommandShaping):
                     )
                 )
 
+    #: the conditions an operator sets (:meth:`request`); none of them is a fault
+    REQUESTS = ("operator_pause", "operator_abort")
+
+    def request(self, t: float, name: str, on: bool, cause: str = "") -> None:
+        """An operator's request as a condition with its reaction: ``operator_pause``
+        (hold still) or ``operator_abort`` (release). On until called with ``on=False``,
+        which clears it at once (no ``clear_s``: the operator has decided)."""
+        if name not in self.REQUESTS:
+            raise ValueError(f"{name!r} is not an operator request; known: {self.REQUESTS}")
+        if on:
+            self._set(t, name, True, cause or name)
+        elif name in self.active:
+            since = self.active.pop(name)
+            self.events.append(
+                Event(t, "supervisor", f"{name}_cleared", f"{name} cleared after {t - since:.3f} s")
+            )
+
     def admit(self, m: Measurement) -> bool:
         """Check a measurement's clock and sequence before anything uses it: False when it
         must not reach the estimator or the controller (the loop then holds).

@@ -236,6 +236,8 @@ CONDITIONS = {
     "controller_garbage": "hold",
     "camera_out_of_order": "hold",
     "deadline_overruns": "hold",
+    "operator_pause": "hold",  # the operator's (traction.console.controls), not a fault
+    "operator_abort": "release",
     "controller_fallback": "log",
     "frame_gap": "log",
     "camera_degraded": "log",

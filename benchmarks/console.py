@@ -1,0 +1,226 @@
+"""The operator's console: does the loop keep its period with clients, and how live is the
+page? Prints the figures issue 17 asks for, measured back to back in one run.
+
+``python benchmarks/console.py [--seconds S] [--json PATH] [--screenshot PNG]``
+
+1. A 1 kHz simulated real-time run (the PID on the bench's traction profile, the wall clock,
+   the real-time runner), ``S`` seconds each, back to back: without a console; with the
+   console and one headless Chromium page drawing it; with one slow WebSocket client (reads a
+   batch a second); with a client that disconnects mid-run; without a console again. Deadline
+   misses and cycle busy time for each, the ratio to the two runs without a console.
+2. In the Chromium run, the page's update rate and its end-to-end latency: the row's wall
+   clock (``t_unix_ns``, stamped by the loop) to the frame that drew it (the page's clock;
+   the same machine).
+3. ``--screenshot``: the console of a simulated resection (cuts pressed on the page), drawn
+   for the README.
+
+Needs the console's and the tests' extras (aiohttp, plotly, playwright) and Chromium.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import shutil
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from traction.console import Controls
+from traction.console.session import open_console
+from traction.io import preset
+from traction.realtime import Pacer, RealtimeSettings
+from traction.rig import RigSpec, assemble
+from traction.settings import override
+
+ARGS = [
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+    "--disable-sync",
+]
+
+
+def chromium() -> str:
+    path = shutil.which("chromium") or shutil.which("chromium-browser")
+    if path is None:
+        sys.exit("benchmarks/console.py needs Chromium: apt-get install -y chromium")
+    return path
+
+
+def run(seconds: float, client: str | None) -> dict:
+    """One 1 kHz run; ``client``: None (no console), 'browser', 'slow', 'disconnect'."""
+    settings = override(preset("bench"), {"period_s": 0.001})
+    spec = RigSpec(settings, "pid", duration_s=seconds, seed=1)
+    controls = Controls() if client else None
+    rig = assemble(spec, controls=controls)
+    pacer = Pacer(RealtimeSettings(rate_hz=1000.0, yield_gil=client is not None))
+    console = feed = None
+    if client:
+        console, feed = open_console(rig, port=0, pacer=pacer, token="t")
+    out: dict = {}
+    worker = None
+    if client == "browser":
+        worker = threading.Thread(target=_browser, args=(console.url, seconds, out))
+    elif client in ("slow", "disconnect"):
+        worker = threading.Thread(target=_ws_client, args=(console.url, seconds, client, out))
+    if worker is not None:
+        worker.start()
+        time.sleep(3.0 if client == "browser" else 0.5)  # connected before the loop starts
+    try:
+        with rig.plant:
+            rig.run(pacer=pacer, taps=[feed] if feed else [])
+    finally:
+        if worker is not None:
+            worker.join(60)
+        if console is not None:
+            console.stop()
+    s = pacer.summary()
+    out.update(
+        misses=s["deadline_misses"],
+        cycles=s["cycles"],
+        busy_p50_us=s["cycle_busy"]["p50_us"],
+        busy_p99_us=s["cycle_busy"]["p99_us"],
+    )
+    if console is not None:
+        out["dropped"] = sum(c.dropped for c in console.clients.values())
+    return out
+
+
+def _browser(url: str, seconds: float, out: dict, shot: str | None = None) -> None:
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=chromium(), args=ARGS)
+        page = b.new_page(viewport={"width": 1400, "height": 820})
+        page.goto(url)
+        time.sleep(seconds + 3.0)
+        probe = page.evaluate("({u: window.traction.updates, l: window.traction.latency_ms})")
+        b.close()
+    u = np.diff(np.asarray(probe["u"])) / 1e3
+    lat = np.asarray(probe["l"])
+    if len(u) > 10:
+        out["page_rate_hz"] = float(1.0 / np.median(u))
+        out["latency_ms_p50"] = float(np.median(lat))
+        out["latency_ms_p95"] = float(np.percentile(lat, 95))
+        out["draws"] = int(len(lat))
+
+
+def _ws_client(url: str, seconds: float, kind: str, out: dict) -> None:
+    import aiohttp
+
+    async def go() -> None:
+        async with aiohttp.ClientSession() as session:
+            ws = await session.ws_connect(url.rstrip("/") + "/ws")
+            t0 = time.monotonic()
+            n = 0
+            while time.monotonic() - t0 < seconds + 2.0:
+                if kind == "disconnect" and time.monotonic() - t0 > 1.0 + seconds / 2:
+                    await ws.close()  # mid-run
+                    break
+                await ws.receive(timeout=5.0)
+                n += 1
+                if kind == "slow":
+                    await asyncio.sleep(1.0)  # a batch a second: the server must drop
+            out["messages_read"] = n
+            if not ws.closed:
+                await ws.close()
+
+    asyncio.run(go())
+
+
+def screenshot(path: str) -> None:
+    """A simulated resection at 100 Hz on the wall clock, cut from the page, photographed."""
+    from playwright.sync_api import sync_playwright
+
+    controls = Controls()
+    rig = assemble(RigSpec(plant="chicken", resection="mpc", seed=1), controls=controls)
+    pacer = Pacer(RealtimeSettings(rate_hz=100.0, yield_gil=True))
+    console, feed = open_console(rig, port=0, pacer=pacer, token="t")
+    th = threading.Thread(target=lambda: rig.run(pacer=pacer, taps=[feed]))
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=chromium(), args=ARGS)
+        page = b.new_page(viewport={"width": 1400, "height": 820})
+        page.goto(console.url + "?token=t")
+        time.sleep(1.0)
+        th.start()
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 60:
+            st = page.evaluate("window.traction.status") or {}
+            if st.get("state") == "hold" and page.is_enabled("#b-cut") and st.get("cuts", 0) < 2:
+                time.sleep(0.6)
+                page.keyboard.press("c")
+            if st.get("cuts", 0) >= 2 and st.get("state") == "hold":
+                time.sleep(1.0)
+                break
+            time.sleep(0.05)
+        page.screenshot(path=path)
+        controls.submit(__import__("traction.console", fromlist=["Action"]).Action("abort", "b"))
+        th.join(60)
+        b.close()
+    console.stop()
+    rig.plant.close()
+    print(f"wrote {path}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=20.0, help="each run's length (20)")
+    ap.add_argument("--json", default=None, help="write the figures here")
+    ap.add_argument("--screenshot", default=None, help="also photograph a resection's console")
+    args = ap.parse_args()
+    chromium()
+    t0 = time.perf_counter()
+    order = [
+        ("no console", None),
+        ("console, one Chromium page", "browser"),
+        ("console, one slow WebSocket client", "slow"),
+        ("console, a client disconnecting mid-run", "disconnect"),
+        ("no console (again)", None),
+    ]
+    results = {}
+    for name, client in order:
+        results[name] = run(args.seconds, client)
+        print(f"  {name}: {results[name]}", file=sys.stderr)
+    base = np.mean([results["no console"]["misses"], results["no console (again)"]["misses"]])
+    print(
+        f"1 kHz simulated real-time run (PID, bench, traction profile), {args.seconds:g} s "
+        f"each, back to back; {time.perf_counter() - t0:.0f} s in all"
+    )
+    print("| run | misses | of cycles | ratio to no console | busy p50 (us) | busy p99 (us) |")
+    print("|---|---|---|---|---|---|")
+    for name, r in results.items():
+        ratio = r["misses"] / base if base > 0 else float("nan")
+        print(
+            f"| {name} | {r['misses']} | {r['cycles']} | {ratio:.2f} | "
+            f"{r['busy_p50_us']:.1f} | {r['busy_p99_us']:.1f} |"
+        )
+    page = results["console, one Chromium page"]
+    print(
+        f"\npage (Chromium, headless, this machine): {page.get('page_rate_hz', float('nan')):.1f} Hz"
+        f" updates (target >= 20), latency row -> drawn p50 "
+        f"{page.get('latency_ms_p50', float('nan')):.0f} ms (target <= 100), p95 "
+        f"{page.get('latency_ms_p95', float('nan')):.0f} ms, {page.get('draws', 0)} draws"
+    )
+    slow = results["console, one slow WebSocket client"]
+    print(f"slow client: read {slow.get('messages_read')} batches, {slow.get('dropped')} dropped")
+    ratio = page["misses"] / base if base > 0 else float("nan")
+    print(
+        f"deadline misses with one Chromium page: {page['misses']} vs {base:.1f} without "
+        f"(ratio {ratio:.2f}; target <= 1.2)"
+    )
+    if args.json:
+        Path(args.json).write_text(json.dumps({"runs": results, "baseline_misses": base}, indent=2))
+    if args.screenshot:
+        screenshot(args.screenshot)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,224 @@
+"""The console in a real browser: Debian's Chromium, headless, driven by Playwright (its Python
+package; the browser is the system's, never downloaded). No mocks: a simulated resection on
+the wall clock, served by `traction run --console`, operated from the page."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+try:
+    from playwright.sync_api import sync_playwright
+except ImportError:  # pragma: no cover - the test extra installs it
+    sync_playwright = None
+
+pytestmark = pytest.mark.skipif(
+    CHROMIUM is None or sync_playwright is None,
+    reason="the browser tests need Chromium and Playwright's Python package: "
+    "apt-get install -y chromium && pip install '.[test]'",
+)
+
+#: flags for a closed network (no background connections) and root in a container
+ARGS = [
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+    "--disable-sync",
+]
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+def status(page) -> dict:
+    return page.evaluate("window.traction.status") or {}
+
+
+def wait_for(page, pred, timeout_s: float = 60.0, what: str = "") -> dict:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        st = status(page)
+        if pred(st):
+            return st
+        time.sleep(0.05)
+    raise AssertionError(f"the page never showed {what}; last status {status(page)}")
+
+
+def test_a_resection_operated_from_the_page_completes(browser, tmp_path):
+    """`traction run --resection mpc --console 127.0.0.1:0` on the simulated bridge: the page
+    gets live data, "cut done" is pressed (the key C) at each hold and the check answered
+    (the button), and the resection completes; each action is in the run log with its
+    source. The page's update rate and its latency (row -> drawn) are written beside it."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "traction", "run", "--resection", "mpc", "--preset", "chicken"]
+        + ["--seed", "1", "--console", "127.0.0.1:0", "--out", str(out)],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    lines: list[str] = []
+    url = None
+    for line in proc.stderr:
+        lines.append(line)
+        m = re.search(r"console: (http://\S+\?token=\S+)", line)
+        if m:
+            url = m.group(1)
+            break
+    assert url, "".join(lines)
+    threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True).start()
+    page = browser.new_page(viewport={"width": 1400, "height": 820})
+    page.goto(url)
+    wait_for(page, lambda st: st.get("state"), what="live data")
+    presses = 0
+    try:
+        while True:
+            st = status(page)
+            if st.get("state") in ("done", "failed") or proc.poll() is not None:
+                break
+            if st.get("state") == "hold" and page.is_enabled("#b-cut"):
+                page.keyboard.press("c")
+                presses += 1
+                wait_for(
+                    page,
+                    lambda s, n=st["cuts"]: s.get("state") != "hold" or s["cuts"] > n,
+                    what="the cut counted",
+                )
+            elif st.get("state") == "check" and page.is_enabled("#b-yes"):
+                page.click("#b-yes")
+                wait_for(page, lambda s: s.get("state") != "check", what="the answer taken")
+            time.sleep(0.05)
+        wait_for(page, lambda st: st.get("state") == "done", 10.0, "the resection done")
+        page.screenshot(path=str(tmp_path / "console.png"))
+        probe = page.evaluate("({u: window.traction.updates, l: window.traction.latency_ms})")
+    finally:
+        page.close()
+    assert proc.wait(60) == 0, "".join(lines)
+    events = (out / "events.csv").read_text()
+    ops = [ln for ln in events.splitlines() if ",operator," in ln]
+    done = [ln for ln in ops if ",operator_cut_done," in ln]
+    assert len(done) == presses >= 1 and all("console:1" in ln for ln in done)
+    assert any(",operator_cut_off," in ln and "yes" in ln for ln in ops)
+    assert ",done," in events and "move_out -> done" in events
+    assert json.loads((out / "meta.json").read_text())["status"] == "stopped"
+    assert (tmp_path / "console.png").stat().st_size > 20_000
+    # what the page measured (the benchmark prints the targets; no test asserts a time)
+    u, lat = np.diff(probe["u"]) / 1e3, np.array(probe["l"])
+    assert len(u) >= 20  # live: many draws, not one
+    report = {"rate_hz": float(1 / np.median(u)), "latency_ms_p50": float(np.median(lat))}
+    (tmp_path / "console_timing.json").write_text(json.dumps(report))
+    print(f"console page: {report}")
+
+
+def _in_process(spec):
+    from traction.console import Controls
+    from traction.console.session import open_console
+    from traction.realtime import Pacer, RealtimeSettings
+    from traction.rig import assemble
+
+    controls = Controls()
+    rig = assemble(spec, controls=controls)
+    pacer = Pacer(RealtimeSettings(rate_hz=1 / rig.settings.period_s, yield_gil=True))
+    console, feed = open_console(rig, port=0, pacer=pacer, token="the-token")
+    return rig, pacer, console, feed
+
+
+def test_abort_from_the_page_and_refusals_without_token_or_control(browser):
+    """During a pull (the MPC on chicken, F_p* ramped to 0.5 N), the page holding control
+    aborts: the supervisor's release, then the move out, the true forces within their
+    limits. A page without the token and a second page with it (control is held) are
+    refused, and the refusals are in the run log with their source."""
+    from traction.console import Action
+    from traction.reference import PiecewiseLinear
+    from traction.rig import RigSpec
+
+    pull = PiecewiseLinear((0.0, 1.0, 3.0), (0.25, 0.25, 0.25), (0.0, 0.0, 0.5), name="pull")
+    spec = RigSpec(plant="chicken", controller="mpc", reference=pull, duration_s=30.0)
+    rig, pacer, console, feed = _in_process(spec)
+    result = {}
+
+    def loop():
+        with rig.plant:
+            result["log"] = rig.run(pacer=pacer, taps=[feed])
+
+    th = threading.Thread(target=loop)
+    pages = []
+    try:
+        holder = browser.new_page()
+        holder.goto(console.url + "?token=the-token")
+        viewer = browser.new_page()
+        viewer.goto(console.url)  # no token
+        second = browser.new_page()
+        second.goto(console.url + "?token=the-token")
+        pages = [holder, viewer, second]
+        for p in pages:
+            p.wait_for_function("window.traction.control !== null")
+        th.start()
+        wait_for(holder, lambda st: st.get("holder") == "console:1", what="control taken")
+        viewer.click("#b-pause")
+        second.click("#b-pause")
+        holder.wait_for_function(
+            "window.traction.last && window.traction.last.Fp_est_N > 0.3", timeout=30_000
+        )
+        holder.keyboard.press("a")
+        th.join(60)
+    finally:
+        if th.is_alive():  # a failed test must not leave the loop running
+            rig.controller.controls.submit(Action("abort", "test teardown"))
+            th.join(60)
+        for p in pages:
+            p.close()
+        console.stop()
+    log = result["log"]
+    assert log.meta["status"] == "aborted"
+    ops = [e for e in log.events if e.source == "operator"]
+    refused = {e.data["by"]: e.message for e in ops if e.kind == "operator_refused"}
+    assert "no valid control token" in refused["console:2"]
+    assert "held by console:1" in refused["console:3"]
+    abort = next(e for e in ops if e.kind == "operator_abort")
+    assert abort.data["by"] == "console:1"
+    kinds = [e.kind for e in ops]
+    assert kinds.index("operator_abort") < kinds.index("abort_released") < kinds.index("abort_done")
+    k = int(np.searchsorted(log["t_s"], abort.time_s))
+    assert log["Fp_target_N"][k] > 0 and log["Fp_true_N"][k] > 0.2  # in the pull
+    assert np.nanmax(log["sup_mode"][k : k + 20]) == 3  # the supervisor's release
+    assert np.nanmax(log["Fg_true_N"][k:]) <= rig.limits.Fg_max_N
+    assert np.nanmax(log["Fp_true_N"][k:]) <= rig.limits.Fp_max_N
+    assert not [e for e in log.events if e.kind in ("break", "split")]
+
+
+def test_the_page_is_served_with_its_own_javascript(browser):
+    """No CDN: every script the page loads comes from the console itself."""
+    from traction.rig import RigSpec
+
+    rig, pacer, console, feed = _in_process(RigSpec(plant="bench", controller="pid"))
+    rig.plant.close()  # no run: the page only
+    try:
+        page = browser.new_page()
+        seen = []
+        page.on("request", lambda r: seen.append(r.url))
+        page.goto(console.url)
+        page.wait_for_function("typeof Plotly !== 'undefined'")
+        page.close()
+    finally:
+        console.stop()
+    assert seen and all(u.startswith(console.url.rstrip("/")) for u in seen), seen
+    assert Path(console._js).name == "plotly.min.js"

@@ -1,0 +1,36 @@
+"""The operator's console and controls.
+
+- :mod:`~traction.console.controls`: the actions (cut done, cut off, pause, resume, abort,
+  new targets), their queue and :class:`Operated`, which carries them out in the loop;
+- :mod:`~traction.console.feed`: the loop's rows handed to the console (decimated);
+- :mod:`~traction.console.server`: the local web page (aiohttp, Plotly from its Python
+  package), live over a WebSocket, with a control token;
+- :mod:`~traction.console.session`: a console for an assembled rig;
+- :mod:`~traction.console.terminal`: one status line the prompts do not collide with.
+
+The server's libraries are the optional extra ``traction[console]`` and load only when a
+console starts.
+"""
+
+from traction.console.controls import (
+    ACTIONS,
+    Action,
+    ActionOperator,
+    Controls,
+    Operated,
+    OperatorSettings,
+    SteeredReference,
+)
+from traction.console.feed import LIVE_COLUMNS, Feed
+
+__all__ = [
+    "ACTIONS",
+    "LIVE_COLUMNS",
+    "Action",
+    "ActionOperator",
+    "Controls",
+    "Feed",
+    "Operated",
+    "OperatorSettings",
+    "SteeredReference",
+]
