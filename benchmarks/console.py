@@ -203,8 +203,9 @@ def main() -> None:
             f"{r['busy_p50_us']:.1f} | {r['busy_p99_us']:.1f} |"
         )
     page = results["console, one Chromium page"]
+    nan = float("nan")
     print(
-        f"\npage (Chromium, headless, this machine): {page.get('page_rate_hz', float('nan')):.1f} Hz"
+        f"\npage (Chromium, headless, this machine): {page.get('page_rate_hz', nan):.1f} Hz"
         f" updates (target >= 20), latency row -> drawn p50 "
         f"{page.get('latency_ms_p50', float('nan')):.0f} ms (target <= 100), p95 "
         f"{page.get('latency_ms_p95', float('nan')):.0f} ms, {page.get('draws', 0)} draws"
