@@ -22,6 +22,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import multiprocessing
+import os
 import shutil
 import sys
 import threading
@@ -55,33 +57,38 @@ def chromium() -> str:
     return path
 
 
-def run(seconds: float, client: str | None) -> dict:
-    """One 1 kHz run; ``client``: None (no console), 'browser', 'slow', 'disconnect'."""
+def run(seconds: float, client: str | None, pin: bool) -> dict:
+    """One 1 kHz run; ``client``: None (no console), 'browser', 'slow', 'disconnect'. The
+    client runs in a process of its own (as a page on the lab PC would); ``pin``: the loop on
+    CPU 1, the console's process and the client on CPU 0."""
     settings = override(preset("bench"), {"period_s": 0.001})
     spec = RigSpec(settings, "pid", duration_s=seconds, seed=1)
     controls = Controls() if client else None
     rig = assemble(spec, controls=controls)
-    pacer = Pacer(RealtimeSettings(rate_hz=1000.0, yield_gil=client is not None))
+    rt = RealtimeSettings(rate_hz=1000.0, cpu=1 if pin else -1)  # the console is elsewhere
+    pacer = Pacer(rt)
     console = feed = None
     if client:
-        console, feed = open_console(rig, port=0, pacer=pacer, token="t")
+        console = open_console(rig, port=0, pacer=pacer, token="t")
+        feed = console.feed
     out: dict = {}
-    worker = None
-    if client == "browser":
-        worker = threading.Thread(target=_browser, args=(console.url, seconds, out))
-    elif client in ("slow", "disconnect"):
-        worker = threading.Thread(target=_ws_client, args=(console.url, seconds, client, out))
-    if worker is not None:
+    worker = queue = None
+    if client:
+        ctx = multiprocessing.get_context("spawn")
+        queue = ctx.Queue()
+        target = _browser if client == "browser" else _ws_client
+        worker = ctx.Process(target=target, args=(console.url, seconds, client, pin, queue))
         worker.start()
-        time.sleep(3.0 if client == "browser" else 0.5)  # connected before the loop starts
+        ready = queue.get(timeout=60)  # connected before the loop starts
+        assert ready == "ready", ready
     try:
         with rig.plant:
             rig.run(pacer=pacer, taps=[feed] if feed else [])
     finally:
+        stats = console.stop() if console is not None else {}
         if worker is not None:
+            out.update(queue.get(timeout=60))
             worker.join(60)
-        if console is not None:
-            console.stop()
     s = pacer.summary()
     out.update(
         misses=s["deadline_misses"],
@@ -90,18 +97,28 @@ def run(seconds: float, client: str | None) -> dict:
         busy_p99_us=s["cycle_busy"]["p99_us"],
     )
     if console is not None:
-        out["dropped"] = sum(c.dropped for c in console.clients.values())
+        out["dropped"] = stats.get("dropped")
+        out["feed_dropped"] = stats.get("feed_dropped")
     return out
 
 
-def _browser(url: str, seconds: float, out: dict, shot: str | None = None) -> None:
+def _pin_here(pin: bool) -> None:
+    if pin and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {0})
+
+
+def _browser(url: str, seconds: float, kind: str, pin: bool, queue) -> None:
     from playwright.sync_api import sync_playwright
 
+    _pin_here(pin)  # Chromium's processes inherit it
+    out = {}
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path=chromium(), args=ARGS)
         page = b.new_page(viewport={"width": 1400, "height": 820})
         page.goto(url)
-        time.sleep(seconds + 3.0)
+        page.wait_for_function("window.traction.control !== null")
+        queue.put("ready")
+        page.wait_for_function("window.traction.ended === true", timeout=(seconds + 60) * 1e3)
         probe = page.evaluate("({u: window.traction.updates, l: window.traction.latency_ms})")
         b.close()
     u = np.diff(np.asarray(probe["u"])) / 1e3
@@ -111,29 +128,39 @@ def _browser(url: str, seconds: float, out: dict, shot: str | None = None) -> No
         out["latency_ms_p50"] = float(np.median(lat))
         out["latency_ms_p95"] = float(np.percentile(lat, 95))
         out["draws"] = int(len(lat))
+    queue.put(out)
 
 
-def _ws_client(url: str, seconds: float, kind: str, out: dict) -> None:
+def _ws_client(url: str, seconds: float, kind: str, pin: bool, queue) -> None:
     import aiohttp
+
+    _pin_here(pin)
+    out = {}
 
     async def go() -> None:
         async with aiohttp.ClientSession() as session:
             ws = await session.ws_connect(url.rstrip("/") + "/ws")
+            await ws.receive(timeout=10.0)  # the welcome
+            queue.put("ready")
             t0 = time.monotonic()
             n = 0
-            while time.monotonic() - t0 < seconds + 2.0:
-                if kind == "disconnect" and time.monotonic() - t0 > 1.0 + seconds / 2:
+            while not ws.closed:
+                if kind == "disconnect" and time.monotonic() - t0 > seconds / 2:
                     await ws.close()  # mid-run
                     break
-                await ws.receive(timeout=5.0)
+                m = await ws.receive(timeout=seconds + 30.0)
+                if m.type != aiohttp.WSMsgType.TEXT:
+                    break
                 n += 1
-                if kind == "slow":
-                    await asyncio.sleep(1.0)  # a batch a second: the server must drop
+                if kind == "slow" and time.monotonic() - t0 < seconds:
+                    await asyncio.sleep(1.0)  # a batch a second while the run lasts
             out["messages_read"] = n
-            if not ws.closed:
-                await ws.close()
 
-    asyncio.run(go())
+    try:
+        asyncio.run(go())
+    except (TimeoutError, aiohttp.ClientError) as exc:  # the server closed it
+        out["ended_by"] = f"{type(exc).__name__}: {exc}"
+    queue.put(out)
 
 
 def screenshot(path: str) -> None:
@@ -142,9 +169,9 @@ def screenshot(path: str) -> None:
 
     controls = Controls()
     rig = assemble(RigSpec(plant="chicken", resection="mpc", seed=1), controls=controls)
-    pacer = Pacer(RealtimeSettings(rate_hz=100.0, yield_gil=True))
-    console, feed = open_console(rig, port=0, pacer=pacer, token="t")
-    th = threading.Thread(target=lambda: rig.run(pacer=pacer, taps=[feed]))
+    pacer = Pacer(RealtimeSettings(rate_hz=100.0, spin_s=0.002))
+    console = open_console(rig, port=0, pacer=pacer, token="t")
+    th = threading.Thread(target=lambda: rig.run(pacer=pacer, taps=[console.feed]))
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path=chromium(), args=ARGS)
         page = b.new_page(viewport={"width": 1400, "height": 820})
@@ -185,40 +212,52 @@ def main() -> None:
         ("console, a client disconnecting mid-run", "disconnect"),
         ("no console (again)", None),
     ]
-    results = {}
-    for name, client in order:
-        results[name] = run(args.seconds, client)
-        print(f"  {name}: {results[name]}", file=sys.stderr)
-    base = np.mean([results["no console"]["misses"], results["no console (again)"]["misses"]])
+    pins = (False, True) if len(os.sched_getaffinity(0)) >= 2 else (False,)
+    results: dict = {}
+    for pin in pins:
+        where = "pinned (loop on CPU 1, the rest on CPU 0)" if pin else "not pinned"
+        res = results[where] = {}
+        for name, client in order:
+            res[name] = run(args.seconds, client, pin)
+            print(f"  {where}, {name}: {res[name]}", file=sys.stderr)
     print(
         f"1 kHz simulated real-time run (PID, bench, traction profile), {args.seconds:g} s "
-        f"each, back to back; {time.perf_counter() - t0:.0f} s in all"
+        f"each, back to back; {time.perf_counter() - t0:.0f} s in all; {os.cpu_count()} CPUs"
     )
-    print("| run | misses | of cycles | ratio to no console | busy p50 (us) | busy p99 (us) |")
-    print("|---|---|---|---|---|---|")
-    for name, r in results.items():
-        ratio = r["misses"] / base if base > 0 else float("nan")
-        print(
-            f"| {name} | {r['misses']} | {r['cycles']} | {ratio:.2f} | "
-            f"{r['busy_p50_us']:.1f} | {r['busy_p99_us']:.1f} |"
-        )
-    page = results["console, one Chromium page"]
     nan = float("nan")
-    print(
-        f"\npage (Chromium, headless, this machine): {page.get('page_rate_hz', nan):.1f} Hz"
-        f" updates (target >= 20), latency row -> drawn p50 "
-        f"{page.get('latency_ms_p50', float('nan')):.0f} ms (target <= 100), p95 "
-        f"{page.get('latency_ms_p95', float('nan')):.0f} ms, {page.get('draws', 0)} draws"
-    )
-    slow = results["console, one slow WebSocket client"]
-    print(f"slow client: read {slow.get('messages_read')} batches, {slow.get('dropped')} dropped")
-    ratio = page["misses"] / base if base > 0 else float("nan")
-    print(
-        f"deadline misses with one Chromium page: {page['misses']} vs {base:.1f} without "
-        f"(ratio {ratio:.2f}; target <= 1.2)"
-    )
+    for where, res in results.items():
+        base = np.mean([res["no console"]["misses"], res["no console (again)"]["misses"]])
+        res["baseline_misses"] = base
+        print(f"\n{where}")
+        print("| run | misses | of cycles | ratio to no console | busy p50 (us) | busy p99 (us) |")
+        print("|---|---|---|---|---|---|")
+        for name, r in res.items():
+            if name == "baseline_misses":
+                continue
+            ratio = r["misses"] / base if base > 0 else nan
+            print(
+                f"| {name} | {r['misses']} | {r['cycles']} | {ratio:.2f} | "
+                f"{r['busy_p50_us']:.1f} | {r['busy_p99_us']:.1f} |"
+            )
+        page = res["console, one Chromium page"]
+        print(
+            f"page (Chromium, headless, this machine): {page.get('page_rate_hz', nan):.1f} Hz"
+            f" updates (target >= 20), latency row -> drawn p50 "
+            f"{page.get('latency_ms_p50', nan):.0f} ms (target <= 100), p95 "
+            f"{page.get('latency_ms_p95', nan):.0f} ms, {page.get('draws', 0)} draws"
+        )
+        slow = res["console, one slow WebSocket client"]
+        print(
+            f"slow client: read {slow.get('messages_read')} batches; dropped by the server "
+            f"{slow.get('dropped')}, by the feed {slow.get('feed_dropped')}"
+        )
+        ratio = page["misses"] / base if base > 0 else nan
+        print(
+            f"deadline misses with one Chromium page: {page['misses']} vs {base:.1f} without "
+            f"(ratio {ratio:.2f}; target <= 1.2)"
+        )
     if args.json:
-        Path(args.json).write_text(json.dumps({"runs": results, "baseline_misses": base}, indent=2))
+        Path(args.json).write_text(json.dumps(results, indent=2))
     if args.screenshot:
         screenshot(args.screenshot)
 

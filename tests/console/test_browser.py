@@ -11,7 +11,6 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -136,9 +135,9 @@ def _in_process(spec):
 
     controls = Controls()
     rig = assemble(spec, controls=controls)
-    pacer = Pacer(RealtimeSettings(rate_hz=1 / rig.settings.period_s, yield_gil=True))
-    console, feed = open_console(rig, port=0, pacer=pacer, token="the-token")
-    return rig, pacer, console, feed
+    pacer = Pacer(RealtimeSettings(rate_hz=1 / rig.settings.period_s, spin_s=0.002))
+    console = open_console(rig, port=0, pacer=pacer, token="the-token")
+    return rig, pacer, console, console.feed
 
 
 def test_abort_from_the_page_and_refusals_without_token_or_control(browser):
@@ -196,7 +195,10 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser):
     abort = next(e for e in ops if e.kind == "operator_abort")
     assert abort.data["by"] == "console:1"
     kinds = [e.kind for e in ops]
-    assert kinds.index("operator_abort") < kinds.index("abort_released") < kinds.index("abort_done")
+    order = [k for k in kinds if k in ("operator_abort", "abort_released", "abort_done")]
+    assert order == ["operator_abort", "abort_released", "abort_done"], [
+        (e.time_s, e.kind, e.message) for e in log.events if e.source != "mpc"
+    ]
     k = int(np.searchsorted(log["t_s"], abort.time_s))
     assert log["Fp_target_N"][k] > 0 and log["Fp_true_N"][k] > 0.2  # in the pull
     assert np.nanmax(log["sup_mode"][k : k + 20]) == 3  # the supervisor's release
@@ -221,4 +223,6 @@ def test_the_page_is_served_with_its_own_javascript(browser):
     finally:
         console.stop()
     assert seen and all(u.startswith(console.url.rstrip("/")) for u in seen), seen
-    assert Path(console._js).name == "plotly.min.js"
+    from traction.console.server import plotly_js
+
+    assert plotly_js().name == "plotly.min.js"

@@ -209,10 +209,15 @@ def test_a_resection_on_a_device_runs_until_aborted_from_the_terminal():
     assert log["t_s"][-1] > 3.0
 
 
-def test_feed_hands_over_decimated_rows_and_all_events_json_ready():
+def test_feed_writes_decimated_rows_with_status_and_all_events_to_its_pipe():
+    import os
+
+    from traction.console import LIVE_COLUMNS
+    from traction.console.feed import unframe
     from traction.contracts import Event
 
-    feed = Feed(period_s=0.001, rate_hz=50.0)
+    r, w = os.pipe()
+    feed = Feed(period_s=0.001, rate_hz=50.0, fd=w, status=lambda: {"mode": "normal"})
     assert feed.every == 20 and feed.rate_hz == pytest.approx(50.0)
     row = [0.0] * len(COLUMNS)
     for k in range(100):
@@ -221,31 +226,63 @@ def test_feed_hands_over_decimated_rows_and_all_events_json_ready():
         v[COLUMNS.index("Fg_true_N")] = math.nan
         v[COLUMNS.index("t_unix_ns")] = 1_700_000_000_123_456_789 + k
         feed.row(v)
-    feed.events([Event(0.05, "operator", "operator_pause", "p")])
-    rows, events = feed.drain()
-    assert [r[0] for r in rows] == pytest.approx([0.0, 0.02, 0.04, 0.06, 0.08])
-    from traction.console import LIVE_COLUMNS
-
-    assert rows[1][LIVE_COLUMNS.index("Fg_true_N")] is None
-    assert rows[1][LIVE_COLUMNS.index("t_unix_ns")] == 1_700_000_000_123_456_789 + 20
-    assert events == [{"t_s": 0.05, "source": "operator", "kind": "operator_pause", "message": "p"}]
-    assert feed.drain() == ([], [])
+    feed.events([Event(0.05, "operator", "operator_pause", "p" * 1000)])
+    feed.close()
+    buf = bytearray()
+    while chunk := os.read(r, 65536):
+        buf.extend(chunk)
+    os.close(r)
+    frames = unframe(buf)
+    rows = [f for f in frames if f[0] == "row"]
+    # every 20th, and the last at the end (the final state)
+    assert [f[1][0] for f in rows] == pytest.approx([0.0, 0.02, 0.04, 0.06, 0.08, 0.099])
+    assert all(f[2] == {"mode": "normal"} for f in rows)
+    assert math.isnan(rows[1][1][LIVE_COLUMNS.index("Fg_true_N")])
+    assert rows[1][1][LIVE_COLUMNS.index("t_unix_ns")] == 1_700_000_000_123_456_789 + 20
+    (ev,) = [f for f in frames if f[0] == "events"]
+    assert ev[1] == [(0.05, "operator", "operator_pause", "p" * 300)]  # messages kept short
+    assert feed.dropped == 0 and feed.sent == 7
     with pytest.raises(ValueError, match="positive"):
         Feed(0.001, rate_hz=0.0)
 
 
+def test_a_console_that_stalls_loses_rows_never_the_loops_time():
+    """A full pipe (a console process that stopped reading): each write returns at once,
+    the rows are counted as dropped; a console gone: the run goes on."""
+    import os
+
+    r, w = os.pipe()
+    feed = Feed(period_s=0.01, rate_hz=100.0, fd=w)
+    row = [0.0] * len(COLUMNS)
+    for _ in range(5000):  # ~0.5 MB: far beyond a pipe's 64 kB
+        feed.row(row)
+    assert feed.dropped > 0 and feed.sent + feed.dropped == 5000
+    os.close(r)
+    feed.row(row)  # the reader is gone: EPIPE, noted, no exception
+    assert feed.closed
+
+
 def test_the_loop_hands_the_feed_complete_rows_and_logs_the_wall_clock(tmp_path):
+    import os
+
+    from traction.console import LIVE_COLUMNS
+    from traction.console.feed import unframe
     from traction.rig import simulate
 
-    feed = Feed(0.01, rate_hz=10.0)
+    r, w = os.pipe()
+    feed = Feed(0.01, rate_hz=10.0, fd=w)
     spec = RigSpec(plant="bench", controller="pid", duration_s=1.0)
     rig = assemble(spec)
     with rig.plant:
         log = rig.run(out_dir=tmp_path, taps=[feed])
-    rows, _ = feed.drain()
-    assert len(rows) == 10  # the first complete row, then every 10th (the last is the 100th)
-    from traction.console import LIVE_COLUMNS
-
+    feed.close()
+    buf = bytearray()
+    while chunk := os.read(r, 65536):
+        buf.extend(chunk)
+    os.close(r)
+    rows = [f[1] for f in unframe(buf) if f[0] == "row"]
+    # the first complete row, every 10th after it, and the last (the run's final state)
+    assert [round(r[0] / 0.01) for r in rows] == [*range(0, 100, 10), 99]
     j = LIVE_COLUMNS.index("t_unix_ns")
     # exact integers in memory, on disk and in the feed; increasing; near now
     ns = log["t_unix_ns"]

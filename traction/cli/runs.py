@@ -101,11 +101,11 @@ def _run_and_report_inner(args, spec, plant) -> int:
     rt = None  # the real-time runner is `run`'s (simulate: the plant's own clock)
     serial = getattr(plant, "paced", None) is not None
     if args.command == "run":
-        rt = _realtime(args, settings.period_s, serial or controls is not None)
-    if rt is None and controls is not None:  # a live page: the wall clock
-        from traction.realtime import RealtimeSettings
+        rt = _realtime(args, settings.period_s, serial)
+    if rt is None and controls is not None:  # a live page: the wall clock (sleep, then spin
+        from traction.realtime import RealtimeSettings  # the last 2 ms: a core not burnt)
 
-        rt = RealtimeSettings(rate_hz=1.0 / settings.period_s, yield_gil=True)
+        rt = RealtimeSettings(rate_hz=1.0 / settings.period_s, spin_s=0.002)
     if rt is not None:
         from traction.realtime import Pacer
 
@@ -113,16 +113,15 @@ def _run_and_report_inner(args, spec, plant) -> int:
         meta["realtime"] = dataclasses.asdict(pacer.s)
     console, taps = None, []
     if controls is not None:
-        from traction.console.server import ConsoleError
-        from traction.console.session import open_console
+        from traction.console.session import ConsoleError, open_console
 
         try:
-            console, feed = open_console(rig, *address, pacer=pacer)
+            console = open_console(rig, *address, pacer=pacer)
         except ConsoleError as exc:
             plant.close()
             print(f"traction: error: {exc}", file=sys.stderr)
             return 2
-        taps.append(feed)
+        taps.append(console.feed)
         line.say(
             f"console: {console.url}?token={console.token}  (the token gives control; "
             f"without it the page views only)"

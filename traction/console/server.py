@@ -1,16 +1,19 @@
-"""The operator's console: a local web page served by the loop's process (aiohttp, in a
-thread of its own), live over a WebSocket, with the operator's controls.
+"""The operator's console: a local web page served by a process of its own (aiohttp), live
+over a WebSocket, with the operator's controls.
 
+``python -m traction.console.server DATA_FD ACTION_FD`` is started by
+:class:`traction.console.session.ConsoleProcess`: it reads its settings, then the run's rows
+and events, from DATA_FD (the loop's :class:`~traction.console.feed.Feed`) and writes the
+operator's actions, and its own state, as JSON lines to ACTION_FD (read by the loop's
+:class:`~traction.console.feed.PipeSource`). Each row is sent to every page as it arrives
+(``rate_hz`` of the feed); a client that cannot keep up loses its oldest batches (counted).
 The page, its script and Plotly's JavaScript (from the ``plotly`` Python package: the page
-needs no internet) are served from this process. A pump in the server's thread takes the
-feed's rows and events (:mod:`traction.console.feed`) every ``1 / rate_hz`` and sends each
-client the batch; a client that cannot keep up loses its oldest batches (counted), never
-the loop's time.
+needs no internet) are served from here.
 
 Control: the token printed at start gates every action. The first client that presents it
 holds control until it disconnects or lets go; other clients view only. An action without
-the token, with a wrong one, or from a client that does not hold control is refused and the
-refusal is an event in the run log (through :meth:`Controls.refused`).
+the token, with a wrong one, or from a client that does not hold control is refused, and the
+refusal goes to the loop, which logs it as an event with its source.
 """
 
 from __future__ import annotations
@@ -19,8 +22,7 @@ import asyncio
 import hmac
 import itertools
 import json
-import secrets
-import threading
+import os
 import time
 from collections import deque
 from collections.abc import Callable
@@ -28,15 +30,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from traction.console.controls import ACTIONS, Action, Controls
-from traction.console.feed import LIVE_COLUMNS, Feed
+from traction.console.controls import ACTIONS
+from traction.console.feed import LIVE_COLUMNS, json_number, unframe
+from traction.console.session import ConsoleError
 
 #: the largest message a client may send, bytes (an action is ~100)
 MAX_MESSAGE = 4096
-
-
-class ConsoleError(RuntimeError):
-    """The console could not start (no aiohttp or plotly, the port taken)."""
 
 
 def plotly_js() -> Path:
@@ -72,114 +71,94 @@ class _Client:
         self.queue: asyncio.Queue[str] = asyncio.Queue(maxsize=8)
         self.dropped = 0
 
-    def offer(self, msg: str) -> None:
-        if self.queue.full():  # a slow client: drop its oldest batch
+    def offer(self, msg: str) -> int:
+        """Queue ``msg``; 1 if the oldest queued one was dropped for it (a slow client)."""
+        dropped = 0
+        if self.queue.full():
             self.queue.get_nowait()
             self.dropped += 1
+            dropped = 1
         self.queue.put_nowait(msg)
+        return dropped
 
 
-class Console:
-    """The console's server.
+class Server:
+    """The console's server, in its own process (see the module's docstring).
 
     Parameters
     ----------
-    feed : Feed
-        The run's live data (a tap on its recorder).
-    controls : Controls
-        Where accepted actions go (the loop's :class:`~traction.console.controls.Operated`).
-    status : callable
-        Returns a JSON-able dict of the run's state (mode, resection, link, timing); called
-        in the server's thread at each batch.
+    actions : callable
+        Takes each message for the loop (a dict: ``action``, ``refused``, ``stats``).
     host, port : str, int
-        Where to listen (port 0: any free port; :attr:`url` says which).
-    token : str, optional
-        The control token (default: a random one, :attr:`token`).
-    rate_hz : float
-        Batches per second to each client.
-    info : dict, optional
-        Sent once to each client (the limits, the run's names).
+        Where to listen (port 0: any free port; :attr:`port` is the one taken).
+    token : str
+        The control token.
+    info : dict
+        Sent once to each client (the limits, the run's names, the feed's rate).
     history_s : float
         Seconds of rows a client gets when it connects.
     """
 
     def __init__(
         self,
-        feed: Feed,
-        controls: Controls,
-        status: Callable[[], dict[str, Any]],
-        host: str = "127.0.0.1",
-        port: int = 8765,
-        token: str | None = None,
-        rate_hz: float = 25.0,
-        info: dict[str, Any] | None = None,
+        actions: Callable[[dict[str, Any]], None],
+        host: str,
+        port: int,
+        token: str,
+        info: dict[str, Any],
         history_s: float = 10.0,
     ) -> None:
-        self.feed, self.controls, self.status = feed, controls, status
-        self.host, self.port = host, port
-        self.token = token or secrets.token_urlsafe(12)
-        self.rate_hz = rate_hz
-        self.info = dict(info or {})
+        self.actions = actions
+        self.host, self.port, self.token = host, port, token
+        self.info = dict(info)
         self.clients: dict[int, _Client] = {}
         self.holder: int | None = None
-        self.batches = 0
+        self.dropped = 0
+        self.rows = 0
         self._ids = itertools.count(1)
-        self._history: deque[list[Any]] = deque(maxlen=max(1, round(history_s * feed.rate_hz)))
+        feed_hz = float(info.get("feed_hz", 25.0))
+        self._history: deque[list[Any]] = deque(maxlen=max(1, round(history_s * feed_hz)))
         self._events: deque[dict[str, Any]] = deque(maxlen=50)
-        self._thread: threading.Thread | None = None
-        self._ready = threading.Event()
-        self._error: BaseException | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._stop: asyncio.Event | None = None
+        self._pending: list[dict[str, Any]] = []
+        self._status: dict[str, Any] = {}
+        self.js = plotly_js()
 
-    @property
-    def url(self) -> str:
-        host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"http://{host}:{self.port}/"
+    def refuse(self, kind: str, by: str, value: Any, reason: str) -> None:
+        self.actions({"type": "refused", "kind": kind, "by": by, "value": value, "reason": reason})
 
-    # ------------------------------------------------------------- life
-    def start(self) -> Console:
-        """Serve in a background thread; returns once listening (or raises ConsoleError)."""
-        try:
-            import aiohttp  # noqa: F401
-        except ImportError:
-            raise ConsoleError(
-                "the console needs aiohttp: pip install 'traction[console]'"
-            ) from None
-        self._js = plotly_js()
-        self._thread = threading.Thread(target=self._serve, name="console", daemon=True)
-        self._thread.start()
-        self._ready.wait(30.0)
-        if self._error is not None:
-            raise ConsoleError(f"the console could not listen on {self.url}: {self._error}")
-        if not self._ready.is_set():
-            raise ConsoleError("the console did not start within 30 s")
-        return self
+    # ------------------------------------------------------------- data
+    def on_frame(self, msg: tuple) -> None:
+        if msg[0] == "events":
+            for t, source, kind, message in msg[1]:
+                e = {"t_s": json_number(t), "source": source, "kind": kind, "message": message}
+                self._pending.append(e)
+                self._events.append(e)
+            return
+        _, values, status = msg
+        row = [json_number(v) for v in values]
+        self._history.append(row)
+        self.rows += 1
+        self._status = status
+        events, self._pending = self._pending, []
+        self.broadcast({"type": "data", "rows": [row], "events": events, "status": self.status()})
 
-    def stop(self) -> None:
-        """Send the last batch, close every client and the server."""
-        if self._loop is not None and self._stop is not None and self._thread.is_alive():
-            self._loop.call_soon_threadsafe(self._stop.set)
-            self._thread.join(10.0)
+    def status(self) -> dict[str, Any]:
+        st = dict(self._status)
+        st["clients"] = len(self.clients)
+        st["holder"] = None if self.holder is None else f"console:{self.holder}"
+        st["dropped"] = self.dropped
+        return st
 
-    def __enter__(self) -> Console:
-        return self.start()
+    def broadcast(self, obj: dict[str, Any]) -> None:
+        obj["sent_unix_ms"] = time.time() * 1e3
+        msg = json.dumps(obj)
+        for c in list(self.clients.values()):
+            self.dropped += c.offer(msg)
 
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    def _serve(self) -> None:
-        try:
-            asyncio.run(self._main())
-        except BaseException as exc:  # reported by start()
-            self._error = exc
-            self._ready.set()
-
-    async def _main(self) -> None:
+    # ------------------------------------------------------------- the app
+    def app(self):
         from aiohttp import web
 
-        self._loop = asyncio.get_running_loop()
-        self._stop = asyncio.Event()
         app = web.Application()
         page = resources.files("traction.console") / "static"
 
@@ -192,67 +171,16 @@ class Console:
         async def nothing(request):
             return web.Response(status=204)
 
+        async def state(request):
+            return web.json_response(self.status())
+
         app.router.add_get("/", file(page / "index.html"))
         app.router.add_get("/console.js", file(page / "console.js"))
-        app.router.add_get("/plotly.min.js", file(self._js))
-        app.router.add_get("/state", self._state)
+        app.router.add_get("/plotly.min.js", file(self.js))
+        app.router.add_get("/state", state)
         app.router.add_get("/favicon.ico", nothing)
         app.router.add_get("/ws", self._ws)
-        runner = web.AppRunner(app, access_log=None)
-        await runner.setup()
-        site = web.TCPSite(runner, self.host, self.port)
-        await site.start()
-        self.port = site._server.sockets[0].getsockname()[1]
-        self._ready.set()
-        pump = asyncio.create_task(self._pump())
-        await self._stop.wait()
-        self._batch()  # the run's last rows
-        await asyncio.sleep(0.2)
-        pump.cancel()
-        for c in list(self.clients.values()):
-            await c.ws.close()
-        await runner.cleanup()
-
-    # ------------------------------------------------------------- data
-    def _status(self) -> dict[str, Any]:
-        try:
-            st = dict(self.status())
-        except Exception as exc:  # never the server's end: say it on the page
-            st = {"error": f"{type(exc).__name__}: {exc}"}
-        st["clients"] = len(self.clients)
-        st["holder"] = None if self.holder is None else f"console:{self.holder}"
-        st["dropped"] = {f"console:{c.id}": c.dropped for c in self.clients.values()}
-        return st
-
-    def _batch(self) -> None:
-        rows, events = self.feed.drain()
-        self._history.extend(rows)
-        self._events.extend(events)
-        self.batches += 1
-        msg = json.dumps(
-            {
-                "type": "data",
-                "rows": rows,
-                "events": events,
-                "status": self._status(),
-                "sent_unix_ms": time.time() * 1e3,
-            }
-        )
-        for c in list(self.clients.values()):
-            c.offer(msg)
-
-    async def _pump(self) -> None:
-        period = 1.0 / self.rate_hz
-        nxt = time.monotonic()
-        while True:
-            nxt += period
-            await asyncio.sleep(max(0.0, nxt - time.monotonic()))
-            self._batch()
-
-    async def _state(self, request):
-        from aiohttp import web
-
-        return web.json_response(self._status())
+        return app
 
     # ------------------------------------------------------------- clients
     async def _send(self, c: _Client) -> None:
@@ -275,15 +203,15 @@ class Console:
         for c in self.clients.values():
             c.offer(json.dumps({"type": "control", "holder": self.holder, "you": c.id}))
 
-    def _message(self, c: _Client, text: str) -> None:
+    def message(self, c: _Client, text: str) -> None:
+        """One message from a page (JSON): ``hello`` (the token), ``release``, ``action``."""
+        by = f"console:{c.id}"
         try:
             msg = json.loads(text)
             if not isinstance(msg, dict):
                 raise ValueError("not an object")
         except ValueError:
-            return self.controls.refused(
-                Action("?", f"console:{c.id}"), f"not a JSON object: {text[:60]!r}"
-            )
+            return self.refuse("?", by, None, f"not a JSON object: {text[:60]!r}")
         kind = msg.get("type")
         if kind == "hello":
             if msg.get("token") is not None and self._control(c, msg.get("token")) is None:
@@ -293,19 +221,15 @@ class Console:
             self.holder = None
             return self._tell_control()
         if kind != "action":
-            return self.controls.refused(
-                Action("?", f"console:{c.id}"), f"unknown message type {str(kind)[:40]!r}"
-            )
+            return self.refuse("?", by, None, f"unknown message type {str(kind)[:40]!r}")
         name = msg.get("action")
-        action = Action(
-            name if isinstance(name, str) and name in ACTIONS else f"?{str(name)[:40]}",
-            f"console:{c.id}",
-            msg.get("value"),
-        )
+        name = name if isinstance(name, str) and name in ACTIONS else f"?{str(name)[:40]}"
+        value = msg.get("value")
         why = self._control(c, msg.get("token"))
         if why is not None:
-            return self.controls.refused(action, why)
-        self.controls.submit(action)  # the loop checks the rest (state, limits) and logs it
+            return self.refuse(name, by, value, why)
+        # the loop checks the rest (the state, the limits, the value) and logs it
+        self.actions({"type": "action", "kind": name, "by": by, "value": value})
         return None
 
     async def _ws(self, request):
@@ -319,9 +243,9 @@ class Console:
             "client": c.id,
             "columns": list(LIVE_COLUMNS),
             "holder": self.holder,
-            "rate_hz": self.rate_hz,
             "history": list(self._history),
             "events": list(self._events),
+            "status": self.status(),
             "info": self.info,
             "actions": ACTIONS,
         }
@@ -331,7 +255,7 @@ class Console:
         try:
             async for m in ws:
                 if m.type == WSMsgType.TEXT:
-                    self._message(c, m.data)
+                    self.message(c, m.data)
                 elif m.type == WSMsgType.ERROR:
                     break
         finally:
@@ -341,3 +265,78 @@ class Console:
                 self.holder = None
                 self._tell_control()
         return ws
+
+
+async def _serve(data_fd: int, out) -> None:
+    """The process's life: settings, listen, say ready, relay frames until the run ends."""
+    from aiohttp import web
+
+    loop = asyncio.get_running_loop()
+    buf = bytearray()
+    frames: asyncio.Queue = asyncio.Queue()
+
+    def readable() -> None:
+        try:
+            chunk = os.read(data_fd, 1 << 16)
+        except BlockingIOError:
+            return
+        if not chunk:  # the run ended (or its process)
+            loop.remove_reader(data_fd)
+            frames.put_nowait(None)
+            return
+        buf.extend(chunk)
+        for f in unframe(buf):
+            frames.put_nowait(f)
+
+    def say(obj: dict[str, Any]) -> None:
+        out.write(json.dumps(obj) + "\n")
+        out.flush()
+
+    os.set_blocking(data_fd, False)
+    loop.add_reader(data_fd, readable)
+    first = await frames.get()
+    if not (isinstance(first, tuple) and first[0] == "config"):
+        raise ConsoleError("the console's first frame must be its settings")
+    cfg = first[1]
+    server = Server(say, cfg["host"], cfg["port"], cfg["token"], cfg["info"])
+    runner = web.AppRunner(server.app(), access_log=None)
+    await runner.setup()
+    site = web.TCPSite(runner, server.host, server.port)
+    try:
+        await site.start()
+    except OSError as exc:
+        say({"type": "error", "message": f"cannot listen on {server.host}:{server.port}: {exc}"})
+        await runner.cleanup()
+        return
+    say({"type": "ready", "port": site._server.sockets[0].getsockname()[1]})
+    while (f := await frames.get()) is not None:
+        server.on_frame(f)
+    server.broadcast({"type": "end", "status": server.status()})
+    await asyncio.sleep(0.3)  # the last batches out
+    for c in list(server.clients.values()):
+        await c.ws.close()
+    say({"type": "stats", "rows": server.rows, "dropped": server.dropped})
+    await runner.cleanup()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m traction.console.server DATA_FD ACTION_FD``."""
+    import sys
+
+    args = sys.argv[1:] if argv is None else argv
+    data_fd, action_fd = int(args[0]), int(args[1])
+    with os.fdopen(action_fd, "w") as out:
+        try:
+            asyncio.run(_serve(data_fd, out))
+        except Exception as exc:  # told to the loop's process, which names it
+            try:
+                out.write(json.dumps({"type": "error", "message": f"{type(exc).__name__}: {exc}"}))
+                out.write("\n")
+            except OSError:
+                pass
+            return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -272,6 +272,10 @@ class Recorder:
             self.meta["status"] = status
         status = self.meta.get("status", "complete")
         if not self.streaming:
+            if self.taps and self.n_rows:  # the last row is complete now
+                last = [self._rows[c][-1] for c in COLUMNS]
+                for tap in self.taps:
+                    tap.row(last)
             cols = {
                 c: np.asarray(v, dtype=np.int64 if c in INT_COLUMNS else float)
                 for c, v in self._rows.items()
@@ -281,6 +285,8 @@ class Recorder:
         if self._pending is not None:
             self._tail.append(self._pending)
             self._write_row(self._pending)
+            for tap in self.taps:
+                tap.row(self._pending)
             self._pending = None
         for f in (self._run, self._ev):
             try:

@@ -330,6 +330,7 @@ class ConditionChecks:
             and est.Fp_N < 0.5 * fp0
             and est.dp_mm >= dp0 - 0.05
         )
+        collapsed = collapsed and not self.letting_go  # an abort lets the tissue go
         if not collapsed:
             self._collapse_since = None
         elif self._collapse_since is None:

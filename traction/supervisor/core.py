@@ -72,6 +72,7 @@ class Supervisor(ConditionChecks, CommandShaping):
         self._pull: deque[tuple[float, float, float]] = deque()  # (t, x, F_p)
         self._k_obs = 0.0  # observed tangent stiffness dF_p/dx while pulling
         self.limited = False  # the last command was overridden (see step)
+        self.letting_go = False  # the operator aborted: the grasp released on purpose
         self._garbage: list[str] = []
         self._admitted: tuple[Measurement, Measurement, list[str]] | None = None
         self._overrode = False
@@ -128,9 +129,12 @@ class Supervisor(ConditionChecks, CommandShaping):
     def request(self, t: float, name: str, on: bool, cause: str = "") -> None:
         """An operator's request as a condition with its reaction: ``operator_pause``
         (hold still) or ``operator_abort`` (release). On until called with ``on=False``,
-        which clears it at once (no ``clear_s``: the operator has decided)."""
+        which clears it at once (no ``clear_s``: the operator has decided). From an abort on,
+        the tissue leaving the jaws is no lost grasp (:attr:`letting_go`, for the run)."""
         if name not in self.REQUESTS:
             raise ValueError(f"{name!r} is not an operator request; known: {self.REQUESTS}")
+        if on and name == "operator_abort":
+            self.letting_go = True
         if on:
             self._set(t, name, True, cause or name)
         elif name in self.active:

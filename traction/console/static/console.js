@@ -130,7 +130,10 @@
   function connect() {
     ws = new WebSocket(`ws://${location.host}/ws`);
     ws.onopen = () => { $("conn").textContent = "live"; };
-    ws.onclose = () => { $("conn").textContent = "disconnected (the run ended or the server stopped)"; };
+    ws.onclose = () => {
+      probe.ended = true;
+      if (!$("conn").textContent.startsWith("the run")) $("conn").textContent = "disconnected";
+    };
     ws.onmessage = (ev) => {
       const msg = JSON.parse(ev.data);
       if (msg.type === "welcome") {
@@ -147,6 +150,9 @@
         addEvents(msg.events);
         showStatus(msg.status, msg.rows.length ? msg.rows[msg.rows.length - 1] : null);
         if (!ready || drawing) pending.push(...msg.rows); else draw(msg.rows);
+      } else if (msg.type === "end") {
+        probe.ended = true;
+        $("conn").textContent = "the run has ended";
       } else if (msg.type === "control") {
         holder = msg.holder; showControl();
       }

@@ -1,0 +1,74 @@
+"""`--console` from the command line: bad addresses and a taken port are one-line errors."""
+
+from __future__ import annotations
+
+import socket
+
+import pytest
+
+from traction.cli import main
+
+
+@pytest.mark.parametrize(
+    "address, message",
+    [
+        ("nope", "expected [HOST:]PORT"),
+        ("127.0.0.1:70000", "the port must be 0..65535"),
+        ("", "expected [HOST:]PORT"),
+    ],
+)
+def test_a_bad_console_address_is_one_line(tmp_path, capsys, address, message):
+    rc = main(["simulate", "--duration", "0.1", "--console", address, "--out", str(tmp_path)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and message in err[0], err
+
+
+def test_a_taken_port_is_one_line_and_the_run_does_not_start(tmp_path, capsys):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        rc = main(
+            ["simulate", "--duration", "0.1", "--console", f"127.0.0.1:{port}"]
+            + ["--out", str(tmp_path)]
+        )
+    err = capsys.readouterr().err
+    assert rc == 2 and "cannot listen on 127.0.0.1" in err and "Traceback" not in err
+    assert not (tmp_path / "run.csv").exists()
+
+
+def test_the_servers_messages_are_checked_before_the_loop_sees_them():
+    """What a page sends: garbage, an unknown type, a bad token, a second client; each a
+    refusal for the loop to log, nothing reaching it as an action."""
+    from traction.console.server import Server
+
+    sent = []
+    server = Server(sent.append, "127.0.0.1", 0, "tok", {"feed_hz": 25.0})
+
+    class Page:
+        def __init__(self, cid):
+            self.id, self.dropped = cid, 0
+
+        def offer(self, msg):
+            return 0
+
+    a, b = Page(1), Page(2)
+    server.clients = {1: a, 2: b}
+    server.message(a, "not json")
+    server.message(a, '{"type": "dance"}')
+    server.message(a, '{"type": "action", "action": "abort", "token": "wrong"}')
+    server.message(a, '{"type": "action", "action": "pause", "token": "tok"}')  # a takes it
+    server.message(b, '{"type": "action", "action": "abort", "token": "tok"}')
+    server.message(a, '{"type": "action", "action": "rm -rf", "token": "tok"}')
+    kinds = [(m["type"], m["kind"], m["by"]) for m in sent]
+    assert kinds == [
+        ("refused", "?", "console:1"),
+        ("refused", "?", "console:1"),
+        ("refused", "abort", "console:1"),
+        ("action", "pause", "console:1"),
+        ("refused", "abort", "console:2"),
+        ("action", "?rm -rf", "console:1"),  # the loop refuses an unknown action, and logs it
+    ]
+    assert "no valid control token" in sent[2]["reason"]
+    assert "held by console:1" in sent[4]["reason"]
+    assert server.holder == 1
