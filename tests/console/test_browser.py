@@ -127,7 +127,7 @@ def test_a_resection_operated_from_the_page_completes(browser, tmp_path):
     print(f"console page: {report}")
 
 
-def _in_process(spec):
+def _in_process(spec, speed: float = 1.0):
     from traction.console import Controls
     from traction.console.session import open_console
     from traction.realtime import Pacer, RealtimeSettings
@@ -135,7 +135,8 @@ def _in_process(spec):
 
     controls = Controls()
     rig = assemble(spec, controls=controls)
-    pacer = Pacer(RealtimeSettings(rate_hz=1 / rig.settings.period_s, spin_s=0.002))
+    rate = speed / rig.settings.period_s  # on the wall clock, ``speed`` x real time
+    pacer = Pacer(RealtimeSettings(rate_hz=rate, spin_s=0.002))
     console = open_console(rig, port=0, pacer=pacer, token="the-token")
     return rig, pacer, console, console.feed
 
@@ -151,7 +152,7 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser):
 
     pull = PiecewiseLinear((0.0, 1.0, 3.0), (0.25, 0.25, 0.25), (0.0, 0.0, 0.5), name="pull")
     spec = RigSpec(plant="chicken", controller="mpc", reference=pull, duration_s=30.0)
-    rig, pacer, console, feed = _in_process(spec)
+    rig, pacer, console, feed = _in_process(spec, speed=2.0)  # twice real time: the suite's time
     result = {}
 
     def loop():

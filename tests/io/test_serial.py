@@ -49,11 +49,13 @@ def tracking(log):
 
 @pytest.mark.parametrize("lockstep", [0.01, None], ids=["lockstep", "wall-clock"])
 def test_pid_over_the_pty_tracks_like_the_direct_simulation(emulator, lockstep):
-    direct = tracking(pid_run(SimulatedPlant("bench", seed=1)))
+    """The traction profile to 14 s (the grasp, then 6 s of the pull: the suite's time; the
+    serial benchmark runs all 25 s on the wall clock)."""
+    direct = tracking(pid_run(SimulatedPlant("bench", seed=1), 14.0))
     _, path = emulator(lockstep=lockstep)
     with SerialPlant(path, lockstep=lockstep is not None) as plant:
-        log = pid_run(plant)
-    assert len(log) == 2500
+        log = pid_run(plant, 14.0)
+    assert len(log) == 1400
     over = tracking(log)
     for f in ("Fg", "Fp"):
         for stat in ("rms", "max"):
