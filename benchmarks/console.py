@@ -24,7 +24,6 @@ import asyncio
 import json
 import multiprocessing
 import os
-import shutil
 import sys
 import threading
 import time
@@ -33,27 +32,20 @@ from pathlib import Path
 import numpy as np
 
 from traction.console import Controls
+from traction.console.browser import CHROMIUM_ARGS, INSTALL, chromium_path
 from traction.console.session import open_console
 from traction.io import preset
 from traction.realtime import Pacer, RealtimeSettings
 from traction.rig import RigSpec, assemble
 from traction.settings import override
 
-ARGS = [
-    "--headless=new",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--no-first-run",
-    "--disable-sync",
-]
+ARGS = list(CHROMIUM_ARGS)
 
 
 def chromium() -> str:
-    path = shutil.which("chromium") or shutil.which("chromium-browser")
+    path = chromium_path()
     if path is None:
-        sys.exit("benchmarks/console.py needs Chromium: apt-get install -y chromium")
+        sys.exit(f"benchmarks/console.py needs Chromium: {INSTALL}")
     return path
 
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 import subprocess
 import sys
 import threading
@@ -15,7 +14,9 @@ import time
 import numpy as np
 import pytest
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+from traction.console.browser import CHROMIUM_ARGS, INSTALL, chromium_path
+
+CHROMIUM = chromium_path()
 try:
     from playwright.sync_api import sync_playwright
 except ImportError:  # pragma: no cover - the test extra installs it
@@ -23,26 +24,15 @@ except ImportError:  # pragma: no cover - the test extra installs it
 
 pytestmark = pytest.mark.skipif(
     CHROMIUM is None or sync_playwright is None,
-    reason="the browser tests need Chromium and Playwright's Python package: "
-    "apt-get install -y chromium && pip install '.[test]'",
+    reason=f"the browser tests need Chromium and Playwright's Python package: {INSTALL}, "
+    "and pip install '.[test]'",
 )
-
-#: flags for a closed network (no background connections) and root in a container
-ARGS = [
-    "--headless=new",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--no-first-run",
-    "--disable-sync",
-]
 
 
 @pytest.fixture(scope="module")
 def browser():
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        b = p.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
         yield b
         b.close()
 
