@@ -163,8 +163,10 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser):
             p.wait_for_function("window.traction.control !== null")
         th.start()
         wait_for(holder, lambda st: st.get("holder") == "console:1", what="control taken")
-        viewer.click("#b-pause")
-        second.click("#b-pause")
+        # their buttons are off (another page holds control): what one would send anyway
+        assert viewer.is_disabled("#b-pause") and second.is_disabled("#b-abort")
+        viewer.evaluate("window.traction.send('pause')")
+        second.evaluate("window.traction.send('pause')")
         holder.wait_for_function(
             "window.traction.last && window.traction.last.Fp_est_N > 0.3", timeout=30_000
         )

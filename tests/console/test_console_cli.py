@@ -72,3 +72,26 @@ def test_the_servers_messages_are_checked_before_the_loop_sees_them():
     assert "no valid control token" in sent[2]["reason"]
     assert "held by console:1" in sent[4]["reason"]
     assert server.holder == 1
+
+
+def test_refusals_from_one_page_are_rate_limited_then_counted():
+    from traction.console.server import Server
+
+    sent = []
+    server = Server(sent.append, "127.0.0.1", 0, "tok", {"feed_hz": 25.0})
+
+    class Page:
+        id, dropped = 7, 0
+
+        def offer(self, msg):
+            return 0
+
+    for _ in range(1000):
+        server.message(Page(), '{"type": "action", "action": "pause"}')
+    assert len(sent) == Server.REFUSALS_PER_S  # the rest of this second: counted only
+    server._refusals["console:7"] = (0.0, 99, 995)  # a second later
+    server.message(Page(), '{"type": "action", "action": "pause"}')
+    assert "995 more refusals from console:7 not logged" in sent[-1]["reason"]
+    deep = "[" * 5000 + "]" * 5000
+    server.message(Page(), deep)  # nested past the parser's recursion: refused, no crash
+    assert sent[-1]["type"] == "refused" and "not a JSON object" in sent[-1]["reason"]

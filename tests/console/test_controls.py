@@ -310,3 +310,41 @@ def test_a_run_without_a_duration_needs_a_stop():
     )
     assert len(log) == 250 and log.meta["status"] == "done"
     assert log.meta["duration_s"] is None
+
+
+def test_an_abort_while_paused_releases_and_moves_out():
+    """The abort overrides the pause (found in review: the pause's hold kept the move out
+    from moving)."""
+    spec = RigSpec(plant="chicken", controller="pid", duration_s=30.0)
+    log, _ = run(spec, [(8.0, Action("pause", "a")), (9.0, Action("abort", "a"))])
+    assert log.meta["status"] == "aborted"
+    (done,) = [e for e in log.events if e.kind == "abort_done"]
+    assert done.data["moved_mm"] >= 5.0 - 1e-9
+    assert any(e.kind == "operator_pause_cleared" for e in log.events)
+
+
+def test_a_target_no_float_can_hold_is_refused_and_the_step_goes_on():
+    spec = RigSpec(plant="bench", controller="pid", duration_s=2.0)
+    log, _ = run(
+        spec,
+        [
+            (0.5, Action("set_targets", "a", {"Fg_N": 10**400})),
+            (0.5, Action("pause", "a")),  # the same batch: still taken
+        ],
+    )
+    kinds = [e.kind for e in operator_events(log)]
+    assert kinds == ["operator_refused", "operator_pause"]
+    assert not [e for e in log.events if e.kind == "controller_error"]
+
+
+def test_no_zero_grasp_target_in_a_resection():
+    controls = Controls()
+    rig = assemble(
+        RigSpec(plant="chicken", resection="pid-decoupled", seed=1, duration_s=3.0),
+        controls=controls,
+    )
+    controls.submit(Action("set_targets", "a", {"Fg_N": 0.0}))
+    with rig.plant:
+        log = rig.run()
+    (e,) = operator_events(log)
+    assert e.kind == "operator_refused" and "drop the tissue" in e.message

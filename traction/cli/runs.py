@@ -94,7 +94,9 @@ def _run_and_report_inner(args, spec, plant) -> int:
             state = f"{machine.state}, {machine.cuts} cuts"
         phase = getattr(rig.controller, "phase", "run")
         bits = [b for b in (done, state, "" if phase == "run" else phase) if b]
-        line.status(f"  running {what}: " + ", ".join(bits))
+        text = f"  running {what}: " + ", ".join(bits)
+        if text != line.text:  # redrawn when it changes: what the operator types survives
+            line.status(text)
 
     meta = {"profile": what, "command": sys.argv}
     pacer = None
@@ -126,6 +128,8 @@ def _run_and_report_inner(args, spec, plant) -> int:
             f"console: {console.url}?token={console.token}  (the token gives control; "
             f"without it the page views only)"
         )
+        if console.host in ("0.0.0.0", "::", ""):
+            line.say("  (listening on every interface: open it with this machine's address)")
         meta["console"] = {"url": console.url}
     try:
         with plant:

@@ -181,6 +181,7 @@ class Operated:
         self.machine = inner if hasattr(inner, "target_Fp") else None  # a resection
         self.phase = "run"
         self._events: list[Event] = []
+        self.said: deque[Event] = deque(maxlen=64)  # the operator's recent events (the terminal)
         self._since = 0.0
         self._low_since: float | None = None
         self._next_poll = -math.inf
@@ -225,9 +226,9 @@ class Operated:
 
     # ------------------------------------------------------------- actions
     def _event(self, t: float, kind: str, message: str, action: Action, **data: Any) -> None:
-        self._events.append(
-            Event(t, "operator", kind, message, {"by": action.by, "action": action.kind, **data})
-        )
+        e = Event(t, "operator", kind, message, {"by": action.by, "action": action.kind, **data})
+        self._events.append(e)
+        self.said.append(e)
 
     def _refuse(self, t: float, action: Action, reason: str) -> None:
         self._event(t, "operator_refused", f"{action.kind} from {action.by}: {reason}", action)
@@ -239,6 +240,8 @@ class Operated:
         if self.phase in ("release", "move_out", "aborted"):
             return self._refuse(t, a, f"the run is aborting ({self.phase})")
         if a.kind == "abort":
+            if self.phase == "paused":  # the abort overrides the pause: release, move out
+                self.sup.request(t, "operator_pause", False)
             self.phase, self._since, self._low_since, self.opened_mm = "release", t, None, 0.0
             self.sup.request(t, "operator_abort", True, f"abort by {a.by}")
             return self._event(t, "operator_abort", f"abort by {a.by}: release, then move out", a)
@@ -280,11 +283,20 @@ class Operated:
             if key not in v or v[key] is None:
                 continue
             x = v[key]
-            if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
-                return self._refuse(t, a, f"{key} = {x!r} is not a number"[:120])
+            try:
+                ok = not isinstance(x, bool) and isinstance(x, int | float)
+                x = float(x) if ok else math.nan
+            except OverflowError:  # an integer beyond any float
+                x = math.inf
+            if not math.isfinite(x):
+                return self._refuse(t, a, f"{key} = {str(v[key])[:40]!r} is not a number")
             if not 0.0 <= x <= limit:
                 return self._refuse(t, a, f"{key} = {x:g} outside [0, {limit:g}] N")
-            new[key] = float(x)
+            if key == "Fg_N" and x == 0.0 and self.machine is not None:
+                return self._refuse(
+                    t, a, "F_g* = 0 in a resection would drop the tissue: abort releases it"
+                )
+            new[key] = x
         if not new or set(v) - {"Fg_N", "Fp_N"}:
             return self._refuse(t, a, f"set_targets takes Fg_N and/or Fp_N, got {v!r}"[:120])
         if self.machine is not None:
@@ -310,7 +322,10 @@ class Operated:
         for a, reason in refusals:
             self._refuse(t, a, reason)
         for a in acts:
-            self._apply(t, a, est, ref)
+            try:
+                self._apply(t, a, est, ref)
+            except Exception as exc:  # a malformed action never reaches the controller's step
+                self._refuse(t, a, f"malformed ({type(exc).__name__}: {str(exc)[:80]})")
         s = self.settings
         if self.phase == "release":
             self.sup.request(t, "operator_abort", True, "abort")
@@ -345,7 +360,9 @@ class Operated:
                     f"moved out {self.moved_mm:.2f} mm"
                     if not late
                     else f"moved out only {self.moved_mm:.2f} of {s.move_out_mm} mm in "
-                    f"{s.move_out_max_s} s (the supervisor held the drivers): stopped there"
+                    f"{s.move_out_max_s} s (the supervisor held the drivers: "
+                    f"{', '.join(sorted(getattr(self.sup, 'active', {}))) or 'limits'}): "
+                    "stopped there"
                 )
                 self._events.append(
                     Event(t, "operator", "abort_done", why, {"moved_mm": self.moved_mm})

@@ -121,9 +121,26 @@ class Server:
         self._events: deque[dict[str, Any]] = deque(maxlen=50)
         self._pending: list[dict[str, Any]] = []
         self._status: dict[str, Any] = {}
+        self._refusals: dict[str, tuple[float, int, int]] = {}
         self.js = plotly_js()
 
+    #: refusals logged per client per second; beyond it they are counted, and the count is
+    #: logged with the next one that gets through (a page cannot flood the run log)
+    REFUSALS_PER_S = 5
+
     def refuse(self, kind: str, by: str, value: Any, reason: str) -> None:
+        now = time.monotonic()
+        t0, n, hidden = self._refusals.get(by, (now, 0, 0))
+        if now - t0 >= 1.0:
+            t0, n = now, 0
+        if n >= self.REFUSALS_PER_S:
+            self._refusals[by] = (t0, n, hidden + 1)
+            return
+        if hidden:
+            reason += f" ({hidden} more refusals from {by} not logged, over the rate limit)"
+        self._refusals[by] = (t0, n + 1, 0)
+        if not isinstance(value, bool | int | float | str | None):
+            value = str(value)[:80]
         self.actions({"type": "refused", "kind": kind, "by": by, "value": value, "reason": reason})
 
     # ------------------------------------------------------------- data
@@ -210,7 +227,7 @@ class Server:
             msg = json.loads(text)
             if not isinstance(msg, dict):
                 raise ValueError("not an object")
-        except ValueError:
+        except (ValueError, RecursionError):
             return self.refuse("?", by, None, f"not a JSON object: {text[:60]!r}")
         kind = msg.get("type")
         if kind == "hello":
@@ -235,6 +252,10 @@ class Server:
     async def _ws(self, request):
         from aiohttp import WSMsgType, web
 
+        origin = request.headers.get("Origin")
+        if origin is not None and origin.split("://", 1)[-1] != request.host:
+            # another site's page in the operator's browser: no live data, no controls
+            return web.Response(status=403, text="the console takes its own pages only")
         ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE, heartbeat=10.0)
         await ws.prepare(request)
         c = _Client(ws, next(self._ids))
@@ -259,6 +280,8 @@ class Server:
                 elif m.type == WSMsgType.ERROR:
                     break
         finally:
+            if ws.close_code == 1009:  # aiohttp closed it: a message over MAX_MESSAGE
+                self.refuse("?", f"console:{c.id}", None, f"a message over {MAX_MESSAGE} bytes")
             sender.cancel()
             self.clients.pop(c.id, None)
             if self.holder == c.id:
@@ -321,8 +344,10 @@ async def _serve(data_fd: int, out) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m traction.console.server DATA_FD ACTION_FD``."""
+    import signal
     import sys
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the run's; the pipe's end ours
     args = sys.argv[1:] if argv is None else argv
     data_fd, action_fd = int(args[0]), int(args[1])
     with os.fdopen(action_fd, "w") as out:

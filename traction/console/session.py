@@ -40,6 +40,7 @@ def status_of(rig: Any, pacer: Any = None) -> Callable[[], dict[str, Any]]:
             "state": getattr(machine, "state", None),
             "cuts": getattr(machine, "cuts", None),
             "target_Fp_N": getattr(machine, "target_Fp", None),
+            "cutting": bool(getattr(getattr(ctrl, "operator", None), "busy", False)),
         }
         counters = getattr(plant, "counters", None)
         if counters is not None:

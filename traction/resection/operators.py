@@ -94,6 +94,7 @@ class TerminalOperator:
         """Prompt for the machine's state and turn each typed line into an action."""
         from traction.console.controls import Action
 
+        self.tell(operated)
         m = operated.machine
         state = getattr(m, "state", None)
         if state == "hold":
@@ -120,6 +121,11 @@ class TerminalOperator:
             else:
                 self.line.say(f"? {text!r}: {self.HELP}")
                 continue
-            if act.kind in ("cut_done", "cut_off"):
-                self._prompted = None
             operated.controls.submit(act)
+
+    def tell(self, operated) -> None:
+        """The operator's events since the last call, on the terminal (taken or refused)."""
+        said = getattr(operated, "said", ())
+        while said:
+            e = said.popleft()
+            self.line.say(f"[t={e.time_s:.1f} s] {e.kind}: {e.message}")

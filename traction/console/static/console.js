@@ -91,11 +91,14 @@
     $("s-page").textContent = `${rate} Hz, ${lat} ms behind`;
     const resection = !!st.state, phase = st.phase || "run";
     const aborting = ["release", "move_out", "aborted"].includes(phase) || st.ended;
-    $("b-cut").disabled = !resection || st.state !== "hold" || aborting;
+    $("b-cut").disabled = !resection || st.state !== "hold" || aborting || st.cutting;
     $("b-yes").disabled = $("b-no").disabled = !resection || st.state !== "check" || aborting;
     $("b-pause").disabled = phase !== "run" || st.ended;
     $("b-resume").disabled = phase !== "paused";
     $("b-abort").disabled = aborting;
+    // a page that views only (another holds control), or a run that has ended: no controls
+    const viewOnly = (holder !== null && holder !== me) || probe.ended;
+    if (viewOnly) document.querySelectorAll("button").forEach((b) => { b.disabled = true; });
   }
 
   function addEvents(events) {
@@ -126,6 +129,8 @@
     if (!ws || ws.readyState !== 1) return;
     ws.send(JSON.stringify({ type: "action", action, value, token: tokenBox.value.trim() || null }));
   }
+
+  probe.send = send;  // what a button does, for scripts (the server decides, and logs it)
 
   function connect() {
     ws = new WebSocket(`ws://${location.host}/ws`);
@@ -169,6 +174,17 @@
   });
   tokenBox.addEventListener("change", () => ws && ws.send(JSON.stringify({ type: "hello", token: tokenBox.value.trim() })));
   const KEYS = { c: "b-cut", y: "b-yes", n: "b-no", p: "b-pause", r: "b-resume", a: "b-abort", t: "b-targets" };
+  for (const id of ["fg", "fp"]) {  // Enter in a target field sets it; Escape leaves it
+    $(id).addEventListener("keydown", (e) => {
+      if (e.key === "Enter") { e.preventDefault(); $("b-targets").click(); e.target.blur(); }
+      if (e.key === "Escape") e.target.blur();
+    });
+  }
+  tokenBox.addEventListener("keydown", (e) => { if (e.key === "Enter" || e.key === "Escape") e.target.blur(); });
+  // a click anywhere else leaves a field, so the shortcuts (abort among them) work again
+  document.addEventListener("mousedown", (e) => {
+    if (e.target.tagName !== "INPUT" && document.activeElement.tagName === "INPUT") document.activeElement.blur();
+  });
   document.addEventListener("keydown", (e) => {
     if (e.target.tagName === "INPUT" || e.ctrlKey || e.metaKey || e.altKey) return;
     const id = KEYS[e.key.toLowerCase()];
