@@ -5,9 +5,6 @@ the wall clock, served by `traction run --console`, operated from the page."""
 from __future__ import annotations
 
 import json
-import re
-import subprocess
-import sys
 import threading
 import time
 
@@ -52,36 +49,37 @@ def wait_for(page, pred, timeout_s: float = 60.0, what: str = "") -> dict:
 
 
 def test_a_resection_operated_from_the_page_completes(browser, tmp_path):
-    """`traction run --resection mpc --console 127.0.0.1:0` on the simulated bridge: the page
-    gets live data, "cut done" is pressed (the key C) at each hold and the check answered
-    (the button), and the resection completes; each action is in the run log with its
-    source. The page's update rate and its latency (row -> drawn) are written beside it."""
-    out = tmp_path / "run"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "traction", "run", "--resection", "mpc", "--preset", "chicken"]
-        + ["--seed", "1", "--console", "127.0.0.1:0", "--out", str(out)],
-        stderr=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
+    """A simulated resection on the wall clock (at 3x real time: the suite's time; the
+    console benchmark runs at 1x): the page gets live data from its own scripts only (no
+    CDN), "cut done" is pressed (the key C) at each hold and the check answered (the
+    button), and the resection completes; each action is in the run log with its source.
+    The screenshot, and the page's update rate and latency (row -> drawn), are written to
+    the test's folder. (`traction run --console` itself: tests/console/test_console_cli.py.)"""
+    from traction.rig import RigSpec
+
+    rig, pacer, console, feed = _in_process(
+        RigSpec(plant="chicken", resection="mpc", seed=1), speed=3.0
     )
-    lines: list[str] = []
-    url = None
-    for line in proc.stderr:
-        lines.append(line)
-        m = re.search(r"console: (http://\S+\?token=\S+)", line)
-        if m:
-            url = m.group(1)
-            break
-    assert url, "".join(lines)
-    threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True).start()
+    out = tmp_path / "run"
+    result = {}
+
+    def loop():
+        with rig.plant:
+            result["log"] = rig.run(out_dir=out, pacer=pacer, taps=[feed])
+
+    th = threading.Thread(target=loop)
     page = browser.new_page(viewport={"width": 1400, "height": 820})
-    page.goto(url)
-    wait_for(page, lambda st: st.get("state"), what="live data")
+    seen: list[str] = []
+    page.on("request", lambda r: seen.append(r.url))
     presses = 0
     try:
-        while True:
+        page.goto(console.url + "?token=the-token")
+        page.wait_for_function("window.traction.control !== null")
+        th.start()
+        wait_for(page, lambda st: st.get("state"), what="live data")
+        while th.is_alive():
             st = status(page)
-            if st.get("state") in ("done", "failed") or proc.poll() is not None:
+            if st.get("state") in ("done", "failed"):
                 break
             if st.get("state") == "hold" and page.is_enabled("#b-cut"):
                 page.keyboard.press("c")
@@ -94,20 +92,27 @@ def test_a_resection_operated_from_the_page_completes(browser, tmp_path):
             elif st.get("state") == "check" and page.is_enabled("#b-yes"):
                 page.click("#b-yes")
                 wait_for(page, lambda s: s.get("state") != "check", what="the answer taken")
-            time.sleep(0.05)
+            time.sleep(0.02)
         wait_for(page, lambda st: st.get("state") == "done", 10.0, "the resection done")
         page.screenshot(path=str(tmp_path / "console.png"))
         probe = page.evaluate("({u: window.traction.updates, l: window.traction.latency_ms})")
+        th.join(60)
     finally:
+        if th.is_alive():
+            from traction.console import Action
+
+            rig.controller.controls.submit(Action("abort", "test teardown"))
+            th.join(60)
         page.close()
-    assert proc.wait(60) == 0, "".join(lines)
-    events = (out / "events.csv").read_text()
-    ops = [ln for ln in events.splitlines() if ",operator," in ln]
-    done = [ln for ln in ops if ",operator_cut_done," in ln]
-    assert len(done) == presses >= 1 and all("console:1" in ln for ln in done)
-    assert any(",operator_cut_off," in ln and "yes" in ln for ln in ops)
-    assert ",done," in events and "move_out -> done" in events
+        console.stop()
+    log = result["log"]
+    ops = [e for e in log.events if e.source == "operator"]
+    done = [e for e in ops if e.kind == "operator_cut_done"]
+    assert len(done) == presses >= 1 and all(e.data["by"] == "console:1" for e in done)
+    assert any(e.kind == "operator_cut_off" and e.data["value"] is True for e in ops)
+    assert [e.kind for e in log.events if e.source == "resection"][-1] == "done"
     assert json.loads((out / "meta.json").read_text())["status"] == "stopped"
+    assert seen and all(u.startswith(console.url.rstrip("/")) for u in seen), seen
     assert (tmp_path / "console.png").stat().st_size > 20_000
     # what the page measured (the benchmark prints the targets; no test asserts a time)
     u, lat = np.diff(probe["u"]) / 1e3, np.array(probe["l"])
@@ -142,7 +147,7 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser):
 
     pull = PiecewiseLinear((0.0, 1.0, 3.0), (0.25, 0.25, 0.25), (0.0, 0.0, 0.5), name="pull")
     spec = RigSpec(plant="chicken", controller="mpc", reference=pull, duration_s=30.0)
-    rig, pacer, console, feed = _in_process(spec, speed=2.0)  # twice real time: the suite's time
+    rig, pacer, console, feed = _in_process(spec, speed=3.0)  # 3x real time: the suite's time
     result = {}
 
     def loop():
@@ -198,24 +203,3 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser):
     assert np.nanmax(log["Fg_true_N"][k:]) <= rig.limits.Fg_max_N
     assert np.nanmax(log["Fp_true_N"][k:]) <= rig.limits.Fp_max_N
     assert not [e for e in log.events if e.kind in ("break", "split")]
-
-
-def test_the_page_is_served_with_its_own_javascript(browser):
-    """No CDN: every script the page loads comes from the console itself."""
-    from traction.rig import RigSpec
-
-    rig, pacer, console, feed = _in_process(RigSpec(plant="bench", controller="pid"))
-    rig.plant.close()  # no run: the page only
-    try:
-        page = browser.new_page()
-        seen = []
-        page.on("request", lambda r: seen.append(r.url))
-        page.goto(console.url)
-        page.wait_for_function("typeof Plotly !== 'undefined'")
-        page.close()
-    finally:
-        console.stop()
-    assert seen and all(u.startswith(console.url.rstrip("/")) for u in seen), seen
-    from traction.console.server import plotly_js
-
-    assert plotly_js().name == "plotly.min.js"

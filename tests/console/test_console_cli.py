@@ -95,3 +95,44 @@ def test_refusals_from_one_page_are_rate_limited_then_counted():
     deep = "[" * 5000 + "]" * 5000
     server.message(Page(), deep)  # nested past the parser's recursion: refused, no crash
     assert sent[-1]["type"] == "refused" and "not a JSON object" in sent[-1]["reason"]
+
+
+def test_traction_simulate_serves_the_console_and_ends_cleanly(tmp_path):
+    """`traction simulate --console 127.0.0.1:0`: the URL with its token on stderr, the page
+    and its state served while the run goes, the run complete, the console gone after it."""
+    import json
+    import re
+    import subprocess
+    import sys
+    import time
+    import urllib.request
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "traction", "simulate", "--duration", "1", "--console"]
+        + ["127.0.0.1:0", "--out", str(tmp_path)],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    url = None
+    for line in proc.stderr:
+        m = re.search(r"console: (http://\S+)\?token=(\S+)", line)
+        if m:
+            url = m.group(1)
+            break
+    assert url
+    page = urllib.request.urlopen(url, timeout=10).read().decode()
+    assert "plotly.min.js" in page
+    for _ in range(100):  # the run's first row reaches the console
+        state = json.loads(urllib.request.urlopen(url + "state", timeout=10).read())
+        if "link" in state:
+            break
+        time.sleep(0.05)
+    assert state["link"]["kind"].startswith("simulated") and state["clients"] == 0
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    meta = json.loads((tmp_path / "meta.json").read_text())
+    assert meta["status"] == "complete" and meta["console"]["url"] == url
+    assert "token" not in json.dumps(meta)  # the token is printed, never logged
+    with pytest.raises(OSError):
+        urllib.request.urlopen(url, timeout=2)

@@ -139,11 +139,16 @@ class Feed:
         if batch:
             self._write(("events", batch))
 
-    def close(self) -> None:
-        """End of the run: the last row and status go out, then the console stops."""
+    def flush(self) -> None:
+        """The last row and status out, if decimation held them back (the run's end: the
+        recorder calls it)."""
         if self._k and self._last is not None:  # the final state, not only the decimated
             self._k = self.every - 1
             self.row(self._last)
+
+    def close(self) -> None:
+        """End of the run: the last row and status go out, then the console stops."""
+        self.flush()
         if self.fd is not None and not self.closed:
             self.closed = True
             try:

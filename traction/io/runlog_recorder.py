@@ -141,6 +141,7 @@ class Recorder:
         #: with the row's values in COLUMNS order, ``tap.events(list)``; called in the loop's
         #: thread, so a tap only hands the data over (see traction.console.feed)
         self.taps: list[Any] = []
+        self._flush_taps: list[Any] = []
         self._data_ok = True  # run.csv and events.csv hold everything so far
         self._reported = False
         self._finished: RunLog | None = None
@@ -271,11 +272,17 @@ class Recorder:
         if status is not None:
             self.meta["status"] = status
         status = self.meta.get("status", "complete")
+        for tap in self.taps:  # after the last row (below): a tap may hold rows back
+            flush = getattr(tap, "flush", None)
+            if flush is not None:
+                self._flush_taps.append(flush)
         if not self.streaming:
             if self.taps and self.n_rows:  # the last row is complete now
                 last = [self._rows[c][-1] for c in COLUMNS]
                 for tap in self.taps:
                     tap.row(last)
+            for flush in self._flush_taps:
+                flush()
             cols = {
                 c: np.asarray(v, dtype=np.int64 if c in INT_COLUMNS else float)
                 for c, v in self._rows.items()
@@ -288,6 +295,8 @@ class Recorder:
             for tap in self.taps:
                 tap.row(self._pending)
             self._pending = None
+        for flush in self._flush_taps:
+            flush()
         for f in (self._run, self._ev):
             try:
                 f.close()
