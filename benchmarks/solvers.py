@@ -1,4 +1,5 @@
-"""One MPC step, four ways, on the same recorded inputs: generated C, osqp, CasADi qpsol, do-mpc.
+"""One MPC step, five ways, on the same recorded inputs: generated C, osqp, DAQP, CasADi qpsol,
+do-mpc.
 
 Run as a script: ``python benchmarks/solvers.py [--steps 1000] [--json PATH]``. It records the
 Python MPC's QP inputs over the traction profile on the bench (theta = 30 deg, seed 1, 10 ms,
@@ -14,6 +15,9 @@ is, for each:
 * ``osqp``: what the Python MPC does per step: the sparse QP's vectors in numpy, then
   ``update`` and ``solve`` of the osqp package (warm-started, polished). ``osqp_solve_only``
   is the ``update`` + ``solve`` part alone, for reference.
+* ``daqp``: DAQP (``pip install daqp``; C, a dual active-set method like the generated
+  step's own solver, used inside acados) on the condensed QP the generated step builds, from
+  numpy; ``daqp_solve_only`` is its solve alone (cold started).
 * ``casadi_qpsol``: the same sparse QP through ``casadi.qpsol`` with ``qrqp`` (CasADi's own,
   code-generatable active-set solver), the vectors as in ``osqp``, warm-started with the
   previous solution and multipliers.
@@ -169,6 +173,52 @@ def casadi_solver(qp, P, A, vectors):
     return step
 
 
+def daqp_solvers(settings, mpc):
+    """DAQP (a dual active-set QP solver in C, the family of the generated step's solver) on
+    the condensed QP the generated step builds: ``daqp`` times the numpy condensing and the
+    solve, ``daqp_solve_only`` the solve alone (cold: its Python interface takes no warm
+    start but an active-set guess, not used here). ``failures`` counts non-optimal exits."""
+    try:
+        import daqp
+    except ImportError:
+        return None, None, "daqp not installed (pip install '.[bench]')"
+    from traction.mpc.qp import CondensedQP, prediction
+
+    lim = settings.limits()
+    N = settings.horizon
+    cq = CondensedQP(N, mpc.G, nx=mpc.model.nx)
+    cache, failures = {}, {"n": 0}
+    big = 1e30  # DAQP's "no bound"
+
+    def data(r):
+        Ad, Bd, C, D = r["model"]
+        pred = prediction(Ad, Bd, C, D, N)
+        w = r["weights"]
+        P, A = cq._dense(pred, w.Q, w.R, w.W, w.rho2)
+        q, lo, hi, _ = cq.vectors(
+            pred, w, lim, r["y_hat"], r["x0"], r["u_prev"], r["refs"], D, r["u_bounds"],
+            r["dp_origins"], r["du_bounds"],
+        )  # fmt: skip
+        return P, q, A, np.clip(hi, -big, big), np.clip(lo, -big, big)
+
+    def solve(d):
+        x, _, flag, _ = daqp.solve(*d)
+        if flag != 1:
+            failures["n"] += 1
+        return np.asarray(x)[:2]
+
+    def step_full(r):
+        return solve(data(r))
+
+    def prepare_only(r):
+        cache["d"] = data(r)
+
+    def step_only(r):
+        return solve(cache["d"])
+
+    return (step_full, prepare_only, step_only), failures, None
+
+
 def do_mpc_solver(settings, mpc, r0):
     try:
         with warnings.catch_warnings():
@@ -261,6 +311,10 @@ def main() -> None:
         full, (prep_only, only), qp, P, A, vectors = osqp_solvers(settings, mpc, r0)
         solvers["osqp"] = full
         solvers["osqp_solve_only"] = only
+        prep = {"osqp_solve_only": prep_only}
+        dq, dq_fail, dq_note = daqp_solvers(settings, mpc)
+        if dq is not None:
+            solvers["daqp"], prep["daqp_solve_only"], solvers["daqp_solve_only"] = dq
         solvers["casadi_qpsol"] = casadi_solver(qp, P, A, vectors)
         dm, note = do_mpc_solver(settings, mpc, r0)
         if dm is not None:
@@ -273,8 +327,8 @@ def main() -> None:
             for b in range(0, len(steps), args.block):
                 for name, f in solvers.items():
                     for r in steps[b : b + args.block]:
-                        if name == "osqp_solve_only":
-                            prep_only(r)
+                        if name in prep:
+                            prep[name](r)
                         t0 = time.perf_counter()
                         u = f(r)
                         times[name].append(time.perf_counter() - t0)
@@ -301,6 +355,10 @@ def main() -> None:
         )
     if note:
         print(f"do_mpc: skipped: {note}")
+    if dq_note:
+        print(f"daqp: skipped: {dq_note}")
+    elif dq_fail["n"]:
+        print(f"daqp: {dq_fail['n']} of {2 * len(steps)} solves not optimal")
     if args.json:
         out = {
             "N": args.horizon,
