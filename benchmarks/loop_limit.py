@@ -1,0 +1,198 @@
+"""The machine's limit, and traction's 1 kHz cycle against it (issue 18, item 1).
+
+``python benchmarks/loop_limit.py [--seconds S] [--cpu N] [--json PATH]``, in one run, back to
+back:
+
+1. **bare**: a compiled C loop (built here with ``cc``) spinning to absolute 1 ms deadlines on
+   the monotonic clock and doing nothing else: its misses come from the OS and the
+   hypervisor, not from work. It runs first and last; the table shows both, the ratios use
+   their mean.
+2. **pid**: traction's real-time runner (``traction.realtime.Pacer``) with the paper's PID on
+   the simulated plant at 1 kHz, the traction profile on the wall clock.
+3. **mpc**: the same with the generated MPC step (built here by ``traction.mpc.codegen``,
+   horizon 20 on a 10 ms prediction grid); the step's own time is measured around each C call.
+
+Each run lasts ``S`` seconds (default 60; the profile repeats its end if S > 25). A miss is a
+cycle that ends after its deadline, the same rule for all three. ``--json`` writes
+``{"bare": {"misses_pct"}, "pid": {"misses_pct", "busy_p50_us"}, "mpc": {"misses_pct",
+"busy_p50_us", "step_p50_us"}}`` with more beside.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from traction.io import preset
+from traction.mpc.codegen import generate
+from traction.realtime import Pacer, RealtimeSettings
+from traction.reference import traction_profile
+from traction.rig import RigSpec, assemble
+from traction.settings import override
+
+BARE_C = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+
+static double now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+int main(int argc, char **argv) {
+    double T = atof(argv[1]);
+    long n = atol(argv[2]), misses = 0;
+    double start = now() + T;
+    for (long k = 0; k < n; k++) {
+        double deadline = start + (double)k * T;
+        while (now() < deadline) {
+        }
+        if (now() > start + (double)(k + 1) * T) misses++; /* ended after its deadline */
+    }
+    printf("%ld %ld\n", misses, n);
+    return 0;
+}
+"""
+
+
+def bare(folder: Path, seconds: float, cpu: int) -> dict:
+    src, exe = folder / "bare.c", folder / "bare"
+    if not exe.exists():
+        src.write_text(BARE_C)
+        cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+        if cc is None:
+            sys.exit("benchmarks/loop_limit.py needs a C compiler (cc or $CC)")
+        subprocess.run([cc, "-O2", "-o", str(exe), str(src)], check=True)
+    n = round(seconds * 1000)
+
+    def pin():
+        if cpu >= 0:
+            os.sched_setaffinity(0, {cpu})
+
+    out = subprocess.run(
+        [str(exe), "0.001", str(n)], capture_output=True, text=True, check=True, preexec_fn=pin
+    ).stdout.split()
+    misses, cycles = int(out[0]), int(out[1])
+    return {"misses": misses, "cycles": cycles, "misses_pct": 100.0 * misses / cycles}
+
+
+def plant_1khz():
+    return override(preset("bench"), {"period_s": 0.001, "forceps": {"theta_deg": 30.0}})
+
+
+def traction_run(controller: str, seconds: float, cpu: int, mpc: dict | None = None) -> dict:
+    spec = RigSpec(
+        plant_1khz(),
+        controller,
+        reference=traction_profile(),
+        duration_s=seconds,
+        seed=1,
+        mpc=mpc or {},
+    )
+    rig = assemble(spec)
+    steps: list[float] = []
+    gen = getattr(rig.controller, "_gen", None)
+    if gen is not None:  # the generated step's own time, around each C call
+        call = gen.call
+
+        def timed() -> int:
+            t0 = time.perf_counter()
+            r = call()
+            steps.append(time.perf_counter() - t0)
+            return r
+
+        gen.call = timed
+    pacer = Pacer(RealtimeSettings(rate_hz=1000.0, cpu=cpu))
+    with rig.plant:
+        rig.run(pacer=pacer)
+    s = pacer.summary()
+    out = {
+        "misses": s["deadline_misses"],
+        "cycles": s["cycles"],
+        "misses_pct": 100.0 * s["miss_rate"],
+        "busy_p50_us": s["cycle_busy"]["p50_us"],
+        "busy_p99_us": s["cycle_busy"]["p99_us"],
+        "phases_p50_us": {p: s[p]["p50_us"] for p in ("estimate", "control", "other", "io")},
+    }
+    if steps:
+        x = np.asarray(steps) * 1e6
+        out["step_p50_us"] = float(np.median(x))
+        out["step_p99_us"] = float(np.percentile(x, 99))
+    return out
+
+
+def mpc_settings_for(folder: Path) -> dict:
+    """The generated library for the 1 kHz run: built for the MPC settings the rig derives
+    (the supervisor's limits), so the run accepts it."""
+    table = {"prediction_dt_s": 0.01, "horizon": 20}
+    ms = assemble(RigSpec(plant_1khz(), "mpc", duration_s=1.0, mpc=table)).controller.settings
+    generate(ms, str(folder))
+    return {**table, "solver": "generated", "generated_dir": str(folder)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="each run's length (60)")
+    ap.add_argument("--cpu", type=int, default=-1, help="pin every run to this CPU (-1: no)")
+    ap.add_argument("--json", default=None, help="write the figures here")
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        mpc = mpc_settings_for(folder / "mpc")
+        res = {"bare": bare(folder, args.seconds, args.cpu)}
+        print(f"  bare: {res['bare']}", file=sys.stderr)
+        res["pid"] = traction_run("pid", args.seconds, args.cpu)
+        print(f"  pid: {res['pid']}", file=sys.stderr)
+        res["mpc"] = traction_run("mpc", args.seconds, args.cpu, mpc)
+        print(f"  mpc: {res['mpc']}", file=sys.stderr)
+        res["bare_again"] = bare(folder, args.seconds, args.cpu)
+    base = (res["bare"]["misses_pct"] + res["bare_again"]["misses_pct"]) / 2
+    print(
+        f"1 kHz on the wall clock, {args.seconds:g} s each, back to back "
+        f"({time.perf_counter() - t0:.0f} s in all); {platform.node()}, {os.cpu_count()} CPUs, "
+        f"python {platform.python_version()}; "
+        + (f"pinned to CPU {args.cpu}" if args.cpu >= 0 else "not pinned")
+    )
+    print("| run | misses | of cycles | misses (%) | / bare | busy p50 (us) | busy p99 (us) |")
+    print("|---|---|---|---|---|---|---|")
+
+    def over(pct: float) -> str:
+        if base > 0:
+            return f"{pct / base:.2f}"
+        return "1.00" if pct == 0 else "inf (the bare loop missed none)"
+
+    for name in ("bare", "pid", "mpc", "bare_again"):
+        r = res[name]
+        ratio = over(r["misses_pct"])
+        busy = f"{r['busy_p50_us']:.1f} | {r['busy_p99_us']:.1f}" if "busy_p50_us" in r else "- | -"
+        print(
+            f"| {name} | {r['misses']} | {r['cycles']} | {r['misses_pct']:.3f} | {ratio} | {busy} |"
+        )
+    m = res["mpc"]
+    print(
+        f"\ngenerated MPC step p50 {m['step_p50_us']:.1f} us (p99 {m['step_p99_us']:.1f}); "
+        f"cycle busy p50 / step p50 = {m['busy_p50_us'] / m['step_p50_us']:.1f} "
+        f"(target <= 2.5); misses / bare = {over(m['misses_pct'])} (target <= 2)"
+    )
+    print(f"phases p50 (us), pid: {res['pid']['phases_p50_us']}, mpc: {m['phases_p50_us']}")
+    if args.json:
+        res["bare"]["misses_pct_mean_of_both"] = base
+        Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
+        print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
