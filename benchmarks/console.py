@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from traction.console import Controls
+from traction.console import Action, Controls
 from traction.console.browser import CHROMIUM_ARGS, INSTALL, chromium_path
 from traction.console.session import open_console
 from traction.io import preset
@@ -181,7 +181,7 @@ def screenshot(path: str) -> None:
                 break
             time.sleep(0.05)
         page.screenshot(path=path)
-        controls.submit(__import__("traction.console", fromlist=["Action"]).Action("abort", "b"))
+        controls.submit(Action("abort", "benchmark"))
         th.join(60)
         b.close()
     console.stop()

@@ -225,10 +225,14 @@ class Operated:
             hook(cmd, limited)
 
     # ------------------------------------------------------------- actions
-    def _event(self, t: float, kind: str, message: str, action: Action, **data: Any) -> None:
-        e = Event(t, "operator", kind, message, {"by": action.by, "action": action.kind, **data})
+    def _note(self, t: float, kind: str, message: str, **data: Any) -> None:
+        """An operator event: for the run log and for the terminal (:attr:`said`)."""
+        e = Event(t, "operator", kind, message, data)
         self._events.append(e)
         self.said.append(e)
+
+    def _event(self, t: float, kind: str, message: str, action: Action, **data: Any) -> None:
+        self._note(t, kind, message, by=action.by, action=action.kind, **data)
 
     def _refuse(self, t: float, action: Action, reason: str) -> None:
         self._event(t, "operator_refused", f"{action.kind} from {action.by}: {reason}", action)
@@ -327,8 +331,7 @@ class Operated:
             except Exception as exc:  # a malformed action never reaches the controller's step
                 self._refuse(t, a, f"malformed ({type(exc).__name__}: {str(exc)[:80]})")
         s = self.settings
-        if self.phase == "release":
-            self.sup.request(t, "operator_abort", True, "abort")
+        if self.phase == "release":  # operator_abort is on since the abort (see _apply)
             low = math.isfinite(est.Fg_N) and est.Fg_N < s.released_Fg_N
             self._low_since = (
                 (self._low_since if self._low_since is not None else t) if low else None
@@ -350,7 +353,7 @@ class Operated:
                 why = why or f"not released within {s.release_max_s} s: stopping where it is"
                 self.phase, self._since = ("move_out" if released else "aborted"), t
                 self.moved_mm = 0.0
-                self._events.append(Event(t, "operator", "abort_released", why, {}))
+                self._note(t, "abort_released", why)
             return Command(0.0, 0.0)
         if self.phase == "move_out":
             late = t - self._since >= s.move_out_max_s
@@ -364,9 +367,7 @@ class Operated:
                     f"{', '.join(sorted(getattr(self.sup, 'active', {}))) or 'limits'}): "
                     "stopped there"
                 )
-                self._events.append(
-                    Event(t, "operator", "abort_done", why, {"moved_mm": self.moved_mm})
-                )
+                self._note(t, "abort_done", why, moved_mm=self.moved_mm)
                 return Command(0.0, 0.0)
             return Command(s.move_out_mm_s, 0.0)
         if self.phase in ("paused", "aborted"):

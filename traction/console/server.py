@@ -69,15 +69,12 @@ class _Client:
     def __init__(self, ws: Any, cid: int) -> None:
         self.ws, self.id = ws, cid
         self.queue: asyncio.Queue[str] = asyncio.Queue(maxsize=8)
-        self.dropped = 0
 
     def offer(self, msg: str) -> int:
         """Queue ``msg``; 1 if the oldest queued one was dropped for it (a slow client)."""
-        dropped = 0
-        if self.queue.full():
+        dropped = int(self.queue.full())
+        if dropped:
             self.queue.get_nowait()
-            self.dropped += 1
-            dropped = 1
         self.queue.put_nowait(msg)
         return dropped
 
@@ -311,16 +308,16 @@ async def _serve(data_fd: int, out) -> None:
         for f in unframe(buf):
             frames.put_nowait(f)
 
-    def say(obj: dict[str, Any]) -> None:
-        out.write(json.dumps(obj) + "\n")
-        out.flush()
-
     os.set_blocking(data_fd, False)
     loop.add_reader(data_fd, readable)
     first = await frames.get()
     if not (isinstance(first, tuple) and first[0] == "config"):
         raise ConsoleError("the console's first frame must be its settings")
     cfg = first[1]
+
+    def say(obj: dict[str, Any]) -> None:
+        _say(out, obj)
+
     server = Server(say, cfg["host"], cfg["port"], cfg["token"], cfg["info"])
     runner = web.AppRunner(server.app(), access_log=None)
     await runner.setup()
@@ -342,6 +339,12 @@ async def _serve(data_fd: int, out) -> None:
     await runner.cleanup()
 
 
+def _say(out, obj: dict[str, Any]) -> None:
+    """One JSON line to the loop's process."""
+    out.write(json.dumps(obj) + "\n")
+    out.flush()
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m traction.console.server DATA_FD ACTION_FD``."""
     import signal
@@ -355,8 +358,7 @@ def main(argv: list[str] | None = None) -> int:
             asyncio.run(_serve(data_fd, out))
         except Exception as exc:  # told to the loop's process, which names it
             try:
-                out.write(json.dumps({"type": "error", "message": f"{type(exc).__name__}: {exc}"}))
-                out.write("\n")
+                _say(out, {"type": "error", "message": f"{type(exc).__name__}: {exc}"})
             except OSError:
                 pass
             return 1

@@ -20,13 +20,10 @@ class ConsoleError(RuntimeError):
     """The console could not start (no aiohttp or plotly, the port taken)."""
 
 
-MODES = ("normal", "hold", "backoff", "release", "stop")
-
-
 def status_of(rig: Any, pacer: Any = None) -> Callable[[], dict[str, Any]]:
     """The run's state as the page shows it: the operator's phase, the resection's state
-    and cuts, the supervisor's mode, the link's health, the loop's timing. Read in the
-    console's thread (plain attribute reads of the loop's objects)."""
+    and cuts, the supervisor's mode, the link's health, the loop's timing. Called by the
+    feed in the loop's thread with each row it sends (plain attribute reads)."""
     ctrl = rig.controller
     machine = getattr(ctrl, "machine", None)
     plant = rig.plant
@@ -83,9 +80,8 @@ class ConsoleProcess:
         self.host, self.token = host, token or secrets.token_urlsafe(12)
         data_r, data_w = os.pipe()
         act_r, act_w = os.pipe()
-        info = {**info, "feed_hz": 0.0}
-        self.feed = Feed(period_s, feed_hz, None, status)
-        info["feed_hz"] = self.feed.rate_hz
+        self.feed = Feed(period_s, feed_hz, None, status)  # its fd once the config is sent
+        info = {**info, "feed_hz": self.feed.rate_hz}
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "traction.console.server", str(data_r), str(act_w)],
             pass_fds=(data_r, act_w),
@@ -94,7 +90,7 @@ class ConsoleProcess:
         os.close(data_r)
         os.close(act_w)
         if avoid_cpu is not None and hasattr(os, "sched_setaffinity"):  # off the loop's CPU
-            others = set(os.sched_getaffinity(0) | {avoid_cpu}) - {avoid_cpu}
+            others = os.sched_getaffinity(0) - {avoid_cpu}
             if others:
                 try:
                     os.sched_setaffinity(self.proc.pid, others)
@@ -119,6 +115,7 @@ class ConsoleProcess:
                     raise ConsoleError(str(msg.get("message")))
             if self.proc.poll() is not None:
                 code = self.proc.returncode
+                self.stop()  # its pipes closed
                 raise ConsoleError(f"the console's process ended at start (exit {code})")
         self.stop()
         raise ConsoleError(f"the console did not start within {timeout_s:g} s")

@@ -141,7 +141,6 @@ class Recorder:
         #: with the row's values in COLUMNS order, ``tap.events(list)``; called in the loop's
         #: thread, so a tap only hands the data over (see traction.console.feed)
         self.taps: list[Any] = []
-        self._flush_taps: list[Any] = []
         self._data_ok = True  # run.csv and events.csv hold everything so far
         self._reported = False
         self._finished: RunLog | None = None
@@ -264,6 +263,16 @@ class Recorder:
             return len(self._rows["t_s"])
         return len(self._tail) + (self._pending is not None)
 
+    def _end_taps(self, last: list[float] | None) -> None:
+        """The run's last row to the taps (complete only now), then their ``flush`` (a tap
+        that holds rows back, the console's feed, sends the final state)."""
+        for tap in self.taps:
+            if last is not None:
+                tap.row(last)
+            flush = getattr(tap, "flush", None)
+            if flush is not None:
+                flush()
+
     def finish(self, status: str | None = None) -> RunLog:
         """Close the log with ``status`` and return it (never raises on a write failure: see
         ``write_error``). Calling it again returns the same log."""
@@ -272,31 +281,20 @@ class Recorder:
         if status is not None:
             self.meta["status"] = status
         status = self.meta.get("status", "complete")
-        for tap in self.taps:  # after the last row (below): a tap may hold rows back
-            flush = getattr(tap, "flush", None)
-            if flush is not None:
-                self._flush_taps.append(flush)
         if not self.streaming:
-            if self.taps and self.n_rows:  # the last row is complete now
-                last = [self._rows[c][-1] for c in COLUMNS]
-                for tap in self.taps:
-                    tap.row(last)
-            for flush in self._flush_taps:
-                flush()
+            last = [self._rows[c][-1] for c in COLUMNS] if self.taps and self.n_rows else None
+            self._end_taps(last)
             cols = {
                 c: np.asarray(v, dtype=np.int64 if c in INT_COLUMNS else float)
                 for c, v in self._rows.items()
             }
             self._finished = RunLog(cols, list(self.events), self.meta)
             return self._finished
-        if self._pending is not None:
-            self._tail.append(self._pending)
-            self._write_row(self._pending)
-            for tap in self.taps:
-                tap.row(self._pending)
-            self._pending = None
-        for flush in self._flush_taps:
-            flush()
+        last, self._pending = self._pending, None
+        if last is not None:
+            self._tail.append(last)
+            self._write_row(last)
+        self._end_taps(last)
         for f in (self._run, self._ev):
             try:
                 f.close()
