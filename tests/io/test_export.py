@@ -234,6 +234,9 @@ def one_error_line(capsys, rc, code, *needles):
 def test_bad_input_is_one_line(old_dir, tmp_path, capsys):
     rc = main(["export", str(tmp_path / "nowhere"), "--format", "mat"])
     one_error_line(capsys, rc, 2, "nowhere: no such folder")
+    (tmp_path / "a_file").write_text("x")
+    rc = main(["export", str(tmp_path / "a_file"), "--format", "mat"])
+    one_error_line(capsys, rc, 2, "a_file: a file, not a run folder")
     (tmp_path / "empty").mkdir()
     rc = main(["export", str(tmp_path / "empty"), "--format", "mat"])
     one_error_line(capsys, rc, 2, "not a run folder", "meta.json")

@@ -51,7 +51,8 @@ def read_run(folder: str | Path) -> RunLog:
     """
     folder = Path(folder)
     if not folder.is_dir():
-        raise ExportError(f"{folder}: no such folder")
+        what = "a file, not a run folder" if folder.exists() else "no such folder"
+        raise ExportError(f"{folder}: {what}")
     missing = [n for n in ("meta.json", "events.csv") if not (folder / n).is_file()]
     if not (folder / "run.csv").is_file() and not (folder / "run.csv.gz").is_file():
         missing.append("run.csv")
