@@ -205,7 +205,9 @@ def test_a_resection_on_a_device_runs_until_aborted_from_the_terminal():
     assert log.meta["status"] == "aborted"
     ops = [(e.kind, e.data.get("by")) for e in operator_events(log)]
     assert ops[:2] == [("operator_set_targets", "terminal"), ("operator_abort", "terminal")]
-    assert "? 'bogus'" in terminal.out.getvalue()
+    said = terminal.out.getvalue()
+    assert "? 'bogus'" in said  # and each operator event is told on the terminal:
+    assert "operator_set_targets" in said and "operator_abort" in said and "abort_released" in said
     assert log["t_s"][-1] > 3.0
 
 
