@@ -20,6 +20,7 @@ LAYERS = {
     "_version": 0,
     "contracts": 0,
     "settings": 0,
+    "buildcache": 0,  # where compiled steps are kept (traction.buildcache)
     "model": 1,
     "reference": 2,
     "metrics": 2,

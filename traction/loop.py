@@ -270,8 +270,10 @@ def run_closed_loop(
             # the device reports the command it executed over [t_k, t_k+1)
             rec.set_last(u1_applied_mm_s=meas.u1_applied_mm_s, u2_applied_mm_s=meas.u2_applied_mm_s)
             rec.add_events(plant.pop_events())
-            if progress is not None and (k + 1) % every == 0:
-                progress(math.nan if n is None else (k + 1) / n)
+            if (k + 1) % every == 0:
+                rec.flush()
+                if progress is not None:
+                    progress(math.nan if n is None else (k + 1) / n)
             if stop is not None and (why := stop()):
                 if pacer is not None:
                     pacer.end()

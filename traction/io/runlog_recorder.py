@@ -191,6 +191,14 @@ class Recorder:
         self._run.flush()
         self._ev.flush()
 
+    def flush(self) -> None:
+        """Ask the writer threads to write out now (returns at once; nothing without a
+        folder). The loop calls it every second of the plant's time, so a simulation faster
+        than real time keeps the "at most a second lost" promise in its own time too, and a
+        failed write stops it within about a simulated second."""
+        if self.streaming:
+            self._flush()
+
     def _failed(self, exc: Exception) -> None:
         self._data_ok = False
         if self.write_error is None:

@@ -17,17 +17,27 @@ Mechanics (quasi-static, massless forceps head), per internal step h:
 
 All randomness comes from one ``numpy.random.Generator`` seeded at ``reset``: the same seed
 gives the same run, bit for bit.
+
+Engines: the internal steps run in C (``engine="compiled"``, :mod:`traction.io.sim_compiled`,
+built on first use) or in Python (``"python"``, :mod:`traction.io.sim_mechanics`, the
+readable reference). ``"auto"``, the default, takes the compiled one where a C compiler is
+and the plant's physics is this class's own (a subclass that overrides a physics hook, such
+as the resection's bridge, runs in Python); ``$TRACTION_PLANT_ENGINE=python`` makes it the
+reference everywhere. The two agree to 1e-9 in every quantity, with the same events, on the
+same seed and commands (``tests/io/test_sim_compiled.py``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections import deque
 from typing import Any
 
 import numpy as np
 
+from traction.io import sim_compiled
 from traction.io.interface import Command, Event, Flags, Measurement, Plant, Truth
 from traction.io.sim_mechanics import SimulationError, _Driver, _HeadMechanics
 from traction.io.sim_sensors import _SensorModel
@@ -39,7 +49,7 @@ from traction.settings import to_dict
 __all__ = ["SimulatedPlant", "SimulationError"]
 
 
-class SimulatedPlant(_HeadMechanics, _SensorModel, Plant):
+class SimulatedPlant(_HeadMechanics, _SensorModel, sim_compiled.Engines, Plant):
     """Simulated forceps on a tissue preset; see the module docstring for the physics.
 
     Parameters
@@ -47,14 +57,35 @@ class SimulatedPlant(_HeadMechanics, _SensorModel, Plant):
     settings : PlantSettings, or the name of a preset (``bench``, ``chicken``, ``beef``).
     seed : seed used by :meth:`reset` when it is given none.
     record_internal : keep every internal step's ``(t, d_l, d_u, v_l, v_u, t_s, F_p, F_g)``
-        in :attr:`internal` (for tests and plots).
+        in :attr:`internal` (for tests and plots; runs the Python engine).
+    engine : ``"auto"``, ``"compiled"`` or ``"python"`` (see the module docstring); default
+        ``"auto"``, or ``"python"`` where ``$TRACTION_PLANT_ENGINE=python``. ``"compiled"``
+        where it cannot run raises :class:`~traction.io.sim_compiled.EngineUnavailable`.
+        :attr:`engine` says which runs.
     """
+
+    #: the physics hooks the compiled engine reproduces: a subclass overriding one runs Python
+    _PHYSICS = (
+        "_step",
+        "_solve",
+        "_head",
+        "_spring",
+        "_commit",
+        "_newton",
+        "_tissue_force",
+        "_tissue_params",
+        "_relax_coeffs",
+        "_grip_limits",
+        "_jaw",
+        "_check_grasp",
+    )
 
     def __init__(
         self,
         settings: PlantSettings | str = "bench",
         seed: int = 0,
         record_internal: bool = False,
+        engine: str | None = None,
     ) -> None:
         if isinstance(settings, str):
             settings = preset(settings)
@@ -62,6 +93,18 @@ class SimulatedPlant(_HeadMechanics, _SensorModel, Plant):
         self.period_s = settings.period_s
         self.seed = seed
         self.record_internal = record_internal
+        if engine is None:  # the environment's choice; only "python" is strict there
+            env = os.environ.get("TRACTION_PLANT_ENGINE") or "auto"
+            if env not in sim_compiled.ENGINES:
+                raise ValueError(
+                    f"TRACTION_PLANT_ENGINE = {env!r}: expected one of {sim_compiled.ENGINES}"
+                )
+            engine = "python" if env == "python" else "auto"
+        if engine not in sim_compiled.ENGINES:
+            raise ValueError(f"engine = {engine!r}: expected one of {sim_compiled.ENGINES}")
+        self.engine_requested = engine
+        self._compiled: sim_compiled.CompiledStep | None = None
+        self.engine = "python"
         self._law = get_law(
             settings.tissue.law if settings.departures.tissue_nonlinear else "kelvin_voigt"
         )
@@ -103,7 +146,8 @@ class SimulatedPlant(_HeadMechanics, _SensorModel, Plant):
         self._scale = 1.0
         self._events: list[Event] = []
         self.internal: list[tuple[float, ...]] = []
-        self.stats = {"clipped_periods": 0, "newton_iterations_max": 0}
+        self.stats = {"clipped_periods": 0, "newton_iterations_max": 0, "python_periods": 0}
+        self._choose_engine()
         # camera: frames captured at n / rate; frames before t = 0 saw the rest state
         cam = s.camera
         self._cam_latency = cam.latency_s if d.sensor_imperfections else 0.0
@@ -157,8 +201,7 @@ class SimulatedPlant(_HeadMechanics, _SensorModel, Plant):
         if self._flags_cmd & Flags.COMMAND_CLIPPED:
             self.stats["clipped_periods"] += 1
         self._applied = (applied[0], applied[1])
-        for _ in range(s.substeps):
-            self._step()
+        self._advance(s.substeps)
         self._seq += 1
         self._deliver(self._k * self._h)
         self._meas = self._sample()
@@ -209,6 +252,7 @@ class SimulatedPlant(_HeadMechanics, _SensorModel, Plant):
             "seed": self.seed,
             "settings": to_dict(self.settings),
             "draws": dict(self.draws),
+            "engine": self.engine,
         }
 
     def _draw_departures(self) -> None:
@@ -315,3 +359,6 @@ class SimulatedPlant(_HeadMechanics, _SensorModel, Plant):
         while self._cam_next_n / rate <= t1 + 1e-12:
             c = self._cam_next_n / rate
             self._capture(c, ts_old + (self._ts - ts_old) * (c - t0) / h)
+
+
+SimulatedPlant._PHYSICS_BASE = SimulatedPlant

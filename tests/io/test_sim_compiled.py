@@ -1,0 +1,211 @@
+"""The compiled plant engine against the Python reference, on recorded and random commands.
+
+The tolerance, stated: every truth quantity and every measurement within 1e-9 (N, mm, mm/s)
+of the reference's at every period, and the same events at the same times. The commands are
+replayed open loop: in a closed loop a 1e-14 difference is amplified by the controller (a
+quantised gauge flips a level, an MPC's iterative solve lands elsewhere), so closed-loop logs
+are compared only for the PID, whose loop adds no such amplification over a run this short.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from traction.io import Command, SimulatedPlant, preset, sim_compiled
+from traction.io.bridge import BridgePlant
+from traction.rig import RigSpec, assemble
+from traction.settings import override
+
+TOL = 1e-9
+TRUTH = ("Fg_N", "Fp_N", "Fd_N", "Fs_N", "ts_mm", "dp_mm", "dl_mm", "du_mm", "vl_mm_s", "vu_mm_s")
+MEAS = ("Fd_N", "ts_mm", "dl_mm", "du_mm", "Fg_ref_N", "Fp_ref_N", "camera_age_s")
+
+ALL_ON = {
+    "departures": {
+        "sheath_friction": True,
+        "spring_hysteresis": True,
+        "backlash": True,
+        "calibration_error": True,
+        "forceps_mismatch": True,
+        "scissors_grasp": True,
+    }
+}
+
+
+def replay(settings, commands, engine: str, seed: int = 5):
+    """(per-period truth and measurement arrays, events, plant) with ``commands`` sent."""
+    plant = SimulatedPlant(settings, seed=seed, engine=engine)
+    assert plant.engine == engine
+    truth, meas = [], []
+    for u1, u2 in commands:
+        plant.write(Command(u1, u2))
+        tr, m = plant.truth(), plant.read()
+        truth.append([getattr(tr, k) for k in TRUTH] + [tr.contact, tr.tissue_state])
+        meas.append([getattr(m, k) for k in MEAS] + [m.cam_frame_id, m.flags, m.seq])
+    events = [(e.kind, round(e.time_s, 9)) for e in plant.pop_events()]
+    return truth, meas, events, plant
+
+
+def assert_same(settings, commands, seed: int = 5) -> SimulatedPlant:
+    ta, ma, ea, _ = replay(settings, commands, "python", seed)
+    tb, mb, eb, plant = replay(settings, commands, "compiled", seed)
+    assert eb == ea
+    n = len(TRUTH)
+    for k, (a, b) in enumerate(zip(ta, tb, strict=True)):
+        np.testing.assert_allclose(b[:n], a[:n], atol=TOL, rtol=0, err_msg=f"truth, period {k}")
+        assert b[n:] == a[n:], f"contact/tissue state, period {k}"
+    m = len(MEAS)
+    for k, (a, b) in enumerate(zip(ma, mb, strict=True)):
+        np.testing.assert_allclose(b[:m], a[:m], atol=TOL, rtol=0, err_msg=f"reading, period {k}")
+        assert b[m:] == a[m:], f"frame id / flags / seq, period {k}"
+    return plant
+
+
+def recorded_commands(plant: str | object, controller: str, seconds: float):
+    """The commands a closed-loop run sent (its log's ``u1_mm_s``, ``u2_mm_s``)."""
+    log = assemble(RigSpec(plant, controller, seed=2, duration_s=seconds)).run()
+    return list(zip(log["u1_mm_s"], log["u2_mm_s"], strict=True))
+
+
+@pytest.mark.parametrize(
+    "plant, controller, seconds",
+    [
+        ("bench", "mpc", 8.0),  # a recorded MPC run, the contact event within it
+        ("chicken", "pid", 25.0),  # the whole traction profile: the tissue's events
+        ("beef", "pid", 12.0),  # strain stiffening and relaxation
+        (override(preset("bench"), ALL_ON), "pid", 12.0),  # every departure at once
+    ],
+    ids=["bench-mpc", "chicken-pid", "beef-pid", "bench-all-departures"],
+)
+def test_compiled_engine_replays_recorded_runs_as_the_reference(plant, controller, seconds):
+    settings = preset(plant) if isinstance(plant, str) else plant
+    commands = recorded_commands(plant, controller, seconds)
+    assert_same(settings, commands)
+
+
+def test_events_of_a_compiled_run_are_the_references_own():
+    """Travel limits, a split and a slip: each at the reference's time, the periods around
+    them run by the reference, the rest in C."""
+    s = override(
+        preset("chicken"),
+        {
+            "tissue": {"split_Fp_N": 0.6, "slip_F0_N": 0.9, "slip_mu": 0.5, "break_Fg_N": math.inf},
+            **ALL_ON,
+        },
+    )
+    cmds = [(-3.0, 3.0)] * 60 + [(-6.0, 5.0)] * 500 + [(30.0, -9.0)] * 300
+    plant = assert_same(s, cmds)
+    kinds = {k for k, _ in replay(s, cmds, "compiled")[2]}
+    assert {"split", "slip", "travel_limit", "command_clipped"} <= kinds
+    assert 0 < plant.stats["python_periods"] < len(cmds) / 10  # C ran almost every period
+
+
+flags = st.fixed_dictionaries(
+    {
+        k: st.booleans()
+        for k in (
+            "jaw_travel",
+            "series_compliance",
+            "tissue_nonlinear",
+            "driver_lag",
+            "sensor_imperfections",
+            "sheath_friction",
+            "backlash",
+            "spring_hysteresis",
+            "calibration_error",
+            "forceps_mismatch",
+        )
+    }
+)
+moves = st.lists(
+    st.tuples(
+        st.floats(-30, 30, allow_nan=False),
+        st.floats(-8, 8, allow_nan=False),
+        st.integers(1, 40),
+    ),
+    min_size=1,
+    max_size=6,
+)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    name=st.sampled_from(["bench", "chicken", "beef", "bench_ideal"]),
+    dep=flags,
+    moves=moves,
+    seed=st.integers(0, 2**16),
+)
+def test_compiled_engine_equals_the_reference_under_any_departures(name, dep, moves, seed):
+    s = override(preset(name), {"departures": dep})
+    cmds = [(u1, u2) for u1, u2, n in moves for _ in range(n)]
+    assert_same(s, cmds, seed)
+
+
+def test_closed_loop_pid_logs_agree_between_engines(monkeypatch):
+    logs = {}
+    for engine in ("python", "compiled"):
+        monkeypatch.setenv("TRACTION_PLANT_ENGINE", engine)
+        rig = assemble(RigSpec("chicken", "pid", seed=4, duration_s=6.0))
+        logs[engine] = rig.run()
+        assert rig.plant.describe()["engine"] == engine
+    a, b = logs["python"], logs["compiled"]
+    for col in ("Fg_true_N", "Fp_true_N", "Fd_N", "u1_mm_s", "u2_mm_s", "Fg_est_N"):
+        np.testing.assert_allclose(b[col], a[col], atol=TOL, rtol=0, err_msg=col)
+
+
+def test_engine_choice_and_its_errors(monkeypatch):
+    with pytest.raises(ValueError, match="engine = 'fast'"):
+        SimulatedPlant("bench", engine="fast")
+    assert SimulatedPlant("bench", record_internal=True).engine == "python"
+    assert BridgePlant("chicken").engine == "python"  # the bridge has physics of its own
+    plant = BridgePlant("chicken")
+    plant.engine_requested = "compiled"
+    with pytest.raises(sim_compiled.EngineUnavailable, match="BridgePlant"):
+        plant.reset()
+    monkeypatch.setenv("TRACTION_PLANT_ENGINE", "python")
+    assert SimulatedPlant("bench").engine == "python"
+    monkeypatch.setenv("TRACTION_PLANT_ENGINE", "compiled")  # "where it can", not strict
+    assert BridgePlant("chicken").engine == "python"
+    monkeypatch.setenv("TRACTION_PLANT_ENGINE", "gpu")
+    with pytest.raises(ValueError, match="TRACTION_PLANT_ENGINE = 'gpu'"):
+        SimulatedPlant("bench")
+
+
+def test_no_compiler_falls_back_to_python_with_one_warning(monkeypatch, tmp_path, caplog):
+    monkeypatch.setattr(sim_compiled, "_loaded", {})
+    monkeypatch.setenv("TRACTION_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "no-such-compiler-here")
+    with pytest.raises(sim_compiled.EngineUnavailable, match="no C compiler"):
+        SimulatedPlant("bench", engine="compiled")
+    with caplog.at_level("WARNING", logger="traction"):
+        plants = [SimulatedPlant("bench", engine="auto") for _ in range(2)]
+    assert [p.engine for p in plants] == ["python", "python"]
+    assert sum("Python engine" in r.message for r in caplog.records) <= 1
+    plants[0].write(Command(1.0, 0.5))  # and it runs
+    assert math.isfinite(plants[0].truth().Fg_N)
+
+
+def test_fault_injection_on_a_compiled_plant_is_seen_by_the_next_period():
+    """scale_stiffness and force_slip change the state C reads at the next period."""
+    s = preset("chicken")
+    out = {}
+    for engine in ("python", "compiled"):
+        p = SimulatedPlant(s, seed=1, engine=engine)
+        for _ in range(150):
+            p.write(Command(-4.0, 3.0))
+        p.scale_stiffness(2.0)
+        for _ in range(50):
+            p.write(Command(-4.0, 3.0))
+        f1 = p.truth().Fp_N
+        p.force_slip()
+        p.write(Command(-4.0, 3.0))
+        out[engine] = (f1, p.truth().Fp_N, p.truth().tissue_state)
+    assert out["compiled"][2] == out["python"][2] == "slipped"
+    np.testing.assert_allclose(out["compiled"][:2], out["python"][:2], atol=TOL, rtol=0)
+    assert dataclasses.asdict(SimulatedPlant(s, engine="compiled").truth())  # well formed

@@ -1,0 +1,284 @@
+"""The simulated plant's internal steps, compiled: the engine ``"compiled"`` of
+:class:`~traction.io.simulated.SimulatedPlant`.
+
+``csrc/plant_step.c`` is the C twin of :mod:`traction.io.sim_mechanics` (the readable
+reference, kept and tested against it); the tissue law in it is CasADi's generated C of
+:mod:`traction.model.tissue`. The library is built once per machine with the system C
+compiler into a cache folder named by the fingerprint of its sources
+(:func:`traction.buildcache.cache_dir`) and loaded with ctypes.
+
+One call advances one control period. The Python plant keeps the events, the sensors and
+the random numbers: where a period would raise an event (a travel limit, the grasp breaking,
+splitting or slipping) or a solve does not converge, the C call changes nothing and the
+period is run again by the Python reference, so events and errors are the reference's own.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import logging
+import math
+import os
+import shlex
+import shutil
+import subprocess
+import tempfile
+import threading
+from importlib import resources
+from pathlib import Path
+
+from traction.buildcache import cache_dir
+
+LIBRARY = "libtraction_plant.so"
+CFLAGS = "-O2 -fPIC -shared -std=c99"
+#: the engines a SimulatedPlant accepts; ``auto``: compiled where a C compiler is, else python
+ENGINES = ("auto", "compiled", "python")
+#: parameter and state layouts (``csrc/plant_step.c``'s P_* and S_*)
+P_NAMES = (
+    "h lag l_tau l_amax l_tmin l_tmax l_backlash u_tau u_amax u_tmin u_tmax u_backlash "
+    "sheath k1 e Fc hyst ks n c H kh series kc jaw gap kr law tp0 tp1 tp2 am bm G gauge_a "
+    "break split slip_F0 slip_mu intact attached u1 u2"
+).split()
+S_NAMES = (
+    "l_pos l_vel l_lim l_out u_pos u_vel u_lim u_out "
+    "x Fprox h_spring Fd_filt ts p Fm Fd Fp Fs Fg contact"
+).split()
+P = {n: i for i, n in enumerate(P_NAMES)}
+OK, EVENT, NO_CONVERGENCE = 0, 1, 2
+
+
+class EngineUnavailable(RuntimeError):
+    """The compiled engine cannot be built or loaded here (no C compiler, a failed build)."""
+
+
+def _sources() -> dict[str, str]:
+    import casadi as ca
+
+    from traction.model.tissue import LAWS
+
+    cg = ca.CodeGenerator("traction_tissue.c", {"with_header": False})
+    for law in LAWS.values():
+        cg.add(law.function)
+    step = (resources.files("traction.io") / "csrc" / "plant_step.c").read_text()
+    return {"plant_step.c": step, "traction_tissue.c": cg.dump()}
+
+
+def _build() -> Path:
+    sources = _sources()
+    cc = shlex.split(os.environ.get("CC", "cc"))
+    h = hashlib.sha256(f"{CFLAGS}|{cc}".encode())
+    for name, text in sorted(sources.items()):
+        h.update(name.encode() + b"\0" + text.encode())
+    folder = cache_dir() / f"plant-{h.hexdigest()[:16]}"
+    lib = folder / LIBRARY
+    if lib.exists():
+        return lib
+    if shutil.which(cc[0]) is None:
+        raise EngineUnavailable(f"no C compiler ({cc[0]!r} not found; install gcc or set CC)")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            for name, text in sources.items():
+                (Path(tmp) / name).write_text(text)
+            out = Path(tmp) / LIBRARY
+            cmd = [*cc, *shlex.split(CFLAGS), "-o", str(out), *sorted(sources), "-lm"]
+            proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=300)
+            if proc.returncode != 0:
+                raise EngineUnavailable(f"building the plant's step failed: {proc.stderr[-800:]}")
+            os.replace(out, lib)  # atomic: a parallel worker sees all of it or none
+    except OSError as exc:
+        raise EngineUnavailable(f"cannot build the plant's step in {folder}: {exc}") from exc
+    except subprocess.TimeoutExpired as exc:
+        raise EngineUnavailable("building the plant's step timed out") from exc
+    return lib
+
+
+_lock = threading.Lock()
+_loaded: dict[str, object] = {}
+
+
+def library():
+    """The loaded library (built on first use); :class:`EngineUnavailable` if it cannot be."""
+    with _lock:
+        if "lib" in _loaded:
+            return _loaded["lib"]
+        if "error" in _loaded:
+            raise _loaded["error"]
+        try:
+            lib = ctypes.CDLL(str(_build()))
+            np_, ns = ctypes.c_int(), ctypes.c_int()
+            lib.traction_plant_sizes(ctypes.byref(np_), ctypes.byref(ns))
+            if (np_.value, ns.value) != (len(P_NAMES), len(S_NAMES)):
+                raise EngineUnavailable(
+                    f"the plant library's layout ({np_.value}, {ns.value}) is not this "
+                    f"module's ({len(P_NAMES)}, {len(S_NAMES)})"
+                )
+            fn = lib.traction_plant_advance
+            fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+            fn.argtypes += [ctypes.c_void_p, ctypes.c_void_p]
+            fn.restype = ctypes.c_int
+        except (OSError, EngineUnavailable) as exc:
+            err = exc if isinstance(exc, EngineUnavailable) else EngineUnavailable(str(exc))
+            _loaded["error"] = err
+            raise err from None
+        _loaded["lib"] = lib
+        return lib
+
+
+class CompiledStep:
+    """One plant's buffers for the C step; :meth:`advance` runs a period or declines."""
+
+    def __init__(self, substeps: int) -> None:
+        self._fn = library().traction_plant_advance
+        self.p = (ctypes.c_double * len(P_NAMES))()
+        self.s = (ctypes.c_double * len(S_NAMES))()
+        self.ts = (ctypes.c_double * substeps)()
+        self.iters = ctypes.c_int(0)
+        self._args = (
+            ctypes.addressof(self.p),
+            ctypes.addressof(self.s),
+            substeps,
+            ctypes.addressof(self.ts),
+            ctypes.addressof(self.iters),
+        )
+        self.n = substeps
+
+    def set_constants(self, plant) -> None:
+        """The parameters fixed for a run (drivers, spring, cable, jaws' return, sheath)."""
+        s = plant.settings
+        d = s.departures
+        p = self.p
+        p[P["h"]] = plant._h
+        p[P["lag"]] = float(d.driver_lag)
+        for drv, pre in zip(plant._drivers, ("l_", "u_"), strict=True):
+            c = drv.cfg
+            p[P[pre + "tau"]] = c.tau_s
+            p[P[pre + "amax"]] = c.a_max_mm_s2
+            p[P[pre + "tmin"]] = c.travel_min_mm
+            p[P[pre + "tmax"]] = c.travel_max_mm
+            p[P[pre + "backlash"]] = drv.backlash_mm
+        p[P["sheath"]] = float(d.sheath_friction)
+        p[P["k1"]] = d.sheath_k_N_per_mm
+        p[P["e"]] = math.exp(d.sheath_mu_theta)
+        p[P["Fc"]] = d.sheath_coulomb_N
+        p[P["hyst"]] = float(d.spring_hysteresis)
+        p[P["ks"]] = plant._ks
+        p[P["n"]] = plant._spring_n
+        p[P["c"]] = 0.75 * d.spring_fit_range_mm
+        p[P["H"]] = d.spring_hyst_N
+        p[P["kh"]] = d.spring_hyst_k_N_per_mm
+        p[P["series"]] = float(d.series_compliance)
+        p[P["kc"]] = d.cable_k_N_per_mm
+        p[P["jaw"]] = float(d.jaw_travel)
+        p[P["law"]] = 1.0 if plant._law.name == "strain_stiffening" else 0.0
+        p[P["G"]] = plant._G
+        p[P["gauge_a"]] = plant._gauge_a
+
+    def advance(self, plant) -> bool:
+        """Run one period of ``plant`` in C; False (nothing changed) where the Python
+        reference must run it (an event, a solve that did not converge)."""
+        p, s = self.p, self.s
+        gap, kr = plant._jaw()
+        p[P["gap"]] = gap
+        p[P["kr"]] = kr
+        tp = plant._tissue_params()
+        p[P["tp0"]] = tp[0]
+        p[P["tp1"]] = tp[1]
+        p[P["tp2"]] = tp[2] if len(tp) > 2 else 0.0
+        p[P["am"]], p[P["bm"]] = plant._relax_coeffs()
+        lim = plant._grip_limits()
+        p[P["break"]] = lim.break_Fg_N
+        p[P["split"]] = lim.split_Fp_N
+        p[P["slip_F0"]] = lim.slip_F0_N
+        p[P["slip_mu"]] = lim.slip_mu
+        p[P["intact"]] = float(plant._tissue_state == "intact")
+        p[P["attached"]] = float(plant._attached)
+        p[P["u1"]], p[P["u2"]] = plant._applied
+        lo, up = plant._drivers
+        s[0], s[1], s[2], s[3] = lo.pos, lo.vel, lo.at_limit, lo.out
+        s[4], s[5], s[6], s[7] = up.pos, up.vel, up.at_limit, up.out
+        s[8], s[9], s[10], s[11] = plant._x, plant._Fprox, plant._h_spring, plant._Fd_filt
+        s[12], s[13], s[14], s[15] = plant._ts, plant._p, plant._Fm, plant._Fd
+        s[16], s[17], s[18], s[19] = plant._Fp, plant._Fs, plant._Fg, float(plant._contact)
+        self.ts_start = plant._ts
+        if self._fn(*self._args) != OK:
+            return False
+        lo.pos, lo.vel, lo.at_limit, lo.out = s[0], s[1], int(s[2]), s[3]
+        up.pos, up.vel, up.at_limit, up.out = s[4], s[5], int(s[6]), s[7]
+        plant._x, plant._Fprox, plant._h_spring, plant._Fd_filt = s[8], s[9], s[10], s[11]
+        plant._ts, plant._p, plant._Fm, plant._Fd = s[12], s[13], s[14], s[15]
+        plant._Fp, plant._Fs, plant._Fg, plant._contact = s[16], s[17], s[18], s[19] != 0.0
+        if self.iters.value > plant.stats["newton_iterations_max"]:
+            plant.stats["newton_iterations_max"] = self.iters.value
+        return True
+
+
+class Engines:
+    """The engine's choice and the period's advance, mixed into
+    :class:`~traction.io.simulated.SimulatedPlant` (its ``engine_requested``, settings and
+    state)."""
+
+    #: the class whose physics C reproduces (set by traction.io.simulated)
+    _PHYSICS_BASE: type
+
+    def _choose_engine(self) -> None:
+        want = self.engine_requested
+        own = all(getattr(type(self), n) is getattr(self._PHYSICS_BASE, n) for n in self._PHYSICS)
+        why = None
+        if want == "python":
+            why = "asked for"
+        elif self.record_internal:
+            why = "record_internal"
+        elif not own:
+            why = f"{type(self).__name__} has physics of its own"
+        if why is None:
+            try:
+                if self._compiled is None:
+                    self._compiled = CompiledStep(self.settings.substeps)
+                self._compiled.set_constants(self)
+                self.engine = "compiled"
+                return
+            except EngineUnavailable as exc:
+                if want == "compiled":
+                    raise
+                _warn_once(f"the simulated plant runs its Python engine: {exc}")
+                self.engine_requested = "python"
+        elif want == "compiled":
+            raise EngineUnavailable(f"engine = 'compiled' is not available: {why}")
+        self._compiled = None
+        self.engine = "python"
+
+    def _advance(self, n: int) -> None:
+        """``n`` internal steps: in C where the engine is compiled and the period raises no
+        event; else (and then from the same state) by the Python reference."""
+        c = self._compiled
+        if c is None or not c.advance(self):
+            if c is not None:
+                self.stats["python_periods"] += 1
+            for _ in range(n):
+                self._step()
+            return
+        h = self._h
+        k0 = self._k
+        self._k = k0 + n
+        rate = self.settings.camera.rate_hz
+        if self._cam_next_n / rate > self._k * h + 1e-12:
+            return  # no frame captured in this period
+        ts = c.ts
+        prev = c.ts_start
+        for i in range(n):
+            t0, t1 = (k0 + i) * h, (k0 + i + 1) * h
+            while self._cam_next_n / rate <= t1 + 1e-12:
+                cap = self._cam_next_n / rate
+                self._capture(cap, prev + (ts[i] - prev) * (cap - t0) / h)
+            prev = ts[i]
+
+
+_warned: set[str] = set()
+
+
+def _warn_once(message: str) -> None:
+    if message not in _warned:
+        _warned.add(message)
+        logging.getLogger("traction").warning(message)
