@@ -14,13 +14,18 @@ from traction.cli.commands import (
     cmd_study,
 )
 from traction.cli.config import _DefaultPreset, _pair_arg, _profile_arg
+from traction.cli.names import (
+    DEFAULT_CONTROLLERS,
+    ONCE_STUDIES,
+    PRESETS,
+    PROFILES,
+    STRATEGIES,
+    STUDIES,
+)
 from traction.cli.runs import cmd_run, cmd_simulate
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from traction.io.sim_settings import PRESETS
-    from traction.reference import PROFILES
-
     ap = argparse.ArgumentParser(
         prog="traction",
         description="Grasping- and pulling-force control of force-sensing surgical forceps.",
@@ -64,9 +69,11 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--rate", type=float, default=None, help="loop rate, Hz (default: 100)")
         p.add_argument(
             "--solver",
-            choices=["osqp", "generated"],
+            choices=["auto", "osqp", "generated"],
             default=None,
-            help="the MPC's QP solver (default osqp; generated: the `traction codegen` library)",
+            help="the MPC's QP solver (default auto: the generated C step, built once into "
+            "the cache, where a C compiler is, else osqp; generated: the `traction codegen` "
+            "library in --generated)",
         )
         p.add_argument("--generated", default="build/mpc", help="the codegen output folder")
         p.add_argument("--horizon", type=int, default=None, help="MPC prediction steps")
@@ -90,6 +97,12 @@ def build_parser() -> argparse.ArgumentParser:
             "--json",
             action="store_true",
             help="print the run's summary as JSON on stdout (the other lines go to stderr)",
+        )
+        p.add_argument(
+            "--no-figure",
+            action="store_true",
+            help="skip run.png (its matplotlib import and drawing take about as long as a "
+            "simulated run)",
         )
         p.add_argument(
             "--console",
@@ -126,11 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
     limit_args(s)
     s.set_defaults(func=cmd_simulate)
 
-    from traction.studies import STUDIES
-    from traction.studies.compare import DEFAULT_CONTROLLERS
-
     st = sub.add_parser("study", help="run one of the paper's experiments")
-    st.add_argument("name", choices=[*STUDIES, "resection", "robustness", "calibration"])
+    st.add_argument("name", choices=[*STUDIES, *ONCE_STUDIES])
     st.add_argument(
         "--controller",
         default="pid",
@@ -220,8 +230,6 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="the closed loop against a plant: simulated or a device")
     plant_args(r)
     r.add_argument("--plant", choices=["sim", "serial"], default="sim")
-    from traction.resection import STRATEGIES
-
     r.add_argument(
         "--resection",
         choices=list(STRATEGIES),

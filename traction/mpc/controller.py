@@ -41,7 +41,9 @@ The grasp before the pull (every mode but ``pull``): until the F_g estimate firs
 
 from __future__ import annotations
 
+import logging
 import math
+import os
 from typing import Any
 
 import numpy as np
@@ -56,6 +58,7 @@ from traction.model.statespace import TractionModel
 from traction.model.tissue import KelvinVoigt, get_law
 from traction.mpc.qp import SparseQP, Weights, solve_interior_point
 from traction.mpc.settings import (
+    SOLVERS,
     STATUS_ESTIMATE_FALLBACK,
     STATUS_OK,
     STATUS_RESOLVED,
@@ -105,10 +108,25 @@ class MPC(SolverSteps, Controller):
         self._solver: osqp.OSQP | None = None
         self._gen = None
         self._dub = self._ub = None
-        if s.solver == "generated":
-            from traction.mpc.codegen import GeneratedStep
+        #: the solver that runs: "osqp" or "generated" (``solver = "auto"`` resolved)
+        self.solver = "osqp"
+        choice = s.solver
+        if choice == "auto":  # $TRACTION_MPC_SOLVER=osqp keeps auto on osqp (the test suite)
+            env = os.environ.get("TRACTION_MPC_SOLVER") or "auto"
+            if env not in SOLVERS:
+                raise ValueError(f"TRACTION_MPC_SOLVER = {env!r}: expected one of {SOLVERS}")
+            choice = "osqp" if env == "osqp" else "auto"
+        if choice in ("generated", "auto"):
+            from traction.mpc.cache import cached
+            from traction.mpc.codegen import CodegenError, GeneratedStep
 
-            self._gen = GeneratedStep.load(s.generated_dir, s)
+            try:
+                self._gen = GeneratedStep.load(s.generated_dir or cached(s), s)
+                self.solver = "generated"
+            except CodegenError as exc:
+                if s.solver == "generated":
+                    raise
+                _warn_once(f"the MPC runs osqp (solver 'auto'): {exc}")
         self.reset()
 
     # ----------------------------------------------------------------- life cycle
@@ -166,6 +184,7 @@ class MPC(SolverSteps, Controller):
         return {
             "controller": self.name,
             "settings": to_dict(self.settings),
+            "solver": self.solver,
             "schedule": self.schedule.describe(),
             "tissue": self.tissue,
             "disturbance_gain": self.L,
@@ -322,3 +341,12 @@ class MPC(SolverSteps, Controller):
         if self.mode == "grasp":
             refs[:, 1] = self.Fp_hold
         return self._govern(refs)
+
+
+_warned: set[str] = set()
+
+
+def _warn_once(message: str) -> None:
+    if message not in _warned:
+        _warned.add(message)
+        logging.getLogger("traction").warning(message)

@@ -12,6 +12,8 @@ from traction.model.tissue import get_law
 from traction.mpc.qp import Limits
 from traction.settings import SettingsError, param, validate
 
+#: the MPC's QP solvers (MPCSettings.solver)
+SOLVERS = ("auto", "osqp", "generated")
 STATUS_OK = 0
 STATUS_SOLVER_FALLBACK = 1
 STATUS_ESTIMATE_FALLBACK = 2
@@ -84,8 +86,12 @@ class MPCSettings:
     contact_Fg_N: float = param(
         0.05, lo=0.0, unit="N", doc="F_g estimate that marks contact; before it, no pull"
     )
-    solver: str = "osqp"  # "osqp" (Python package, sparse form) or "generated" (compiled C)
-    generated_dir: str = ""  # where `traction codegen` wrote the library (solver "generated")
+    # "auto": the generated C step (built once into the cache) where a C compiler is, else
+    # osqp; "osqp" (Python package, sparse form); "generated" (compiled C: generated_dir, or
+    # the cache when it is empty). auto is the default: the same first move as osqp to 1e-5
+    # mm/s at 1/24 of its time (benchmarks/solvers.py)
+    solver: str = "auto"
+    generated_dir: str = ""  # where `traction codegen` wrote the library ("" = the cache)
     # OSQP's eps_abs: an unpolished solution may sit that far beyond a bound
     limit_tol: float = param(1e-4, lo=0.0, unit="mm/s", doc="solver tolerance on hard limits")
     # OSQP at eps 1e-8 meets its rows to ~2e-6 (its criterion is scaled); the unchecked
@@ -105,14 +111,9 @@ class MPCSettings:
                 f"MPCSettings: Fs_min_N = {self.Fs_min_N} must be below Fs_max_N = {self.Fs_max_N}"
             )
         get_law(self.tissue_law)
-        if self.solver not in ("osqp", "generated"):
+        if self.solver not in SOLVERS:
             raise SettingsError(
-                f"MPCSettings.solver = {self.solver!r}: choose 'osqp' or 'generated'"
-            )
-        if self.solver == "generated" and not self.generated_dir:
-            raise SettingsError(
-                "MPCSettings.solver = 'generated' needs generated_dir (the directory "
-                "`traction codegen --out DIR` wrote)"
+                f"MPCSettings.solver = {self.solver!r}: choose one of {', '.join(SOLVERS)}"
             )
         if self.prediction_dt_s and self.prediction_dt_s < self.period_s:
             raise SettingsError(

@@ -240,7 +240,11 @@ class FaultyController(Wrapper):
             k = int((t - self.t_fault) / 0.01) % 4
             bad = (np.array([1.0, 2.0]), "5", 1j, 10**400)[k]
             return Command(bad, 0.0)
-        if self.scenario == "solver_failure_burst" and getattr(self.inner, "_solver", None):
+        gen = getattr(_innermost(self.inner), "_gen", None)
+        if self.scenario == "solver_failure_burst" and gen is not None:
+            # the generated step's solve reports its iteration limit through the burst
+            _fail_generated(gen, burst)
+        elif self.scenario == "solver_failure_burst" and getattr(self.inner, "_solver", None):
             # both solvers fail: OSQP at one iteration, and the Clarabel re-solve as well
             s, mpc = self.inner.settings, _innermost(self.inner)
             self.inner._solver.update_settings(max_iter=1 if burst else s.max_iter)
@@ -252,6 +256,18 @@ def _innermost(ctrl: Controller) -> Controller:
     while isinstance(ctrl, Wrapper):
         ctrl = ctrl.inner
     return ctrl
+
+
+def _fail_generated(gen, on: bool) -> None:
+    """The compiled step's call returns status 1 (iteration limit) while ``on``: the C
+    solve still runs (its filter state moves on), its answer is refused as a failure."""
+    real = gen.__dict__.get("_real_call")
+    if on and real is None:
+        real = gen._real_call = gen.call
+        gen.call = lambda: real() * 0 + 1
+    elif not on and real is not None:
+        gen.call = real
+        del gen._real_call
 
 
 def _failing_resolve(*_args):
