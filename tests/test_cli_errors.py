@@ -222,3 +222,43 @@ def test_a_run_ends_with_its_errors_per_phase_and_json_on_request(tmp_path, caps
     assert summary["phases"][1]["Fp"]["tracking_true"]["rms"] == pytest.approx(want, rel=1e-12)
     assert summary["Fp"]["tracking"]["rms"] == pytest.approx(log.metrics()["Fp"]["tracking"]["rms"])
     assert json.loads((out / "summary.json").read_text())["phases"] == summary["phases"]
+
+
+def test_the_command_lines_names_are_the_registries():
+    """traction.cli.names keeps plain copies (so that parsing imports nothing heavy): each is
+    the registry's own list."""
+    from traction.cli import names
+    from traction.io.sim_settings import PRESETS
+    from traction.reference import PROFILES
+    from traction.resection import STRATEGIES
+    from traction.studies import REGISTRY, STUDIES
+    from traction.studies.compare import DEFAULT_CONTROLLERS
+
+    assert names.PRESETS == tuple(PRESETS)
+    assert names.PROFILES == tuple(PROFILES)
+    assert names.STUDIES == tuple(STUDIES)
+    assert set(names.ONCE_STUDIES) == set(REGISTRY) - set(STUDIES)
+    assert names.DEFAULT_CONTROLLERS == tuple(DEFAULT_CONTROLLERS)
+    assert names.STRATEGIES == tuple(STRATEGIES)
+
+
+def test_parsing_and_help_import_no_model_study_or_plotting_code():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from traction.cli.parser import build_parser; "
+        "build_parser().parse_args(['simulate', '--out', 'x']); "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+        "('casadi', 'matplotlib', 'scipy', 'osqp') or m.startswith(('traction.studies', "
+        "'traction.model', 'traction.mpc', 'traction.resection'))))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_simulate_without_its_figure_writes_the_log_and_no_png(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["simulate", "--out", str(out), "--duration", "0.2", "--no-figure"]) == 0
+    assert (out / "run.csv").is_file() and not (out / "run.png").exists()
+    assert "run.png" not in capsys.readouterr().out

@@ -234,7 +234,7 @@ def _mpc_overrides(args: argparse.Namespace) -> dict:
 
 def _profile_arg(text: str) -> str:
     """argparse type: a named profile or a CSV file of knots (read when the spec is made)."""
-    from traction.reference import PROFILES
+    from traction.cli.names import PROFILES
 
     if text in PROFILES or text.lower().endswith(".csv"):
         return text

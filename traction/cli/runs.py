@@ -162,7 +162,9 @@ def _run_and_report_inner(args, spec, plant) -> int:
             console.stop()
     try:
         log.write_parquet(out)
-        log.plot(out / "run.png")
+        figure = not getattr(args, "no_figure", False)
+        if figure:
+            log.plot(out / "run.png")
     except OSError as exc:
         print(
             f"traction: error: the run ended ({log.meta.get('status')}) and its log "
@@ -175,7 +177,8 @@ def _run_and_report_inner(args, spec, plant) -> int:
     text = sys.stderr if getattr(args, "json", False) else sys.stdout  # --json: stdout is JSON
     print(
         f"wrote {out / 'run.csv'} ({len(log)} rows), {out / 'events.csv'} "
-        f"({len(log.events)} events), {out / 'meta.json'}, {out / 'run.png'}",
+        f"({len(log.events)} events), {out / 'meta.json'}"
+        + (f", {out / 'run.png'}" if figure else ""),
         file=text,
     )
     for e in events[:10]:
