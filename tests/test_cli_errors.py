@@ -262,3 +262,21 @@ def test_simulate_without_its_figure_writes_the_log_and_no_png(tmp_path, capsys)
     assert main(["simulate", "--out", str(out), "--duration", "0.2", "--no-figure"]) == 0
     assert (out / "run.csv").is_file() and not (out / "run.png").exists()
     assert "run.png" not in capsys.readouterr().out
+
+
+def test_a_pid_simulation_without_its_figure_imports_no_mpc_study_or_plotting(tmp_path):
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "traction", "simulate", "--duration", "0.05"]
+        + ["--no-figure", "--out", str(tmp_path / "run")],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    loaded = {line.rsplit("|", 1)[-1].strip() for line in out.stderr.splitlines() if "|" in line}
+    assert "traction.loop" in loaded and "casadi" in loaded  # the run's own (and the model's)
+    unused = {"matplotlib", "traction.studies", "traction.plotting", "traction.mpc.controller"}
+    unused |= {"osqp", "traction.mpc.codegen"}
+    assert not unused & loaded, unused & loaded

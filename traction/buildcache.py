@@ -16,3 +16,8 @@ def cache_dir() -> Path:
         return Path(os.environ["TRACTION_CACHE"])
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "traction"
+
+
+class BuildError(RuntimeError):
+    """Building or loading compiled code failed (the MPC's ``CodegenError``, the plant's
+    ``EngineUnavailable``): one line for the user, never a traceback."""

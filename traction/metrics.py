@@ -93,3 +93,27 @@ def rise_time(t: np.ndarray, y: np.ndarray, t_step: float, y_final: float) -> fl
     if hit10.size == 0 or hit90.size == 0:
         return None
     return float(t[i0 + hit90[0]] - t[i0 + hit10[0]])
+
+
+def solver_steps(status) -> dict[str, int]:
+    """Fallback steps (any non-zero controller status but 3) and re-solved steps (3: the
+    MPC's own answer after its check made it re-solve, counted apart, not a fallback)."""
+    status = np.asarray(status)
+    return {
+        "fallback_steps": int(np.sum((status != 0) & (status != 3))),
+        "resolved_steps": int(np.sum(status == 3)),
+    }
+
+
+#: the plant's grasp events that mean the tissue was lost or damaged (io/simulated.py)
+TISSUE_EVENTS = {"slip": "slips", "split": "splits", "break": "breaks"}
+
+
+def tissue_outcomes(events) -> dict[str, int]:
+    """How often the tissue slipped, split or broke in a run (the simulated plant's events;
+    a run with any of them lost or damaged the tissue, whatever its errors say)."""
+    out = {key: 0 for key in TISSUE_EVENTS.values()}
+    for e in events:
+        if e.source == "plant" and e.kind in TISSUE_EVENTS:
+            out[TISSUE_EVENTS[e.kind]] += 1
+    return out

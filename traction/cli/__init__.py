@@ -38,12 +38,12 @@ def main(argv: list[str] | None = None) -> int:
     if problem is not None:
         print(f"traction: error: {problem}", file=sys.stderr)
         return 2
+    from traction.buildcache import BuildError  # CodegenError, EngineUnavailable
     from traction.loop import Terminated
-    from traction.mpc.codegen import CodegenError
 
     try:
         return args.func(args)
-    except (SettingsError, ValueError, CodegenError) as exc:
+    except (SettingsError, ValueError, BuildError) as exc:
         print(f"traction: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # the file system: a folder that cannot be made or written

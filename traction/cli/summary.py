@@ -45,8 +45,7 @@ def run_summary(log, out: Path) -> tuple[dict[str, Any], list[str]]:
     """The run's summary (also written to ``out/summary.json``) and its printed lines."""
     import numpy as np
 
-    from traction.metrics import run_metrics
-    from traction.studies.base import solver_steps, tissue_outcomes
+    from traction.metrics import run_metrics, solver_steps, tissue_outcomes
 
     m = run_metrics(log.columns)
     lost = tissue_outcomes(log.events)

@@ -28,7 +28,7 @@ import threading
 from importlib import resources
 from pathlib import Path
 
-from traction.buildcache import cache_dir
+from traction.buildcache import BuildError, cache_dir
 
 LIBRARY = "libtraction_plant.so"
 CFLAGS = "-O2 -fPIC -shared -std=c99"
@@ -48,7 +48,7 @@ P = {n: i for i, n in enumerate(P_NAMES)}
 OK, EVENT, NO_CONVERGENCE = 0, 1, 2
 
 
-class EngineUnavailable(RuntimeError):
+class EngineUnavailable(BuildError):
     """The compiled engine cannot be built or loaded here (no C compiler, a failed build)."""
 
 

@@ -1,24 +1,34 @@
-"""Linear MPC built from the symbolic model, solved by OSQP."""
+"""Linear MPC built from the symbolic model, solved by OSQP or by generated C.
 
-from traction.mpc.controller import (
-    MPC,
-    STATUS_ESTIMATE_FALLBACK,
-    STATUS_OK,
-    STATUS_RESOLVED,
-    STATUS_SOLVER_FALLBACK,
-    MPCSettings,
-)
-from traction.mpc.qp import CondensedQP, Limits, Weights, prediction
+The names below load their module on first use (PEP 562): checking an ``[mpc]`` table
+(``MPCSettings``) does not import the solvers.
+"""
 
-__all__ = [
-    "MPC",
-    "STATUS_ESTIMATE_FALLBACK",
-    "STATUS_OK",
-    "STATUS_RESOLVED",
-    "STATUS_SOLVER_FALLBACK",
-    "CondensedQP",
-    "Limits",
-    "MPCSettings",
-    "Weights",
-    "prediction",
-]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_HOME = {
+    "MPC": "controller",
+    "STATUS_ESTIMATE_FALLBACK": "settings",
+    "STATUS_OK": "settings",
+    "STATUS_RESOLVED": "settings",
+    "STATUS_SOLVER_FALLBACK": "settings",
+    "MPCSettings": "settings",
+    "CondensedQP": "qp",
+    "Limits": "qp",
+    "Weights": "qp",
+    "prediction": "qp",
+}
+
+__all__ = sorted(_HOME)
+
+
+def __getattr__(name: str) -> Any:
+    home = _HOME.get(name)
+    if home is None:
+        raise AttributeError(f"module 'traction.mpc' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"traction.mpc.{home}"), name)
+    globals()[name] = value
+    return value

@@ -59,6 +59,7 @@ import casadi as ca
 import numpy as np
 
 from traction._version import __version__
+from traction.buildcache import BuildError
 from traction.control.base import Wrapper
 from traction.model.statespace import TractionModel
 from traction.model.tissue import KelvinVoigt, get_law
@@ -100,7 +101,7 @@ STATUS_TEXT = {
 }
 
 
-class CodegenError(RuntimeError):
+class CodegenError(BuildError):
     """Generating, compiling or loading the C step failed, or the library does not match."""
 
 

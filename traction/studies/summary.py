@@ -13,31 +13,12 @@ import numpy as np
 
 from traction.control.pairs import parse_pair
 from traction.io.runlog import _jsonable
-from traction.metrics import worst_case
-
-
-def solver_steps(status) -> dict[str, int]:
-    """Fallback steps (any non-zero controller status but 3) and re-solved steps (3: the
-    MPC's own answer after its check made it re-solve, counted apart, not a fallback)."""
-    status = np.asarray(status)
-    return {
-        "fallback_steps": int(np.sum((status != 0) & (status != 3))),
-        "resolved_steps": int(np.sum(status == 3)),
-    }
-
-
-#: the plant's grasp events that mean the tissue was lost or damaged (io/simulated.py)
-TISSUE_EVENTS = {"slip": "slips", "split": "splits", "break": "breaks"}
-
-
-def tissue_outcomes(events) -> dict[str, int]:
-    """How often the tissue slipped, split or broke in a run (the simulated plant's events;
-    a run with any of them lost or damaged the tissue, whatever its errors say)."""
-    out = {key: 0 for key in TISSUE_EVENTS.values()}
-    for e in events:
-        if e.source == "plant" and e.kind in TISSUE_EVENTS:
-            out[TISSUE_EVENTS[e.kind]] += 1
-    return out
+from traction.metrics import (  # noqa: F401 (importable here, as before)
+    TISSUE_EVENTS,
+    solver_steps,
+    tissue_outcomes,
+    worst_case,
+)
 
 
 def tissue_lost(entry: dict[str, Any]) -> bool:
