@@ -352,3 +352,30 @@ def test_any_garbage_from_the_controller_is_a_hold_not_an_exception(u1):
     cmd = sup.step(0.0, meas(0.0), est(0.0), Command(u1, 0.0))
     assert "controller_garbage" in kinds(sup) and sup.mode == "hold"
     assert cmd.is_finite() and (cmd.u1_mm_s, cmd.u2_mm_s) == (0.0, 0.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    readings=st.lists(
+        st.one_of(st.floats(-2, 2, allow_nan=False), st.just(math.nan)), min_size=1, max_size=140
+    ),
+    frame_steps=st.lists(st.sampled_from([0, 1, 1, 1, 2, 3, -1]), min_size=140, max_size=140),
+)
+def test_the_windows_kept_beside_the_readings_are_the_windows_recomputed(readings, frame_steps):
+    """The gauge's second differences and the missing-frame fraction, kept incrementally,
+    equal the same formulas over the window recomputed from scratch at every period."""
+    sup = Supervisor(S)
+    fid = 0
+    for k, fd in enumerate(readings):
+        t = k * T
+        fid = max(0, fid + frame_steps[k])
+        m = meas(t, Fd_N=fd, cam_frame_id=fid, cam_time_s=t - 0.05)
+        sup.admit(m)
+        sup.step(t, m, est(t), HOLD)
+        f = list(sup._fd)
+        want = [f[i + 1] - 2 * f[i] + f[i - 1] for i in range(1, len(f) - 1)]
+        assert list(sup._d2) == want
+        if sup._frames_frac is not None:
+            ids = {i for i, _ in sup._frames}
+            span = max(ids) - min(ids) + 1
+            assert sup._frames_frac == min(max(1.0 - len(ids) / span, 0.0), 1.0)

@@ -6,7 +6,6 @@ command sent for [t_k, t_k+1), and, where the plant knows it, the truth at t_k.
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as _dt
 import itertools
 import math
@@ -220,7 +219,7 @@ def run_closed_loop(
             )
             if hook is not None:
                 hook(cmd, sup.limited)
-            cmd = dataclasses.replace(cmd, seq=k)
+            cmd = Command(cmd.u1_mm_s, cmd.u2_mm_s, k)  # (dataclasses.replace: 3x the time)
             rows_t, last_est = t, est
             ok = isinstance(raw, Command) and raw.is_finite()  # garbage is logged as NaN
             tr = plant.truth()

@@ -6,6 +6,7 @@ The PID looks only at the present (as in the paper); the MPC reads :meth:`Refere
 from __future__ import annotations
 
 import abc
+import bisect
 import dataclasses
 import math
 
@@ -57,6 +58,11 @@ class PiecewiseLinear(Reference):
         return np.column_stack(
             [np.interp(t, self.times_s, self.Fg_N), np.interp(t, self.times_s, self.Fp_N)]
         )
+
+    def at(self, t_s: float) -> tuple[float, float]:
+        """The targets at one time: ``np.interp``'s arithmetic, in plain floats (the loop
+        asks every period; numpy's call costs ten times as much for one point)."""
+        return _interp(t_s, self.times_s, self.Fg_N), _interp(t_s, self.times_s, self.Fp_N)
 
     def describe(self) -> dict:
         return {"type": "PiecewiseLinear", "name": self.name, **dataclasses.asdict(self)}
@@ -285,3 +291,25 @@ def from_csv(path) -> PiecewiseLinear:
         return PiecewiseLinear(*cols, name=p.stem)
     except ValueError as exc:
         raise ValueError(f"{p}: {exc}") from None
+
+
+def _interp(x: float, xp: tuple[float, ...], fp: tuple[float, ...]) -> float:
+    """``float(np.interp(x, xp, fp))`` for one point (numpy's rule, its operations in the
+    same order: held beyond the ends, the knot's own value on a knot)."""
+    x = float(x)
+    if x != x:  # numpy's answer for NaN depends on its search: ask it
+        return float(np.interp(x, xp, fp))
+    if x >= xp[-1]:
+        return float(fp[-1])
+    if x < xp[0]:
+        return float(fp[0])
+    j = bisect.bisect_right(xp, x) - 1
+    if xp[j] == x:
+        return float(fp[j])
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    y = slope * (x - xp[j]) + fp[j]
+    if y != y:  # numpy's fallback for an infinite slope
+        y = slope * (x - xp[j + 1]) + fp[j + 1]
+        if y != y and fp[j] == fp[j + 1]:
+            y = fp[j]
+    return float(y)

@@ -111,7 +111,8 @@ class ObserverEstimator:
             self.last_arrival = m.time_s  # the first frame seen sets the clock
         frame_period = 1.0 / s.camera_rate_hz
         self.stale = m.time_s - self.last_arrival > s.stale_frames * frame_period
-        ts = m.du_mm - self.x[0] - self.x[1] * m.Fd_N
+        # a plain float (the same value): numpy scalars make every reader of the estimate copy it
+        ts = float(m.du_mm - self.x[0] - self.x[1] * m.Fd_N)
         problem = ""
         if self.stale:
             problem = f"camera stream stale: no new frame for {m.time_s - self.last_arrival:.3f} s"

@@ -108,6 +108,7 @@ class MPC(SolverSteps, Controller):
         self._solver: osqp.OSQP | None = None
         self._gen = None
         self._dub = self._ub = None
+        self._gov_bounds: tuple[np.ndarray, np.ndarray] | None = None
         #: the solver that runs: "osqp" or "generated" (``solver = "auto"`` resolved)
         self.solver = "osqp"
         choice = s.solver
@@ -154,6 +155,7 @@ class MPC(SolverSteps, Controller):
         self._weights_dirty = True
         self._solver = None
         self._p = None  # the model's parameter vector (generated solver)
+        self._gen_ub = None  # the input bounds last given to the generated step
         if self._gen is not None:
             self._gen.reset()
 
@@ -227,8 +229,9 @@ class MPC(SolverSteps, Controller):
         """Targets beyond the force limits are tracked at the limit (logged once per episode):
         the soft limits then only meet the dynamics' overshoot, so the exact penalty holds."""
         lim = self.limits
-        lo = np.array([0.0, -np.inf])
-        hi = np.array([lim.Fg_max, lim.Fp_max])
+        if self._gov_bounds is None:  # the limits are the run's: built once
+            self._gov_bounds = (np.array([0.0, -np.inf]), np.array([lim.Fg_max, lim.Fp_max]))
+        lo, hi = self._gov_bounds
         governed = np.clip(refs, lo, hi)
         beyond = bool(np.any(governed != refs))
         if beyond and not self._governing:

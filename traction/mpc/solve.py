@@ -143,6 +143,7 @@ class SolverSteps:
 
         gen = self._gen
         if self._p is None:
+            self._gen_ub = None
             self._p = self.model.param_vector(self.params, self.tissue)
             gen.set("p", self._p)
             gen.set("L", self.L)
@@ -153,6 +154,9 @@ class SolverSteps:
             self._weights_dirty = False
         du_bounds = self._du_bounds()
         u_bounds = self._u_bounds(du_bounds)
+        if u_bounds is not self._gen_ub:  # (the unlocked bounds: one read-only array)
+            gen.set("u_bounds", u_bounds)
+            self._gen_ub = u_bounds if not u_bounds.flags.writeable else None
         gen.set("x0", x0)
         gen.set("u_prev", self.u_prev)
         gen.set("y_meas", y_meas)
@@ -160,7 +164,6 @@ class SolverSteps:
         gen.set("d_prev", np.zeros(2) if first else self.d_hat)
         gen.set("first", 1.0 if first else 0.0)
         gen.set("refs", refs)
-        gen.set("u_bounds", u_bounds)
         gen.set("dp_origins", self.dp_origins)
         rc = gen.call()
         out = gen.out

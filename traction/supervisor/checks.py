@@ -67,6 +67,7 @@ class ConditionChecks:
             self._same_ts = self._same_ts + 1 if m.ts_mm == prev.ts_mm else 0
             backwards = bool(self._frames) and m.cam_frame_id < self._frames[-1][0]
             self._frames.append((m.cam_frame_id, t))
+            self._frames_frac = None
         self._set(
             t,
             "camera_out_of_order",
@@ -75,11 +76,14 @@ class ConditionChecks:
         )
         while self._frames and self._frames[0][1] < t - 2.0:
             self._frames.popleft()
+            self._frames_frac = None
         if len(self._frames) >= 2:
-            # missing ids over the window's id range (ids out of order count once each)
-            ids = {f for f, _ in self._frames}
-            span = max(ids) - min(ids) + 1
-            frac = min(max(1.0 - len(ids) / span, 0.0), 1.0)
+            if self._frames_frac is None:  # (the window changes with a frame, not a period)
+                # missing ids over the window's id range (ids out of order count once each)
+                ids = {f for f, _ in self._frames}
+                span = max(ids) - min(ids) + 1
+                self._frames_frac = min(max(1.0 - len(ids) / span, 0.0), 1.0)
+            frac = self._frames_frac
         else:
             frac = 0.0 if age <= s.camera_stale_s else 1.0
         self._set(
@@ -104,13 +108,15 @@ class ConditionChecks:
             self._same_fd >= s.gauge_stuck_periods and self._moved_same,
             lambda: f"gauge at {m.Fd_N} N for {self._same_fd} periods while the drivers move",
         )
+        f = self._fd
         if math.isfinite(m.Fd_N):
-            self._fd.append(m.Fd_N)
+            f.append(m.Fd_N)
+            if len(f) >= 3:  # the window's second differences, kept beside it (same order)
+                self._d2.append(f[-1] - 2 * f[-2] + f[-3])
         # at least 30 readings: over 10 (8 second differences) a white gauge at half the limit
         # read above it once in a few thousand windows (a hypothesis test found one)
-        if len(self._fd) >= 30:
-            f = list(self._fd)
-            d2 = [f[i + 1] - 2 * f[i] + f[i - 1] for i in range(1, len(f) - 1)]
+        if len(f) >= 30:
+            d2 = self._d2
             rms = math.sqrt(sum(x * x for x in d2) / len(d2) / 6.0)  # std of white noise
             self._set(
                 t,

@@ -56,6 +56,8 @@ class Supervisor(ConditionChecks, CommandShaping):
         self._same_fd = 0
         self._moved_same = False
         self._fd = deque(maxlen=50)
+        self._d2: deque[float] = deque(maxlen=48)  # the gauge's second differences over _fd
+        self._frames_frac: float | None = None  # missing frames over _frames (None: stale)
         self._gaps: deque[float] = deque()
         self._hist: deque[tuple[float, float, float]] = deque()  # (t, F_p, d_p)
         self._collapse_since: float | None = None  # since when F_p has looked collapsed
