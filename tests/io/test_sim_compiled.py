@@ -38,12 +38,20 @@ ALL_ON = {
 }
 
 
-def replay(settings, commands, engine: str, seed: int = 5):
-    """(per-period truth and measurement arrays, events, plant) with ``commands`` sent."""
-    plant = SimulatedPlant(settings, seed=seed, engine=engine)
+def replay(settings, commands, engine: str, seed: int = 5, cuts=()):
+    """(per-period truth and measurement arrays, events, plant) with ``commands`` sent; with
+    ``cuts`` (the periods before which a cut begins) on the resection's bridge."""
+    if cuts:
+        plant = BridgePlant(settings, seed=seed)
+        plant.engine_requested = engine
+        plant.reset()
+    else:
+        plant = SimulatedPlant(settings, seed=seed, engine=engine)
     assert plant.engine == engine
     truth, meas = [], []
-    for u1, u2 in commands:
+    for k, (u1, u2) in enumerate(commands):
+        if k in cuts:
+            plant.begin_cut()
         plant.write(Command(u1, u2))
         tr, m = plant.truth(), plant.read()
         truth.append([getattr(tr, k) for k in TRUTH] + [tr.contact, tr.tissue_state])
@@ -52,9 +60,9 @@ def replay(settings, commands, engine: str, seed: int = 5):
     return truth, meas, events, plant
 
 
-def assert_same(settings, commands, seed: int = 5) -> SimulatedPlant:
-    ta, ma, ea, _ = replay(settings, commands, "python", seed)
-    tb, mb, eb, plant = replay(settings, commands, "compiled", seed)
+def assert_same(settings, commands, seed: int = 5, cuts=()) -> SimulatedPlant:
+    ta, ma, ea, _ = replay(settings, commands, "python", seed, cuts)
+    tb, mb, eb, plant = replay(settings, commands, "compiled", seed, cuts)
     assert eb == ea
     n = len(TRUTH)
     for k, (a, b) in enumerate(zip(ta, tb, strict=True)):
@@ -87,6 +95,22 @@ def test_compiled_engine_replays_recorded_runs_as_the_reference(plant, controlle
     settings = preset(plant) if isinstance(plant, str) else plant
     commands = recorded_commands(plant, controller, seconds)
     assert_same(settings, commands)
+
+
+@pytest.mark.parametrize("tissue, strategy", [("chicken", "pid-decoupled"), ("beef", "mpc")])
+def test_the_bridge_replays_a_recorded_resection_as_the_reference(tissue, strategy):
+    """The resection's bridge (contact, hold, cuts thinning it, the scissors' push, its
+    weakening, the cut-off) in C: a recorded closed-loop resection's commands and cuts."""
+    rig = assemble(RigSpec(tissue, strategy, resection=strategy, seed=3))
+    log = rig.run()
+    T = rig.plant.period_s
+    cuts = {round(e.time_s / T) for e in log.events if e.kind == "cut_start"}
+    assert len(cuts) >= 2
+    commands = list(zip(log["u1_mm_s"], log["u2_mm_s"], strict=True))
+    plant = assert_same(rig.settings, commands, seed=3, cuts=cuts)
+    kinds = [e for e, _ in replay(rig.settings, commands, "compiled", 3, cuts)[2]]
+    assert {"held", "cut_start", "cut_end"} <= set(kinds)
+    assert plant.stats["python_periods"] < len(commands) / 20
 
 
 def test_events_of_a_compiled_run_are_the_references_own():
@@ -163,15 +187,22 @@ def test_engine_choice_and_its_errors(monkeypatch):
     with pytest.raises(ValueError, match="engine = 'fast'"):
         SimulatedPlant("bench", engine="fast")
     assert SimulatedPlant("bench", record_internal=True).engine == "python"
-    assert BridgePlant("chicken").engine == "python"  # the bridge has physics of its own
-    plant = BridgePlant("chicken")
+    assert BridgePlant("chicken").engine == "compiled"  # its physics is in C too
+
+    class OwnTissue(BridgePlant):  # physics of its own: C does not know it
+        def _tissue_force(self, p, v, tp):
+            return 0.0, 0.0, 0.0
+
+    assert OwnTissue("chicken").engine == "python"
+    plant = OwnTissue("chicken")
     plant.engine_requested = "compiled"
-    with pytest.raises(sim_compiled.EngineUnavailable, match="BridgePlant"):
+    with pytest.raises(sim_compiled.EngineUnavailable, match="OwnTissue"):
         plant.reset()
     monkeypatch.setenv("TRACTION_PLANT_ENGINE", "python")
     assert SimulatedPlant("bench").engine == "python"
-    monkeypatch.setenv("TRACTION_PLANT_ENGINE", "compiled")  # "where it can", not strict
     assert BridgePlant("chicken").engine == "python"
+    monkeypatch.setenv("TRACTION_PLANT_ENGINE", "compiled")  # "where it can", not strict
+    assert OwnTissue("chicken").engine == "python"
     monkeypatch.setenv("TRACTION_PLANT_ENGINE", "gpu")
     with pytest.raises(ValueError, match="TRACTION_PLANT_ENGINE = 'gpu'"):
         SimulatedPlant("bench")

@@ -173,6 +173,35 @@ class BridgePlant(SimulatedPlant):
             self._limits_w = self.w
         return self._limits
 
+    def _compiled_inputs(self, p) -> float:
+        """The bridge's inputs of the compiled step (``csrc/plant_step.c`` mirrors
+        :meth:`_step`, :meth:`_tissue_force`, :meth:`_relax_coeffs`, :meth:`_grip_limits`)."""
+        from traction.io.sim_compiled import P
+
+        b = self.bridge
+        p[P["bridge"]] = 1.0
+        p[P["held"]] = float(self.held)
+        p[P["cut_off"]] = float(self.cut_off)
+        p[P["cutting"]] = float(self._cut is not None)
+        if self._cut is not None:
+            p[P["cut_t0"]], p[P["cut_w0"]], p[P["cut_depth"]], p[P["cut_sign"]] = self._cut
+        p[P["cut_T"]] = b.cut_duration_s
+        p[P["scissors"]] = b.scissors_N
+        p[P["collapse_w"]] = b.collapse_w
+        p[P["hold_Fg"]] = b.hold_Fg_N
+        p[P["gap_mm"]] = b.gap_mm
+        p[P["eps"]] = CONTACT_SMOOTH_MM
+        p[P["sf"]] = self.stiffness_factor
+        p[P["strength"]] = self.strength_factor
+        p[P["strength_exp"]] = b.strength_exponent
+        p[P["split_base"]] = self.settings.tissue.split_Fp_N
+        p[P["relax_a"]], p[P["relax_b"]] = SimulatedPlant._relax_coeffs(self)
+        p[P["k0"]] = float(self._k)
+        return self.w
+
+    def _compiled_outputs(self, w: float) -> None:
+        self.w = w
+
     def describe(self) -> dict[str, Any]:
         d = super().describe()
         d.update(
@@ -182,3 +211,6 @@ class BridgePlant(SimulatedPlant):
             strength_factor=self.strength_factor,
         )
         return d
+
+
+BridgePlant._PHYSICS_BASE = BridgePlant  # its physics is in the compiled step too

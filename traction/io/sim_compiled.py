@@ -1,8 +1,9 @@
 """The simulated plant's internal steps, compiled: the engine ``"compiled"`` of
 :class:`~traction.io.simulated.SimulatedPlant`.
 
-``csrc/plant_step.c`` is the C twin of :mod:`traction.io.sim_mechanics` (the readable
-reference, kept and tested against it); the tissue law in it is CasADi's generated C of
+``csrc/plant_step.c`` is the C twin of :mod:`traction.io.sim_mechanics` and of the
+resection's bridge (:mod:`traction.io.bridge`), the readable references, kept and tested
+against it; the tissue law in it is CasADi's generated C of
 :mod:`traction.model.tissue`. The library is built once per machine with the system C
 compiler into a cache folder named by the fingerprint of its sources
 (:func:`traction.buildcache.cache_dir`) and loaded with ctypes.
@@ -38,11 +39,13 @@ ENGINES = ("auto", "compiled", "python")
 P_NAMES = (
     "h lag l_tau l_amax l_tmin l_tmax l_backlash u_tau u_amax u_tmin u_tmax u_backlash "
     "sheath k1 e Fc hyst ks n c H kh series kc jaw gap kr law tp0 tp1 tp2 am bm G gauge_a "
-    "break split slip_F0 slip_mu intact attached u1 u2"
+    "break split slip_F0 slip_mu intact attached u1 u2 "
+    "bridge held cut_off cutting cut_t0 cut_w0 cut_depth cut_sign cut_T scissors collapse_w "
+    "hold_Fg gap_mm eps sf strength strength_exp split_base relax_a relax_b k0"
 ).split()
 S_NAMES = (
     "l_pos l_vel l_lim l_out u_pos u_vel u_lim u_out "
-    "x Fprox h_spring Fd_filt ts p Fm Fd Fp Fs Fg contact"
+    "x Fprox h_spring Fd_filt ts p Fm Fd Fp Fs Fg contact w"
 ).split()
 P = {n: i for i, n in enumerate(P_NAMES)}
 OK, EVENT, NO_CONVERGENCE = 0, 1, 2
@@ -201,6 +204,7 @@ class CompiledStep:
         s[8], s[9], s[10], s[11] = plant._x, plant._Fprox, plant._h_spring, plant._Fd_filt
         s[12], s[13], s[14], s[15] = plant._ts, plant._p, plant._Fm, plant._Fd
         s[16], s[17], s[18], s[19] = plant._Fp, plant._Fs, plant._Fg, float(plant._contact)
+        s[20] = plant._compiled_inputs(p)  # the bridge's, or nothing (and w = 1)
         self.ts_start = plant._ts
         if self._fn(*self._args) != OK:
             return False
@@ -209,6 +213,7 @@ class CompiledStep:
         plant._x, plant._Fprox, plant._h_spring, plant._Fd_filt = s[8], s[9], s[10], s[11]
         plant._ts, plant._p, plant._Fm, plant._Fd = s[12], s[13], s[14], s[15]
         plant._Fp, plant._Fs, plant._Fg, plant._contact = s[16], s[17], s[18], s[19] != 0.0
+        plant._compiled_outputs(s[20])
         if self.iters.value > plant.stats["newton_iterations_max"]:
             plant.stats["newton_iterations_max"] = self.iters.value
         return True
@@ -219,8 +224,17 @@ class Engines:
     :class:`~traction.io.simulated.SimulatedPlant` (its ``engine_requested``, settings and
     state)."""
 
-    #: the class whose physics C reproduces (set by traction.io.simulated)
+    #: the class whose physics C reproduces (set by traction.io.simulated and bridge)
     _PHYSICS_BASE: type
+
+    def _compiled_inputs(self, p) -> float:
+        """Fill a subclass's own inputs of the C step (the bridge's); returns the state's
+        ``w`` (the bridge's cross-section; 1 for the plain plant)."""
+        p[P["bridge"]] = 0.0
+        return 1.0
+
+    def _compiled_outputs(self, w: float) -> None:
+        """Take back a subclass's own state after a period in C (the bridge's ``w``)."""
 
     def _choose_engine(self) -> None:
         want = self.engine_requested

@@ -17,6 +17,9 @@
  */
 #include <math.h>
 #include <string.h>
+#ifndef M_PI
+#define M_PI 3.14159265358979323846
+#endif
 
 typedef double casadi_real;
 typedef long long int casadi_int;
@@ -37,12 +40,17 @@ enum {
     P_G, P_GAUGE_A,
     P_BREAK, P_SPLIT, P_SLIP_F0, P_SLIP_MU, P_INTACT, P_ATTACHED,
     P_U1, P_U2,
+    /* the resection's bridge (traction/io/bridge.py), P_BRIDGE = 0 for the plain plant */
+    P_BRIDGE, P_HELD, P_CUT_OFF, P_CUTTING, P_CUT_T0, P_CUT_W0, P_CUT_DEPTH, P_CUT_SIGN,
+    P_CUT_T, P_SCISSORS, P_COLLAPSE_W, P_HOLD_FG, P_GAP_MM, P_EPS, P_SF, P_STRENGTH,
+    P_STRENGTH_EXP, P_SPLIT_BASE, P_RELAX_A, P_RELAX_B, P_K0,
     P_COUNT
 };
 enum {
     S_L_POS, S_L_VEL, S_L_LIM, S_L_OUT,
     S_U_POS, S_U_VEL, S_U_LIM, S_U_OUT,
     S_X, S_FPROX, S_HSPRING, S_FDFILT, S_TS, S_P, S_FM, S_FD, S_FP, S_FS, S_FG, S_CONTACT,
+    S_W, /* the bridge's remaining cross-section */
     S_COUNT
 };
 enum { OK = 0, EVENT = 1, NO_CONVERGENCE = 2 };
@@ -62,10 +70,13 @@ typedef struct {
     int sigma;        /* the sheath's slide direction, during its solve */
     double sheath_du; /* the upper driver's output, during the sheath's solve */
     int sheath_ok;    /* 0 once an inner solve failed during the sheath's solve */
+    double am, bm;    /* the relaxation branch's coefficients this step */
+    double push;      /* the scissors' push on F_p this step (bridge) */
+    double split;     /* the split limit this step */
 } Ctx;
 
 /* ------------------------------------------------------------------ pieces of the head */
-static void tissue(const Ctx *c, double d, double v, double out[3]) {
+static void law(const Ctx *c, double d, double v, double out[3]) {
     const double *arg[3] = {&d, &v, c->tp};
     double *res[3] = {&out[0], &out[1], &out[2]};
     double w[8];
@@ -73,6 +84,43 @@ static void tissue(const Ctx *c, double d, double v, double out[3]) {
         tissue_strain_stiffening(arg, res, 0, w, 0);
     else
         tissue_kelvin_voigt(arg, res, 0, w, 0);
+}
+
+/* the held tissue's force (F, dF/dp, dF/dv): the law, or the bridge's (bridge.py's
+ * _tissue_force: nothing once cut off; a smoothed one-sided contact until held; then the
+ * law at the bridge's stretch, scaled by what is left of it, plus the scissors' push) */
+static void tissue(const Ctx *c, double p, double v, double out[3]) {
+    const double *P = c->P;
+    if (P[P_BRIDGE] == 0.0) {
+        law(c, p, v, out);
+        return;
+    }
+    if (P[P_CUT_OFF] != 0.0) {
+        out[0] = out[1] = out[2] = 0.0;
+        return;
+    }
+    double q = p + P[P_GAP_MM];
+    if (P[P_HELD] == 0.0) {
+        double k = c->tp[0] * P[P_SF], eps = P[P_EPS];
+        double z = -q / eps;
+        if (z > 0) {
+            double e = exp(-z);
+            out[0] = -k * eps * (z + log1p(e));
+            out[1] = k / (1.0 + e);
+        } else {
+            double e = exp(z);
+            out[0] = -k * eps * log1p(e);
+            out[1] = k * e / (1.0 + e);
+        }
+        out[2] = 0.0;
+        return;
+    }
+    double f[3];
+    law(c, q, v, f);
+    double k = c->S[S_W] * P[P_SF];
+    out[0] = k * f[0] + c->push;
+    out[1] = k * f[1];
+    out[2] = k * f[2];
 }
 
 /* (F, dF): k_s t, or with hysteresis the fitted nonlinearity plus the stop element */
@@ -111,9 +159,9 @@ static void resist(const Ctx *c, double t, double R[4]) {
         double p = c->dl + t;
         double f[3];
         tissue(c, p, (p - p_old) / h, f);
-        double Fm = P[P_AM] * c->S[S_FM] + P[P_BM] * (p - p_old);
+        double Fm = c->am * c->S[S_FM] + c->bm * (p - p_old);
         R[0] = Fs + f[0] + Fm;
-        R[1] = dFs + f[1] + f[2] / h + P[P_BM];
+        R[1] = dFs + f[1] + f[2] / h + c->bm;
         R[2] = f[0];
         R[3] = Fm;
     } else {
@@ -351,13 +399,13 @@ static int driver(const double *P, int base, double *S, int sbase, double cmd) {
 }
 
 /* sim_mechanics._HeadMechanics._check_grasp's conditions: would it raise an event? */
-static int grasp_event(const double *P, const double *S) {
+static int grasp_event(const Ctx *c, const double *P, const double *S) {
     if (P[P_ATTACHED] == 0.0)
         return 0;
     double Fg = S[S_FG], Fp = S[S_FP];
     if (Fg > P[P_BREAK])
         return 1;
-    if (Fp > P[P_SPLIT] && P[P_INTACT] != 0.0)
+    if (Fp > c->split && P[P_INTACT] != 0.0)
         return 1;
     return Fp > P[P_SLIP_F0] + P[P_SLIP_MU] * Fg;
 }
@@ -368,7 +416,31 @@ int traction_plant_advance(const double *P, double *state, int n, double *ts_out
     double S[S_COUNT];
     memcpy(S, state, sizeof S);
     Ctx c = {P, S, 0.0, 0.0, {P[P_TP0], P[P_TP1], P[P_TP2]}, 0, 0, 0.0, 1};
+    c.am = P[P_AM];
+    c.bm = P[P_BM];
+    c.push = 0.0;
+    c.split = P[P_SPLIT];
     for (int i = 0; i < n; i++) {
+        if (P[P_BRIDGE] != 0.0) { /* bridge.py's _step, before the physics */
+            double t = (P[P_K0] + i) * P[P_H];
+            c.push = 0.0;
+            if (P[P_CUTTING] != 0.0) {
+                double frac = fmin(1.0, (t - P[P_CUT_T0]) / P[P_CUT_T]);
+                S[S_W] = fmax(0.0, P[P_CUT_W0] - P[P_CUT_DEPTH] * frac);
+                c.push = P[P_CUT_SIGN] * P[P_SCISSORS] * sin(M_PI * frac);
+                if ((S[S_W] <= P[P_COLLAPSE_W] && P[P_ATTACHED] != 0.0) || frac >= 1.0)
+                    return EVENT; /* the cut ends (or the piece is cut off) */
+            }
+            if (P[P_HELD] == 0.0 && P[P_ATTACHED] != 0.0 && S[S_FG] >= P[P_HOLD_FG] &&
+                S[S_P] <= -P[P_GAP_MM] + 0.05)
+                return EVENT; /* the jaws now hold it */
+            double k = S[S_W] * P[P_SF];
+            int relaxing = P[P_HELD] != 0.0 && P[P_CUT_OFF] == 0.0;
+            c.am = relaxing ? P[P_RELAX_A] : 0.0;
+            c.bm = relaxing ? P[P_RELAX_B] * k : 0.0;
+            c.split = P[P_SPLIT_BASE] * P[P_STRENGTH] *
+                      pow(fmax(S[S_W], 1e-9), P[P_STRENGTH_EXP]);
+        }
         if (driver(P, P_L_TAU, S, S_L_POS, P[P_U1]))
             return EVENT;
         if (driver(P, P_U_TAU, S, S_U_POS, P[P_U2]))
@@ -376,7 +448,7 @@ int traction_plant_advance(const double *P, double *state, int n, double *ts_out
         if (!solve(&c, S[S_L_OUT], S[S_U_OUT]))
             return NO_CONVERGENCE;
         S[S_FDFILT] = S[S_FPROX] + (S[S_FDFILT] - S[S_FPROX]) * P[P_GAUGE_A];
-        if (grasp_event(P, S))
+        if (grasp_event(&c, P, S))
             return EVENT;
         ts_out[i] = S[S_TS];
     }
