@@ -47,7 +47,8 @@ def configs():
     base = RigSpec(plant=s, reference=traction_profile(), seed=1)
     out = [("pid", None, base.replace(controller="pid"))]
     for N in (10, 20, 40):
-        mpc = {"horizon": N, "backlash_lower_mm": 0.0, "backlash_upper_mm": 0.0}
+        # the osqp step (the Python MPC's own; solvers.py times the generated one against it)
+        mpc = {"horizon": N, "backlash_lower_mm": 0.0, "backlash_upper_mm": 0.0, "solver": "osqp"}
         out.append(("mpc", N, base.replace(controller="mpc", mpc=mpc)))
     return s, out
 

@@ -300,7 +300,7 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="also write the figures here")
     args = ap.parse_args()
     ps = override(preset("bench"), {"forceps": {"theta_deg": 30.0}})
-    settings = MPCSettings(horizon=args.horizon)
+    settings = MPCSettings(horizon=args.horizon, solver="osqp")  # the recording: Python's
     steps, mpc = record(settings, ps)
     start = max(0, (len(steps) - args.steps) // 2)
     steps = steps[start : start + args.steps]
