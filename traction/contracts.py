@@ -72,6 +72,8 @@ class Measurement:
 def as_real(v: Any) -> float | None:
     """``v`` as a float (NaN and inf included), or None for anything that is not a real
     number (None, a string, a complex, a bool, an int too large for a float)."""
+    if type(v) is float:  # the common case, without the ABC check (1 kHz loop)
+        return v
     if isinstance(v, bool) or not isinstance(v, numbers.Real):
         return None
     try:
@@ -81,6 +83,8 @@ def as_real(v: Any) -> float | None:
 
 
 def _finite_real(v: Any) -> bool:
+    if type(v) is float:
+        return math.isfinite(v)
     f = as_real(v)
     return f is not None and math.isfinite(f)
 

@@ -29,6 +29,8 @@ from traction.reference import Reference
 
 
 def _finite_number(x) -> bool:
+    if type(x) is float:  # the common case, without the ABC check
+        return math.isfinite(x)
     return isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x)
 
 

@@ -23,8 +23,8 @@ built on first use) or in Python (``"python"``, :mod:`traction.io.sim_mechanics`
 readable reference). ``"auto"``, the default, takes the compiled one where a C compiler is
 and the plant's physics is what C knows (this class's, or the resection's bridge's: a
 subclass that overrides a physics hook runs in Python); ``$TRACTION_PLANT_ENGINE=python``
-makes it the reference everywhere. The two agree to 1e-9 in every quantity, with the same events, on the
-same seed and commands (``tests/io/test_sim_compiled.py``).
+makes it the reference everywhere. The two agree to 1e-9 in every quantity, with the same
+events, on the same seed and commands (``tests/io/test_sim_compiled.py``).
 """
 
 from __future__ import annotations

@@ -347,7 +347,10 @@ class GeneratedStep:
         self._lib.traction_mpc_reset()
 
     def set(self, name: str, value) -> None:
-        self.inp[self.slices[name]] = np.ravel(value)
+        if type(value) is np.ndarray and value.ndim == 1:  # (no ravel: the loop's common case)
+            self.inp[self.slices[name]] = value
+        else:
+            self.inp[self.slices[name]] = np.ravel(value)
 
     def set_recorded(self, qp: dict) -> None:
         """All inputs from one of the Python MPC's recorded steps (``MPC.last_qp``)."""

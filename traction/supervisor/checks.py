@@ -10,6 +10,11 @@ import math
 from traction.contracts import Estimate, Flags, Measurement
 from traction.supervisor.settings import INF, SupervisorSettings
 
+# the flags as plain ints: IntFlag's own & is Python code, 1 us a test at 1 kHz
+_GAUGE_SATURATED = int(Flags.GAUGE_SATURATED)
+_SEQ_GAP = int(Flags.SEQ_GAP)
+_STALE = int(Flags.STALE)
+
 
 class ConditionChecks:
     """The condition checks of :class:`~traction.supervisor.core.Supervisor`, which this is
@@ -48,7 +53,7 @@ class ConditionChecks:
                 else est.problem
             ),
         )
-        sat = bool(m.flags & Flags.GAUGE_SATURATED) or (
+        sat = bool(m.flags & _GAUGE_SATURATED) or (
             math.isfinite(m.Fd_N) and abs(m.Fd_N) >= s.gauge_range_N
         )
         self._set(
@@ -146,8 +151,8 @@ class ConditionChecks:
         self._check_applied(t, m)
         self._check_travel(t, m)
         self._check_cable(t, m)
-        gap = bool(m.flags & Flags.SEQ_GAP)
-        stale = bool(m.flags & Flags.STALE)
+        gap = bool(m.flags & _SEQ_GAP)
+        stale = bool(m.flags & _STALE)
         if gap:
             self._gaps.append(t)
         while self._gaps and self._gaps[0] < t - 1.0:
@@ -158,7 +163,7 @@ class ConditionChecks:
         self._set(t, "frames_lost", stale, "no fresh sensor frame within the host's timeout")
         self._last_meas = m
 
-    _NOT_OWN = (
+    _NOT_OWN = int(
         Flags.COMMAND_CLIPPED
         | Flags.LOWER_AT_TRAVEL_LIMIT
         | Flags.UPPER_AT_TRAVEL_LIMIT
