@@ -379,3 +379,23 @@ def test_the_windows_kept_beside_the_readings_are_the_windows_recomputed(reading
             ids = {i for i, _ in sup._frames}
             span = max(ids) - min(ids) + 1
             assert sup._frames_frac == min(max(1.0 - len(ids) / span, 0.0), 1.0)
+
+
+@given(
+    times=st.lists(st.floats(0, 5, allow_nan=False), min_size=1, max_size=60),
+    c=st.one_of(st.floats(-1, 6, allow_nan=False), st.just(math.nan)),
+    ordered=st.booleans(),
+)
+def test_the_nearest_period_by_bisection_is_the_scans_answer(times, c, ordered):
+    """The cable check's search for the period a frame saw: the first of the nearest, as
+    ``min`` with a key gives it, for ordered windows (duplicates too) and any other."""
+    from collections import deque
+
+    from traction.supervisor.checks import _nearest
+
+    if ordered:
+        times = sorted(times)
+    window = deque((t, float(i), 0.0) for i, t in enumerate(times))
+    inorder = all(a <= b for a, b in zip(times, times[1:], strict=False))
+    got = _nearest(window, c, inorder)
+    assert got is min(window, key=lambda x: abs(x[0] - c))

@@ -5,7 +5,9 @@ cable relation between the sensors, the forces and the pull) and each condition 
 
 from __future__ import annotations
 
+import bisect
 import math
+import operator
 
 from traction.contracts import Estimate, Flags, Measurement
 from traction.supervisor.settings import INF, SupervisorSettings
@@ -122,7 +124,7 @@ class ConditionChecks:
         # read above it once in a few thousand windows (a hypothesis test found one)
         if len(f) >= 30:
             d2 = self._d2
-            rms = math.sqrt(sum(x * x for x in d2) / len(d2) / 6.0)  # std of white noise
+            rms = math.sqrt(sum(map(operator.mul, d2, d2)) / len(d2) / 6.0)  # white noise std
             self._set(
                 t,
                 "gauge_noisy",
@@ -221,9 +223,13 @@ class ConditionChecks:
         s = self.settings
         if not (math.isfinite(m.du_mm) and math.isfinite(m.Fd_N)):
             return
+        if self._uf and t < self._uf[-1][0]:
+            self._uf_ordered = False  # (never, from an admitted clock; then the plain scan)
         self._uf.append((t, m.du_mm, m.Fd_N))
         while self._uf and self._uf[0][0] < t - 1.0:
             self._uf.popleft()
+        if len(self._uf) == 1:
+            self._uf_ordered = True
         armed = m.Fd_N > s.cable_arm_N
         prev = self._last_meas
         new = prev is not None and m.cam_frame_id >= 0 and m.cam_frame_id != prev.cam_frame_id
@@ -231,7 +237,7 @@ class ConditionChecks:
             self._cable.clear()
         elif new and math.isfinite(m.ts_mm) and math.isfinite(m.cam_time_s):
             c = m.cam_time_s
-            near = min(self._uf, key=lambda x: abs(x[0] - c))  # the period the frame saw
+            near = _nearest(self._uf, c, self._uf_ordered)  # the period the frame saw
             self._cable.append((c, near[1] - m.ts_mm - s.cable_mm_per_N * near[2], near[2]))
         while self._cable and self._cable[0][0] < t - s.cable_window_s:
             self._cable.popleft()
@@ -352,3 +358,23 @@ class ConditionChecks:
             collapsed and t - self._collapse_since >= s.grasp_lost_s - 1e-9,
             lambda: f"F_p fell {fp0:.3f} -> {est.Fp_N:.3f} N in {t - t0:.2f} s while pulling",
         )
+
+
+def _nearest(window, c: float, ordered: bool):
+    """``min(window, key=lambda x: abs(x[0] - c))`` (the first of equals), by bisection
+    where the window's times are in order (they are, from an admitted clock), else by the
+    scan: a 1 s window at 1 kHz is a thousand entries, searched at every camera frame."""
+    n = len(window)
+    if n < 2 or not ordered or not math.isfinite(c):
+        return min(window, key=lambda x: abs(x[0] - c))
+    j = bisect.bisect_left(window, c, key=_time)
+    if j == 0:
+        return window[0]
+    left = window[bisect.bisect_left(window, window[j - 1][0], key=_time)]  # first of equals
+    if j == n or abs(left[0] - c) <= abs(window[j][0] - c):
+        return left
+    return window[j]
+
+
+def _time(x) -> float:
+    return x[0]

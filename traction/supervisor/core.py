@@ -70,6 +70,7 @@ class Supervisor(ConditionChecks, CommandShaping):
         self._cam_key: tuple[int, float] | None = None  # (frame id, capture time)
         self._cam_odd = 0  # frames whose capture time moved without the id, or the reverse
         self._uf: deque[tuple[float, float, float]] = deque()  # (t, d_u, F_d) for the cable
+        self._uf_ordered = True  # its times never went back (the nearest by bisection)
         self._cable: deque[tuple[float, float, float]] = deque()  # (capture time, r, F_d)
         self._pull: deque[tuple[float, float, float]] = deque()  # (t, x, F_p)
         self._k_obs = 0.0  # observed tangent stiffness dF_p/dx while pulling
