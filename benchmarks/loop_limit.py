@@ -11,11 +11,14 @@ back:
    the simulated plant at 1 kHz, the traction profile on the wall clock.
 3. **mpc**: the same with the generated MPC step (built here by ``traction.mpc.codegen``,
    horizon 20 on a 10 ms prediction grid); the step's own time is measured around each C call.
+4. **serial**: the PID over a pty against the firmware emulator at 1 kHz, the emulator in a
+   process of its own (``traction emulate``), the loop yielding the GIL to the serial reader
+   (``--no-serial`` skips it).
 
 Each run lasts ``S`` seconds (default 60; the profile repeats its end if S > 25). A miss is a
 cycle that ends after its deadline, the same rule for all three. ``--json`` writes
 ``{"bare": {"misses_pct"}, "pid": {"misses_pct", "busy_p50_us"}, "mpc": {"misses_pct",
-"busy_p50_us", "step_p50_us"}}`` with more beside.
+"busy_p50_us", "step_p50_us"}, "serial": {"misses_pct", "busy_p50_us"}}`` with more beside.
 """
 
 from __future__ import annotations
@@ -133,6 +136,49 @@ def traction_run(controller: str, seconds: float, cpu: int, mpc: dict | None = N
     return out
 
 
+def serial_run(folder: Path, seconds: float, cpu: int) -> dict:
+    """The PID over a pty at 1 kHz against the firmware emulator in a process of its own (as
+    a device is: ``traction emulate``), on the wall clock; the loop yields the GIL while it
+    spins (the serial reader thread needs it), as ``traction run --plant serial`` does."""
+    from traction.io.serial_plant import SerialPlant
+
+    link = folder / "dev"
+    emu = subprocess.Popen(
+        [sys.executable, "-m", "traction", "emulate", "--link", str(link), "--rate", "1000"]
+        + ["--theta", "30", "--seed", "1"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        t_end = time.monotonic() + 20.0
+        while not link.exists():
+            if emu.poll() is not None or time.monotonic() > t_end:
+                sys.exit(f"the emulator did not start: {emu.stderr.read() if emu.stderr else ''}")
+            time.sleep(0.05)
+        with SerialPlant(str(link), period_s=0.001) as plant:
+            rig = assemble(
+                RigSpec(plant_1khz(), "pid", reference=traction_profile(), duration_s=seconds),
+                plant=plant,
+            )
+            pacer = Pacer(RealtimeSettings(rate_hz=1000.0, cpu=cpu, yield_gil=True))
+            rig.run(pacer=pacer)
+            counters = dict(plant.counters)
+    finally:
+        emu.terminate()
+        emu.wait(timeout=10)
+    s = pacer.summary()
+    return {
+        "misses": s["deadline_misses"],
+        "cycles": s["cycles"],
+        "misses_pct": 100.0 * s["miss_rate"],
+        "busy_p50_us": s["cycle_busy"]["p50_us"],
+        "busy_p99_us": s["cycle_busy"]["p99_us"],
+        "phases_p50_us": {p: s[p]["p50_us"] for p in ("estimate", "control", "other", "io")},
+        "link": counters,
+    }
+
+
 def mpc_settings_for(folder: Path) -> dict:
     """The generated library for the 1 kHz run: built for the MPC settings the rig derives
     (the supervisor's limits), so the run accepts it."""
@@ -147,6 +193,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0, help="each run's length (60)")
     ap.add_argument("--cpu", type=int, default=-1, help="pin every run to this CPU (-1: no)")
     ap.add_argument("--json", default=None, help="write the figures here")
+    ap.add_argument("--no-serial", action="store_true", help="skip the run over the pty")
     args = ap.parse_args()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
@@ -158,6 +205,9 @@ def main() -> None:
         print(f"  pid: {res['pid']}", file=sys.stderr)
         res["mpc"] = traction_run("mpc", args.seconds, args.cpu, mpc)
         print(f"  mpc: {res['mpc']}", file=sys.stderr)
+        if not args.no_serial:
+            res["serial"] = serial_run(folder, args.seconds, args.cpu)
+            print(f"  serial: {res['serial']}", file=sys.stderr)
         res["bare_again"] = bare(folder, args.seconds, args.cpu)
     base = (res["bare"]["misses_pct"] + res["bare_again"]["misses_pct"]) / 2
     print(
@@ -174,7 +224,9 @@ def main() -> None:
             return f"{pct / base:.2f}"
         return "1.00" if pct == 0 else "inf (the bare loop missed none)"
 
-    for name in ("bare", "pid", "mpc", "bare_again"):
+    for name in ("bare", "pid", "mpc", "serial", "bare_again"):
+        if name not in res:
+            continue
         r = res[name]
         ratio = over(r["misses_pct"])
         busy = f"{r['busy_p50_us']:.1f} | {r['busy_p99_us']:.1f}" if "busy_p50_us" in r else "- | -"
@@ -187,6 +239,11 @@ def main() -> None:
         f"cycle busy p50 / step p50 = {m['busy_p50_us'] / m['step_p50_us']:.1f} "
         f"(target <= 2.5); misses / bare = {over(m['misses_pct'])} (target <= 2)"
     )
+    if "serial" in res:
+        print(
+            f"serial (PID over the pty, emulator in its own process): misses / bare = "
+            f"{over(res['serial']['misses_pct'])} (target <= 3); link {res['serial']['link']}"
+        )
     print(f"phases p50 (us), pid: {res['pid']['phases_p50_us']}, mpc: {m['phases_p50_us']}")
     if args.json:
         res["bare"]["misses_pct_mean_of_both"] = base
