@@ -113,6 +113,75 @@ def test_the_bridge_replays_a_recorded_resection_as_the_reference(tissue, strate
     assert plant.stats["python_periods"] < len(commands) / 20
 
 
+def test_the_bridge_weakened_by_cuts_splits_as_the_reference():
+    """The split limit of a bridge thinned by cuts (its per-seed strength times w to a
+    power) in C: a grasp, two cuts and a pull past it, with the same split at the same time."""
+    s = override(
+        preset("chicken"),
+        {"tissue": {"split_Fp_N": 0.3, "slip_F0_N": 50.0, "slip_mu": 5.0, "break_Fg_N": math.inf}},
+    )
+    cmds = [(-3.0, 2.0)] * 150 + [(3.0, 3.0)] * 400 + [(-3.0, -3.0)] * 200
+    plant = assert_same(s, cmds, seed=1, cuts={200, 400})
+    kinds = [k for k, _ in replay(s, cmds, "compiled", 1, {200, 400})[2]]
+    assert "split" in kinds and kinds.count("cut_start") == 2
+    assert plant.stats["python_periods"] < len(cmds) / 20
+
+
+def test_a_compiled_plant_copies_and_pickles():
+    import copy
+    import pickle
+
+    p = SimulatedPlant("chicken", seed=2, engine="compiled")
+    for _ in range(30):
+        p.write(Command(-2.0, 2.0))
+    for clone in (copy.deepcopy, lambda x: pickle.loads(pickle.dumps(x))):
+        q = clone(p)
+        assert q.engine == "compiled" and q._compiled is not p._compiled
+        for plant in (p, q):
+            plant.write(Command(-2.0, 2.0))
+        assert q.truth() == p.truth()
+        p = q
+
+
+def test_a_damaged_cached_library_is_rebuilt_not_loaded(tmp_path):
+    """A truncated library would kill the process that loads it: its SHA-256 is checked
+    first and it is built again; one without the step's symbols is a one-line error. (Each
+    in a fresh process: a library damaged under a process that has it loaded is that
+    process's loss, whatever the check.)"""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "TRACTION_CACHE": str(tmp_path)}
+    code = (
+        "from traction.io import SimulatedPlant\n"
+        "from traction.io.sim_compiled import EngineUnavailable\n"
+        "try:\n"
+        "    print(SimulatedPlant('bench', engine='compiled').engine)\n"
+        "except EngineUnavailable as exc:\n"
+        "    print('unavailable:', exc)\n"
+    )
+
+    def engine() -> str:
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr[-2000:]
+        return out.stdout.strip()
+
+    assert engine() == "compiled"
+    lib = next(tmp_path.glob("plant-*/libtraction_plant.so"))
+    good = lib.read_bytes()
+    lib.write_bytes(good[:3000])
+    assert engine() == "compiled"
+    assert len(lib.read_bytes()) == len(good)  # built again, whole
+    (tmp_path / "other.c").write_text("int other(void) { return 0; }\n")
+    subprocess.run(
+        ["cc", "-shared", "-fPIC", "-o", str(lib), str(tmp_path / "other.c")], check=True
+    )
+    (lib.parent / (lib.name + ".sha256")).write_text(sim_compiled._sha256(lib))  # "intact"
+    said = engine()
+    assert said.startswith("unavailable:") and "traction_plant_sizes" in said
+
+
 def test_events_of_a_compiled_run_are_the_references_own():
     """Travel limits, a split and a slip: each at the reference's time, the periods around
     them run by the reference, the rest in C."""

@@ -88,3 +88,16 @@ def test_a_solver_failure_burst_on_the_generated_step_falls_back_and_recovers(au
     falls = [t for k, t in kinds if k == "controller_fallback"]
     assert falls and 2.0 <= falls[0] < 2.05
     assert any(k == "mpc_recovered" and t >= 2.5 for k, t in kinds)
+
+
+def test_the_cli_solver_generated_without_a_folder_uses_the_cache(auto, tmp_path, monkeypatch):
+    import json
+
+    from traction.cli import main
+
+    monkeypatch.chdir(tmp_path)  # no build/mpc here (the flag's old default, used if it is)
+    out = tmp_path / "run"
+    argv = ["simulate", "--controller", "mpc", "--solver", "generated", "--duration", "0.5"]
+    assert main([*argv, "--no-figure", "--out", str(out)]) == 0
+    ctrl = json.loads((out / "meta.json").read_text())["controller"]
+    assert ctrl["solver"] == "generated" and ctrl["settings"]["generated_dir"] == ""

@@ -224,7 +224,10 @@ def _mpc_overrides(args: argparse.Namespace) -> dict:
     if getattr(args, "solver", None):
         out["solver"] = args.solver
         if args.solver == "generated":  # absolute: a --from repeat may run elsewhere
-            out["generated_dir"] = str(Path(args.generated).absolute())
+            folder = args.generated
+            if folder is None and (Path("build/mpc") / "manifest.json").is_file():
+                folder = "build/mpc"  # the flag's old default, where it holds a build
+            out["generated_dir"] = "" if folder is None else str(Path(folder).absolute())
     if getattr(args, "horizon", None) is not None:
         out["horizon"] = args.horizon
     if getattr(args, "prediction_dt", None) is not None:

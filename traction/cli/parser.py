@@ -75,7 +75,12 @@ def build_parser() -> argparse.ArgumentParser:
             "the cache, where a C compiler is, else osqp; generated: the `traction codegen` "
             "library in --generated)",
         )
-        p.add_argument("--generated", default="build/mpc", help="the codegen output folder")
+        p.add_argument(
+            "--generated",
+            default=None,
+            help="the codegen output folder for --solver generated (default: build/mpc if it "
+            "holds one, else the build cache)",
+        )
         p.add_argument("--horizon", type=int, default=None, help="MPC prediction steps")
         p.add_argument("--prediction-dt", type=float, default=None, help="MPC interval, s")
 

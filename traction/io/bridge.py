@@ -67,9 +67,11 @@ class BridgePlant(SimulatedPlant):
         settings: PlantSettings | str = "chicken",
         bridge: BridgeSettings | None = None,
         seed: int = 0,
+        engine: str | None = None,
     ) -> None:
         self.bridge = bridge or BridgeSettings()
-        super().__init__(settings if not isinstance(settings, str) else preset(settings), seed)
+        settings = settings if not isinstance(settings, str) else preset(settings)
+        super().__init__(settings, seed, engine=engine)
 
     def reset(self, seed: int | None = None) -> Measurement:
         s = seed if seed is not None else self.seed

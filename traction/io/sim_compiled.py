@@ -67,18 +67,31 @@ def _sources() -> dict[str, str]:
     return {"plant_step.c": step, "traction_tissue.c": cg.dump()}
 
 
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def _build() -> Path:
+    """The library's path in the cache: built if missing, rebuilt if it is not what was
+    built (its SHA-256 is kept beside it: a damaged library is never loaded, since loading
+    a truncated one kills the process)."""
     sources = _sources()
     cc = shlex.split(os.environ.get("CC", "cc"))
     h = hashlib.sha256(f"{CFLAGS}|{cc}".encode())
     for name, text in sorted(sources.items()):
         h.update(name.encode() + b"\0" + text.encode())
     folder = cache_dir() / f"plant-{h.hexdigest()[:16]}"
-    lib = folder / LIBRARY
-    if lib.exists():
-        return lib
+    lib, sums = folder / LIBRARY, folder / (LIBRARY + ".sha256")
+    try:
+        if lib.is_file() and sums.is_file() and sums.read_text().strip() == _sha256(lib):
+            return lib
+    except OSError:
+        pass  # unreadable: build it again
+    if lib.exists() and sums.exists():
+        _warn_once(f"the cached plant library {lib} is not the one built there: rebuilt")
     if shutil.which(cc[0]) is None:
         raise EngineUnavailable(f"no C compiler ({cc[0]!r} not found; install gcc or set CC)")
+    made = not folder.exists()
     try:
         folder.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=folder) as tmp:
@@ -88,12 +101,23 @@ def _build() -> Path:
             cmd = [*cc, *shlex.split(CFLAGS), "-o", str(out), *sorted(sources), "-lm"]
             proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=300)
             if proc.returncode != 0:
-                raise EngineUnavailable(f"building the plant's step failed: {proc.stderr[-800:]}")
+                why = proc.stderr.strip()[-800:] or "(no message)"
+                raise EngineUnavailable(
+                    f"building the plant's step failed (`{' '.join(cmd[:1])}` exit "
+                    f"{proc.returncode}): {why}"
+                )
+            (Path(tmp) / "sum").write_text(_sha256(out) + "\n")
+            os.replace(Path(tmp) / "sum", sums)
             os.replace(out, lib)  # atomic: a parallel worker sees all of it or none
+        if sums.read_text().strip() != _sha256(lib):  # another worker's build in between
+            raise EngineUnavailable(f"the plant library in {folder} changed while built")
     except OSError as exc:
         raise EngineUnavailable(f"cannot build the plant's step in {folder}: {exc}") from exc
     except subprocess.TimeoutExpired as exc:
         raise EngineUnavailable("building the plant's step timed out") from exc
+    finally:
+        if made and folder.exists() and not any(folder.iterdir()):
+            folder.rmdir()  # a failed first build leaves no empty folder behind
     return lib
 
 
@@ -121,7 +145,7 @@ def library():
             fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
             fn.argtypes += [ctypes.c_void_p, ctypes.c_void_p]
             fn.restype = ctypes.c_int
-        except (OSError, EngineUnavailable) as exc:
+        except (OSError, AttributeError, EngineUnavailable) as exc:  # (a missing symbol)
             err = exc if isinstance(exc, EngineUnavailable) else EngineUnavailable(str(exc))
             _loaded["error"] = err
             raise err from None
@@ -226,6 +250,18 @@ class Engines:
 
     #: the class whose physics C reproduces (set by traction.io.simulated and bridge)
     _PHYSICS_BASE: type
+
+    def __getstate__(self) -> dict:
+        """For copy and pickle: the C step's buffers are made again, not copied."""
+        state = dict(self.__dict__)
+        state["_compiled"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self.engine == "compiled":
+            self._compiled = CompiledStep(self.settings.substeps)
+            self._compiled.set_constants(self)
 
     def _compiled_inputs(self, p) -> float:
         """Fill a subclass's own inputs of the C step (the bridge's); returns the state's

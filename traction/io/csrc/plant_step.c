@@ -438,8 +438,8 @@ int traction_plant_advance(const double *P, double *state, int n, double *ts_out
             int relaxing = P[P_HELD] != 0.0 && P[P_CUT_OFF] == 0.0;
             c.am = relaxing ? P[P_RELAX_A] : 0.0;
             c.bm = relaxing ? P[P_RELAX_B] * k : 0.0;
-            c.split = P[P_SPLIT_BASE] * P[P_STRENGTH] *
-                      pow(fmax(S[S_W], 1e-9), P[P_STRENGTH_EXP]);
+            /* bridge.py: split_Fp_N * (strength_factor * max(w, 1e-9) ** exponent) */
+            c.split = P[P_SPLIT_BASE] * (P[P_STRENGTH] * pow(fmax(S[S_W], 1e-9), P[P_STRENGTH_EXP]));
         }
         if (driver(P, P_L_TAU, S, S_L_POS, P[P_U1]))
             return EVENT;
