@@ -91,6 +91,19 @@ def bare(folder: Path, seconds: float, cpu: int) -> dict:
     return {"misses": misses, "cycles": cycles, "misses_pct": 100.0 * misses / cycles}
 
 
+def timing(pacer) -> dict:
+    """A run's misses and busy times, from its pacer."""
+    s = pacer.summary()
+    return {
+        "misses": s["deadline_misses"],
+        "cycles": s["cycles"],
+        "misses_pct": 100.0 * s["miss_rate"],
+        "busy_p50_us": s["cycle_busy"]["p50_us"],
+        "busy_p99_us": s["cycle_busy"]["p99_us"],
+        "phases_p50_us": {p: s[p]["p50_us"] for p in ("estimate", "control", "other", "io")},
+    }
+
+
 def plant_1khz():
     return override(preset("bench"), {"period_s": 0.001, "forceps": {"theta_deg": 30.0}})
 
@@ -120,15 +133,7 @@ def traction_run(controller: str, seconds: float, cpu: int, mpc: dict | None = N
     pacer = Pacer(RealtimeSettings(rate_hz=1000.0, cpu=cpu))
     with rig.plant:
         rig.run(pacer=pacer)
-    s = pacer.summary()
-    out = {
-        "misses": s["deadline_misses"],
-        "cycles": s["cycles"],
-        "misses_pct": 100.0 * s["miss_rate"],
-        "busy_p50_us": s["cycle_busy"]["p50_us"],
-        "busy_p99_us": s["cycle_busy"]["p99_us"],
-        "phases_p50_us": {p: s[p]["p50_us"] for p in ("estimate", "control", "other", "io")},
-    }
+    out = timing(pacer)
     if steps:
         x = np.asarray(steps) * 1e6
         out["step_p50_us"] = float(np.median(x))
@@ -167,16 +172,7 @@ def serial_run(folder: Path, seconds: float, cpu: int) -> dict:
     finally:
         emu.terminate()
         emu.wait(timeout=10)
-    s = pacer.summary()
-    return {
-        "misses": s["deadline_misses"],
-        "cycles": s["cycles"],
-        "misses_pct": 100.0 * s["miss_rate"],
-        "busy_p50_us": s["cycle_busy"]["p50_us"],
-        "busy_p99_us": s["cycle_busy"]["p99_us"],
-        "phases_p50_us": {p: s[p]["p50_us"] for p in ("estimate", "control", "other", "io")},
-        "link": counters,
-    }
+    return {**timing(pacer), "link": counters}
 
 
 def mpc_settings_for(folder: Path) -> dict:
