@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import shutil
 
 import numpy as np
 import pytest
@@ -21,6 +23,11 @@ from traction.io import Command, SimulatedPlant, preset, sim_compiled
 from traction.io.bridge import BridgePlant
 from traction.rig import RigSpec, assemble
 from traction.settings import override
+
+pytestmark = pytest.mark.skipif(
+    shutil.which(os.environ.get("CC", "cc").split()[0]) is None,
+    reason="no C compiler: the plant runs its Python engine (install gcc)",
+)
 
 TOL = 1e-9
 TRUTH = ("Fg_N", "Fp_N", "Fd_N", "Fs_N", "ts_mm", "dp_mm", "dl_mm", "du_mm", "vl_mm_s", "vu_mm_s")
