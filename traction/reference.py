@@ -55,9 +55,10 @@ class PiecewiseLinear(Reference):
 
     def preview(self, times_s: np.ndarray) -> np.ndarray:
         t = np.asarray(times_s, dtype=float)
-        return np.column_stack(
-            [np.interp(t, self.times_s, self.Fg_N), np.interp(t, self.times_s, self.Fp_N)]
-        )
+        out = np.empty((t.size, 2))  # (column_stack's result, at half its cost)
+        out[:, 0] = np.interp(t, self.times_s, self.Fg_N).ravel()
+        out[:, 1] = np.interp(t, self.times_s, self.Fp_N).ravel()
+        return out
 
     def at(self, t_s: float) -> tuple[float, float]:
         """The targets at one time: ``np.interp``'s arithmetic, in plain floats (the loop

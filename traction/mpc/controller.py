@@ -109,6 +109,7 @@ class MPC(SolverSteps, Controller):
         self._gen = None
         self._dub = self._ub = None
         self._gov_bounds: tuple[np.ndarray, np.ndarray] | None = None
+        self._offsets: np.ndarray | None = None
         #: the solver that runs: "osqp" or "generated" (``solver = "auto"`` resolved)
         self.solver = "osqp"
         choice = s.solver
@@ -340,7 +341,9 @@ class MPC(SolverSteps, Controller):
     def _refs(self, t: float, ref: Reference) -> np.ndarray:
         """The reference preview on the prediction grid, as the mode and the limits have it."""
         s = self.settings
-        refs = ref.preview(t + s.dt_pred_s * np.arange(1, s.horizon + 1))
+        if self._offsets is None:  # the prediction grid's offsets from now: the run's own
+            self._offsets = s.dt_pred_s * np.arange(1, s.horizon + 1)
+        refs = ref.preview(t + self._offsets)
         if self.mode == "grasp":
             refs[:, 1] = self.Fp_hold
         return self._govern(refs)
