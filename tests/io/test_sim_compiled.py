@@ -24,10 +24,19 @@ from traction.io.bridge import BridgePlant
 from traction.rig import RigSpec, assemble
 from traction.settings import override
 
-pytestmark = pytest.mark.skipif(
-    shutil.which(os.environ.get("CC", "cc").split()[0]) is None,
-    reason="no C compiler: the plant runs its Python engine (install gcc)",
-)
+
+def _unavailable() -> str | None:
+    """Why the compiled engine cannot run here (no compiler, no writable cache), or None."""
+    if shutil.which(os.environ.get("CC", "cc").split()[0]) is None:
+        return "no C compiler: the plant runs its Python engine (install gcc)"
+    try:
+        sim_compiled.library()
+    except sim_compiled.EngineUnavailable as exc:
+        return f"the compiled engine is unavailable here: {exc}"
+    return None
+
+
+pytestmark = pytest.mark.skipif(_unavailable() is not None, reason=str(_unavailable()))
 
 TOL = 1e-9
 TRUTH = ("Fg_N", "Fp_N", "Fd_N", "Fs_N", "ts_mm", "dp_mm", "dl_mm", "du_mm", "vl_mm_s", "vu_mm_s")
