@@ -7,6 +7,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from traction.estimation import PaperEstimator
 from traction.io import SimulatedPlant, preset
@@ -211,3 +213,30 @@ def test_a_folder_that_takes_no_new_files_still_gets_its_final_status(tmp_path):
     assert rec.write_error is None and len(log) == 10
     assert json.loads((tmp_path / "meta.json").read_text())["status"] == "complete"
     assert not RunLog.load(tmp_path).truncated
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    values=st.lists(
+        st.one_of(
+            st.floats(allow_nan=True, allow_infinity=True),
+            st.integers(-(2**63), 2**63 - 1),
+            st.booleans(),
+            st.integers(-(2**31), 2**31).map(np.int64),
+        ),
+        min_size=1,
+        max_size=40,
+    )
+)
+def test_a_row_line_is_the_csv_writers_line(values):
+    """The recorder joins a row's fields itself (the loop writes one every period): the same
+    line, byte for byte, that csv.writer writes for them."""
+    import csv
+    import io
+
+    from traction.io.runlog_folder import _row_fields
+
+    fields = _row_fields(values)
+    buf = io.StringIO(newline="")
+    csv.writer(buf).writerow(fields)
+    assert ",".join(fields) + "\r\n" == buf.getvalue()

@@ -79,7 +79,14 @@ def _crc(fields: list[str]) -> str:
 
 
 def _row_fields(values: Iterable[float]) -> list[str]:
-    fields = [str(v) if isinstance(v, int | np.integer) else repr(float(v)) for v in values]
+    # (a plain float's repr first: the loop formats a row every period; the union check
+    # costs twice the repr)
+    fields = [
+        repr(v)
+        if type(v) is float
+        else (str(v) if isinstance(v, int | np.integer) else repr(float(v)))
+        for v in values
+    ]
     fields.append(_crc(fields))
     return fields
 

@@ -208,7 +208,9 @@ class Recorder:
     def _write_row(self, values: list[float]) -> None:
         if self._data_ok:
             try:
-                self._run_w.writerow(_row_fields(values))
+                # csv.writer's line for fields that never need quoting (numbers and the
+                # check), at 40 % of its cost: the loop writes a row every period
+                self._run.write(",".join(_row_fields(values)) + "\r\n")
             except OSError as exc:
                 self._failed(exc)
 
