@@ -15,6 +15,9 @@ back:
    process of its own (``traction emulate``), the loop yielding the GIL to the serial reader
    (``--no-serial`` skips it).
 
+The logs are kept in memory; ``--stream`` streams each to a folder, as ``traction run --out``
+does (the rows formatted in the loop's thread, the files written by a background thread).
+
 Each run lasts ``S`` seconds (default 60; the profile repeats its end if S > 25). A miss is a
 cycle that ends after its deadline, the same rule for all three. ``--json`` writes
 ``{"bare": {"misses_pct"}, "pid": {"misses_pct", "busy_p50_us"}, "mpc": {"misses_pct",
@@ -108,7 +111,9 @@ def plant_1khz():
     return override(preset("bench"), {"period_s": 0.001, "forceps": {"theta_deg": 30.0}})
 
 
-def traction_run(controller: str, seconds: float, cpu: int, mpc: dict | None = None) -> dict:
+def traction_run(
+    controller: str, seconds: float, cpu: int, mpc: dict | None = None, log: Path | None = None
+) -> dict:
     spec = RigSpec(
         plant_1khz(),
         controller,
@@ -132,7 +137,7 @@ def traction_run(controller: str, seconds: float, cpu: int, mpc: dict | None = N
         gen.call = timed
     pacer = Pacer(RealtimeSettings(rate_hz=1000.0, cpu=cpu))
     with rig.plant:
-        rig.run(pacer=pacer)
+        rig.run(pacer=pacer, out_dir=log)
     out = timing(pacer)
     if steps:
         x = np.asarray(steps) * 1e6
@@ -141,7 +146,7 @@ def traction_run(controller: str, seconds: float, cpu: int, mpc: dict | None = N
     return out
 
 
-def serial_run(folder: Path, seconds: float, cpu: int) -> dict:
+def serial_run(folder: Path, seconds: float, cpu: int, log: Path | None = None) -> dict:
     """The PID over a pty at 1 kHz against the firmware emulator in a process of its own (as
     a device is: ``traction emulate``), on the wall clock; the loop yields the GIL while it
     spins (the serial reader thread needs it), as ``traction run --plant serial`` does."""
@@ -167,7 +172,7 @@ def serial_run(folder: Path, seconds: float, cpu: int) -> dict:
                 plant=plant,
             )
             pacer = Pacer(RealtimeSettings(rate_hz=1000.0, cpu=cpu, yield_gil=True))
-            rig.run(pacer=pacer)
+            rig.run(pacer=pacer, out_dir=log)
             counters = dict(plant.counters)
     finally:
         emu.terminate()
@@ -190,6 +195,11 @@ def main() -> None:
     ap.add_argument("--cpu", type=int, default=-1, help="pin every run to this CPU (-1: no)")
     ap.add_argument("--json", default=None, help="write the figures here")
     ap.add_argument("--no-serial", action="store_true", help="skip the run over the pty")
+    ap.add_argument(
+        "--stream",
+        action="store_true",
+        help="stream each run's log to a folder, as `traction run --out` does (default: in memory)",
+    )
     args = ap.parse_args()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
@@ -197,12 +207,13 @@ def main() -> None:
         mpc = mpc_settings_for(folder / "mpc")
         res = {"bare": bare(folder, args.seconds, args.cpu)}
         print(f"  bare: {res['bare']}", file=sys.stderr)
-        res["pid"] = traction_run("pid", args.seconds, args.cpu)
+        logs = {n: folder / f"log-{n}" if args.stream else None for n in ("pid", "mpc", "serial")}
+        res["pid"] = traction_run("pid", args.seconds, args.cpu, log=logs["pid"])
         print(f"  pid: {res['pid']}", file=sys.stderr)
-        res["mpc"] = traction_run("mpc", args.seconds, args.cpu, mpc)
+        res["mpc"] = traction_run("mpc", args.seconds, args.cpu, mpc, log=logs["mpc"])
         print(f"  mpc: {res['mpc']}", file=sys.stderr)
         if not args.no_serial:
-            res["serial"] = serial_run(folder, args.seconds, args.cpu)
+            res["serial"] = serial_run(folder, args.seconds, args.cpu, log=logs["serial"])
             print(f"  serial: {res['serial']}", file=sys.stderr)
         res["bare_again"] = bare(folder, args.seconds, args.cpu)
     base = (res["bare"]["misses_pct"] + res["bare_again"]["misses_pct"]) / 2
@@ -211,6 +222,7 @@ def main() -> None:
         f"({time.perf_counter() - t0:.0f} s in all); {platform.node()}, {os.cpu_count()} CPUs, "
         f"python {platform.python_version()}; "
         + (f"pinned to CPU {args.cpu}" if args.cpu >= 0 else "not pinned")
+        + ("; logs streamed to disk" if args.stream else "; logs in memory")
     )
     print("| run | misses | of cycles | misses (%) | / bare | busy p50 (us) | busy p99 (us) |")
     print("|---|---|---|---|---|---|---|")

@@ -133,7 +133,10 @@ def library():
         if "error" in _loaded:
             raise _loaded["error"]
         try:
-            lib = ctypes.CDLL(str(_build()))
+            # PyDLL: the call keeps the GIL. A step of a few us gains nothing from letting
+            # it go, and another thread (the log's writer, a serial reader) that takes it then
+            # holds the loop up when the call returns
+            lib = ctypes.PyDLL(str(_build()))
             np_, ns = ctypes.c_int(), ctypes.c_int()
             lib.traction_plant_sizes(ctypes.byref(np_), ctypes.byref(ns))
             if (np_.value, ns.value) != (len(P_NAMES), len(S_NAMES)):

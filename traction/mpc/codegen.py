@@ -326,7 +326,9 @@ class GeneratedStep:
         if sha != manifest.get("library_sha256"):
             raise CodegenError(f"{lpath} was changed after it was built (SHA-256 differs); {hint}")
         try:
-            lib = ctypes.CDLL(str(lpath.resolve()))
+            # PyDLL: the step keeps the GIL (see traction.io.sim_compiled: releasing it for
+            # 10 us lets the log's writer or a serial reader hold the loop up)
+            lib = ctypes.PyDLL(str(lpath.resolve()))
         except OSError as exc:
             raise CodegenError(f"cannot load {lpath}: {exc}; {hint}") from exc
         missing = [name for name in SYMBOLS if not hasattr(lib, name)]
