@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-import logging
 import math
 import os
 import shlex
@@ -29,7 +28,7 @@ import threading
 from importlib import resources
 from pathlib import Path
 
-from traction.buildcache import BuildError, cache_dir
+from traction.buildcache import BuildError, cache_dir, warn_once
 
 LIBRARY = "libtraction_plant.so"
 CFLAGS = "-O2 -fPIC -shared -std=c99"
@@ -88,7 +87,7 @@ def _build() -> Path:
     except OSError:
         pass  # unreadable: build it again
     if lib.exists() and sums.exists():
-        _warn_once(f"the cached plant library {lib} is not the one built there: rebuilt")
+        warn_once(f"the cached plant library {lib} is not the one built there: rebuilt")
     if shutil.which(cc[0]) is None:
         raise EngineUnavailable(f"no C compiler ({cc[0]!r} not found; install gcc or set CC)")
     made = not folder.exists()
@@ -172,7 +171,6 @@ class CompiledStep:
             ctypes.addressof(self.ts),
             ctypes.addressof(self.iters),
         )
-        self.n = substeps
 
     def set_constants(self, plant) -> None:
         """The parameters fixed for a run (drivers, spring, cable, jaws' return, sheath)."""
@@ -295,8 +293,7 @@ class Engines:
             except EngineUnavailable as exc:
                 if want == "compiled":
                     raise
-                _warn_once(f"the simulated plant runs its Python engine: {exc}")
-                self.engine_requested = "python"
+                warn_once(f"the simulated plant runs its Python engine: {exc}")
         elif want == "compiled":
             raise EngineUnavailable(f"engine = 'compiled' is not available: {why}")
         self._compiled = None
@@ -321,17 +318,5 @@ class Engines:
         ts = c.ts
         prev = c.ts_start
         for i in range(n):
-            t0, t1 = (k0 + i) * h, (k0 + i + 1) * h
-            while self._cam_next_n / rate <= t1 + 1e-12:
-                cap = self._cam_next_n / rate
-                self._capture(cap, prev + (ts[i] - prev) * (cap - t0) / h)
+            self._capture_frames(k0 + i + 1, prev, ts[i])
             prev = ts[i]
-
-
-_warned: set[str] = set()
-
-
-def _warn_once(message: str) -> None:
-    if message not in _warned:
-        _warned.add(message)
-        logging.getLogger("traction").warning(message)

@@ -31,12 +31,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from collections import deque
 from typing import Any
 
 import numpy as np
 
+from traction.buildcache import env_asks_for
 from traction.io import sim_compiled
 from traction.io.interface import Command, Event, Flags, Measurement, Plant, Truth
 from traction.io.sim_mechanics import SimulationError, _Driver, _HeadMechanics
@@ -94,12 +94,8 @@ class SimulatedPlant(_HeadMechanics, _SensorModel, sim_compiled.Engines, Plant):
         self.seed = seed
         self.record_internal = record_internal
         if engine is None:  # the environment's choice; only "python" is strict there
-            env = os.environ.get("TRACTION_PLANT_ENGINE") or "auto"
-            if env not in sim_compiled.ENGINES:
-                raise ValueError(
-                    f"TRACTION_PLANT_ENGINE = {env!r}: expected one of {sim_compiled.ENGINES}"
-                )
-            engine = "python" if env == "python" else "auto"
+            python = env_asks_for("TRACTION_PLANT_ENGINE", sim_compiled.ENGINES, "python")
+            engine = "python" if python else "auto"
         if engine not in sim_compiled.ENGINES:
             raise ValueError(f"engine = {engine!r}: expected one of {sim_compiled.ENGINES}")
         self.engine_requested = engine
@@ -324,7 +320,6 @@ class SimulatedPlant(_HeadMechanics, _SensorModel, sim_compiled.Engines, Plant):
 
     def _step(self) -> None:
         h = self._h
-        t0 = self._k * h
         dl_drv, du_drv = self._drivers
         for drv, u in zip(self._drivers, self._applied, strict=True):
             _, hit = drv.step(u, h)
@@ -354,11 +349,17 @@ class SimulatedPlant(_HeadMechanics, _SensorModel, sim_compiled.Engines, Plant):
                     self._Fg,
                 )
             )
+        self._capture_frames(self._k, ts_old, self._ts)
+
+    def _capture_frames(self, k: int, ts_old: float, ts_new: float) -> None:
+        """The camera's frames captured during internal step ``k`` (ending at ``k h``), each
+        seeing t_s interpolated between the step's start and end."""
+        h = self._h
         rate = self.settings.camera.rate_hz
-        t1 = self._k * h
+        t0, t1 = (k - 1) * h, k * h
         while self._cam_next_n / rate <= t1 + 1e-12:
             c = self._cam_next_n / rate
-            self._capture(c, ts_old + (self._ts - ts_old) * (c - t0) / h)
+            self._capture(c, ts_old + (ts_new - ts_old) * (c - t0) / h)
 
 
 SimulatedPlant._PHYSICS_BASE = SimulatedPlant

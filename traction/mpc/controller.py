@@ -41,14 +41,13 @@ The grasp before the pull (every mode but ``pull``): until the F_g estimate firs
 
 from __future__ import annotations
 
-import logging
 import math
-import os
 from typing import Any
 
 import numpy as np
 import osqp
 
+from traction.buildcache import env_asks_for, warn_once
 from traction.contracts import Command, Estimate, Event
 from traction.control.base import Controller
 from traction.control.modes import ModeSchedule, check_mode
@@ -113,11 +112,8 @@ class MPC(SolverSteps, Controller):
         #: the solver that runs: "osqp" or "generated" (``solver = "auto"`` resolved)
         self.solver = "osqp"
         choice = s.solver
-        if choice == "auto":  # $TRACTION_MPC_SOLVER=osqp keeps auto on osqp (the test suite)
-            env = os.environ.get("TRACTION_MPC_SOLVER") or "auto"
-            if env not in SOLVERS:
-                raise ValueError(f"TRACTION_MPC_SOLVER = {env!r}: expected one of {SOLVERS}")
-            choice = "osqp" if env == "osqp" else "auto"
+        if choice == "auto" and env_asks_for("TRACTION_MPC_SOLVER", SOLVERS, "osqp"):
+            choice = "osqp"  # $TRACTION_MPC_SOLVER=osqp keeps auto on osqp (the test suite)
         if choice in ("generated", "auto"):
             from traction.mpc.cache import cached
             from traction.mpc.codegen import CodegenError, GeneratedStep
@@ -128,7 +124,7 @@ class MPC(SolverSteps, Controller):
             except CodegenError as exc:
                 if s.solver == "generated":
                     raise
-                _warn_once(f"the MPC runs osqp (solver 'auto'): {exc}")
+                warn_once(f"the MPC runs osqp (solver 'auto'): {exc}")
         self.reset()
 
     # ----------------------------------------------------------------- life cycle
@@ -347,12 +343,3 @@ class MPC(SolverSteps, Controller):
         if self.mode == "grasp":
             refs[:, 1] = self.Fp_hold
         return self._govern(refs)
-
-
-_warned: set[str] = set()
-
-
-def _warn_once(message: str) -> None:
-    if message not in _warned:
-        _warned.add(message)
-        logging.getLogger("traction").warning(message)
