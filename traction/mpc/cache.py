@@ -14,6 +14,7 @@ from traction.mpc.codegen import (
     LIBRARY,
     MANIFEST,
     CodegenError,
+    _compiler,
     fingerprint,
     generate,
 )
@@ -28,6 +29,7 @@ def cached(settings, cflags: str = DEFAULT_CFLAGS) -> Path:
     final = root / f"mpc-{fingerprint(settings, cflags)[:16]}"
     if (final / MANIFEST).is_file() and (final / LIBRARY).is_file():
         return final
+    _compiler()  # no compiler: said before any code is generated (auto asks at every run)
     try:
         root.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=".building-", dir=root))
