@@ -81,6 +81,9 @@ def test_garbage_passes_through_for_the_supervisor_and_zero_play_is_the_identity
     est = PaperEstimator(preset("bench_ideal").forceps).update(SimulatedPlant("bench_ideal").read())
     bad = BacklashInverse(Script([(math.nan, 1.0)]), (0.05, 0.05), 0.01, (25, 5), (4, 4))
     assert math.isnan(bad(0.0, est, REF).u1_mm_s)
+    for garbage in (10**400, "5", True):  # not a float at all: untouched, and no exception
+        worse = BacklashInverse(Script([(garbage, 1.0)]), (0.05, 0.05), 0.01, (25, 5), (4, 4))
+        assert worse(0.0, est, REF).u1_mm_s is garbage
     nan_enc = dataclasses.replace(est, du_mm=math.nan)
     ok = BacklashInverse(Script([(1.0, 1.0)]), (0.05, 0.05), 0.01, (25, 5), (4, 4))
     assert ok(0.0, nan_enc, REF) == Command(1.0, 1.0)

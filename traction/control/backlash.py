@@ -20,18 +20,11 @@ alone when the band is already crossed, so with b = 0 it is the identity.
 from __future__ import annotations
 
 import math
-import numbers
 from typing import Any
 
-from traction.contracts import Command, Estimate
+from traction.contracts import Command, Estimate, _finite_real
 from traction.control.base import Controller, Wrapper
 from traction.reference import Reference
-
-
-def _finite_number(x) -> bool:
-    if type(x) is float:  # the common case, without the ABC check
-        return math.isfinite(x)
-    return isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x)
 
 
 class BacklashInverse(Wrapper):
@@ -84,11 +77,11 @@ class BacklashInverse(Wrapper):
         cmd = self.inner(t, est, ref)
         motors = (est.ds_mm, est.du_mm)
         v = [cmd.u1_mm_s, cmd.u2_mm_s]
-        if not all(_finite_number(x) for x in (*v, *motors)):
+        if not all(_finite_real(x) for x in (*v, *motors)):
             # garbage, NaN or no encoder: the supervisor's to judge, untouched; the output
             # reconstruction restarts from the next good encoder reading
             self.y = [None, None]
-            self.last = [float(x) if _finite_number(x) else 0.0 for x in v]
+            self.last = [float(x) if _finite_real(x) else 0.0 for x in v]
             return cmd
         out = []
         for i in range(2):
@@ -112,7 +105,7 @@ class BacklashInverse(Wrapper):
         return Command(out[0], out[1], seq=cmd.seq)
 
     def command_sent(self, cmd: Command, limited: bool) -> None:
-        if limited and _finite_number(cmd.u1_mm_s) and _finite_number(cmd.u2_mm_s):
+        if limited and _finite_real(cmd.u1_mm_s) and _finite_real(cmd.u2_mm_s):
             self.last = [float(cmd.u1_mm_s), float(cmd.u2_mm_s)]  # move limits from what was sent
         self.inner.command_sent(cmd, limited)
 
