@@ -10,7 +10,12 @@ from hypothesis import strategies as st
 
 from traction.estimation.paper import Estimate
 from traction.io.interface import Command, Flags, Measurement
-from traction.supervisor import MODE_CODES, Supervisor, SupervisorSettings
+from traction.supervisor import MODE_CODES, SupervisorSettings
+from traction.supervisor import Supervisor as ReferenceSupervisor
+
+# the product's engine (compiled where a C compiler is): the reference is held equal to it
+# step by step in tests/test_supervisor_compiled.py
+from traction.supervisor import make_supervisor as Supervisor
 
 S = SupervisorSettings()
 T = 0.01
@@ -364,7 +369,7 @@ def test_any_garbage_from_the_controller_is_a_hold_not_an_exception(u1):
 def test_the_windows_kept_beside_the_readings_are_the_windows_recomputed(readings, frame_steps):
     """The gauge's second differences and the missing-frame fraction, kept incrementally,
     equal the same formulas over the window recomputed from scratch at every period."""
-    sup = Supervisor(S)
+    sup = ReferenceSupervisor(S)  # (its private windows)
     fid = 0
     for k, fd in enumerate(readings):
         t = k * T

@@ -16,7 +16,8 @@ from hypothesis import strategies as st
 from tests.test_supervisor import HOLD, S, T, est, kinds, meas, run
 from traction.estimation.paper import Estimate
 from traction.io.interface import Command, Measurement
-from traction.supervisor import NOT_ADMITTED, Supervisor, SupervisorSettings
+from traction.supervisor import NOT_ADMITTED, SupervisorSettings
+from traction.supervisor import make_supervisor as Supervisor  # the product's engine
 
 
 def live(t, **kw):

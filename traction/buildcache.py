@@ -6,8 +6,13 @@ in a folder named by the fingerprint of what it was built from, written whole or
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
+import shlex
+import shutil
+import subprocess
+import tempfile
 from pathlib import Path
 
 
@@ -42,3 +47,66 @@ def warn_once(message: str) -> None:
     if message not in _warned:
         _warned.add(message)
         logging.getLogger("traction").warning(message)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def build_library(
+    prefix: str,
+    library: str,
+    sources: dict[str, str],
+    cflags: str,
+    error: type[BuildError],
+    what: str,
+) -> Path:
+    """The path of ``library`` built from ``sources`` (name -> C text) with the system C
+    compiler (``$CC``, default ``cc``) in the cache folder ``<prefix>-<fingerprint>``: built
+    if missing, rebuilt if it is not what was built (its SHA-256 is kept beside it: a damaged
+    library is never loaded, since loading a truncated one kills the process). Written
+    atomically (a parallel worker sees all of it or none); a failure is ``error`` in one
+    line naming ``what``."""
+    cc = shlex.split(os.environ.get("CC", "cc"))
+    h = hashlib.sha256(f"{cflags}|{cc}".encode())
+    for name, text in sorted(sources.items()):
+        h.update(name.encode() + b"\0" + text.encode())
+    folder = cache_dir() / f"{prefix}-{h.hexdigest()[:16]}"
+    lib, sums = folder / library, folder / (library + ".sha256")
+    try:
+        if lib.is_file() and sums.is_file() and sums.read_text().strip() == _sha256(lib):
+            return lib
+    except OSError:
+        pass  # unreadable: build it again
+    if lib.exists() and sums.exists():
+        warn_once(f"the cached library {lib} is not the one built there: rebuilt")
+    if shutil.which(cc[0]) is None:
+        raise error(f"no C compiler ({cc[0]!r} not found; install gcc or set CC)")
+    made = not folder.exists()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            for name, text in sources.items():
+                (Path(tmp) / name).write_text(text)
+            out = Path(tmp) / library
+            srcs = sorted(n for n in sources if n.endswith(".c"))
+            cmd = [*cc, *shlex.split(cflags), "-o", str(out), *srcs, "-lm"]
+            proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=300)
+            if proc.returncode != 0:
+                why = proc.stderr.strip()[-800:] or "(no message)"
+                raise error(
+                    f"building {what} failed (`{' '.join(cmd[:1])}` exit {proc.returncode}): {why}"
+                )
+            (Path(tmp) / "sum").write_text(_sha256(out) + "\n")
+            os.replace(Path(tmp) / "sum", sums)
+            os.replace(out, lib)
+        if sums.read_text().strip() != _sha256(lib):  # another worker's build in between
+            raise error(f"the library in {folder} changed while built")
+    except OSError as exc:
+        raise error(f"cannot build {what} in {folder}: {exc}") from exc
+    except subprocess.TimeoutExpired as exc:
+        raise error(f"building {what} timed out") from exc
+    finally:
+        if made and folder.exists() and not any(folder.iterdir()):
+            folder.rmdir()  # a failed first build leaves no empty folder behind
+    return lib

@@ -19,6 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from traction import buildcache
 from traction.io import Command, SimulatedPlant, preset, sim_compiled
 from traction.io.bridge import BridgePlant
 from traction.rig import RigSpec, assemble
@@ -193,7 +194,7 @@ def test_a_damaged_cached_library_is_rebuilt_not_loaded(tmp_path):
     subprocess.run(
         ["cc", "-shared", "-fPIC", "-o", str(lib), str(tmp_path / "other.c")], check=True
     )
-    (lib.parent / (lib.name + ".sha256")).write_text(sim_compiled._sha256(lib))  # "intact"
+    (lib.parent / (lib.name + ".sha256")).write_text(buildcache._sha256(lib))  # "intact"
     said = engine()
     assert said.startswith("unavailable:") and "traction_plant_sizes" in said
 

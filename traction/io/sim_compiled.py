@@ -17,18 +17,12 @@ period is run again by the Python reference, so events and errors are the refere
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import math
-import os
-import shlex
-import shutil
-import subprocess
-import tempfile
 import threading
 from importlib import resources
 from pathlib import Path
 
-from traction.buildcache import BuildError, cache_dir, warn_once
+from traction.buildcache import BuildError, build_library, warn_once
 
 LIBRARY = "libtraction_plant.so"
 CFLAGS = "-O2 -fPIC -shared -std=c99"
@@ -66,58 +60,11 @@ def _sources() -> dict[str, str]:
     return {"plant_step.c": step, "traction_tissue.c": cg.dump()}
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def _build() -> Path:
-    """The library's path in the cache: built if missing, rebuilt if it is not what was
-    built (its SHA-256 is kept beside it: a damaged library is never loaded, since loading
-    a truncated one kills the process)."""
-    sources = _sources()
-    cc = shlex.split(os.environ.get("CC", "cc"))
-    h = hashlib.sha256(f"{CFLAGS}|{cc}".encode())
-    for name, text in sorted(sources.items()):
-        h.update(name.encode() + b"\0" + text.encode())
-    folder = cache_dir() / f"plant-{h.hexdigest()[:16]}"
-    lib, sums = folder / LIBRARY, folder / (LIBRARY + ".sha256")
-    try:
-        if lib.is_file() and sums.is_file() and sums.read_text().strip() == _sha256(lib):
-            return lib
-    except OSError:
-        pass  # unreadable: build it again
-    if lib.exists() and sums.exists():
-        warn_once(f"the cached plant library {lib} is not the one built there: rebuilt")
-    if shutil.which(cc[0]) is None:
-        raise EngineUnavailable(f"no C compiler ({cc[0]!r} not found; install gcc or set CC)")
-    made = not folder.exists()
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=folder) as tmp:
-            for name, text in sources.items():
-                (Path(tmp) / name).write_text(text)
-            out = Path(tmp) / LIBRARY
-            cmd = [*cc, *shlex.split(CFLAGS), "-o", str(out), *sorted(sources), "-lm"]
-            proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=300)
-            if proc.returncode != 0:
-                why = proc.stderr.strip()[-800:] or "(no message)"
-                raise EngineUnavailable(
-                    f"building the plant's step failed (`{' '.join(cmd[:1])}` exit "
-                    f"{proc.returncode}): {why}"
-                )
-            (Path(tmp) / "sum").write_text(_sha256(out) + "\n")
-            os.replace(Path(tmp) / "sum", sums)
-            os.replace(out, lib)  # atomic: a parallel worker sees all of it or none
-        if sums.read_text().strip() != _sha256(lib):  # another worker's build in between
-            raise EngineUnavailable(f"the plant library in {folder} changed while built")
-    except OSError as exc:
-        raise EngineUnavailable(f"cannot build the plant's step in {folder}: {exc}") from exc
-    except subprocess.TimeoutExpired as exc:
-        raise EngineUnavailable("building the plant's step timed out") from exc
-    finally:
-        if made and folder.exists() and not any(folder.iterdir()):
-            folder.rmdir()  # a failed first build leaves no empty folder behind
-    return lib
+    """The library's path in the cache (built if missing or damaged)."""
+    return build_library(
+        "plant", LIBRARY, _sources(), CFLAGS, EngineUnavailable, "the plant's step"
+    )
 
 
 _lock = threading.Lock()

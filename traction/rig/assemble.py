@@ -17,7 +17,7 @@ from traction.reference import make_profile
 from traction.registry import check_period, make_controller
 from traction.rig.spec import RESECTION_MAX_S, RigSpec
 from traction.settings import SettingsError, override
-from traction.supervisor import Supervisor, SupervisorSettings
+from traction.supervisor import Supervisor, SupervisorSettings, make_supervisor
 
 
 def limits(
@@ -235,7 +235,7 @@ def assemble(
         )
         duration = reference.duration_s if spec.duration_s is None else spec.duration_s
     estimator = make_estimator(est_name, model, spec.estimator_settings)
-    supervisor = Supervisor(lim, T, model.ks_N_per_mm, model.kt_N_per_mm)
+    supervisor = make_supervisor(lim, T, model.ks_N_per_mm, model.kt_N_per_mm)
     if controls is not None:
         controller = Operated(
             controller,

@@ -32,8 +32,13 @@ starts (with its cause and the reaction) and when it clears. Reactions, in prior
 
 A measurement whose device time is implausible (more than ``time_jump_s`` ahead) is refused
 by :meth:`Supervisor.admit` before the estimator or the controller sees it (a hold).
+
+:class:`Supervisor` is the readable reference; :func:`make_supervisor` (what the rig uses)
+gives the compiled twin of its per-cycle work where a C compiler is
+(:mod:`traction.supervisor.compiled`: the same commands and events, several times faster).
 """
 
+from traction.supervisor.compiled import make_supervisor
 from traction.supervisor.core import NOT_ADMITTED, Supervisor
 from traction.supervisor.sanitize import sanitize_estimate, sanitize_measurement
 from traction.supervisor.settings import (
@@ -54,6 +59,7 @@ __all__ = [
     "PRIORITY",
     "REACTIONS",
     "Supervisor",
+    "make_supervisor",
     "SupervisorSettings",
     "_cable_compliance",
     "sanitize_estimate",

@@ -10,6 +10,7 @@ import math
 import operator
 
 from traction.contracts import Estimate, Flags, Measurement
+from traction.supervisor.causes import text, why
 from traction.supervisor.settings import INF, SupervisorSettings
 
 # the flags as plain ints: IntFlag's own & is Python code, 1 us a test at 1 kHz
@@ -45,28 +46,18 @@ class ConditionChecks:
             t,
             "sensor_invalid",
             bool(bad or rng or self._garbage or not est.healthy),
-            lambda: (
-                f"not numbers {self._garbage}"
-                if self._garbage
-                else f"non-finite {bad}"
-                if bad
-                else f"out of range {rng}"
-                if rng
-                else est.problem
-            ),
+            why("sensor_invalid", self, bad, rng),
         )
         sat = bool(m.flags & _GAUGE_SATURATED) or (
             math.isfinite(m.Fd_N) and abs(m.Fd_N) >= s.gauge_range_N
         )
-        self._set(
-            t, "gauge_saturated", sat, lambda: f"gauge at {m.Fd_N:.3f} N (range {s.gauge_range_N})"
-        )
+        self._set(t, "gauge_saturated", sat, why("gauge_saturated", self, m.Fd_N))
         age = m.camera_age_s
         self._set(
             t,
             "camera_stale",
             math.isfinite(age) and age > s.camera_stale_s,
-            lambda: f"newest camera frame {age:.3f} s old",
+            why("camera_stale", self, age),
         )
         prev = self._last_meas
         backwards = False
@@ -79,7 +70,7 @@ class ConditionChecks:
             t,
             "camera_out_of_order",
             backwards,
-            lambda: f"camera frame {m.cam_frame_id} after frame {self._frames[-2][0]}",
+            lambda: text("camera_out_of_order", self, m.cam_frame_id, self._frames[-2][0]),
         )
         while self._frames and self._frames[0][1] < t - 2.0:
             self._frames.popleft()
@@ -97,7 +88,7 @@ class ConditionChecks:
             t,
             "camera_degraded",
             frac > s.camera_drop_frac,
-            lambda: f"{100 * frac:.0f} % of camera frames missing over 1 s",
+            why("camera_degraded", self, frac),
         )
         moving = max(abs(m.u1_applied_mm_s), abs(m.u2_applied_mm_s)) > 0.05
         if prev is not None:
@@ -113,7 +104,7 @@ class ConditionChecks:
             t,
             "gauge_stuck",
             self._same_fd >= s.gauge_stuck_periods and self._moved_same,
-            lambda: f"gauge at {m.Fd_N} N for {self._same_fd} periods while the drivers move",
+            why("gauge_stuck", self, m.Fd_N, self._same_fd),
         )
         f = self._fd
         if math.isfinite(m.Fd_N):
@@ -129,25 +120,30 @@ class ConditionChecks:
                 t,
                 "gauge_noisy",
                 rms > s.gauge_noise_N,
-                lambda: f"gauge noise {rms:.4f} N (limit {s.gauge_noise_N})",
+                why("gauge_noisy", self, rms),
             )
         # a frame's id and capture time advance together: a capture time that moves with
         # the id kept (a camera repeating one frame's content with fresh stamps) or an id
         # that moves with the time kept is not a camera working
+        # (a capture time that is not a number is the same as the last one that was not)
         key = (m.cam_frame_id, m.cam_time_s)
-        if self._cam_key is not None and m.cam_frame_id >= 0 and key != self._cam_key:
-            odd = (key[0] == self._cam_key[0]) != (key[1] == self._cam_key[1])
-            self._cam_odd = self._cam_odd + 1 if odd else 0
+        if self._cam_key is not None and m.cam_frame_id >= 0:
+            same_id = key[0] == self._cam_key[0]
+            same_t = _same_time(key[1], self._cam_key[1])
+            if not (same_id and same_t):
+                self._cam_odd = self._cam_odd + 1 if same_id != same_t else 0
         self._cam_key = key
         self._set(
             t,
             "camera_frozen",
             self._same_ts >= s.camera_frozen_frames or self._cam_odd >= 3,
-            lambda: (
-                f"{self._same_ts} new frames with t_s = {m.ts_mm}"
-                if self._same_ts >= s.camera_frozen_frames
-                else f"camera frame {m.cam_frame_id}: its id and capture time do not advance "
-                "together"
+            why(
+                "camera_frozen",
+                self,
+                self._same_ts >= s.camera_frozen_frames,
+                self._same_ts,
+                m.ts_mm,
+                m.cam_frame_id,
             ),
         )
         self._check_applied(t, m)
@@ -159,10 +155,8 @@ class ConditionChecks:
             self._gaps.append(t)
         while self._gaps and self._gaps[0] < t - 1.0:
             self._gaps.popleft()
-        self._set(
-            t, "frame_gap", gap, lambda: f"sensor frames lost ({len(self._gaps)} gaps in 1 s)"
-        )
-        self._set(t, "frames_lost", stale, "no fresh sensor frame within the host's timeout")
+        self._set(t, "frame_gap", gap, why("frame_gap", self, len(self._gaps)))
+        self._set(t, "frames_lost", stale, why("frames_lost", self))
         self._last_meas = m
 
     _NOT_OWN = int(
@@ -195,9 +189,8 @@ class ConditionChecks:
             t,
             "command_mismatch",
             bad,
-            lambda: (
-                f"drivers execute ({m.u1_applied_mm_s:.3f}, {m.u2_applied_mm_s:.3f}) mm/s, "
-                f"this host sent ({self._sent[-1][1]:.3f}, {self._sent[-1][2]:.3f})"
+            why(
+                "command_mismatch", self, m.u1_applied_mm_s, m.u2_applied_mm_s, *self._sent[-1][1:]
             ),
         )
 
@@ -212,7 +205,7 @@ class ConditionChecks:
             # beyond the range by more than 1 mm the encoder is wrong (sensor_invalid)
             if math.isfinite(x) and (lo - 1 <= x <= lo + e or hi - e <= x <= hi + 1)
         ]
-        self._set(t, "travel_end", bool(at), lambda: f"{' and '.join(at)} driver at its travel end")
+        self._set(t, "travel_end", bool(at), why("travel_end", self, at))
 
     def _check_cable(self, t: float, m: Measurement) -> None:
         """Camera, upper encoder and gauge against each other: the cable between the upper
@@ -254,10 +247,7 @@ class ConditionChecks:
             t,
             "sensor_inconsistent",
             abs(moved) > s.cable_residual_mm,
-            lambda: (
-                f"d_u - t_s - c F_d moved {moved:+.3f} mm in {s.cable_window_s} s with the jaws "
-                "closed: the camera, the upper encoder or the gauge is wrong"
-            ),
+            why("sensor_inconsistent", self, moved),
         )
 
     def _check_pull(self, t: float, m: Measurement, est: Estimate, pulls: bool) -> None:
@@ -288,10 +278,7 @@ class ConditionChecks:
             t,
             "pull_without_force",
             fmax <= s.pull_slack_N,
-            lambda: (
-                f"pulled {dx:.2f} mm in {t - t0:.2f} s with F_p at most {fmax:.3f} N: the "
-                "tissue is not held (slipped) or a force sensor is wrong"
-            ),
+            why("pull_without_force", self, dx, t - t0, fmax),
         )
 
     def _check_forces(self, t: float, est: Estimate) -> None:
@@ -302,25 +289,25 @@ class ConditionChecks:
             t,
             "Fg_over_limit",
             est.Fg_N > s.Fg_max_N,
-            lambda: f"F_g {est.Fg_N:.3f} N > {s.Fg_max_N} N",
+            why("Fg_over_limit", self, est.Fg_N),
         )
         self._set(
             t,
             "Fp_over_limit",
             est.Fp_N > s.Fp_max_N,
-            lambda: f"F_p {est.Fp_N:.3f} N > {s.Fp_max_N} N",
+            why("Fp_over_limit", self, est.Fp_N),
         )
         self._set(
             t,
             "spring_over_range",
             est.Fs_N > s.Fs_max_N,
-            lambda: f"F_s {est.Fs_N:.3f} N above the sensing range ({s.Fs_max_N} N)",
+            why("spring_over_range", self, est.Fs_N),
         )
         self._set(
             t,
             "spring_under_range",
             est.Fs_N < s.Fs_min_N,
-            lambda: f"F_s {est.Fs_N:.3f} N below the sensing range ({s.Fs_min_N} N)",
+            why("spring_under_range", self, est.Fs_N),
         )
         self._hist.append((t, est.Fp_N, est.dp_mm))
         while self._hist and self._hist[0][0] < t - 0.1 - 1e-9:
@@ -331,10 +318,7 @@ class ConditionChecks:
             t,
             "force_jump",
             abs(unexplained) > s.jump_N and (est.Fp_N - fp0) > 0,
-            lambda: (
-                f"F_p rose {est.Fp_N - fp0:+.3f} N in {t - t0:.2f} s, the motion explains "
-                f"{self.kt * (est.dp_mm - dp0):+.3f} N"
-            ),
+            lambda: text("force_jump", self, est.Fp_N - fp0, t - t0, self.kt * (est.dp_mm - dp0)),
         )
         # only a pull can be lost, and only as much of it as there was: a pull of at least
         # grasp_lost_N that collapses (a push into the tissue, the touch, or an estimate
@@ -356,7 +340,7 @@ class ConditionChecks:
             t,
             "grasp_lost",
             collapsed and t - self._collapse_since >= s.grasp_lost_s - 1e-9,
-            lambda: f"F_p fell {fp0:.3f} -> {est.Fp_N:.3f} N in {t - t0:.2f} s while pulling",
+            lambda: text("grasp_lost", self, fp0, est.Fp_N, t - t0),
         )
 
 
@@ -378,3 +362,9 @@ def _nearest(window, c: float, ordered: bool):
 
 def _time(x) -> float:
     return x[0]
+
+
+def _same_time(a: float, b: float) -> bool:
+    """Equal capture times, two that are not numbers counting as equal (a tuple's ``==``
+    said so only for the same NaN object)."""
+    return a == b or (a != a and b != b)

@@ -11,6 +11,7 @@ from typing import Any
 
 from traction.contracts import Command, Estimate, Event, Measurement, as_real
 from traction.settings import to_dict
+from traction.supervisor.causes import why
 from traction.supervisor.checks import ConditionChecks
 from traction.supervisor.sanitize import sanitize_estimate, sanitize_measurement
 from traction.supervisor.settings import (
@@ -77,12 +78,16 @@ class Supervisor(ConditionChecks, CommandShaping):
         self.limited = False  # the last command was overridden (see step)
         self.letting_go = False  # the operator aborted: the grasp released on purpose
         self._garbage: list[str] = []
+        self._why_ctx: dict[str, Any] = {}
         self._admitted: tuple[Measurement, Measurement, list[str]] | None = None
         self._overrode = False
         self.t_admitted = 0.0
 
+    #: where its per-cycle work runs (:mod:`traction.supervisor.compiled`: "compiled")
+    engine = "python"
+
     def describe(self) -> dict[str, Any]:
-        return {"supervisor": to_dict(self.settings)}
+        return {"supervisor": to_dict(self.settings), "engine": self.engine}
 
     def pop_events(self) -> list[Event]:
         ev, self.events = self.events, []
@@ -168,21 +173,19 @@ class Supervisor(ConditionChecks, CommandShaping):
             ok = ok_t
             if ok:
                 self._t_last, self._seq_last = float(t), m.seq
-            self._set(t if ok_t else 0.0, "time_jump", not ok, lambda: f"device time {t!r}")
+            self._set(t if ok_t else 0.0, "time_jump", not ok, why("time_jump", self, True, 0.0, t))
             return ok
         tl = self._t_last
         now = t if ok_t else tl
         te = tl + self.T  # events at the host's best guess of the time
         back = ok_t and t < tl - 1e-9
         restart = m.seq < self._seq_last
-        self._set(
-            te, "time_backwards", back, lambda: f"device time went back {tl:.3f} -> {t:.3f} s"
-        )
+        self._set(te, "time_backwards", back, why("time_backwards", self, tl, t))
         self._set(
             te,
             "sequence_restart",
             restart,
-            lambda: f"sensor sequence restarted {self._seq_last} -> {m.seq}",
+            why("sequence_restart", self, self._seq_last, m.seq),
         )
         jump = not ok_t or t - tl > s.time_jump_s
         if jump and ok_t:
@@ -198,7 +201,7 @@ class Supervisor(ConditionChecks, CommandShaping):
             te,
             "time_jump",
             jump,
-            lambda: f"device time jumped {tl:.3f} -> {t!r} s (more than {s.time_jump_s} s)",
+            why("time_jump", self, False, tl, t),
         )
         if jump or back or restart:
             return False
@@ -232,6 +235,13 @@ class Supervisor(ConditionChecks, CommandShaping):
         self._admitted = None
         est, bad_e = sanitize_estimate(est)
         self._garbage = bad_m + bad_e
+        # what the causes' texts read (traction.supervisor.causes)
+        self._why_ctx = {
+            "garbage": self._garbage,
+            "est": est,
+            "cmd": cmd,
+            "status": controller_status,
+        }
         t = as_real(t)
         t = t if t is not None and math.isfinite(t) else m.time_s
         if not math.isfinite(t):
@@ -244,37 +254,37 @@ class Supervisor(ConditionChecks, CommandShaping):
             cmd = None
         elif isinstance(cmd, BaseException):
             self._exc_run += 1
-            self._set(t, "controller_error", True, lambda: f"{type(cmd).__name__}: {cmd}")
+            self._set(t, "controller_error", True, why("controller_error", self))
             self._set(
                 t,
                 "controller_repeated_errors",
                 self._exc_run >= s.latch_after,
-                lambda: f"{self._exc_run} controller exceptions in a row",
+                why("controller_repeated_errors", self, self._exc_run),
             )
             cmd = None
         else:
             self._exc_run = 0
             self._set(t, "controller_error", False)
             garbage = not isinstance(cmd, Command) or not cmd.is_finite()
-            self._set(
-                t, "controller_garbage", garbage, lambda: f"controller returned {cmd!r}"[:200]
-            )
+            self._set(t, "controller_garbage", garbage, why("controller_garbage", self))
             if garbage:
                 cmd = None
         self._set(
             t,
             "controller_fallback",
             controller_status not in (0, 3),  # 3: the MPC's own answer, re-solved (not a fallback)
-            lambda: f"controller status {controller_status} (its own fallback)",
+            why("controller_fallback", self),
         )
+        c = as_real(compute_s)  # (the loop's own clock: a number unless a caller errs)
+        compute_s = math.nan if c is None else c
         over = compute_s > s.deadline_s
         self._overrun_run = self._overrun_run + 1 if over else 0
-        self._set(t, "deadline_overrun", over, lambda: f"step took {compute_s * 1e3:.2f} ms")
+        self._set(t, "deadline_overrun", over, why("deadline_overrun", self, compute_s))
         self._set(
             t,
             "deadline_overruns",
             self._overrun_run >= s.overrun_latch,
-            lambda: f"{self._overrun_run} deadline overruns in a row",
+            why("deadline_overruns", self, self._overrun_run),
         )
         reactions = {CONDITIONS[c] for c in self.active}
         self.mode = next((r for r in PRIORITY if r in reactions), "normal")

@@ -39,13 +39,23 @@ _EST_REALS = (
 )
 
 
+#: the largest whole number a sequence, frame id or flags field may hold: 2**53, where a
+#: double still counts every integer (the compiled supervisor keeps them as doubles; no
+#: device's counter comes near it, a 32-bit one wraps at 4.3e9)
+WHOLE_MAX = 2**53
+
+
 def _whole(v: Any) -> int | None:
     if isinstance(v, bool):
         return None
     if isinstance(v, numbers.Integral):
-        return int(v)
-    f = as_real(v)
-    return int(f) if f is not None and math.isfinite(f) and f == int(f) else None
+        w = int(v)
+    else:
+        f = as_real(v)
+        if f is None or not math.isfinite(f) or f != int(f):
+            return None
+        w = int(f)
+    return w if -WHOLE_MAX <= w <= WHOLE_MAX else None
 
 
 def _reals(obj: Any, names: tuple[str, ...], bad: list[str], prefix: str = "") -> dict:
@@ -70,7 +80,7 @@ def sanitize_measurement(m: Measurement) -> tuple[Measurement, list[str]]:
     fix: dict[str, Any] = _reals(m, _MEAS_REALS, bad)
     for name, neutral in _MEAS_WHOLE.items():
         v = getattr(m, name)
-        if type(v) is not int:
+        if type(v) is not int or not -WHOLE_MAX <= v <= WHOLE_MAX:
             w = _whole(v)
             if w is None:
                 bad.append(name)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 from traction.contracts import Command, Estimate, Measurement
+from traction.supervisor.causes import text, why
 from traction.supervisor.settings import INF, SupervisorSettings
 
 
@@ -107,10 +108,7 @@ class CommandShaping:
             t,
             "force_bound",
             changed,
-            lambda: (
-                f"command ({u1:.3f}, {u2:.3f}) mm/s filtered to ({v[0]:.3f}, {v[1]:.3f}): "
-                "the forces at a stop would pass the limits"
-            ),
+            lambda: text("force_bound", self, u1, u2, *v),
         )
         return v
 
@@ -131,9 +129,7 @@ class CommandShaping:
             reach = x + w * lag + w * abs(w) / (2.0 * a)
             if (reach > hi - e and w > 0) or (reach < lo + e and w < 0):
                 guard.append(i)
-        self._set(
-            t, "travel_guard", bool(guard), lambda: f"driver(s) {guard} stopped at travel end"
-        )
+        self._set(t, "travel_guard", bool(guard), why("travel_guard", self, guard))
         if 0 in guard:
             w1 = self._toward((0.0, w2))[0]
         if 1 in guard:
@@ -148,7 +144,7 @@ class CommandShaping:
             t,
             "speed_scaled",
             scale > 1.0,
-            lambda: f"command ({u1:.3f}, {u2:.3f}) mm/s scaled by 1/{scale:.3f}",
+            why("speed_scaled", self, u1, u2, scale),
         )
         v1, v2 = self._filter(t, est, u1 / scale, u2 / scale)
         # the controller is told when the supervisor overrode its command (scaled, filtered,
@@ -162,10 +158,7 @@ class CommandShaping:
             "move_limited",
             # a command on the limit may exceed it by rounding (1 ulp): not a limitation
             abs(w1 - u1) > 1e-9 or abs(w2 - u2) > 1e-9,
-            lambda: (
-                f"change of command limited to {s.a1_max_mm_s2 * self.T:.2f}, "
-                f"{s.a2_max_mm_s2 * self.T:.2f} mm/s per period"
-            ),
+            why("move_limited", self),
         )
         g1, g2 = self._guard(t, m, w1, w2)
         self._overrode = overrode or (g1, g2) != (w1, w2)

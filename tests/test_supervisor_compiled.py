@@ -1,0 +1,276 @@
+"""The compiled supervisor against its Python reference: the same admissions, commands, modes,
+anti-windup flags and events (kinds, times and texts), step by step, in closed loops with the
+faults of the fault study, with garbage from a hypothesis fuzz, and through the reference's
+own behavioural tests (``tests/test_supervisor*.py`` run again on the compiled engine by the
+``supervisor_engine`` fixture in ``tests/conftest.py``)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from traction.contracts import Command, Estimate, Measurement
+from traction.io import SimulatedPlant, preset
+from traction.loop import run_closed_loop
+from traction.rig import RigSpec, assemble
+from traction.settings import override
+from traction.supervisor import NOT_ADMITTED, Supervisor, SupervisorSettings
+from traction.supervisor import compiled as sc
+
+try:
+    sc.library()
+except sc.EngineUnavailable as exc:  # pragma: no cover - a machine without a C compiler
+    pytest.skip(f"the compiled supervisor is not available here: {exc}", allow_module_level=True)
+
+#: commands may differ by an ulp where Python's math.hypot and libm's hypot round apart
+TOL = 1e-12
+
+
+class Twin:
+    """Both engines on every call; the reference's answers go on, any difference fails."""
+
+    def __init__(self, settings=None, period_s=0.01, ks=2.5, kt=0.25) -> None:
+        self.ref = Supervisor(settings, period_s, ks, kt)
+        self.c = sc.CompiledSupervisor(settings, period_s, ks, kt)
+        self.steps = 0
+        self.moving = 0  # steps that sent a command other than zero
+        self.kinds: set[str] = set()
+
+    def __getattr__(self, name):
+        return getattr(self.ref, name)
+
+    def _same_events(self) -> None:
+        a, b = self.ref.events, self.c.events
+        assert [(e.time_s, e.kind, e.message, e.data) for e in a] == [
+            (e.time_s, e.kind, e.message, e.data) for e in b
+        ], f"events differ at step {self.steps}"
+        self.kinds |= {e.kind for e in a}
+
+    def reset(self) -> None:
+        self.ref.reset()
+        self.c.reset()
+
+    def describe(self):
+        return self.ref.describe()
+
+    def admit(self, m) -> bool:
+        a, b = self.ref.admit(m), self.c.admit(m)
+        assert a == b, f"admit differs at step {self.steps}: {a} vs {b}"
+        self._same_events()
+        return a
+
+    def step(self, *args, **kw) -> Command:
+        u = self.ref.step(*args, **kw)
+        v = self.c.step(*args, **kw)
+        self.steps += 1
+        self.moving += u.u1_mm_s != 0.0 or u.u2_mm_s != 0.0
+        assert abs(u.u1_mm_s - v.u1_mm_s) <= TOL and abs(u.u2_mm_s - v.u2_mm_s) <= TOL, (
+            f"step {self.steps}: {u} vs {v}"
+        )
+        assert (self.ref.mode, self.ref.limited) == (self.c.mode, self.c.limited), self.steps
+        assert set(self.ref.active) == set(self.c.active)
+        self._same_events()
+        return u
+
+    @property
+    def mode(self):
+        return self.ref.mode
+
+    @property
+    def limited(self):
+        return self.ref.limited
+
+    def request(self, *args, **kw) -> None:
+        self.ref.request(*args, **kw)
+        self.c.request(*args, **kw)
+        self._same_events()
+
+    def pop_events(self):
+        self._same_events()
+        self.c.pop_events()
+        return self.ref.pop_events()
+
+
+def twin_for(rig) -> Twin:
+    r = rig.supervisor
+    return Twin(r.settings, r.T, r.ks, r.kt)
+
+
+def _rig(controller="pid", seconds=6.0, **plant):
+    s = override(preset("bench"), {"forceps": {"theta_deg": 30.0}, **plant})
+    from traction.reference import traction_profile
+
+    return assemble(
+        RigSpec(s, controller, reference=traction_profile(), duration_s=seconds, seed=3)
+    )
+
+
+@pytest.mark.parametrize("controller", ["pid", "mpc"])
+def test_closed_loops_on_the_bench_agree_step_by_step(controller):
+    rig = _rig(controller, seconds=8.0)
+    tw = twin_for(rig)
+    log = run_closed_loop(
+        rig.plant, rig.estimator, rig.controller, rig.reference, 8.0, seed=3, supervisor=tw
+    )
+    assert tw.steps == len(log["t_s"]) == 800
+    assert tw.moving > 700  # the shaping ran on live commands, not only the checks
+
+
+# the fault study's scenarios on the simulated plant (the serial ones: tests/io)
+FAULTS = [
+    "camera_loss_20pct",
+    "camera_loss_100pct",
+    "gauge_noise_x10",
+    "gauge_stuck",
+    "nan_in_du",
+    "stiffness_doubling",
+    "tissue_slip",
+    "slip_before_pull",
+    "gauge_nan_5pct",
+    "controller_exception",
+    "gauge_drift_+0.3",
+    "camera_drift_+0.1",
+    "camera_frozen_fresh_times",
+    "camera_out_of_order",
+    "device_reset",
+    "time_jump",
+    "injected_command",
+    "controller_max_speed",
+    "controller_garbage",
+]
+
+
+@pytest.mark.parametrize("name", FAULTS)
+def test_fault_scenarios_agree_step_by_step(name):
+    from traction.studies import fault_injection as fi
+
+    tm = fi.timing(True)
+    t_fault = fi.SCENARIOS[name].onset_s[1] if fi.SCENARIOS[name].onset_s else tm["t_fault"]
+    s = override(preset("bench"), {"forceps": {"theta_deg": 30.0}})
+    rig = assemble(
+        RigSpec(
+            s,
+            "pid",
+            reference=fi.reference(True),
+            duration_s=tm["duration"],
+            seed=2,
+            supervisor={"Fg_max_N": fi.FG_MAX_N, "Fp_max_N": fi.FP_MAX_N},
+        )
+    )
+    tw = twin_for(rig)
+    plant = fi.FaultyPlant(SimulatedPlant(rig.settings, seed=2), name, t_fault, 2)
+    ctrl = fi.FaultyController(rig.controller, name, t_fault)
+    run_closed_loop(
+        plant, rig.estimator, ctrl, fi.reference(True), tm["duration"], seed=2, supervisor=tw
+    )
+    assert tw.steps == round(tm["duration"] / rig.settings.period_s)
+    detects = set(fi.SCENARIOS[name].detects)
+    assert detects & tw.kinds or name.startswith("gauge_drift"), (name, tw.kinds)
+
+
+def test_operator_requests_and_a_deadline_agree():
+    tw = Twin(SupervisorSettings(deadline_s=0.002), 0.01)
+    good = Command(1.0, 0.5)
+    for k in range(300):
+        t = 0.01 * k
+        m = Measurement(t, k, 0.3, 0.05, k // 3, t - 0.02, 0.1 * t, 0.05 * t)
+        e = Estimate(t, 0.2, 0.5, 0.1, 0.3, 0.0, 0.0, 0.05, 0.25, 0.0, 0.02, True, "", 0.05 * t)
+        if k == 50:
+            tw.request(t, "operator_pause", True, "pause by test")
+        if k == 80:
+            tw.request(t, "operator_pause", False)
+        if k == 200:
+            tw.request(t, "operator_abort", True)
+        assert tw.admit(m)
+        tw.step(t, m, e, good, 0.003 if 100 <= k < 110 else 0.0)
+    assert {
+        "operator_pause",
+        "operator_pause_cleared",
+        "deadline_overruns",
+        "operator_abort",
+    } <= tw.kinds
+
+
+_garbage = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(min_value=-(2**70), max_value=2**70),
+    st.none(),
+    st.text(max_size=3),
+    st.booleans(),
+    st.just(np.float64(0.5)),
+    st.just(complex(1, 1)),
+)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_garbage_of_any_type_agrees(data):
+    """Measurements, estimates and commands with fields of any type or value, and the
+    admission refusing some: both engines say and send the same."""
+    tw = Twin(SupervisorSettings(), 0.01)
+    n = data.draw(st.integers(5, 40))
+    for k in range(n):
+        t = 0.01 * k
+        fields = dict(
+            time_s=t,
+            seq=k,
+            Fd_N=0.3,
+            ts_mm=0.05,
+            cam_frame_id=k // 3,
+            cam_time_s=t - 0.02,
+            dl_mm=0.1 * t,
+            du_mm=0.05 * t,
+            u1_applied_mm_s=0.0,
+            u2_applied_mm_s=0.0,
+            flags=0,
+        )
+        if data.draw(st.booleans()):
+            key = data.draw(st.sampled_from(sorted(fields)))
+            fields[key] = data.draw(_garbage)
+        m = Measurement(**fields)
+        ef = dict(
+            time_s=t,
+            Fg_N=0.2,
+            Fp_N=0.5,
+            Fs_N=0.1,
+            Fd_N=0.3,
+            dp_mm=0.0,
+            ds_mm=0.0,
+            ts_mm=0.05,
+            kt_N_per_mm=0.25,
+            ct_N_s_per_mm=0.0,
+            camera_age_s=0.02,
+            healthy=True,
+            problem="",
+            du_mm=0.05 * t,
+        )
+        if data.draw(st.booleans()):
+            key = data.draw(st.sampled_from(sorted(ef)))
+            ef[key] = data.draw(_garbage)
+        e = Estimate(**ef)
+        cmd = data.draw(
+            st.one_of(
+                st.builds(Command, st.floats(-50, 50), st.floats(-10, 10)),
+                st.builds(Command, _garbage, _garbage),
+                st.just(RuntimeError("boom")),
+                _garbage,
+            )
+        )
+        admitted = tw.admit(m)
+        tw.step(t, m, e, cmd if admitted else NOT_ADMITTED, data.draw(_garbage), 0, True)
+
+
+def test_whole_numbers_beyond_2_53_are_not_numbers():
+    """A sequence or frame id a double cannot count is garbage to both engines: held."""
+    tw = Twin()
+    for k in range(5):
+        t = 0.01 * k
+        m = Measurement(t, 2**60 + k, 0.3, 0.05, 2**54, t, 0.0, 0.0)
+        e = Estimate(t, 0.2, 0.5, 0.1, 0.3, 0.0, 0.0, 0.05, 0.25, 0.0, 0.0, True, "", 0.0)
+        tw.admit(m)
+        u = tw.step(t, m, e, Command(1.0, 1.0))
+    assert tw.mode == "hold" and "sensor_invalid" in tw.ref.active and math.isfinite(u.u1_mm_s)
