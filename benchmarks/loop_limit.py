@@ -10,7 +10,8 @@ back:
 2. **pid**: traction's real-time runner (``traction.realtime.Pacer``) with the paper's PID on
    the simulated plant at 1 kHz, the traction profile on the wall clock.
 3. **mpc**: the same with the generated MPC step (built here by ``traction.mpc.codegen``,
-   horizon 20 on a 10 ms prediction grid); the step's own time is measured around each C call.
+   horizon 20 on a 10 ms prediction grid); the step's own time is measured in C around each
+   step (``traction_mpc_cycle``'s clock, inside the C cycle that previews, governs and checks).
 4. **serial**: the PID over a pty against the firmware emulator at 1 kHz, the emulator in a
    process of its own (``traction emulate``), the loop yielding the GIL to the serial reader
    (``--no-serial`` skips it).
@@ -41,6 +42,7 @@ import numpy as np
 
 from traction.io import preset
 from traction.mpc.codegen import generate
+from traction.mpc.layout import CY_STEP_S
 from traction.realtime import Pacer, RealtimeSettings
 from traction.reference import traction_profile
 from traction.rig import RigSpec, assemble
@@ -125,16 +127,15 @@ def traction_run(
     rig = assemble(spec)
     steps: list[float] = []
     gen = getattr(rig.controller, "_gen", None)
-    if gen is not None:  # the generated step's own time, around each C call
-        call = gen.call
+    if gen is not None:  # the generated step's own time, measured in C around the step
+        cycle, ctrl = gen.cycle, rig.controller
 
-        def timed() -> int:
-            t0 = time.perf_counter()
-            r = call()
-            steps.append(time.perf_counter() - t0)
+        def timed(at: int) -> int:
+            r = cycle(at)
+            steps.append(ctrl._cyc[CY_STEP_S])
             return r
 
-        gen.call = timed
+        gen.cycle = timed
     pacer = Pacer(RealtimeSettings(rate_hz=1000.0, cpu=cpu))
     with rig.plant:
         rig.run(pacer=pacer, out_dir=log)

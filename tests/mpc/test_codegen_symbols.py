@@ -63,6 +63,7 @@ def test_a_null_fingerprint_or_absurd_sizes_are_codegen_errors(tmp_path, fp):
     stubs = (
         "int traction_mpc_step(const double *i, double *o) { return 0; }\n"
         "void traction_mpc_reset(void) {}\n"
+        "int traction_mpc_cycle(double *i, double *o, double *c) { return 0; }\n"
     )
     fake_build(
         tmp_path / "null",

@@ -8,7 +8,8 @@
 * ``step.c`` and ``traction_mpc_config.h``: one exported call, ``traction_mpc_step(in, out)``,
   that runs the disturbance filter, rebuilds the QP matrices only when the parameters or the
   output weights changed (every step for a nonlinear tissue law), builds the vectors, solves
-  and returns the first move;
+  and returns the first move; and ``traction_mpc_cycle``, the step with the MPC's Python
+  around it in C (the reference's preview for knots, the governor, the first move's check);
 * ``libtraction_mpc.so``, compiled with the system C compiler (``$CC``, default ``cc``);
 * ``manifest.json``: the settings it was built for, the fingerprint (SHA-256 of the CasADi
   graphs, which hold every constant, the C sources and the compiler flags), the compiler and
@@ -91,7 +92,14 @@ COMPILE_TIME = (
     "actuator_tau_s",
 )
 #: the library's exported calls (``step.c``); a library without one of them is refused
-SYMBOLS = ("traction_mpc_hash", "traction_mpc_sizes", "traction_mpc_step", "traction_mpc_reset")
+SYMBOLS = (
+    "traction_mpc_hash",
+    "traction_mpc_sizes",
+    "traction_mpc_step",
+    "traction_mpc_reset",
+    "traction_mpc_cycle",
+)
+
 STATUS_TEXT = {
     0: "solved",
     1: "iteration limit",
@@ -265,6 +273,10 @@ class GeneratedStep:
         fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
         fn.restype = ctypes.c_int
         self._fn = fn
+        cyc = lib.traction_mpc_cycle
+        cyc.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+        cyc.restype = ctypes.c_int
+        self._cycle = cyc
         self.inp = np.zeros(self.n_in)
         self.out = np.zeros(self.n_out)
         self._pin = self.inp.ctypes.data
@@ -367,6 +379,11 @@ class GeneratedStep:
     def call(self) -> int:
         """Run the step on the inputs already in ``inp``; outputs in ``out``."""
         return self._fn(self._pin, self._pout)
+
+    def cycle(self, cyc_address: int) -> int:
+        """The step with the preview, the governor and the first move's check around it
+        (``step.c``'s ``traction_mpc_cycle``), on the buffer at ``cyc_address``."""
+        return self._cycle(self._pin, self._pout, cyc_address)
 
     def result(self) -> StepResult:
         o, N2 = self.out, 2 * self.N

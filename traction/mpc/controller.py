@@ -109,6 +109,7 @@ class MPC(SolverSteps, Controller):
         self._dub = self._ub = None
         self._gov_bounds: tuple[np.ndarray, np.ndarray] | None = None
         self._offsets: np.ndarray | None = None
+        self._cyc_ref = None  # the reference whose knots the C cycle's buffer holds
         #: the solver that runs: "osqp" or "generated" (``solver = "auto"`` resolved)
         self.solver = "osqp"
         choice = s.solver
@@ -230,7 +231,12 @@ class MPC(SolverSteps, Controller):
             self._gov_bounds = (np.array([0.0, -np.inf]), np.array([lim.Fg_max, lim.Fp_max]))
         lo, hi = self._gov_bounds
         governed = np.clip(refs, lo, hi)
-        beyond = bool(np.any(governed != refs))
+        self._governed(bool(np.any(governed != refs)))
+        return governed
+
+    def _governed(self, beyond: bool) -> None:
+        """A preview with a target beyond the limits (or none): the event, once an episode."""
+        lim = self.limits
         if beyond and not self._governing:
             self._events.append(
                 Event(
@@ -243,7 +249,6 @@ class MPC(SolverSteps, Controller):
                 )
             )
         self._governing = beyond
-        return governed
 
     def _du_bounds(self) -> np.ndarray:
         """Move bounds per prediction step (N, 2): the first move is one loop period from the

@@ -10,8 +10,23 @@ import numpy as np
 import osqp
 
 from traction.contracts import Command, Event
+from traction.mpc.layout import (
+    CY_ACCEPT,
+    CY_BEYOND,
+    CY_DT,
+    CY_FGMAX,
+    CY_FPHOLD,
+    CY_FPMAX,
+    CY_GRASP,
+    CY_KNOTS,
+    CY_NKNOTS,
+    CY_STATE,
+    CY_T,
+    CY_TOL,
+    CY_U,
+)
 from traction.mpc.settings import STATUS_OK, STATUS_RESOLVED, STATUS_SOLVER_FALLBACK, MPCSettings
-from traction.reference import Reference
+from traction.reference import PiecewiseLinear, Reference
 
 
 class SolverSteps:
@@ -138,7 +153,11 @@ class SolverSteps:
         return ""
 
     def _call_generated(self, t: float, x0: np.ndarray, y_meas: np.ndarray, ref) -> Command:
-        """The same step by the compiled library: filter, QP data, solve in one C call."""
+        """The same step by the compiled library: filter, QP data, solve in one C call; for
+        a reference of knots (PiecewiseLinear) the preview, the governor and the first move's
+        check too (``traction_mpc_cycle``; the Python below is its reference, and runs for
+        any other reference, or where the step's ``call`` was replaced: a fault injected, a
+        timing probe)."""
         from traction.mpc.codegen import STATUS_TEXT
 
         gen = self._gen
@@ -148,7 +167,10 @@ class SolverSteps:
             gen.set("p", self._p)
             gen.set("L", self.L)
             gen.set("du_bounds", self._du_bounds())
-        refs = self._refs(t, ref)
+        direct = "call" not in gen.__dict__ and math.isfinite(t)
+        cyc = self._cycle_buffer(ref) if direct else None
+        if cyc is None:
+            refs = self._refs(t, ref)
         if self._weights_dirty:
             gen.set("Qw", self.weights().Q)
             self._weights_dirty = False
@@ -157,15 +179,27 @@ class SolverSteps:
         if u_bounds is not self._gen_ub:  # (the unlocked bounds: one read-only array)
             gen.set("u_bounds", u_bounds)
             self._gen_ub = u_bounds if not u_bounds.flags.writeable else None
-        gen.set("x0", x0)
-        gen.set("u_prev", self.u_prev)
-        gen.set("y_meas", y_meas)
         first = self.d_hat is None
-        gen.set("d_prev", np.zeros(2) if first else self.d_hat)
-        gen.set("first", 1.0 if first else 0.0)
-        gen.set("refs", refs)
+        d = (0.0, 0.0) if first else self.d_hat
         gen.set("dp_origins", self.dp_origins)
-        rc = gen.call()
+        if cyc is not None:
+            nx = len(x0)
+            c = self._cyc
+            c[CY_T] = t
+            c[CY_GRASP] = self.mode == "grasp"
+            c[CY_FPHOLD] = self.Fp_hold
+            c[CY_STATE : CY_STATE + nx] = x0
+            c[CY_STATE + nx : CY_STATE + nx + 7] = (*self.u_prev, *y_meas, *d, first)
+            rc = gen.cycle(cyc)
+            self._governed(bool(c[CY_BEYOND]))
+        else:
+            gen.set("x0", x0)
+            gen.set("u_prev", self.u_prev)
+            gen.set("y_meas", y_meas)
+            gen.set("d_prev", np.zeros(2) if first else self.d_hat)
+            gen.set("first", 1.0 if first else 0.0)
+            gen.set("refs", refs)
+            rc = gen.call()
         out = gen.out
         self.d_hat = out[4:6].copy()
         self.iterations = int(out[3])
@@ -174,26 +208,53 @@ class SolverSteps:
             return self._fallback(STATUS_SOLVER_FALLBACK, f"generated QP: {why}")
         N2 = 2 * self.settings.horizon
         z = out[8 + N2 :].copy()
-        return self._accept(
-            t, z, u_bounds[0], du_bounds[0], lambda: out[8 : 8 + N2].reshape(-1, 2).copy()
-        )
+
+        def y_pred():
+            return out[8 : 8 + N2].reshape(-1, 2).copy()
+
+        if cyc is None:
+            return self._accept(t, z, u_bounds[0], du_bounds[0], y_pred)
+        verdict = self._cyc[CY_ACCEPT]
+        if verdict != 0:
+            return self._refused(z, verdict == 1)
+        return self._take(t, z, self._cyc[CY_U : CY_U + 2].copy(), y_pred)
+
+    def _cycle_buffer(self, ref) -> int | None:
+        """The address of the C cycle's buffer for ``ref`` (its knots copied once), or None
+        where the cycle cannot preview it (not PiecewiseLinear)."""
+        if type(ref) is not PiecewiseLinear:
+            return None
+        if self._cyc_ref is not ref:
+            n, s, lim = len(ref.times_s), self.settings, self.limits
+            c = np.zeros(CY_KNOTS + 3 * n)
+            c[CY_FGMAX], c[CY_FPMAX], c[CY_NKNOTS] = lim.Fg_max, lim.Fp_max, n
+            c[CY_DT], c[CY_TOL] = s.dt_pred_s, s.limit_tol
+            c[CY_KNOTS:] = (*ref.times_s, *ref.Fg_N, *ref.Fp_N)
+            self._cyc, self._cyc_ref, self._cyc_at = c, ref, c.ctypes.data
+        return self._cyc_at
 
     def _accept(self, t, z, ub0, du0, y_pred) -> Command:
         """Check a solution's first move against the hard limits and send it, or fall back.
         (Plain floats for the two inputs: this runs in the 1 kHz loop.)"""
         if not np.isfinite(z).all():
-            return self._fallback(STATUS_SOLVER_FALLBACK, "non-finite solution")
+            return self._refused(z, True)
         tol = self.settings.limit_tol
         u = [0.0, 0.0]
         for i in range(2):
             ui, up, b, d = float(z[i]), float(self.u_prev[i]), float(ub0[i]), float(du0[i])
             lo_i, hi_i = max(-b, up - d), min(b, up + d)
             if ui < lo_i - tol or ui > hi_i + tol:
-                return self._fallback(
-                    STATUS_SOLVER_FALLBACK, f"first move {z[:2]} outside the limits"
-                )
+                return self._refused(z, False)
             u[i] = min(max(ui, lo_i), hi_i)  # within solver tolerance of a limit: put it on it
-        u = np.array(u)
+        return self._take(t, z, np.array(u), y_pred)
+
+    def _refused(self, z, not_finite: bool) -> Command:
+        if not_finite:
+            return self._fallback(STATUS_SOLVER_FALLBACK, "non-finite solution")
+        return self._fallback(STATUS_SOLVER_FALLBACK, f"first move {z[:2]} outside the limits")
+
+    def _take(self, t, z, u: np.ndarray, y_pred) -> Command:
+        """Send a checked first move ``u``."""
         if self._in_fallback:
             self._events.append(Event(t, "mpc", "mpc_recovered", "MPC solves again", {}))
             self._in_fallback = False

@@ -2,8 +2,10 @@
  * Generated configuration in traction_mpc_config.h, the QP data (CasADi) in tm_data.c.
  * See traction/mpc/codegen.py for the input and output layouts.
  */
+#define _POSIX_C_SOURCE 199309L /* clock_gettime under -std=c99 */
 #include <string.h>
 #include <math.h>
+#include <time.h>
 
 #include "traction_mpc_config.h"
 #include "tm_data.h"
@@ -149,4 +151,105 @@ TM_EXPORT int traction_mpc_step(const double *in, double *out) {
         out[OUT_YPRED + i] = s;
     }
     return status;
+}
+
+/* ------------------------------------------------------------------------------------
+ * The cycle around the step (traction.mpc.solve's Python path is the reference, kept and
+ * tested against this): the reference's preview on the prediction grid by numpy.interp's
+ * rule for knots (PiecewiseLinear), the grasp mode's held F_p, the governor (targets beyond
+ * the force limits tracked at the limit), the step, and the first move checked against the
+ * hard limits. ``cyc`` (doubles, Python's buffer): see CY_* below; the knots from CY_KNOTS
+ * (times, then F_g*, then F_p*). Returns the step's status, or -2 (nothing run: a time that
+ * is not a number, which the Python path answers).
+ * ------------------------------------------------------------------------------------ */
+#define CY_T 0
+#define CY_GRASP 1
+#define CY_FPHOLD 2
+#define CY_FGMAX 3
+#define CY_FPMAX 4
+#define CY_NKNOTS 5
+#define CY_DT 6
+#define CY_TOL 7
+#define CY_U 8       /* out: the first move, on the limits where within tolerance */
+#define CY_ACCEPT 10 /* out: 0 taken, 1 not finite, 2 outside the limits, -1 not checked */
+#define CY_BEYOND 11 /* out: a target of the preview was beyond the limits */
+#define CY_STEP_S 12 /* out: the step's own time (s), for the benchmarks */
+#define CY_STATE 16  /* x0, u_prev, y_meas, d_prev, first: copied to the step's input */
+#define CY_KNOTS 32
+
+static double pymax(double a, double b) { return b > a ? b : a; }
+static double pymin(double a, double b) { return b < a ? b : a; }
+
+/* numpy.interp for one point, its operations in its order (traction.reference._interp) */
+#if defined(__GNUC__) && !defined(__clang__)
+__attribute__((optimize("fp-contract=off")))
+#endif
+static double interp(double x, int n, const double *xp, const double *fp) {
+#pragma STDC FP_CONTRACT OFF
+    if (x >= xp[n - 1]) return fp[n - 1];
+    if (x < xp[0]) return fp[0];
+    int lo = 0, hi = n - 1; /* the last j with xp[j] <= x */
+    while (hi - lo > 1) {
+        int mid = (lo + hi) / 2;
+        if (xp[mid] <= x) lo = mid;
+        else hi = mid;
+    }
+    int j = lo;
+    if (xp[j] == x) return fp[j];
+    double slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j]);
+    double y = slope * (x - xp[j]) + fp[j];
+    if (isnan(y)) {
+        y = slope * (x - xp[j + 1]) + fp[j + 1];
+        if (isnan(y) && fp[j] == fp[j + 1]) y = fp[j];
+    }
+    return y;
+}
+
+static double seconds(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+TM_EXPORT int traction_mpc_cycle(double *in, double *out, double *cyc) {
+    double t = cyc[CY_T];
+    int n = (int)cyc[CY_NKNOTS], i, beyond = 0;
+    if (!isfinite(t) || n < 1) return -2;
+    const double *xp = cyc + CY_KNOTS, *fg = xp + n, *fp = fg + n;
+    double *refs = in + IN_REFS;
+    for (i = 0; i < TM_N; ++i) {
+        double x = t + cyc[CY_DT] * (double)(i + 1), r[2], lo[2], hi[2];
+        r[0] = interp(x, n, xp, fg);
+        r[1] = cyc[CY_GRASP] != 0.0 ? cyc[CY_FPHOLD] : interp(x, n, xp, fp);
+        lo[0] = 0.0, hi[0] = cyc[CY_FGMAX], lo[1] = -INFINITY, hi[1] = cyc[CY_FPMAX];
+        for (int k = 0; k < 2; ++k) { /* numpy.clip: min(max(x, lo), hi) */
+            double g = r[k] < lo[k] ? lo[k] : r[k];
+            g = g > hi[k] ? hi[k] : g;
+            if (!(g == r[k])) beyond = 1;
+            refs[2 * i + k] = g;
+        }
+    }
+    cyc[CY_BEYOND] = beyond;
+    memcpy(in + IN_X0, cyc + CY_STATE, sizeof(double) * (TM_NX + 7));
+    double t0 = seconds();
+    int rc = traction_mpc_step(in, out);
+    cyc[CY_STEP_S] = seconds() - t0;
+    cyc[CY_ACCEPT] = -1;
+    if (rc != 0) return rc;
+    for (i = 0; i < TM_NZ; ++i)
+        if (!isfinite(out[OUT_Z + i])) {
+            cyc[CY_ACCEPT] = 1;
+            return rc;
+        }
+    for (i = 0; i < 2; ++i) {
+        double ui = out[OUT_Z + i], up = in[IN_UPREV + i], b = in[IN_UB + i], d = in[IN_DUB + i];
+        double lo = pymax(-b, up - d), hi = pymin(b, up + d), tol = cyc[CY_TOL];
+        if (ui < lo - tol || ui > hi + tol) {
+            cyc[CY_ACCEPT] = 2;
+            return rc;
+        }
+        cyc[CY_U + i] = pymin(pymax(ui, lo), hi);
+    }
+    cyc[CY_ACCEPT] = 0;
+    return rc;
 }
