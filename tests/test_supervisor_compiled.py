@@ -26,8 +26,8 @@ try:
 except sc.EngineUnavailable as exc:  # pragma: no cover - a machine without a C compiler
     pytest.skip(f"the compiled supervisor is not available here: {exc}", allow_module_level=True)
 
-#: commands may differ by an ulp where Python's math.hypot and libm's hypot round apart
-TOL = 1e-12
+#: bit for bit (the same operations in the same order, no fused multiply-adds)
+TOL = 0.0
 
 
 class Twin:
@@ -274,3 +274,123 @@ def test_whole_numbers_beyond_2_53_are_not_numbers():
         tw.admit(m)
         u = tw.step(t, m, e, Command(1.0, 1.0))
     assert tw.mode == "hold" and "sensor_invalid" in tw.ref.active and math.isfinite(u.u1_mm_s)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(50, 600))
+def test_random_walks_through_every_condition_agree(seed, n):
+    """Readings on a random walk with excursions past every limit and back (the forces, the
+    spring, the gauge's range, the travel ends), device flags, frames repeated, skipped and
+    out of order, commands past the speed limits, controller statuses and overruns: the
+    conditions start and clear the same in both engines."""
+    rng = np.random.default_rng(seed)
+    s = SupervisorSettings(deadline_s=0.002, Fg_max_N=0.4, Fp_max_N=1.5)
+    tw = Twin(s, 0.01)
+    x = dict(Fd=0.3, dl=0.0, du=0.0, ts=0.1, Fg=0.1, Fp=0.5, Fs=0.2, dp=0.0)
+    fid, u_sent, burst = 0, (0.0, 0.0), 0
+    flag_bits = (1, 8, 16, 32, 64, 256, 1 << 16, 1 << 17)
+    for k in range(n):
+        t = 0.01 * k
+        for key, step in (("Fd", 0.05), ("ts", 0.02), ("Fg", 0.05), ("Fp", 0.2), ("Fs", 0.3)):
+            x[key] += step * rng.standard_normal()
+        x["dl"] += 0.5 * rng.standard_normal()
+        x["du"] += 0.3 * rng.standard_normal()
+        if rng.random() < 0.02:  # an excursion: a limit, a range end, a travel end
+            key = rng.choice(["Fd", "dl", "du", "Fg", "Fp", "Fs"])
+            x[key] = float(rng.choice([-1, 1])) * float(
+                rng.choice([0.5, 2.0, 4.98, 6.0, 14.98, 25.0, 39.98, 41.0])
+            )
+        x["dp"] = x["dl"] + x["ts"]
+        r = rng.random()
+        fid = fid + 1 if r < 0.3 else fid - 2 if r < 0.32 else fid + 5 if r < 0.34 else fid
+        flags = sum(b for b in flag_bits if rng.random() < 0.01)
+        applied = u_sent if rng.random() < 0.97 else (u_sent[0] + 1.0, u_sent[1])
+        m = Measurement(
+            t,
+            k,
+            x["Fd"],
+            x["ts"] if rng.random() > 0.01 else math.nan,
+            fid,
+            t - 0.03 - 0.3 * (rng.random() < 0.02),
+            x["dl"],
+            x["du"],
+            u1_applied_mm_s=applied[0],
+            u2_applied_mm_s=applied[1],
+            flags=flags,
+        )
+        e = Estimate(
+            t,
+            x["Fg"],
+            x["Fp"],
+            x["Fs"],
+            x["Fd"],
+            x["dp"],
+            x["dl"],
+            x["ts"],
+            0.25,
+            0.0,
+            m.camera_age_s,
+            bool(rng.random() > 0.01),
+            "estimate unhealthy",
+            x["du"],
+        )
+        quiet = (k // 150) % 2 == 1  # phases where the logged conditions may clear
+        cmd = Command(float(rng.uniform(-35, 35)), float(rng.uniform(-8, 8)))
+        status = int(rng.choice([0, 0, 0, 1, 3]))
+        burst = 4 if rng.random() < 0.02 else max(burst - 1, 0)  # overruns, a few in a row
+        compute = 0.003 if burst or rng.random() < 0.03 else 0.0005
+        if quiet:
+            cmd, status, compute = Command(0.01, 0.0), 0, 0.0005
+        if tw.admit(m):
+            u = tw.step(t, m, e, cmd, compute, status, bool(rng.random() > 0.05))
+        else:
+            u = tw.step(t, m, e, NOT_ADMITTED, compute, status)
+        u_sent = (u.u1_mm_s, u.u2_mm_s)
+        if rng.random() < 0.01:
+            tw.request(t, "operator_pause", bool(rng.random() < 0.5), "by the walk")
+
+
+def test_the_random_walks_reach_every_condition():
+    """The walks above are not vacuous: over a few of them every condition but the
+    scenario-only ones starts, and the hold conditions clear."""
+    seen: set[str] = set()
+    orig = Twin._same_events
+
+    def record(self):
+        orig(self)
+        seen.update(e.kind for e in self.ref.events)
+
+    Twin._same_events = record
+    try:
+        for seed in range(6):
+            test_random_walks_through_every_condition_agree.hypothesis.inner_test(seed=seed, n=600)
+    finally:
+        Twin._same_events = orig
+    from traction.supervisor.settings import CONDITIONS
+
+    never = set(CONDITIONS) - seen
+    assert never <= {
+        "operator_abort",
+        "grasp_lost",
+        "pull_without_force",
+        "camera_frozen",
+        "gauge_noisy",
+        "gauge_stuck",
+        "sensor_inconsistent",
+        "force_jump",
+        "controller_error",
+        "controller_repeated_errors",
+        "controller_garbage",
+        "time_backwards",
+        "sequence_restart",
+        "time_jump",
+        "camera_stale",
+    }, never
+    cleared = {k[: -len("_cleared")] for k in seen if k.endswith("_cleared")}
+    assert {
+        "Fg_over_limit",
+        "Fp_over_limit",
+        "spring_over_range",
+        "controller_fallback",
+        "deadline_overrun",
+    } <= cleared, cleared

@@ -29,7 +29,7 @@ from traction.supervisor.sanitize import sanitize_estimate, sanitize_measurement
 from traction.supervisor.settings import CONDITIONS, REACTIONS, SupervisorSettings
 
 LIBRARY = "libtraction_supervisor.so"
-CFLAGS = "-O2 -fPIC -shared -std=c99"
+CFLAGS = "-O2 -fPIC -shared -std=c99 -ffp-contract=off"  # (bit for bit: no fused multiply-adds)
 #: the engines :func:`make_supervisor` accepts (``auto``: compiled where it can be built)
 ENGINES = ("auto", "compiled", "python")
 #: SupervisorSettings fields in the order of the C's S_* (then the period, k_s, k_t)

@@ -91,7 +91,7 @@ class CommandShaping:
             ((k, k), Fp_now, s.Fp_max_N),
             ((G * k, G * (k + self.ks)), est.Fg_N, s.Fg_max_N),
         ):
-            norm = math.hypot(*n)
+            norm = math.sqrt(n[0] * n[0] + n[1] * n[1])  # (as the C twin: not hypot's rounding)
             if norm > 0:
                 rho = norm * self._rate_bound(F, (1 - s.filter_margin) * lim, norm, a)
                 rows.append((n, rho))

@@ -7,9 +7,10 @@
  * starts or clears as a record of numbers, from which Python makes the event.
  *
  * Every expression keeps the reference's order of operations, and Python's max/min (the
- * first argument unless a later one is strictly greater/smaller), so the two agree to the
- * last bit where libm agrees with Python's math (exp, log1p, sqrt; math.hypot is Python's
- * own and may differ by an ulp).
+ * first argument unless a later one is strictly greater/smaller), compiled without fused
+ * multiply-adds (-ffp-contract=off), so the two agree to the last bit: libm's exp, log1p and
+ * sqrt are what Python's math calls (the norm is sqrt(a a + b b) in both: Python's own
+ * math.hypot rounds differently from libm's).
  */
 #include <math.h>
 #include <stdlib.h>
@@ -560,7 +561,7 @@ static void filter(Sup *S, double t, const double *in, double u1, double u2, dou
     double F[2] = {Fp_now, Fg}, lim[2] = {s[S_Fp_max], s[S_Fg_max]};
     double lam = 1.0;
     for (int r = 0; r < 2; r++) {
-        double norm = hypot(n[r][0], n[r][1]);
+        double norm = sqrt(n[r][0] * n[r][0] + n[r][1] * n[r][1]);
         if (norm > 0) {
             double rho = norm * rate_bound(S, F[r], (1 - s[S_filter_margin]) * lim[r], norm, a);
             double rate = n[r][0] * u1 + n[r][1] * u2;
