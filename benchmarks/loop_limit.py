@@ -173,12 +173,16 @@ def serial_run(folder: Path, seconds: float, cpu: int, log: Path | None = None) 
                 plant=plant,
             )
             pacer = Pacer(RealtimeSettings(rate_hz=1000.0, cpu=cpu, yield_gil=True))
-            rig.run(pacer=pacer, out_dir=log)
+            runlog = rig.run(pacer=pacer, out_dir=log)
             counters = dict(plant.counters)
+            # what the device said, where it said anything (the counters' "faults")
+            said = [
+                f"{e.time_s:.3f} s: {e.message}" for e in runlog.events if e.kind == "device_fault"
+            ]
     finally:
         emu.terminate()
         emu.wait(timeout=10)
-    return {**timing(pacer), "link": counters}
+    return {**timing(pacer), "link": counters, "device_faults": said}
 
 
 def mpc_settings_for(folder: Path) -> dict:
@@ -253,6 +257,8 @@ def main() -> None:
             f"serial (PID over the pty, emulator in its own process): misses / bare = "
             f"{over(res['serial']['misses_pct'])} (target <= 3); link {res['serial']['link']}"
         )
+        for line in res["serial"]["device_faults"]:
+            print(f"  device fault at {line}")
     print(f"phases p50 (us), pid: {res['pid']['phases_p50_us']}, mpc: {m['phases_p50_us']}")
     if args.json:
         res["bare"]["misses_pct_mean_of_both"] = base

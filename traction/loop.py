@@ -172,6 +172,10 @@ def run_closed_loop(
     )
     rec.taps = list(taps or [])
     every = max(1, round(1.0 / plant.period_s))
+    # a simulation writes its log out in the loop's thread each simulated second (a failed
+    # write then stops it within that second, however fast it runs); a run on the wall clock
+    # leaves it to the writer threads
+    sync = pacer is None and not getattr(plant, "paced", False)
     try:
         meas = plant.reset(seed)
         estimator.reset()
@@ -270,7 +274,7 @@ def run_closed_loop(
             rec.set_last(u1_applied_mm_s=meas.u1_applied_mm_s, u2_applied_mm_s=meas.u2_applied_mm_s)
             rec.add_events(plant.pop_events())
             if (k + 1) % every == 0:
-                rec.flush()
+                rec.flush(wait=sync)
                 if progress is not None:
                     progress(math.nan if n is None else (k + 1) / n)
             if stop is not None and (why := stop()):

@@ -46,6 +46,7 @@ class _BackgroundFile:
         self._f = path.open("w", newline="")
         self._pending: list[str] = []
         self._lock = threading.Lock()
+        self._io = threading.Lock()  # the file's writes: the thread's, or a flush's that waits
         self._wake = threading.Event()
         self._closing = False
         self._error: BaseException | None = None
@@ -59,16 +60,27 @@ class _BackgroundFile:
         with self._lock:
             self._pending.append(text)
 
-    def flush(self) -> None:
-        """Ask the thread to write out now (returns at once)."""
-        self._wake.set()
+    def flush(self, wait: bool = False) -> None:
+        """Ask the thread to write out now (returns at once), or with ``wait`` write out in
+        the caller's thread (an OSError then raises here)."""
+        if not wait:
+            self._wake.set()
+            return
+        if self._error is not None:
+            raise OSError(f"writing {self._f.name} failed: {self._error}") from self._error
+        try:
+            self._drain()
+        except OSError as exc:
+            self._error = exc
+            raise
 
     def _drain(self) -> None:
-        with self._lock:
-            chunk, self._pending = self._pending, []
-        if chunk:
-            self._f.write("".join(chunk))
-        self._f.flush()
+        with self._io:
+            with self._lock:
+                chunk, self._pending = self._pending, []
+            if chunk:
+                self._f.write("".join(chunk))
+            self._f.flush()
 
     def _run(self) -> None:
         try:  # small, frequent chunks: the thread holds the GIL only briefly each time
@@ -187,17 +199,26 @@ class Recorder:
                 fh.write(text)
                 fh.truncate()
 
-    def _flush(self) -> None:
-        self._run.flush()
-        self._ev.flush()
+    def _flush(self, wait: bool = False) -> None:
+        self._run.flush(wait)
+        self._ev.flush(wait)
 
-    def flush(self) -> None:
+    def flush(self, wait: bool = False) -> None:
         """Ask the writer threads to write out now (returns at once; nothing without a
-        folder). The loop calls it every second of the plant's time, so a simulation faster
-        than real time keeps the "at most a second lost" promise in its own time too, and a
-        failed write stops it within about a simulated second."""
-        if self.streaming:
-            self._flush()
+        folder), or with ``wait`` write out in the caller's thread. The loop calls it every
+        second of the plant's time, waiting in a simulation (no wall clock to keep): so a
+        simulation faster than real time keeps the "at most a second lost" promise in its
+        own time too, and a failed write stops it within a simulated second however fast it
+        runs (the writer thread alone may not get the GIL before a 200x run ends). A failed
+        write raises :class:`RunLogWriteError`."""
+        if not self.streaming:
+            return
+        try:
+            self._flush(wait)
+        except OSError as exc:
+            self._failed(exc)
+            self._reported = True
+            raise self.write_error from exc
 
     def _failed(self, exc: Exception) -> None:
         self._data_ok = False
