@@ -148,6 +148,35 @@ def test_a_failing_plant_keeps_the_partial_log():
     assert log.events_of("loop_error")
 
 
+class GarblingPlant(SimulatedPlant):
+    """Readings with fields that are not numbers (a device's garbage decoded as is)."""
+
+    def read(self):
+        m = super().read()
+        if m.time_s >= 0.2:
+            return dataclasses.replace(m, Fd_N="abc", seq=None, cam_time_s=10**400, flags=2.5)
+        return m
+
+
+@pytest.mark.parametrize("stream", [False, True])
+def test_readings_that_are_not_numbers_are_logged_as_nan_and_held(tmp_path, stream):
+    """The log keeps a row for every period whatever the plant put in it (NaN where it put
+    no number), in memory as on disk, and the supervisor holds: never a traceback."""
+    plant = GarblingPlant("bench", seed=0)
+    log = run_closed_loop(
+        plant,
+        PaperEstimator(plant.settings.forceps),
+        make_controller("pid", plant.settings.forceps, 0.01),
+        traction_profile(),
+        0.5,
+        out_dir=tmp_path / "run" if stream else None,
+    )
+    assert len(log) == 50 and log.meta["status"] == "complete"
+    late = log["t_s"] >= 0.21
+    assert np.isnan(log["Fd_N"][late]).all() and np.isnan(log["cam_age_s"][late]).all()
+    assert np.all(log["sup_mode"][late] == 1)  # held: sensor_invalid
+
+
 def test_unhealthy_estimate_holds_still():
     plant = SimulatedPlant("bench", seed=0)
     est = PaperEstimator(plant.settings.forceps).update(

@@ -193,9 +193,13 @@ def run_closed_loop(
                 pacer.wait(k)
             t0 = time.perf_counter()
             wall_ns = time.time_ns()
-            if sup.admit(meas):
-                t = meas.time_s
-                est = estimator.update(meas)
+            admitted = sup.admit(meas)
+            # what the estimator and the log see: the reading with any field that is not a
+            # number made NaN (the supervisor, given the raw one, judges the garbage)
+            clean = sup.sanitized(meas)
+            if admitted:
+                t = clean.time_s
+                est = estimator.update(clean)
                 t_est = time.perf_counter()
                 fg_t, fp_t = reference.at(t)
                 try:
@@ -206,7 +210,7 @@ def run_closed_loop(
                 # a clock the supervisor refuses reaches neither the estimator nor the
                 # controller; the row carries the host's time (the device's is in the event)
                 t = rows_t + plant.period_s
-                est = last_est if last_est is not None else estimator.update(meas)
+                est = last_est if last_est is not None else estimator.update(clean)
                 t_est = time.perf_counter()
                 fg_t, fp_t = reference.at(t)
                 raw = NOT_ADMITTED
@@ -234,22 +238,22 @@ def run_closed_loop(
                     "Fp_target_N": fp_t,
                     "Fg_est_N": est.Fg_N,
                     "Fp_est_N": est.Fp_N,
-                    "Fg_ref_N": meas.Fg_ref_N,
-                    "Fp_ref_N": meas.Fp_ref_N,
+                    "Fg_ref_N": clean.Fg_ref_N,
+                    "Fp_ref_N": clean.Fp_ref_N,
                     "Fg_true_N": tr.Fg_N if tr else NAN,
                     "Fp_true_N": tr.Fp_N if tr else NAN,
-                    "Fd_N": meas.Fd_N,
-                    "ts_mm": meas.ts_mm,
-                    "dl_mm": meas.dl_mm,
-                    "du_mm": meas.du_mm,
+                    "Fd_N": clean.Fd_N,
+                    "ts_mm": clean.ts_mm,
+                    "dl_mm": clean.dl_mm,
+                    "du_mm": clean.du_mm,
                     "u1_mm_s": cmd.u1_mm_s,
                     "u2_mm_s": cmd.u2_mm_s,
                     "u1_applied_mm_s": NAN,
                     "u2_applied_mm_s": NAN,
-                    "seq": meas.seq,
-                    "cam_frame_id": meas.cam_frame_id,
-                    "cam_age_s": meas.camera_age_s,
-                    "flags": meas.flags,
+                    "seq": clean.seq,
+                    "cam_frame_id": clean.cam_frame_id,
+                    "cam_age_s": clean.camera_age_s,
+                    "flags": clean.flags,
                     "est_healthy": float(est.healthy),
                     "Fd_true_N": tr.Fd_N if tr else NAN,
                     "ts_true_mm": tr.ts_mm if tr else NAN,
@@ -271,6 +275,7 @@ def run_closed_loop(
             if pacer is not None:
                 pacer.done(k, t_est, t_ctrl, t_other, time.perf_counter())
             # the device reports the command it executed over [t_k, t_k+1)
+            # (the next cycle's supervisor judges these; the log takes them as numbers)
             rec.set_last(u1_applied_mm_s=meas.u1_applied_mm_s, u2_applied_mm_s=meas.u2_applied_mm_s)
             rec.add_events(plant.pop_events())
             if (k + 1) % every == 0:

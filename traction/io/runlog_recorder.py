@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import threading
 import warnings
+from array import array
 from collections import deque
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -19,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from traction.contracts import as_real
 from traction.io.interface import Event
 from traction.io.runlog_folder import (
     CHECK_COLUMN,
@@ -112,6 +115,18 @@ class _BackgroundFile:
         return self._f.closed
 
 
+def _cell(v: Any, column: str) -> float | int:
+    """A value an in-memory column can hold: a real number as a float (NaN if it is none),
+    the wall clock's column as an int (0 if it is not one)."""
+    if column in INT_COLUMNS:
+        try:
+            return int(v)
+        except (TypeError, ValueError, OverflowError):
+            return 0
+    f = as_real(v)
+    return math.nan if f is None else f
+
+
 class RunLogWriteError(OSError):
     """Writing the run folder failed (disk full, folder gone or read-only, I/O error)."""
 
@@ -157,7 +172,13 @@ class Recorder:
         self._reported = False
         self._finished: RunLog | None = None
         if self.out_dir is None:
-            self._rows: dict[str, list[float]] = {c: [] for c in COLUMNS}
+            # each column a C array of doubles (int64 for the wall clock): a row keeps no
+            # Python objects alive, so a long run's memory grows by 8 bytes a value, not by
+            # a float object each (at 1 kHz that was 1 MB/s of new pages, and a page fault
+            # on a VM can hold the loop up for a millisecond)
+            self._rows: dict[str, array] = {
+                c: array("q" if c in INT_COLUMNS else "d") for c in COLUMNS
+            }
             self.events: list[Event] | deque[Event] = []
             return
         # streaming: the newest row (its applied command comes later), then a bounded tail
@@ -246,8 +267,13 @@ class Recorder:
     def add(self, row: Mapping[str, float]) -> None:
         self.n_rows += 1
         if not self.streaming:
+            rows = self._rows
             for c in COLUMNS:
-                self._rows[c].append(row[c])
+                v = row[c]
+                try:
+                    rows[c].append(v)
+                except (TypeError, OverflowError):  # not a plain number (a plant's garbage)
+                    rows[c].append(_cell(v, c))
             if self.taps and self.n_rows > 1:  # the previous row is complete now
                 prev = [self._rows[c][-2] for c in COLUMNS]
                 for tap in self.taps:
@@ -267,7 +293,10 @@ class Recorder:
         """Fill columns of the newest row known only after the command went out."""
         if not self.streaming:
             for c, v in values.items():
-                self._rows[c][-1] = v
+                try:
+                    self._rows[c][-1] = v
+                except (TypeError, OverflowError):
+                    self._rows[c][-1] = _cell(v, c)
             return
         for c, v in values.items():
             self._pending[_INDEX[c]] = v

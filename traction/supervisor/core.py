@@ -208,6 +208,14 @@ class Supervisor(ConditionChecks, CommandShaping):
         self._t_last, self._seq_last = float(now), m.seq
         return True
 
+    def sanitized(self, m: Measurement) -> Measurement:
+        """``m`` with every numeric field a plain number (NaN, or an int field's neutral
+        value, where it held none): :meth:`admit`'s own copy for the measurement it just
+        saw, else made now. What the estimator and the log take."""
+        if self._admitted is not None and self._admitted[0] is m:
+            return self._admitted[1]
+        return sanitize_measurement(m)[0]
+
     # ---------------------------------------------------------------- the step
     def step(
         self,
