@@ -1,8 +1,8 @@
 """The :class:`Recorder`: a run's rows and events collected, or streamed to its folder.
 
-Streaming, a background thread (:class:`_BackgroundFile`) does the writes so the loop never
-waits on the disk; a failed write is kept and raised once (:class:`RunLogWriteError`), and
-:meth:`Recorder.finish` returns what it can. The folder's format is
+Streaming, a background thread (:class:`~traction.io.runlog_writer.BackgroundFile`) does
+the writes so the loop never waits on the disk; a failed write is kept and raised once
+(:class:`RunLogWriteError`), and :meth:`Recorder.finish` returns what it can. The folder's format is
 :mod:`traction.io.runlog_folder`'s.
 """
 
@@ -11,7 +11,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import threading
 import warnings
 from array import array
 from collections import deque
@@ -35,84 +34,7 @@ from traction.io.runlog_folder import (
     _jsonable,
     _row_fields,
 )
-
-
-class _BackgroundFile:
-    """A text file whose writes happen on a background thread.
-
-    The loop thread only appends strings to a list (no system call, so a disk that stalls
-    the writer - dirty-page throttling can take milliseconds - never stalls the loop); the
-    thread writes them out and flushes them to the OS at least every ``flush_s``.
-    """
-
-    def __init__(self, path: Path, flush_s: float) -> None:
-        self._f = path.open("w", newline="")
-        self._pending: list[str] = []
-        self._lock = threading.Lock()
-        self._io = threading.Lock()  # the file's writes: the thread's, or a flush's that waits
-        self._wake = threading.Event()
-        self._closing = False
-        self._error: BaseException | None = None
-        self.flush_s = flush_s
-        self._thread = threading.Thread(target=self._run, name=f"log-{path.name}", daemon=True)
-        self._thread.start()
-
-    def write(self, text: str) -> None:
-        if self._error is not None:
-            raise OSError(f"writing {self._f.name} failed: {self._error}") from self._error
-        with self._lock:
-            self._pending.append(text)
-
-    def flush(self, wait: bool = False) -> None:
-        """Ask the thread to write out now (returns at once), or with ``wait`` write out in
-        the caller's thread (an OSError then raises here)."""
-        if not wait:
-            self._wake.set()
-            return
-        if self._error is not None:
-            raise OSError(f"writing {self._f.name} failed: {self._error}") from self._error
-        try:
-            self._drain()
-        except OSError as exc:
-            self._error = exc
-            raise
-
-    def _drain(self) -> None:
-        with self._io:
-            with self._lock:
-                chunk, self._pending = self._pending, []
-            if chunk:
-                self._f.write("".join(chunk))
-            self._f.flush()
-
-    def _run(self) -> None:
-        try:  # small, frequent chunks: the thread holds the GIL only briefly each time
-            while not self._closing:
-                self._wake.wait(min(self.flush_s, 0.05))
-                self._wake.clear()
-                self._drain()
-        except BaseException as exc:  # reported to the loop at its next write or close
-            self._error = exc
-
-    def close(self) -> None:
-        self._closing = True
-        self._wake.set()
-        self._thread.join()
-        try:
-            if self._error is None:
-                self._drain()
-        except OSError as exc:
-            self._error = exc
-        try:
-            self._f.close()
-        except OSError as exc:  # its buffer could not be written out
-            self._error = self._error or exc
-        if self._error is not None:
-            raise OSError(f"writing {self._f.name} failed: {self._error}") from self._error
-
-    @property
-    def closed(self) -> bool:
-        return self._f.closed
+from traction.io.runlog_writer import BackgroundFile
 
 
 def _cell(v: Any, column: str) -> float | int:
@@ -187,9 +109,9 @@ class Recorder:
         self.events = deque(maxlen=max(1, tail_events))
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self._write_meta("running")
-        self._run = _BackgroundFile(self.out_dir / "run.csv", flush_s)
+        self._run = BackgroundFile(self.out_dir / "run.csv", flush_s)
         try:
-            self._ev = _BackgroundFile(self.out_dir / "events.csv", flush_s)
+            self._ev = BackgroundFile(self.out_dir / "events.csv", flush_s)
         except BaseException:
             self._run.close()
             raise
