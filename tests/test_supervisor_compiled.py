@@ -394,3 +394,30 @@ def test_the_random_walks_reach_every_condition():
         "controller_fallback",
         "deadline_overrun",
     } <= cleared, cleared
+
+
+def test_without_a_compiler_auto_is_the_reference_and_compiled_a_one_line_error(
+    monkeypatch, tmp_path, caplog
+):
+    monkeypatch.setenv("TRACTION_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", "no-such-cc")
+    monkeypatch.setattr(sc, "_loaded", {})
+    sup = sc.make_supervisor(SupervisorSettings(), 0.01)
+    assert type(sup) is Supervisor and sup.describe()["engine"] == "python"
+    assert "Python engine" in caplog.text and "no-such-cc" in caplog.text
+    with pytest.raises(sc.EngineUnavailable, match="no C compiler"):
+        sc.make_supervisor(engine="compiled")
+    monkeypatch.setenv("TRACTION_SUPERVISOR_ENGINE", "python")
+    assert type(sc.make_supervisor()) is Supervisor
+    with pytest.raises(ValueError, match="engine"):
+        sc.make_supervisor(engine="fast")
+
+
+def test_a_compiled_supervisor_is_not_copied_silently():
+    import copy
+    import pickle
+
+    sup = sc.CompiledSupervisor()
+    for attempt in (lambda: copy.deepcopy(sup), lambda: pickle.dumps(sup)):
+        with pytest.raises(TypeError, match="lives in C"):
+            attempt()
