@@ -185,3 +185,27 @@ def test_the_public_functions_have_numpydoc_sections():
             if f"{section}\n---" not in doc:
                 missing.append(f"{name}: {section}")
     assert missing == []
+
+
+def test_every_c_source_is_package_data():
+    """A C source the package builds at run time ships with it (``pip install .`` copies only
+    the package data listed in pyproject.toml): a missing glob made the installed product
+    fall back to its Python engines."""
+    import fnmatch
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    data = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-data"
+    ]
+    for src in (root / "traction").rglob("*.c"):
+        rel = src.relative_to(root)
+        package = (
+            ".".join(rel.parent.parts[:-1])
+            if rel.parent.name == "csrc"
+            else ".".join(rel.parent.parts)
+        )
+        inside = str(src.relative_to(root / Path(*package.split("."))))
+        globs = data.get(package, [])
+        assert any(fnmatch.fnmatch(inside, g) for g in globs), f"{rel} is not package data"

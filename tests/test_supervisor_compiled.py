@@ -7,6 +7,8 @@ own behavioural tests (``tests/test_supervisor*.py`` run again on the compiled e
 from __future__ import annotations
 
 import math
+import os
+import shutil
 
 import numpy as np
 import pytest
@@ -21,10 +23,8 @@ from traction.settings import override
 from traction.supervisor import NOT_ADMITTED, Supervisor, SupervisorSettings
 from traction.supervisor import compiled as sc
 
-try:
-    sc.library()
-except sc.EngineUnavailable as exc:  # pragma: no cover - a machine without a C compiler
-    pytest.skip(f"the compiled supervisor is not available here: {exc}", allow_module_level=True)
+if shutil.which(os.environ.get("CC", "cc").split()[0]) is None:  # pragma: no cover
+    pytest.skip("no C compiler: the compiled supervisor is not built", allow_module_level=True)
 
 #: bit for bit (the same operations in the same order, no fused multiply-adds)
 TOL = 0.0
@@ -421,3 +421,10 @@ def test_a_compiled_supervisor_is_not_copied_silently():
     for attempt in (lambda: copy.deepcopy(sup), lambda: pickle.dumps(sup)):
         with pytest.raises(TypeError, match="lives in C"):
             attempt()
+
+
+def test_the_installed_package_builds_its_own_supervisor():
+    """Where a compiler is, the installed package (its C source among its data) builds and
+    loads the compiled engine: the default is not the reference by accident."""
+    assert sc.library() is not None
+    assert sc.make_supervisor().describe()["engine"] == "compiled"
