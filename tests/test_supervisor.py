@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from traction.estimation.paper import Estimate
@@ -391,6 +391,7 @@ def test_the_windows_kept_beside_the_readings_are_the_windows_recomputed(reading
     c=st.one_of(st.floats(-1, 6, allow_nan=False), st.just(math.nan)),
     ordered=st.booleans(),
 )
+@example(times=[0.0, 2.5769181827824765e-44], c=1.0, ordered=True)  # one distance once rounded
 def test_the_nearest_period_by_bisection_is_the_scans_answer(times, c, ordered):
     """The cable check's search for the period a frame saw: the first of the nearest, as
     ``min`` with a key gives it, for ordered windows (duplicates too) and any other."""

@@ -347,17 +347,23 @@ class ConditionChecks:
 def _nearest(window, c: float, ordered: bool):
     """``min(window, key=lambda x: abs(x[0] - c))`` (the first of equals), by bisection
     where the window's times are in order (they are, from an admitted clock), else by the
-    scan: a 1 s window at 1 kHz is a thousand entries, searched at every camera frame."""
+    scan: a 1 s window at 1 kHz is a thousand entries, searched at every camera frame.
+
+    In order, the computed distance |t - c| never rises towards c from the left (rounding
+    is monotone), so the entries at the least distance left of c are the last ones before
+    it: the first of them is found by a second bisection. (Different times can be at one
+    distance once rounded: 0 and 2.6e-44 are both 1.0 from 1.0.)"""
     n = len(window)
     if n < 2 or not ordered or not math.isfinite(c):
         return min(window, key=lambda x: abs(x[0] - c))
     j = bisect.bisect_left(window, c, key=_time)
     if j == 0:
         return window[0]
-    left = window[bisect.bisect_left(window, window[j - 1][0], key=_time)]  # first of equals
-    if j == n or abs(left[0] - c) <= abs(window[j][0] - c):
-        return left
-    return window[j]
+    d_left = abs(window[j - 1][0] - c)
+    if j < n and abs(window[j][0] - c) < d_left:
+        return window[j]
+    i = bisect.bisect_left(window, -d_left, 0, j, key=lambda x: -abs(x[0] - c))
+    return window[i]
 
 
 def _time(x) -> float:
