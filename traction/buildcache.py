@@ -13,7 +13,10 @@ import shlex
 import shutil
 import subprocess
 import tempfile
+import threading
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 
 def cache_dir() -> Path:
@@ -110,3 +113,25 @@ def build_library(
         if made and folder.exists() and not any(folder.iterdir()):
             folder.rmdir()  # a failed first build leaves no empty folder behind
     return lib
+
+
+_load_lock = threading.Lock()
+
+
+def load_once(loaded: dict[str, Any], load: Callable[[], Any], error: type[BuildError]) -> Any:
+    """``load()``'s library, loaded on the first call and kept in ``loaded`` (the module's
+    own dict); a failure (``error``, an OSError, a missing symbol's AttributeError) is kept
+    too and raised again at every later call, as ``error``."""
+    with _load_lock:
+        if "lib" in loaded:
+            return loaded["lib"]
+        if "error" in loaded:
+            raise loaded["error"]
+        try:
+            lib = load()
+        except (OSError, AttributeError, error) as exc:
+            err = exc if isinstance(exc, error) else error(str(exc))
+            loaded["error"] = err
+            raise err from None
+        loaded["lib"] = lib
+        return lib

@@ -18,11 +18,10 @@ from __future__ import annotations
 
 import ctypes
 import math
-import threading
 from importlib import resources
 from pathlib import Path
 
-from traction.buildcache import BuildError, build_library, warn_once
+from traction.buildcache import BuildError, build_library, load_once, warn_once
 
 LIBRARY = "libtraction_plant.so"
 CFLAGS = "-O2 -fPIC -shared -std=c99"
@@ -67,39 +66,31 @@ def _build() -> Path:
     )
 
 
-_lock = threading.Lock()
 _loaded: dict[str, object] = {}
 
 
 def library():
     """The loaded library (built on first use); :class:`EngineUnavailable` if it cannot be."""
-    with _lock:
-        if "lib" in _loaded:
-            return _loaded["lib"]
-        if "error" in _loaded:
-            raise _loaded["error"]
-        try:
-            # PyDLL: the call keeps the GIL. A step of a few us gains nothing from letting
-            # it go, and another thread (the log's writer, a serial reader) that takes it then
-            # holds the loop up when the call returns
-            lib = ctypes.PyDLL(str(_build()))
-            np_, ns = ctypes.c_int(), ctypes.c_int()
-            lib.traction_plant_sizes(ctypes.byref(np_), ctypes.byref(ns))
-            if (np_.value, ns.value) != (len(P_NAMES), len(S_NAMES)):
-                raise EngineUnavailable(
-                    f"the plant library's layout ({np_.value}, {ns.value}) is not this "
-                    f"module's ({len(P_NAMES)}, {len(S_NAMES)})"
-                )
-            fn = lib.traction_plant_advance
-            fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
-            fn.argtypes += [ctypes.c_void_p, ctypes.c_void_p]
-            fn.restype = ctypes.c_int
-        except (OSError, AttributeError, EngineUnavailable) as exc:  # (a missing symbol)
-            err = exc if isinstance(exc, EngineUnavailable) else EngineUnavailable(str(exc))
-            _loaded["error"] = err
-            raise err from None
-        _loaded["lib"] = lib
-        return lib
+    return load_once(_loaded, _load, EngineUnavailable)
+
+
+def _load():
+    # PyDLL: the call keeps the GIL. A step of a few us gains nothing from letting it go,
+    # and another thread (the log's writer, a serial reader) that takes it then holds the
+    # loop up when the call returns
+    lib = ctypes.PyDLL(str(_build()))
+    np_, ns = ctypes.c_int(), ctypes.c_int()
+    lib.traction_plant_sizes(ctypes.byref(np_), ctypes.byref(ns))
+    if (np_.value, ns.value) != (len(P_NAMES), len(S_NAMES)):
+        raise EngineUnavailable(
+            f"the plant library's layout ({np_.value}, {ns.value}) is not this "
+            f"module's ({len(P_NAMES)}, {len(S_NAMES)})"
+        )
+    fn = lib.traction_plant_advance
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+    fn.argtypes += [ctypes.c_void_p, ctypes.c_void_p]
+    fn.restype = ctypes.c_int
+    return lib
 
 
 class CompiledStep:

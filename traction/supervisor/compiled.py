@@ -16,16 +16,15 @@ from __future__ import annotations
 
 import ctypes
 import math
-import threading
 import weakref
 from importlib import resources
 from typing import Any
 
-from traction.buildcache import BuildError, build_library, env_asks_for, warn_once
+from traction.buildcache import BuildError, build_library, env_asks_for, load_once, warn_once
 from traction.contracts import Command, Event, Measurement, as_real
 from traction.supervisor.causes import text
 from traction.supervisor.core import NOT_ADMITTED, Supervisor
-from traction.supervisor.sanitize import sanitize_estimate, sanitize_measurement
+from traction.supervisor.sanitize import sanitize_measurement
 from traction.supervisor.settings import CONDITIONS, REACTIONS, SupervisorSettings
 
 LIBRARY = "libtraction_supervisor.so"
@@ -102,52 +101,44 @@ def _source() -> dict[str, str]:
     }
 
 
-_lock = threading.Lock()
 _loaded: dict[str, Any] = {}
 
 
 def library():
     """The loaded library (built on first use); :class:`EngineUnavailable` if it cannot be."""
-    with _lock:
-        if "lib" in _loaded:
-            return _loaded["lib"]
-        if "error" in _loaded:
-            raise _loaded["error"]
-        try:
-            path = build_library(
-                "supervisor", LIBRARY, _source(), CFLAGS, EngineUnavailable, "the supervisor"
-            )
-            lib = ctypes.PyDLL(str(path))  # keeps the GIL (see traction.io.sim_compiled)
-            sizes = [ctypes.c_int() for _ in range(4)]
-            lib.traction_sup_sizes(*map(ctypes.byref, sizes))
-            ncond, nset, nin, rec = (x.value for x in sizes)
-            lib.traction_sup_name.restype = ctypes.c_char_p
-            names = tuple(lib.traction_sup_name(i).decode() for i in range(ncond))
-            if names != NAMES or nset != len(SETTINGS) + 3 or nin != 26 or rec != 10:
-                raise EngineUnavailable(
-                    "the supervisor library's layout is not this module's "
-                    f"({ncond} conditions, {nset} settings, {nin} inputs, records of {rec})"
-                )
-            vp, i, d = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
-            lib.traction_sup_new.restype = vp
-            lib.traction_sup_new.argtypes = [vp, vp]
-            lib.traction_sup_free.argtypes = [vp]
-            lib.traction_sup_reset.argtypes = [vp]
-            lib.traction_sup_admit.argtypes = [vp, d, i, d, d]
-            lib.traction_sup_admit.restype = i
-            lib.traction_sup_request.argtypes = [vp, d, i, i]
-            lib.traction_sup_step.argtypes = [vp, vp, vp]
-            lib.traction_sup_step.restype = i
-            lib.traction_sup_events.argtypes = [vp, vp]
-            lib.traction_sup_events.restype = i
-            lib.traction_sup_state.argtypes = [vp, vp, vp, vp, vp]
-            lib.traction_sup_set_u_prev.argtypes = [vp, d, d]
-        except (OSError, AttributeError, EngineUnavailable) as exc:
-            err = exc if isinstance(exc, EngineUnavailable) else EngineUnavailable(str(exc))
-            _loaded["error"] = err
-            raise err from None
-        _loaded["lib"] = lib
-        return lib
+    return load_once(_loaded, _load, EngineUnavailable)
+
+
+def _load():
+    path = build_library(
+        "supervisor", LIBRARY, _source(), CFLAGS, EngineUnavailable, "the supervisor"
+    )
+    lib = ctypes.PyDLL(str(path))  # keeps the GIL (see traction.io.sim_compiled)
+    sizes = [ctypes.c_int() for _ in range(4)]
+    lib.traction_sup_sizes(*map(ctypes.byref, sizes))
+    ncond, nset, nin, rec = (x.value for x in sizes)
+    lib.traction_sup_name.restype = ctypes.c_char_p
+    names = tuple(lib.traction_sup_name(i).decode() for i in range(ncond))
+    if names != NAMES or nset != len(SETTINGS) + 3 or nin != 26 or rec != 10:
+        raise EngineUnavailable(
+            "the supervisor library's layout is not this module's "
+            f"({ncond} conditions, {nset} settings, {nin} inputs, records of {rec})"
+        )
+    vp, i, d = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+    lib.traction_sup_new.restype = vp
+    lib.traction_sup_new.argtypes = [vp, vp]
+    lib.traction_sup_free.argtypes = [vp]
+    lib.traction_sup_reset.argtypes = [vp]
+    lib.traction_sup_admit.argtypes = [vp, d, i, d, d]
+    lib.traction_sup_admit.restype = i
+    lib.traction_sup_request.argtypes = [vp, d, i, i]
+    lib.traction_sup_step.argtypes = [vp, vp, vp]
+    lib.traction_sup_step.restype = i
+    lib.traction_sup_events.argtypes = [vp, vp]
+    lib.traction_sup_events.restype = i
+    lib.traction_sup_state.argtypes = [vp, vp, vp, vp, vp]
+    lib.traction_sup_set_u_prev.argtypes = [vp, d, d]
+    return lib
 
 
 class CompiledSupervisor(Supervisor):
@@ -302,24 +293,7 @@ class CompiledSupervisor(Supervisor):
     ) -> Command:
         if not self.settings.enabled:
             return cmd if isinstance(cmd, Command) else Command.hold()
-        if self._admitted is not None and self._admitted[0] is m:
-            m, bad_m = self._admitted[1], self._admitted[2]
-        else:
-            m, bad_m = sanitize_measurement(m)
-        self._admitted = None
-        est, bad_e = sanitize_estimate(est)
-        self._garbage = bad_m + bad_e
-        self._why_ctx = {
-            "garbage": self._garbage,
-            "est": est,
-            "cmd": cmd,
-            "status": controller_status,
-        }
-        t = as_real(t)
-        t = t if t is not None and math.isfinite(t) else m.time_s
-        if not math.isfinite(t):
-            t = self.t_admitted
-        self.t_admitted = t
+        t, m, est = self._inputs(t, m, est, cmd, controller_status)
         u1 = u2 = 0.0
         if cmd is NOT_ADMITTED:
             kind = _K_NOT_ADMITTED

@@ -217,25 +217,11 @@ class Supervisor(ConditionChecks, CommandShaping):
         return sanitize_measurement(m)[0]
 
     # ---------------------------------------------------------------- the step
-    def step(
-        self,
-        t: float,
-        m: Measurement,
-        est: Estimate,
-        cmd: Command | BaseException | Any,
-        compute_s: float = 0.0,
-        controller_status: int = 0,
-        pulls_tissue: bool = True,
-    ) -> Command:
-        """The command to send for ``cmd`` (the controller's output, its exception, or
-        ``NOT_ADMITTED`` for a measurement :meth:`admit` refused). ``pulls_tissue`` is False
-        while the controller moves with no tissue load to expect (see ``_check_pull``).
-        Afterwards ``limited`` says whether the supervisor overrode the controller's command
-        (a reaction, speed scaling, the force filter, a travel end; not the move limit alone):
-        the loop tells the controller, for its anti-windup."""
-        s = self.settings
-        if not s.enabled:
-            return cmd if isinstance(cmd, Command) else Command.hold()
+    def _inputs(self, t, m, est, cmd, controller_status) -> tuple[float, Measurement, Estimate]:
+        """The step's inputs as numbers (both engines): the measurement sanitized (admit()'s
+        copy where it is the one admitted), the estimate sanitized, the fields that were not
+        numbers kept for ``sensor_invalid``, what the causes' texts read, and the step's time
+        (the loop's, else the measurement's, else the last one)."""
         if self._admitted is not None and self._admitted[0] is m:
             m, bad_m = self._admitted[1], self._admitted[2]  # admit() sanitized it
         else:
@@ -255,6 +241,28 @@ class Supervisor(ConditionChecks, CommandShaping):
         if not math.isfinite(t):
             t = self.t_admitted
         self.t_admitted = t
+        return t, m, est
+
+    def step(
+        self,
+        t: float,
+        m: Measurement,
+        est: Estimate,
+        cmd: Command | BaseException | Any,
+        compute_s: float = 0.0,
+        controller_status: int = 0,
+        pulls_tissue: bool = True,
+    ) -> Command:
+        """The command to send for ``cmd`` (the controller's output, its exception, or
+        ``NOT_ADMITTED`` for a measurement :meth:`admit` refused). ``pulls_tissue`` is False
+        while the controller moves with no tissue load to expect (see ``_check_pull``).
+        Afterwards ``limited`` says whether the supervisor overrode the controller's command
+        (a reaction, speed scaling, the force filter, a travel end; not the move limit alone):
+        the loop tells the controller, for its anti-windup."""
+        s = self.settings
+        if not s.enabled:
+            return cmd if isinstance(cmd, Command) else Command.hold()
+        t, m, est = self._inputs(t, m, est, cmd, controller_status)
         self._check_inputs(t, m, est)
         self._check_forces(t, est)
         self._check_pull(t, m, est, pulls_tissue)
