@@ -12,6 +12,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from traction.contracts import Event
+from traction.supervisor.settings import CONDITIONS, REACTIONS
+
 _FORMATS: dict[str, Callable[..., str]] = {
     "time_jump": lambda x, first, tl, t: (
         f"device time {t!r}"
@@ -101,3 +104,20 @@ def why(name: str, sup: Any, *values: Any) -> Callable[[], str]:
 
 #: the conditions whose cause has a text of its own (the operator's requests bring theirs)
 FORMATTED = frozenset(_FORMATS)
+
+
+def started(t: float, name: str, cause: str) -> Event:
+    """The event of condition ``name`` starting at ``t`` (its cause and reaction)."""
+    reaction = CONDITIONS[name]
+    return Event(
+        t,
+        "supervisor",
+        name,
+        f"{cause} -> {REACTIONS[reaction]}",
+        {"reaction": reaction, "cause": cause},
+    )
+
+
+def cleared(t: float, name: str, since: float) -> Event:
+    """The event of condition ``name``, on since ``since``, clearing at ``t``."""
+    return Event(t, "supervisor", f"{name}_cleared", f"{name} cleared after {t - since:.3f} s", {})

@@ -22,10 +22,10 @@ from typing import Any
 
 from traction.buildcache import BuildError, build_library, env_asks_for, load_once, warn_once
 from traction.contracts import Command, Event, Measurement, as_real
-from traction.supervisor.causes import text
+from traction.supervisor.causes import cleared, started, text
 from traction.supervisor.core import NOT_ADMITTED, Supervisor
 from traction.supervisor.sanitize import sanitize_measurement
-from traction.supervisor.settings import CONDITIONS, REACTIONS, SupervisorSettings
+from traction.supervisor.settings import CONDITIONS, SupervisorSettings
 
 LIBRARY = "libtraction_supervisor.so"
 CFLAGS = "-O2 -fPIC -shared -std=c99 -ffp-contract=off"  # (bit for bit: no fused multiply-adds)
@@ -231,26 +231,9 @@ class CompiledSupervisor(Supervisor):
                     v = r[4:]
                     dec = _DECODE.get(name)
                     cause = text(name, self, *(dec(v) if dec else v[: _N_VALUES.get(name, 0)]))
-                reaction = CONDITIONS[name]
-                self.events.append(
-                    Event(
-                        t,
-                        "supervisor",
-                        name,
-                        f"{cause} -> {REACTIONS[reaction]}",
-                        {"reaction": reaction, "cause": cause},
-                    )
-                )
+                self.events.append(started(t, name, cause))
             else:
-                self.events.append(
-                    Event(
-                        t,
-                        "supervisor",
-                        f"{name}_cleared",
-                        f"{name} cleared after {t - r[3]:.3f} s",
-                        {},
-                    )
-                )
+                self.events.append(cleared(t, name, r[3]))
 
     # ------------------------------------------------------------- the interface
     def request(self, t: float, name: str, on: bool, cause: str = "") -> None:

@@ -11,14 +11,13 @@ from typing import Any
 
 from traction.contracts import Command, Estimate, Event, Measurement, as_real
 from traction.settings import to_dict
-from traction.supervisor.causes import why
+from traction.supervisor.causes import cleared, started, why
 from traction.supervisor.checks import ConditionChecks
 from traction.supervisor.sanitize import sanitize_estimate, sanitize_measurement
 from traction.supervisor.settings import (
     CONDITIONS,
     INF,
     PRIORITY,
-    REACTIONS,
     SupervisorSettings,
 )
 from traction.supervisor.shaping import CommandShaping
@@ -103,33 +102,15 @@ class Supervisor(ConditionChecks, CommandShaping):
                 if callable(cause):
                     cause = cause()
                 self.active[name] = t
-                reaction = CONDITIONS[name]
-                self.events.append(
-                    Event(
-                        t,
-                        "supervisor",
-                        name,
-                        f"{cause} -> {REACTIONS[reaction]}",
-                        {"reaction": reaction, "cause": cause},
-                    )
-                )
-                if reaction == "stop":
+                self.events.append(started(t, name, cause))
+                if CONDITIONS[name] == "stop":
                     self.latched.add(name)
         elif name in self.active and name not in self.latched:
             # a logged-only condition is one episode while it recurs within a second
             if t - self.last_seen.get(name, t) >= (
                 self.settings.clear_s if CONDITIONS[name] != "log" else 1.0
             ):
-                since = self.active.pop(name)
-                self.events.append(
-                    Event(
-                        t,
-                        "supervisor",
-                        f"{name}_cleared",
-                        f"{name} cleared after {t - since:.3f} s",
-                        {},
-                    )
-                )
+                self.events.append(cleared(t, name, self.active.pop(name)))
 
     #: the conditions an operator sets (:meth:`request`); none of them is a fault
     REQUESTS = ("operator_pause", "operator_abort")
@@ -146,10 +127,7 @@ class Supervisor(ConditionChecks, CommandShaping):
         if on:
             self._set(t, name, True, cause or name)
         elif name in self.active:
-            since = self.active.pop(name)
-            self.events.append(
-                Event(t, "supervisor", f"{name}_cleared", f"{name} cleared after {t - since:.3f} s")
-            )
+            self.events.append(cleared(t, name, self.active.pop(name)))
 
     def admit(self, m: Measurement) -> bool:
         """Check a measurement's clock and sequence before anything uses it: False when it
