@@ -6,6 +6,7 @@ own behavioural tests (``tests/test_supervisor*.py`` run again on the compiled e
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import shutil
@@ -15,6 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.test_supervisor import est, meas
 from traction.contracts import Command, Estimate, Measurement
 from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
@@ -215,39 +217,13 @@ def test_garbage_of_any_type_agrees(data):
     n = data.draw(st.integers(5, 40))
     for k in range(n):
         t = 0.01 * k
-        fields = dict(
-            time_s=t,
-            seq=k,
-            Fd_N=0.3,
-            ts_mm=0.05,
-            cam_frame_id=k // 3,
-            cam_time_s=t - 0.02,
-            dl_mm=0.1 * t,
-            du_mm=0.05 * t,
-            u1_applied_mm_s=0.0,
-            u2_applied_mm_s=0.0,
-            flags=0,
-        )
+        # the reference tests' nominal reading and estimate, one field replaced by garbage
+        fields = dataclasses.asdict(meas(t, seq=k, flags=0))
         if data.draw(st.booleans()):
             key = data.draw(st.sampled_from(sorted(fields)))
             fields[key] = data.draw(_garbage)
         m = Measurement(**fields)
-        ef = dict(
-            time_s=t,
-            Fg_N=0.2,
-            Fp_N=0.5,
-            Fs_N=0.1,
-            Fd_N=0.3,
-            dp_mm=0.0,
-            ds_mm=0.0,
-            ts_mm=0.05,
-            kt_N_per_mm=0.25,
-            ct_N_s_per_mm=0.0,
-            camera_age_s=0.02,
-            healthy=True,
-            problem="",
-            du_mm=0.05 * t,
-        )
+        ef = dataclasses.asdict(est(t, problem=""))
         if data.draw(st.booleans()):
             key = data.draw(st.sampled_from(sorted(ef)))
             ef[key] = data.draw(_garbage)
