@@ -404,3 +404,52 @@ def test_the_installed_package_builds_its_own_supervisor():
     loads the compiled engine: the default is not the reference by accident."""
     assert sc.library() is not None
     assert sc.make_supervisor().describe()["engine"] == "compiled"
+
+
+def test_a_clock_standing_still_keeps_the_windows_bounded_in_both_engines():
+    """A device that keeps sending one time stamp (a frozen clock is admitted: it does not go
+    back): the time windows stop at twice their span in periods, the same in both engines,
+    instead of growing (and slowing each step) for as long as it lasts."""
+    tw = Twin(SupervisorSettings(), 0.001)
+    for k in range(5000):
+        m = meas(1.0, seq=k, cam_frame_id=k // 33)
+        assert tw.admit(m)
+        tw.step(1.0, m, est(1.0), Command(0.5, 0.1))
+    ref = tw.ref
+    cap = ref._window_cap(1.0)
+    assert cap == 2016 and len(ref._uf) == cap and len(ref._pull) == cap
+    assert len(ref._sent) == ref._window_cap(0.1) and len(ref._hist) == ref._window_cap(0.1)
+
+
+def test_sums_are_left_to_right_whatever_pythons_sum_does():
+    """Python 3.12's sum of floats compensates its rounding; the C adds left to right, and so
+    does the reference (a review found the cable check stopping in one engine only on 3.12)."""
+    from traction.supervisor.checks import _plain_sum
+
+    assert _plain_sum([1e16, 1.0, -1e16]) == 0.0  # (math.fsum and 3.12's sum: 1.0)
+    tw = Twin(SupervisorSettings(), 0.01)
+    for k in range(160):
+        t = 0.01 * k
+        fid = k // 3
+        ts = (-1e16, -1.0, 1e16, 0.0, 0.0)[fid - 1] if 1 <= fid <= 5 else 0.3
+        m = meas(t, cam_frame_id=fid, cam_time_s=t - 0.01, ts_mm=ts, Fd_N=1.0)
+        tw.admit(m)
+        tw.step(t, m, est(t), Command(0.0, 0.0))
+
+
+@pytest.mark.parametrize(
+    "u",
+    [np.float32(30.1), np.float16(1.3), np.int64(3), 7, True],
+)
+def test_commands_of_other_number_types_are_doubles_to_both(u):
+    """A controller of one's own returning numpy scalars, ints or a Fraction: both engines
+    compute in doubles and say the same (the reference computed in float16 before)."""
+    from fractions import Fraction
+
+    for value in (u, Fraction(40), Fraction(1, 3)):
+        tw = Twin(SupervisorSettings(), 0.01)
+        for k in range(30):
+            t = 0.01 * k
+            m = meas(t)
+            tw.admit(m)
+            tw.step(t, m, est(t), Command(value, value))

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import bisect
 import math
-import operator
 
 from traction.contracts import Estimate, Flags, Measurement
 from traction.supervisor.causes import text, why
@@ -115,7 +114,7 @@ class ConditionChecks:
         # read above it once in a few thousand windows (a hypothesis test found one)
         if len(f) >= 30:
             d2 = self._d2
-            rms = math.sqrt(sum(map(operator.mul, d2, d2)) / len(d2) / 6.0)  # white noise std
+            rms = math.sqrt(_plain_sum(x * x for x in d2) / len(d2) / 6.0)  # white noise std
             self._set(
                 t,
                 "gauge_noisy",
@@ -242,7 +241,7 @@ class ConditionChecks:
         ):
             # while F_d stays put (a compliance known only roughly then cancels)
             r = [x for _, x, _ in self._cable]
-            moved = sum(r[-5:]) / 5 - sum(r[:5]) / 5
+            moved = _plain_sum(r[-5:]) / 5 - _plain_sum(r[:5]) / 5
         self._set(
             t,
             "sensor_inconsistent",
@@ -368,6 +367,15 @@ def _nearest(window, c: float, ordered: bool):
 
 def _time(x) -> float:
     return x[0]
+
+
+def _plain_sum(values) -> float:
+    """Left to right in doubles, as the C twin adds (and as ``sum`` did before Python 3.12,
+    whose ``sum`` of floats compensates its rounding)."""
+    total = 0.0
+    for v in values:
+        total += v
+    return total
 
 
 def _same_time(a: float, b: float) -> bool:

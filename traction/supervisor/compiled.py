@@ -23,7 +23,7 @@ from typing import Any
 from traction.buildcache import BuildError, build_library, env_asks_for, load_once, warn_once
 from traction.contracts import Command, Event, Measurement, as_real
 from traction.supervisor.causes import cleared, started, text
-from traction.supervisor.core import NOT_ADMITTED, Supervisor
+from traction.supervisor.core import NOT_ADMITTED, Supervisor, checked_model
 from traction.supervisor.sanitize import sanitize_measurement
 from traction.supervisor.settings import CONDITIONS, SupervisorSettings
 
@@ -157,7 +157,8 @@ class CompiledSupervisor(Supervisor):
     ) -> None:
         self._lib = lib = library()
         s = settings or SupervisorSettings()
-        vals = [float(getattr(s, n)) for n in SETTINGS] + [period_s, ks_N_per_mm, kt_N_per_mm]
+        vals = [float(getattr(s, n)) for n in SETTINGS]
+        vals += checked_model(period_s, ks_N_per_mm, kt_N_per_mm)
         cset = (ctypes.c_double * len(vals))(*vals)
         react = (ctypes.c_int * len(NAMES))(*(_CODE[CONDITIONS[n]] for n in NAMES))
         ctx = lib.traction_sup_new(ctypes.addressof(cset), ctypes.addressof(react))
@@ -237,12 +238,11 @@ class CompiledSupervisor(Supervisor):
 
     # ------------------------------------------------------------- the interface
     def request(self, t: float, name: str, on: bool, cause: str = "") -> None:
-        if name not in self.REQUESTS:
-            raise ValueError(f"{name!r} is not an operator request; known: {self.REQUESTS}")
+        t = self._request_time(t, name)
         if on and name == "operator_abort":
             self.letting_go = True
         self._request_cause = cause
-        self._lib.traction_sup_request(self._ctx, float(t), NAMES.index(name), int(bool(on)))
+        self._lib.traction_sup_request(self._ctx, t, NAMES.index(name), int(bool(on)))
         self._drain()
 
     def admit(self, m: Measurement) -> bool:

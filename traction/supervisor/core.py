@@ -26,6 +26,24 @@ from traction.supervisor.shaping import CommandShaping
 NOT_ADMITTED = object()
 
 
+def checked_model(period_s: Any, ks: Any, kt: Any) -> tuple[float, float, float]:
+    """The supervisor's period (> 0), spring stiffness (> 0) and tissue stiffness (>= 0) as
+    floats, or a ValueError naming the one that is not such a number."""
+    out = []
+    for name, v, strict in (
+        ("period_s", period_s, True),
+        ("ks_N_per_mm", ks, True),
+        ("kt_N_per_mm", kt, False),
+    ):
+        f = as_real(v)
+        if f is None or not math.isfinite(f) or f < 0 or (strict and f == 0):
+            raise ValueError(
+                f"Supervisor {name} = {v!r}: expected a finite number {'>' if strict else '>='} 0"
+            )
+        out.append(f)
+    return out[0], out[1], out[2]
+
+
 class Supervisor(ConditionChecks, CommandShaping):
     """See :mod:`traction.supervisor`. ``step`` returns the command to send."""
 
@@ -37,8 +55,7 @@ class Supervisor(ConditionChecks, CommandShaping):
         kt_N_per_mm: float = 0.25,
     ) -> None:
         self.settings = settings or SupervisorSettings()
-        self.T = period_s
-        self.ks, self.kt = ks_N_per_mm, kt_N_per_mm
+        self.T, self.ks, self.kt = checked_model(period_s, ks_N_per_mm, kt_N_per_mm)
         self.reset()
 
     def reset(self) -> None:
@@ -58,21 +75,28 @@ class Supervisor(ConditionChecks, CommandShaping):
         self._fd = deque(maxlen=50)
         self._d2: deque[float] = deque(maxlen=48)  # the gauge's second differences over _fd
         self._frames_frac: float | None = None  # missing frames over _frames (None: stale)
-        self._gaps: deque[float] = deque()
-        self._hist: deque[tuple[float, float, float]] = deque()  # (t, F_p, d_p)
+        # the time windows, each bounded at twice its span in periods (never reached while
+        # the clock advances; a device clock standing still must not grow them for ever)
+        cap = self._window_cap
+        self._gaps: deque[float] = deque(maxlen=cap(1.0))
+        self._hist: deque[tuple[float, float, float]] = deque(maxlen=cap(0.1))  # (t, F_p, d_p)
         self._collapse_since: float | None = None  # since when F_p has looked collapsed
         self._t_last: float | None = None  # the last admitted measurement's time and seq
         self._seq_last: int | None = None
         self._ahead: list[float] = []  # times of consecutive frames ahead of the clock
         # recent commands (time, u1, u2), the resting state first: a device reports the
         # command it executes with the link's latency
-        self._sent: deque[tuple[float, float, float]] = deque([(-INF, 0.0, 0.0)])
+        self._sent: deque[tuple[float, float, float]] = deque(
+            [(-INF, 0.0, 0.0)], maxlen=cap(self.settings.command_window_s)
+        )
         self._cam_key: tuple[int, float] | None = None  # (frame id, capture time)
         self._cam_odd = 0  # frames whose capture time moved without the id, or the reverse
-        self._uf: deque[tuple[float, float, float]] = deque()  # (t, d_u, F_d) for the cable
+        self._uf: deque[tuple[float, float, float]] = deque(maxlen=cap(1.0))  # (t, d_u, F_d)
         self._uf_ordered = True  # its times never went back (the nearest by bisection)
-        self._cable: deque[tuple[float, float, float]] = deque()  # (capture time, r, F_d)
-        self._pull: deque[tuple[float, float, float]] = deque()  # (t, x, F_p)
+        self._cable: deque[tuple[float, float, float]] = deque(
+            maxlen=cap(self.settings.cable_window_s)
+        )  # (capture time, r, F_d)
+        self._pull: deque[tuple[float, float, float]] = deque(maxlen=cap(1.0))  # (t, x, F_p)
         self._k_obs = 0.0  # observed tangent stiffness dF_p/dx while pulling
         self.limited = False  # the last command was overridden (see step)
         self.letting_go = False  # the operator aborted: the grasp released on purpose
@@ -84,6 +108,11 @@ class Supervisor(ConditionChecks, CommandShaping):
 
     #: where its per-cycle work runs (:mod:`traction.supervisor.compiled`: "compiled")
     engine = "python"
+
+    def _window_cap(self, span_s: float) -> int:
+        """The most entries a window of ``span_s`` keeps: twice its periods, and 16 (the C
+        twin bounds its windows alike)."""
+        return int(min(2 * span_s / self.T, 1e8)) + 16
 
     def describe(self) -> dict[str, Any]:
         return {"supervisor": to_dict(self.settings), "engine": self.engine}
@@ -120,14 +149,22 @@ class Supervisor(ConditionChecks, CommandShaping):
         (hold still) or ``operator_abort`` (release). On until called with ``on=False``,
         which clears it at once (no ``clear_s``: the operator has decided). From an abort on,
         the tissue leaving the jaws is no lost grasp (:attr:`letting_go`, for the run)."""
-        if name not in self.REQUESTS:
-            raise ValueError(f"{name!r} is not an operator request; known: {self.REQUESTS}")
+        t = self._request_time(t, name)
         if on and name == "operator_abort":
             self.letting_go = True
         if on:
             self._set(t, name, True, cause or name)
         elif name in self.active:
             self.events.append(cleared(t, name, self.active.pop(name)))
+
+    def _request_time(self, t, name: str) -> float:
+        """A request's name and time checked (both engines): a ValueError naming the bad one."""
+        if name not in self.REQUESTS:
+            raise ValueError(f"{name!r} is not an operator request; known: {self.REQUESTS}")
+        f = as_real(t)
+        if f is None or not math.isfinite(f):
+            raise ValueError(f"operator request {name!r} at t = {t!r}: expected a finite time")
+        return f
 
     def admit(self, m: Measurement) -> bool:
         """Check a measurement's clock and sequence before anything uses it: False when it

@@ -60,7 +60,9 @@ class CommandShaping:
         b = self.settings.stiffening_per_mm
         d = math.log1p(b * room / gain) / b if b > 0 else room / gain
         lag = self.T + self.settings.stop_lag_s
-        return a * (-lag + math.sqrt(lag * lag + 2.0 * d / a))
+        # (never below 0: sqrt(lag * lag) may round an ulp under lag, and a rate of 0 would
+        # then be divided by)
+        return max(0.0, a * (-lag + math.sqrt(lag * lag + 2.0 * d / a)))
 
     def _filter(self, t: float, est: Estimate, u1: float, u2: float) -> tuple[float, float]:
         """The safety filter: the controller's command scaled (both drivers by one factor, so
@@ -138,7 +140,8 @@ class CommandShaping:
 
     def _shape(self, t: float, m: Measurement, est: Estimate, cmd: Command) -> tuple[float, float]:
         s = self.settings
-        u1, u2 = cmd.u1_mm_s, cmd.u2_mm_s
+        # as doubles (a float32 or a Fraction computes otherwise; the C twin takes doubles)
+        u1, u2 = float(cmd.u1_mm_s), float(cmd.u2_mm_s)
         scale = max(abs(u1) / s.v1_max_mm_s, abs(u2) / s.v2_max_mm_s, 1.0)
         self._set(
             t,

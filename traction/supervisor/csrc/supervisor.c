@@ -117,10 +117,11 @@ typedef struct {
     double since[NCOND], last_seen[NCOND];
     /* state */
     double u_prev[2];
-    int exc_run, overrun_run;
+    long long exc_run, overrun_run;
     int has_prev;
     double prev_id, prev_ts, prev_Fd;
-    int same_ts, same_fd, moved_same;
+    long long same_ts, same_fd;
+    int moved_same;
     Ring frames, fd, d2, gaps, hist, sent, uf, cable, pull, ahead;
     int frac_valid;
     double frac;
@@ -128,7 +129,8 @@ typedef struct {
     double collapse_since;
     int has_t_last;
     double t_last;
-    int has_key, cam_odd;
+    int has_key;
+    long long cam_odd;
     double key_id, key_t;
     double k_obs;
     int limited, letting_go, mode, overrode, oom;
@@ -210,16 +212,21 @@ void traction_sup_free(Sup *S) {
     free(S);
 }
 
+static int cap(const Sup *S, double span) { return (int)pymin(2 * span / S->s[S_T], 1e8) + 16; }
+
 Sup *traction_sup_new(const double *settings, const int *reactions) {
     Sup *S = (Sup *)calloc(1, sizeof(Sup));
     if (!S) return NULL;
     memcpy(S->s, settings, sizeof(S->s));
     memcpy(S->reaction, reactions, sizeof(S->reaction));
+    /* the time windows bounded at twice their span in periods (Supervisor._window_cap) */
+    int c1 = cap(S, 1.0), c01 = cap(S, 0.1), cw = cap(S, S->s[S_command_window]);
+    int cc = cap(S, S->s[S_cable_window]);
     int ok = ring_init(&S->frames, 2, 128, 128) && ring_init(&S->fd, 1, 50, 50) &&
-             ring_init(&S->d2, 1, 48, 48) && ring_init(&S->gaps, 1, 64, 0) &&
-             ring_init(&S->hist, 3, 256, 0) && ring_init(&S->sent, 3, 256, 0) &&
-             ring_init(&S->uf, 3, 2048, 0) && ring_init(&S->cable, 3, 256, 0) &&
-             ring_init(&S->pull, 3, 2048, 0) && ring_init(&S->ahead, 1, 8, 0);
+             ring_init(&S->d2, 1, 48, 48) && ring_init(&S->gaps, 1, 64, c1) &&
+             ring_init(&S->hist, 3, 256, c01) && ring_init(&S->sent, 3, 256, cw) &&
+             ring_init(&S->uf, 3, 2048, c1) && ring_init(&S->cable, 3, 256, cc) &&
+             ring_init(&S->pull, 3, 2048, c1) && ring_init(&S->ahead, 1, 8, 0);
     if (!ok) {
         traction_sup_free(S);
         return NULL;
@@ -538,7 +545,7 @@ static double rate_bound(Sup *S, double F, double F_lim, double gain, double a) 
     double b = S->s[S_stiffening];
     double d = b > 0 ? log1p(b * room / gain) / b : room / gain;
     double lag = S->s[S_T] + S->s[S_stop_lag];
-    return a * (-lag + sqrt(lag * lag + 2.0 * d / a));
+    return pymax(0.0, a * (-lag + sqrt(lag * lag + 2.0 * d / a)));
 }
 
 static void filter(Sup *S, double t, const double *in, double u1, double u2, double *v1,
