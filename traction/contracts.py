@@ -104,10 +104,7 @@ class Command:
     def is_finite(self) -> bool:
         """Both velocities finite real numbers (an array, a string, a complex, a bool or an
         int too large for a float is not: never an exception)."""
-        a, b = self.u1_mm_s, self.u2_mm_s
-        if type(a) is float and type(b) is float:  # (the 1 kHz loop's case, asked 3x a cycle)
-            return math.isfinite(a) and math.isfinite(b)
-        return _finite_real(a) and _finite_real(b)
+        return _finite_real(self.u1_mm_s) and _finite_real(self.u2_mm_s)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -77,7 +77,7 @@ class BacklashInverse(Wrapper):
         cmd = self.inner(t, est, ref)
         motors = (est.ds_mm, est.du_mm)
         v = [cmd.u1_mm_s, cmd.u2_mm_s]
-        if not (_all_finite_floats(*v, *motors) or all(_finite_real(x) for x in (*v, *motors))):
+        if not all(map(_finite_real, (*v, *motors))):
             # garbage, NaN or no encoder: the supervisor's to judge, untouched; the output
             # reconstruction restarts from the next good encoder reading
             self.y = [None, None]
@@ -113,17 +113,3 @@ class BacklashInverse(Wrapper):
         d = dict(self.inner.describe())
         d["backlash_inverse_mm"] = list(self.b)
         return d
-
-
-def _all_finite_floats(a, b, c, d) -> bool:
-    """All four plain finite floats (the loop's case; anything else asks _finite_real)."""
-    return (
-        type(a) is float
-        and type(b) is float
-        and type(c) is float
-        and type(d) is float
-        and math.isfinite(a)
-        and math.isfinite(b)
-        and math.isfinite(c)
-        and math.isfinite(d)
-    )

@@ -96,8 +96,7 @@ class Recorder:
         if self.out_dir is None:
             # each column a C array of doubles (int64 for the wall clock): a row keeps no
             # Python objects alive, so a long run's memory grows by 8 bytes a value, not by
-            # a float object each (at 1 kHz that was 1 MB/s of new pages, and a page fault
-            # on a VM can hold the loop up for a millisecond)
+            # a float object each (at 1 kHz, 1 MB/s of new memory)
             self._rows: dict[str, array] = {
                 c: array("q" if c in INT_COLUMNS else "d") for c in COLUMNS
             }

@@ -196,8 +196,8 @@ class SolverSteps:
             gen.set("x0", x0)
             gen.set("u_prev", self.u_prev)
             gen.set("y_meas", y_meas)
-            gen.set("d_prev", np.zeros(2) if first else self.d_hat)
-            gen.set("first", 1.0 if first else 0.0)
+            gen.set("d_prev", d)
+            gen.set("first", float(first))
             gen.set("refs", refs)
             rc = gen.call()
         out = gen.out

@@ -23,7 +23,7 @@ from typing import Any
 from traction.buildcache import BuildError, build_library, env_asks_for, load_once, warn_once
 from traction.contracts import Command, Event, Measurement, as_real
 from traction.supervisor.causes import cleared, started, text
-from traction.supervisor.core import NOT_ADMITTED, Supervisor, checked_model
+from traction.supervisor.core import NOT_ADMITTED, Supervisor
 from traction.supervisor.sanitize import sanitize_measurement
 from traction.supervisor.settings import CONDITIONS, SupervisorSettings
 
@@ -42,6 +42,9 @@ SETTINGS = (
     "force_filter stiffening_per_mm filter_margin stop_lag_s"
 ).split()
 NAMES = tuple(CONDITIONS)
+#: the step's inputs (``supervisor.c``'s I_*), an event record's doubles, the records a
+#: drain holds: the C reports them and the loader checks
+N_IN, REC, MAX_EVENTS = 26, 10, 256
 MODES = ("normal", "hold", "backoff", "release", "stop")  # MODE_CODES' order
 _CODE = {"log": 0, "hold": 1, "backoff": 2, "release": 3, "stop": 4}
 _K_COMMAND, _K_EXCEPTION, _K_GARBAGE, _K_NOT_ADMITTED = 0, 1, 2, 3
@@ -115,11 +118,11 @@ def _load():
     )
     lib = ctypes.PyDLL(str(path))  # keeps the GIL (see traction.io.sim_compiled)
     sizes = [ctypes.c_int() for _ in range(4)]
-    lib.traction_sup_sizes(*map(ctypes.byref, sizes))
+    max_events = lib.traction_sup_sizes(*map(ctypes.byref, sizes))
     ncond, nset, nin, rec = (x.value for x in sizes)
     lib.traction_sup_name.restype = ctypes.c_char_p
     names = tuple(lib.traction_sup_name(i).decode() for i in range(ncond))
-    if names != NAMES or nset != len(SETTINGS) + 3 or nin != 26 or rec != 10:
+    if (names, nset, nin, rec, max_events) != (NAMES, len(SETTINGS) + 3, N_IN, REC, MAX_EVENTS):
         raise EngineUnavailable(
             "the supervisor library's layout is not this module's "
             f"({ncond} conditions, {nset} settings, {nin} inputs, records of {rec})"
@@ -148,17 +151,10 @@ class CompiledSupervisor(Supervisor):
 
     engine = "compiled"
 
-    def __init__(
-        self,
-        settings: SupervisorSettings | None = None,
-        period_s: float = 0.01,
-        ks_N_per_mm: float = 2.5,
-        kt_N_per_mm: float = 0.25,
-    ) -> None:
+    def _prepare(self) -> None:
+        """The C state, for the settings, period and stiffnesses Supervisor.__init__ checked."""
         self._lib = lib = library()
-        s = settings or SupervisorSettings()
-        vals = [float(getattr(s, n)) for n in SETTINGS]
-        vals += checked_model(period_s, ks_N_per_mm, kt_N_per_mm)
+        vals = [float(getattr(self.settings, n)) for n in SETTINGS] + [self.T, self.ks, self.kt]
         cset = (ctypes.c_double * len(vals))(*vals)
         react = (ctypes.c_int * len(NAMES))(*(_CODE[CONDITIONS[n]] for n in NAMES))
         ctx = lib.traction_sup_new(ctypes.addressof(cset), ctypes.addressof(react))
@@ -166,13 +162,12 @@ class CompiledSupervisor(Supervisor):
             raise MemoryError("the compiled supervisor could not allocate its state")
         self._ctx = ctx
         self._free = weakref.finalize(self, lib.traction_sup_free, ctx)
-        self._in = (ctypes.c_double * 26)()
+        self._in = (ctypes.c_double * N_IN)()
         self._out = (ctypes.c_double * 6)()
-        self._evbuf = (ctypes.c_double * (256 * 10))()
+        self._evbuf = (ctypes.c_double * (MAX_EVENTS * REC))()
         self._step_fn = lib.traction_sup_step
         self._args = (ctx, ctypes.addressof(self._in), ctypes.addressof(self._out))
         self._request_cause = ""
-        super().__init__(s, period_s, ks_N_per_mm, kt_N_per_mm)
 
     def __reduce__(self):
         raise TypeError(
@@ -223,7 +218,7 @@ class CompiledSupervisor(Supervisor):
         n = self._lib.traction_sup_events(self._ctx, self._evbuf)
         b = self._evbuf
         for j in range(n):
-            r = b[10 * j : 10 * j + 10]
+            r = b[REC * j : REC * (j + 1)]
             name, t = NAMES[int(r[1])], r[2]
             if r[0] == 0:
                 if name in self.REQUESTS:

@@ -56,7 +56,11 @@ class Supervisor(ConditionChecks, CommandShaping):
     ) -> None:
         self.settings = settings or SupervisorSettings()
         self.T, self.ks, self.kt = checked_model(period_s, ks_N_per_mm, kt_N_per_mm)
+        self._prepare()
         self.reset()
+
+    def _prepare(self) -> None:
+        """Anything an engine makes once from the settings (the compiled one: its C state)."""
 
     def reset(self) -> None:
         self.u_prev = (0.0, 0.0)
