@@ -146,7 +146,9 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser):
     from traction.rig import RigSpec
 
     pull = PiecewiseLinear((0.0, 1.0, 3.0), (0.25, 0.25, 0.25), (0.0, 0.0, 0.5), name="pull")
-    spec = RigSpec(plant="chicken", controller="mpc", reference=pull, duration_s=30.0)
+    # the abort ends the run (about 2 s after it): the long duration is only a margin for a page
+    # that lags behind the loop on a loaded machine (a CI run once saw the 30 s run complete)
+    spec = RigSpec(plant="chicken", controller="mpc", reference=pull, duration_s=120.0)
     rig, pacer, console, feed = _in_process(spec, speed=3.0)  # 3x real time: the suite's time
     result = {}
 
@@ -175,6 +177,7 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser):
         holder.wait_for_function(
             "window.traction.last && window.traction.last.Fp_est_N > 0.3", timeout=30_000
         )
+        pressed_at = holder.evaluate("window.traction.last.t_s")
         holder.keyboard.press("a")
         th.join(60)
     finally:
@@ -185,8 +188,9 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser):
             p.close()
         console.stop()
     log = result["log"]
-    assert log.meta["status"] == "aborted"
     ops = [e for e in log.events if e.source == "operator"]
+    said = [(e.time_s, e.kind, e.message) for e in ops]
+    assert log.meta["status"] == "aborted", (pressed_at, said)
     refused = {e.data["by"]: e.message for e in ops if e.kind == "operator_refused"}
     assert "no valid control token" in refused["console:2"]
     assert "held by console:1" in refused["console:3"]
