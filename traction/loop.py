@@ -186,6 +186,7 @@ def run_closed_loop(
             if getattr(plant, "paced", None) is not None:
                 plant.paced = False  # one clock: the pacer's deadlines, not the plant's sleep
             pacer.begin(n)
+            pacer.idle = rec.idle if rec.streaming else None
         rows_t, last_est = -plant.period_s, None  # the last row's time and estimate
         hook = getattr(controller, "command_sent", None)  # anti-windup, if it listens
         for k in range(n) if n is not None else itertools.count():

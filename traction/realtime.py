@@ -54,6 +54,11 @@ class RealtimeSettings:
     # emulator: 1.8 % misses holding the GIL, 0.7 % yielding); costs the simulated plant
     # (0.1 % -> 0.7 %: each yield hands the GIL to the log writer)
     yield_gil: bool = False
+    # the log's rows are formatted in a cycle's spare time (instead of spinning), up to this
+    # long before the next deadline: a row takes 20-60 us here (traction.io.rowfmt)
+    idle_margin_s: float = param(
+        0.0002, lo=0.0, hi=1.0, unit="s", doc="spare-time work stops this long before a deadline"
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -118,6 +123,9 @@ class Pacer:
         self.start: float | None = None
         self._wake = 0.0
         self.notes: dict[str, str] = {}
+        #: work for the spare time of a cycle (the loop sets the streamed log's
+        #: ``Recorder.idle``): called with the time to stop by, before the spin to the deadline
+        self.idle: Any = None
         self._alloc(0)
 
     #: cycles recorded before the record first grows (a run without a duration: 10 min)
@@ -154,6 +162,7 @@ class Pacer:
         self.start = time.perf_counter() + self.T
 
     def end(self) -> None:
+        self.idle = None
         if getattr(self, "_gc_was", True):
             gc.enable()
         gc.unfreeze()
@@ -166,6 +175,9 @@ class Pacer:
             return
         deadline = self.start + k * self.T
         now = time.perf_counter()
+        if self.idle is not None and now < deadline - self.s.idle_margin_s:
+            self.idle(deadline - self.s.idle_margin_s)
+            now = time.perf_counter()
         if deadline - now > self.s.spin_s:
             time.sleep(deadline - now - self.s.spin_s)
         if self.s.yield_gil:  # spin, letting other threads (a serial reader) take the GIL

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from traction.contracts import as_real
+from traction.io import rowfmt
 from traction.io.interface import Event
 from traction.io.runlog_folder import (
     CHECK_COLUMN,
@@ -34,7 +35,7 @@ from traction.io.runlog_folder import (
     _jsonable,
     _row_fields,
 )
-from traction.io.runlog_writer import BackgroundFile
+from traction.io.runlog_writer import BackgroundFile, RowFile
 
 
 def _cell(v: Any, column: str) -> float | int:
@@ -47,6 +48,12 @@ def _cell(v: Any, column: str) -> float | int:
             return 0
     f = as_real(v)
     return math.nan if f is None else f
+
+
+def _line(values: list[float]) -> str:
+    # csv.writer's line for fields that never need quoting (numbers and the check), at 40 %
+    # of its cost: the loop writes a row every period
+    return ",".join(_row_fields(values)) + "\r\n"
 
 
 class RunLogWriteError(OSError):
@@ -108,7 +115,14 @@ class Recorder:
         self.events = deque(maxlen=max(1, tail_events))
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self._write_meta("running")
-        self._run = BackgroundFile(self.out_dir / "run.csv", flush_s)
+        # the rows formatted in C on the writer's thread where it builds (rowfmt)
+        run_csv = self.out_dir / "run.csv"
+        self._rows_in_c = rowfmt.available()
+        self._run = (
+            RowFile(run_csv, flush_s, len(COLUMNS))
+            if self._rows_in_c
+            else BackgroundFile(run_csv, flush_s)
+        )
         try:
             self._ev = BackgroundFile(self.out_dir / "events.csv", flush_s)
         except BaseException:
@@ -171,9 +185,10 @@ class Recorder:
     def _write_row(self, values: list[float]) -> None:
         if self._data_ok:
             try:
-                # csv.writer's line for fields that never need quoting (numbers and the
-                # check), at 40 % of its cost: the loop writes a row every period
-                self._run.write(",".join(_row_fields(values)) + "\r\n")
+                if self._rows_in_c:
+                    self._run.write_row(values, _line)
+                else:
+                    self._run.write(_line(values))
             except OSError as exc:
                 self._failed(exc)
 
@@ -209,6 +224,13 @@ class Recorder:
         if self.write_error is not None and not self._reported:
             self._reported = True  # once: the loop stops; its exit path must not fail again
             raise self.write_error
+
+    def idle(self, until: float) -> None:
+        """Work the log can do in a cycle's spare time, until ``time.perf_counter()`` is
+        ``until``: the rows are formatted (in C) in the loop's thread between cycles rather
+        than on another core (the real-time pacer calls it; see RowFile.idle)."""
+        if self.streaming and self._rows_in_c and self._data_ok:
+            self._run.idle(until)
 
     def set_last(self, **values: float) -> None:
         """Fill columns of the newest row known only after the command went out."""

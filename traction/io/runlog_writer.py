@@ -1,10 +1,15 @@
 """A file written by a background thread: the loop hands it text and never waits on the
-disk (the run log's ``run.csv`` and ``events.csv``, :mod:`traction.io.runlog_recorder`)."""
+disk (the run log's ``run.csv`` and ``events.csv``, :mod:`traction.io.runlog_recorder`);
+:class:`RowFile` takes rows as numbers and formats them on that thread, in C."""
 
 from __future__ import annotations
 
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
+
+from traction.io.rowfmt import RowBatch, RowPacker
 
 
 class BackgroundFile:
@@ -16,8 +21,8 @@ class BackgroundFile:
     """
 
     def __init__(self, path: Path, flush_s: float) -> None:
-        self._f = path.open("w", newline="")
-        self._pending: list[str] = []
+        self._f = self._open(path)
+        self._pending: list = []
         self._lock = threading.Lock()
         self._io = threading.Lock()  # the file's writes: the thread's, or a flush's that waits
         self._wake = threading.Event()
@@ -26,6 +31,13 @@ class BackgroundFile:
         self.flush_s = flush_s
         self._thread = threading.Thread(target=self._run, name=f"log-{path.name}", daemon=True)
         self._thread.start()
+
+    def _open(self, path: Path):
+        return path.open("w", newline="")
+
+    def _write_out(self, chunk: list) -> None:
+        if chunk:
+            self._f.write("".join(chunk))
 
     def write(self, text: str) -> None:
         if self._error is not None:
@@ -51,14 +63,17 @@ class BackgroundFile:
         with self._io:
             with self._lock:
                 chunk, self._pending = self._pending, []
-            if chunk:
-                self._f.write("".join(chunk))
+                self._taken()
+            self._write_out(chunk)
             self._f.flush()
+
+    def _taken(self) -> None:
+        """Called under the lock when the thread takes the pending items."""
 
     def _run(self) -> None:
         try:  # small, frequent chunks: the thread holds the GIL only briefly each time
             while not self._closing:
-                self._wake.wait(min(self.flush_s, 0.05))
+                self._wake.wait(self.flush_s)
                 self._wake.clear()
                 self._drain()
         except BaseException as exc:  # reported to the loop at its next write or close
@@ -83,3 +98,65 @@ class BackgroundFile:
     @property
     def closed(self) -> bool:
         return self._f.closed
+
+
+class RowFile(BackgroundFile):
+    """A :class:`BackgroundFile` (binary) that also takes rows as numbers
+    (:meth:`write_row`): the loop packs them into C arrays, the thread formats them in one
+    C call a batch with the GIL released (:mod:`traction.io.rowfmt`), in their place among
+    the text written."""
+
+    def __init__(self, path: Path, flush_s: float, n_cols: int) -> None:
+        self._packer = RowPacker(n_cols)
+        self._batch: RowBatch | None = None  # the batch rows go to now (in _pending)
+        self._scratch_loop: list = [None]  # the formatters' buffers: the loop's, the thread's
+        self._scratch_thread: list = [None]
+        super().__init__(path, flush_s)
+
+    def _open(self, path: Path):
+        return path.open("wb")
+
+    def _taken(self) -> None:
+        self._batch = None  # the thread owns the batches it took: the loop starts a new one
+
+    def write_row(self, values: list, text: Callable[[list], str]) -> None:
+        """Append a row; ``text(values)`` makes its line in this thread where the C
+        formatter does not take the row (see :meth:`RowPacker.pack`)."""
+        if self._error is not None:
+            raise OSError(f"writing {self._f.name} failed: {self._error}") from self._error
+        with self._lock:
+            b = self._batch
+            if b is None:
+                b = self._batch = RowBatch()
+                self._pending.append(b)
+            if self._packer.pack(b, values):
+                return
+        line = text(values)
+        with self._lock:
+            self._pending.append(line)
+            self._batch = None  # the rows after it go to a new batch
+
+    def idle(self, until: float) -> None:
+        """Format the rows written so far, one at a time, until ``time.perf_counter()``
+        reaches ``until`` (the pacer calls it in a cycle's spare time: the formatting then
+        costs the cycle nothing and runs on no other core). What is left, the thread
+        formats when it writes."""
+        with self._lock:
+            b = self._batch
+            while b is not None and b.done < len(b) and time.perf_counter() < until:
+                self._packer.format(b, 1, self._scratch_loop)
+
+    def _write_out(self, chunk: list) -> None:
+        texts: list[str] = []
+        for item in chunk:
+            if isinstance(item, str):
+                texts.append(item)
+                continue
+            if texts:
+                self._f.write("".join(texts).encode())
+                texts = []
+            self._packer.format(item, len(item), self._scratch_thread)
+            if item.out:
+                self._f.write(item.out)
+        if texts:
+            self._f.write("".join(texts).encode())
