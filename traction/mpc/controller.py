@@ -154,6 +154,7 @@ class MPC(SolverSteps, Controller):
         self._solver = None
         self._p = None  # the model's parameter vector (generated solver)
         self._gen_ub = None  # the input bounds last given to the generated step
+        self._gen_dpo = None  # and the pull-distance origins
         if self._gen is not None:
             self._gen.reset()
 

@@ -158,11 +158,9 @@ class SolverSteps:
         check too (``traction_mpc_cycle``; the Python below is its reference, and runs for
         any other reference, or where the step's ``call`` was replaced: a fault injected, a
         timing probe)."""
-        from traction.mpc.codegen import STATUS_TEXT
-
         gen = self._gen
         if self._p is None:
-            self._gen_ub = None
+            self._gen_ub = self._gen_dpo = None
             self._p = self.model.param_vector(self.params, self.tissue)
             gen.set("p", self._p)
             gen.set("L", self.L)
@@ -181,15 +179,21 @@ class SolverSteps:
             self._gen_ub = u_bounds if not u_bounds.flags.writeable else None
         first = self.d_hat is None
         d = (0.0, 0.0) if first else self.d_hat
-        gen.set("dp_origins", self.dp_origins)
+        if self.dp_origins is not self._gen_dpo:  # (a tuple: replaced, never changed in place)
+            gen.set("dp_origins", self.dp_origins)
+            self._gen_dpo = self.dp_origins
         if cyc is not None:
             nx = len(x0)
             c = self._cyc
             c[CY_T] = t
             c[CY_GRASP] = self.mode == "grasp"
             c[CY_FPHOLD] = self.Fp_hold
-            c[CY_STATE : CY_STATE + nx] = x0
-            c[CY_STATE + nx : CY_STATE + nx + 7] = (*self.u_prev, *y_meas, *d, first)
+            at = CY_STATE + nx
+            c[CY_STATE:at] = x0
+            c[at : at + 2] = self.u_prev
+            c[at + 2 : at + 4] = y_meas
+            c[at + 4 : at + 6] = d
+            c[at + 6] = first
             rc = gen.cycle(cyc)
             self._governed(bool(c[CY_BEYOND]))
         else:
@@ -204,6 +208,8 @@ class SolverSteps:
         self.d_hat = out[4:6].copy()
         self.iterations = int(out[3])
         if rc != 0:
+            from traction.mpc.codegen import STATUS_TEXT
+
             why = STATUS_TEXT.get(rc, f"error {rc}")
             return self._fallback(STATUS_SOLVER_FALLBACK, f"generated QP: {why}")
         N2 = 2 * self.settings.horizon
