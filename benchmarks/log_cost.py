@@ -5,16 +5,18 @@ left on the writer's thread), and streamed with the rows formatted in Python in 
 thread (``TRACTION_LOG_ENGINE=python``, the reference).
 
 ``python benchmarks/log_cost.py [--seconds S] [--rounds R] [--dir FOLDER] [--cpu N]
-[--json PATH]``: the three kinds interleaved (memory, C, Python, memory, C, Python, ...) for R rounds (default
-4) of S seconds each (default 15), so a change in the machine's speed falls on all three; it
-prints each run, then the medians over the rounds and each streamed run's busy p50 less its
-round's in-memory run's (this machine's speed changes 2-3x from one minute to the next).
+[--json PATH]``: the three kinds interleaved (memory, C, Python, memory, C, Python, ...)
+for R rounds (default 4) of S seconds each (default 15), so a change in the machine's speed
+falls on all three; it prints each run, then the medians over the rounds and each streamed
+run's busy p50 less its round's in-memory run's (this machine's speed changes 2-3x from one
+minute to the next).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import sys
@@ -27,7 +29,45 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from loop_limit import mpc_settings_for, traction_run  # noqa: E402
 
+from traction.io import rowfmt  # noqa: E402
+
 KINDS = ("memory", "streamed_c", "streamed_python")
+
+
+def format_cost(folder: Path, n: int = 2000) -> dict:
+    """What formatting a row costs, C against Python, on a run's own rows (the median of 5
+    passes each, interleaved; they are checked equal)."""
+    from traction.io.runlog_folder import COLUMNS, INT_COLUMNS, RunLog
+    from traction.io.runlog_recorder import _line
+
+    log = RunLog.load(folder)
+    ints = {*INT_COLUMNS, "seq", "cam_frame_id", "flags"}
+    cols = [log[c] for c in COLUMNS]
+    rows = [
+        [int(col[k]) if c in ints else float(col[k]) for c, col in zip(COLUMNS, cols, strict=True)]
+        for k in range(min(n, len(log["t_s"])))
+    ]
+    packer = rowfmt.RowPacker(len(COLUMNS))
+    times: dict[str, list[float]] = {"c_us": [], "c_batch_us": [], "python_us": []}
+    for _ in range(5):
+        one, whole = rowfmt.RowBatch(), rowfmt.RowBatch()
+        for r in rows:
+            packer.pack(one, r)
+            packer.pack(whole, r)
+        scratch: list = [None]
+        t = time.perf_counter()
+        for _ in rows:
+            packer.format(one, 1, scratch)
+        times["c_us"].append((time.perf_counter() - t) / len(rows) * 1e6)
+        t = time.perf_counter()
+        packer.format(whole, len(rows), [None])
+        times["c_batch_us"].append((time.perf_counter() - t) / len(rows) * 1e6)
+        t = time.perf_counter()
+        text = "".join(_line(r) for r in rows).encode()
+        times["python_us"].append((time.perf_counter() - t) / len(rows) * 1e6)
+        if bytes(one.out) != text or bytes(whole.out) != text:
+            sys.exit("log_cost: the C rows differ from the Python rows")
+    return {"rows": len(rows), **{k: float(np.median(v)) for k, v in times.items()}}
 
 
 def main() -> None:
@@ -40,8 +80,16 @@ def main() -> None:
         "--dir", default=None, help="stream the logs under this folder (default: the system's temp)"
     )
     args = ap.parse_args()
-    if args.seconds <= 0 or args.rounds < 1:
-        ap.error("--seconds must be > 0 and --rounds >= 1")
+    if not (math.isfinite(args.seconds) and args.seconds > 0) or args.rounds < 1:
+        ap.error("--seconds must be a number > 0 and --rounds >= 1")
+    if args.dir is not None and not Path(args.dir).is_dir():
+        ap.error(f"--dir {args.dir}: no such folder")
+    if args.cpu >= 0 and args.cpu not in os.sched_getaffinity(0):
+        ap.error(
+            f"--cpu {args.cpu}: this process may run on CPUs {sorted(os.sched_getaffinity(0))}"
+        )
+    if not rowfmt.available():
+        sys.exit("log_cost: the C row formatter is not available here (see the warning above)")
     t0 = time.perf_counter()
     runs: dict[str, list[dict]] = {k: [] for k in KINDS}
     with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
@@ -50,7 +98,7 @@ def main() -> None:
         for r in range(args.rounds):
             for kind in KINDS:
                 os.environ["TRACTION_LOG_ENGINE"] = (
-                    "python" if kind == "streamed_python" else "auto"
+                    "python" if kind == "streamed_python" else "compiled"
                 )
                 log = None if kind == "memory" else folder / f"log-{kind}-{r}"
                 res = traction_run("mpc", args.seconds, args.cpu, mpc, log=log)
@@ -62,6 +110,7 @@ def main() -> None:
                     f"{res['step_p50_us']:4.1f} us; misses {res['misses']}",
                     flush=True,
                 )
+        per_row = format_cost(folder / "log-streamed_c-0")
     os.environ.pop("TRACTION_LOG_ENGINE", None)
     print(
         f"\nthe generated MPC at 1 kHz, {args.rounds} rounds of {args.seconds:g} s, interleaved "
@@ -98,8 +147,17 @@ def main() -> None:
             f"| {m['misses']} | {cost} |"
         )
     print("(medians over the rounds; misses summed)")
+    print(
+        f"formatting a row, side by side on {per_row['rows']} rows of a streamed run's log: "
+        f"C {per_row['c_us']:.1f} us one row a call (as the spare time does), "
+        f"{per_row['c_batch_us']:.1f} us in one call (as the writer thread does); "
+        f"Python {per_row['python_us']:.1f} us"
+    )
     if args.json:
-        Path(args.json).write_text(json.dumps({"runs": runs, "summary": summary}, indent=2) + "\n")
+        Path(args.json).write_text(
+            json.dumps({"runs": runs, "summary": summary, "format_per_row": per_row}, indent=2)
+            + "\n"
+        )
         print(f"wrote {args.json}")
 
 

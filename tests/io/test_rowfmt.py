@@ -46,12 +46,23 @@ def _doubles() -> np.ndarray:
     tiny = np.array([5e-324, 1e-323, 2.2250738585072014e-308, 2.225073858507201e-308])
     edges = np.array([1e16, 9999999999999998.0, 1e15, 1e-4, 1e-5, 9.999999999999999e-5])
     extremes = np.array([1.7976931348623157e308, 0.0, -0.0, math.inf, -math.inf, math.nan])
-    xs = np.concatenate([bits.view(np.float64), near, short, tiny, edges, extremes])
+    # the range formatted by exact integer arithmetic (1e-6 .. 2^52) and its edges: random
+    # magnitudes, decimals of 1 to 17 digits and their neighbours, powers of ten
+    mags = 10.0 ** rng.uniform(-7.0, 16.5, 40_000)
+    dec = np.array(
+        [float(f"{x:.{d}g}") for x, d in zip(mags[:8000], rng.integers(1, 18, 8000), strict=True)]
+    )
+    p10 = 10.0 ** np.arange(-8, 18)
+    ranged = np.concatenate([mags, dec, np.nextafter(dec, 0), np.nextafter(dec, np.inf), p10])
+    ranged = np.concatenate(
+        [ranged, np.nextafter(p10, 0), np.nextafter(p10, np.inf), [1e-6, 2.0**52]]
+    )
+    xs = np.concatenate([bits.view(np.float64), near, short, tiny, edges, extremes, ranged])
     return np.concatenate([xs, -xs])
 
 
 def test_every_float_as_repr_writes_it():
-    """One field a row: the C line is repr(x) then its CRC, for ~70,000 doubles."""
+    """One field a row: the C line is repr(x) then its CRC, for about 237,000 doubles."""
     xs = _doubles()
     rows = [[float(x)] for x in xs]
     c = _c_lines(rows, 1).split(b"\r\n")
@@ -69,10 +80,14 @@ _any_int64 = st.integers(-(2**63), 2**63 - 1)
 _cell = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
     st.floats(width=32).map(np.float32),
+    st.floats(width=16).map(np.float16),
     st.floats().map(np.float64),
     _any_int64,
     _any_int64.map(np.int64),
     st.integers(0, 2**64 - 1).map(np.uint64),
+    st.integers(-128, 127).map(np.int8),
+    st.integers(-(2**31), 2**31 - 1).map(np.int32),
+    st.integers(0, 2**16 - 1).map(np.uint16),
     st.integers(-(2**70), 2**70),  # beyond 64 bits: the row takes the Python path
     st.booleans(),  # written True/False by the reference: the Python path
 )
@@ -91,6 +106,25 @@ def test_a_file_of_any_numbers_is_the_reference_file(tmp_path_factory, rows):
         f.write_row(r, _line)
     f.close()
     assert path.read_bytes() == b"a,b,c,d,e,crc32\r\n" + _py_lines(rows)
+
+
+def test_text_written_between_rows_stays_between_them(tmp_path):
+    f = RowFile(tmp_path / "mix.csv", 60.0, 2)
+    f.write("head\r\n")
+    f.write_row([1.0, 2.0], _line)
+    f.write("# middle\r\n")
+    f.write_row([3.0, 4.0], _line)
+    f.close()
+    want = "head\r\n" + _line([1.0, 2.0]) + "# middle\r\n" + _line([3.0, 4.0])
+    assert (tmp_path / "mix.csv").read_bytes() == want.encode()
+
+
+def test_a_bad_engine_name_is_refused_before_the_folder_is_touched(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    monkeypatch.setenv("TRACTION_LOG_ENGINE", "xyz")
+    with pytest.raises(ValueError, match="TRACTION_LOG_ENGINE = 'xyz'"):
+        Recorder({"run": "x"}, out_dir=out)
+    assert not out.exists()
 
 
 def test_which_rows_take_the_python_path():

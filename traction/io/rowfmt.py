@@ -1,12 +1,13 @@
-"""The run log's rows formatted in C, on the writer thread, without the GIL.
+"""The run log's rows formatted in C, in the loop's spare time or on the writer thread.
 
-Streaming a run at 1 kHz, formatting each row (31 ``repr`` calls and a CRC) in the loop's
+Streaming a run at 1 kHz, formatting each row (32 ``repr`` calls and a CRC) in the loop's
 thread cost about 16 µs a cycle, and a Python writer thread doing it instead would hold the
 GIL in bursts the loop then waits for. So the loop only packs a row's numbers into bytes
-(:class:`RowBatch`: one ``struct`` pack, no object kept per value) and the writer thread
-formats a batch in one C call (``csrc/rowfmt.c``; ctypes releases the GIL during it), byte
-for byte what
-:func:`traction.io.runlog_folder._row_fields` makes (``tests/io/test_rowfmt.py``).
+(:class:`RowBatch`: one ``struct`` pack, no object kept per value); a real-time loop formats
+them in C in the time it would spin before its next deadline (``RowFile.idle``), and the
+writer thread formats what is left (``csrc/rowfmt.c``; ctypes releases the GIL during the
+call). The text is byte for byte what :func:`traction.io.runlog_folder._row_fields` makes
+(``tests/io/test_rowfmt.py``); a row takes about 8-12 µs in C here, 17-21 µs in Python.
 
 A row holding anything but floats and integers (a bool, a string, an integer beyond 64
 bits: a plant's garbage) is formatted by the Python reference in the loop's thread, in its
@@ -118,6 +119,7 @@ class RowPacker:
         self.n_cols = n_cols
         self._patterns: dict[tuple[type, ...], tuple[int, struct.Struct] | None] = {}
         self._masks = bytearray()
+        self._masks_b = b""  # (a copy for the C call, made when a pattern is added)
         self._lib = library()
 
     def _pattern(self, key: tuple[type, ...]) -> tuple[int, struct.Struct] | None:
@@ -127,6 +129,7 @@ class RowPacker:
             return None
         pid = len(self._masks) // self.n_cols
         self._masks.extend(1 if t in _INTS else 0 for t in key)
+        self._masks_b = bytes(self._masks)
         return pid, struct.Struct("=" + "".join("q" if t in _INTS else "d" for t in key))
 
     def pack(self, batch: RowBatch, values: list) -> bool:
@@ -158,7 +161,7 @@ class RowPacker:
         if scratch[0] is None or len(scratch[0]) < cap:
             scratch[0] = ctypes.create_string_buffer(max(cap, 2 * len(scratch[0] or b"")))
         out = scratch[0]
-        masks = bytes(self._masks)
+        masks = self._masks_b
         cells = (ctypes.c_char * len(batch.cells)).from_buffer(batch.cells)
         w = self._lib.traction_rowfmt(
             ctypes.addressof(cells) + start * self.n_cols * 8,

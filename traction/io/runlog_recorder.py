@@ -113,11 +113,13 @@ class Recorder:
         self._pending: list[float] | None = None
         self._tail: deque[list[float]] = deque(maxlen=max(1, tail_rows))
         self.events = deque(maxlen=max(1, tail_events))
+        # the rows formatted in C where it builds (rowfmt): in the loop's spare time (idle),
+        # else on the writer's thread; asked first, so a bad TRACTION_LOG_ENGINE touches no
+        # folder
+        self._rows_in_c = rowfmt.available()
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self._write_meta("running")
-        # the rows formatted in C on the writer's thread where it builds (rowfmt)
         run_csv = self.out_dir / "run.csv"
-        self._rows_in_c = rowfmt.available()
         self._run = (
             RowFile(run_csv, flush_s, len(COLUMNS))
             if self._rows_in_c

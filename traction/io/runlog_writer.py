@@ -71,7 +71,9 @@ class BackgroundFile:
         """Called under the lock when the thread takes the pending items."""
 
     def _run(self) -> None:
-        try:  # small, frequent chunks: the thread holds the GIL only briefly each time
+        # wakes every flush_s (and at each flush()): on a 2-CPU VM a loop that is not
+        # pinned ran about 2x slower while a thread woke every 50 ms (README, Run logs)
+        try:
             while not self._closing:
                 self._wake.wait(self.flush_s)
                 self._wake.clear()
@@ -102,9 +104,9 @@ class BackgroundFile:
 
 class RowFile(BackgroundFile):
     """A :class:`BackgroundFile` (binary) that also takes rows as numbers
-    (:meth:`write_row`): the loop packs them into C arrays, the thread formats them in one
-    C call a batch with the GIL released (:mod:`traction.io.rowfmt`), in their place among
-    the text written."""
+    (:meth:`write_row`): the loop packs them into bytes, formats them in C in its spare time
+    (:meth:`idle`), and the thread formats what is left, with the GIL released
+    (:mod:`traction.io.rowfmt`); rows and text keep the order they were written in."""
 
     def __init__(self, path: Path, flush_s: float, n_cols: int) -> None:
         self._packer = RowPacker(n_cols)
@@ -115,6 +117,11 @@ class RowFile(BackgroundFile):
 
     def _open(self, path: Path):
         return path.open("wb")
+
+    def write(self, text: str) -> None:
+        super().write(text)
+        with self._lock:
+            self._batch = None  # the rows after the text go to a new batch, after it
 
     def _taken(self) -> None:
         self._batch = None  # the thread owns the batches it took: the loop starts a new one
@@ -137,10 +144,11 @@ class RowFile(BackgroundFile):
             self._batch = None  # the rows after it go to a new batch
 
     def idle(self, until: float) -> None:
-        """Format the rows written so far, one at a time, until ``time.perf_counter()``
-        reaches ``until`` (the pacer calls it in a cycle's spare time: the formatting then
-        costs the cycle nothing and runs on no other core). What is left, the thread
-        formats when it writes."""
+        """Format the rows written so far, one at a time, starting none once
+        ``time.perf_counter()`` has reached ``until`` (a row in progress finishes: about
+        12 µs here, longer if the machine stalls it). The pacer calls it in a cycle's spare
+        time: the formatting then costs the cycle nothing and runs on no other core. What
+        is left, the thread formats when it writes."""
         with self._lock:
             b = self._batch
             while b is not None and b.done < len(b) and time.perf_counter() < until:

@@ -1,4 +1,5 @@
-/* traction: the run log's rows formatted in C, off the loop's thread and without the GIL.
+/* traction: the run log's rows formatted in C (in the loop's spare time, or on the log's
+ * writer thread without the GIL: traction/io/rowfmt.py).
  *
  * The C twin of traction.io.runlog_folder._row_fields joined as run.csv writes it: each
  * value as Python writes it (a float as repr() does: the shortest decimal that reads back
@@ -7,13 +8,15 @@
  * hex digits, and CRLF. Held byte for byte to the Python formatting by
  * tests/io/test_rowfmt.py.
  *
- * Shortest digits: the correctly rounded p-digit decimal (glibc's printf is exact), read
- * back with strtod (correctly rounded). For a normal double, a decimal of 15 digits or fewer
- * that reads back is unique and is the nearest 15-digit one (the double is within 1.2e-16
- * of it, its 15-digit neighbours 1e-15 away), so "%.14e" with its trailing zeros dropped is
- * the shortest whenever it reads back. At 16 digits the nearest is tried, then (at a power
- * of two, where the rounding interval is lopsided) its neighbour on the other side of x; 17
- * digits always read back. A subnormal (fewer bits) is searched from 1 digit up.
+ * Shortest digits, in the common range (1e-6 <= x < 2^52, not a power of two): exactly,
+ * in 128-bit integers (shortest_exact, below). Elsewhere: the correctly rounded p-digit
+ * decimal (glibc's printf is exact), read back with strtod (correctly rounded). For a
+ * normal double, a decimal of 15 digits or fewer that reads back is unique and is the
+ * nearest 15-digit one (the double is within 1.2e-16 of it, its 15-digit neighbours 1e-15
+ * away), so "%.14e" with its trailing zeros dropped is the shortest whenever it reads back.
+ * At 16 digits the nearest is tried, then (at a power of two, where the rounding interval
+ * is lopsided) its neighbour on the other side of x; 17 digits always read back. A
+ * subnormal (fewer bits) is searched from 1 digit up.
  */
 #include <float.h>
 #include <math.h>
@@ -104,8 +107,112 @@ static int try_digits(double x, int p, int lopsided, char *digits, int *decpt) {
     return n;
 }
 
+/* The common range (1e-6 <= x < 2^52, not a power of two) exactly in integers: x = m 2^e,
+ * V = x 10^k with k = 16 - E (E the decimal exponent of x), so V has 17 integer digits and
+ * m 10^k < 2^127 fits 128 bits. The rounding interval (strtod reads a decimal there back to
+ * x) is (2m-1) 10^k / 2^(s+1) .. (2m+1) 10^k / 2^(s+1), s = -e, its ends included when m is
+ * even (round half to even). For j = 17, 16, ..: the multiples of 10^j on either side of V;
+ * the first j where one lies in the interval gives the shortest digits, the nearer of the
+ * two if both do (David Gay's mode 0, which repr uses). 0 (the printf search decides) for a
+ * tie between the two, or outside the range. */
+#ifdef __SIZEOF_INT128__
+typedef unsigned __int128 u128;
+
+static const uint64_t P10[19] = {1ull,
+                                 10ull,
+                                 100ull,
+                                 1000ull,
+                                 10000ull,
+                                 100000ull,
+                                 1000000ull,
+                                 10000000ull,
+                                 100000000ull,
+                                 1000000000ull,
+                                 10000000000ull,
+                                 100000000000ull,
+                                 1000000000000ull,
+                                 10000000000000ull,
+                                 100000000000000ull,
+                                 1000000000000000ull,
+                                 10000000000000000ull,
+                                 100000000000000000ull,
+                                 1000000000000000000ull};
+
+static u128 pow10_128(int k) { /* k <= 22 */
+    u128 p = 1;
+    for (int i = 0; i < k; i++) p *= 10u;
+    return p;
+}
+
+static int shortest_exact(double x, char *digits, int *decpt) {
+    if (!(x >= 1e-6 && x < 4503599627370496.0)) return 0; /* [1e-6, 2^52) */
+    int e2;
+    double f = frexp(x, &e2);
+    uint64_t m = (uint64_t)ldexp(f, 53);
+    int s = 53 - e2; /* x = m / 2^s, s >= 1 */
+    if (m == (1ull << 52)) return 0;  /* a power of two: the interval is lopsided */
+    int E = (int)floor(log10(x));
+    for (int pass = 0; pass < 2; pass++) { /* log10 may be one off at a power of ten */
+        int k = 16 - E;
+        if (k < 0 || k > 22) return 0;
+        u128 p = pow10_128(k);
+        u128 N = (u128)m * p;
+        uint64_t V = (uint64_t)(N >> s);
+        if (V >= P10[17]) {
+            E++;
+            continue;
+        }
+        if (V < P10[16]) {
+            E--;
+            continue;
+        }
+        u128 mask = ((u128)1 << s) - 1, half = (u128)1 << (s - 1);
+        u128 Vf = N & mask;
+        u128 Nl = (u128)(2 * m - 1) * p, Nh = (u128)(2 * m + 1) * p;
+        uint64_t Il = (uint64_t)(Nl >> (s + 1)), Ih = (uint64_t)(Nh >> (s + 1));
+        u128 bmask = ((u128)1 << (s + 1)) - 1;
+        int Rl = (Nl & bmask) != 0, Rh = (Nh & bmask) != 0;
+        int incl = (m & 1) == 0;
+        for (int j = 17; j >= 0; j--) {
+            uint64_t q = V / P10[j];
+            uint64_t c1 = q * P10[j], c2 = c1 + P10[j];
+            /* c1 <= V < hi, c2 > V > lo: each needs only its other end checked */
+            int in1 = incl ? (c1 > Il || (c1 == Il && !Rl)) : (c1 > Il);
+            int in2 = incl ? (c2 <= Ih) : (c2 < Ih || (c2 == Ih && Rh));
+            if (!in1 && !in2) continue;
+            uint64_t c = in1 ? c1 : c2;
+            if (in1 && in2) { /* the nearer to V = V + Vf / 2^s */
+                uint64_t d1 = V - c1, d2 = c2 - V;
+                if (d2 >= d1 + 2)
+                    c = c1;
+                else if (d1 >= d2)
+                    c = (d1 == d2 && Vf == 0) ? 0 : c2;
+                else /* d2 == d1 + 1: c1 iff Vf < 1/2 */
+                    c = Vf < half ? c1 : (Vf > half ? c2 : 0);
+                if (c == 0) return 0; /* a tie: leave it to the printf search */
+            }
+            char buf[24];
+            int n = sprintf(buf, "%llu", (unsigned long long)c);
+            *decpt = E + 1 + (n - 17);
+            while (n > 1 && buf[n - 1] == '0') n--;
+            memcpy(digits, buf, (size_t)n);
+            digits[n] = 0;
+            return n;
+        }
+        return 0; /* not reached: 17 digits always lie in the interval */
+    }
+    return 0;
+}
+#else /* no 128-bit integers: the printf search alone */
+static int shortest_exact(double x, char *digits, int *decpt) {
+    (void)x, (void)digits, (void)decpt;
+    return 0;
+}
+#endif
+
 static int shortest(double x, char *digits, int *decpt) {
-    int n = 0;
+    int n = shortest_exact(x, digits, decpt);
+    if (n) return n;
     if (x < DBL_MIN) {
         for (int p = 1; p <= 17 && !n; p++) n = try_digits(x, p, 1, digits, decpt);
     } else {
