@@ -184,10 +184,11 @@ def test_rows_formatted_in_spare_time_then_by_the_thread(tmp_path, monkeypatch):
     given (a clock that ticks once a look here); the thread formats the rest when it writes;
     the file is the reference's."""
     import itertools
+    import time
 
     from traction.io import runlog_writer
 
-    rows = [[float(k), k, 0.1 * k] for k in range(50)]
+    rows = [[float(k), k, 0.1 * k] for k in range(120)]
     f = RowFile(tmp_path / "run.csv", 60.0, 3)  # (the thread writes only at close here)
     for r in rows[:20]:
         f.write_row(r, _line)
@@ -200,8 +201,11 @@ def test_rows_formatted_in_spare_time_then_by_the_thread(tmp_path, monkeypatch):
     f.idle(next(ticks) + 1000.0)  # time enough for all
     assert f._batch.done == 20
     monkeypatch.undo()
-    for r in rows[20:]:
+    for r in rows[20:]:  # more than a batch holds: the spare time formats them all
         f.write_row(r, _line)
+    f.idle(time.perf_counter() + 1000.0)
+    batches = [b for b in f._pending if not isinstance(b, str)]
+    assert len(batches) == 2 and all(b.done == len(b) <= f.BATCH_ROWS for b in batches)
     f.close()
     assert (tmp_path / "run.csv").read_bytes() == _py_lines(rows)
 

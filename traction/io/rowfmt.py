@@ -52,18 +52,15 @@ def _load():
     path = build_library(
         "rowfmt", LIBRARY, {"rowfmt.c": src}, CFLAGS, FormatUnavailable, "the row formatter"
     )
-    lib = ctypes.CDLL(str(path))  # releases the GIL while it formats
+    lib = ctypes.CDLL(str(path))  # releases the GIL while it formats: the writer thread's
+    # the same library, keeping the GIL: the loop's (in its spare time it holds the GIL
+    # anyway; releasing it for 8 us would let another thread take it, the loop waiting)
+    held = ctypes.PyDLL(str(path))
     vp = ctypes.c_void_p
-    lib.traction_rowfmt.argtypes = [
-        vp,
-        vp,
-        ctypes.c_long,
-        ctypes.c_int,
-        ctypes.c_char_p,
-        vp,
-        ctypes.c_long,
-    ]
-    lib.traction_rowfmt.restype = ctypes.c_long
+    for f in (lib.traction_rowfmt, held.traction_rowfmt):
+        f.argtypes = [vp, vp, ctypes.c_long, ctypes.c_int, ctypes.c_char_p, vp, ctypes.c_long]
+        f.restype = ctypes.c_long
+    lib.rowfmt_keeping_gil = held.traction_rowfmt
     lib.traction_repr.argtypes = [ctypes.c_double, ctypes.c_char_p]
     lib.traction_repr.restype = ctypes.c_int
     lib.traction_rowfmt_init()
@@ -149,10 +146,11 @@ class RowPacker:
         batch.pat.append(p[0])
         return True
 
-    def format(self, batch: RowBatch, rows: int, scratch: list) -> None:
+    def format(self, batch: RowBatch, rows: int, scratch: list, keep_gil: bool = False) -> None:
         """Format up to ``rows`` more of ``batch``'s rows onto ``batch.out``. ``scratch`` is
         the caller's one-item list holding its buffer (grown here): two threads formatting
-        (the loop in its spare time, the writer) never share one."""
+        (the loop in its spare time, the writer) never share one. ``keep_gil``: the loop's
+        call, which holds the GIL throughout (the writer's releases it)."""
         start = batch.done
         n = min(rows, len(batch.pat) - start)
         if n <= 0:
@@ -163,7 +161,8 @@ class RowPacker:
         out = scratch[0]
         masks = self._masks_b
         cells = (ctypes.c_char * len(batch.cells)).from_buffer(batch.cells)
-        w = self._lib.traction_rowfmt(
+        fmt = self._lib.rowfmt_keeping_gil if keep_gil else self._lib.traction_rowfmt
+        w = fmt(
             ctypes.addressof(cells) + start * self.n_cols * 8,
             batch.pat.buffer_info()[0] + start * batch.pat.itemsize,
             n,

@@ -108,9 +108,14 @@ class RowFile(BackgroundFile):
     (:meth:`idle`), and the thread formats what is left, with the GIL released
     (:mod:`traction.io.rowfmt`); rows and text keep the order they were written in."""
 
+    #: rows a batch holds at most: its buffers stay small (a 1 s batch grew to 600 kB by
+    #: reallocations in the loop's thread, each copying it, with mlockall faulting pages in)
+    BATCH_ROWS = 64
+
     def __init__(self, path: Path, flush_s: float, n_cols: int) -> None:
         self._packer = RowPacker(n_cols)
         self._batch: RowBatch | None = None  # the batch rows go to now (in _pending)
+        self._loops: list[RowBatch] = []  # batches in _pending the loop may still format
         self._scratch_loop: list = [None]  # the formatters' buffers: the loop's, the thread's
         self._scratch_thread: list = [None]
         super().__init__(path, flush_s)
@@ -124,7 +129,8 @@ class RowFile(BackgroundFile):
             self._batch = None  # the rows after the text go to a new batch, after it
 
     def _taken(self) -> None:
-        self._batch = None  # the thread owns the batches it took: the loop starts a new one
+        # the thread owns the batches it took: the loop starts a new one, formats none of them
+        self._batch, self._loops = None, []
 
     def write_row(self, values: list, text: Callable[[list], str]) -> None:
         """Append a row; ``text(values)`` makes its line in this thread where the C
@@ -133,9 +139,10 @@ class RowFile(BackgroundFile):
             raise OSError(f"writing {self._f.name} failed: {self._error}") from self._error
         with self._lock:
             b = self._batch
-            if b is None:
+            if b is None or len(b) >= self.BATCH_ROWS:
                 b = self._batch = RowBatch()
                 self._pending.append(b)
+                self._loops.append(b)
             if self._packer.pack(b, values):
                 return
         line = text(values)
@@ -150,9 +157,15 @@ class RowFile(BackgroundFile):
         time: the formatting then costs the cycle nothing and runs on no other core. What
         is left, the thread formats when it writes."""
         with self._lock:
-            b = self._batch
-            while b is not None and b.done < len(b) and time.perf_counter() < until:
-                self._packer.format(b, 1, self._scratch_loop)
+            loops = self._loops
+            while loops and time.perf_counter() < until:
+                b = loops[0]
+                if b.done < len(b):
+                    self._packer.format(b, 1, self._scratch_loop, keep_gil=True)
+                elif b is not self._batch:  # full, and formatted
+                    loops.pop(0)
+                else:
+                    break
 
     def _write_out(self, chunk: list) -> None:
         texts: list[str] = []
