@@ -153,7 +153,8 @@ class RowFile(BackgroundFile):
     def idle(self, until: float) -> None:
         """Format the rows written so far, one at a time, starting none once
         ``time.perf_counter()`` has reached ``until`` (a row in progress finishes: about
-        12 µs here, longer if the machine stalls it). The pacer calls it in a cycle's spare
+        12 µs here for values from 1e-6 to 2^52, ~50 µs outside that range, longer if the
+        machine stalls it). The pacer calls it in a cycle's spare
         time: the formatting then costs the cycle nothing and runs on no other core. What
         is left, the thread formats when it writes."""
         with self._lock:
