@@ -84,6 +84,8 @@ def main() -> None:
         ap.error("--seconds must be a number > 0 and --rounds >= 1")
     if args.dir is not None and not Path(args.dir).is_dir():
         ap.error(f"--dir {args.dir}: no such folder")
+    if args.json is not None and not Path(args.json).resolve().parent.is_dir():
+        ap.error(f"--json {args.json}: its folder does not exist")
     if args.cpu >= 0 and args.cpu not in os.sched_getaffinity(0):
         ap.error(
             f"--cpu {args.cpu}: this process may run on CPUs {sorted(os.sched_getaffinity(0))}"

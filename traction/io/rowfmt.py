@@ -115,8 +115,7 @@ class RowPacker:
     def __init__(self, n_cols: int) -> None:
         self.n_cols = n_cols
         self._patterns: dict[tuple[type, ...], tuple[int, struct.Struct] | None] = {}
-        self._masks = bytearray()
-        self._masks_b = b""  # (a copy for the C call, made when a pattern is added)
+        self._masks = b""  # per pattern, n_cols bytes: 1 where a cell is an integer
         self._lib = library()
 
     def _pattern(self, key: tuple[type, ...]) -> tuple[int, struct.Struct] | None:
@@ -125,8 +124,7 @@ class RowPacker:
         if len(self._masks) // self.n_cols >= 65535:  # a pattern index is 16 bits
             return None
         pid = len(self._masks) // self.n_cols
-        self._masks.extend(1 if t in _INTS else 0 for t in key)
-        self._masks_b = bytes(self._masks)
+        self._masks += bytes(1 if t in _INTS else 0 for t in key)
         return pid, struct.Struct("=" + "".join("q" if t in _INTS else "d" for t in key))
 
     def pack(self, batch: RowBatch, values: list) -> bool:
@@ -159,7 +157,7 @@ class RowPacker:
         if scratch[0] is None or len(scratch[0]) < cap:
             scratch[0] = ctypes.create_string_buffer(max(cap, 2 * len(scratch[0] or b"")))
         out = scratch[0]
-        masks = self._masks_b
+        masks = self._masks
         cells = (ctypes.c_char * len(batch.cells)).from_buffer(batch.cells)
         fmt = self._lib.rowfmt_keeping_gil if keep_gil else self._lib.traction_rowfmt
         w = fmt(

@@ -1,6 +1,7 @@
 """A file written by a background thread: the loop hands it text and never waits on the
 disk (the run log's ``run.csv`` and ``events.csv``, :mod:`traction.io.runlog_recorder`);
-:class:`RowFile` takes rows as numbers and formats them on that thread, in C."""
+:class:`RowFile` takes rows as numbers, formatted in C in the loop's spare time or on that
+thread."""
 
 from __future__ import annotations
 
@@ -154,9 +155,9 @@ class RowFile(BackgroundFile):
         """Format the rows written so far, one at a time, starting none once
         ``time.perf_counter()`` has reached ``until`` (a row in progress finishes: about
         12 µs here for values from 1e-6 to 2^52, ~50 µs outside that range, longer if the
-        machine stalls it). The pacer calls it in a cycle's spare
-        time: the formatting then costs the cycle nothing and runs on no other core. What
-        is left, the thread formats when it writes."""
+        machine stalls it). The pacer calls it in a cycle's spare time: the formatting
+        then costs the cycle nothing and runs on no other core. What is left, the thread
+        formats when it writes."""
         with self._lock:
             loops = self._loops
             while loops and time.perf_counter() < until:
