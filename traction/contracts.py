@@ -210,6 +210,10 @@ class Estimate:
     healthy: bool
     problem: str = ""
     du_mm: float = math.nan
+    #: a stated bound on |estimate - truth| (N), where the estimator states one (the
+    #: transmission-aware estimator); NaN = none stated
+    Fg_bound_N: float = math.nan
+    Fp_bound_N: float = math.nan
 
 
 class Reference(Protocol):

@@ -45,6 +45,7 @@ SECTIONS = (
     "reference",
     "realtime",
     "serial",
+    "calibration",
 )
 #: [serial] key -> (type, description, check)
 SERIAL_KEYS = {
@@ -109,7 +110,31 @@ def load(path: str | Path) -> dict[str, dict[str, Any]]:
     ref = data.get("reference", {})
     if "csv" in ref:
         data["reference"] = {**ref, "csv": str((path.parent / ref["csv"]).resolve())}
+    cal = data.get("calibration", {})
+    if cal.get("file") not in (None, *CALIBRATION_MODES):
+        data["calibration"] = {"file": str((path.parent / cal["file"]).resolve())}
     return data
+
+
+#: [calibration] file = one of these, or a calibration.toml path (relative to the lab file)
+CALIBRATION_MODES = ("auto", "nominal")
+
+
+def _check_calibration(table: Mapping[str, Any], base_dir: Path | None) -> None:
+    unknown = sorted(set(table) - {"file"})
+    if unknown:
+        raise SettingsError(f"[calibration] unknown key(s) {unknown}; known: ['file']")
+    f = table.get("file")
+    if f is None:
+        return
+    if not isinstance(f, str) or not f.strip():
+        raise SettingsError(
+            f"[calibration] file = {f!r}: expected a calibration.toml path, 'auto' or 'nominal'"
+        )
+    if f not in CALIBRATION_MODES:
+        from traction.calibration import read
+
+        read(Path(base_dir or ".") / f)
 
 
 def check(data: Mapping[str, Any], where: str = "settings", base_dir: Path | None = None) -> None:
@@ -166,6 +191,7 @@ def _check_tables(data: Mapping[str, Any], base_dir: Path | None) -> None:
         raise SettingsError(f"[resection] strategy = {strategy!r}; known: {list(STRATEGIES)}")
     override(ResectionSettings(), res, "resection")
     reference(data.get("reference", {}), base_dir)
+    _check_calibration(data.get("calibration", {}), base_dir)
     rt = dict(data.get("realtime", {}))
     enabled = rt.pop("enabled", False)
     if not isinstance(enabled, bool):
@@ -306,6 +332,8 @@ def spec(data: Mapping[str, Any], checked: bool = False):
     }
     if ref is not None:
         fields["reference"] = ref
+    if data.get("calibration", {}).get("file"):
+        fields["calibration"] = data["calibration"]["file"]
     return RigSpec(**fields)
 
 
@@ -335,11 +363,13 @@ def apply(spec, tables: Mapping[str, Any]):
     }
     if name is not None and spec.pair()[1] == name:
         changes["estimator_settings"] = {**est, **spec.estimator_settings}
+    if spec.calibration is None and tables.get("calibration", {}).get("file"):
+        changes["calibration"] = tables["calibration"]["file"]
     return spec.replace(**changes)
 
 
 #: what a study takes from a lab file (it sets its own runs, targets and presets)
-STUDY_SECTIONS = ("plant", "pid", "mpc", "estimator", "supervisor", "resection")
+STUDY_SECTIONS = ("plant", "pid", "mpc", "estimator", "supervisor", "resection", "calibration")
 
 
 def for_studies(path, note=None) -> dict[str, dict[str, Any]]:

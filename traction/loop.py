@@ -266,6 +266,8 @@ def run_closed_loop(
                     "compute_s": compute,
                     "t_unix_ns": wall_ns,
                     "dp_est_mm": est.dp_mm,
+                    "Fg_bound_N": est.Fg_bound_N,
+                    "Fp_bound_N": est.Fp_bound_N,
                 }
             )
             rec.add_events(controller.pop_events())

@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     seed = getattr(args, "seed", None)
     if (
         problem is None
-        and args.command in ("simulate", "run")
+        and args.command in ("simulate", "run", "calibrate")
         and seed is not None
         and not 0 <= seed < 2**32
     ):
@@ -39,6 +39,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"traction: error: {problem}", file=sys.stderr)
         return 2
     from traction.buildcache import BuildError  # CodegenError, EngineUnavailable
+    from traction.calibration import CalibrationError, ExcitationError
     from traction.loop import Terminated
 
     try:
@@ -46,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     except (SettingsError, ValueError, BuildError) as exc:
         print(f"traction: error: {exc}", file=sys.stderr)
         return 2
+    except (CalibrationError, ExcitationError) as exc:  # messages start "calibration: "
+        print(f"traction: error: {exc}", file=sys.stderr)
+        return 1
     except OSError as exc:  # the file system: a folder that cannot be made or written
         print(f"traction: error: {exc}", file=sys.stderr)
         return 1

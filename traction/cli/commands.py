@@ -57,13 +57,16 @@ def _executor(args: argparse.Namespace):
 
 def _lab(args: argparse.Namespace) -> dict:
     """``--config``: a lab file's tables for every run of the studies (checked now)."""
-    if not getattr(args, "config", None):
-        return {}
-    import traction.lab as lab
+    tables: dict = {}
+    if getattr(args, "config", None):
+        import traction.lab as lab
 
-    return {
-        "lab": lab.for_studies(args.config, note=lambda m: print(f"note: {m}", file=sys.stderr))
-    }
+        tables = lab.for_studies(args.config, note=lambda m: print(f"note: {m}", file=sys.stderr))
+    if getattr(args, "calibration", None):  # the flag wins over the file's [calibration]
+        from traction.cli.config import calibration_arg
+
+        tables = {**tables, "calibration": {"file": calibration_arg(args.calibration)}}
+    return {"lab": tables} if tables else {}
 
 
 def cmd_study(args: argparse.Namespace) -> int:

@@ -138,6 +138,8 @@ def _spec(args: argparse.Namespace):
         changes["estimator"] = None  # the flag's pair names its estimator: it wins
     if getattr(args, "resection", None):
         changes["resection"] = args.resection
+    if getattr(args, "calibration", None):
+        changes["calibration"] = calibration_arg(args.calibration)
     if changes.get("resection") or base.resection:
         given = [f"--{f}" for f in ("controller", "profile") if getattr(args, f, None) is not None]
         if given:
@@ -160,6 +162,17 @@ def _spec(args: argparse.Namespace):
             raise ValueError(f"MPC settings {sorted(mpc)} given for controller {ctrl!r}")
         spec = spec.replace(mpc={**base.mpc, **mpc})
     return spec
+
+
+def calibration_arg(text: str) -> str:
+    """``--calibration auto|nominal|FILE``: a file is read and checked now (one line if bad),
+    and kept as an absolute path (a ``--from`` repeat may run elsewhere)."""
+    if text in ("auto", "nominal"):
+        return text
+    from traction.calibration import read
+
+    read(text)
+    return str(Path(text).absolute())
 
 
 def _realtime(args: argparse.Namespace, period_s: float, yield_gil: bool):

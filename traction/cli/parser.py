@@ -84,6 +84,16 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--horizon", type=int, default=None, help="MPC prediction steps")
         p.add_argument("--prediction-dt", type=float, default=None, help="MPC interval, s")
 
+    def calibration_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument(
+            "--calibration",
+            default=None,
+            metavar="auto|nominal|FILE",
+            help="the instrument's calibration the transmission estimator runs on: a "
+            "calibration.toml (traction calibrate), auto (default: a simulated instrument "
+            "calibrated on the rig, cached) or nominal (the drawings)",
+        )
+
     def run_args(p: argparse.ArgumentParser) -> None:
         p.add_argument(
             "--profile",
@@ -97,6 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
             "--controller", default=None, type=_pair_arg, help="a controller or a pair (pid)"
         )
         p.add_argument("--seed", type=int, default=None, help="the plant's seed (0)")
+        calibration_args(p)
         p.add_argument("--duration", type=float, default=None, help="s (default: the profile's)")
         p.add_argument(
             "--json",
@@ -125,6 +136,10 @@ def build_parser() -> argparse.ArgumentParser:
             help="repeat the run logged in RUN_DIR (its meta.json's settings; flags given win)",
         )
 
+    from traction.cli.calibrate import add_parser as add_calibrate
+
+    add_calibrate(sub, plant_args)
+
     m = sub.add_parser("model", help="print the derived state space at a grasping angle")
     plant_args(m)
     m.add_argument("--dt", type=float, default=None, help="also print the ZOH form, period s")
@@ -146,6 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     st = sub.add_parser("study", help="run one of the paper's experiments")
     st.add_argument("name", choices=[*STUDIES, *ONCE_STUDIES])
+    calibration_args(st)
     st.add_argument(
         "--controller",
         default="pid",
@@ -184,6 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("compare", help="every study for every controller, one report")
     c.add_argument("--out", default="runs/compare", help="report folder")
+    calibration_args(c)
     c.add_argument(
         "--controllers",
         default=",".join(DEFAULT_CONTROLLERS),

@@ -7,13 +7,19 @@ from traction.contracts import Estimate
 from traction.estimation.compensated import CompensatedEstimator, CompensatedSettings
 from traction.estimation.observer import ObserverEstimator, ObserverSettings
 from traction.estimation.paper import PaperEstimator
+from traction.estimation.transmission import TransmissionEstimator, TransmissionSettings
 from traction.model.params import ModelParams
 from traction.settings import SettingsError, override
 
-ESTIMATORS = ("paper", "compensated", "observer")
+ESTIMATORS = ("paper", "compensated", "observer", "transmission")
 
 
-def make_estimator(name: str, params: ModelParams, settings: Mapping[str, Any] | None = None):
+def make_estimator(
+    name: str,
+    params: ModelParams,
+    settings: Mapping[str, Any] | None = None,
+    calibration: Any = None,
+):
     """An estimator by name for the model ``params``.
 
     Parameters
@@ -25,6 +31,9 @@ def make_estimator(name: str, params: ModelParams, settings: Mapping[str, Any] |
     settings : mapping, optional
         Fields of the estimator's settings (``CompensatedSettings``, ``ObserverSettings``;
         the paper's estimator has none).
+    calibration : TransmissionParams, optional
+        The instrument's calibration (:mod:`traction.calibration`): the transmission-aware
+        estimator's model of the instrument (default: the drawings). The others do not read it.
 
     Returns
     -------
@@ -45,6 +54,10 @@ def make_estimator(name: str, params: ModelParams, settings: Mapping[str, Any] |
         return CompensatedEstimator(params, override(CompensatedSettings(), settings, "estimator"))
     if name == "observer":
         return ObserverEstimator(params, override(ObserverSettings(), settings, "estimator"))
+    if name == "transmission":
+        return TransmissionEstimator(
+            params, override(TransmissionSettings(), settings, "estimator"), calibration
+        )
     raise ValueError(f"unknown estimator {name!r}; known: {list(ESTIMATORS)}")
 
 
@@ -56,5 +69,7 @@ __all__ = [
     "ObserverEstimator",
     "ObserverSettings",
     "PaperEstimator",
+    "TransmissionEstimator",
+    "TransmissionSettings",
     "make_estimator",
 ]

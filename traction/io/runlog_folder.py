@@ -58,6 +58,9 @@ COLUMNS = (
     "compute_s",
     "t_unix_ns",
     "dp_est_mm",
+    # the estimate's stated bound on |estimate - truth| (NaN where the estimator states none)
+    "Fg_bound_N",
+    "Fp_bound_N",
 )
 
 #: Columns held as exact integers (int64 in memory, written as integers): ``t_unix_ns`` is the

@@ -73,11 +73,18 @@ class Rig:
     duration_s: float
     stop: Callable[[], bool | str] | None = None
     notes: list[str] = dataclasses.field(default_factory=list)
+    calibration: Any = None  # traction.calibration.Calibration, where one was used
 
     def meta(self) -> dict[str, Any]:
         """What the run's ``meta.json`` records of its assembly (``"rig"``: the spec, every
-        setting resolved, so ``traction run --from RUN_DIR`` repeats it)."""
-        return {"rig": self.spec.to_dict(), "estimator": self.spec.pair()[1]}
+        setting resolved, so ``traction run --from RUN_DIR`` repeats it; ``"calibration"``:
+        the instrument's calibration the estimator ran on, its values in full)."""
+        rig = self.spec.to_dict()
+        out: dict[str, Any] = {"rig": rig, "estimator": self.spec.pair()[1]}
+        if self.calibration is not None:
+            out["calibration"] = self.calibration.to_meta()
+            rig["calibration"] = out["calibration"]
+        return out
 
     def run(
         self,
@@ -234,7 +241,13 @@ def assemble(
             pid=dict(spec.pid) if ctrl_name == "pid" and spec.pid else None,
         )
         duration = reference.duration_s if spec.duration_s is None else spec.duration_s
-    estimator = make_estimator(est_name, model, spec.estimator_settings)
+    calibration = resolve_calibration(spec, plant, settings, est_name, notes)
+    estimator = make_estimator(
+        est_name,
+        model,
+        spec.estimator_settings,
+        calibration=None if calibration is None else calibration.params,
+    )
     supervisor = make_supervisor(lim, T, model.ks_N_per_mm, model.kt_N_per_mm)
     if controls is not None:
         controller = Operated(
@@ -261,7 +274,52 @@ def assemble(
         duration,
         stop,
         notes,
+        calibration,
     )
+
+
+#: the estimators that read the instrument's calibration
+CALIBRATED_ESTIMATORS = ("transmission",)
+
+
+def resolve_calibration(
+    spec: RigSpec, plant: Plant, settings: PlantSettings, est_name: str, notes: list[str]
+) -> Any:
+    """The calibration a run uses: the spec's file or values (checked against the plant's
+    instrument and grasping angle), or, where the estimator needs one and none is given, the
+    simulated instrument calibrated on the rig; a device without a file runs on the drawings,
+    with a note."""
+    from traction.calibration import Calibration, check_instrument, for_simulated, instrument_id
+    from traction.calibration import read as read_calibration
+
+    given = spec.calibration
+    if given is None and est_name not in CALIBRATED_ESTIMATORS:
+        return None
+    if given == "nominal":
+        from traction.model.transmission import TransmissionParams
+
+        th = settings.forceps.theta_deg
+        return Calibration(
+            TransmissionParams.nominal(spec.model or settings.forceps, th), "", source="nominal"
+        )
+    device = getattr(plant, "hello", None) is not None
+    if given is None or given == "auto":
+        if not device:
+            return for_simulated(settings, int(getattr(plant, "seed", spec.seed)))
+        notes.append(
+            "no calibration given for this device: the transmission estimator runs on the "
+            "drawings (calibrate it: traction calibrate --port ...)"
+        )
+        return None
+    cal = read_calibration(given) if isinstance(given, str) else Calibration.from_mapping(given)
+    check_instrument(cal, instrument_id(plant))
+    th = settings.forceps.theta_deg
+    if abs(cal.params.theta_deg - th) > 0.5:
+        raise SettingsError(
+            f"{cal.source or 'the calibration'} was made at theta {cal.params.theta_deg:g} deg; "
+            f"this run grasps at {th:g} deg: calibrate at the run's angle"
+        )
+    return cal
 
 
 def _operated_stop(operated: Operated, inner: Callable[[], bool] | None):

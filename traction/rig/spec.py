@@ -54,6 +54,11 @@ class RigSpec:
         A resection strategy (``traction.resection.STRATEGIES``): Algorithm 1 drives the run.
     resection_settings : mapping
         ``ResectionSettings`` fields, over the tissue's own (``ResectionSettings.for_tissue``).
+    calibration : str or mapping, optional
+        The instrument's calibration (:mod:`traction.calibration`): a ``calibration.toml``
+        path, ``"auto"`` (a simulated instrument calibrated on the rig, cached), or its
+        values (``Calibration.to_meta``'s form). Default: ``"auto"`` where an estimator reads
+        it (``transmission``), else none.
     """
 
     plant: PlantSettings | str = "bench"
@@ -70,6 +75,7 @@ class RigSpec:
     supervisor: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     resection: str | None = None
     resection_settings: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    calibration: str | Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         """Every field of the right kind: a one-line ``SettingsError`` naming it otherwise."""
@@ -104,6 +110,8 @@ class RigSpec:
         for name in ("pid", "mpc", "estimator_settings", "supervisor", "resection_settings"):
             if not isinstance(getattr(self, name), Mapping):
                 bad(name, "a table (mapping) of settings")
+        if self.calibration is not None and not isinstance(self.calibration, str | Mapping):
+            bad("calibration", "None, a calibration.toml path, 'auto' or a table of values")
         if self.estimator is not None and "+" in self.controller:
             pair_est = self.controller.split("+", 1)[1].strip()
             if pair_est != self.estimator:
@@ -152,6 +160,11 @@ class RigSpec:
             "supervisor": dict(self.supervisor),
             "resection": self.resection,
             "resection_settings": dict(self.resection_settings),
+            "calibration": (
+                dict(self.calibration)
+                if isinstance(self.calibration, Mapping)
+                else self.calibration
+            ),
         }
 
     @staticmethod

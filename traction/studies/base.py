@@ -45,6 +45,8 @@ from traction.studies.summary import (  # noqa: F401 (the summaries' helpers, im
 #: log columns a worker sends back for figures and study-specific figures
 TRACE_COLUMNS = (
     "t_s",
+    "Fg_bound_N",
+    "Fp_bound_N",
     "Fg_target_N",
     "Fp_target_N",
     "Fg_est_N",
@@ -94,6 +96,8 @@ class RunSpec:
     controller_options: dict[str, Any] = dataclasses.field(default_factory=dict)
     #: a lab settings file's tables (traction.lab): the lab's defaults under the study's own
     lab: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: the instrument's calibration (RigSpec.calibration): None = auto where it is read
+    calibration: str | None = None
 
     def run(self) -> dict[str, Any]:
         """Execute this run (in any process): its result dict."""
@@ -128,6 +132,7 @@ class RunSpec:
             seed=self.seed,
             schedule=self.schedule,
             model=self.model(),
+            calibration=self.calibration,
         )
         return lab_apply(spec, self.lab)
 

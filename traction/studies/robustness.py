@@ -61,6 +61,8 @@ METRICS = (
     "Fp_true_peak_N",
     "fallback_steps",
 )
+#: per-run shares of samples within the estimate's stated bound (estimators that state one)
+BOUND_METRICS = ("Fg_bound_cover", "Fp_bound_cover")
 #: per-run flags counted over the draws
 COUNTS = (
     "Fg_limit_exceeded",
@@ -173,6 +175,13 @@ def run_entry(result: dict[str, Any], limits: dict[str, float]) -> dict[str, Any
         est = error_stats(np.asarray(tr[f"{f}_est_N"])[m] - true)
         entry[f"{f}_track_true_rms_N"], entry[f"{f}_track_true_max_N"] = track["rms"], track["max"]
         entry[f"{f}_est_err_rms_N"], entry[f"{f}_est_err_max_N"] = est["rms"], est["max"]
+        # the share of the window's samples whose estimate lies within its stated bound
+        bound = np.asarray(tr.get(f"{f}_bound_N", np.full(len(m), np.nan)))[m]
+        err = np.abs(np.asarray(tr[f"{f}_est_N"])[m] - true)
+        ok = np.isfinite(bound) & np.isfinite(err)
+        entry[f"{f}_bound_cover"] = (
+            float(np.mean(err[ok] <= bound[ok])) if ok.any() and ok.mean() > 0.5 else None
+        )
     entry["Fg_true_peak_N"] = lim["Fg_true_max_N"]
     entry["Fp_true_peak_N"] = lim["Fp_true_max_N"]
     entry["fallback_steps"] = lim["fallback_steps"]
@@ -211,6 +220,29 @@ def pair_summary(entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
     for k in COUNTS:
         c = sum(1 for e in entries if e[k])
         out[k] = {"count": c, "fraction": c / n if n else 0.0}
+    for k in BOUND_METRICS:
+        v = [e[k] for e in entries if e.get(k) is not None]
+        out[k] = {"mean": float(np.mean(v)), "min": float(np.min(v))} if v else None
+    return out
+
+
+def ratios(summary_pairs: dict[str, Any]) -> list[dict[str, Any]]:
+    """For each controller run on both estimators of a comparison (``+transmission`` against
+    ``+observer`` and ``+paper``): the p95 ratios of the estimation errors and of true F_p RMS."""
+    out = []
+    for pair in summary_pairs:
+        ctrl, _, est = pair.partition("+")
+        if est != "transmission":
+            continue
+        for base in ("observer", "paper"):
+            other = f"{ctrl}+{base}"
+            if other not in summary_pairs:
+                continue
+            row: dict[str, Any] = {"pair": pair, "against": other}
+            for k in ("Fp_est_err_rms_N", "Fg_est_err_rms_N", "Fp_track_true_rms_N"):
+                a, b = summary_pairs[pair][k]["p95"], summary_pairs[other][k]["p95"]
+                row[k] = a / b if a is not None and b else None
+            out.append(row)
     return out
 
 
@@ -261,6 +293,7 @@ def summarize(
         "runs": runs,
     }
     summary["paired"] = paired(summary["pairs"], runs)
+    summary["ratios"] = ratios(summary["pairs"])
     if out is not None:
         out = Path(out)
         title = f"robustness study: {len(seeds)} draws, preset {preset}"
@@ -314,6 +347,24 @@ def lines(summary: dict[str, Any]) -> list[str]:
             f"({p['challenger']} lower on {p['challenger_lower_draws']} of "
             f"{p['paired_draws']} same-seed draws)"
         )
+    for r in summary.get("ratios", []):
+        cells = ", ".join(
+            f"{label} {'-' if r[k] is None else f'{r[k]:.3f}'}"
+            for label, k in (
+                ("F_p est. err.", "Fp_est_err_rms_N"),
+                ("F_g est. err.", "Fg_est_err_rms_N"),
+                ("true F_p", "Fp_track_true_rms_N"),
+            )
+        )
+        out.append(f"p95 ratios (RMS), {r['pair']} / {r['against']}: {cells}")
+    for pair, s in summary["pairs"].items():
+        b = [s.get(k) for k in BOUND_METRICS]
+        if all(x is not None for x in b):
+            out.append(
+                f"{pair}: the stated bound holds the true force in {100 * b[0]['mean']:.1f} % "
+                f"of samples for F_g (worst draw {100 * b[0]['min']:.1f} %), "
+                f"{100 * b[1]['mean']:.1f} % for F_p (worst {100 * b[1]['min']:.1f} %)"
+            )
     exceed = ", ".join(
         f"{pair} {s['limit_exceeded']['count']}/{s['draws']}"
         for pair, s in summary["pairs"].items()
