@@ -242,5 +242,7 @@ def test_a_real_time_run_formats_its_streamed_rows_between_cycles(tmp_path):
     with rig.plant:
         log = rig.run(pacer=pacer, out_dir=tmp_path / "run")
     assert pacer.idle is None  # detached at the end
-    assert len(calls) > 100
+    # the hook runs in a cycle's spare time: on a busy machine fewer cycles have any (94 of
+    # 200 measured with both cores taken by other work), so the margin is a tenth of them
+    assert len(calls) > 20
     assert len(log["t_s"]) == 200 and not log.truncated

@@ -228,13 +228,17 @@ def fit(
     names = [g[0] for g in _GAUGE]
     fixed = {n: nominal[n] for n in FIXED}
     fixed["spring_hyst_k_N_per_mm"] = s.guide_k_N_per_mm
-    x0 = np.array([start.get(n, g[1]) if g[1] is None else g[1] for n, g in zip(names, _GAUGE)])
+    x0 = np.array(
+        [start.get(n, g[1]) if g[1] is None else g[1] for n, g in zip(names, _GAUGE, strict=True)]
+    )
     lo = np.array([g[2] for g in _GAUGE])
     hi = np.array([g[3] for g in _GAUGE])
     x0 = np.clip(x0, lo, hi)
 
     def model(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return gauge_model({**fixed, **dict(zip(names, x))}, t_mm, Fp, du, rec.period_s)
+        return gauge_model(
+            {**fixed, **dict(zip(names, x, strict=True))}, t_mm, Fp, du, rec.period_s
+        )
 
     def residual(x: np.ndarray) -> np.ndarray:
         return (Fd - model(x)[0]) / s.gauge_noise_N
@@ -256,8 +260,12 @@ def fit(
             return residual(xx)
 
         sol = least_squares(
-            res_free, x[free], bounds=(lo[free], hi[free]), x_scale=scale[free],
-            diff_step=1e-4, max_nfev=s.max_nfev,
+            res_free,
+            x[free],
+            bounds=(lo[free], hi[free]),
+            x_scale=scale[free],
+            diff_step=1e-4,
+            max_nfev=s.max_nfev,
         )
         out = x.copy()
         out[free] = sol.x
@@ -295,8 +303,8 @@ def fit(
     # neither hypothesis is preferred: the values are their midpoint (the friction's sum too)
     xM = 0.5 * (xA + xB)
     xM[ic], xM[ih] = 0.5 * (xA[ic] + xB[ih]), 0.0
-    fitted = dict(zip(names, (float(v) for v in xM)))
-    fitted_unc = dict(zip(names, (float(v) for v in unc)))
+    fitted = dict(zip(names, (float(v) for v in xM), strict=True))
+    fitted_unc = dict(zip(names, (float(v) for v in unc), strict=True))
     # what the samples can resolve, whatever the statistics say: a dead band to one sample's
     # travel of the driver, the amplifier's lag to one period; the zero carries the camera's
     # offset (held fixed in the fit) through the spring

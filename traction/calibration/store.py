@@ -93,7 +93,9 @@ def instrument_id(plant: Any) -> str:
 def simulated_id(settings: Any, seed: int) -> str:
     from traction.settings import to_dict
 
-    what = {"forceps": to_dict(settings.forceps), "departures": to_dict(settings.departures)}
+    # the grasping angle is how the instrument is used, not which instrument it is
+    forceps = {k: v for k, v in to_dict(settings.forceps).items() if k != "theta_deg"}
+    what = {"forceps": forceps, "departures": to_dict(settings.departures)}
     digest = hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()[:12]
     return f"simulated:{seed}:{digest}"
 
@@ -140,13 +142,14 @@ def write(
         with tmp.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(cols)
-            for row in zip(*(np.asarray(data[c]).tolist() for c in cols)):
+            for row in zip(*(np.asarray(data[c]).tolist() for c in cols), strict=True):
                 w.writerow([f"{v:.9g}" if isinstance(v, float) else v for v in row])
         tmp.replace(csv_path)
         data_name = csv_path.name
         digest = hashlib.sha256(csv_path.read_bytes()).hexdigest()
         rows = len(np.asarray(data[cols[0]]))
     p = cal.params
+    now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     lines = [
         "# An instrument's calibration, written by `traction calibrate` (the values are in the",
         "# transmission model's terms: traction.model.transmission; uncertainties are 95 %",
@@ -157,7 +160,7 @@ def write(
         f"id = {_toml_value(cal.instrument)}",
         f"theta_deg = {_toml_value(p.theta_deg)}",
         f"plant_time_s = {_toml_value(cal.plant_time_s)}",
-        f"written = {_toml_value(datetime.datetime.now(datetime.UTC).isoformat(timespec='seconds'))}",
+        f"written = {_toml_value(now)}",
         f"identified = {_toml_value(list(p.identified))}",
     ]
     for k, v in (extra or {}).items():
@@ -168,7 +171,12 @@ def write(
         f"{k} = {_toml_value(float(v))}" for k, v in cal.residual_rms.items()
     ]
     if data_name:
-        lines += ["", "[data]", f"file = {_toml_value(data_name)}", f"sha256 = {_toml_value(digest)}"]
+        lines += [
+            "",
+            "[data]",
+            f"file = {_toml_value(data_name)}",
+            f"sha256 = {_toml_value(digest)}",
+        ]
         lines.append(f"rows = {rows}")
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text("\n".join(lines) + "\n")
@@ -187,7 +195,9 @@ def read(path: str | Path) -> Calibration:
         raise SettingsError(
             f"{path}: not a traction calibration (format = {doc.get('format')!r}, want {FORMAT})"
         )
-    unknown = sorted(set(doc) - {"format", "instrument", "values", "uncertainty", "residuals", "data"})
+    unknown = sorted(
+        set(doc) - {"format", "instrument", "values", "uncertainty", "residuals", "data"}
+    )
     if unknown:
         raise SettingsError(f"{path}: unknown tables {unknown}")
     inst = doc.get("instrument", {})

@@ -43,7 +43,10 @@ def truth_table(cal, plant) -> list[str]:
 
     truth = truth_of(plant)
     p = cal.params
-    rows = ["| value | identified | +- 95 % | truth | error / uncertainty |", "|---|---|---|---|---|"]
+    rows = [
+        "| value | identified | +- 95 % | truth | error / uncertainty |",
+        "|---|---|---|---|---|",
+    ]
     for n in p.identified:
         v, u, t = p.values[n], p.uncertainty[n], truth.get(n, math.nan)
         z = (v - t) / u if u > 0 else math.inf
@@ -101,7 +104,10 @@ def _check(args, plant, forceps, theta) -> int:
         plant_id = instrument_id(plant)
     check_instrument(old, plant_id)
     new, _, _ = calibrate(plant, forceps, theta, seed=args.seed)
-    rows = ["| value | file | now | difference / combined uncertainty | ok |", "|---|---|---|---|---|"]
+    rows = [
+        "| value | file | now | difference / combined uncertainty | ok |",
+        "|---|---|---|---|---|",
+    ]
     bad = []
     for n in old.params.identified:
         a, b = old.params.values[n], new.params.values[n]

@@ -155,7 +155,10 @@ class TransmissionEstimator:
         self.zero_N += k * (Fd - self.zero_N)
         self.zero_var_N2 *= 1.0 - k
         self._zero0_N, self._zero0_var_N2, self._zero0_time = (
-            self.zero_N, self.zero_var_N2, self.last_time)
+            self.zero_N,
+            self.zero_var_N2,
+            self.last_time,
+        )
         self.zero_updates += 1
 
     def _spring(self, t: float) -> float:
@@ -193,7 +196,9 @@ class TransmissionEstimator:
             self.du_start = m.du_mm
         # the upper driver's output behind its play
         b2 = 0.5 * c["backlash_upper_mm"]
-        self.u_out = m.du_mm if self.u_out is None else min(max(self.u_out, m.du_mm - b2), m.du_mm + b2)
+        self.u_out = (
+            m.du_mm if self.u_out is None else min(max(self.u_out, m.du_mm - b2), m.du_mm + b2)
+        )
         # the gauge and the sheath
         Fprox = (m.Fd_N - self.zero_N) / c["gauge_gain"]
         lo, hi = jaw_band(Fprox, c["sheath_mu_theta"], self.Fc_seal_N)
@@ -206,7 +211,9 @@ class TransmissionEstimator:
         t_pred = float(self.x_cable - self.x[0] - self.x[1] * Fj_last)
         if self._t_prev is not None:
             kh = c["spring_hyst_k_N_per_mm"]
-            self.h_N = min(max(self.h_N + kh * (t_pred - self._t_prev), -self.H_guide_N), self.H_guide_N)
+            self.h_N = min(
+                max(self.h_N + kh * (t_pred - self._t_prev), -self.H_guide_N), self.H_guide_N
+            )
         self._t_prev = t_pred
         self._xs.append(self.x_cable)
         n = max(1, round(s.slide_window_s / self._period)) if self._period > 0 else 1
@@ -283,9 +290,18 @@ class TransmissionEstimator:
         if bad or not math.isfinite(t):
             nan = math.nan
             return Estimate(
-                time_s=m.time_s, Fg_N=nan, Fp_N=nan, Fs_N=nan, Fd_N=m.Fd_N, dp_mm=nan,
-                ds_mm=m.dl_mm, ts_mm=nan, kt_N_per_mm=p.kt_N_per_mm,
-                ct_N_s_per_mm=p.ct_N_s_per_mm, camera_age_s=m.camera_age_s, healthy=False,
+                time_s=m.time_s,
+                Fg_N=nan,
+                Fp_N=nan,
+                Fs_N=nan,
+                Fd_N=m.Fd_N,
+                dp_mm=nan,
+                ds_mm=m.dl_mm,
+                ts_mm=nan,
+                kt_N_per_mm=p.kt_N_per_mm,
+                ct_N_s_per_mm=p.ct_N_s_per_mm,
+                camera_age_s=m.camera_age_s,
+                healthy=False,
                 problem=f"non-finite {', '.join(bad)}" if bad else "no estimate yet",
                 du_mm=m.du_mm,
             )

@@ -82,7 +82,7 @@ PARAMETERS: tuple[Parameter, ...] = (
     _P("spring_n_per_mm", 0.0, 0.03, "1/mm", "spring nonlinearity (camera mm)", -0.2, 0.2),
     _P("spring_hyst_N", 0.0, 0.03, "N", "spring guide's friction H (stop saturation)", 0.0),
     _P("spring_hyst_k_N_per_mm", 20.0, 10.0, "N/mm", "stop's pre-sliding stiffness", 0.1),
-    _P("sheath_mu_theta", 0.0, 0.02, "1", "capstan exponent mu * Theta", 0.0, 1.0),
+    _P("sheath_mu_theta", 0.0, 0.02, "1", "capstan exponent mu * Theta", 0.0, 0.6),
     _P("sheath_coulomb_N", 0.0, 0.02, "N", "seal friction F_c", 0.0),
     _P("sheath_k_N_per_mm", 50.0, 25.0, "N/mm", "cable stiffness along the sheath", 0.1),
     _P("backlash_upper_mm", 0.0, 0.03, "mm", "upper driver's play", 0.0, 1.0),
@@ -126,7 +126,9 @@ class TransmissionParams:
             for n in NAMES:
                 v = got[n]
                 if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                    raise SettingsError(f"transmission {what}.{n} = {v!r}: expected a finite number")
+                    raise SettingsError(
+                        f"transmission {what}.{n} = {v!r}: expected a finite number"
+                    )
         for n in NAMES:
             p = BY_NAME[n]
             v = self.values[n]
@@ -183,17 +185,18 @@ def proximal_band(F_j: float, mu_theta: float, Fc: float) -> tuple[float, float]
 def jaw_band(F_prox: float, mu_theta: float, Fc: float) -> tuple[float, float]:
     """The jaw-side forces whose stick band contains ``F_prox``: (lo, hi), lo <= hi.
 
-    Both band edges are increasing, piecewise linear in F_j (slopes e or 1/e on either side of
-    zero), so each inverts in closed form."""
+    Both band edges are increasing, piecewise linear in F_j (the capstan law on |F_j|: the
+    sliding-proximally edge has slope e for F_j > 0 and 2 - e below, the sliding-distally edge
+    1/e and 2 - 1/e), so each inverts in closed form (increasing while mu_theta < ln 2)."""
     e = math.exp(mu_theta)
 
     def inv_up(y: float) -> float:  # F_j + (e - 1)|F_j| + Fc = y
         z = y - Fc
-        return z / e if z >= 0 else z * e
+        return z / e if z >= 0 else z / (2.0 - e)
 
     def inv_down(y: float) -> float:  # F_j - (1 - 1/e)|F_j| - Fc = y
         z = y + Fc
-        return z * e if z >= 0 else z / e
+        return z * e if z >= 0 else z / (2.0 - 1.0 / e)
 
     return inv_up(F_prox), inv_down(F_prox)
 
