@@ -51,7 +51,7 @@ class TransmissionSettings:
     sheath: str = dataclasses.field(
         default="direction", metadata={"doc": "direction | play | middle"}
     )
-    slide_window_s: float = param(0.5, lo=0.0, lo_open=True, unit="s", doc="x's motion over")
+    slide_window_s: float = param(0.1, lo=0.0, lo_open=True, unit="s", doc="x's motion over")
     slide_mm: float = param(0.0003, lo=0.0, unit="mm", doc="x's motion that means sliding")
     # the seal's and the spring guide's friction flip together, so a calibration resolves
     # their sum only (traction.calibration.fit); this share of it is put at the spring guide
