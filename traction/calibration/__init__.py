@@ -31,7 +31,7 @@ from traction.model.params import ModelParams
 from traction.model.transmission import TransmissionParams
 
 #: bump when the excitation or the fit changes what they produce (the cache's key)
-METHOD_VERSION = 1
+METHOD_VERSION = 2
 
 log = logging.getLogger("traction")
 
@@ -98,7 +98,7 @@ def for_simulated(settings: Any, seed: int) -> Calibration:
     path = _cache_path(settings, seed)
     if path.is_file():
         try:
-            return read(path)
+            return dataclasses.replace(read(path), source=f"cached: {path}")
         except Exception as exc:  # a damaged cache entry: make it again
             log.warning("calibration cache %s unreadable (%s): calibrating again", path, exc)
     rig = rig_settings(settings)
@@ -110,7 +110,7 @@ def for_simulated(settings: Any, seed: int) -> Calibration:
         write(path, cal)
     except OSError as exc:
         log.warning("calibration cache %s not written: %s", path, exc)
-    return dataclasses.replace(cal, source=f"calibrated on the rig (cached: {path})")
+    return dataclasses.replace(cal, source=f"calibrated on the rig now, cached: {path}")
 
 
 __all__ = [

@@ -20,11 +20,14 @@ Three fits, each against what measures it best (the project's design):
    ``play(d_l) + t`` (a cubic elastic with damping, linear in its coefficients).
 
 What the sensors cannot tell apart, stated rather than guessed: the spring guide's friction
-and the sheath's seal friction flip together (the spring deforms only while the cable slides),
-so ``sheath_coulomb_N`` is their sum and ``spring_hyst_N`` stays 0; the camera's scale and the
-spring's constant are one quotient (the model's camera millimetres); the gauge's drift is below
-what a one-minute script resolves against the band at no load, so it keeps its nominal
-uncertainty and the estimator tracks the zero as a slow state.
+and the sheath's seal friction flip nearly together (the guide with the spring's motion, the
+seal with the cable's in the sheath), so the fit is made under two hypotheses (A: all of it at
+the seal, B: all of it at the guide, whose stop follows the camera's smoothed reading); the
+values are the midpoint of the two fits, half their difference is a systematic term on each
+uncertainty, ``sheath_coulomb_N`` is the friction's sum and ``spring_hyst_N`` stays 0 (the
+estimator splits the sum, ``TransmissionSettings.guide_share``). The camera's scale and the
+spring's constant are one quotient (the model's camera millimetres). The fit leaves out the
+segments where its model of the jaws on the rig does not hold (:data:`EXCLUDED_SEGMENTS`).
 
 Uncertainties are 95 % half-widths: twice the standard error from the Jacobian, with the
 residual variance and a heteroskedasticity-and-autocorrelation-consistent (Newey-West)
@@ -59,11 +62,12 @@ _GAUGE = (
 )
 
 
-#: fitted and used, but effective rather than physical, so not claimed against a truth: the
-#: stick band's stiffness lumps the cable along the sheath, the cable in the head and the spring
-#: guide's pre-sliding stiffness; the drift over one minute is confounded with the slow parts of
-#: the spring guide's hysteresis (the estimator tracks the zero as a slow state instead)
-EFFECTIVE = ("gauge_drift_N_per_s", "spring_hyst_N")
+#: fitted but not claimed against a truth: the friction's split between the seal and the spring
+#: guide (the file states their sum as ``sheath_coulomb_N``; see the module docstring)
+EFFECTIVE = ("spring_hyst_N",)
+
+#: segments the gauge's fit leaves out (the model of the jaws on the rig does not hold there)
+EXCLUDED_SEGMENTS = ("close", "release", "tare_end")
 
 #: held at their nominal values in the fit (the stiffnesses of the stick phases: a few
 #: micrometres of travel, below the camera's resolution)
@@ -102,6 +106,7 @@ class FitResult:
     residual_rms: dict[str, float]
     nfev: int
     series: dict[str, np.ndarray]  # time, measured and fitted signals, for the figure
+    segment_names: tuple[str, ...] = ()
 
 
 def _savgol(x: np.ndarray, window: int) -> np.ndarray:
@@ -240,8 +245,13 @@ def fit(
             {**fixed, **dict(zip(names, x, strict=True))}, t_mm, Fp, du, rec.period_s
         )
 
+    # the fit's model holds with the jaws closed on the rig (and at rest in the tare): not
+    # while they travel before contact (``close``) or let go of the sensor (``release``, and
+    # the tare after it, where the pull gauge's elastic no longer acts through the jaws)
+    used = ~rec.mask(*EXCLUDED_SEGMENTS)
+
     def residual(x: np.ndarray) -> np.ndarray:
-        return (Fd - model(x)[0]) / s.gauge_noise_N
+        return ((Fd - model(x)[0]) / s.gauge_noise_N)[used]
 
     scale = np.array([g[4] for g in _GAUGE])
     # the play is not smooth in its width: first fit the rest with the width held at each of
@@ -282,7 +292,12 @@ def fit(
     sol, xA, free = solve(best[1], (ih,))
     xB0 = xA.copy()
     xB0[ih], xB0[ic] = xA[ic], 0.0
-    _, xB, _ = solve(xB0, (ic,))
+    sB, xB, _ = solve(xB0, (ic,))
+    if not np.all(np.isfinite(xB)) or sB.status <= 0:
+        raise CalibrationError(
+            "calibration: the fit with the friction at the spring guide did not converge "
+            f"({sB.message})"
+        )
     # what the two hypotheses disagree on is a systematic term on every shared value
     systematic = 0.5 * np.abs(xA - xB)
     systematic[[ih, ic]] = 0.0
@@ -343,11 +358,6 @@ def fit(
             values[n], uncert[n] = fitted[n], fitted_unc[n]
     values.update(G=G, camera_offset_mm=offset, backlash_lower_mm=bl)
     values["gauge_gain"] = min(max(values["gauge_gain"], 0.5), 1.5)
-    # the drift over a minute is not what the experiment will see: its stated rate stays the
-    # drawings' (the estimator grows the zero's bound with it)
-    uncert["gauge_drift_N_per_s"] = max(
-        uncert["gauge_drift_N_per_s"], nominal.uncertainty["gauge_drift_N_per_s"]
-    )
     uncert.update(G=G_unc, camera_offset_mm=offset_unc, backlash_lower_mm=bl_unc)
     identified = tuple(n for n in names if n not in EFFECTIVE) + (
         "G",
@@ -366,17 +376,12 @@ def fit(
         "Fd_fit_N": Fd_fit,
         "Fj_fit_N": Fj,
         "Fg_ref_N": Fg_r,
-        "Fg_fit_N": G * Fj + coef[1],
+        "Fg_fit_N": G * Fj,  # as the estimator forms it (the intercept, ~mN, is dropped)
         "Fp_ref_N": d["Fp_ref_N"],
         "t_mm": t_mm,
         "segment": d["segment"],
     }
-    return FitResult(
-        params,
-        rms,
-        int(sol.nfev),
-        series,
-    )
+    return FitResult(params, rms, int(sol.nfev), series, tuple(n for n, _, _ in rec.segments))
 
 
 def _play(x: np.ndarray, b: float) -> np.ndarray:
@@ -394,7 +399,7 @@ def _lower_play(
 ) -> tuple[float, float, float]:
     """The lower driver's play width (mm), its 95 % half-width and the fit's rms (N): F_p^r
     against the jaws' travel play(d_l) + t, a cubic elastic plus damping, over a grid."""
-    grid = np.arange(0.0, 0.1 + 1e-12, 0.0005)
+    grid = np.concatenate([np.arange(0.0, 0.1, 0.0005), np.arange(0.1, 0.5 + 1e-12, 0.005)])
     sse = np.empty(len(grid))
     for i, b in enumerate(grid):
         p = _play(dl, b) + t_mm
@@ -403,6 +408,11 @@ def _lower_play(
         coef, *_ = np.linalg.lstsq(A, Fp[use], rcond=None)
         sse[i] = float(np.sum((Fp[use] - A @ coef) ** 2))
     i = int(np.argmin(sse))
+    if i == len(grid) - 1:
+        raise CalibrationError(
+            f"calibration: the lower driver's play is beyond {grid[-1]:g} mm (the profile's "
+            "edge): check the driver"
+        )
     n_eff = max(use.sum() * period_s / 0.3, 2.0)  # about one independent residual per 0.3 s
     sigma2 = sse[i] / use.sum()
     inside = grid[sse <= sse[i] + 4.0 * sigma2 * use.sum() / n_eff]

@@ -50,12 +50,26 @@ class Calibration:
             "uncertainty": dict(self.params.uncertainty),
             "identified": list(self.params.identified),
             "residual_rms": dict(self.residual_rms),
-            "plant_time_s": self.plant_time_s,
+            "plant_time_s": self.plant_time_s if math.isfinite(self.plant_time_s) else None,
         }
 
     @staticmethod
     def from_mapping(data: Mapping[str, Any], where: str = "calibration") -> Calibration:
         """From ``to_meta``'s form or a lab file's ``[calibration]`` table of values."""
+        if not isinstance(data, Mapping):
+            raise SettingsError(f"{where}: expected a table, got {type(data).__name__}")
+        for key in ("values", "uncertainty"):
+            if not isinstance(data.get(key), Mapping):
+                raise SettingsError(f"{where}: [{key}] must be a table of numbers")
+        ident = data.get("identified", ())
+        if not isinstance(ident, list | tuple) or not all(isinstance(n, str) for n in ident):
+            raise SettingsError(f"{where}: identified must be a list of parameter names")
+        th = data.get("theta_deg")
+        if isinstance(th, bool) or not isinstance(th, int | float):
+            raise SettingsError(f"{where}: theta_deg = {th!r}: expected a number of degrees")
+        pt = data.get("plant_time_s")
+        if pt is not None and (isinstance(pt, bool) or not isinstance(pt, int | float)):
+            raise SettingsError(f"{where}: plant_time_s = {pt!r}: expected seconds")
         try:
             params = TransmissionParams(
                 data["values"],
@@ -71,7 +85,7 @@ class Calibration:
             params,
             str(data.get("instrument", "")),
             dict(data.get("residual_rms", {})),
-            float(data.get("plant_time_s", math.nan)),
+            math.nan if pt is None else float(pt),
             str(data.get("source", "")),
         )
 
@@ -101,8 +115,15 @@ def simulated_id(settings: Any, seed: int) -> str:
 
 
 def check_instrument(cal: Calibration, plant_id: str) -> None:
-    """A calibration made on another instrument is refused (one line)."""
-    if cal.instrument and plant_id != "unknown" and cal.instrument != plant_id:
+    """A calibration made on another instrument, or naming none, is refused (one line)."""
+    if plant_id == "unknown":
+        return
+    if not cal.instrument:
+        raise SettingsError(
+            f"{cal.source or 'the calibration'} names no instrument: it cannot be checked "
+            f"against this plant ({plant_id!r})"
+        )
+    if cal.instrument != plant_id:
         where = cal.source or "the calibration"
         raise SettingsError(
             f"{where} is for instrument {cal.instrument!r}, but this plant is {plant_id!r}: "
@@ -188,6 +209,8 @@ def read(path: str | Path) -> Calibration:
     """Read a ``calibration.toml``: a ``SettingsError`` (one line, naming the file) for a file
     that is missing, not TOML, of another format, or has a bad value."""
     path = Path(path)
+    if path.is_dir():
+        raise SettingsError(f"{path}: a folder, not a calibration file (its calibration.toml?)")
     if not path.is_file():
         raise SettingsError(f"{path}: no such calibration file (make one: traction calibrate)")
     doc = load_toml(path)
@@ -203,6 +226,10 @@ def read(path: str | Path) -> Calibration:
     inst = doc.get("instrument", {})
     if not isinstance(inst, dict) or "theta_deg" not in inst:
         raise SettingsError(f"{path}: [instrument] needs theta_deg")
+    if not isinstance(inst.get("id"), str) or not inst["id"].strip():
+        raise SettingsError(
+            f"{path}: [instrument] id is missing: a calibration names its instrument"
+        )
     cal = Calibration.from_mapping(
         {
             "values": doc.get("values", {}),

@@ -44,13 +44,14 @@ def truth_table(cal, plant) -> list[str]:
     truth = truth_of(plant)
     p = cal.params
     rows = [
-        "| value | identified | +- 95 % | truth | error / uncertainty |",
+        "| parameter | calibrated | +- (95 %) | truth | error / uncertainty |",
         "|---|---|---|---|---|",
     ]
     for n in p.identified:
         v, u, t = p.values[n], p.uncertainty[n], truth.get(n, math.nan)
         z = (v - t) / u if u > 0 else math.inf
-        rows.append(f"| {n} | {v:.5g} | {u:.2g} | {t:.5g} | {z:+.2f} |")
+        flag = "" if abs(z) <= 1.0 else " (outside)"
+        rows.append(f"| {n} | {v:.5g} | {u:.2g} | {t:.5g} | {z:+.2f}{flag} |")
     return rows
 
 
@@ -65,24 +66,51 @@ def plot_fit(result, path: Path) -> Path:
 
     s = result.series
     t = s["time_s"]
-    fig, ax = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    fig, ax = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
+    seg = np.asarray(s["segment"])
+    names = result.segment_names
+    for k in range(len(names)):
+        w = np.where(seg == k)[0]
+        if len(w) == 0:
+            continue
+        for a in ax:
+            a.axvspan(t[w[0]], t[w[-1]], color=f"C{k % 10}", alpha=0.06, lw=0)
+        ax[0].text(
+            0.5 * (t[w[0]] + t[w[-1]]),
+            1.0,
+            names[k].replace("_", " "),
+            transform=ax[0].get_xaxis_transform(),
+            ha="center",
+            va="bottom",
+            fontsize=6,
+        )
     ax[0].plot(t, s["Fd_N"], lw=0.8, label="gauge F_d (measured)")
     ax[0].plot(t, s["Fd_fit_N"], lw=0.8, ls="--", label="model")
-    ax[0].plot(t, s["Fp_ref_N"], lw=0.6, alpha=0.6, label="reference F_p^r")
+    ax[0].plot(t, s["Fp_ref_N"], lw=0.6, alpha=0.6, label="reference F_p (pull gauge)")
     ax[0].set_ylabel("N")
     ax[0].legend(fontsize=8, loc="upper left")
-    ax[1].plot(t, s["Fg_ref_N"], lw=0.8, label="pressure sensor F_g^r")
-    ax[1].plot(t, s["Fg_fit_N"], lw=0.8, ls="--", label="G F_j (model)")
+    ax[1].plot(t, s["Fg_ref_N"], lw=0.8, label="pressure sensor (reference F_g)")
+    ax[1].plot(t, s["Fg_fit_N"], lw=0.8, ls="--", label="G F_j (the model, as estimated)")
     ax[1].set_ylabel("N")
     ax[1].legend(fontsize=8, loc="upper left")
     r = np.asarray(s["Fd_N"]) - np.asarray(s["Fd_fit_N"])
     ax[2].plot(t, 1e3 * r, lw=0.6)
     ax[2].set_ylabel("gauge residual, mN")
+    ax[2].text(
+        0.01,
+        0.95,
+        "the jaws' travel before contact (close) and the release are outside the "
+        "fit's model: their residual shows it",
+        transform=ax[2].transAxes,
+        fontsize=7,
+        va="top",
+    )
     ax[2].set_xlabel("plant time, s")
     rms = result.residual_rms
     fig.suptitle(
         f"calibration fit: gauge residual {1e3 * rms['gauge_N']:.1f} mN RMS, "
-        f"F_g^r {1e3 * rms['Fg_ref_N']:.1f} mN, F_p^r {1e3 * rms['Fp_ref_N']:.1f} mN"
+        f"reference F_g {1e3 * rms['Fg_ref_N']:.1f} mN, reference F_p "
+        f"{1e3 * rms['Fp_ref_N']:.1f} mN (the values: calibration.toml)"
     )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -103,6 +131,12 @@ def _check(args, plant, forceps, theta) -> int:
     else:
         plant_id = instrument_id(plant)
     check_instrument(old, plant_id)
+    if args.plant == "sim":
+        print(
+            "note: a simulated instrument repeats its seed's noise too, so the check compares "
+            "the file with this instrument's settings; on a device it is a new recording",
+            file=sys.stderr,
+        )
     new, _, _ = calibrate(plant, forceps, theta, seed=args.seed)
     rows = [
         "| value | file | now | difference / combined uncertainty | ok |",
@@ -157,7 +191,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         cal = dataclasses.replace(cal, instrument=simulated_id(settings, args.seed or 0))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    path = write(out / "calibration.toml", cal, rec.data, {"residual_nfev": result.nfev})
+    path = write(out / "calibration.toml", cal, rec.data, {"fit_evaluations": result.nfev})
     if not args.no_figure:
         plot_fit(result, out / "calibration.png")
     print(

@@ -12,18 +12,25 @@ it is, the cable's force at the proximal end of the sheath, through a calibratio
 2. **The sheath**: the jaw-side force ``F_j`` lies in the stick band's inverse
    (:func:`~traction.model.transmission.jaw_band`). While the cable slides it sits on the
    band's edge; while it sticks the jaw side does not move. So ``F_j`` is a play operator inside
-   the band (``sheath = "play"``, the default), its direction (``sliding``: +1 proximal, -1
-   distal, 0 stuck) exposed; ``sheath = "middle"`` takes the band's middle instead.
+   the band (``sheath = "play"``), its direction (``sliding``: +1 proximal, -1 distal, 0
+   stuck) exposed. ``sheath = "direction"`` (the default) also reads the cable's motion at the
+   sheath's friction point (``x = play(d_u) - F_prox / k_1``): moving more than ``slide_mm``
+   over ``slide_window_s``, the cable slides, so ``F_j`` is on that edge of the band (the
+   proximal end pulling: the low edge; the jaws pulling it, in a pull: the high one).
+   ``sheath = "middle"`` takes the band's middle.
 3. **The spring at loop rate**: the observer's structure (:mod:`traction.estimation.observer`)
    with the upper driver's output behind its calibrated play and the jaw-side force:
    ``t = play(d_u) - c0 - c1 F_j``, ``[c0, c1]`` a Kalman state corrected by each camera frame
    at its own capture time, the reading less the calibrated offset.
 4. **The forces**: ``F_s`` from the calibrated spring, ``F_p = F_j - F_s``, ``F_g = G F_j``.
 
-**The bound** (``Fg_bound_N``, ``Fp_bound_N`` on the estimate): the distance from ``F_j`` to
-the band's farther edge (a hard bound: where in the band the cable stuck is not observable),
-plus twice the standard deviation of what is statistical: the zero's state, the gain's, k_s's,
-n's and G's calibrated uncertainty at the present forces, and the spring's KF variance.
+**The bound** (``Fg_bound_N``, ``Fp_bound_N`` on the estimate): what is hard, added: the
+distance from ``F_j`` to the band's farther edge (where in the band a stuck cable sits is not
+observable), the spring guide's share of the friction (its split from the seal's is not
+identified) and the last camera frame's innovation (the loop-rate prediction's miss, which a
+closing jaw or a slip shows first); plus twice the standard deviation of what is statistical:
+the zero's state, the gain's, the friction's, k_s's, n's, the offset's and G's calibrated
+uncertainty at the present forces, and the spring's Kalman variance.
 """
 
 from __future__ import annotations
@@ -62,6 +69,7 @@ class TransmissionSettings:
     p0_mm2: float = param(0.04, lo=0.0, lo_open=True, unit="mm^2")
     p1_mm2_N2: float = param(1e-3, lo=0.0, lo_open=True, unit="(mm/N)^2")
     jump_sigma: float = param(5.0, lo=0.0, lo_open=True, allow_inf=True)
+    gauge_noise_N: float = param(0.003, lo=0.0, lo_open=True, unit="N", doc="gauge's noise")
     rest_mm: float = param(0.01, lo=0.0, unit="mm", doc="|t| below this: the spring at rest")
     history_s: float = param(1.0, lo=0.05, unit="s")
     camera_rate_hz: float = param(30.0, lo=1.0, unit="Hz")
@@ -149,7 +157,7 @@ class TransmissionEstimator:
         a zero jaw force, [-F_c, F_c] at the gauge; a uniform's variance."""
         c = self.calibration
         Fc = c["sheath_coulomb_N"] + c["spring_hyst_N"]
-        r = max(Fc, 1e-4) ** 2 / 3.0 * c["gauge_gain"] ** 2 + 1e-6
+        r = Fc**2 / 3.0 * c["gauge_gain"] ** 2 + self.settings.gauge_noise_N**2
         S = self.zero_var_N2 + r
         k = self.zero_var_N2 / S
         self.zero_N += k * (Fd - self.zero_N)
@@ -184,7 +192,7 @@ class TransmissionEstimator:
 
     def update(self, m: Measurement) -> Estimate:
         s, c = self.settings, self.calibration
-        bad = nonfinite(F_d=m.Fd_N, d_l=m.dl_mm, d_u=m.du_mm)
+        bad = nonfinite(time=m.time_s, F_d=m.Fd_N, d_l=m.dl_mm, d_u=m.du_mm)
         if bad:
             return self._estimate(m, bad, math.nan, "")
         if self._t_last is not None and m.time_s > self._t_last and self._period == 0.0:
@@ -265,15 +273,22 @@ class TransmissionEstimator:
         # anywhere in the band: the edge a slide puts it on is a judgement from micrometres of
         # the cable's motion, so the bound does not lean on it
         band = max(hi - Fj, Fj - lo, 0.0)
+        # on F_s (so F_p) only: the split of the friction between the seal and the spring
+        # guide is not identified (the guide's stop may be off by up to the share put there),
+        # and the spring's loop-rate prediction against the last frame (a jaw that closes, a
+        # slip: what the filter has not learnt yet shows here first)
+        ks = c["ks_N_per_mm"]
+        spring_hard = self.H_guide_N + ks * abs(self.innovation_mm)
         gain = c["gauge_gain"]
         Fprox = abs(Fj)
         # 1 sigma of each statistical part (the uncertainties are 95 % half-widths)
         sd_zero = math.sqrt(self.zero_var_N2) / gain
         sd_gain = 0.5 * u["gauge_gain"] * Fprox / gain
-        sd_Fj = math.hypot(sd_zero, sd_gain)
+        # the band's edges move with the friction's calibrated uncertainty
+        sd_band = 0.5 * (u["sheath_mu_theta"] * abs(Fj) + u["sheath_coulomb_N"])
+        sd_Fj = math.hypot(sd_zero, sd_gain, sd_band)
         h = np.array([1.0, Fj])
-        sd_t = math.sqrt(max(float(h @ self.P @ h), 0.0))
-        ks = c["ks_N_per_mm"]
+        sd_t = math.sqrt(max(float(h @ self.P @ h), 0.0) + self.settings.r_mm2)
         sd_Fs = math.hypot(
             ks * sd_t,
             0.5 * u["ks_N_per_mm"] * abs(t),
@@ -282,7 +297,7 @@ class TransmissionEstimator:
         )
         G = c["G"]
         Fg_b = G * (band + 2.0 * sd_Fj) + u["G"] * abs(Fj)
-        Fp_b = band + 2.0 * math.hypot(sd_Fj, sd_Fs)
+        Fp_b = band + spring_hard + 2.0 * math.hypot(sd_Fj, sd_Fs)
         return Fg_b, Fp_b
 
     def _estimate(self, m: Measurement, bad: list[str], t: float, problem: str) -> Estimate:

@@ -77,8 +77,8 @@ def _P(name, nominal, uncertainty, unit, doc, lo=-math.inf, hi=math.inf) -> Para
 #: is known before calibration: the datasheet-order ranges the bench draws from (the README's
 #: "The bench").
 PARAMETERS: tuple[Parameter, ...] = (
-    _P("G", 0.0, 0.0, "1", "grasp ratio l2 sin(alpha) / (2 l3) at the calibrated theta", 0.0),
-    _P("ks_N_per_mm", 0.0, 0.0, "N/mm", "spring constant per camera millimetre", 0.0),
+    _P("G", 0.0, 0.0, "1", "grasp ratio l2 sin(alpha) / (2 l3) at the calibrated theta", 1e-4, 1.0),
+    _P("ks_N_per_mm", 0.0, 0.0, "N/mm", "spring constant per camera millimetre", 1e-3, 100.0),
     _P("spring_n_per_mm", 0.0, 0.03, "1/mm", "spring nonlinearity (camera mm)", -0.2, 0.2),
     _P("spring_hyst_N", 0.0, 0.03, "N", "spring guide's friction H (stop saturation)", 0.0),
     _P("spring_hyst_k_N_per_mm", 20.0, 10.0, "N/mm", "stop's pre-sliding stiffness", 0.1),
@@ -115,8 +115,18 @@ class TransmissionParams:
     identified: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        th = self.theta_deg
+        if isinstance(th, bool) or not isinstance(th, int | float) or not 0.0 <= th <= 90.0:
+            raise SettingsError(f"transmission theta_deg = {th!r}: expected degrees in [0, 90]")
+        bad_names = [n for n in self.identified if n not in NAMES]
+        if not isinstance(self.identified, tuple) or bad_names:
+            raise SettingsError(
+                f"transmission identified: unknown {bad_names}; known: {list(NAMES)}"
+            )
         for what in ("values", "uncertainty"):
             got = getattr(self, what)
+            if not isinstance(got, Mapping):
+                raise SettingsError(f"transmission {what}: expected a table of numbers")
             missing = [n for n in NAMES if n not in got]
             extra = sorted(set(got) - set(NAMES))
             if missing or extra:

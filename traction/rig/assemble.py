@@ -305,7 +305,13 @@ def resolve_calibration(
     device = getattr(plant, "hello", None) is not None
     if given is None or given == "auto":
         if not device:
-            return for_simulated(settings, int(getattr(plant, "seed", spec.seed)))
+            seed = int(getattr(plant, "seed", spec.seed))
+            cal = for_simulated(settings, seed)
+            notes.append(
+                f"the transmission estimator runs on the simulated instrument's calibration "
+                f"(seed {seed}, {cal.source})"
+            )
+            return cal
         notes.append(
             "no calibration given for this device: the transmission estimator runs on the "
             "drawings (calibrate it: traction calibrate --port ...)"
