@@ -214,6 +214,7 @@ def test_a_lab_file_reaches_every_run_of_a_study_under_the_studys_own(tmp_path, 
     assert for_studies(cfg, note=notes.append) == {"plant": {"camera": {"latency_s": 0.05}}}
     assert "[run], [plant] preset left out" in notes[0]
     assert set(for_studies(DOCS_LAB)) == {
+        "calibration",
         "plant",
         "pid",
         "mpc",

@@ -78,3 +78,18 @@ def test_smooth_form_tends_to_the_hybrid_and_its_jacobian_matches_differences():
             f["outputs_smooth"](1.2 - dt, 0.8 - dF, 1.0, 0.0, 0.0, p.vector(), 1e-3)
         ).ravel()
         assert np.allclose(J[:, j], (a - b) / (2 * h), rtol=1e-5, atol=1e-7)
+
+
+def test_bad_parameters_are_refused_by_name():
+    import pytest
+
+    from traction.settings import SettingsError
+
+    p = TransmissionParams.nominal(ModelParams(), 30.0)
+    for bad in ({"G": 1e308}, {"G": 0.0}, {"ks_N_per_mm": -1.0}, {"gauge_gain": math.nan}):
+        with pytest.raises(SettingsError, match=next(iter(bad))):
+            p.replace(bad)
+    with pytest.raises(SettingsError, match="theta_deg"):
+        TransmissionParams(p.values, p.uncertainty, math.nan)
+    with pytest.raises(SettingsError, match="identified"):
+        TransmissionParams(p.values, p.uncertainty, 30.0, ("bogus",))

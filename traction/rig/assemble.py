@@ -83,7 +83,10 @@ class Rig:
         out: dict[str, Any] = {"rig": rig, "estimator": self.spec.pair()[1]}
         if self.calibration is not None:
             out["calibration"] = self.calibration.to_meta()
-            rig["calibration"] = out["calibration"]
+            if self.spec.calibration not in (None, "auto"):
+                # a file's values, kept whole: the repeat needs the file no more; "auto"
+                # stays "auto" so a repeat on another seed calibrates that instrument
+                rig["calibration"] = out["calibration"]
         return out
 
     def run(
@@ -293,8 +296,8 @@ def resolve_calibration(
     from traction.calibration import read as read_calibration
 
     given = spec.calibration
-    if given is None and est_name not in CALIBRATED_ESTIMATORS:
-        return None
+    if est_name not in CALIBRATED_ESTIMATORS and given in (None, "auto", "nominal"):
+        return None  # nothing reads it: a file given is still checked (below)
     if given == "nominal":
         from traction.model.transmission import TransmissionParams
 
