@@ -149,7 +149,8 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser):
     # the abort ends the run (about 2 s after it): the long duration is only a margin for a page
     # that lags behind the loop on a loaded machine (a CI run once saw the 30 s run complete)
     spec = RigSpec(plant="chicken", controller="mpc", reference=pull, duration_s=120.0)
-    rig, pacer, console, feed = _in_process(spec, speed=3.0)  # 3x real time: the suite's time
+    # real time: at 3x, a loaded machine starved the pages (their locators timed out, 30 s)
+    rig, pacer, console, feed = _in_process(spec, speed=1.0)
     result = {}
 
     def loop():
