@@ -81,7 +81,9 @@ def test_a_resection_operated_from_the_page_completes(browser, tmp_path):
             st = status(page)
             if st.get("state") in ("done", "failed"):
                 break
-            if st.get("state") == "hold" and page.is_enabled("#b-cut"):
+            if st.get("state") == "hold" and page.evaluate(
+                "!document.getElementById('b-cut').disabled"
+            ):
                 page.keyboard.press("c")
                 presses += 1
                 wait_for(
@@ -89,7 +91,9 @@ def test_a_resection_operated_from_the_page_completes(browser, tmp_path):
                     lambda s, n=st["cuts"]: s.get("state") != "hold" or s["cuts"] > n,
                     what="the cut counted",
                 )
-            elif st.get("state") == "check" and page.is_enabled("#b-yes"):
+            elif st.get("state") == "check" and page.evaluate(
+                "!document.getElementById('b-yes').disabled"
+            ):
                 page.click("#b-yes")
                 wait_for(page, lambda s: s.get("state") != "check", what="the answer taken")
             time.sleep(0.02)
@@ -149,8 +153,7 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser):
     # the abort ends the run (about 2 s after it): the long duration is only a margin for a page
     # that lags behind the loop on a loaded machine (a CI run once saw the 30 s run complete)
     spec = RigSpec(plant="chicken", controller="mpc", reference=pull, duration_s=120.0)
-    # real time: at 3x, a loaded machine starved the pages (their locators timed out, 30 s)
-    rig, pacer, console, feed = _in_process(spec, speed=1.0)
+    rig, pacer, console, feed = _in_process(spec, speed=3.0)  # 3x real time: the suite's time
     result = {}
 
     def loop():
@@ -172,7 +175,10 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser):
         th.start()
         wait_for(holder, lambda st: st.get("holder") == "console:1", what="control taken")
         # their buttons are off (another page holds control): what one would send anyway
-        assert viewer.is_disabled("#b-pause") and second.is_disabled("#b-abort")
+        # the buttons' own property, read in the page (Playwright's locator queries run in a
+        # world of their own that a busy page starves: is_disabled timed out at 30 s there)
+        assert viewer.evaluate("document.getElementById('b-pause').disabled")
+        assert second.evaluate("document.getElementById('b-abort').disabled")
         viewer.evaluate("window.traction.send('pause')")
         second.evaluate("window.traction.send('pause')")
         holder.wait_for_function(
