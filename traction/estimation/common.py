@@ -6,6 +6,8 @@ import bisect
 import math
 from collections import deque
 
+import numpy as np
+
 from traction.contracts import Measurement
 from traction.estimation.paper import Estimate
 from traction.model.params import ModelParams
@@ -46,6 +48,27 @@ class History:
         i = bisect.bisect_left(times, t)
         w = (t - times[i - 1]) / (times[i] - times[i - 1])
         return s[i - 1] + w * (s[i] - s[i - 1])
+
+
+def offset_compliance_correct(est, z: float, u: float, F: float) -> float:
+    """One camera frame's Kalman correction of ``est``'s ``[c0, c1]`` (``x``, ``P``) in
+    ``t = u - c0 - c1 F``: the observers' shared step. A frame beyond ``jump_sigma`` re-opens
+    the covariance (the relation changed: re-learn from this frame). Sets ``innovation_mm``,
+    ``K``, ``jumps``; returns the innovation's variance before any re-opening."""
+    s = est.settings
+    h = np.array([-1.0, -F])  # t = u + h . x
+    S = float(h @ est.P @ h) + s.r_mm2
+    S0 = S
+    est.innovation_mm = z - (u + float(h @ est.x))
+    if abs(est.innovation_mm) > s.jump_sigma * math.sqrt(S):
+        est.jumps += 1
+        est.P = np.diag([s.p0_mm2, s.p1_mm2_N2])
+        S = float(h @ est.P @ h) + s.r_mm2
+    est.K = est.P @ h / S
+    est.x = est.x + est.K * est.innovation_mm
+    est.P = (np.eye(2) - np.outer(est.K, h)) @ est.P
+    est.P = 0.5 * (est.P + est.P.T)
+    return S0
 
 
 def estimate_from_spring(

@@ -23,7 +23,12 @@ import math
 import numpy as np
 
 from traction.contracts import Measurement
-from traction.estimation.common import History, estimate_from_spring, nonfinite
+from traction.estimation.common import (
+    History,
+    estimate_from_spring,
+    nonfinite,
+    offset_compliance_correct,
+)
 from traction.estimation.paper import Estimate
 from traction.model.geometry import grasp_ratio
 from traction.model.params import ModelParams
@@ -79,20 +84,8 @@ class ObserverEstimator:
         return float(h @ self.P @ h)
 
     def _correct(self, z: float, du: float, Fd: float) -> None:
-        s = self.settings
-        h = np.array([-1.0, -Fd])  # t_s = d_u + h . x
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
-        S = float(h @ self.P @ h) + s.r_mm2
-        self.innovation_mm = z - (du + float(h @ self.x))
-        self.innovation_var_mm2 = S
-        if abs(self.innovation_mm) > s.jump_sigma * math.sqrt(S):
-            self.jumps += 1  # the relation changed: forget, re-learn from this frame
-            self.P = np.diag([s.p0_mm2, s.p1_mm2_N2])
-            S = float(h @ self.P @ h) + s.r_mm2
-        self.K = self.P @ h / S
-        self.x = self.x + self.K * self.innovation_mm
-        self.P = (np.eye(2) - np.outer(self.K, h)) @ self.P
-        self.P = 0.5 * (self.P + self.P.T)
+        self.innovation_var_mm2 = offset_compliance_correct(self, z, du, Fd)
 
     def update(self, m: Measurement) -> Estimate:
         s = self.settings

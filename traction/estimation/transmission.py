@@ -42,7 +42,7 @@ import math
 import numpy as np
 
 from traction.contracts import Estimate, Measurement
-from traction.estimation.common import History, nonfinite
+from traction.estimation.common import History, nonfinite, offset_compliance_correct
 from traction.model.params import ModelParams
 from traction.model.transmission import SPRING_FIT_RANGE_MM, TransmissionParams, jaw_band
 from traction.settings import param, validate
@@ -174,20 +174,6 @@ class TransmissionEstimator:
         n = c["spring_n_per_mm"]
         return c["ks_N_per_mm"] * (t + n * (t * abs(t) - 0.75 * SPRING_FIT_RANGE_MM * t))
 
-    def _correct(self, z: float, u: float, Fj: float) -> None:
-        s = self.settings
-        h = np.array([-1.0, -Fj])  # t = u + h . x
-        S = float(h @ self.P @ h) + s.r_mm2
-        self.innovation_mm = z - (u + float(h @ self.x))
-        if abs(self.innovation_mm) > s.jump_sigma * math.sqrt(S):
-            self.jumps += 1
-            self.P = np.diag([s.p0_mm2, s.p1_mm2_N2])
-            S = float(h @ self.P @ h) + s.r_mm2
-        self.K = self.P @ h / S
-        self.x = self.x + self.K * self.innovation_mm
-        self.P = (np.eye(2) - np.outer(self.K, h)) @ self.P
-        self.P = 0.5 * (self.P + self.P.T)
-
     # -- the step ------------------------------------------------------------------------
 
     def update(self, m: Measurement) -> Estimate:
@@ -252,7 +238,9 @@ class TransmissionEstimator:
             self.last_arrival = m.time_s
             ct = m.cam_time_s
             t_read = m.ts_mm - c["camera_offset_mm"]
-            self._correct(t_read, self.history.at("u", ct), self.history.at("Fj", ct))
+            offset_compliance_correct(
+                self, t_read, self.history.at("u", ct), self.history.at("Fj", ct)
+            )
             at_start = abs(m.du_mm - self.du_start) < max(c["backlash_upper_mm"], 0.005) + 1e-3
             if abs(t_read) < s.rest_mm and at_start:
                 self._zero_correct(m.Fd_N)
