@@ -43,7 +43,7 @@ import math
 import numpy as np
 
 from traction.calibration.excitation import Recording
-from traction.model.transmission import TransmissionParams
+from traction.model.transmission import TransmissionParams, spring_elastic
 from traction.settings import param, validate
 
 #: the gauge-side fit's parameters, with their start, bounds and scale
@@ -159,7 +159,7 @@ def gauge_model(
     tau = x["gauge_tau_s"]
     a = math.exp(-period_s / tau) if tau > 0 else 0.0
     b2 = 0.5 * x["backlash_upper_mm"]
-    Fel = (ks * (t_mm + n * (t_mm * np.abs(t_mm) - 1.5 * t_mm)) + Fp_N).tolist()
+    Fel = (spring_elastic(t_mm, ks, n) + Fp_N).tolist()
     tl, ul = t_mm.tolist(), du_mm.tolist()
     out = [0.0] * len(tl)
     Fj_out = [0.0] * len(tl)

@@ -44,7 +44,12 @@ import numpy as np
 from traction.contracts import Estimate, Measurement
 from traction.estimation.common import History, nonfinite, offset_compliance_correct
 from traction.model.params import ModelParams
-from traction.model.transmission import SPRING_FIT_RANGE_MM, TransmissionParams, jaw_band
+from traction.model.transmission import (
+    SPRING_FIT_RANGE_MM,
+    TransmissionParams,
+    jaw_band,
+    spring_elastic,
+)
 from traction.settings import param, validate
 
 SHEATH_MODES = ("direction", "play", "middle")
@@ -111,7 +116,6 @@ class TransmissionEstimator:
         self.K = np.zeros(2)
         self.innovation_mm = 0.0
         self.jumps = 0
-        # the gauge's zero: a random walk at the drift's stated rate (its 95 % half-width / 2)
         # the gauge's zero: its value at the last correction (or the calibration's), and its
         # variance then; the drift's rate is unknown within its stated half-width, so the
         # zero's variance grows with the square of the time since
@@ -135,7 +139,6 @@ class TransmissionEstimator:
         self.x_cable = math.nan
         self._xs: collections.deque[float] = collections.deque()
         self._period = 0.0
-        self._t_last: float | None = None
         self.frame_id: int | None = None
         self.last_arrival = -math.inf
         self.last_time = math.nan
@@ -171,8 +174,7 @@ class TransmissionEstimator:
 
     def _spring(self, t: float) -> float:
         c = self.calibration
-        n = c["spring_n_per_mm"]
-        return c["ks_N_per_mm"] * (t + n * (t * abs(t) - 0.75 * SPRING_FIT_RANGE_MM * t))
+        return spring_elastic(t, c["ks_N_per_mm"], c["spring_n_per_mm"])
 
     # -- the step ------------------------------------------------------------------------
 
@@ -181,9 +183,8 @@ class TransmissionEstimator:
         bad = nonfinite(time=m.time_s, F_d=m.Fd_N, d_l=m.dl_mm, d_u=m.du_mm)
         if bad:
             return self._estimate(m, bad, math.nan, "")
-        if self._t_last is not None and m.time_s > self._t_last and self._period == 0.0:
-            self._period = m.time_s - self._t_last
-        self._t_last = m.time_s
+        if self._period == 0.0 and m.time_s > self.last_time:  # False while last_time is NaN
+            self._period = m.time_s - self.last_time
         self.last_time = m.time_s
         self._zero_step(m)
         if self.du_start is None:

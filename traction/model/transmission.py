@@ -211,12 +211,17 @@ def jaw_band(F_prox: float, mu_theta: float, Fc: float) -> tuple[float, float]:
     return inv_up(F_prox), inv_down(F_prox)
 
 
+def spring_elastic(t, ks: float, n: float):
+    """The spring's elastic force at deformation ``t`` (mm; a number or a numpy array):
+    ``k_s (t + n (t|t| - 3/4 T t))``, T = :data:`SPRING_FIT_RANGE_MM`."""
+    return ks * (t + n * (t * abs(t) - 0.75 * SPRING_FIT_RANGE_MM * t))
+
+
 def spring_force(t_read: float, p: Mapping[str, float], h: float = 0.0) -> float:
     """The spring's force (N) at the camera's reading ``t_read`` (mm) with the stop's state
     ``h`` (N): ``k_s (t + n (t|t| - 3/4 T t)) + h``, t = t_read - offset."""
     t = t_read - p["camera_offset_mm"]
-    n = p["spring_n_per_mm"]
-    return p["ks_N_per_mm"] * (t + n * (t * abs(t) - 0.75 * SPRING_FIT_RANGE_MM * t)) + h
+    return spring_elastic(t, p["ks_N_per_mm"], p["spring_n_per_mm"]) + h
 
 
 @functools.cache
