@@ -18,21 +18,11 @@ def _plant(args: argparse.Namespace, settings):
         from traction.io.simulated import SimulatedPlant
 
         return SimulatedPlant(rig_settings(settings), seed=args.seed or 0)
-    from traction.cli.config import _serial
-    from traction.io.serial_plant import SerialLinkError, SerialPlant
+    from traction.cli.runs import open_serial
+    from traction.io.serial_plant import SerialLinkError
 
-    link = _serial(args)
-    if not link["port"]:
-        raise ValueError("--plant serial needs --port PATH (the device or emulator path)")
     try:
-        return SerialPlant(
-            link["port"],
-            period_s=settings.period_s,
-            baudrate=link["baud"],
-            watchdog_ms=link["watchdog_ms"],
-            lockstep=link["lockstep"],
-            reconnect_s=link["reconnect_s"],
-        )
+        return open_serial(args, settings.period_s)
     except SerialLinkError as exc:
         raise SettingsError(str(exc)) from None
 

@@ -244,8 +244,28 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return _run_and_report(args, spec, open_plant(spec))
 
 
+def open_serial(args: argparse.Namespace, period_s: float):
+    """The device (or emulator) the flags and the file's [serial] name, opened; a ValueError
+    without a port, the link's ``SerialLinkError`` if it cannot be opened."""
+    from traction.io.serial_plant import SerialPlant
+
+    link = _serial(args)
+    if not link["port"]:
+        raise ValueError(
+            "--plant serial needs --port PATH (the device or emulator path) or [serial] port"
+        )
+    return SerialPlant(
+        link["port"],
+        period_s=period_s,
+        baudrate=link["baud"],
+        watchdog_ms=link["watchdog_ms"],
+        lockstep=link["lockstep"],
+        reconnect_s=link["reconnect_s"],
+    )
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    from traction.io.serial_plant import SerialLinkError, SerialPlant
+    from traction.io.serial_plant import SerialLinkError
     from traction.rig import open_plant
 
     spec = _spec(args)  # every setting checked before the port opens
@@ -254,20 +274,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     _realtime(args, settings.period_s, False)
     if args.plant == "sim":  # a resection: the bridge tissue, cut by the simulated operator
         return _run_and_report(args, spec, open_plant(spec))
-    link = _serial(args)
-    if not link["port"]:
-        raise ValueError(
-            "--plant serial needs --port PATH (the device or emulator path) or [serial] port"
-        )
     try:
-        plant = SerialPlant(
-            link["port"],
-            period_s=settings.period_s,
-            baudrate=link["baud"],
-            watchdog_ms=link["watchdog_ms"],
-            lockstep=link["lockstep"],
-            reconnect_s=link["reconnect_s"],
-        )
+        plant = open_serial(args, settings.period_s)
     except SerialLinkError as exc:
         print(f"traction: error: {exc}", file=sys.stderr)
         return 2
