@@ -45,7 +45,21 @@ def wait_for(page, pred, timeout_s: float = 60.0, what: str = "") -> dict:
         if pred(st):
             return st
         time.sleep(0.05)
-    raise AssertionError(f"the page never showed {what}; last status {status(page)}")
+    closed = page.evaluate("window.traction.closed")
+    raise AssertionError(f"the page never showed {what}; status {status(page)}; closed {closed}")
+
+
+def until(page, js: str, arg=None, timeout_s: float = 60.0, what: str = "") -> None:
+    """Poll ``js`` (a function of ``arg``) in the page's own world until it is true.
+    (Playwright's wait_for_function and locator queries run in a utility world of theirs;
+    with Debian's Chromium they timed out on pages that answered ``evaluate`` at once.)"""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        if page.evaluate(js, arg):
+            return
+        time.sleep(0.05)
+    closed = page.evaluate("window.traction && window.traction.closed")
+    raise AssertionError(f"the page never showed {what or js}; its socket closed: {closed}")
 
 
 def test_a_resection_operated_from_the_page_completes(browser, tmp_path):
@@ -140,77 +154,106 @@ def _in_process(spec, speed: float = 1.0):
     return rig, pacer, console, console.feed
 
 
-def test_abort_from_the_page_and_refusals_without_token_or_control(browser):
-    """During a pull (the MPC on chicken, F_p* ramped to 0.5 N), the page holding control
-    aborts: the supervisor's release, then the move out, the true forces within their
-    limits. A page without the token and a second page with it (control is held) are
-    refused, and the refusals are in the run log with their source."""
-    from traction.console import Action
-    from traction.reference import PiecewiseLinear
-    from traction.rig import RigSpec
+def test_abort_from_the_page_and_refusals_without_token_or_control(browser, tmp_path):
+    """During a pull (the MPC on chicken, F_g* 0.4 N, F_p* set to 0.5 N from the page), the
+    page holding control aborts: the supervisor's release, then the move out, the true forces
+    within their limits. A page without the token and a second page with it (control is held) are
+    refused, and the refusals are in the run log with their source.
 
-    pull = PiecewiseLinear((0.0, 1.0, 3.0), (0.25, 0.25, 0.25), (0.0, 0.0, 0.5), name="pull")
-    # the abort ends the run (about 2 s after it): the long duration is only a margin for a page
-    # that lags behind the loop on a loaded machine (a CI run once saw the 30 s run complete)
-    spec = RigSpec(plant="chicken", controller="mpc", reference=pull, duration_s=120.0)
-    rig, pacer, console, feed = _in_process(spec, speed=3.0)  # 3x real time: the suite's time
-    result = {}
+    The run is `traction simulate --console` in its own process, as an operator starts it
+    (on the wall clock at 1x). In this process, beside Playwright, a loop thread starved
+    Playwright's own connection of the GIL: on a 2-core machine the pages were read 20 s
+    late, and the abort reached a run that had ended. The pull starts when the page sets
+    F_p*, so a page that loads slowly finds the run still holding F_g* alone."""
+    import re
+    import subprocess
+    import sys
 
-    def loop():
-        with rig.plant:
-            result["log"] = rig.run(pacer=pacer, taps=[feed])
+    from traction.io.export import read_run
+    from traction.rig import RigSpec, assemble
 
-    th = threading.Thread(target=loop)
-    pages = []
-    try:
-        holder = browser.new_page()
-        holder.goto(console.url + "?token=the-token")
-        viewer = browser.new_page()
-        viewer.goto(console.url)  # no token
-        second = browser.new_page()
-        second.goto(console.url + "?token=the-token")
-        pages = [holder, viewer, second]
-        for p in pages:
-            p.wait_for_function("window.traction.control !== null")
-        th.start()
-        wait_for(holder, lambda st: st.get("holder") == "console:1", what="control taken")
-        # their buttons are off (another page holds control): what one would send anyway
-        # the buttons' own property, read in the page (Playwright's locator queries run in a
-        # world of their own that a busy page starves: is_disabled timed out at 30 s there)
-        assert viewer.evaluate("document.getElementById('b-pause').disabled")
-        assert second.evaluate("document.getElementById('b-abort').disabled")
-        viewer.evaluate("window.traction.send('pause')")
-        second.evaluate("window.traction.send('pause')")
-        holder.wait_for_function(
-            "window.traction.last && window.traction.last.Fp_est_N > 0.3", timeout=30_000
+    knots = tmp_path / "hold.csv"  # F_g* 0.4 N, F_p* 0, until the page sets F_p*
+    knots.write_text("t_s,Fg_N,Fp_N\n0,0.4,0\n300,0.4,0\n")
+    out, said_file = tmp_path / "run", tmp_path / "stderr.txt"
+    with open(said_file, "w") as said_to:  # a file: a pipe nobody reads would stall the run
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "traction", "simulate", "--preset", "chicken", "--controller"]
+            + ["mpc", "--profile", str(knots), "--console", "127.0.0.1:0"]
+            + ["--no-figure", "--out", str(out)],
+            stdout=subprocess.DEVNULL,
+            stderr=said_to,
         )
+    pages, pressed_at, url, ids = [], None, None, []
+    try:
+        t0 = time.monotonic()
+        while url is None and proc.poll() is None and time.monotonic() - t0 < 60:
+            m = re.search(r"console: (http://\S+)\?token=(\S+)", said_file.read_text())
+            url, token = (m.group(1), m.group(2)) if m else (None, None)
+            time.sleep(0.05)
+        assert url, f"the run printed no console URL: {said_file.read_text()[-500:]}"
+        holder = browser.new_page()
+        pages.append(holder)
+        holder.goto(f"{url}?token={token}")  # it takes control first
+        wait_for(holder, lambda st: st.get("holder") == "console:1", what="control taken")
+        ids.append(holder.evaluate("window.traction.control.me"))
+        # the other two in turn (two plotting pages beside a real-time loop are what a 2-core
+        # machine holds): each sees its buttons off, sends anyway, and sees the refusal
+        held = "control is held by console:1"
+        for q, why in (("", "no valid control token"), (f"?token={token}", held)):
+            p = browser.new_page()
+            pages.append(p)
+            p.goto(url + q)
+            until(p, "() => window.traction.control && window.traction.control.holder === 1")
+            cid = p.evaluate("window.traction.control.me")
+            ids.append(cid)
+            assert p.evaluate("document.getElementById('b-pause').disabled")
+            assert p.evaluate("document.getElementById('b-abort').disabled")
+            p.evaluate("window.traction.send('pause')")
+            until(  # the refusal comes back to the page that sent it, as the run logged it
+                p,
+                "(m) => window.traction.events.some((e) => e.kind === 'operator_refused'"
+                " && e.message.includes(m))",
+                f"from console:{cid}: {why}",
+                what=f"the refusal of console:{cid}",
+            )
+            p.close()
+        assert ids == [1, 2, 3], ids
+        holder.bring_to_front()  # the operator's tab
+        holder.fill("#fp", "0.5")  # the operator's F_p* field; Enter sets it
+        holder.press("#fp", "Enter")
+        until(holder, "() => window.traction.last && window.traction.last.Fp_est_N > 0.3")
         pressed_at = holder.evaluate("window.traction.last.t_s")
         holder.keyboard.press("a")
-        th.join(60)
+        proc.wait(90)
     finally:
-        if th.is_alive():  # a failed test must not leave the loop running
-            rig.controller.controls.submit(Action("abort", "test teardown"))
-            th.join(60)
+        if proc.poll() is None:  # a failed test must not leave the run going
+            proc.terminate()
+            proc.wait(30)
         for p in pages:
-            p.close()
-        console.stop()
-    log = result["log"]
+            if not p.is_closed():
+                p.close()
+    err = said_file.read_text()
+    log = read_run(out)
     ops = [e for e in log.events if e.source == "operator"]
     said = [(e.time_s, e.kind, e.message) for e in ops]
-    assert log.meta["status"] == "aborted", (pressed_at, said)
+    assert log.meta["status"] == "aborted", (pressed_at, said, err[-2000:])
     refused = {e.data["by"]: e.message for e in ops if e.kind == "operator_refused"}
-    assert "no valid control token" in refused["console:2"]
-    assert "held by console:1" in refused["console:3"]
+    assert f"console:{ids[1]}" in refused, (ids, said)
+    assert "no valid control token" in refused[f"console:{ids[1]}"]
+    assert "held by console:1" in refused[f"console:{ids[2]}"]
     abort = next(e for e in ops if e.kind == "operator_abort")
     assert abort.data["by"] == "console:1"
+    steered = [e for e in ops if e.kind == "operator_set_targets"]
+    assert [e.data["by"] for e in steered] == ["console:1"] and "Fp* = 0.5 N" in steered[0].message
     kinds = [e.kind for e in ops]
     order = [k for k in kinds if k in ("operator_abort", "abort_released", "abort_done")]
     assert order == ["operator_abort", "abort_released", "abort_done"], [
         (e.time_s, e.kind, e.message) for e in log.events if e.source != "mpc"
     ]
+    limits = assemble(RigSpec(plant="chicken", controller="mpc")).limits  # the run's
     k = int(np.searchsorted(log["t_s"], abort.time_s))
     assert log["Fp_target_N"][k] > 0 and log["Fp_true_N"][k] > 0.2  # in the pull
     assert np.nanmax(log["sup_mode"][k : k + 20]) == 3  # the supervisor's release
-    assert np.nanmax(log["Fg_true_N"][k:]) <= rig.limits.Fg_max_N
-    assert np.nanmax(log["Fp_true_N"][k:]) <= rig.limits.Fp_max_N
+    assert np.nanmax(log["Fg_true_N"][k:]) <= limits.Fg_max_N
+    assert np.nanmax(log["Fp_true_N"][k:]) <= limits.Fp_max_N
     assert not [e for e in log.events if e.kind in ("break", "split")]

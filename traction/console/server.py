@@ -36,6 +36,11 @@ from traction.console.session import ConsoleError
 
 #: the largest message a client may send, bytes (an action is ~100)
 MAX_MESSAGE = 4096
+#: a page is pinged this often, s, and closed if its pong is not back within half of it: a page
+#: that is gone (a closed laptop) lets go of control. A busy browser answers late (it reads the
+#: ping behind the data it has not drawn yet): at 10 s, three pages on a loaded 2-core machine
+#: were closed within 30 s, the operator's among them
+HEARTBEAT_S = 30.0
 
 
 def plotly_js() -> Path:
@@ -253,7 +258,7 @@ class Server:
         if origin is not None and origin.split("://", 1)[-1] != request.host:
             # another site's page in the operator's browser: no live data, no controls
             return web.Response(status=403, text="the console takes its own pages only")
-        ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE, heartbeat=10.0)
+        ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE, heartbeat=HEARTBEAT_S)
         await ws.prepare(request)
         c = _Client(ws, next(self._ids))
         hello = {

@@ -135,9 +135,12 @@
   function connect() {
     ws = new WebSocket(`ws://${location.host}/ws`);
     ws.onopen = () => { $("conn").textContent = "live"; };
-    ws.onclose = () => {
+    ws.onclose = (ev) => {
       probe.ended = true;
-      if (!$("conn").textContent.startsWith("the run")) $("conn").textContent = "disconnected";
+      probe.closed = { code: ev.code, reason: ev.reason };
+      if (!$("conn").textContent.startsWith("the run")) {
+        $("conn").textContent = `disconnected (${ev.code}${ev.reason ? ": " + ev.reason : ""})`;
+      }
     };
     ws.onmessage = (ev) => {
       const msg = JSON.parse(ev.data);
@@ -154,7 +157,10 @@
       } else if (msg.type === "data") {
         addEvents(msg.events);
         showStatus(msg.status, msg.rows.length ? msg.rows[msg.rows.length - 1] : null);
-        if (!ready || drawing) pending.push(...msg.rows); else draw(msg.rows);
+        if (!ready || drawing) {  // drawn with the next frame; no more than the plot holds
+          pending.push(...msg.rows);
+          if (pending.length > maxPoints) pending.splice(0, pending.length - maxPoints);
+        } else draw(msg.rows);
       } else if (msg.type === "end") {
         probe.ended = true;
         $("conn").textContent = "the run has ended";
