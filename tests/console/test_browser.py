@@ -196,28 +196,31 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser, tmp_
         holder.goto(f"{url}?token={token}")  # it takes control first
         wait_for(holder, lambda st: st.get("holder") == "console:1", what="control taken")
         ids.append(holder.evaluate("window.traction.control.me"))
-        # the other two in turn (two plotting pages beside a real-time loop are what a 2-core
-        # machine holds): each sees its buttons off, sends anyway, and sees the refusal
         held = "control is held by console:1"
-        for q, why in (("", "no valid control token"), (f"?token={token}", held)):
-            p = browser.new_page()
-            pages.append(p)
-            p.goto(url + q)
-            until(p, "() => window.traction.control && window.traction.control.holder === 1")
-            cid = p.evaluate("window.traction.control.me")
-            ids.append(cid)
-            assert p.evaluate("document.getElementById('b-pause').disabled")
-            assert p.evaluate("document.getElementById('b-abort').disabled")
-            p.evaluate("window.traction.send('pause')")
-            until(  # the refusal comes back to the page that sent it, as the run logged it
-                p,
+        # a second page (two plotting pages beside a real-time loop are what a 2-core machine
+        # holds): without the token, then with it while control is held. Its buttons are off;
+        # it sends anyway, and sees each refusal come back as the run logged it
+        other = browser.new_page()
+        pages.append(other)
+        other.goto(url)
+        until(other, "() => window.traction.control && window.traction.control.holder === 1")
+        cid = other.evaluate("window.traction.control.me")
+        ids.append(cid)
+        for why, token_in_box in (("no valid control token", ""), (held, token)):
+            other.fill("#token", token_in_box)
+            other.evaluate("document.getElementById('token').dispatchEvent(new Event('change'))")
+            assert other.evaluate("document.getElementById('b-pause').disabled")
+            assert other.evaluate("document.getElementById('b-abort').disabled")
+            other.evaluate("window.traction.send('pause')")
+            until(
+                other,
                 "(m) => window.traction.events.some((e) => e.kind === 'operator_refused'"
                 " && e.message.includes(m))",
                 f"from console:{cid}: {why}",
-                what=f"the refusal of console:{cid}",
+                what=f"the refusal of console:{cid} ({why})",
             )
-            p.close()
-        assert ids == [1, 2, 3], ids
+        other.close()
+        assert ids == [1, 2], ids
         holder.bring_to_front()  # the operator's tab
         holder.fill("#fp", "0.5")  # the operator's F_p* field; Enter sets it
         holder.press("#fp", "Enter")
@@ -237,10 +240,9 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser, tmp_
     ops = [e for e in log.events if e.source == "operator"]
     said = [(e.time_s, e.kind, e.message) for e in ops]
     assert log.meta["status"] == "aborted", (pressed_at, said, err[-2000:])
-    refused = {e.data["by"]: e.message for e in ops if e.kind == "operator_refused"}
-    assert f"console:{ids[1]}" in refused, (ids, said)
-    assert "no valid control token" in refused[f"console:{ids[1]}"]
-    assert "held by console:1" in refused[f"console:{ids[2]}"]
+    refused = [e.message for e in ops if e.kind == "operator_refused"]
+    assert len(refused) == 2 and all(f"from console:{ids[1]}:" in m for m in refused), said
+    assert "no valid control token" in refused[0] and "held by console:1" in refused[1]
     abort = next(e for e in ops if e.kind == "operator_abort")
     assert abort.data["by"] == "console:1"
     steered = [e for e in ops if e.kind == "operator_set_targets"]
