@@ -49,6 +49,18 @@ def wait_for(page, pred, timeout_s: float = 60.0, what: str = "") -> dict:
     raise AssertionError(f"the page never showed {what}; status {status(page)}; closed {closed}")
 
 
+#: type into a field of the page (it keeps the focus) and tell it so, as typing does. Playwright's
+#: fill() waits for the field to be "stable" over animation frames, which a busy headless page
+#: paints seconds apart: 40 s and more per field on a loaded 2-core machine
+SET_FIELD = """([id, text]) => {
+  const el = document.getElementById(id);
+  el.focus();
+  el.value = text;
+  el.dispatchEvent(new Event("input"));
+  el.dispatchEvent(new Event("change"));
+}"""
+
+
 def until(page, js: str, arg=None, timeout_s: float = 60.0, what: str = "") -> None:
     """Poll ``js`` (a function of ``arg``) in the page's own world until it is true.
     (Playwright's wait_for_function and locator queries run in a utility world of theirs;
@@ -207,8 +219,7 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser, tmp_
         cid = other.evaluate("window.traction.control.me")
         ids.append(cid)
         for why, token_in_box in (("no valid control token", ""), (held, token)):
-            other.fill("#token", token_in_box)
-            other.evaluate("document.getElementById('token').dispatchEvent(new Event('change'))")
+            other.evaluate(SET_FIELD, ["token", token_in_box])
             assert other.evaluate("document.getElementById('b-pause').disabled")
             assert other.evaluate("document.getElementById('b-abort').disabled")
             other.evaluate("window.traction.send('pause')")
@@ -222,8 +233,8 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser, tmp_
         other.close()
         assert ids == [1, 2], ids
         holder.bring_to_front()  # the operator's tab
-        holder.fill("#fp", "0.5")  # the operator's F_p* field; Enter sets it
-        holder.press("#fp", "Enter")
+        holder.evaluate(SET_FIELD, ["fp", "0.5"])  # the operator's F_p* field; Enter sets it
+        holder.keyboard.press("Enter")
         until(holder, "() => window.traction.last && window.traction.last.Fp_est_N > 0.3")
         pressed_at = holder.evaluate("window.traction.last.t_s")
         holder.keyboard.press("a")
