@@ -188,8 +188,8 @@ async def _refused_twice(url: str, token: str) -> int:
 def test_abort_from_the_page_and_refusals_without_token_or_control(browser, tmp_path):
     """During a pull (the MPC on chicken, F_g* 0.4 N, F_p* set to 0.5 N from the page), the
     page holding control aborts: the supervisor's release, then the move out, the true forces
-    within their limits. A page without the token and a second page with it (control is held) are
-    refused, and the refusals are in the run log with their source.
+    within their limits. A second client is refused without the token and then with it
+    (control is held), and the refusals are in the run log with their source.
 
     The run is `traction simulate --console` in its own process, as an operator starts it
     (on the wall clock at 1x). In this process, beside Playwright, a loop thread starved
