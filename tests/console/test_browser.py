@@ -214,7 +214,7 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser, tmp_
             stdout=subprocess.DEVNULL,
             stderr=said_to,
         )
-    pages, pressed_at, url, ids = [], None, None, []
+    holder, pressed_at, url, ids = None, None, None, []
     try:
         t0 = time.monotonic()
         while url is None and proc.poll() is None and time.monotonic() - t0 < 60:
@@ -223,7 +223,6 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser, tmp_
             time.sleep(0.05)
         assert url, f"the run printed no console URL: {said_file.read_text()[-500:]}"
         holder = browser.new_page()
-        pages.append(holder)
         holder.goto(f"{url}?token={token}")  # it takes control first
         wait_for(holder, lambda st: st.get("holder") == "console:1", what="control taken")
         ids.append(holder.evaluate("window.traction.control.me"))
@@ -248,9 +247,8 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser, tmp_
         if proc.poll() is None:  # a failed test must not leave the run going
             proc.terminate()
             proc.wait(30)
-        for p in pages:
-            if not p.is_closed():
-                p.close()
+        if holder is not None:
+            holder.close()
     err = said_file.read_text()
     log = read_run(out)
     ops = [e for e in log.events if e.source == "operator"]
