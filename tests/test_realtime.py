@@ -86,6 +86,7 @@ def test_realtime_settings_are_checked():
         RealtimeSettings(rate_hz=0.0)
 
 
+@pytest.mark.usefixtures("generated_mpc")  # as a 1 kHz loop would run it
 def test_mpc_at_1khz_with_a_10ms_prediction_grid():
     """A 1 kHz loop with a 0.2 s preview on a 10 ms grid: the first move obeys the per-period
     move limit, the later ones the per-interval one, and the step is tracked."""

@@ -53,6 +53,7 @@ def test_a_plant_with_another_period_is_refused_naming_both():
         assemble(RigSpec(plant="bench"), plant=plant)
 
 
+@pytest.mark.usefixtures("generated_mpc")  # of the rig's limits, not the solver
 def test_the_devices_hello_sets_the_mpcs_and_the_supervisors_limits():
     """A device narrower than the configured limits: the supervisor and the MPC both take the
     device's (capped), and a configured force limit reaches the MPC too."""

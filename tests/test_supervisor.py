@@ -304,6 +304,7 @@ def test_a_stuck_gauge_stays_suspect_while_held_still_and_clears_when_it_reads_a
     assert "gauge_stuck" not in sup.active and sup.mode == "normal"
 
 
+@pytest.mark.usefixtures("generated_mpc")  # of the supervisor, not the solver
 @pytest.mark.parametrize("controller", ["pid", "mpc"])
 def test_nominal_runs_trigger_no_reaction_even_at_the_edge_of_the_spring_range(controller):
     """theta = 10 deg needs F_s ~ 4.9 N for F_g = 0.2 N: the supervisor must not get in the

@@ -20,11 +20,14 @@ try:
 except ImportError:  # pragma: no cover - the test extra installs it
     sync_playwright = None
 
-pytestmark = pytest.mark.skipif(
-    CHROMIUM is None or sync_playwright is None,
-    reason=f"the browser tests need Chromium and Playwright's Python package: {INSTALL}, "
-    "and pip install '.[test]'",
-)
+pytestmark = [
+    pytest.mark.skipif(
+        CHROMIUM is None or sync_playwright is None,
+        reason=f"the browser tests need Chromium and Playwright's Python package: {INSTALL}, "
+        "and pip install '.[test]'",
+    ),
+    pytest.mark.exclusive,  # on the wall clock (tests/conftest.py)
+]
 
 
 @pytest.fixture(scope="module")

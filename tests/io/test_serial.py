@@ -17,6 +17,8 @@ from traction.metrics import run_metrics
 from traction.reference import traction_profile
 from traction.registry import make_controller
 
+pytestmark = pytest.mark.exclusive  # on the wall clock (tests/conftest.py)
+
 
 @pytest.fixture
 def emulator():

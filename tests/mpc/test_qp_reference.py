@@ -84,7 +84,8 @@ def test_first_moves_agree_with_an_interior_point_solver_with_the_soft_limits_bi
     mpc.limits = mpc.settings.limits()
     rec = Recorder(ctrl, mpc)
     est = make_estimator("observer", s.forceps)
-    run_closed_loop(SimulatedPlant(s, seed=1), est, rec, traction_profile(), 9.0, seed=1)
+    # the limits bind from about 4.4 s (the grasp near F_s's limit) on: 6.5 s hold 200 such QPs
+    run_closed_loop(SimulatedPlant(s, seed=1), est, rec, traction_profile(), 6.5, seed=1)
     N = mpc.settings.horizon
     out0 = mpc.qp.ndyn + 4 * N
     binding, worst, resolved = 0, 0.0, 0  # worst: over OSQP's own answers

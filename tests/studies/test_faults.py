@@ -22,13 +22,27 @@ KEYS = {
 }
 
 
+# the link's scenarios run over a pty against the emulator on the wall clock: alone
+# (tests/conftest.py); the simulated ones beside other tests
+HALVES = [
+    pytest.param("simulated", id="simulated"),
+    pytest.param("link", id="link", marks=pytest.mark.exclusive),
+]
+
+
+@pytest.mark.parametrize("half", HALVES)
 @pytest.mark.parametrize("controller", ["pid", "mpc"])
-def test_every_scenario_is_detected_held_and_ends_safely(controller, tmp_path):
-    s = run_study("faults", controller, tmp_path, workers=2, progress=False, short=True)
-    rows = s["scenarios"]
+@pytest.mark.usefixtures("generated_mpc")  # the campaign checks the supervisor, not the solver
+def test_every_scenario_is_detected_held_and_ends_safely(controller, half, tmp_path):
     expected = [
-        n for n, sc in SCENARIOS.items() if sc.controllers is None or controller in sc.controllers
+        n
+        for n, sc in SCENARIOS.items()
+        if (sc.controllers is None or controller in sc.controllers) and sc.link == (half == "link")
     ]
+    s = run_study(
+        "faults", controller, tmp_path, workers=2, progress=False, short=True, scenarios=expected
+    )
+    rows = s["scenarios"]
     assert [r["scenario"] for r in rows] == expected
     assert len(SCENARIOS) >= 25
     for r in rows:
@@ -45,8 +59,10 @@ def test_every_scenario_is_detected_held_and_ends_safely(controller, tmp_path):
     assert saved["scenarios"][0]["scenario"] == expected[0]
     # the latched reactions happen where they should
     by = {r["scenario"]: r for r in rows}
-    assert "latched" in by["tissue_slip"]["reaction"]
-    assert "latched" in by["controller_exception"]["reaction"]
-    assert "SerialLinkError" in by["serial_disconnect"]["reaction"]
-    assert "latched" in by["device_reset"]["reaction"]
-    assert "latched" in by["slip_before_pull"]["reaction"]
+    if half == "link":
+        assert "SerialLinkError" in by["serial_disconnect"]["reaction"]
+    else:
+        assert "latched" in by["tissue_slip"]["reaction"]
+        assert "latched" in by["controller_exception"]["reaction"]
+        assert "latched" in by["device_reset"]["reaction"]
+        assert "latched" in by["slip_before_pull"]["reaction"]

@@ -143,6 +143,7 @@ def test_cli_rejects_bad_study_and_workers(capsys):
         main(["compare", "--workers", "0"])
 
 
+@pytest.mark.usefixtures("generated_mpc")  # a property of the MPC's design, not its solver
 def test_mismatch_study_is_offset_free_for_the_mpc(tmp_path):
     s = run_study(
         "mismatch",
