@@ -341,7 +341,16 @@ def test_the_report_shows_the_studies_own_tables_and_figures(tmp_path, monkeypat
     from tests.studies.test_figures import capture_figures, check_figure
 
     figures = capture_figures(monkeypatch)
-    compare(tmp_path, ["pid"], ["identification", "estimation"], workers=1, progress=False)
+    # the cases the rows below are read from (the bench cases are the same code on another plant)
+    options = {"identification": {"cases": ("chicken", "beef")}, "estimation": {"thetas": (30.0,)}}
+    compare(
+        tmp_path,
+        ["pid"],
+        ["identification", "estimation"],
+        workers=1,
+        progress=False,
+        options=options,
+    )
     names = {pathlib.Path(path).name for path, _ in figures}
     assert {"identification_kt.png", "estimation_Fp.png"} <= names
     for path, fig in figures:
