@@ -224,10 +224,12 @@ def check_fires_exactly_at(plant, events, kind, exceeds):
 def test_split_fires_at_its_threshold_and_not_below(limit):
     plant = tissue_plant(split_Fp_N=limit)
     k = plant.settings.tissue.k0_N_per_mm  # linear here: departures are off
-    # slow pull: the last period before the event ends within 0.01 N of the limit
-    assert drive(plant, (0.04, 0.0), round(0.98 * limit / k / 0.04 / 0.01)) == []
+    # a slow pull (F_p grows 0.5 mN a period): the last period before the event ends within
+    # 0.01 N of the limit
+    v = 0.2
+    assert drive(plant, (v, 0.0), round(0.98 * limit / k / v / 0.01)) == []
     assert plant.truth().tissue_state == "intact"
-    events = drive(plant, (0.04, 0.0), round(0.04 * limit / k / 0.04 / 0.01))
+    events = drive(plant, (v, 0.0), round(0.04 * limit / k / v / 0.01))
     check_fires_exactly_at(plant, events, "split", lambda fp, fg: fp > limit)
     tr = plant.truth()
     assert tr.tissue_state == "split" and tr.Fp_N < 0.5 * limit  # stiffness fell

@@ -237,7 +237,7 @@ def test_a_nonlinear_tissue_law_plugs_in_and_is_relinearized():
     s = MPCSettings(tissue_law="strain_stiffening")
     mpc = MPC(ps.forceps, s, tissue=(tis.k0_N_per_mm, tis.b_per_mm, tis.ct_N_s_per_mm))
     ref = PiecewiseLinear(
-        (0.0, 2.0, 3.0, 6.0, 9.0), (0.0, 0.2, 0.2, 0.2, 0.2), (0.0, 0.0, 0.0, 1.5, 1.5)
+        (0.0, 1.5, 2.0, 4.5, 6.5), (0.0, 0.2, 0.2, 0.2, 0.2), (0.0, 0.0, 0.0, 1.5, 1.5)
     )
     seen = []
     original = mpc._linearize
@@ -249,12 +249,12 @@ def test_a_nonlinear_tissue_law_plugs_in_and_is_relinearized():
 
     mpc._linearize = spy
     log = run_closed_loop(
-        SimulatedPlant(ps, seed=1), CompensatedEstimator(ps.forceps), mpc, ref, 9.0, seed=1
+        SimulatedPlant(ps, seed=1), CompensatedEstimator(ps.forceps), mpc, ref, 6.5, seed=1
     )
     # the tangent stiffness follows the operating point: k0 at rest, k0 exp(b d) when pulled
     assert min(seen) == pytest.approx(tis.k0_N_per_mm, rel=0.05)
     assert max(seen) > 3 * tis.k0_N_per_mm
-    late = log["t_s"] > 8.0
+    late = log["t_s"] > 5.5
     assert np.abs(log["Fp_true_N"][late] - 1.5).max() < 0.02
     assert np.all(np.isin(log["ctrl_status"][log["t_s"] > 1.0], (STATUS_OK, STATUS_RESOLVED)))
 
