@@ -37,7 +37,7 @@ def test_the_from_python_quickstart_runs_verbatim(tmp_path, monkeypatch, capsys)
     """The README's "From Python" block, as written, in at most 15 lines: it simulates the
     PID and the MPC, compares them, plots, and assembles a spec whose limit reaches the MPC."""
     text = (ROOT / "README.md").read_text()
-    section = text.split("### From Python", 1)[1]
+    section = text.split("## From Python", 1)[1]
     code = re.search(r"```python\n(.+?)\n```", section, re.S).group(1)
     assert len(code.splitlines()) <= 15
     monkeypatch.chdir(tmp_path)

@@ -42,7 +42,7 @@ def test_within_a_minute_of_plant_time(calibrated):
 
 def test_identified_values_near_the_truth(calibrated):
     """Every identified value within three of its stated 95 % half-widths of the drawn truth
-    (the coverage over many draws is the benchmark's; see the README for which values fall
+    (the coverage over many draws is the benchmark's; see docs/calibration.md for which values fall
     short of 95 % and why)."""
     _, plant, cal, _, _ = calibrated
     truth = truth_of(plant)

@@ -9,7 +9,7 @@ from traction.studies import calibration as cal
 from traction.studies.base import run_specs
 
 #: the figures the bench reproduces within tolerance on every one of the study's five drawn
-#: forceps (README, "The bench"); pull_est_max_N and step_Fg_rise_s hold on the median only
+#: forceps (docs/bench.md); pull_est_max_N and step_Fg_rise_s hold on the median only
 #: (their spread over forceps crosses the tolerance), the rest are the known misses
 REPRODUCED = ("drift_th10_N", "step_Fg_mm", "step_Fp_mm")
 

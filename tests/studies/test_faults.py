@@ -47,7 +47,7 @@ def test_every_scenario_is_detected_held_and_ends_safely(controller, half, tmp_p
     assert len(SCENARIOS) >= 25
     for r in rows:
         assert KEYS <= set(r)
-        if SCENARIOS[r["scenario"]].known_gap:  # stated, in the row and the README
+        if SCENARIOS[r["scenario"]].known_gap:  # stated, in the row and docs/safety.md
             assert r["known_gap"], r
             continue
         assert r["detected"], r

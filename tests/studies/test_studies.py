@@ -37,8 +37,8 @@ def test_step_study_at_its_defaults_is_within_25_percent_of_the_paper(tmp_path):
     for ch, (rise, disp) in paper.items():
         assert s["step"][ch]["rise_s"] == pytest.approx(rise, rel=0.25)
         assert s["step"][ch]["displacement_mm"] == pytest.approx(disp, rel=0.25)
-    # the README's calibration table is this study's output, not a retyped estimate
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    # the docs' step table (docs/bench.md) is this study's output, not a retyped estimate
+    readme = (Path(__file__).resolve().parents[2] / "docs" / "bench.md").read_text()
     rows = re.findall(
         r"\| F_(g|p) step [^|]+\| ([0-9.]+) (?:s|mm) \| ([0-9.]+) (?:s|mm) \|", readme
     )

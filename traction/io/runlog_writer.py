@@ -73,7 +73,7 @@ class BackgroundFile:
 
     def _run(self) -> None:
         # wakes every flush_s (and at each flush()): on a 2-CPU VM a loop that is not
-        # pinned ran about 2x slower while a thread woke every 50 ms (README, Run logs)
+        # pinned ran about 2x slower while a thread woke every 50 ms (docs/settings.md, Run logs)
         try:
             while not self._closing:
                 self._wake.wait(self.flush_s)

@@ -136,7 +136,7 @@ class Departures:
       gauge amplifier's first-order low-pass ``gauge_tau_s``.
 
     The non-idealities of a cable-driven instrument (issue 13; values in
-    :func:`hardware_departures`, reasons in the README's "The bench" section):
+    :func:`hardware_departures`, reasons in docs/bench.md):
 
     - ``sheath_friction``: the cable slides in its sheath with capstan (belt) friction and a
       load-independent seal friction: the quasi-static tendon-sheath model of Kaneko, Yamashita
@@ -239,7 +239,7 @@ class Departures:
 
 
 def hardware_departures(**changes) -> Departures:
-    """The departures of the calibrated bench (see the README's "The bench" for each value's
+    """The departures of the calibrated bench (see docs/bench.md for each value's
     reason): every non-ideality of the cable-driven instrument on."""
     base = dict(
         sheath_friction=True,
@@ -323,7 +323,7 @@ def _bench_ideal() -> PlantSettings:
 def _bench() -> PlantSettings:
     # The calibrated bench (issue 13): the same elastic with the cable-driven instrument's
     # non-idealities (sheath friction, backlash, spring hysteresis, calibration errors,
-    # forceps mismatch); the values and their reasons are in the README's "The bench".
+    # forceps mismatch); the values and their reasons are in docs/bench.md.
     return dataclasses.replace(_bench_ideal(), preset="bench", departures=hardware_departures())
 
 

@@ -29,7 +29,7 @@ class Scenario:
     link: bool = False
     controllers: tuple[str, ...] | None = None  # None: every controller
     onset_s: tuple[float, float] | None = None  # (long, short) onset; None: mid-pull
-    known_gap: str = ""  # why this fault can go undetected (stated in the table and README)
+    known_gap: str = ""  # why this fault can go undetected (stated in the table and docs/safety.md)
 
 
 DRIFT_GAP = (
