@@ -8,10 +8,11 @@ of error / uncertainty (a bias shows as a mean far from 0) and the largest |erro
 uncertainty.
 
     python benchmarks/calibration_coverage.py           # 21 draws, ~5 min on 2 cores, then cached
-    python benchmarks/calibration_coverage.py --draws 30 --json out.json --readme docs/calibration.md
+    python benchmarks/calibration_coverage.py --draws 30 --json out.json \
+        --readme docs/calibration.md
 
-``--readme`` rewrites the table between a page's (docs/calibration.md) ``<!-- calibration-coverage -->``
-markers, so the figures there are this command's. Not a test: it takes minutes.
+``--readme`` rewrites the table between a page's ``<!-- calibration-coverage -->`` markers
+(docs/calibration.md's), so the figures there are this command's. Not a test: it takes minutes.
 """
 
 from __future__ import annotations

@@ -280,3 +280,36 @@ def test_a_pid_simulation_without_its_figure_imports_no_mpc_study_or_plotting(tm
     unused = {"matplotlib", "traction.studies", "traction.plotting", "traction.mpc.controller"}
     unused |= {"osqp", "traction.mpc.codegen"}
     assert not unused & loaded, unused & loaded
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["simulate", "--preset", "pork"], "invalid choice: 'pork'"),
+        (["simulat"], "invalid choice: 'simulat'"),
+        (["export"], "required: RUN_DIR, --format"),
+        (["simulate", "--duration", "soon"], "--duration: invalid float value"),
+    ],
+)
+def test_an_argument_error_is_one_line_not_the_usage_block(capsys, argv, needle):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "usage:" not in err, err
+    assert err.startswith("traction: error: ") and needle in err, err
+
+
+def test_a_run_without_out_goes_to_runs_command_time(tmp_path, monkeypatch, capsys):
+    """As the docs show them: `simulate --config`, then `run --from` that folder."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "--duration", "0.2", "--no-figure"]) == 0
+    (first,) = (tmp_path / "runs").glob("simulate-*")
+    assert (first / "meta.json").exists()
+    assert main(["run", "--from", str(first), "--no-figure"]) == 0
+    (again,) = (tmp_path / "runs").glob("run-*")
+    assert RunLog.load(again)["Fp_true_N"].tolist() == RunLog.load(first)["Fp_true_N"].tolist()
+    # within the same second, a second folder beside the first, not over it
+    assert main(["simulate", "--duration", "0.2", "--no-figure"]) == 0
+    assert main(["simulate", "--duration", "0.2", "--no-figure"]) == 0
+    assert len(list((tmp_path / "runs").glob("simulate-*"))) == 3

@@ -21,6 +21,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if getattr(args, "command", None) == "study" and args.out is None:
         args.out = f"runs/study-{args.name}"
+    if getattr(args, "command", None) in ("simulate", "run") and args.out is None:
+        import time
+
+        base = f"runs/{args.command}-{time.strftime('%Y%m%d-%H%M%S')}"
+        args.out, n = base, 1
+        while Path(args.out).exists():  # two runs in one second: neither overwrites the other
+            n += 1
+            args.out = f"{base}-{n}"
     out = getattr(args, "out", None)
     if out is not None and Path(out).exists() and not Path(out).is_dir():
         ap.error(f"--out {out}: exists and is not a folder")

@@ -25,8 +25,19 @@ from traction.cli.names import (
 from traction.cli.runs import cmd_run, cmd_simulate
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument error is one line, ``traction: error: ...``, naming where the usage is
+    (argparse's default prints the whole usage block first); exit 2 as argparse does."""
+
+    def error(self, message: str):  # noqa: D401 (argparse's name)
+        import sys
+
+        sys.stderr.write(f"traction: error: {message} (see `{self.prog} --help`)\n")
+        raise SystemExit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="traction",
         description="Grasping- and pulling-force control of force-sensing surgical forceps.",
     )
@@ -154,7 +165,9 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="switch every truth departure off (the plant is the paper's model)",
     )
-    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument(
+        "--out", default=None, help="output folder (default: runs/simulate-YYYYmmdd-HHMMSS)"
+    )
     mpc_args(s)
     limit_args(s)
     s.set_defaults(func=cmd_simulate)
@@ -267,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--watchdog-ms", type=int, default=None, help="(default 100)")
     r.add_argument("--reconnect", type=float, default=None, help="s of reconnection attempts (0)")
     run_args(r)
-    r.add_argument("--out", required=True)
+    r.add_argument("--out", default=None, help="output folder (default: runs/run-YYYYmmdd-HHMMSS)")
     mpc_args(r)
     limit_args(r)
     r.add_argument(

@@ -74,7 +74,7 @@ def _P(name, nominal, uncertainty, unit, doc, lo=-math.inf, hi=math.inf) -> Para
 #: every parameter, in the order of the CasADi parameter vector. The nominal values are the
 #: drawings (the paper's model); ``G`` and ``ks_N_per_mm`` take the forceps' drawn values
 #: (:meth:`TransmissionParams.nominal`). The uncertainties are the project's statement of what
-#: is known before calibration: the datasheet-order ranges the bench draws from (docs/calibration.md's
+#: is known before calibration: the datasheet-order ranges the bench draws from (docs/bench.md,
 #: "The bench").
 PARAMETERS: tuple[Parameter, ...] = (
     _P("G", 0.0, 0.0, "1", "grasp ratio l2 sin(alpha) / (2 l3) at the calibrated theta", 1e-4, 1.0),
