@@ -22,12 +22,13 @@ def generated_mpc(monkeypatch):
     monkeypatch.setenv("TRACTION_MPC_SOLVER", "auto")
 
 
-# --- parallel workers (pytest-xdist, ``-n auto`` in pyproject's addopts) ------------------
-# A test that runs on the wall clock (an emulator over a pty, the real-time pacer, a browser
-# page, the fault campaign's link scenarios) is marked ``exclusive``: it runs while no other
-# worker runs a test, so a busy neighbour in the suite cannot starve it. The workers share two
-# lock files: every test takes the turnstile for an instant, then the room shared; an exclusive
-# test keeps the turnstile (no new test starts) and takes the room alone.
+# --- parallel workers (pytest-xdist, ``-n auto`` in the README's test command) ------------
+# A test that runs on the wall clock against another thread or process (an emulator over a
+# pty, a browser page, a served console, the fault campaign's link scenarios) is marked
+# ``exclusive``: it runs while no other worker runs a test, so a busy neighbour in the suite
+# cannot starve it. The workers share two lock files: every test takes the turnstile for an
+# instant, then the room shared; an exclusive test keeps the turnstile (no new test starts)
+# and takes the room alone.
 import contextlib  # noqa: E402
 import fcntl  # noqa: E402
 import tempfile  # noqa: E402
@@ -50,7 +51,13 @@ def pytest_runtest_protocol(item, nextitem):
     if not uid:  # one process: nothing to share
         yield
         return
-    base = Path(tempfile.gettempdir()) / f"traction-tests-{uid}"
+    # beside the workers' own temporary folders (pytest-of-USER/pytest-N/popen-gwK): pytest
+    # keeps the last few runs' and removes older ones, so the lock files do not pile up
+    try:
+        where = item.config._tmp_path_factory.getbasetemp().parent
+    except Exception:  # pragma: no cover - a pytest without it: the system's temp folder
+        where = Path(tempfile.gettempdir())
+    base = where / f"traction-tests-{uid}"
     turnstile, room = Path(f"{base}.turnstile"), Path(f"{base}.room")
     if item.get_closest_marker("exclusive"):
         with _locked(turnstile, fcntl.LOCK_EX), _locked(room, fcntl.LOCK_EX):

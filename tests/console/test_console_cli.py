@@ -97,6 +97,7 @@ def test_refusals_from_one_page_are_rate_limited_then_counted():
     assert sent[-1]["type"] == "refused" and "not a JSON object" in sent[-1]["reason"]
 
 
+@pytest.mark.exclusive  # on the wall clock against another process
 def test_traction_simulate_serves_the_console_and_ends_cleanly(tmp_path):
     """`traction simulate --console 127.0.0.1:0`: the URL with its token on stderr, the page
     and its state served while the run goes, the run complete, the console gone after it."""

@@ -56,6 +56,7 @@ def test_a_link_never_replaces_a_file_or_a_folder(capsys, tmp_path, kind):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["precious"]  # no temporary left
 
 
+@pytest.mark.exclusive  # on the wall clock against another process
 def test_a_link_replaces_a_symlink_and_is_removed_on_exit(tmp_path):
     """An old symlink (a previous emulator's) is replaced by one to this pty; the emulator
     removes its link when it ends (a stale link could later name someone else's terminal)."""

@@ -43,7 +43,11 @@ class StrayBytes:
         self._thread.join(timeout=1)
 
 
-@pytest.mark.parametrize("lockstep", [0.01, None], ids=["lockstep", "wall-clock"])
+@pytest.mark.parametrize(
+    "lockstep",
+    [0.01, pytest.param(None, marks=pytest.mark.exclusive)],  # on the wall clock: alone
+    ids=["lockstep", "wall-clock"],
+)
 def test_stray_bytes_on_the_host_to_device_line_cost_no_command(lockstep):
     tr = PtyTransport()
     emu = Emulator(tr, preset("bench"), lockstep_s=lockstep).start()

@@ -22,18 +22,14 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "command", None) == "study" and args.out is None:
         args.out = f"runs/study-{args.name}"
     if getattr(args, "command", None) in ("simulate", "run") and args.out is None:
-        import time
-
-        base = f"runs/{args.command}-{time.strftime('%Y%m%d-%H%M%S')}"
-        args.out, n = base, 1
-        while Path(args.out).exists():  # two runs in one second: neither overwrites the other
-            n += 1
-            args.out = f"{base}-{n}"
+        args.out = _new_run_folder(args.command)
     out = getattr(args, "out", None)
+    if out is not None and not str(out).strip():
+        _fail("--out: an empty name (give a folder)")
     if out is not None and Path(out).exists() and not Path(out).is_dir():
-        ap.error(f"--out {out}: exists and is not a folder")
+        _fail(f"--out {out}: exists and is not a folder")
     if getattr(args, "workers", None) is not None and args.workers < 1:
-        ap.error(f"--workers {args.workers}: must be at least 1")
+        _fail(f"--workers {args.workers}: must be at least 1")
     problem = _out_problem(out) if out is not None else None
     seed = getattr(args, "seed", None)
     if (
@@ -64,6 +60,31 @@ def main(argv: list[str] | None = None) -> int:
     except Terminated:  # SIGTERM outside the run itself
         print("traction: terminated (SIGTERM)", file=sys.stderr)
         return 143
+
+
+def _fail(message: str):
+    """A bad argument found after parsing: one line, exit 2 (as argparse's own errors)."""
+    print(f"traction: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def _new_run_folder(command: str) -> str:
+    """``runs/<command>-<time>``, made here, so that runs started in the same second (in
+    parallel too) each get a folder of their own (``-2``, ``-3``, ...)."""
+    import time
+
+    base = Path("runs") / f"{command}-{time.strftime('%Y%m%d-%H%M%S')}"
+    for n in range(1, 1000):
+        path = base if n == 1 else base.with_name(f"{base.name}-{n}")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.mkdir()  # atomic: the first to make it owns it
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            _fail(f"--out (default {path}): cannot make it: {exc.strerror or exc}")
+        return str(path)
+    _fail(f"--out: {base}-999 and every name before it exist (give --out)")
 
 
 def _out_problem(out: str) -> str | None:
