@@ -313,3 +313,23 @@ def test_a_run_without_out_goes_to_runs_command_time(tmp_path, monkeypatch, caps
     assert main(["simulate", "--duration", "0.2", "--no-figure"]) == 0
     assert main(["simulate", "--duration", "0.2", "--no-figure"]) == 0
     assert len(list((tmp_path / "runs").glob("simulate-*"))) == 3
+
+
+def test_default_run_folders_are_claimed_when_made_and_an_empty_out_is_refused(
+    tmp_path, monkeypatch, capsys
+):
+    """Runs started together (in parallel) each get their own folder: the name is claimed by
+    making it, not by checking that it is free."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from traction.cli import _new_run_folder
+
+    monkeypatch.chdir(tmp_path)
+    with ThreadPoolExecutor(8) as pool:
+        made = list(pool.map(lambda _: _new_run_folder("simulate"), range(8)))
+    assert len(set(made)) == 8 and all((tmp_path / m).is_dir() for m in made)
+    with pytest.raises(SystemExit) as exc:
+        main(["simulate", "--out", "", "--duration", "0.1"])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err == "traction: error: --out: an empty name (give a folder)\n"
+    assert not (tmp_path / "run.csv").exists()
