@@ -3,6 +3,8 @@
 import re
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -33,6 +35,7 @@ def test_readme_main_command_uses_existing_cli_options():
     assert ns.command == "compare" and ns.out == "runs/compare"
 
 
+@pytest.mark.usefixtures("generated_mpc")  # as a reader runs it: the default solver
 def test_the_from_python_quickstart_runs_verbatim(tmp_path, monkeypatch, capsys):
     """The README's "From Python" block, as written, in at most 15 lines: it simulates the
     PID and the MPC, compares them, plots, and assembles a spec whose limit reaches the MPC."""

@@ -108,6 +108,7 @@ def recorded_commands(plant: str | object, controller: str, seconds: float):
     ],
     ids=["bench-mpc", "chicken-pid", "beef-pid", "bench-all-departures"],
 )
+@pytest.mark.usefixtures("generated_mpc")  # the MPC only records the commands
 def test_compiled_engine_replays_recorded_runs_as_the_reference(plant, controller, seconds):
     settings = preset(plant) if isinstance(plant, str) else plant
     commands = recorded_commands(plant, controller, seconds)
@@ -115,6 +116,7 @@ def test_compiled_engine_replays_recorded_runs_as_the_reference(plant, controlle
 
 
 @pytest.mark.parametrize("tissue, strategy", [("chicken", "pid-decoupled"), ("beef", "mpc")])
+@pytest.mark.usefixtures("generated_mpc")  # the MPC only records the commands
 def test_the_bridge_replays_a_recorded_resection_as_the_reference(tissue, strategy):
     """The resection's bridge (contact, hold, cuts thinning it, the scissors' push, its
     weakening, the cut-off) in C: a recorded closed-loop resection's commands and cuts."""
