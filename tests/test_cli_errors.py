@@ -333,3 +333,43 @@ def test_default_run_folders_are_claimed_when_made_and_an_empty_out_is_refused(
     assert exc.value.code == 2
     assert capsys.readouterr().err == "traction: error: --out: an empty name (give a folder)\n"
     assert not (tmp_path / "run.csv").exists()
+
+
+def test_every_install_hint_names_an_extra_that_exists_and_one_form():
+    """An install hint in the package is traction.extras.install_hint's (one form), and each
+    extra it can name is pyproject's, with the packages it says."""
+    import re
+    import tomllib
+    from pathlib import Path
+
+    from traction.extras import EXTRAS, install_hint
+
+    root = Path(__file__).resolve().parents[1]
+    extras = tomllib.loads((root / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"
+    ]
+    assert set(EXTRAS) <= set(extras)
+    assert any(d.startswith("pandas") for d in extras["export"])  # RunLog.to_pandas()
+    for path in (root / "traction").rglob("*.py"):
+        if path.name == "extras.py":
+            continue
+        text = path.read_text()
+        assert not re.search(r"pip install ['\"]", text), path  # a hint written by hand
+        assert "traction[" not in text, path
+    assert install_hint("export") == "pip install '.[export]' (in traction's source folder)"
+    with pytest.raises(ValueError, match="no extra"):
+        install_hint("pork")
+
+
+def test_a_log_to_pandas_and_without_pandas_the_extra_to_install(tmp_path, monkeypatch):
+    import sys
+
+    from traction.rig import RigSpec, simulate
+
+    log = simulate(RigSpec(plant="bench", controller="pid", duration_s=0.2))
+    df = log.to_pandas()
+    assert list(df.columns) == list(log.columns) and len(df) == 20
+    assert df["Fp_true_N"].tolist() == log["Fp_true_N"].tolist()
+    monkeypatch.setitem(sys.modules, "pandas", None)  # as if it were not installed
+    with pytest.raises(ImportError, match=r"pip install '\.\[export\]'"):
+        log.to_pandas()

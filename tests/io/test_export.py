@@ -282,5 +282,5 @@ def test_a_missing_optional_library_names_the_pip_command(
         monkeypatch.setitem(sys.modules, name, None)  # import raises ImportError
     out = tmp_path / f"run.{fmt}"
     rc = main(["export", str(old_dir), "--format", fmt, "--out", str(out)])
-    one_error_line(capsys, rc, 2, module, "pip install 'traction[export]'")
+    one_error_line(capsys, rc, 2, module, "pip install '.[export]'")
     assert not out.exists()

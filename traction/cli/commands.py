@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from traction.cli.config import _plant_settings
+from traction.extras import install_hint
 from traction.settings import override
 
 
@@ -45,9 +46,7 @@ def _executor(args: argparse.Namespace):
     try:
         from dask.distributed import Client
     except ImportError as exc:
-        raise ValueError(
-            "--scheduler needs dask.distributed: pip install 'traction[dask]'"
-        ) from exc
+        raise ValueError(f"--scheduler needs dask.distributed: {install_hint('dask')}") from exc
     try:
         client = Client(args.scheduler, timeout="10s")
     except (OSError, TimeoutError) as exc:

@@ -23,6 +23,7 @@ from traction.cli.names import (
     STUDIES,
 )
 from traction.cli.runs import cmd_run, cmd_simulate
+from traction.extras import install_hint
 
 
 class _Parser(argparse.ArgumentParser):
@@ -137,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
             metavar="[HOST:]PORT",
             help="serve the operator's console, a live web page with the controls, on "
             "HOST:PORT (HOST default 127.0.0.1: this machine only; PORT 0: any free port); "
-            "the run goes on the wall clock; needs traction[console]",
+            f"the run goes on the wall clock; needs the console extra: {install_hint('console')}",
         )
         p.add_argument(
             "--from",
@@ -319,7 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     x = sub.add_parser(
         "export",
         help="a run's log as Parquet, MCAP (Foxglove, PlotJuggler) or MATLAB "
-        "(pip install 'traction[export]')",
+        f"(the export extra: {install_hint('export')})",
     )
     x.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (simulate, run, a study's)")
     x.add_argument(

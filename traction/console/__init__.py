@@ -8,8 +8,8 @@
 - :mod:`~traction.console.session`: a console for an assembled rig;
 - :mod:`~traction.console.terminal`: one status line the prompts do not collide with.
 
-The server's libraries are the optional extra ``traction[console]`` and load only when a
-console starts.
+The server's libraries are the optional extra ``console`` (:mod:`traction.extras`) and load
+only when a console starts.
 """
 
 from traction.console.controls import (

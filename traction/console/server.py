@@ -33,6 +33,7 @@ from typing import Any
 from traction.console.controls import ACTIONS
 from traction.console.feed import LIVE_COLUMNS, json_number, unframe
 from traction.console.session import ConsoleError
+from traction.extras import install_hint
 
 #: the largest message a client may send, bytes (an action is ~100)
 MAX_MESSAGE = 4096
@@ -49,7 +50,7 @@ def plotly_js() -> Path:
         import plotly
     except ImportError:
         raise ConsoleError(
-            "the console needs the plotly package (its JavaScript): pip install 'traction[console]'"
+            f"the console needs the plotly package (its JavaScript): {install_hint('console')}"
         ) from None
     path = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
     if not path.is_file():

@@ -14,6 +14,7 @@ from collections.abc import Callable
 from typing import Any
 
 from traction.console.feed import Feed, PipeSource, frame
+from traction.extras import install_hint
 
 
 class ConsoleError(RuntimeError):
@@ -76,7 +77,7 @@ class ConsoleProcess:
     ) -> None:
         for mod, extra in (("aiohttp", "aiohttp"), ("plotly", "plotly")):
             if importlib.util.find_spec(mod) is None:
-                raise ConsoleError(f"the console needs {extra}: pip install 'traction[console]'")
+                raise ConsoleError(f"the console needs {extra}: {install_hint('console')}")
         self.host, self.token = host, token or secrets.token_urlsafe(12)
         data_r, data_w = os.pipe()
         act_r, act_w = os.pipe()

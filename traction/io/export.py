@@ -1,5 +1,5 @@
 """A run for other tools: Parquet (pandas, polars, DuckDB), MCAP (Foxglove, PlotJuggler),
-MATLAB (``.mat``); pyarrow and mcap are optional: ``pip install 'traction[export]'``.
+MATLAB (``.mat``); pyarrow and mcap are optional: the ``export`` extra (:mod:`traction.extras`).
 
 Each holds the signals (the log's columns unchanged: float64, ``t_unix_ns`` exact int64),
 the events and the meta. ``t_unix_ns`` is the host's wall clock at the row; a log older than
@@ -24,10 +24,11 @@ from typing import Any
 import numpy as np
 
 from traction._version import __version__
+from traction.extras import install_hint
 from traction.io.runlog import RunLog, _jsonable
 
 FORMATS = ("parquet", "mcap", "mat")
-INSTALL = "pip install 'traction[export]'"
+INSTALL = install_hint("export")
 RUN_TOPIC = "/traction/run"
 EVENTS_TOPIC = "/traction/events"
 

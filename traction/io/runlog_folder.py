@@ -134,8 +134,13 @@ class RunLog:
         return [e for e in self.events if e.kind == kind]
 
     def to_pandas(self):
-        """The signals as a pandas DataFrame (pandas is optional)."""
-        import pandas as pd
+        """The signals as a pandas DataFrame (pandas is in the ``export`` extra)."""
+        try:
+            import pandas as pd
+        except ImportError:
+            from traction.extras import install_hint
+
+            raise ImportError(f"RunLog.to_pandas needs pandas: {install_hint('export')}") from None
 
         return pd.DataFrame(self.columns)
 
