@@ -398,7 +398,7 @@ def test_the_nearest_period_by_bisection_is_the_scans_answer(times, c, ordered):
     ``min`` with a key gives it, for ordered windows (duplicates too) and any other."""
     from collections import deque
 
-    from traction.supervisor.checks import _nearest
+    from traction.supervisor.core import _nearest
 
     if ordered:
         times = sorted(times)

@@ -424,7 +424,7 @@ def test_a_clock_standing_still_keeps_the_windows_bounded_in_both_engines():
 def test_sums_are_left_to_right_whatever_pythons_sum_does():
     """Python 3.12's sum of floats compensates its rounding; the C adds left to right, and so
     does the reference (a review found the cable check stopping in one engine only on 3.12)."""
-    from traction.supervisor.checks import _plain_sum
+    from traction.supervisor.core import _plain_sum
 
     assert _plain_sum([1e16, 1.0, -1e16]) == 0.0  # (math.fsum and 3.12's sum: 1.0)
     tw = Twin(SupervisorSettings(), 0.01)

@@ -1,8 +1,8 @@
 """The supervisor's per-cycle checks and shaping, compiled: the engine ``"compiled"`` of the
 supervisor (:func:`make_supervisor`, the rig's default where a C compiler is).
 
-``csrc/supervisor.c`` is the C twin of :mod:`traction.supervisor.core`, ``checks`` and
-``shaping``, the readable reference, kept and tested against it: the same commands, modes and
+``csrc/supervisor.c`` is the C twin of :mod:`traction.supervisor.core`, the readable
+reference, kept and tested against it: the same commands, modes and
 events (texts included) on recorded runs and on the reference's own tests. Python keeps what
 is not arithmetic: a measurement and an estimate of any type sanitized
 (:mod:`~traction.supervisor.sanitize`), the controller's output judged (a command, an
