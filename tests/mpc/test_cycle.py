@@ -1,8 +1,8 @@
 """The generated step's C cycle (``traction_mpc_cycle``: the reference's preview, the
 governor and the first move's check around the step) against its Python reference, the MPC's
 solve paths in ``traction.mpc.controller``: closed loops with the same commands bit for bit,
-the same statuses and events, through the grasp mode's held F_p, targets beyond the limits, a solver failure burst
-and its recovery; and the preview against numpy.interp itself."""
+the same statuses and events, through the grasp mode's held F_p, targets beyond the limits,
+a solver failure burst and its recovery; and the preview against numpy.interp itself."""
 
 import shutil
 
