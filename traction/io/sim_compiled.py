@@ -1,7 +1,7 @@
 """The simulated plant's internal steps, compiled: the engine ``"compiled"`` of
 :class:`~traction.io.simulated.SimulatedPlant`.
 
-``csrc/plant_step.c`` is the C twin of :mod:`traction.io.sim_mechanics` and of the
+``csrc/plant_step.c`` is the C twin of :mod:`traction.io.simulated`'s mechanics and of the
 resection's bridge (:mod:`traction.io.bridge`), the readable references, kept and tested
 against it; the tissue law in it is CasADi's generated C of
 :mod:`traction.model.tissue`. The library is built once per machine with the system C
@@ -21,7 +21,7 @@ import math
 from importlib import resources
 from pathlib import Path
 
-from traction.buildcache import BuildError, build_library, load_once, warn_once
+from traction.buildcache import BuildError, build_library, load_once
 
 LIBRARY = "libtraction_plant.so"
 CFLAGS = "-O2 -fPIC -shared -std=c99"
@@ -180,81 +180,3 @@ class CompiledStep:
         if self.iters.value > plant.stats["newton_iterations_max"]:
             plant.stats["newton_iterations_max"] = self.iters.value
         return True
-
-
-class Engines:
-    """The engine's choice and the period's advance, mixed into
-    :class:`~traction.io.simulated.SimulatedPlant` (its ``engine_requested``, settings and
-    state)."""
-
-    #: the class whose physics C reproduces (set by traction.io.simulated and bridge)
-    _PHYSICS_BASE: type
-
-    def __getstate__(self) -> dict:
-        """For copy and pickle: the C step's buffers are made again, not copied."""
-        state = dict(self.__dict__)
-        state["_compiled"] = None
-        return state
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-        if self.engine == "compiled":
-            self._compiled = CompiledStep(self.settings.substeps)
-            self._compiled.set_constants(self)
-
-    def _compiled_inputs(self, p) -> float:
-        """Fill a subclass's own inputs of the C step (the bridge's); returns the state's
-        ``w`` (the bridge's cross-section; 1 for the plain plant)."""
-        p[P["bridge"]] = 0.0
-        return 1.0
-
-    def _compiled_outputs(self, w: float) -> None:
-        """Take back a subclass's own state after a period in C (the bridge's ``w``)."""
-
-    def _choose_engine(self) -> None:
-        want = self.engine_requested
-        own = all(getattr(type(self), n) is getattr(self._PHYSICS_BASE, n) for n in self._PHYSICS)
-        why = None
-        if want == "python":
-            why = "asked for"
-        elif self.record_internal:
-            why = "record_internal"
-        elif not own:
-            why = f"{type(self).__name__} has physics of its own"
-        if why is None:
-            try:
-                if self._compiled is None:
-                    self._compiled = CompiledStep(self.settings.substeps)
-                self._compiled.set_constants(self)
-                self.engine = "compiled"
-                return
-            except EngineUnavailable as exc:
-                if want == "compiled":
-                    raise
-                warn_once(f"the simulated plant runs its Python engine: {exc}")
-        elif want == "compiled":
-            raise EngineUnavailable(f"engine = 'compiled' is not available: {why}")
-        self._compiled = None
-        self.engine = "python"
-
-    def _advance(self, n: int) -> None:
-        """``n`` internal steps: in C where the engine is compiled and the period raises no
-        event; else (and then from the same state) by the Python reference."""
-        c = self._compiled
-        if c is None or not c.advance(self):
-            if c is not None:
-                self.stats["python_periods"] += 1
-            for _ in range(n):
-                self._step()
-            return
-        h = self._h
-        k0 = self._k
-        self._k = k0 + n
-        rate = self.settings.camera.rate_hz
-        if self._cam_next_n / rate > self._k * h + 1e-12:
-            return  # no frame captured in this period
-        ts = c.ts
-        prev = c.ts_start
-        for i in range(n):
-            self._capture_frames(k0 + i + 1, prev, ts[i])
-            prev = ts[i]
