@@ -122,3 +122,24 @@ def test_estimation_study_scores_both_estimators_on_the_same_runs(tmp_path):
     assert s["by_run"]["traction_th30"]["paper"]["Fp"]["delay_s"] >= 0.03  # the camera's lag
     assert s["by_run"]["traction_th30"]["observer"]["Fp"]["delay_s"] <= 0.01
     assert (tmp_path / "estimation_Fp.png").exists()
+
+
+@pytest.mark.parametrize("name", ["paper", "compensated", "observer", "transmission"])
+def test_a_nan_time_is_unhealthy_and_does_not_break_the_clock(name):
+    """A measurement stamped NaN is refused as unhealthy, naming the time; the estimator goes
+    on, and its staleness clock still works (a NaN first time once disabled it for good)."""
+    import math
+
+    from traction.contracts import Measurement
+    from traction.estimation import make_estimator
+    from traction.model.params import ModelParams
+
+    e = make_estimator(name, ModelParams())
+    first = e.update(Measurement(math.nan, 0, 0.5, 0.1, 0, 0.0, 0.0, 0.2))
+    assert not first.healthy and "time" in first.problem
+    est = e.update(Measurement(0.01, 1, 0.5, 0.1, 1, 0.0, 0.0, 0.2))
+    assert est.healthy and math.isfinite(est.Fp_N) and math.isfinite(est.Fg_N)
+    if name == "observer":  # no new frame for 2 s: the stream is stale
+        for k in range(2, 202):
+            est = e.update(Measurement(0.01 * k, k, 0.5, 0.1, 1, 0.0, 0.0, 0.2))
+        assert "stale" in est.problem

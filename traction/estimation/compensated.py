@@ -88,7 +88,7 @@ class CompensatedEstimator:
 
     def update(self, m: Measurement) -> Estimate:
         s = self.settings
-        bad = nonfinite(F_d=m.Fd_N, d_l=m.dl_mm, d_u=m.du_mm)
+        bad = nonfinite(time=m.time_s, F_d=m.Fd_N, d_l=m.dl_mm, d_u=m.du_mm)
         if not bad:
             self.history.append(m.time_s, du=m.du_mm)
             if m.cam_frame_id != self.frame_id and math.isfinite(m.ts_mm):

@@ -89,7 +89,7 @@ class ObserverEstimator:
 
     def update(self, m: Measurement) -> Estimate:
         s = self.settings
-        bad = nonfinite(F_d=m.Fd_N, d_l=m.dl_mm, d_u=m.du_mm)
+        bad = nonfinite(time=m.time_s, F_d=m.Fd_N, d_l=m.dl_mm, d_u=m.du_mm)
         if not bad:
             self.P = self.P + self.Q  # time update: theta is a random walk
             self.history.append(m.time_s, du=m.du_mm, Fd=m.Fd_N)
@@ -100,8 +100,8 @@ class ObserverEstimator:
                 self.last_arrival = m.time_s
                 c = m.cam_time_s
                 self._correct(m.ts_mm, self.history.at("du", c), self.history.at("Fd", c))
-        if self.last_arrival == -math.inf:
-            self.last_arrival = m.time_s  # the first frame seen sets the clock
+        if self.last_arrival == -math.inf and math.isfinite(m.time_s):
+            self.last_arrival = m.time_s  # the first time seen sets the clock (a NaN never)
         frame_period = 1.0 / s.camera_rate_hz
         self.stale = m.time_s - self.last_arrival > s.stale_frames * frame_period
         # a plain float (the same value): numpy scalars make every reader of the estimate copy it

@@ -30,7 +30,7 @@ class PaperEstimator:
         Fs = p.ks_N_per_mm * m.ts_mm
         Fp = m.Fd_N - Fs
         Fg = self.G * m.Fd_N
-        values = {"F_d": m.Fd_N, "t_s": m.ts_mm, "d_l": m.dl_mm, "d_u": m.du_mm}
+        values = {"time": m.time_s, "F_d": m.Fd_N, "t_s": m.ts_mm, "d_l": m.dl_mm, "d_u": m.du_mm}
         bad = [k for k, v in values.items() if not math.isfinite(v)]
         return Estimate(
             time_s=m.time_s,
