@@ -34,8 +34,8 @@ THETAS = (10.0, 30.0, 50.0)
 def one(seed: int) -> dict:
     from traction.calibration import for_simulated, rig_settings
     from traction.calibration.truth import truth_of
-    from traction.io.sim_settings import preset
-    from traction.io.simulated import SimulatedPlant
+    from traction.plant.sim.settings import preset
+    from traction.plant.sim.simulated import SimulatedPlant
 
     th = THETAS[(seed - 1) % len(THETAS)]
     s = preset("bench")

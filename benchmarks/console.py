@@ -34,7 +34,7 @@ import numpy as np
 from traction.console import Action, Controls
 from traction.console.browser import CHROMIUM_ARGS, INSTALL, chromium_path
 from traction.console.session import open_console
-from traction.io import preset
+from traction.plant import preset
 from traction.realtime import Pacer, RealtimeSettings
 from traction.rig import RigSpec, assemble
 from traction.settings import override

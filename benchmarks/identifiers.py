@@ -34,9 +34,9 @@ import numpy as np
 
 from traction.estimation import make_estimator
 from traction.estimation.tissue_id import TissueID
-from traction.io import preset
-from traction.io.runlog import measurements
 from traction.model.tissue import StrainStiffening
+from traction.plant import preset
+from traction.runlog import measurements
 from traction.studies import identification as ident
 from traction.studies.base import run_specs
 

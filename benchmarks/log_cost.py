@@ -1,6 +1,6 @@
 """What streaming the run log costs the 1 kHz cycle (issue 18): the generated MPC on the
 simulated plant on the wall clock, its log kept in memory, streamed with the rows formatted
-in C (the default, ``traction.io.rowfmt``: in the loop's spare time between cycles, what is
+in C (the default, ``traction.runlog.rowfmt``: in the loop's spare time between cycles, what is
 left on the writer's thread), and streamed with the rows formatted in Python in the loop's
 thread (``TRACTION_LOG_ENGINE=python``, the reference).
 
@@ -29,7 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from loop_limit import mpc_settings_for, traction_run  # noqa: E402
 
-from traction.io import rowfmt  # noqa: E402
+from traction.runlog import rowfmt  # noqa: E402
 
 KINDS = ("memory", "streamed_c", "streamed_python")
 
@@ -37,8 +37,8 @@ KINDS = ("memory", "streamed_c", "streamed_python")
 def format_cost(folder: Path, n: int = 2000) -> dict:
     """What formatting a row costs, C against Python, on a run's own rows (the median of 5
     passes each, interleaved; they are checked equal)."""
-    from traction.io.runlog_folder import COLUMNS, INT_COLUMNS, RunLog
-    from traction.io.runlog_recorder import _line
+    from traction.runlog.folder import COLUMNS, INT_COLUMNS, RunLog
+    from traction.runlog.recorder import _line
 
     log = RunLog.load(folder)
     ints = {*INT_COLUMNS, "seq", "cam_frame_id", "flags"}

@@ -41,9 +41,9 @@ from pathlib import Path
 
 import numpy as np
 
-from traction.io import preset
 from traction.mpc.codegen import generate
 from traction.mpc.layout import CY_STEP_S
+from traction.plant import preset
 from traction.realtime import Pacer, RealtimeSettings
 from traction.reference import traction_profile
 from traction.rig import RigSpec, assemble
@@ -152,7 +152,7 @@ def serial_run(folder: Path, seconds: float, cpu: int, log: Path | None = None) 
     """The PID over a pty at 1 kHz against the firmware emulator in a process of its own (as
     a device is: ``traction emulate``), on the wall clock; the loop yields the GIL while it
     spins (the serial reader thread needs it), as ``traction run --plant serial`` does."""
-    from traction.io.serial_plant import SerialPlant
+    from traction.plant.serial.plant import SerialPlant
 
     link = folder / "dev"
     emu = subprocess.Popen(

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from traction.io import SimulatedPlant, preset
+from traction.plant import SimulatedPlant, preset
 from traction.realtime import Pacer, RealtimeSettings
 from traction.rig import RigSpec, assemble
 from traction.settings import override

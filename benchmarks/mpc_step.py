@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from traction.control.base import Wrapper
-from traction.io import preset
+from traction.plant import preset
 from traction.reference import traction_profile
 from traction.rig import RigSpec, assemble
 from traction.settings import override

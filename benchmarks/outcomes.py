@@ -22,7 +22,7 @@ import sys
 import time
 
 from traction.control.pairs import parse_pair
-from traction.io.sim_settings import PRESETS
+from traction.plant.sim.settings import PRESETS
 from traction.studies import STUDIES, get_study
 from traction.studies.base import fit_to_grip, run_specs, tissue_lost
 

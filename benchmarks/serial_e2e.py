@@ -12,11 +12,11 @@ import time
 
 import numpy as np
 
-from traction.io import Command, Flags, SimulatedPlant, preset
-from traction.io.emulator import Emulator, EmulatorFaults, PtyTransport
-from traction.io.serial_plant import SerialPlant
 from traction.loop import LoopError
 from traction.metrics import run_metrics
+from traction.plant import Command, Flags, SimulatedPlant, preset
+from traction.plant.emulator import Emulator, EmulatorFaults, PtyTransport
+from traction.plant.serial.plant import SerialPlant
 from traction.rig import RigSpec, assemble
 
 

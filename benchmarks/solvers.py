@@ -49,11 +49,11 @@ import osqp
 import scipy.sparse as sp
 
 from traction.control import ModeSchedule
-from traction.io import preset
 from traction.model import grasp_ratio
 from traction.mpc import MPCSettings
 from traction.mpc.codegen import GeneratedStep, QPRecorder, generate
 from traction.mpc.qp import SparseQP
+from traction.plant import preset
 from traction.reference import traction_profile
 from traction.rig import RigSpec, assemble
 from traction.settings import override

@@ -24,21 +24,24 @@ LAYERS = {
     "metrics": 2,
     "plotting": 2,
     "estimation": 3,
-    "io": 3,
+    "plant": 3,  # the plants: simulated, serial, the emulator (traction.plant)
+    "runlog": 3,  # the run log, its writer and export (traction.runlog)
     "control": 4,
+    "operator": 4,  # the operator's actions, carried out by the loop (traction.operator)
     "calibration": 4,  # the instrument's calibration on the rig (traction.calibration)
     "pid_baseline": 5,
     "mpc": 5,
     "supervisor": 5,
     "realtime": 5,
     "registry": 6,
-    "console": 6,  # the operator's controls, the live feed and its page (traction.console)
+    "console": 6,  # the live feed and the page (traction.console)
     "loop": 7,
     "resection": 7,
     "rig": 8,
     "lab": 9,
     "studies": 10,
     "cli": 11,
+    "io": 12,  # deprecated aliases of plant and runlog: nothing inside imports them
     "__main__": 12,
     "": 12,  # the package itself: the Python API, which nothing inside imports
 }
@@ -70,7 +73,7 @@ def imports(path: Path, module: str) -> set[str]:
             if name.split(".")[0] != "traction":
                 continue
             out.add(name)
-            for a in node.names:  # "from traction.io import simulated": a module
+            for a in node.names:  # "from traction.plant import simulated": a module
                 if (
                     (ROOT.parent / (name + "." + a.name).replace(".", "/"))
                     .with_suffix(".py")
@@ -142,12 +145,12 @@ def test_no_upward_import():
 
 
 def test_contracts_and_the_package_import_nothing_heavy():
-    """``import traction``, ``traction.contracts`` and the contract types from ``traction.io``
+    """``import traction``, ``traction.contracts`` and the contract types from ``traction.plant``
     load no CasADi, numpy or matplotlib, and
     the API's names resolve; importing the studies leaves matplotlib's backend alone."""
     code = (
         "import sys, traction, traction.contracts\n"
-        "from traction.io import Command, Measurement\n"
+        "from traction.plant import Command, Measurement\n"
         "heavy = [m for m in ('casadi', 'numpy', 'matplotlib') if m in sys.modules]\n"
         "assert not heavy, heavy\n"
         "import matplotlib\n"
@@ -202,3 +205,40 @@ def test_every_c_source_is_package_data():
         inside = str(src.relative_to(root / Path(*package.split("."))))
         globs = data.get(package, [])
         assert any(fnmatch.fnmatch(inside, g) for g in globs), f"{rel} is not package data"
+
+
+def test_the_old_module_paths_work_for_a_release_with_a_warning():
+    """Issue 28 moved traction.io to traction.plant and traction.runlog: every old module path
+    is the new module itself, every old name the new object, each with a DeprecationWarning
+    naming the new place; no module inside traction imports the old paths."""
+    import importlib
+    import warnings
+
+    import traction.io as old
+
+    for name, new in old.MOVED.items():
+        sys.modules.pop(f"traction.io.{name}", None)  # as a first import does
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            mod = importlib.import_module(f"traction.io.{name}")
+        assert mod is importlib.import_module(new), name
+        assert any(
+            issubclass(w.category, DeprecationWarning) and new in str(w.message) for w in seen
+        )
+    import traction.plant as plant
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        from traction.io import SimulatedPlant
+    assert SimulatedPlant is plant.SimulatedPlant
+    assert "traction.plant.SimulatedPlant" in str(seen[0].message)
+    inside = [
+        path
+        for path in ROOT.rglob("*.py")
+        if path.parts[-2:] != ("io", "__init__.py")
+        and any(
+            d == "traction.io" or d.startswith("traction.io.")
+            for d in imports(path, module_name(path))
+        )
+    ]
+    assert inside == []

@@ -9,7 +9,7 @@ import pytest
 from traction.control.backlash import BacklashInverse
 from traction.control.base import Controller
 from traction.estimation import PaperEstimator
-from traction.io import Command, SimulatedPlant, preset
+from traction.plant import Command, SimulatedPlant, preset
 from traction.reference import PiecewiseLinear
 
 REF = PiecewiseLinear((0.0, 1.0), (0.0, 0.0), (0.0, 0.0))

@@ -7,7 +7,7 @@ import os
 import pytest
 
 from traction.cli import main
-from traction.io.runlog import RunLog
+from traction.runlog import RunLog
 
 
 def one_error_line(capsys, rc, *needles):
@@ -141,7 +141,7 @@ def test_a_figure_that_cannot_be_written_is_one_line_and_the_log_is_complete(tmp
 def test_a_log_on_a_full_disk_stops_the_run_closes_the_plant_and_saves_the_tail(
     tmp_path, capsys, monkeypatch
 ):
-    from traction.io import SimulatedPlant
+    from traction.plant import SimulatedPlant
 
     closed = []
     monkeypatch.setattr(SimulatedPlant, "close", lambda self: closed.append(True))
@@ -158,7 +158,7 @@ def test_a_log_on_a_full_disk_stops_the_run_closes_the_plant_and_saves_the_tail(
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
 def test_an_out_folder_made_read_only_mid_run_is_one_line(tmp_path, capsys, monkeypatch):
-    from traction.io import SimulatedPlant
+    from traction.plant import SimulatedPlant
 
     out = tmp_path / "x"
     calls = []
@@ -228,7 +228,7 @@ def test_the_command_lines_names_are_the_registries():
     """traction.cli.names keeps plain copies (so that parsing imports nothing heavy): each is
     the registry's own list."""
     from traction.cli import names
-    from traction.io.sim_settings import PRESETS
+    from traction.plant.sim.settings import PRESETS
     from traction.reference import PROFILES
     from traction.resection import STRATEGIES
     from traction.studies import REGISTRY, STUDIES

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from traction.cli import main
-from traction.io.runlog import RunLog
 from traction.lab import load, spec
+from traction.runlog import RunLog
 from traction.settings import SettingsError
 
 DOCS_LAB = Path(__file__).resolve().parents[1] / "docs" / "lab.toml"

@@ -11,12 +11,12 @@ from traction.cli import main
 from traction.control import DecoupledP, Feedforward
 from traction.control.base import Controller
 from traction.estimation import PaperEstimator
-from traction.io import SimulatedPlant, preset
-from traction.io.runlog import COLUMNS, RunLog
 from traction.loop import LoopError, run_closed_loop
 from traction.model import grasp_ratio
+from traction.plant import SimulatedPlant, preset
 from traction.reference import PiecewiseLinear, make_profile, step, traction_profile
 from traction.registry import make_controller
+from traction.runlog import COLUMNS, RunLog
 from traction.supervisor import Supervisor, SupervisorSettings
 
 REQUIRED = (

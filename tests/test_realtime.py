@@ -10,8 +10,8 @@ import pytest
 
 from traction.cli import main
 from traction.control.base import Wrapper
-from traction.io import preset
 from traction.mpc import MPCSettings
+from traction.plant import preset
 from traction.realtime import PHASES, Pacer, RealtimeSettings
 from traction.reference import step, traction_profile
 from traction.rig import RigSpec, assemble

@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
+from traction.contracts import Command
 from traction.control.base import Controller
 from traction.estimation import Estimate
-from traction.io.bridge import BridgePlant, BridgeSettings
-from traction.io.interface import Command
+from traction.plant.sim.bridge import BridgePlant, BridgeSettings
 from traction.resection import (
     STRATEGIES,
     LiveReference,

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from traction.control.modes import ModeSchedule
-from traction.io.sim_settings import preset
-from traction.io.simulated import SimulatedPlant
+from traction.plant.sim.settings import preset
+from traction.plant.sim.simulated import SimulatedPlant
 from traction.reference import Scaled, Sinusoid, step, traction_profile
 from traction.rig import RigSpec, assemble
 from traction.settings import SettingsError, override
@@ -98,7 +98,7 @@ def test_one_assembly_for_a_study_run_and_a_cli_run(tmp_path):
     """The study's runner and `traction simulate` assemble the same run from the same spec:
     the same forces, bit for bit (the studies once got another supervisor than the CLI)."""
     from traction.cli import main
-    from traction.io.runlog import RunLog
+    from traction.runlog import RunLog
     from traction.studies.base import RunSpec
 
     ref = traction_profile()

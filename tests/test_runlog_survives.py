@@ -11,18 +11,18 @@ import numpy as np
 import pytest
 
 from traction.estimation import PaperEstimator
-from traction.io import SimulatedPlant, preset
-from traction.io.runlog import COLUMNS, RunLog
 from traction.loop import LoopError, run_closed_loop
+from traction.plant import SimulatedPlant, preset
 from traction.reference import traction_profile
 from traction.registry import make_controller
+from traction.runlog import COLUMNS, RunLog
 
 CHILD = textwrap.dedent(
     """
     import sys, time
     from traction.control.simple import Hold
     from traction.estimation import PaperEstimator
-    from traction.io import SimulatedPlant, preset
+    from traction.plant import SimulatedPlant, preset
     from traction.loop import run_closed_loop
     from traction.reference import traction_profile
 

@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from traction.io.sim_settings import DriverSettings, PlantSettings, TissueSettings, preset
 from traction.model import ModelParams
+from traction.plant.sim.settings import DriverSettings, PlantSettings, TissueSettings, preset
 from traction.settings import SettingsError, from_mapping, load_toml, override, to_dict
 
 

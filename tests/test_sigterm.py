@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from traction.io.runlog import RunLog
+from traction.runlog import RunLog
 
 
 def wait_for_rows(run_csv, rows, timeout_s=60.0) -> bool:
@@ -72,7 +72,7 @@ def sigterm_when_rows(run_csv, rows=50):
 
 def test_sigterm_closes_the_simulated_plant(tmp_path, monkeypatch, capsys, guard):
     from traction.cli import main
-    from traction.io import SimulatedPlant
+    from traction.plant import SimulatedPlant
 
     closed = []
     monkeypatch.setattr(SimulatedPlant, "close", lambda self: closed.append(True))
@@ -90,9 +90,9 @@ def test_sigterm_closes_the_simulated_plant(tmp_path, monkeypatch, capsys, guard
 def test_sigterm_sends_stop_to_the_serial_device(tmp_path, guard):
     """The serial plant's close() sends STOP: a SIGTERMed run reaches it."""
     from traction.cli import main
-    from traction.io import preset
-    from traction.io import protocol as P
-    from traction.io.emulator import Emulator, PtyTransport
+    from traction.plant import preset
+    from traction.plant.emulator import Emulator, PtyTransport
+    from traction.plant.serial import protocol as P
 
     tr = PtyTransport()
     emu = Emulator(tr, preset("bench"), lockstep_s=0.01)

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from traction.contracts import Command, Flags, Measurement
 from traction.estimation.paper import Estimate
-from traction.io.interface import Command, Flags, Measurement
 from traction.supervisor import MODE_CODES, SupervisorSettings
 from traction.supervisor import Supervisor as ReferenceSupervisor
 
@@ -311,8 +311,8 @@ def test_nominal_runs_trigger_no_reaction_even_at_the_edge_of_the_spring_range(c
     way of a fault-free run (only logged conditions, e.g. move limiting)."""
     from traction.control import default_estimator
     from traction.estimation import make_estimator
-    from traction.io import SimulatedPlant, preset
     from traction.loop import run_closed_loop
+    from traction.plant import SimulatedPlant, preset
     from traction.reference import traction_profile
     from traction.registry import make_controller
     from traction.settings import override

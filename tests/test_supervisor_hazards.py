@@ -14,8 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.test_supervisor import HOLD, S, T, est, kinds, meas, run
+from traction.contracts import Command, Measurement
 from traction.estimation.paper import Estimate
-from traction.io.interface import Command, Measurement
 from traction.supervisor import NOT_ADMITTED, SupervisorSettings
 from traction.supervisor import make_supervisor as Supervisor  # the product's engine
 
@@ -249,7 +249,7 @@ def test_the_travel_guard_stops_a_fast_driver_before_its_end(v):
 
 
 def test_the_mpc_lag_model_decays_while_the_supervisor_holds_without_calling_it():
-    from traction.io import preset
+    from traction.plant import preset
     from traction.reference import step
     from traction.registry import make_controller
 
@@ -266,7 +266,7 @@ def test_the_mpc_lag_model_decays_while_the_supervisor_holds_without_calling_it(
 
 
 def test_a_reaction_on_an_overridden_period_takes_back_only_that_periods_integration():
-    from traction.io import preset
+    from traction.plant import preset
     from traction.reference import step
     from traction.registry import make_controller
 

@@ -3,7 +3,7 @@ estimator returns, and the Plant, Estimator, Controller and Reference interfaces
 
 A leaf module: it imports the standard library only, so a test, a notebook or a firmware tool
 can use the types without loading CasADi, the simulated plant or the solvers. The
-implementations live elsewhere (``traction.io``, ``traction.estimation``, ``traction.control``,
+implementations live elsewhere (``traction.plant``, ``traction.estimation``, ``traction.control``,
 ``traction.mpc``, ``traction.pid_baseline``). Units are in the field names: ``_N`` newtons,
 ``_mm`` millimetres, ``_mm_s`` mm/s, ``_s`` seconds.
 """

@@ -156,10 +156,10 @@ def check(data: Mapping[str, Any], where: str = "settings", base_dir: Path | Non
 def _check_tables(data: Mapping[str, Any], base_dir: Path | None) -> None:
     from traction.control.pairs import parse_pair
     from traction.estimation import ESTIMATORS, make_estimator
-    from traction.io.sim_settings import PRESETS, preset
     from traction.model.params import ModelParams
     from traction.mpc import MPCSettings
     from traction.pid_baseline import PIDSettings
+    from traction.plant.sim.settings import PRESETS, preset
     from traction.resection import STRATEGIES, ResectionSettings
     from traction.supervisor import SupervisorSettings
 
@@ -262,7 +262,7 @@ def reference(table: Mapping[str, Any], base_dir: Path | None = None):
 
 def plant_settings(data: Mapping[str, Any]):
     """The [plant] table as PlantSettings (its preset, then its fields)."""
-    from traction.io.sim_settings import preset
+    from traction.plant.sim.settings import preset
 
     return plant_overrides(preset(data.get("plant", {}).get("preset", "bench")), data)
 

@@ -16,11 +16,10 @@ from pathlib import Path
 from typing import Any
 
 from traction._version import __version__
-from traction.contracts import Estimator
+from traction.contracts import Command, Estimator, Event, Plant
 from traction.control.base import Controller
-from traction.io.interface import Command, Event, Plant
-from traction.io.runlog import Recorder, RunLog
 from traction.reference import Reference
+from traction.runlog import Recorder, RunLog
 from traction.supervisor import MODE_CODES, NOT_ADMITTED, Supervisor
 
 NAN = math.nan

@@ -56,7 +56,7 @@ class RealtimeSettings:
     yield_gil: bool = False
     # the log's rows are formatted in a cycle's spare time (instead of spinning), up to this
     # long before the next deadline: a row takes 8-12 us here, values from 1e-6 to 2^52
-    # (up to ~50 us a row outside that range, ~340 us all subnormal: traction.io.rowfmt)
+    # (up to ~50 us a row outside that range, ~340 us all subnormal: traction.runlog.rowfmt)
     idle_margin_s: float = param(
         0.0002, lo=0.0, hi=1.0, unit="s", doc="spare-time work stops this long before a deadline"
     )

@@ -17,8 +17,8 @@ from traction.calibration import (
 )
 from traction.calibration.store import simulated_id
 from traction.calibration.truth import truth_of
-from traction.io.sim_settings import preset
-from traction.io.simulated import SimulatedPlant
+from traction.plant.sim.settings import preset
+from traction.plant.sim.simulated import SimulatedPlant
 from traction.settings import SettingsError
 
 SEED = 3

@@ -203,8 +203,8 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser, tmp_
     import subprocess
     import sys
 
-    from traction.io.export import read_run
     from traction.rig import RigSpec, assemble
+    from traction.runlog.export import read_run
 
     knots = tmp_path / "hold.csv"  # F_g* 0.4 N, F_p* 0, until the page sets F_p*
     knots.write_text("t_s,Fg_N,Fp_N\n0,0.4,0\n300,0.4,0\n")

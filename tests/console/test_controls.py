@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from traction.console import Action, Controls, Feed, Operated
-from traction.io.runlog import COLUMNS, RunLog
 from traction.rig import RigSpec, assemble
+from traction.runlog import COLUMNS, RunLog
 
 
 class Script:
@@ -176,7 +176,7 @@ def test_a_resection_driven_by_the_operator_completes_and_logs_each_answer():
 def test_a_resection_on_a_device_runs_until_aborted_from_the_terminal():
     """A plant that cannot cut (a device): the person at the terminal operates; no duration
     limits the run; 'a' typed at the terminal aborts it."""
-    from traction.io.simulated import SimulatedPlant
+    from traction.plant.sim.simulated import SimulatedPlant
 
     spec = RigSpec(plant="chicken", resection="mpc", seed=0)
     plant = SimulatedPlant(spec.plant_settings(), seed=0)  # no begin_cut: as a device

@@ -8,10 +8,10 @@ import pytest
 
 from traction.control import ModeSchedule
 from traction.estimation import ObserverEstimator, PaperEstimator
-from traction.io import SimulatedPlant, preset
-from traction.io.runlog import measurements
 from traction.loop import run_closed_loop
+from traction.plant import SimulatedPlant, preset
 from traction.registry import make_controller
+from traction.runlog import measurements
 from traction.settings import override
 from traction.studies import run_study
 from traction.studies.pull import pull_reference

@@ -4,10 +4,10 @@ import contextlib
 
 import pytest
 
-from traction.io import Command, SimulatedPlant, preset
-from traction.io.conformance import ConformanceError, check_plant
-from traction.io.emulator import Emulator, PtyTransport
-from traction.io.serial_plant import SerialPlant
+from traction.plant import Command, SimulatedPlant, preset
+from traction.plant.conformance import ConformanceError, check_plant
+from traction.plant.emulator import Emulator, PtyTransport
+from traction.plant.serial.plant import SerialPlant
 
 
 @contextlib.contextmanager

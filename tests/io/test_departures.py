@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from traction.io import Command, SimulatedPlant, preset
-from traction.io.sim_settings import Departures, hardware_departures
 from traction.model import grasp_ratio
+from traction.plant import Command, SimulatedPlant, preset
+from traction.plant.sim.settings import Departures, hardware_departures
 from traction.settings import override
 
 QUIET = {"sensor_imperfections": False}  # no noise, no gauge filter: the physics alone

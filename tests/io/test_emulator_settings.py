@@ -11,11 +11,11 @@ import time
 
 import pytest
 
-import traction.io.emulator as emulator_module
+import traction.plant.emulator as emulator_module
 from traction.cli import main
-from traction.io import Command, preset
-from traction.io.emulator import EmulatorFaults, ServeSettings, serve
-from traction.io.serial_plant import SerialPlant
+from traction.plant import Command, preset
+from traction.plant.emulator import EmulatorFaults, ServeSettings, serve
+from traction.plant.serial.plant import SerialPlant
 from traction.settings import SettingsError
 
 CONFIG = """

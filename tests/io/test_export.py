@@ -19,8 +19,8 @@ import scipy.io as sio
 import traction
 from traction.cli import main
 from traction.contracts import Event
-from traction.io.export import EVENTS_TOPIC, RUN_TOPIC, export
-from traction.io.runlog import RunLog
+from traction.runlog import RunLog
+from traction.runlog.export import EVENTS_TOPIC, RUN_TOPIC, export
 
 #: odd ns: a float64 (256 ns apart up here) cannot hold them, so a float on the way shows
 T0 = 1_797_000_000_000_000_001

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from traction.io import protocol as P
+from traction.plant.serial import protocol as P
 from traction.supervisor import SupervisorSettings
 
 SPEEDS = ("v1_max_mm_s", "v2_max_mm_s", "a1_max_mm_s2", "a2_max_mm_s2", "gauge_range_N")

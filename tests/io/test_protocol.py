@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from traction.io import protocol as P
+from traction.plant.serial import protocol as P
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
 f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)

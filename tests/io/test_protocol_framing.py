@@ -8,7 +8,7 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from traction.io import protocol as P
+from traction.plant.serial import protocol as P
 
 from .test_protocol import MESSAGES
 

@@ -1,4 +1,4 @@
-"""The run log's rows formatted in C (traction.io.rowfmt) against the Python formatting they
+"""The run log's rows formatted in C (traction.runlog.rowfmt) against the Python formatting they
 replace: CPython's repr for every float, zlib's CRC-32, the reference's line for every row,
 byte for byte; a streamed run's run.csv the same file with either engine."""
 
@@ -13,10 +13,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from traction.io import rowfmt
-from traction.io.runlog_folder import COLUMNS, RunLog, _row_fields
-from traction.io.runlog_recorder import Recorder, _line
-from traction.io.runlog_writer import RowFile
+from traction.runlog import rowfmt
+from traction.runlog.folder import COLUMNS, RunLog, _row_fields
+from traction.runlog.recorder import Recorder, _line
+from traction.runlog.writer import RowFile
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
 
@@ -186,7 +186,7 @@ def test_rows_formatted_in_spare_time_then_by_the_thread(tmp_path, monkeypatch):
     import itertools
     import time
 
-    from traction.io import runlog_writer
+    from traction.runlog import writer as runlog_writer
 
     rows = [[float(k), k, 0.1 * k] for k in range(120)]
     f = RowFile(tmp_path / "run.csv", 60.0, 3)  # (the thread writes only at close here)
@@ -214,7 +214,7 @@ def test_a_real_time_run_formats_its_streamed_rows_between_cycles(tmp_path):
     """On the wall clock, streamed, the pacer hands the cycle's spare time to the log
     (rows are formatted there), detaches it at the end, and the log reads back whole."""
 
-    from traction.io import preset
+    from traction.plant import preset
     from traction.realtime import Pacer, RealtimeSettings
     from traction.reference import step
     from traction.rig import RigSpec, assemble

@@ -10,10 +10,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from traction.contracts import Event
 from traction.estimation import PaperEstimator
-from traction.io import SimulatedPlant, preset
-from traction.io.interface import Event
-from traction.io.runlog import (
+from traction.loop import LoopError, run_closed_loop
+from traction.plant import SimulatedPlant, preset
+from traction.reference import traction_profile
+from traction.registry import make_controller
+from traction.runlog import (
     CHECK_COLUMN,
     COLUMNS,
     Recorder,
@@ -21,9 +24,6 @@ from traction.io.runlog import (
     RunLogWarning,
     RunLogWriteError,
 )
-from traction.loop import LoopError, run_closed_loop
-from traction.reference import traction_profile
-from traction.registry import make_controller
 
 
 def pid_run(duration=1.0, out_dir=None):
@@ -234,7 +234,7 @@ def test_a_row_line_is_the_csv_writers_line(values):
     import csv
     import io
 
-    from traction.io.runlog_folder import _row_fields
+    from traction.runlog.folder import _row_fields
 
     fields = _row_fields(values)
     buf = io.StringIO(newline="")

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from traction.estimation import PaperEstimator
-from traction.io import Command, Flags, SimulatedPlant, preset
-from traction.io.emulator import Emulator, EmulatorFaults, PtyTransport
-from traction.io.serial_plant import SerialLinkError, SerialPlant
 from traction.loop import LoopError, run_closed_loop
 from traction.metrics import run_metrics
+from traction.plant import Command, Flags, SimulatedPlant, preset
+from traction.plant.emulator import Emulator, EmulatorFaults, PtyTransport
+from traction.plant.serial.plant import SerialLinkError, SerialPlant
 from traction.reference import traction_profile
 from traction.registry import make_controller
 

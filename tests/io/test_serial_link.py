@@ -9,10 +9,10 @@ import time
 import numpy as np
 import pytest
 
-from traction.io import Command, preset
-from traction.io import protocol as P
-from traction.io.emulator import Emulator, PtyTransport
-from traction.io.serial_plant import SerialLinkError, SerialPlant
+from traction.plant import Command, preset
+from traction.plant.emulator import Emulator, PtyTransport
+from traction.plant.serial import protocol as P
+from traction.plant.serial.plant import SerialLinkError, SerialPlant
 
 from .test_serial import emulator, pid_run  # noqa: F401 - the fixture
 
@@ -84,7 +84,7 @@ def test_a_port_hanging_up_while_the_reader_works_ends_it_cleanly(monkeypatch):
     import serial
     import serial.threaded
 
-    from traction.io.serial_plant import _Reader
+    from traction.plant.serial.plant import _Reader
 
     escaped, lost = [], []
     monkeypatch.setattr(threading, "excepthook", lambda a: escaped.append(a.exc_value))
@@ -219,8 +219,8 @@ def test_the_start_answer_is_the_seq_0_frame_not_a_frame_stamped_near_zero():
     answer is SENSOR seq 0 (docs/protocol.md, start-up)."""
     import threading
 
-    from traction.io import protocol as P
-    from traction.io.serial_plant import SerialPlant
+    from traction.plant.serial import protocol as P
+    from traction.plant.serial.plant import SerialPlant
 
     plant = object.__new__(SerialPlant)  # the link's state only: no port
     plant._cond = threading.Condition()

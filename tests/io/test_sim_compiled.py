@@ -20,8 +20,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from traction import buildcache
-from traction.io import Command, SimulatedPlant, preset, sim_compiled
-from traction.io.bridge import BridgePlant
+from traction.plant import Command, SimulatedPlant, preset
+from traction.plant.sim import compiled as sim_compiled
+from traction.plant.sim.bridge import BridgePlant
 from traction.rig import RigSpec, assemble
 from traction.settings import override
 
@@ -173,8 +174,8 @@ def test_a_damaged_cached_library_is_rebuilt_not_loaded(tmp_path):
 
     env = {**os.environ, "TRACTION_CACHE": str(tmp_path)}
     code = (
-        "from traction.io import SimulatedPlant\n"
-        "from traction.io.sim_compiled import EngineUnavailable\n"
+        "from traction.plant import SimulatedPlant\n"
+        "from traction.plant.sim.compiled import EngineUnavailable\n"
         "try:\n"
         "    print(SimulatedPlant('bench', engine='compiled').engine)\n"
         "except EngineUnavailable as exc:\n"

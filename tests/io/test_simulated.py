@@ -9,9 +9,9 @@ import scipy.signal
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from traction.io import Command, Departures, Flags, SimulatedPlant, preset
-from traction.io.sim_settings import DriverSettings, TissueSettings
 from traction.model import grasp_ratio, paper_state_space
+from traction.plant import Command, Departures, Flags, SimulatedPlant, preset
+from traction.plant.sim.settings import DriverSettings, TissueSettings
 from traction.settings import override
 
 

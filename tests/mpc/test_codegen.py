@@ -16,12 +16,12 @@ from hypothesis import strategies as st
 
 from traction.control import ModeSchedule
 from traction.control.base import Wrapper
-from traction.io import preset
 from traction.model import grasp_ratio
 from traction.mpc import MPC, STATUS_RESOLVED, MPCSettings
 from traction.mpc.codegen import CodegenError, GeneratedStep, QPRecorder, generate, symbolic
 from traction.mpc.qp import CondensedQP, prediction
 from traction.mpc.symbolic import zoh
+from traction.plant import preset
 from traction.reference import PiecewiseLinear, traction_profile
 from traction.rig import RigSpec, assemble
 from traction.settings import override

@@ -18,10 +18,10 @@ import scipy.sparse as sp
 from traction.control.base import Wrapper
 from traction.control.modes import ModeSchedule
 from traction.estimation import make_estimator
-from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
 from traction.mpc.controller import STATUS_OK, STATUS_RESOLVED
 from traction.mpc.qp import NS, OUT_ROWS
+from traction.plant import SimulatedPlant, preset
 from traction.reference import traction_profile
 from traction.registry import make_controller
 

@@ -8,10 +8,10 @@ import pytest
 
 from traction.control import ModeSchedule
 from traction.estimation import ObserverEstimator, PaperEstimator
-from traction.io import SimulatedPlant, preset
 from traction.loop import run_closed_loop
 from traction.model import gain_schedule
 from traction.pid_baseline import PID, PaperPID, PIDSettings
+from traction.plant import SimulatedPlant, preset
 from traction.reference import PiecewiseLinear, traction_profile
 from traction.registry import make_controller
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from traction.cli import main
-from traction.io.runlog import RunLog
 from traction.metrics import run_metrics
+from traction.runlog import RunLog
 from traction.studies import run_study
 from traction.studies.compare import compare, targets_table
 

@@ -65,7 +65,7 @@ def rig_settings(settings: Any) -> Any:
     """A simulated plant's settings on the calibration rig: the same instrument (forceps,
     departures, sensors) grasping the bench's pressure sensor on its elastic, with the rig's
     reference sensors."""
-    from traction.io.sim_settings import preset
+    from traction.plant.sim.settings import preset
 
     bench = preset("bench")
     return dataclasses.replace(
@@ -93,7 +93,7 @@ def _cache_path(settings: Any, seed: int) -> Path:
 def for_simulated(settings: Any, seed: int) -> Calibration:
     """The calibration of the simulated instrument ``(settings, seed)``: read from the cache,
     else made on the rig (about a minute of plant time, seconds of wall time) and cached."""
-    from traction.io.simulated import SimulatedPlant
+    from traction.plant.sim.simulated import SimulatedPlant
 
     path = _cache_path(settings, seed)
     if path.is_file():

@@ -15,11 +15,11 @@ from traction.settings import SettingsError
 def _plant(args: argparse.Namespace, settings):
     if args.plant == "sim":
         from traction.calibration import rig_settings
-        from traction.io.simulated import SimulatedPlant
+        from traction.plant.sim.simulated import SimulatedPlant
 
         return SimulatedPlant(rig_settings(settings), seed=args.seed or 0)
     from traction.cli.runs import open_serial
-    from traction.io.serial_plant import SerialLinkError
+    from traction.plant.serial.plant import SerialLinkError
 
     try:
         return open_serial(args, settings.period_s)

@@ -194,7 +194,7 @@ def cmd_codegen(args: argparse.Namespace) -> int:
 
 
 def cmd_emulate(args: argparse.Namespace) -> int:
-    from traction.io.emulator import EmulatorFaults, ServeSettings, check_rates, serve
+    from traction.plant.emulator import EmulatorFaults, ServeSettings, check_rates, serve
 
     if args.pty and args.port:
         raise ValueError("give --pty or --port PATH, not both")
@@ -226,7 +226,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     import warnings
 
-    from traction.io.export import (
+    from traction.runlog.export import (
         EVENTS_TOPIC,
         RUN_TOPIC,
         default_out,

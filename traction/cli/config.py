@@ -71,7 +71,7 @@ def _from_run(args: argparse.Namespace):
 def _plant_settings(args: argparse.Namespace, base=None):
     """The plant's settings: ``base`` (a ``--from`` run's) or the ``--config`` [plant] table
     on its preset, then the flags given (--preset, --theta, --paper-model, --rate)."""
-    from traction.io.sim_settings import preset
+    from traction.plant.sim.settings import preset
 
     explicit = not isinstance(args.preset, _DefaultPreset)
     if base is not None:

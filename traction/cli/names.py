@@ -2,7 +2,7 @@
 ``--help``) imports no model, study or plotting code. Each is the registry's own list, which
 ``tests/test_cli_errors.py`` checks against the registries themselves."""
 
-#: traction.io.sim_settings.PRESETS
+#: traction.plant.sim.settings.PRESETS
 PRESETS = ("bench", "bench_ideal", "chicken", "beef")
 #: traction.reference.PROFILES
 PROFILES = ("traction", "step-grasp", "step-pull")

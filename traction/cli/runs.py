@@ -51,8 +51,8 @@ def _run_and_report_inner(args, spec, plant) -> int:
     address = getattr(args, "console", None)
     controls = None
     if address is not None:
-        from traction.console import Controls
         from traction.console.server import parse_address
+        from traction.operator.controls import Controls
         from traction.resection import TerminalOperator
 
         try:
@@ -247,7 +247,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def open_serial(args: argparse.Namespace, period_s: float):
     """The device (or emulator) the flags and the file's [serial] name, opened; a ValueError
     without a port, the link's ``SerialLinkError`` if it cannot be opened."""
-    from traction.io.serial_plant import SerialPlant
+    from traction.plant.serial.plant import SerialPlant
 
     link = _serial(args)
     if not link["port"]:
@@ -265,7 +265,7 @@ def open_serial(args: argparse.Namespace, period_s: float):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from traction.io.serial_plant import SerialLinkError
+    from traction.plant.serial.plant import SerialLinkError
     from traction.rig import open_plant
 
     spec = _spec(args)  # every setting checked before the port opens

@@ -1,6 +1,6 @@
 """The operator's console and controls.
 
-- :mod:`~traction.console.controls`: the actions (cut done, cut off, pause, resume, abort,
+- :mod:`~traction.operator.controls`: the actions (cut done, cut off, pause, resume, abort,
   new targets), their queue and :class:`Operated`, which carries them out in the loop;
 - :mod:`~traction.console.feed`: the loop's rows handed to the console (decimated);
 - :mod:`~traction.console.server`: the local web page (aiohttp, Plotly from its Python
@@ -12,7 +12,8 @@ The server's libraries are the optional extra ``console`` (:mod:`traction.extras
 only when a console starts.
 """
 
-from traction.console.controls import (
+from traction.console.feed import LIVE_COLUMNS, Feed
+from traction.operator.controls import (
     ACTIONS,
     Action,
     ActionOperator,
@@ -21,7 +22,6 @@ from traction.console.controls import (
     OperatorSettings,
     SteeredReference,
 )
-from traction.console.feed import LIVE_COLUMNS, Feed
 
 __all__ = [
     "ACTIONS",

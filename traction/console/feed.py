@@ -7,7 +7,7 @@ Python (JSON, the WebSocket, its clients) never holds the loop's GIL. In the loo
 :meth:`Feed.row` costs a counter and, every ``1 / rate_hz``, one non-blocking ``os.write`` of
 a few hundred bytes; a console that stalls fills the pipe and loses rows (counted), it never
 stops the loop. :class:`PipeSource` is polled by the loop's
-:class:`~traction.console.controls.Operated` every ``poll_s``: one non-blocking ``os.read``.
+:class:`~traction.operator.controls.Operated` every ``poll_s``: one non-blocking ``os.read``.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import struct
 from collections.abc import Callable
 from typing import Any
 
-from traction.console.controls import Action
-from traction.io.runlog_folder import COLUMNS
+from traction.operator.controls import Action
+from traction.runlog.folder import COLUMNS
 
 #: the columns the page shows, in the order its rows carry them
 LIVE_COLUMNS = (
@@ -159,7 +159,7 @@ class Feed:
 
 class PipeSource:
     """The operator's actions and the console's refusals, read from ``fd`` (JSON lines) by
-    the loop's :class:`~traction.console.controls.Operated` (``controls.sources``)."""
+    the loop's :class:`~traction.operator.controls.Operated` (``controls.sources``)."""
 
     def __init__(self, fd: int) -> None:
         self.fd = fd

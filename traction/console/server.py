@@ -30,10 +30,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from traction.console.controls import ACTIONS
 from traction.console.feed import LIVE_COLUMNS, json_number, unframe
 from traction.console.session import ConsoleError
 from traction.extras import install_hint
+from traction.operator.controls import ACTIONS
 
 #: the largest message a client may send, bytes (an action is ~100)
 MAX_MESSAGE = 4096

@@ -160,7 +160,7 @@ def open_console(
     ----------
     rig : traction.rig.Rig
         Assembled with ``controls=`` (its controller is then
-        :class:`~traction.console.controls.Operated`).
+        :class:`~traction.operator.controls.Operated`).
     host, port : str, int
         Where to listen (port 0: any free port).
     pacer : traction.realtime.Pacer, optional

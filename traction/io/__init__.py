@@ -1,45 +1,77 @@
-"""Plants behind one interface: the simulated plant, the serial plant, the firmware emulator,
-the wire protocol and the run logs.
-
-The contract types (``Measurement``, ``Command``, ``Event``, ``Plant``, ...) live in
-:mod:`traction.contracts`; they are re-exported here, where they were first published. The
-plants load on first use, so ``from traction.io import Command`` loads no CasADi.
+"""Deprecated: the plants moved to :mod:`traction.plant` and the run logs to
+:mod:`traction.runlog` (issue 28's renovation). Every old name and module path keeps working
+for one release, with a ``DeprecationWarning`` naming its new place (``CHANGELOG.md`` lists
+them): ``from traction.io import SimulatedPlant`` gives :class:`traction.plant.SimulatedPlant`,
+``import traction.io.simulated`` gives :mod:`traction.plant.sim.simulated` itself.
 """
 
 from __future__ import annotations
 
-from importlib import import_module
+import importlib
+import importlib.abc
+import importlib.util
+import sys
+import warnings
 from typing import Any
 
-from traction.contracts import Command, Event, Flags, Measurement, Plant, Truth
-
-_LAZY = {
-    "Departures": "traction.io.sim_settings",
-    "PlantSettings": "traction.io.sim_settings",
-    "preset": "traction.io.sim_settings",
-    "SimulatedPlant": "traction.io.simulated",
-    "SimulationError": "traction.io.simulated",
+#: each old module under traction.io and where it is now
+MOVED = {
+    "interface": "traction.contracts",
+    "simulated": "traction.plant.sim.simulated",
+    "sim_settings": "traction.plant.sim.settings",
+    "sim_compiled": "traction.plant.sim.compiled",
+    "bridge": "traction.plant.sim.bridge",
+    "conformance": "traction.plant.conformance",
+    "serial_plant": "traction.plant.serial.plant",
+    "serial_link": "traction.plant.serial.link",
+    "protocol": "traction.plant.serial.protocol",
+    "emulator": "traction.plant.emulator",
+    "emulator_device": "traction.plant.emulator.device",
+    "emulator_transport": "traction.plant.emulator.transport",
+    "emulator_serve": "traction.plant.emulator.serve",
+    "runlog": "traction.runlog",
+    "runlog_folder": "traction.runlog.folder",
+    "runlog_recorder": "traction.runlog.recorder",
+    "runlog_writer": "traction.runlog.writer",
+    "rowfmt": "traction.runlog.rowfmt",
+    "export": "traction.runlog.export",
 }
 
-__all__ = [
-    "Command",
-    "Departures",
-    "Event",
-    "Flags",
-    "Measurement",
-    "Plant",
-    "PlantSettings",
-    "SimulatedPlant",
-    "SimulationError",
-    "Truth",
-    "preset",
-]
+
+def _warn(old: str, new: str) -> None:
+    warnings.warn(
+        f"{old} moved to {new}; the old name works until the next release",
+        DeprecationWarning,
+        stacklevel=3,
+    )
+
+
+class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """``traction.io.X`` is the module it moved to (the same object, private names too)."""
+
+    def find_spec(self, fullname: str, path: Any = None, target: Any = None):
+        head, _, tail = fullname.rpartition(".")
+        if head == __name__ and tail in MOVED:
+            return importlib.util.spec_from_loader(fullname, self)
+        return None
+
+    def create_module(self, spec):
+        new = MOVED[spec.name.rpartition(".")[2]]
+        _warn(spec.name, new)
+        return importlib.import_module(new)
+
+    def exec_module(self, module) -> None:
+        pass  # the module it moved to is already imported
+
+
+if not any(isinstance(f, _MovedModules) for f in sys.meta_path):
+    sys.meta_path.insert(0, _MovedModules())
 
 
 def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'traction.io' has no attribute {name!r}")
-    value = getattr(import_module(module), name)
-    globals()[name] = value
-    return value
+    import traction.plant as plant
+
+    if name in plant.__all__:
+        _warn(f"traction.io.{name}", f"traction.plant.{name}")
+        return getattr(plant, name)
+    raise AttributeError(f"module 'traction.io' has no attribute {name!r}")

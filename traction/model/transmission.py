@@ -2,7 +2,7 @@
 
 The paper's model (eqs. 1-9) stops at the spring: the gauge reads the jaws' cable force, the
 camera reads the spring's deformation, the spring is linear and the drivers have no play.
-A real cable-driven instrument (and the simulated bench, :mod:`traction.io.sim_settings`'s
+A real cable-driven instrument (and the simulated bench, :mod:`traction.plant.sim.settings`'s
 ``Departures``) has, between the motors and the jaws:
 
 - the **sheath**: the cable slides in it with capstan and seal friction (Kaneko, Yamashita and

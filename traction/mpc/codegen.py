@@ -338,7 +338,7 @@ class GeneratedStep:
         if sha != manifest.get("library_sha256"):
             raise CodegenError(f"{lpath} was changed after it was built (SHA-256 differs); {hint}")
         try:
-            # PyDLL: the step keeps the GIL (see traction.io.sim_compiled: releasing it for
+            # PyDLL: the step keeps the GIL (see traction.plant.sim.compiled: releasing it for
             # 10 us lets the log's writer or a serial reader hold the loop up)
             lib = ctypes.PyDLL(str(lpath.resolve()))
         except OSError as exc:

@@ -40,7 +40,7 @@ class TerminalOperator:
     cut, y/n at the check, stdin polled without blocking so the loop keeps its period.
 
     As a source of a run's controls (``controls.sources``, polled by
-    :class:`traction.console.controls.Operated` every ``poll_s``), it reads whole lines:
+    :class:`traction.operator.controls.Operated` every ``poll_s``), it reads whole lines:
     Enter = cut done (in hold), ``y``/``n`` = cut off (in check), ``p`` pause, ``r`` resume,
     ``a`` abort, ``fg X`` / ``fp X`` new targets in N; the prompts and the answers go through
     the terminal's :class:`~traction.console.terminal.StatusLine`, above the progress line."""
@@ -92,7 +92,7 @@ class TerminalOperator:
     # ------------------------------------------------------------- as a source
     def poll(self, t: float, operated) -> None:
         """Prompt for the machine's state and turn each typed line into an action."""
-        from traction.console.controls import Action
+        from traction.operator.controls import Action
 
         self.tell(operated)
         m = operated.machine

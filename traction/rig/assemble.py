@@ -8,11 +8,11 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from traction.console.controls import ActionOperator, Controls, Operated, SteeredReference
 from traction.contracts import Controller, Estimator, Plant, Reference
 from traction.estimation import make_estimator
-from traction.io.sim_settings import PlantSettings
 from traction.model.params import ModelParams
+from traction.operator.controls import ActionOperator, Controls, Operated, SteeredReference
+from traction.plant.sim.settings import PlantSettings
 from traction.reference import make_profile
 from traction.registry import check_period, make_controller
 from traction.rig.spec import RESECTION_MAX_S, RigSpec
@@ -98,7 +98,7 @@ class Rig:
         taps: list[Any] | None = None,
     ):
         """Run the closed loop (:func:`traction.loop.run_closed_loop`) and return its
-        :class:`~traction.io.runlog.RunLog`; ``out_dir`` streams the log as it goes, ``taps``
+        :class:`~traction.runlog.RunLog`; ``out_dir`` streams the log as it goes, ``taps``
         read its rows as they complete (the console's feed)."""
         from traction.loop import run_closed_loop
 
@@ -124,10 +124,10 @@ def open_plant(spec: RigSpec) -> Plant:
     for a resection, else the plant on the spec's preset, seeded."""
     settings = spec.plant_settings()
     if spec.resection is not None:
-        from traction.io.bridge import BridgePlant
+        from traction.plant.sim.bridge import BridgePlant
 
         return BridgePlant(settings, seed=spec.seed)
-    from traction.io.simulated import SimulatedPlant
+    from traction.plant.sim.simulated import SimulatedPlant
 
     return SimulatedPlant(settings, seed=spec.seed)
 
@@ -141,15 +141,15 @@ def assemble(
     ----------
     spec : RigSpec
     plant : Plant, optional
-        An opened plant (a :class:`~traction.io.serial_plant.SerialPlant`, a wrapped
+        An opened plant (a :class:`~traction.plant.serial.plant.SerialPlant`, a wrapped
         simulated plant); default :func:`open_plant`. A device's HELLO sets the limits
         (capped by the configured) and its spring constant the model's.
     operator : optional
         The resection's operator; default the simulated one on a simulated plant, else the
         person at the terminal (through ``controls``).
-    controls : traction.console.controls.Controls, optional
+    controls : traction.operator.controls.Controls, optional
         The operator's controls (the console, the terminal): the controller is wrapped in
-        :class:`~traction.console.controls.Operated` (pause, resume, abort, new targets; in
+        :class:`~traction.operator.controls.Operated` (pause, resume, abort, new targets; in
         a resection cut done and cut off, the simulated plant's cuts made on "cut done").
         A resection with a person in it (controls, or a device) has no duration unless the
         spec gives one: it runs until the procedure ends (done, failed, aborted).

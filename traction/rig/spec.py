@@ -9,8 +9,8 @@ from typing import Any
 from traction.contracts import Reference
 from traction.control.modes import ModeSchedule
 from traction.control.pairs import parse_pair
-from traction.io.sim_settings import PlantSettings, preset
 from traction.model.params import ModelParams
+from traction.plant.sim.settings import PlantSettings, preset
 from traction.reference import from_dict as reference_from_dict
 from traction.settings import SettingsError, override, to_dict
 

@@ -21,11 +21,11 @@ from typing import Any
 import numpy as np
 
 from traction.control.modes import ModeSchedule
-from traction.io import SimulatedPlant, preset
 from traction.lab import apply as lab_apply
 from traction.lab import plant_overrides as lab_plant
 from traction.metrics import run_metrics
 from traction.model.params import ModelParams
+from traction.plant import SimulatedPlant, preset
 from traction.reference import Reference, Scaled
 from traction.rig import RigSpec, assemble
 from traction.settings import override

@@ -214,7 +214,7 @@ def run(
 
 
 def check_preset(preset: str) -> None:
-    from traction.io.sim_settings import PRESETS
+    from traction.plant.sim.settings import PRESETS
 
     if preset not in PRESETS:
         raise ValueError(f"calibration: unknown preset {preset!r}; known: {sorted(PRESETS)}")

@@ -16,10 +16,10 @@ import numpy as np
 
 from traction.control.modes import ModeSchedule
 from traction.estimation import make_estimator
-from traction.io import preset
-from traction.io.runlog import measurements
+from traction.plant import preset
 from traction.plotting import subplots
 from traction.reference import traction_profile
+from traction.runlog import measurements
 from traction.studies.base import (
     RunSpec,
     base_summary,

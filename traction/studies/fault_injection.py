@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
+from traction.contracts import Command, Measurement, Plant
 from traction.control.base import Controller, Wrapper
-from traction.io import SimulatedPlant
-from traction.io.interface import Command, Measurement, Plant
 from traction.mpc.qp import solve_interior_point
+from traction.plant import SimulatedPlant
 from traction.reference import PiecewiseLinear, traction_profile
 
 FG_MAX_N, FP_MAX_N = 0.3, 2.4

@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from traction.io import SimulatedPlant
-from traction.io.interface import Plant
+from traction.contracts import Plant
 from traction.loop import LoopError, run_closed_loop
 from traction.metrics import run_metrics
+from traction.plant import SimulatedPlant
 from traction.rig import assemble
 from traction.studies.base import TRACE_COLUMNS, limit_check
 from traction.studies.fault_injection import (
@@ -35,8 +35,8 @@ from traction.supervisor import REACTIONS
 def _signal_run(plant, est, ctrl, ref, duration, seed, sup, meta=None):
     """A simulated run streamed to a temporary folder, under the CLI's SIGTERM handler (the
     sigterm and unwritable-output scenarios judge what a stop leaves behind)."""
-    from traction.io.runlog import RunLog
     from traction.loop import Terminated, sigterm_handler
+    from traction.runlog import RunLog
 
     out = Path(tempfile.mkdtemp(prefix="traction-fault-"))
     plant.out_dir = out
@@ -58,8 +58,8 @@ def _signal_run(plant, est, ctrl, ref, duration, seed, sup, meta=None):
 
 
 def _serial_run(spec, settings, ctrl, est, sup, ref, t_fault, duration, meta=None):
-    from traction.io.emulator import Emulator, EmulatorFaults, PtyTransport
-    from traction.io.serial_plant import SerialLinkError, SerialPlant
+    from traction.plant.emulator import Emulator, EmulatorFaults, PtyTransport
+    from traction.plant.serial.plant import SerialLinkError, SerialPlant
 
     faults = {
         "serial_corrupt_1pct": EmulatorFaults(corrupt_rate=0.01),

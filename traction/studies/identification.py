@@ -25,10 +25,10 @@ import numpy as np
 from traction.control.modes import ModeSchedule
 from traction.estimation import make_estimator
 from traction.estimation.tissue_id import MODELS, TissueID, TissueIDSettings
-from traction.io import preset
-from traction.io.runlog import measurements
+from traction.plant import preset
 from traction.plotting import subplots
 from traction.reference import PiecewiseLinear
+from traction.runlog import measurements
 from traction.studies.base import RunSpec, base_summary, run_entry, write_outputs
 from traction.studies.protocol import RunStudy
 

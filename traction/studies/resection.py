@@ -2,7 +2,7 @@
 
 Per tissue (``chicken``, ``beef``) and strategy (:data:`traction.resection.STRATEGIES`), each
 seed is one resection on a tissue drawn from that seed (stiffness, strength, cut depths; see
-:mod:`traction.io.bridge`), with the simulated operator cutting 0.8 s after each hold begins.
+:mod:`traction.plant.sim.bridge`), with the simulated operator cutting 0.8 s after each hold begins.
 A run ends when the machine is done or has failed, when the tissue has left the jaws (slip,
 break), or after ``max_duration_s``. Every strategy reads the ``observer``'s forces (one
 estimator for all, so the comparison is of control strategies; the paper estimator's
@@ -33,9 +33,9 @@ from typing import Any
 import numpy as np
 
 from traction.control.pairs import parse_pair
-from traction.io.sim_settings import preset
 from traction.lab import apply as lab_apply
 from traction.lab import plant_overrides as lab_plant
+from traction.plant.sim.settings import preset
 from traction.resection import STRATEGIES
 from traction.rig import RigSpec, assemble
 from traction.studies.base import fmt, limit_check, run_specs

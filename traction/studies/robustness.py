@@ -31,8 +31,8 @@ import numpy as np
 
 from traction.control.modes import ModeSchedule
 from traction.control.pairs import pair_name
-from traction.io import preset as plant_preset
 from traction.metrics import error_stats, window_mask
+from traction.plant import preset as plant_preset
 from traction.reference import traction_profile
 from traction.studies.base import RunSpec, fit_to_grip, fmt, run_specs, write_outputs
 from traction.studies.protocol import Study

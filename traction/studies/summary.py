@@ -12,13 +12,13 @@ from typing import Any
 import numpy as np
 
 from traction.control.pairs import parse_pair
-from traction.io.runlog import _jsonable
 from traction.metrics import (  # noqa: F401 (importable here, as before)
     TISSUE_EVENTS,
     solver_steps,
     tissue_outcomes,
     worst_case,
 )
+from traction.runlog import _jsonable
 
 
 def tissue_lost(entry: dict[str, Any]) -> bool:

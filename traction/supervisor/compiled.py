@@ -116,7 +116,7 @@ def _load():
     path = build_library(
         "supervisor", LIBRARY, _source(), CFLAGS, EngineUnavailable, "the supervisor"
     )
-    lib = ctypes.PyDLL(str(path))  # keeps the GIL (see traction.io.sim_compiled)
+    lib = ctypes.PyDLL(str(path))  # keeps the GIL (see traction.plant.sim.compiled)
     sizes = [ctypes.c_int() for _ in range(4)]
     max_events = lib.traction_sup_sizes(*map(ctypes.byref, sizes))
     ncond, nset, nin, rec = (x.value for x in sizes)

@@ -236,7 +236,7 @@ CONDITIONS = {
     "controller_garbage": "hold",
     "camera_out_of_order": "hold",
     "deadline_overruns": "hold",
-    "operator_pause": "hold",  # the operator's (traction.console.controls), not a fault
+    "operator_pause": "hold",  # the operator's (traction.operator.controls), not a fault
     "operator_abort": "release",
     "controller_fallback": "log",
     "frame_gap": "log",

@@ -1,8 +1,8 @@
 """The simulated plant's internal steps, compiled: the engine ``"compiled"`` of
-:class:`~traction.io.simulated.SimulatedPlant`.
+:class:`~traction.plant.sim.simulated.SimulatedPlant`.
 
-``csrc/plant_step.c`` is the C twin of :mod:`traction.io.simulated`'s mechanics and of the
-resection's bridge (:mod:`traction.io.bridge`), the readable references, kept and tested
+``csrc/plant_step.c`` is the C twin of :mod:`traction.plant.sim.simulated`'s mechanics and of the
+resection's bridge (:mod:`traction.plant.sim.bridge`), the readable references, kept and tested
 against it; the tissue law in it is CasADi's generated C of
 :mod:`traction.model.tissue`. The library is built once per machine with the system C
 compiler into a cache folder named by the fingerprint of its sources
@@ -55,7 +55,7 @@ def _sources() -> dict[str, str]:
     cg = ca.CodeGenerator("traction_tissue.c", {"with_header": False})
     for law in LAWS.values():
         cg.add(law.function)
-    step = (resources.files("traction.io") / "csrc" / "plant_step.c").read_text()
+    step = (resources.files("traction.plant.sim") / "csrc" / "plant_step.c").read_text()
     return {"plant_step.c": step, "traction_tissue.c": cg.dump()}
 
 

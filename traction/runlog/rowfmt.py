@@ -6,7 +6,7 @@ GIL in bursts the loop then waits for. So the loop only packs a row's numbers in
 (:class:`RowBatch`: one ``struct`` pack, no object kept per value); a real-time loop formats
 them in C in the time it would spin before its next deadline (``RowFile.idle``), and the
 writer thread formats what is left (``csrc/rowfmt.c``; ctypes releases the GIL during the
-call). The text is byte for byte what :func:`traction.io.runlog_folder._row_fields` makes
+call). The text is byte for byte what :func:`traction.runlog.folder._row_fields` makes
 (``tests/io/test_rowfmt.py``); a row takes about 8-12 µs in C here, 17-21 µs in Python.
 
 A row holding anything but floats and integers (a bool, a string, an integer beyond 64
@@ -48,7 +48,7 @@ _loaded: dict[str, Any] = {}
 
 
 def _load():
-    src = (resources.files("traction.io") / "csrc" / "rowfmt.c").read_text()
+    src = (resources.files("traction.runlog") / "csrc" / "rowfmt.c").read_text()
     path = build_library(
         "rowfmt", LIBRARY, {"rowfmt.c": src}, CFLAGS, FormatUnavailable, "the row formatter"
     )

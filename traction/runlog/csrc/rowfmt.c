@@ -1,7 +1,7 @@
 /* traction: the run log's rows formatted in C (in the loop's spare time, or on the log's
- * writer thread without the GIL: traction/io/rowfmt.py).
+ * writer thread without the GIL: traction/runlog/rowfmt.py).
  *
- * The C twin of traction.io.runlog_folder._row_fields joined as run.csv writes it: each
+ * The C twin of traction.runlog.folder._row_fields joined as run.csv writes it: each
  * value as Python writes it (a float as repr() does: the shortest decimal that reads back
  * to the same double, in repr's layout; an integer in decimal), the fields joined by
  * commas, then the CRC-32 (zlib's) of the fields joined by the unit separator (0x1f), in 8

@@ -1,9 +1,9 @@
 """The :class:`Recorder`: a run's rows and events collected, or streamed to its folder.
 
-Streaming, a background thread (:class:`~traction.io.runlog_writer.BackgroundFile`) does
+Streaming, a background thread (:class:`~traction.runlog.writer.BackgroundFile`) does
 the writes so the loop never waits on the disk; a failed write is kept and raised once
 (:class:`RunLogWriteError`), and :meth:`Recorder.finish` returns what it can. The folder's format is
-:mod:`traction.io.runlog_folder`'s.
+:mod:`traction.runlog.folder`'s.
 """
 
 from __future__ import annotations
@@ -20,10 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from traction.contracts import as_real
-from traction.io import rowfmt
-from traction.io.interface import Event
-from traction.io.runlog_folder import (
+import traction.runlog.rowfmt as rowfmt
+from traction.contracts import Event, as_real
+from traction.runlog.folder import (
     CHECK_COLUMN,
     COLUMNS,
     EVENT_COLUMNS,
@@ -35,7 +34,7 @@ from traction.io.runlog_folder import (
     _jsonable,
     _row_fields,
 )
-from traction.io.runlog_writer import BackgroundFile, RowFile
+from traction.runlog.writer import BackgroundFile, RowFile
 
 
 def _cell(v: Any, column: str) -> float | int:

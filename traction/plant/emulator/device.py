@@ -12,7 +12,7 @@ stops the drivers (FAULT bad command). Fault injection on what the device sends:
 corrupt bytes at a rate, delay frames, stall (send nothing) for a while, disconnect (close).
 
 :func:`check_rates` is the sensor rate's and lockstep period's one check (the HELLO's u16
-rate): the emulator, ``traction emulate`` and :class:`~traction.io.emulator_serve.ServeSettings`
+rate): the emulator, ``traction emulate`` and :class:`~traction.plant.emulator.serve.ServeSettings`
 use it or its bounds.
 """
 
@@ -26,10 +26,10 @@ from collections import deque
 
 import numpy as np
 
-from traction.io import protocol as P
-from traction.io.interface import Command, Flags
-from traction.io.sim_settings import PlantSettings
-from traction.io.simulated import SimulatedPlant
+from traction.contracts import Command, Flags
+from traction.plant.serial import protocol as P
+from traction.plant.sim.settings import PlantSettings
+from traction.plant.sim.simulated import SimulatedPlant
 from traction.settings import param, validate
 
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from traction.io.interface import Event
+from traction.contracts import Event
 
 #: Public log columns (users' scripts read them: extend, never rename).
 COLUMNS = (
@@ -333,7 +333,7 @@ def _read_events(fh) -> tuple[list[Event], list[str], list[str]]:
 
 def measurements(columns: Mapping[str, np.ndarray]) -> list:
     """The measurements a run's log recorded (for replaying estimators on the same data)."""
-    from traction.io.interface import Measurement
+    from traction.contracts import Measurement
 
     c = columns
     out = []

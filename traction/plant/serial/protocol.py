@@ -115,7 +115,7 @@ class Sensor(Message):
     Fp_ref_N: float
     u1_applied_mm_s: float
     u2_applied_mm_s: float
-    flags: int  # traction.io.interface.Flags
+    flags: int  # traction.contracts.Flags
 
 
 @dataclasses.dataclass(frozen=True)

@@ -26,9 +26,9 @@ from typing import Any
 import serial
 import serial.threaded
 
-from traction.io import protocol as P
-from traction.io.interface import Command, Event, Flags, Measurement, Plant
-from traction.io.serial_link import SerialLinkError, _Reader, _SerialLink
+from traction.contracts import Command, Event, Flags, Measurement, Plant
+from traction.plant.serial import protocol as P
+from traction.plant.serial.link import SerialLinkError, _Reader, _SerialLink
 
 __all__ = ["SerialLinkError", "SerialPlant", "_Reader"]
 

@@ -4,12 +4,12 @@ On disk a run is a folder: ``run.csv`` (one row per control period, floats writt
 ``repr`` so a reload is bit-exact), ``events.csv``, ``meta.json``, and ``run.parquet`` where
 pyarrow is installed.
 
-The format and :class:`RunLog` live in :mod:`traction.io.runlog_folder`, the
-:class:`Recorder` that writes a run as it goes in :mod:`traction.io.runlog_recorder`; this
+The format and :class:`RunLog` live in :mod:`traction.runlog.folder`, the
+:class:`Recorder` that writes a run as it goes in :mod:`traction.runlog.recorder`; this
 module keeps every name where it was first published.
 """
 
-from traction.io.runlog_folder import (
+from traction.runlog.folder import (
     CHECK_COLUMN,
     COLUMNS,
     EVENT_COLUMNS,
@@ -20,7 +20,7 @@ from traction.io.runlog_folder import (
     _jsonable,
     measurements,
 )
-from traction.io.runlog_recorder import Recorder, RunLogWriteError
+from traction.runlog.recorder import Recorder, RunLogWriteError
 
 __all__ = [
     "CHECK_COLUMN",

@@ -25,7 +25,7 @@ import numpy as np
 
 from traction._version import __version__
 from traction.extras import install_hint
-from traction.io.runlog import RunLog, _jsonable
+from traction.runlog.folder import RunLog, _jsonable
 
 FORMATS = ("parquet", "mcap", "mat")
 INSTALL = install_hint("export")

@@ -1,5 +1,5 @@
 """A file written by a background thread: the loop hands it text and never waits on the
-disk (the run log's ``run.csv`` and ``events.csv``, :mod:`traction.io.runlog_recorder`);
+disk (the run log's ``run.csv`` and ``events.csv``, :mod:`traction.runlog.recorder`);
 :class:`RowFile` takes rows as numbers, formatted in C in the loop's spare time or on that
 thread."""
 
@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from traction.io.rowfmt import RowBatch, RowPacker
+from traction.runlog.rowfmt import RowBatch, RowPacker
 
 
 class BackgroundFile:
@@ -107,7 +107,7 @@ class RowFile(BackgroundFile):
     """A :class:`BackgroundFile` (binary) that also takes rows as numbers
     (:meth:`write_row`): the loop packs them into bytes, formats them in C in its spare time
     (:meth:`idle`), and the thread formats what is left, with the GIL released
-    (:mod:`traction.io.rowfmt`); rows and text keep the order they were written in."""
+    (:mod:`traction.runlog.rowfmt`); rows and text keep the order they were written in."""
 
     #: rows a batch holds at most: its buffers stay small (a 1 s batch grew to 600 kB by
     #: reallocations in the loop's thread, each copying it, with mlockall faulting pages in)

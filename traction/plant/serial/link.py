@@ -1,7 +1,7 @@
 """The serial plant's link: the port, its reader thread, the handshake and reconnection.
 
-Mixed into :class:`~traction.io.serial_plant.SerialPlant` (the behaviour is stated in
-:mod:`traction.io.serial_plant`'s docstring): the port opened exclusively, a
+Mixed into :class:`~traction.plant.serial.plant.SerialPlant` (the behaviour is stated in
+:mod:`traction.plant.serial.plant`'s docstring): the port opened exclusively, a
 ``serial.threaded.ReaderThread`` (:class:`_Reader`) feeding the protocol's decoder, the
 newest sensor frame kept, sequence gaps counted, device faults and stops turned into
 events; requests repeated until answered; the HELLO checked; a lost link reconnected
@@ -16,8 +16,8 @@ from typing import Any
 import serial
 import serial.threaded
 
-from traction.io import protocol as P
-from traction.io.interface import Event
+from traction.contracts import Event
+from traction.plant.serial import protocol as P
 
 
 class SerialLinkError(RuntimeError):
@@ -73,7 +73,7 @@ class _Link(serial.threaded.Protocol):
 
 
 class _SerialLink:
-    """The link half of :class:`~traction.io.serial_plant.SerialPlant` (a mixin: the state
+    """The link half of :class:`~traction.plant.serial.plant.SerialPlant` (a mixin: the state
     lives on the plant; ``_take`` and ``_meas`` are the plant's)."""
 
     def _connect(self) -> None:

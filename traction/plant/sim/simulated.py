@@ -18,7 +18,7 @@ Mechanics (quasi-static, massless forceps head), per internal step h:
 All randomness comes from one ``numpy.random.Generator`` seeded at ``reset``: the same seed
 gives the same run, bit for bit.
 
-Engines: the internal steps run in C (``engine="compiled"``, :mod:`traction.io.sim_compiled`,
+Engines: the internal steps run in C (``engine="compiled"``, :mod:`traction.plant.sim.compiled`,
 built on first use) or in Python (``"python"``, this module's mechanics, the
 readable reference). ``"auto"``, the default, takes the compiled one where a C compiler is
 and the plant's physics is what C knows (this class's, or the resection's bridge's: a
@@ -37,12 +37,12 @@ from typing import Any
 import numpy as np
 
 from traction.buildcache import env_asks_for, warn_once
-from traction.io import sim_compiled
-from traction.io.interface import Command, Event, Flags, Measurement, Plant, Truth
-from traction.io.sim_compiled import CompiledStep, EngineUnavailable, P
-from traction.io.sim_settings import DriverSettings, PlantSettings, preset
+from traction.contracts import Command, Event, Flags, Measurement, Plant, Truth
 from traction.model.geometry import grasp_ratio
 from traction.model.tissue import get_law
+from traction.plant.sim import compiled as sim_compiled
+from traction.plant.sim.compiled import CompiledStep, EngineUnavailable, P
+from traction.plant.sim.settings import DriverSettings, PlantSettings, preset
 from traction.settings import to_dict
 
 __all__ = ["SimulatedPlant", "SimulationError"]
@@ -105,7 +105,7 @@ class SimulatedPlant(Plant):
         in :attr:`internal` (for tests and plots; runs the Python engine).
     engine : ``"auto"``, ``"compiled"`` or ``"python"`` (see the module docstring); default
         ``"auto"``, or ``"python"`` where ``$TRACTION_PLANT_ENGINE=python``. ``"compiled"``
-        where it cannot run raises :class:`~traction.io.sim_compiled.EngineUnavailable`.
+        where it cannot run raises :class:`~traction.plant.sim.compiled.EngineUnavailable`.
         :attr:`engine` says which runs.
     """
 

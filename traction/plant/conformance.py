@@ -1,4 +1,4 @@
-"""A reusable conformance check for any :class:`~traction.io.interface.Plant`.
+"""A reusable conformance check for any :class:`~traction.contracts.Plant`.
 
 Modelled on gymnasium's ``env_checker``: it drives a plant through the life cycle and raises
 :class:`ConformanceError` on the first broken promise. Run it against every plant (the
@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import math
 
-from traction.io.interface import Command, Event, Measurement, Plant
+from traction.contracts import Command, Event, Measurement, Plant
 
 
 class ConformanceError(AssertionError):

@@ -7,7 +7,7 @@ never replaced); the link is removed on exit if it still points to this emulator
 
 :class:`ServeSettings` holds what it serves (the CLI maps its flags onto it, and checks them
 there first so its errors name the flags); :func:`serve` takes those and the plant's
-:class:`~traction.io.sim_settings.PlantSettings` (the CLI builds them as ``simulate`` and
+:class:`~traction.plant.sim.settings.PlantSettings` (the CLI builds them as ``simulate`` and
 ``run`` do: ``--preset``, the ``--config`` file's ``[plant]`` table, ``--theta``). The
 emulator's clock sets the plant's ``period_s`` (one tick: ``1 / rate_hz``, or the lockstep
 period), so a configured ``period_s`` does not reach it; every other plant setting does.
@@ -22,9 +22,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TextIO
 
-from traction.io.emulator_device import MAX_RATE_HZ, Emulator, EmulatorFaults
-from traction.io.emulator_transport import PtyTransport, SerialTransport
-from traction.io.sim_settings import PlantSettings
+from traction.plant.emulator.device import MAX_RATE_HZ, Emulator, EmulatorFaults
+from traction.plant.emulator.transport import PtyTransport, SerialTransport
+from traction.plant.sim.settings import PlantSettings
 from traction.settings import SettingsError, check_value, param, validate
 
 #: the lockstep period's range (``None``: free-running); as :func:`check_rates` checks it

@@ -1,6 +1,6 @@
 """The resection's truth tissue: a bridge that the scissors' cuts thin out.
 
-:class:`BridgePlant` is the :class:`~traction.io.simulated.SimulatedPlant` (same drivers,
+:class:`BridgePlant` is the :class:`~traction.plant.sim.simulated.SimulatedPlant` (same drivers,
 sensors and grasp events) with a tissue that
 
 * starts ``gap_mm`` ahead of the jaws: until they touch it there is no force; pushing into it
@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from traction.io.interface import Measurement
-from traction.io.sim_settings import PlantSettings, preset
-from traction.io.simulated import SimulatedPlant
+from traction.contracts import Measurement
+from traction.plant.sim.settings import PlantSettings, preset
+from traction.plant.sim.simulated import SimulatedPlant
 from traction.settings import SettingsError, param, to_dict, validate
 
 #: width of the smoothed contact before the grasp (mm): -k eps log(1 + exp(-q / eps))
@@ -178,7 +178,7 @@ class BridgePlant(SimulatedPlant):
     def _compiled_inputs(self, p) -> float:
         """The bridge's inputs of the compiled step (``csrc/plant_step.c`` mirrors
         :meth:`_step`, :meth:`_tissue_force`, :meth:`_relax_coeffs`, :meth:`_grip_limits`)."""
-        from traction.io.sim_compiled import P
+        from traction.plant.sim.compiled import P
 
         b = self.bridge
         p[P["bridge"]] = 1.0

@@ -13,7 +13,7 @@
  * the period with the Python reference instead. Python owns the events, the sensors and the
  * random numbers; this file owns only the arithmetic.
  *
- * Layouts: see P_* and S_* below, mirrored by traction/io/sim_compiled.py.
+ * Layouts: see P_* and S_* below, mirrored by traction/plant/sim/compiled.py.
  */
 #include <math.h>
 #include <string.h>
@@ -40,7 +40,7 @@ enum {
     P_G, P_GAUGE_A,
     P_BREAK, P_SPLIT, P_SLIP_F0, P_SLIP_MU, P_INTACT, P_ATTACHED,
     P_U1, P_U2,
-    /* the resection's bridge (traction/io/bridge.py), P_BRIDGE = 0 for the plain plant */
+    /* the resection's bridge (traction/plant/sim/bridge.py), P_BRIDGE = 0 for the plain plant */
     P_BRIDGE, P_HELD, P_CUT_OFF, P_CUTTING, P_CUT_T0, P_CUT_W0, P_CUT_DEPTH, P_CUT_SIGN,
     P_CUT_T, P_SCISSORS, P_COLLAPSE_W, P_HOLD_FG, P_GAP_MM, P_EPS, P_SF, P_STRENGTH,
     P_STRENGTH_EXP, P_SPLIT_BASE, P_RELAX_A, P_RELAX_B, P_K0,
