@@ -24,7 +24,8 @@ import time
 from traction.control.pairs import parse_pair
 from traction.plant.sim.settings import PRESETS
 from traction.studies import STUDIES, get_study
-from traction.studies.base import fit_to_grip, run_specs, tissue_lost
+from traction.studies.base import fit_to_grip, run_specs
+from traction.studies.summary import tissue_lost
 
 NOMINAL = ("step", "grasp", "pull", "traction", "mismatch", "estimation", "identification")
 

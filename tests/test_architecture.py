@@ -242,3 +242,26 @@ def test_the_old_module_paths_work_for_a_release_with_a_warning():
         )
     ]
     assert inside == []
+
+
+def test_the_studies_old_re_exports_work_with_a_warning_and_nothing_inside_uses_them():
+    import importlib
+    import warnings
+
+    for mod in ("base", "compare", "faults", "robustness", "summary"):
+        m = importlib.import_module(f"traction.studies.{mod}")
+        for name, home in m._MOVED.items():
+            with warnings.catch_warnings(record=True) as seen:
+                warnings.simplefilter("always")
+                value = getattr(m, name)
+            assert value is getattr(importlib.import_module(home), name)
+            assert seen and issubclass(seen[0].category, DeprecationWarning), (mod, name)
+    for path in ROOT.rglob("*.py"):  # no module of traction imports a name through them
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith(
+                "traction.studies."
+            ):
+                m = importlib.import_module(node.module)
+                moved = getattr(m, "_MOVED", {})
+                assert not [a.name for a in node.names if a.name in moved], (path, node.module)

@@ -315,9 +315,10 @@ def test_fault_campaign_runs_a_pair_on_its_estimator(tmp_path):
 def test_a_run_that_loses_the_tissue_is_counted_and_fails_the_outcome_target():
     """The step study's 1 N pull at a 0.2 N grasp is beyond chicken's grip (0.1 + 2 F_g =
     0.5 N): the plant's slip must show in the run's entry, the summary and the targets."""
-    from traction.studies.base import base_summary, run_entry, run_specs
+    from traction.studies.base import run_specs
     from traction.studies.compare import targets
     from traction.studies.step import STUDY as STEP
+    from traction.studies.summary import base_summary, run_entry
 
     spec = dataclasses.replace(
         [s for s in STEP.specs("pid") if s.label == "step_Fp"][0], preset="chicken"

@@ -4,7 +4,7 @@ A study (:class:`traction.studies.protocol.Study`) is a list of specs (one run e
 described, seeded) and a summarizer. :func:`execute` runs one spec in any process;
 :func:`run_specs` runs many in a process pool with a progress bar and returns results in spec
 order, so the same specs give the same summary whatever the number of workers. The summaries'
-helpers (:mod:`traction.studies.summary`) are importable from here too.
+helpers are :mod:`traction.studies.summary`'s (their old names here are deprecated).
 """
 
 from __future__ import annotations
@@ -23,24 +23,12 @@ import numpy as np
 from traction.control.modes import ModeSchedule
 from traction.lab import apply as lab_apply
 from traction.lab import plant_overrides as lab_plant
-from traction.metrics import run_metrics
+from traction.metrics import run_metrics, solver_steps, tissue_outcomes
 from traction.model.params import ModelParams
 from traction.plant import SimulatedPlant, preset
 from traction.reference import Reference, Scaled
 from traction.rig import RigSpec, assemble
 from traction.settings import override
-from traction.studies.summary import (  # noqa: F401 (the summaries' helpers, importable here)
-    TISSUE_EVENTS,
-    base_summary,
-    finite,
-    fmt,
-    metrics_table,
-    run_entry,
-    solver_steps,
-    tissue_lost,
-    tissue_outcomes,
-    write_outputs,
-)
 
 #: log columns a worker sends back for figures and study-specific figures
 TRACE_COLUMNS = (
@@ -316,3 +304,31 @@ def run_specs(
     finally:
         bar.close()
     return [r for r in results if r is not None]
+
+
+#: names this module re-exported before issue 28, and where they live (deprecated here)
+_MOVED = {
+    "TISSUE_EVENTS": "traction.studies.summary",
+    "base_summary": "traction.studies.summary",
+    "finite": "traction.studies.summary",
+    "fmt": "traction.studies.summary",
+    "metrics_table": "traction.studies.summary",
+    "run_entry": "traction.studies.summary",
+    "tissue_lost": "traction.studies.summary",
+    "write_outputs": "traction.studies.summary",
+}
+
+
+def __getattr__(name: str):
+    if name in _MOVED:
+        import importlib
+        import warnings
+
+        warnings.warn(
+            f"{__name__}.{name} is {_MOVED[name]}.{name}; the old name works until the "
+            "next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -29,8 +29,9 @@ import numpy as np
 import traction.studies.grasp as grasp
 import traction.studies.pull as pull
 import traction.studies.step as step
-from traction.studies.base import RunSpec, fmt, run_specs, write_outputs
+from traction.studies.base import RunSpec, run_specs
 from traction.studies.protocol import Study
+from traction.studies.summary import fmt, write_outputs
 from traction.supervisor import CONDITIONS
 
 #: events that make a run's figure untrustworthy: the supervisor stepping in (any reaction

@@ -23,19 +23,16 @@ from traction._version import __version__
 from traction.control.pairs import pair_name, parse_pair
 from traction.studies import REGISTRY, get_study, resection
 from traction.studies.base import default_workers, run_specs, with_lab
-from traction.studies.targets import (  # noqa: F401 (importable from here too)
-    ADAPTIVE,
+from traction.studies.targets import (
     BASELINE,
     BASELINE_OBSERVER,
     CHALLENGER,
-    CONTRIBUTIONS,
     DEFAULT_CONTROLLERS,
     HEADLINE,
     contributions,
     contributions_table,
     headline_table,
     per_pair,
-    resolve,
     targets,
     targets_table,
 )
@@ -263,3 +260,26 @@ def write_report(
         payload["timing"] = timing
     (out / "summary.json").write_text(json.dumps(payload, indent=2, default=str) + "\n")
     return out / "report.md"
+
+
+#: names this module re-exported before issue 28, and where they live (deprecated here)
+_MOVED = {
+    "ADAPTIVE": "traction.studies.targets",
+    "CONTRIBUTIONS": "traction.studies.targets",
+    "resolve": "traction.studies.targets",
+}
+
+
+def __getattr__(name: str):
+    if name in _MOVED:
+        import importlib
+        import warnings
+
+        warnings.warn(
+            f"{__name__}.{name} is {_MOVED[name]}.{name}; the old name works until the "
+            "next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -20,14 +20,10 @@ from traction.plant import preset
 from traction.plotting import subplots
 from traction.reference import traction_profile
 from traction.runlog import measurements
-from traction.studies.base import (
-    RunSpec,
-    base_summary,
-    run_entry,
-    write_outputs,
-)
+from traction.studies.base import RunSpec
 from traction.studies.protocol import RunStudy
 from traction.studies.pull import PULL_START_S, pull_reference
+from traction.studies.summary import base_summary, run_entry, write_outputs
 
 ESTIMATORS = ("paper", "observer")
 MAX_LAG_S = 0.3

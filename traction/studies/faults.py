@@ -20,21 +20,18 @@ import numpy as np
 
 from traction.control.modes import ModeSchedule
 from traction.control.pairs import parse_pair
-from traction.studies.base import RunSpec, base_summary, run_entry, write_outputs
-from traction.studies.fault_injection import (  # noqa: F401 (importable from here too)
-    DRIFT_GAP,
+from traction.studies.base import RunSpec
+from traction.studies.fault_injection import (
     FG_MAX_N,
     FP_MAX_N,
     SCENARIOS,
     TOLERANCE,
-    FaultyController,
-    FaultyPlant,
-    Scenario,
     reference,
     timing,
 )
-from traction.studies.fault_runs import execute, scenario_row  # noqa: F401
+from traction.studies.fault_runs import execute
 from traction.studies.protocol import RunStudy, figure_links
+from traction.studies.summary import base_summary, run_entry, write_outputs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,3 +173,28 @@ class FaultsStudy(RunStudy):
 STUDY = FaultsStudy(
     "faults", "Fault campaign (supervisor)", specs, summarize, nominal=False, report_order=30
 )
+
+
+#: names this module re-exported before issue 28, and where they live (deprecated here)
+_MOVED = {
+    "scenario_row": "traction.studies.fault_runs",
+    "DRIFT_GAP": "traction.studies.fault_injection",
+    "FaultyController": "traction.studies.fault_injection",
+    "FaultyPlant": "traction.studies.fault_injection",
+    "Scenario": "traction.studies.fault_injection",
+}
+
+
+def __getattr__(name: str):
+    if name in _MOVED:
+        import importlib
+        import warnings
+
+        warnings.warn(
+            f"{__name__}.{name} is {_MOVED[name]}.{name}; the old name works until the "
+            "next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -11,15 +11,10 @@ from pathlib import Path
 
 from traction.control.modes import ModeSchedule
 from traction.reference import Sinusoid
-from traction.studies.base import (
-    RunSpec,
-    base_summary,
-    metrics_table,
-    run_entry,
-    write_outputs,
-)
+from traction.studies.base import RunSpec
 from traction.studies.figures import error_boxplot, grid_figure
 from traction.studies.protocol import RunStudy
+from traction.studies.summary import base_summary, metrics_table, run_entry, write_outputs
 
 AMPLITUDES = {10.0: 0.2, 30.0: 0.25, 50.0: 0.3}
 FREQS = (1 / 30, 1 / 15, 1 / 10)

@@ -29,8 +29,9 @@ from traction.plant import preset
 from traction.plotting import subplots
 from traction.reference import PiecewiseLinear
 from traction.runlog import measurements
-from traction.studies.base import RunSpec, base_summary, run_entry, write_outputs
+from traction.studies.base import RunSpec
 from traction.studies.protocol import RunStudy
+from traction.studies.summary import base_summary, run_entry, write_outputs
 
 CASES = {  # preset: (F_g*, F_p* at the end of the pull, plant overrides)
     "bench_kv": ("bench", 0.2, 1.2, {"tissue": {"law": "kelvin_voigt", "k0_N_per_mm": 0.25}}),

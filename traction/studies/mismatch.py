@@ -20,16 +20,10 @@ from traction.control.modes import ModeSchedule
 from traction.metrics import window_mask
 from traction.plotting import subplots
 from traction.reference import traction_profile
-from traction.studies.base import (
-    RunSpec,
-    base_summary,
-    fmt,
-    metrics_table,
-    run_entry,
-    write_outputs,
-)
+from traction.studies.base import RunSpec
 from traction.studies.figures import grid_figure
 from traction.studies.protocol import RunStudy
+from traction.studies.summary import base_summary, fmt, metrics_table, run_entry, write_outputs
 from traction.studies.traction_profile import PULL_PHASE
 
 LEVELS = (-0.5, -0.25, 0.0, 0.25, 0.5)

@@ -15,16 +15,11 @@ import numpy as np
 
 from traction.control.modes import ModeSchedule
 from traction.reference import PiecewiseLinear, Reference
-from traction.studies.base import (
-    RunSpec,
-    base_summary,
-    metrics_table,
-    run_entry,
-    write_outputs,
-)
+from traction.studies.base import RunSpec
 from traction.studies.figures import error_boxplot, grid_figure
 from traction.studies.grasp import FREQS
 from traction.studies.protocol import RunStudy
+from traction.studies.summary import base_summary, metrics_table, run_entry, write_outputs
 
 PULL_START_S = 5.0
 GRASP_N = 0.2

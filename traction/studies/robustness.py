@@ -34,9 +34,10 @@ from traction.control.pairs import pair_name
 from traction.metrics import error_stats, window_mask
 from traction.plant import preset as plant_preset
 from traction.reference import traction_profile
-from traction.studies.base import RunSpec, fit_to_grip, fmt, run_specs, write_outputs
+from traction.studies.base import RunSpec, fit_to_grip, run_specs
 from traction.studies.protocol import Study
-from traction.studies.robustness_figures import FIGURE_METRICS, plot_boxes, plot_ecdf  # noqa: F401
+from traction.studies.robustness_figures import plot_boxes, plot_ecdf
+from traction.studies.summary import fmt, write_outputs
 from traction.studies.traction_profile import PULL_PHASE
 from traction.supervisor import SupervisorSettings
 
@@ -439,3 +440,24 @@ class RobustnessStudy(Study):
 
 
 STUDY = RobustnessStudy()
+
+
+#: names this module re-exported before issue 28, and where they live (deprecated here)
+_MOVED = {
+    "FIGURE_METRICS": "traction.studies.robustness_figures",
+}
+
+
+def __getattr__(name: str):
+    if name in _MOVED:
+        import importlib
+        import warnings
+
+        warnings.warn(
+            f"{__name__}.{name} is {_MOVED[name]}.{name}; the old name works until the "
+            "next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -21,15 +21,9 @@ from traction.control.modes import ModeSchedule
 from traction.metrics import rise_time
 from traction.plotting import subplots
 from traction.reference import PiecewiseLinear
-from traction.studies.base import (
-    RunSpec,
-    base_summary,
-    fmt,
-    metrics_table,
-    run_entry,
-    write_outputs,
-)
+from traction.studies.base import RunSpec
 from traction.studies.protocol import RunStudy
+from traction.studies.summary import base_summary, fmt, metrics_table, run_entry, write_outputs
 
 PAPER = {
     "Fg": {"rise_s": 1.5, "displacement_mm": 1.6},

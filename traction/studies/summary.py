@@ -12,12 +12,7 @@ from typing import Any
 import numpy as np
 
 from traction.control.pairs import parse_pair
-from traction.metrics import (  # noqa: F401 (importable here, as before)
-    TISSUE_EVENTS,
-    solver_steps,
-    tissue_outcomes,
-    worst_case,
-)
+from traction.metrics import TISSUE_EVENTS, worst_case
 from traction.runlog import _jsonable
 
 
@@ -137,3 +132,25 @@ def worst_lines(summary: dict[str, Any]) -> list[str]:
 def finite(x: np.ndarray) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     return x[np.isfinite(x)]
+
+
+#: names this module re-exported before issue 28, and where they live (deprecated here)
+_MOVED = {
+    "solver_steps": "traction.metrics",
+    "tissue_outcomes": "traction.metrics",
+}
+
+
+def __getattr__(name: str):
+    if name in _MOVED:
+        import importlib
+        import warnings
+
+        warnings.warn(
+            f"{__name__}.{name} is {_MOVED[name]}.{name}; the old name works until the "
+            "next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

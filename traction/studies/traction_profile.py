@@ -12,15 +12,10 @@ from pathlib import Path
 
 from traction.control.modes import ModeSchedule
 from traction.reference import traction_profile
-from traction.studies.base import (
-    RunSpec,
-    base_summary,
-    metrics_table,
-    run_entry,
-    write_outputs,
-)
+from traction.studies.base import RunSpec
 from traction.studies.figures import error_boxplot, grid_figure
 from traction.studies.protocol import RunStudy
+from traction.studies.summary import base_summary, metrics_table, run_entry, write_outputs
 
 PULL_PHASE = (8.0, 25.0)
 
