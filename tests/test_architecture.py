@@ -265,3 +265,33 @@ def test_the_studies_old_re_exports_work_with_a_warning_and_nothing_inside_uses_
                 m = importlib.import_module(node.module)
                 moved = getattr(m, "_MOVED", {})
                 assert not [a.name for a in node.names if a.name in moved], (path, node.module)
+
+
+def test_an_old_path_leaves_the_new_module_its_own_identity(tmp_path):
+    """Importing ``traction.io.runlog`` once stamped the old path's spec on ``traction.runlog``,
+    which then was no package for importlib.resources: every later run that wrote a log failed
+    (its C row formatter's source not found). The new modules keep their spec, loader and
+    package; a run that writes its log works after the old paths are imported."""
+    import importlib
+    import warnings
+    from importlib import resources
+
+    import traction.io as old
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        for name in old.MOVED:
+            sys.modules.pop(f"traction.io.{name}", None)
+            importlib.import_module(f"traction.io.{name}")
+        star: dict = {}
+        exec("from traction.io import *", star)  # the names it gave before
+    assert {"SimulatedPlant", "preset", "Command"} <= set(star)
+    for new in old.MOVED.values():
+        m = importlib.import_module(new)
+        assert m.__spec__.name == new and m.__name__ == new, new
+    assert (resources.files("traction.runlog") / "csrc" / "rowfmt.c").is_file()
+    assert (resources.files("traction.plant.sim") / "csrc" / "plant_step.c").is_file()
+    import traction
+
+    log = traction.simulate(controller="pid", duration_s=0.2, out_dir=tmp_path / "run")
+    assert len(log) == 20 and (tmp_path / "run" / "run.csv").exists()

@@ -105,7 +105,8 @@ def solver_steps(status) -> dict[str, int]:
     }
 
 
-#: the plant's grasp events that mean the tissue was lost or damaged (io/simulated.py)
+#: the plant's grasp events that mean the tissue was lost or damaged
+#: (traction/plant/sim/simulated.py)
 TISSUE_EVENTS = {"slip": "slips", "split": "splits", "break": "breaks"}
 
 

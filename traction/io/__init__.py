@@ -58,14 +58,39 @@ class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
     def create_module(self, spec):
         new = MOVED[spec.name.rpartition(".")[2]]
         _warn(spec.name, new)
-        return importlib.import_module(new)
+        module = importlib.import_module(new)
+        # the import system is about to stamp the old path's spec on it: keep its own
+        self._own[spec.name] = (module.__spec__, module.__loader__, module.__package__)
+        return module
 
     def exec_module(self, module) -> None:
-        pass  # the module it moved to is already imported
+        # the module it moved to is already imported; give it back its own identity (its
+        # spec, which importlib.resources and pickle read, its loader and its package)
+        spec, loader, package = self._own.pop(module.__spec__.name)
+        module.__spec__, module.__loader__, module.__package__ = spec, loader, package
+
+    def __init__(self) -> None:
+        self._own: dict[str, tuple] = {}
 
 
 if not any(isinstance(f, _MovedModules) for f in sys.meta_path):
     sys.meta_path.insert(0, _MovedModules())
+
+
+#: ``from traction.io import *``: the names it gave before (each warns, as any old name does)
+__all__ = [
+    "Command",
+    "Departures",
+    "Event",
+    "Flags",
+    "Measurement",
+    "Plant",
+    "PlantSettings",
+    "SimulatedPlant",
+    "SimulationError",
+    "Truth",
+    "preset",
+]
 
 
 def __getattr__(name: str) -> Any:

@@ -308,7 +308,7 @@ def run_specs(
 
 #: names this module re-exported before issue 28, and where they live (deprecated here)
 _MOVED = {
-    "TISSUE_EVENTS": "traction.studies.summary",
+    "TISSUE_EVENTS": "traction.metrics",
     "base_summary": "traction.studies.summary",
     "finite": "traction.studies.summary",
     "fmt": "traction.studies.summary",

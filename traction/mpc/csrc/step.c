@@ -154,7 +154,7 @@ TM_EXPORT int traction_mpc_step(const double *in, double *out) {
 }
 
 /* ------------------------------------------------------------------------------------
- * The cycle around the step (traction.mpc.solve's Python path is the reference, kept and
+ * The cycle around the step (the MPC's Python solve path in traction/mpc/controller.py is the reference, kept and
  * tested against this): the reference's preview on the prediction grid by numpy.interp's
  * rule for knots (PiecewiseLinear), the grasp mode's held F_p, the governor (targets beyond
  * the force limits tracked at the limit), the step, and the first move checked against the

@@ -1,5 +1,5 @@
 /* The safety supervisor's per-cycle checks and command shaping, in C: the twin of
- * traction/supervisor/{core,checks,shaping}.py (the readable reference, kept and tested
+ * traction/supervisor/core.py (the readable reference, kept and tested
  * against this). Python keeps what is not a number: the sanitizing of a measurement and an
  * estimate of any type, the controller's output judged (a Command, an exception, garbage),
  * the sequence numbers compared, and the events' texts. This file keeps the state (every

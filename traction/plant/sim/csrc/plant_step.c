@@ -1,4 +1,4 @@
-/* The simulated plant's internal steps in C: the twin of traction/io/sim_mechanics.py.
+/* The simulated plant's internal steps in C: the twin of traction/plant/sim/simulated.py's mechanics.
  *
  * One call advances n internal steps of one control period: the drivers (lag, acceleration
  * and travel limits, backlash), the head's force balance (spring with its hysteresis, cable
@@ -190,7 +190,7 @@ static void phi(const Ctx *c, double q, double *F, double *dF) {
 /* ------------------------------------------------------------------ the safeguarded Newton */
 typedef void (*Fn)(Ctx *c, double x, double *val, double *slope);
 
-/* root of an increasing g from x0 (sim_mechanics._root_increasing); 0 if it did not converge */
+/* root of an increasing g from x0 (simulated._root_increasing); 0 if it did not converge */
 static int root_increasing(Fn g, Ctx *c, double x0, double tol, double *root, int *iters) {
     double lo = -INFINITY, hi = INFINITY, x = x0;
     for (int it = 1; it <= 100; it++) {
@@ -244,7 +244,7 @@ static int newton(Fn g, Ctx *c, double *t, double R[4]) {
     return 1;
 }
 
-/* the head's balance for a cable end at du: t_s, R, contact, K (sim_mechanics._head) */
+/* the head's balance for a cable end at du: t_s, R, contact, K (SimulatedPlant._head) */
 static int head(Ctx *c, double du, double *t, double R[4], int *contact, double *K) {
     const double *P = c->P;
     double gap = P[P_GAP], kr = P[P_KR];
@@ -317,7 +317,7 @@ static void commit(Ctx *c, double t, const double R[4], int contact) {
         S[S_FG] = P[P_G] * (R[0] - P[P_KR] * P[P_GAP]);
 }
 
-/* sim_mechanics._solve */
+/* SimulatedPlant._solve */
 static int solve(Ctx *c, double dl, double du) {
     const double *P = c->P;
     double *S = c->S;
@@ -357,7 +357,7 @@ static int solve(Ctx *c, double dl, double du) {
     return 1;
 }
 
-/* sim_mechanics._Driver.step; returns the newly hit limit (or 0) */
+/* simulated._Driver.step; returns the newly hit limit (or 0) */
 static int driver(const double *P, int base, double *S, int sbase, double cmd) {
     double h = P[P_H], tau = P[base], amax = P[base + 1];
     double tmin = P[base + 2], tmax = P[base + 3], backlash = P[base + 4];
@@ -398,7 +398,7 @@ static int driver(const double *P, int base, double *S, int sbase, double cmd) {
     return new_hit;
 }
 
-/* sim_mechanics._HeadMechanics._check_grasp's conditions: would it raise an event? */
+/* SimulatedPlant._check_grasp's conditions: would it raise an event? */
 static int grasp_event(const Ctx *c, const double *P, const double *S) {
     if (P[P_ATTACHED] == 0.0)
         return 0;
