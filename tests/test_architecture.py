@@ -18,6 +18,7 @@ LAYERS = {
     "contracts": 0,
     "settings": 0,
     "buildcache": 0,  # where compiled steps are kept (traction.buildcache)
+    "deprecation": 0,  # the warning and the __getattr__ of names that moved
     "extras": 0,  # the optional extras and their install hint (traction.extras)
     "model": 1,
     "reference": 2,

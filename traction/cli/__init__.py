@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from traction.cli.parser import build_parser
+from traction.cli.parser import build_parser, fail
 from traction.settings import SettingsError
 
 __all__ = ["build_parser", "main"]
@@ -25,11 +25,11 @@ def main(argv: list[str] | None = None) -> int:
         args.out = _new_run_folder(args.command)
     out = getattr(args, "out", None)
     if out is not None and not str(out).strip():
-        _fail("--out: an empty name (give a folder)")
+        fail("--out: an empty name (give a folder)")
     if out is not None and Path(out).exists() and not Path(out).is_dir():
-        _fail(f"--out {out}: exists and is not a folder")
+        fail(f"--out {out}: exists and is not a folder")
     if getattr(args, "workers", None) is not None and args.workers < 1:
-        _fail(f"--workers {args.workers}: must be at least 1")
+        fail(f"--workers {args.workers}: must be at least 1")
     problem = _out_problem(out) if out is not None else None
     seed = getattr(args, "seed", None)
     if (
@@ -62,12 +62,6 @@ def main(argv: list[str] | None = None) -> int:
         return 143
 
 
-def _fail(message: str):
-    """A bad argument found after parsing: one line, exit 2 (as argparse's own errors)."""
-    print(f"traction: error: {message}", file=sys.stderr)
-    raise SystemExit(2)
-
-
 def _new_run_folder(command: str) -> str:
     """``runs/<command>-<time>``, made here, so that runs started in the same second (in
     parallel too) each get a folder of their own (``-2``, ``-3``, ...)."""
@@ -82,9 +76,9 @@ def _new_run_folder(command: str) -> str:
         except FileExistsError:
             continue
         except OSError as exc:
-            _fail(f"--out (default {path}): cannot make it: {exc.strerror or exc}")
+            fail(f"--out (default {path}): cannot make it: {exc.strerror or exc}")
         return str(path)
-    _fail(f"--out: {base}-999 and every name before it exist (give --out)")
+    fail(f"--out: {base}-999 and every name before it exist (give --out)")
 
 
 def _out_problem(out: str) -> str | None:

@@ -31,10 +31,15 @@ class _Parser(argparse.ArgumentParser):
     (argparse's default prints the whole usage block first); exit 2 as argparse does."""
 
     def error(self, message: str):  # noqa: D401 (argparse's name)
-        import sys
+        fail(f"{message} (see `{self.prog} --help`)")
 
-        sys.stderr.write(f"traction: error: {message} (see `{self.prog} --help`)\n")
-        raise SystemExit(2)
+
+def fail(message: str):
+    """A bad argument: one line, ``traction: error: ...``, and exit 2 (argparse's code)."""
+    import sys
+
+    print(f"traction: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
 
 
 def build_parser() -> argparse.ArgumentParser:

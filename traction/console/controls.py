@@ -2,14 +2,9 @@
 itself, with a ``DeprecationWarning``, until the next release."""
 
 import sys
-import warnings
 
 import traction.operator.controls as _moved
+from traction.deprecation import warn_moved
 
-warnings.warn(
-    "traction.console.controls moved to traction.operator.controls; the old name works until "
-    "the next release",
-    DeprecationWarning,
-    stacklevel=2,
-)
+warn_moved(__name__, _moved.__name__)
 sys.modules[__name__] = _moved

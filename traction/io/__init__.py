@@ -11,8 +11,9 @@ import importlib
 import importlib.abc
 import importlib.util
 import sys
-import warnings
 from typing import Any
+
+from traction.deprecation import moved_names, warn_moved
 
 #: each old module under traction.io and where it is now
 MOVED = {
@@ -38,14 +39,6 @@ MOVED = {
 }
 
 
-def _warn(old: str, new: str) -> None:
-    warnings.warn(
-        f"{old} moved to {new}; the old name works until the next release",
-        DeprecationWarning,
-        stacklevel=3,
-    )
-
-
 class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
     """``traction.io.X`` is the module it moved to (the same object, private names too)."""
 
@@ -57,7 +50,7 @@ class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
 
     def create_module(self, spec):
         new = MOVED[spec.name.rpartition(".")[2]]
-        _warn(spec.name, new)
+        warn_moved(spec.name, new, stacklevel=2)
         module = importlib.import_module(new)
         # the import system is about to stamp the old path's spec on it: keep its own
         self._own[spec.name] = (module.__spec__, module.__loader__, module.__package__)
@@ -93,10 +86,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    import traction.plant as plant
-
-    if name in plant.__all__:
-        _warn(f"traction.io.{name}", f"traction.plant.{name}")
-        return getattr(plant, name)
-    raise AttributeError(f"module 'traction.io' has no attribute {name!r}")
+__getattr__ = moved_names(__name__, {name: "traction.plant" for name in __all__})

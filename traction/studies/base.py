@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from traction.control.modes import ModeSchedule
+from traction.deprecation import moved_names
 from traction.lab import apply as lab_apply
 from traction.lab import plant_overrides as lab_plant
 from traction.metrics import run_metrics, solver_steps, tissue_outcomes
@@ -319,16 +320,4 @@ _MOVED = {
 }
 
 
-def __getattr__(name: str):
-    if name in _MOVED:
-        import importlib
-        import warnings
-
-        warnings.warn(
-            f"{__name__}.{name} is {_MOVED[name]}.{name}; the old name works until the "
-            "next release",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        return getattr(importlib.import_module(_MOVED[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = moved_names(__name__, _MOVED)

@@ -21,6 +21,7 @@ from typing import Any
 
 from traction._version import __version__
 from traction.control.pairs import pair_name, parse_pair
+from traction.deprecation import moved_names
 from traction.studies import REGISTRY, get_study, resection
 from traction.studies.base import default_workers, run_specs, with_lab
 from traction.studies.targets import (
@@ -270,16 +271,4 @@ _MOVED = {
 }
 
 
-def __getattr__(name: str):
-    if name in _MOVED:
-        import importlib
-        import warnings
-
-        warnings.warn(
-            f"{__name__}.{name} is {_MOVED[name]}.{name}; the old name works until the "
-            "next release",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        return getattr(importlib.import_module(_MOVED[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = moved_names(__name__, _MOVED)

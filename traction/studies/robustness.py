@@ -31,6 +31,7 @@ import numpy as np
 
 from traction.control.modes import ModeSchedule
 from traction.control.pairs import pair_name
+from traction.deprecation import moved_names
 from traction.metrics import error_stats, window_mask
 from traction.plant import preset as plant_preset
 from traction.reference import traction_profile
@@ -448,16 +449,4 @@ _MOVED = {
 }
 
 
-def __getattr__(name: str):
-    if name in _MOVED:
-        import importlib
-        import warnings
-
-        warnings.warn(
-            f"{__name__}.{name} is {_MOVED[name]}.{name}; the old name works until the "
-            "next release",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        return getattr(importlib.import_module(_MOVED[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = moved_names(__name__, _MOVED)

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from traction.control.pairs import parse_pair
+from traction.deprecation import moved_names
 from traction.metrics import TISSUE_EVENTS, worst_case
 from traction.runlog import _jsonable
 
@@ -141,16 +142,4 @@ _MOVED = {
 }
 
 
-def __getattr__(name: str):
-    if name in _MOVED:
-        import importlib
-        import warnings
-
-        warnings.warn(
-            f"{__name__}.{name} is {_MOVED[name]}.{name}; the old name works until the "
-            "next release",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        return getattr(importlib.import_module(_MOVED[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = moved_names(__name__, _MOVED)
