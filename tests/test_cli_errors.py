@@ -309,6 +309,11 @@ def test_a_run_without_out_goes_to_runs_command_time(tmp_path, monkeypatch, caps
     assert main(["run", "--from", str(first), "--no-figure"]) == 0
     (again,) = (tmp_path / "runs").glob("run-*")
     assert RunLog.load(again)["Fp_true_N"].tolist() == RunLog.load(first)["Fp_true_N"].tolist()
+    # a run refused after its arguments parsed (a duration under one period) leaves no folder
+    capsys.readouterr()
+    assert main(["simulate", "--duration", "0"]) == 2
+    assert "traction: error:" in capsys.readouterr().err
+    assert len(list((tmp_path / "runs").glob("simulate-*"))) == 1
     # within the same second, a second folder beside the first, not over it
     assert main(["simulate", "--duration", "0.2", "--no-figure"]) == 0
     assert main(["simulate", "--duration", "0.2", "--no-figure"]) == 0

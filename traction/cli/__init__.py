@@ -21,8 +21,6 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if getattr(args, "command", None) == "study" and args.out is None:
         args.out = f"runs/study-{args.name}"
-    if getattr(args, "command", None) in ("simulate", "run") and args.out is None:
-        args.out = _new_run_folder(args.command)
     out = getattr(args, "out", None)
     if out is not None and not str(out).strip():
         fail("--out: an empty name (give a folder)")
@@ -42,6 +40,20 @@ def main(argv: list[str] | None = None) -> int:
     if problem is not None:
         print(f"traction: error: {problem}", file=sys.stderr)
         return 2
+    made = None  # the default run folder, claimed now that the arguments are good
+    if args.command in ("simulate", "run") and out is None:
+        made = args.out = _new_run_folder(args.command)
+    rc = 1
+    try:
+        rc = _run(args)
+        return rc
+    finally:
+        if made is not None and rc != 0 and not any(Path(made).iterdir()):
+            Path(made).rmdir()  # a run that failed before writing leaves no empty folder
+
+
+def _run(args) -> int:
+    """The command, with every expected failure one line and its exit code."""
     from traction.buildcache import BuildError  # CodegenError, EngineUnavailable
     from traction.calibration import CalibrationError, ExcitationError
     from traction.loop import Terminated
