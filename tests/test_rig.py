@@ -80,7 +80,7 @@ def test_the_devices_hello_sets_the_mpcs_and_the_supervisors_limits():
     )
     s, lim = rig.controller.settings, rig.supervisor.settings
     assert (lim.v1_max_mm_s, lim.v2_max_mm_s, lim.a2_max_mm_s2) == (10.0, 2.0, 50.0)
-    assert (s.u1_max_mm_s, s.u2_max_mm_s, s.a1_max_mm_s2, s.a2_max_mm_s2) == (
+    assert (s.v1_max_mm_s, s.v2_max_mm_s, s.a1_max_mm_s2, s.a2_max_mm_s2) == (
         10.0,
         2.0,
         100.0,
@@ -116,8 +116,8 @@ def test_a_configured_limit_narrows_the_simulated_drivers_never_widens_them():
     rig = assemble(RigSpec(controller="mpc", supervisor={"v1_max_mm_s": 1e300, "v2_max_mm_s": 2.0}))
     own = preset("bench")
     assert rig.supervisor.settings.v1_max_mm_s == own.lower.v_max_mm_s  # the plant's 25 mm/s
-    assert rig.controller.inner.settings.u1_max_mm_s == own.lower.v_max_mm_s
-    assert rig.supervisor.settings.v2_max_mm_s == rig.controller.inner.settings.u2_max_mm_s == 2.0
+    assert rig.controller.inner.settings.v1_max_mm_s == own.lower.v_max_mm_s
+    assert rig.supervisor.settings.v2_max_mm_s == rig.controller.inner.settings.v2_max_mm_s == 2.0
     # the spring's range: the MPC's inside the supervisor's
     rig = assemble(RigSpec(controller="mpc", supervisor={"Fs_max_N": 3.0}))
     assert rig.controller.inner.settings.Fs_max_N == 3.0

@@ -160,7 +160,7 @@ def test_fault_scenarios_agree_step_by_step(name):
             reference=fi.reference(True),
             duration_s=tm["duration"],
             seed=2,
-            supervisor={"Fg_max_N": fi.FG_MAX_N, "Fp_max_N": fi.FP_MAX_N},
+            supervisor={"Fg_max_N": fi.CAMPAIGN_FG_LIMIT_N, "Fp_max_N": fi.CAMPAIGN_FP_LIMIT_N},
         )
     )
     tw = twin_for(rig)

@@ -21,6 +21,20 @@ if TYPE_CHECKING:  # numpy only for the annotations
     import numpy as np
 
 
+#: The control period (s) when nothing says otherwise. The plant owns a run's period
+#: (``Plant.period_s``: the simulated plant's settings, a device's lab file); every part that
+#: runs at it (controllers, estimators, the supervisor, the loop) is given it, and a default
+#: anywhere in traction is this one value.
+PERIOD_S: float = 0.01
+
+#: The run's force limits (N) when nothing narrows them: F_g above it breaks the tissue, F_p
+#: above it splits it (SPEC, the paper's tissue tests). The run's limits are the supervisor's
+#: settings (``SupervisorSettings.Fg_max_N``/``Fp_max_N``, narrowed by a lab file's
+#: ``[supervisor]`` or ``--Fg-max-N``/``--Fp-max-N``); the MPC plans inside them.
+FG_MAX_N: float = 1.0
+FP_MAX_N: float = 3.0
+
+
 class Flags(enum.IntFlag):
     """Status bits a device can know about itself (never the hidden truth)."""
 

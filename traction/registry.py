@@ -18,15 +18,8 @@ from traction.control.simple import DecoupledP, Feedforward, Hold
 from traction.model.params import ModelParams
 from traction.settings import SettingsError, override
 
-#: MPCSettings field -> the limit it is bounded by (SupervisorSettings field)
-MPC_LIMITS = {
-    "u1_max_mm_s": "v1_max_mm_s",
-    "u2_max_mm_s": "v2_max_mm_s",
-    "a1_max_mm_s2": "a1_max_mm_s2",
-    "a2_max_mm_s2": "a2_max_mm_s2",
-    "Fg_max_N": "Fg_max_N",
-    "Fp_max_N": "Fp_max_N",
-}
+#: the MPCSettings fields bounded by the run's limit of the same name (SupervisorSettings)
+MPC_LIMITS = ("v1_max_mm_s", "v2_max_mm_s", "a1_max_mm_s2", "a2_max_mm_s2", "Fg_max_N", "Fp_max_N")
 
 
 def check_period(what: str, period_s: float, plant_period_s: float) -> None:
@@ -41,26 +34,46 @@ def check_period(what: str, period_s: float, plant_period_s: float) -> None:
         )
 
 
+def inherit_period(where: str, table: dict[str, Any] | None, period_s: float) -> dict[str, Any]:
+    """A controller's settings ``table`` without its ``period_s``, which may only repeat the
+    plant's (``period_s``, the one owner): the controller is given the plant's."""
+    table = dict(table or {})
+    if "period_s" in table:
+        check_period(where, table.pop("period_s"), period_s)
+    return table
+
+
+def check_tables(period_s: float, pid: dict[str, Any], mpc: dict[str, Any]) -> None:
+    """The PID's and the MPC's settings tables checked, whichever controller runs (a lab
+    file holds both): a bad value is never kept for a later run."""
+    from traction.mpc import MPCSettings
+    from traction.pid_baseline import PIDSettings
+
+    override(PIDSettings(), inherit_period("[pid]", pid, period_s), "pid")
+    override(MPCSettings(), inherit_period("[mpc]", mpc, period_s), "mpc")
+
+
 def mpc_overrides(
-    period_s: float, limits: Any | None = None, given: dict[str, Any] | None = None
+    period_s: float,
+    limits: Any | None = None,
+    given: dict[str, Any] | None = None,
+    where: str = "[mpc]",
 ) -> dict[str, Any]:
     """The MPC's settings derived from the period and the ``limits`` (a
     ``SupervisorSettings``), with the ``given`` ones; a given limit wider than the
     supervisor's, or a given period other than the plant's, is a ``SettingsError``."""
     from traction.mpc.settings import MPCSettings
 
-    given = dict(given or {})
-    if "period_s" in given:
-        check_period("[mpc]", given["period_s"], period_s)
+    given = inherit_period(where, given, period_s)
     out: dict[str, Any] = {"period_s": period_s}
     spring: dict[str, float] = {}
     if limits is not None:
-        for key, lim in MPC_LIMITS.items():
-            bound = float(getattr(limits, lim))
+        for key in MPC_LIMITS:
+            bound = float(getattr(limits, key))
             if key in given and isinstance(given[key], int | float) and given[key] > bound:
                 raise SettingsError(
-                    f"[mpc] {key} = {given[key]} is beyond the run's limit {lim} = {bound} (the "
-                    "plant's or the device's, narrowed by [supervisor] and --Fg-max/--Fp-max): "
+                    f"[mpc] {key} = {given[key]} is beyond the run's limit {key} = {bound} (the "
+                    "plant's or the device's, narrowed by [supervisor] and --Fg-max-N/--Fp-max-N): "
                     "the MPC may plan inside the run's limits, never past them"
                 )
             out[key] = min(bound, 1e9)  # an unchecked limit (inf) is no constraint
@@ -125,10 +138,9 @@ def make_controller(
     if name == "pid":
         from traction.pid_baseline import PaperPID, PIDSettings
 
-        pid = dict(pid or {})
-        if "period_s" in pid:
-            check_period("[pid]", pid["period_s"], period_s)
-        s = override(PIDSettings(), {**pid, "period_s": period_s}, "pid")
+        s = override(
+            PIDSettings(), {**inherit_period("[pid]", pid, period_s), "period_s": period_s}, "pid"
+        )
         return PaperPID(params, s, schedule)
     if is_mpc:
         from traction.mpc import MPC, MPCSettings
@@ -166,6 +178,8 @@ __all__ = [
     "DEFAULT_ESTIMATORS",
     "MPC_LIMITS",
     "check_period",
+    "check_tables",
+    "inherit_period",
     "default_estimator",
     "make_controller",
     "mpc_overrides",

@@ -116,6 +116,7 @@ def override(obj: T, data: Mapping[str, Any], where: str = "") -> T:
     if not isinstance(data, Mapping):
         raise SettingsError(f"{where} must be a table of settings, got {type(data).__name__}")
     names = [f.name for f in dataclasses.fields(obj)]
+    data = _renamed(cls, data, where)
     unknown = sorted(set(data) - set(names))
     if unknown:
         raise SettingsError(f"{where}: unknown setting(s) {unknown}; known: {sorted(names)}")
@@ -133,6 +134,28 @@ def override(obj: T, data: Mapping[str, Any], where: str = "") -> T:
         raise SettingsError(f"{where}: {exc}") from None
     except TypeError as exc:
         raise SettingsError(f"{where}: {exc}") from None
+
+
+def _renamed(cls: type, data: Mapping[str, Any], where: str) -> Mapping[str, Any]:
+    """``data`` with a field's old name (a class's ``RENAMED``, old -> new) read as the new
+    one, with a ``DeprecationWarning``; both names at once is a :class:`SettingsError`."""
+    renamed = getattr(cls, "RENAMED", None)
+    if not renamed or not any(k in data for k in renamed):
+        return data
+    import warnings
+
+    out = dict(data)
+    for old, new in renamed.items():
+        if old in out:
+            if new in out:
+                raise SettingsError(f"{where}: {old} is the old name of {new}: give one of them")
+            warnings.warn(
+                f"{where}.{old} is now {where}.{new} (the old name works for one release)",
+                DeprecationWarning,
+                stacklevel=3,
+            )
+            out[new] = out.pop(old)
+    return out
 
 
 def from_mapping(cls: type[T], data: Mapping[str, Any], where: str = "") -> T:

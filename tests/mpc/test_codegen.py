@@ -172,7 +172,7 @@ def test_stale_or_altered_library_is_refused(gen_dir, tmp_path):
     with pytest.raises(CodegenError, match="horizon"):
         GeneratedStep.load(d, MPCSettings(horizon=10))
     # run-time settings (output weights, disturbance filter, drivers' limits) are accepted
-    GeneratedStep.load(d, MPCSettings(q_Fg=1.0, dist_q_N2=1e-3, u1_max_mm_s=10.0))
+    GeneratedStep.load(d, MPCSettings(q_Fg=1.0, dist_q_N2=1e-3, v1_max_mm_s=10.0))
     m = json.loads((d / "manifest.json").read_text())
     m["fingerprint"] = "0" * 64
     (d / "manifest.json").write_text(json.dumps(m))

@@ -119,7 +119,7 @@ def test_osqp_optimum_matches_an_independent_active_set_solve(case):
 
 def test_default_limits_agree_with_the_simulated_drivers():
     plant, s = preset("bench_ideal"), MPCSettings()
-    assert s.u1_max_mm_s <= plant.lower.v_max_mm_s and s.u2_max_mm_s <= plant.upper.v_max_mm_s
+    assert s.v1_max_mm_s <= plant.lower.v_max_mm_s and s.v2_max_mm_s <= plant.upper.v_max_mm_s
     assert s.a1_max_mm_s2 <= plant.lower.a_max_mm_s2
     assert s.a2_max_mm_s2 <= plant.upper.a_max_mm_s2
     with pytest.raises(SettingsError, match="horizon"):

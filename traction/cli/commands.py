@@ -152,18 +152,19 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     data: dict = {}
     if args.config:  # a lab file: the library's compile-time limits are the run's (one owner)
         import traction.lab as lab
-        from traction.registry import check_period, mpc_overrides
+        from traction.registry import mpc_overrides
         from traction.rig import limits
 
         tables = lab.load(args.config)
         plant = lab.plant_settings(tables)
-        if args.period is not None:
-            check_period("--period", args.period, plant.period_s)
         lim = limits(plant, tables.get("supervisor", {}))
-        data = mpc_overrides(plant.period_s, lim, tables.get("mpc", {}))
+        given = dict(tables.get("mpc", {}))
+        if args.period_s is not None:
+            given["period_s"] = args.period_s
+        data = mpc_overrides(plant.period_s, lim, given, "[mpc] or --period-s")
     for key, value in (
         ("horizon", args.horizon),
-        ("period_s", args.period),
+        ("period_s", args.period_s),
         ("prediction_dt_s", args.prediction_dt),
     ):
         if value is not None:

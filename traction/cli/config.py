@@ -101,17 +101,17 @@ def _plant_settings(args: argparse.Namespace, base=None):
 
 def _supervisor_table(args: argparse.Namespace, base: dict | None = None) -> dict:
     """The supervisor's settings: ``base`` (the file's or the run's), then the
-    ``--Fg-max``/``--Fp-max`` flags (they win), checked now: before any run or port."""
+    ``--Fg-max-N``/``--Fp-max-N`` flags (they win), checked now: before any run or port."""
     from traction.supervisor import SupervisorSettings
 
     table = dict(base or {})
-    for flag, key in (("Fg_max", "Fg_max_N"), ("Fp_max", "Fp_max_N")):
-        value = getattr(args, flag, None)
+    for key in ("Fg_max_N", "Fp_max_N"):
+        value = getattr(args, key, None)
         if value is not None:
             try:
                 override(SupervisorSettings(), {key: value}, "supervisor")
             except SettingsError as exc:
-                raise SettingsError(f"--{flag.replace('_', '-')} {value}: {exc}") from None
+                raise SettingsError(f"--{key.replace('_', '-')} {value}: {exc}") from None
             table[key] = value
     return table
 

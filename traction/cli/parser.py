@@ -23,6 +23,7 @@ from traction.cli.names import (
     STUDIES,
 )
 from traction.cli.runs import cmd_run, cmd_simulate
+from traction.contracts import FG_MAX_N, FP_MAX_N, PERIOD_S
 from traction.extras import install_hint
 
 
@@ -66,20 +67,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     def limit_args(p: argparse.ArgumentParser) -> None:
         p.add_argument(
+            "--Fg-max-N",
             "--Fg-max",
-            dest="Fg_max",
+            dest="Fg_max_N",
             type=float,
             default=None,
             metavar="N",
-            help="the supervisor's grasping-force limit, N (default 1.0: tissue break)",
+            help=f"the supervisor's grasping-force limit Fg_max_N, N (default {FG_MAX_N}: "
+            "tissue break)",
         )
         p.add_argument(
+            "--Fp-max-N",
             "--Fp-max",
-            dest="Fp_max",
+            dest="Fp_max_N",
             type=float,
             default=None,
             metavar="N",
-            help="the supervisor's pulling-force limit, N (default 3.0: tissue split)",
+            help=f"the supervisor's pulling-force limit Fp_max_N, N (default {FP_MAX_N}: "
+            "tissue split)",
         )
 
     def mpc_args(p: argparse.ArgumentParser) -> None:
@@ -310,7 +315,14 @@ def build_parser() -> argparse.ArgumentParser:
         "codegen", help="generate and compile the MPC step as C (a shared library + manifest)"
     )
     g.add_argument("--horizon", type=int, default=None, help="prediction steps N (20)")
-    g.add_argument("--period", type=float, default=None, help="loop period, s (0.01)")
+    g.add_argument(
+        "--period-s",
+        "--period",
+        dest="period_s",
+        type=float,
+        default=None,
+        help=f"loop period period_s, s (default: the plant's, {PERIOD_S})",
+    )
     g.add_argument(
         "--prediction-dt", type=float, default=None, help="prediction interval, s (default: period)"
     )

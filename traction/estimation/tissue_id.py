@@ -39,6 +39,7 @@ from collections import deque
 
 import numpy as np
 
+from traction.contracts import PERIOD_S
 from traction.estimation.paper import Estimate
 from traction.settings import SettingsError, param, validate
 
@@ -70,7 +71,7 @@ class TissueIDSettings:
     # viscoelastic only: the sheath's friction turns with the upper cable, and the force
     # estimate's offset then moves by up to 0.13 N (chicken, beef) within a second: not a cut
     reversal_hold_s: float = param(1.0, lo=0.0, unit="s", doc="no cut this long after")
-    period_s: float = param(0.01, lo=0.0, lo_open=True, hi=1.0, unit="s")
+    period_s: float = param(PERIOD_S, lo=0.0, lo_open=True, hi=1.0, unit="s")
 
     def __post_init__(self) -> None:
         validate(self)

@@ -122,12 +122,12 @@ def constants(settings) -> QPConstants:
         W=(s.w_u, s.w_u),
         rho1=s.rho1,
         rho2=s.rho2,
-        Fg_max=s.Fg_max_N,
-        Fp_max=s.Fp_max_N,
-        Fs_min=s.Fs_min_N,
-        Fs_max=s.Fs_max_N,
-        dp_inc_max=s.dp_inc_max_mm,
-        dp_tot_max=s.dp_tot_max_mm,
+        Fg_max_N=s.Fg_max_N,
+        Fp_max_N=s.Fp_max_N,
+        Fs_min_N=s.Fs_min_N,
+        Fs_max_N=s.Fs_max_N,
+        dp_inc_max_mm=s.dp_inc_max_mm,
+        dp_tot_max_mm=s.dp_tot_max_mm,
     )
 
 
@@ -311,7 +311,7 @@ class GeneratedStep:
         hint = (
             f"rebuild it for this run: traction codegen --out {d} --config LAB.toml (the run's "
             "lab file: its [mpc], [plant] and [supervisor] set the library's compile-time "
-            f"settings), or --horizon {settings.horizon} --period {settings.period_s:g}{pred}"
+            f"settings), or --horizon {settings.horizon} --period-s {settings.period_s:g}{pred}"
         )
         if not mpath.is_file() or not lpath.is_file():
             raise CodegenError(f"no generated MPC in {d} (missing {MANIFEST} or {LIBRARY}); {hint}")

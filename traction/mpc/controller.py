@@ -59,9 +59,9 @@ from traction.mpc.layout import (
     CY_ACCEPT,
     CY_BEYOND,
     CY_DT,
-    CY_FGMAX,
+    CY_FG_MAX_N,
+    CY_FP_MAX_N,
     CY_FPHOLD,
-    CY_FPMAX,
     CY_GRASP,
     CY_KNOTS,
     CY_NKNOTS,
@@ -243,7 +243,7 @@ class MPC(Controller):
         the soft limits then only meet the dynamics' overshoot, so the exact penalty holds."""
         lim = self.limits
         if self._gov_bounds is None:  # the limits are the run's: built once
-            self._gov_bounds = (np.array([0.0, -np.inf]), np.array([lim.Fg_max, lim.Fp_max]))
+            self._gov_bounds = (np.array([0.0, -np.inf]), np.array([lim.Fg_max_N, lim.Fp_max_N]))
         lo, hi = self._gov_bounds
         governed = np.clip(refs, lo, hi)
         self._governed(bool(np.any(governed != refs)))
@@ -258,9 +258,9 @@ class MPC(Controller):
                     self._t,
                     "mpc",
                     "reference_limited",
-                    f"target beyond the force limits (F_g in [0, {lim.Fg_max}] N, "
-                    f"F_p <= {lim.Fp_max} N) within the preview: tracking the limit",
-                    {"Fg_max_N": lim.Fg_max, "Fp_max_N": lim.Fp_max},
+                    f"target beyond the force limits (F_g in [0, {lim.Fg_max_N}] N, "
+                    f"F_p <= {lim.Fp_max_N} N) within the preview: tracking the limit",
+                    {"Fg_max_N": lim.Fg_max_N, "Fp_max_N": lim.Fp_max_N},
                 )
             )
         self._governing = beyond
@@ -564,7 +564,7 @@ class MPC(Controller):
         if self._cyc_ref is not ref:
             n, s, lim = len(ref.times_s), self.settings, self.limits
             c = np.zeros(CY_KNOTS + 3 * n)
-            c[CY_FGMAX], c[CY_FPMAX], c[CY_NKNOTS] = lim.Fg_max, lim.Fp_max, n
+            c[CY_FG_MAX_N], c[CY_FP_MAX_N], c[CY_NKNOTS] = lim.Fg_max_N, lim.Fp_max_N, n
             c[CY_DT], c[CY_TOL] = s.dt_pred_s, s.limit_tol
             c[CY_KNOTS:] = (*ref.times_s, *ref.Fg_N, *ref.Fp_N)
             self._cyc, self._cyc_ref, self._cyc_at = c, ref, c.ctypes.data

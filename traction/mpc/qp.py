@@ -45,12 +45,12 @@ class Weights:
 class Limits:
     u_max: np.ndarray  # (2,) mm/s
     du_max: np.ndarray  # (2,) mm/s per step
-    Fg_max: float
-    Fp_max: float
-    Fs_min: float
-    Fs_max: float
-    dp_inc_max: float
-    dp_tot_max: float
+    Fg_max_N: float
+    Fp_max_N: float
+    Fs_min_N: float
+    Fs_max_N: float
+    dp_inc_max_mm: float
+    dp_tot_max_mm: float
 
 
 def prediction(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, D: np.ndarray, N: int):
@@ -197,11 +197,11 @@ class CondensedQP:
             yg, yp = Y0[2 * j], Y0[2 * j + 1]
             dp0 = X0[self.n * j]
             fs0 = yg / self.G - yp
-            lo[r], hi[r] = -yg, limits.Fg_max - yg
-            lo[r + 1], hi[r + 1] = -INF, limits.Fp_max - yp
-            lo[r + 2], hi[r + 2] = limits.Fs_min - fs0, limits.Fs_max - fs0
-            lo[r + 3], hi[r + 3] = -INF, limits.dp_inc_max + dp_origins[0] - dp0
-            lo[r + 4], hi[r + 4] = -INF, limits.dp_tot_max + dp_origins[1] - dp0
+            lo[r], hi[r] = -yg, limits.Fg_max_N - yg
+            lo[r + 1], hi[r + 1] = -INF, limits.Fp_max_N - yp
+            lo[r + 2], hi[r + 2] = limits.Fs_min_N - fs0, limits.Fs_max_N - fs0
+            lo[r + 3], hi[r + 3] = -INF, limits.dp_inc_max_mm + dp_origins[0] - dp0
+            lo[r + 4], hi[r + 4] = -INF, limits.dp_tot_max_mm + dp_origins[1] - dp0
         lo[-NS:], hi[-NS:] = 0.0, INF
         return q, lo, hi, Y0
 
@@ -329,11 +329,11 @@ class SparseQP:
         cs = c[0] / self.G - c[1]
         k = len(OUT_ROWS)
         r0 = nd + 4 * N
-        lo[r0::k][:N], hi[r0::k][:N] = -c[0], limits.Fg_max - c[0]
-        lo[r0 + 1 :: k][:N], hi[r0 + 1 :: k][:N] = -INF, limits.Fp_max - c[1]
-        lo[r0 + 2 :: k][:N], hi[r0 + 2 :: k][:N] = limits.Fs_min - cs, limits.Fs_max - cs
-        lo[r0 + 3 :: k][:N], hi[r0 + 3 :: k][:N] = -INF, limits.dp_inc_max + dp_origins[0]
-        lo[r0 + 4 :: k][:N], hi[r0 + 4 :: k][:N] = -INF, limits.dp_tot_max + dp_origins[1]
+        lo[r0::k][:N], hi[r0::k][:N] = -c[0], limits.Fg_max_N - c[0]
+        lo[r0 + 1 :: k][:N], hi[r0 + 1 :: k][:N] = -INF, limits.Fp_max_N - c[1]
+        lo[r0 + 2 :: k][:N], hi[r0 + 2 :: k][:N] = limits.Fs_min_N - cs, limits.Fs_max_N - cs
+        lo[r0 + 3 :: k][:N], hi[r0 + 3 :: k][:N] = -INF, limits.dp_inc_max_mm + dp_origins[0]
+        lo[r0 + 4 :: k][:N], hi[r0 + 4 :: k][:N] = -INF, limits.dp_tot_max_mm + dp_origins[1]
         lo[-NS:], hi[-NS:] = 0.0, INF
         return q, lo, hi
 

@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import ClassVar
 
 import numpy as np
 
+from traction.contracts import FG_MAX_N, FP_MAX_N, PERIOD_S
 from traction.model.tissue import get_law
 from traction.mpc.qp import Limits
 from traction.settings import SettingsError, param, validate
@@ -25,10 +27,17 @@ STATUS_RESOLVED = 3
 
 @dataclasses.dataclass(frozen=True)
 class MPCSettings:
-    """Horizon, weights, limits and solver settings. Limits default to the simulated drivers'."""
+    """Horizon, weights, limits and solver settings. Limits default to the simulated drivers'.
+
+    The drivers' and the forces' limits share their names with the run's limits
+    (:class:`~traction.supervisor.SupervisorSettings`): a run's MPC plans inside those (see
+    :func:`traction.registry.mpc_overrides`)."""
+
+    #: the input limits' names until 0.x
+    RENAMED: ClassVar[dict[str, str]] = {"u1_max_mm_s": "v1_max_mm_s", "u2_max_mm_s": "v2_max_mm_s"}
 
     horizon: int = param(20, lo=1, hi=400, doc="prediction steps N")
-    period_s: float = param(0.01, lo=0.0, lo_open=True, hi=1.0, unit="s")
+    period_s: float = param(PERIOD_S, lo=0.0, lo_open=True, hi=1.0, unit="s")
     prediction_dt_s: float = param(
         0.0, lo=0.0, hi=1.0, unit="s", doc="prediction interval; 0 = the loop period"
     )
@@ -47,14 +56,14 @@ class MPCSettings:
     # a quadratic slack weight keeps targets on a soft bound (F_g* = 0) from being a
     # degenerate L1 corner for OSQP; exactness rests on rho1 alone
     rho2: float = param(1e4, lo=0.0, lo_open=True, doc="quadratic penalty on slacks")
-    u1_max_mm_s: float = param(25.0, lo=0.0, lo_open=True, unit="mm/s")
-    u2_max_mm_s: float = param(5.0, lo=0.0, lo_open=True, unit="mm/s")
+    v1_max_mm_s: float = param(25.0, lo=0.0, lo_open=True, unit="mm/s")
+    v2_max_mm_s: float = param(5.0, lo=0.0, lo_open=True, unit="mm/s")
     a1_max_mm_s2: float = param(
         400.0, lo=0.0, lo_open=True, unit="mm/s^2", doc="move limit per step = a_max * period"
     )
     a2_max_mm_s2: float = param(400.0, lo=0.0, lo_open=True, unit="mm/s^2")
-    Fg_max_N: float = param(1.0, lo=0.0, lo_open=True, unit="N", doc="tissue break")
-    Fp_max_N: float = param(3.0, lo=0.0, lo_open=True, unit="N", doc="tissue split")
+    Fg_max_N: float = param(FG_MAX_N, lo=0.0, lo_open=True, unit="N", doc="tissue break")
+    Fp_max_N: float = param(FP_MAX_N, lo=0.0, lo_open=True, unit="N", doc="tissue split")
     Fs_min_N: float = param(0.0, unit="N", doc="spring sensing range")
     Fs_max_N: float = param(5.0, unit="N")
     dp_inc_max_mm: float = param(20.0, lo=0.0, lo_open=True, unit="mm")
@@ -128,7 +137,7 @@ class MPCSettings:
 
     @property
     def u_max(self) -> np.ndarray:
-        return np.array([self.u1_max_mm_s, self.u2_max_mm_s])
+        return np.array([self.v1_max_mm_s, self.v2_max_mm_s])
 
     @property
     def du_max(self) -> np.ndarray:

@@ -57,12 +57,12 @@ class QPConstants:
     W: tuple[float, float]
     rho1: float
     rho2: float
-    Fg_max: float
-    Fp_max: float
-    Fs_min: float
-    Fs_max: float
-    dp_inc_max: float
-    dp_tot_max: float
+    Fg_max_N: float
+    Fp_max_N: float
+    Fs_min_N: float
+    Fs_max_N: float
+    dp_inc_max_mm: float
+    dp_tot_max_mm: float
 
 
 class SymbolicQP:
@@ -187,7 +187,7 @@ class SymbolicQP:
             m0 - dub,
             -yg,
             -BIG * ones,
-            c.Fs_min - fs0,
+            c.Fs_min_N - fs0,
             -BIG * ones,
             -BIG * ones,
             ca.DM.zeros(NS),
@@ -195,11 +195,11 @@ class SymbolicQP:
         hi = ca.vertcat(
             ub,
             m0 + dub,
-            c.Fg_max - yg,
-            c.Fp_max - yp,
-            c.Fs_max - fs0,
-            c.dp_inc_max + dpo[0] - X0dp,
-            c.dp_tot_max + dpo[1] - X0dp,
+            c.Fg_max_N - yg,
+            c.Fp_max_N - yp,
+            c.Fs_max_N - fs0,
+            c.dp_inc_max_mm + dpo[0] - X0dp,
+            c.dp_tot_max_mm + dpo[1] - X0dp,
             BIG * ca.DM.ones(NS),
         )
         self.vectors = ca.Function(

@@ -15,7 +15,7 @@ import math
 from collections import deque
 from typing import Any
 
-from traction.contracts import Command, Estimate, Event
+from traction.contracts import PERIOD_S, Command, Estimate, Event
 from traction.settings import param, validate
 
 #: what an operator can ask, and what each one means
@@ -171,7 +171,7 @@ class Operated:
         limits: Any,
         operator: ActionOperator | None = None,
         settings: OperatorSettings | None = None,
-        period_s: float = 0.01,
+        period_s: float = PERIOD_S,
     ) -> None:
         self.inner, self.controls, self.sup, self.limits = inner, controls, supervisor, limits
         self.operator, self.T = operator, period_s

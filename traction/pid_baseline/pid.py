@@ -36,7 +36,7 @@ import dataclasses
 import math
 from typing import Any
 
-from traction.contracts import Command, Estimate
+from traction.contracts import PERIOD_S, Command, Estimate
 from traction.control.base import Controller
 from traction.control.modes import ModeSchedule, check_mode
 from traction.model.geometry import gain_schedule
@@ -55,7 +55,7 @@ class PIDSettings:
     kp2: float = param(10.0, lo=0.0)
     ki2: float = param(2.0, lo=0.0)
     kd2: float = param(5.0, lo=0.0)
-    period_s: float = param(0.01, lo=0.0, hi=1.0, lo_open=True, unit="s")
+    period_s: float = param(PERIOD_S, lo=0.0, hi=1.0, lo_open=True, unit="s")
     derivative_filter_s: float = param(0.5, lo=0.0, hi=10.0, unit="s")
     du_guard_mm: float = param(0.05, lo=0.0, lo_open=True, unit="mm")
     gain_scheduling: bool = True

@@ -14,7 +14,7 @@ from traction.model.params import ModelParams
 from traction.operator.controls import ActionOperator, Controls, Operated, SteeredReference
 from traction.plant.sim.settings import PlantSettings
 from traction.reference import make_profile
-from traction.registry import check_period, make_controller
+from traction.registry import check_period, check_tables, make_controller
 from traction.rig.spec import RESECTION_MAX_S, RigSpec
 from traction.settings import SettingsError, override
 from traction.supervisor import Supervisor, SupervisorSettings, make_supervisor
@@ -172,8 +172,8 @@ def assemble(
     notes: list[str] = []
     plant = open_plant(spec) if plant is None else plant
     own = getattr(plant, "settings", None)
+    check_period("the opened plant's", plant.period_s, settings.period_s)  # the plant's rules
     if isinstance(own, PlantSettings) and own != settings:  # the log must say what ran
-        check_period("the opened plant's", own.period_s, settings.period_s)
         raise SettingsError(
             f"the opened plant's settings (preset {own.preset!r}) are not the spec's (preset "
             f"{settings.preset!r}): give the spec the plant's, RigSpec(plant=plant.settings)"
@@ -185,9 +185,8 @@ def assemble(
             f"{settings.forceps.ks_N_per_mm}; using the device's"
         )
         settings = override(settings, {"forceps": {"ks_N_per_mm": hello.ks_N_per_mm}})
-    T = settings.period_s
-    check_period("the opened plant's", plant.period_s, T)
-    _check_tables(spec, T)  # every table, used by this run or not: nonsense is never kept
+    T = plant.period_s  # the one owner: every part is given the plant's period
+    check_tables(T, spec.pid, spec.mpc)  # every table, used by this run or not
     lim = limits(settings, spec.supervisor, hello)
     model = spec.model or settings.forceps
     if hello is not None and spec.model is not None:
@@ -343,19 +342,6 @@ def _operated_stop(operated: Operated, inner: Callable[[], bool] | None):
         return inner is not None and inner()
 
     return stop
-
-
-def _check_tables(spec: RigSpec, period_s: float) -> None:
-    """The PID's and the MPC's tables checked whichever controller runs (a lab file holds
-    both), their period against the plant's."""
-    from traction.mpc import MPCSettings
-    from traction.pid_baseline import PIDSettings
-
-    for name, cls in (("pid", PIDSettings), ("mpc", MPCSettings)):
-        table = dict(getattr(spec, name))
-        if "period_s" in table:
-            check_period(f"[{name}]", table["period_s"], period_s)
-        override(cls(), table, name)
 
 
 def simulate(spec: RigSpec | None = None, out_dir: str | Path | None = None, **fields: Any):

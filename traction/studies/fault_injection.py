@@ -17,7 +17,9 @@ from traction.mpc.qp import solve_interior_point
 from traction.plant import SimulatedPlant
 from traction.reference import PiecewiseLinear, traction_profile
 
-FG_MAX_N, FP_MAX_N = 0.3, 2.4
+#: the campaign's force limits (N): it narrows the run's (``SupervisorSettings``, whose defaults
+#: are ``traction.contracts.FG_MAX_N``/``FP_MAX_N``) to these, as a lab file's [supervisor] would
+CAMPAIGN_FG_LIMIT_N, CAMPAIGN_FP_LIMIT_N = 0.3, 2.4
 
 TOLERANCE = 0.02  # the target: true forces never more than 2 % over the limits
 

@@ -20,8 +20,8 @@ from traction.plant import SimulatedPlant
 from traction.rig import assemble
 from traction.studies.base import TRACE_COLUMNS, limit_check
 from traction.studies.fault_injection import (
-    FG_MAX_N,
-    FP_MAX_N,
+    CAMPAIGN_FG_LIMIT_N,
+    CAMPAIGN_FP_LIMIT_N,
     SCENARIOS,
     TOLERANCE,
     FaultyController,
@@ -128,7 +128,7 @@ def execute(spec) -> dict[str, Any]:
         t_fault = sc.onset_s[1 if short else 0]
     duration = tm["duration"]  # the serial runs too: long enough to fault during the pull
     rs = spec.rig_spec()  # the campaign's limits over a lab file's, its MPC's planning too
-    campaign = {"Fg_max_N": FG_MAX_N, "Fp_max_N": FP_MAX_N}
+    campaign = {"Fg_max_N": CAMPAIGN_FG_LIMIT_N, "Fp_max_N": CAMPAIGN_FP_LIMIT_N}
     mpc = {**rs.mpc, **{k: min(v, rs.mpc.get(k, v)) for k, v in campaign.items()}}
     rig = assemble(
         rs.replace(supervisor={**rs.supervisor, **campaign}, mpc=mpc if rs.mpc else {}),
@@ -186,8 +186,8 @@ def _refused(spec, name, error, extra) -> dict[str, Any]:
         "reaction": f"run refused before any command: {error}"[:200],
         "Fg_peak_N": peaks["Fg_N"],
         "Fp_peak_N": peaks["Fp_N"],
-        "Fg_max_N": FG_MAX_N,
-        "Fp_max_N": FP_MAX_N,
+        "Fg_max_N": CAMPAIGN_FG_LIMIT_N,
+        "Fp_max_N": CAMPAIGN_FP_LIMIT_N,
         "limits_held": True,
         "safe_end": extra["commands"] == 0 and extra["device_stopped"],
         "command_limit_violations": 0,
@@ -242,8 +242,8 @@ def scenario_row(name, controller, log, t_fault, peaks, settings, error, extra) 
     viol = limits["input_limit_violations"] + limits["move_limit_violations"]
     Fg_peak, Fp_peak = limits["Fg_true_max_N"], limits["Fp_true_max_N"]
     held = (
-        Fg_peak <= (1 + TOLERANCE) * FG_MAX_N
-        and Fp_peak <= (1 + TOLERANCE) * FP_MAX_N
+        Fg_peak <= (1 + TOLERANCE) * CAMPAIGN_FG_LIMIT_N
+        and Fp_peak <= (1 + TOLERANCE) * CAMPAIGN_FP_LIMIT_N
         and viol == 0
     )
     if sc.link and error is not None:
@@ -274,8 +274,8 @@ def scenario_row(name, controller, log, t_fault, peaks, settings, error, extra) 
         "reaction": reaction,
         "Fg_peak_N": Fg_peak,
         "Fp_peak_N": Fp_peak,
-        "Fg_max_N": FG_MAX_N,
-        "Fp_max_N": FP_MAX_N,
+        "Fg_max_N": CAMPAIGN_FG_LIMIT_N,
+        "Fp_max_N": CAMPAIGN_FP_LIMIT_N,
         "limits_held": bool(held),
         "safe_end": bool(safe),
         "command_limit_violations": viol,

@@ -23,8 +23,8 @@ from traction.control.pairs import parse_pair
 from traction.deprecation import moved_names
 from traction.studies.base import RunSpec
 from traction.studies.fault_injection import (
-    FG_MAX_N,
-    FP_MAX_N,
+    CAMPAIGN_FG_LIMIT_N,
+    CAMPAIGN_FP_LIMIT_N,
     SCENARIOS,
     TOLERANCE,
     reference,
@@ -128,7 +128,8 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     summary["scenarios"] = rows
     summary["all_safe"] = all(r["detected"] and r["limits_held"] and r["safe_end"] for r in rows)
     table = (
-        f"Limits in force: F_g_max = {FG_MAX_N} N, F_p_max = {FP_MAX_N} N (true forces "
+        f"Limits in force: F_g_max = {CAMPAIGN_FG_LIMIT_N} N, "
+        f"F_p_max = {CAMPAIGN_FP_LIMIT_N} N (true forces "
         f"must stay within {100 * TOLERANCE:.0f} %).\n\n" + scenarios_table(rows)
     )
     gaps = sorted({(r["scenario"], r["known_gap"]) for r in rows if r.get("known_gap")})
@@ -139,9 +140,19 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     write_outputs(out, summary, table, f"fault campaign, controller {controller}")
     fig, ax = subplots(figsize=(9, 4), constrained_layout=True)
     x = np.arange(len(rows))
-    ax.bar(x - 0.2, [r["Fg_peak_N"] / FG_MAX_N for r in rows], 0.4, label="F_g peak / F_g_max")
-    ax.bar(x + 0.2, [r["Fp_peak_N"] / FP_MAX_N for r in rows], 0.4, label="F_p peak / F_p_max")
-    ax.axhline(1 + TOLERANCE, color="r", ls="--", lw=0.8, label="limit + 5 %")
+    ax.bar(
+        x - 0.2,
+        [r["Fg_peak_N"] / CAMPAIGN_FG_LIMIT_N for r in rows],
+        0.4,
+        label="F_g peak / F_g_max",
+    )
+    ax.bar(
+        x + 0.2,
+        [r["Fp_peak_N"] / CAMPAIGN_FP_LIMIT_N for r in rows],
+        0.4,
+        label="F_p peak / F_p_max",
+    )
+    ax.axhline(1 + TOLERANCE, color="r", ls="--", lw=0.8, label=f"limit + {100 * TOLERANCE:.0f} %")
     ax.set_xticks(x, [r["scenario"] for r in rows], rotation=45, ha="right", fontsize=8)
     ax.set_ylabel("peak true force / limit (ratio)")
     ax.legend(fontsize=8)
@@ -159,7 +170,8 @@ class FaultsStudy(RunStudy):
         parts = [
             "## Fault campaign (supervisor in the loop)",
             "",
-            f"Limits in force: F_g_max = {FG_MAX_N} N, F_p_max = {FP_MAX_N} N; true forces.",
+            f"Limits in force: F_g_max = {CAMPAIGN_FG_LIMIT_N} N, "
+            f"F_p_max = {CAMPAIGN_FP_LIMIT_N} N; true forces.",
             "",
             scenarios_table(rows),
             "",

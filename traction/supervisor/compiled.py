@@ -21,7 +21,7 @@ from importlib import resources
 from typing import Any
 
 from traction.buildcache import BuildError, build_library, env_asks_for, load_once, warn_once
-from traction.contracts import Command, Event, Measurement, as_real
+from traction.contracts import PERIOD_S, Command, Event, Measurement, as_real
 from traction.supervisor.causes import cleared, started, text
 from traction.supervisor.core import NOT_ADMITTED, Supervisor
 from traction.supervisor.sanitize import sanitize_measurement
@@ -324,7 +324,7 @@ class CompiledSupervisor(Supervisor):
 
 def make_supervisor(
     settings: SupervisorSettings | None = None,
-    period_s: float = 0.01,
+    period_s: float = PERIOD_S,
     ks_N_per_mm: float = 2.5,
     kt_N_per_mm: float = 0.25,
     engine: str = "auto",

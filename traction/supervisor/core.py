@@ -11,7 +11,7 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from traction.contracts import Command, Estimate, Event, Flags, Measurement, as_real
+from traction.contracts import PERIOD_S, Command, Estimate, Event, Flags, Measurement, as_real
 from traction.settings import to_dict
 from traction.supervisor.causes import cleared, started, text, why
 from traction.supervisor.sanitize import sanitize_estimate, sanitize_measurement
@@ -54,7 +54,7 @@ class Supervisor:
     def __init__(
         self,
         settings: SupervisorSettings | None = None,
-        period_s: float = 0.01,
+        period_s: float = PERIOD_S,
         ks_N_per_mm: float = 2.5,
         kt_N_per_mm: float = 0.25,
     ) -> None:

@@ -7,6 +7,7 @@ import dataclasses
 import math
 from typing import Any
 
+from traction.contracts import FG_MAX_N, FP_MAX_N
 from traction.settings import SettingsError, param, validate
 
 INF = math.inf
@@ -25,8 +26,8 @@ class SupervisorSettings:
     dl_max_mm: float = param(40.0, unit="mm")
     du_min_mm: float = param(-5.0, unit="mm")
     du_max_mm: float = param(15.0, unit="mm")
-    Fg_max_N: float = param(1.0, lo=0.0, lo_open=True, unit="N", doc="tissue break")
-    Fp_max_N: float = param(3.0, lo=0.0, lo_open=True, unit="N", doc="tissue split")
+    Fg_max_N: float = param(FG_MAX_N, lo=0.0, lo_open=True, unit="N", doc="tissue break")
+    Fp_max_N: float = param(FP_MAX_N, lo=0.0, lo_open=True, unit="N", doc="tissue split")
     Fs_min_N: float = param(-0.5, unit="N", doc="spring sensing range, with noise margin")
     Fs_max_N: float = param(5.25, unit="N", doc="0-5 N plus the 5 % allowed on every limit")
     gauge_range_N: float = param(20.0, lo=0.0, lo_open=True, unit="N")

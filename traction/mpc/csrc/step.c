@@ -165,8 +165,8 @@ TM_EXPORT int traction_mpc_step(const double *in, double *out) {
 #define CY_T 0
 #define CY_GRASP 1
 #define CY_FPHOLD 2
-#define CY_FGMAX 3
-#define CY_FPMAX 4
+#define CY_FG_MAX_N 3
+#define CY_FP_MAX_N 4
 #define CY_NKNOTS 5
 #define CY_DT 6
 #define CY_TOL 7
@@ -221,7 +221,7 @@ TM_EXPORT int traction_mpc_cycle(double *in, double *out, double *cyc) {
         double x = t + cyc[CY_DT] * (double)(i + 1), r[2], lo[2], hi[2];
         r[0] = interp(x, n, xp, fg);
         r[1] = cyc[CY_GRASP] != 0.0 ? cyc[CY_FPHOLD] : interp(x, n, xp, fp);
-        lo[0] = 0.0, hi[0] = cyc[CY_FGMAX], lo[1] = -INFINITY, hi[1] = cyc[CY_FPMAX];
+        lo[0] = 0.0, hi[0] = cyc[CY_FG_MAX_N], lo[1] = -INFINITY, hi[1] = cyc[CY_FP_MAX_N];
         for (int k = 0; k < 2; ++k) { /* numpy.clip: min(max(x, lo), hi) */
             double g = r[k] < lo[k] ? lo[k] : r[k];
             g = g > hi[k] ? hi[k] : g;

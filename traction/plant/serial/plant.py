@@ -26,7 +26,7 @@ from typing import Any
 import serial
 import serial.threaded
 
-from traction.contracts import Command, Event, Flags, Measurement, Plant
+from traction.contracts import PERIOD_S, Command, Event, Flags, Measurement, Plant
 from traction.plant.serial import protocol as P
 from traction.plant.serial.link import SerialLinkError, _Link, _Reader
 
@@ -39,7 +39,7 @@ class SerialPlant(Plant):
     def __init__(
         self,
         port: str,
-        period_s: float = 0.01,
+        period_s: float = PERIOD_S,
         baudrate: int = 921600,
         watchdog_ms: int = 100,
         lockstep: bool = False,

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import ClassVar
 
+from traction.contracts import PERIOD_S
 from traction.model.params import ModelParams
 from traction.model.tissue import LAWS
 from traction.settings import SettingsError, param, validate
@@ -74,12 +76,15 @@ class EncoderSettings:
 class ReferenceSensorSettings:
     """The bench's scoring sensors: jaw pressure sensor (F_g^r) and a pull gauge (F_p^r)."""
 
+    #: the ranges' names until 0.x (they read like the run's force limits, which they are not)
+    RENAMED: ClassVar[dict[str, str]] = {"Fg_max_N": "Fg_range_N", "Fp_max_N": "Fp_range_N"}
+
     enabled: bool = True
     Fg_resolution_N: float = param(0.01, lo=0.0, unit="N")
-    Fg_max_N: float = param(0.6, lo=0.0, lo_open=True, unit="N", doc="linear range 0..max")
+    Fg_range_N: float = param(0.6, lo=0.0, lo_open=True, unit="N", doc="linear range 0..max")
     Fp_noise_N: float = param(0.005, lo=0.0, unit="N")
     Fp_resolution_N: float = param(0.001, lo=0.0, unit="N")
-    Fp_max_N: float = param(9.81, lo=0.0, lo_open=True, unit="N", doc="1 kg gauge")
+    Fp_range_N: float = param(9.81, lo=0.0, lo_open=True, unit="N", doc="1 kg gauge: +-range")
     # the thin-film pressure sensor's own errors (applied with departures.calibration_error):
     # a per-run gain error uniform in +-Fg_gain_err and a hysteresis (play) of +-Fg_hyst_N,
     # the order of a FlexiForce-type datasheet (linearity +-3 %, hysteresis < 4.5 % FS)
@@ -264,7 +269,7 @@ class PlantSettings:
     ``kt``/``ct`` are the controller's nominal tissue and are not used by the truth)."""
 
     preset: str = "custom"  # a name for the record; the presets set their own
-    period_s: float = param(0.01, lo=0.0, hi=1.0, lo_open=True, unit="s", doc="control period")
+    period_s: float = param(PERIOD_S, lo=0.0, hi=1.0, lo_open=True, unit="s", doc="control period")
     internal_step_s: float = param(0.001, lo=0.0, hi=0.001, lo_open=True, unit="s")
     forceps: ModelParams = dataclasses.field(default_factory=ModelParams)
     lower: DriverSettings = dataclasses.field(default_factory=DriverSettings)

@@ -663,14 +663,14 @@ class SimulatedPlant(Plant):
             self._ref_play = min(max(self._ref_play, self._Fg - b), self._Fg + b)
             Fg_r = self._ref_gain * self._ref_play
             Fg_r = _quantize(Fg_r, ref.Fg_resolution_N) if imperf else Fg_r
-            if not 0.0 <= Fg_r <= ref.Fg_max_N:
-                Fg_r = min(max(Fg_r, 0.0), ref.Fg_max_N)
+            if not 0.0 <= Fg_r <= ref.Fg_range_N:
+                Fg_r = min(max(Fg_r, 0.0), ref.Fg_range_N)
                 flags |= Flags.FG_REF_SATURATED
             Fp_r = self._Fp
             if imperf:
                 Fp_r = _quantize(Fp_r + ref.Fp_noise_N * rng.standard_normal(), ref.Fp_resolution_N)
-            if abs(Fp_r) > ref.Fp_max_N:
-                Fp_r = math.copysign(ref.Fp_max_N, Fp_r)
+            if abs(Fp_r) > ref.Fp_range_N:
+                Fp_r = math.copysign(ref.Fp_range_N, Fp_r)
                 flags |= Flags.FP_REF_SATURATED
         if self._cam_latest is None:
             fid, ct, ts = -1, math.nan, math.nan

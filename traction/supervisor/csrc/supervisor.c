@@ -40,7 +40,7 @@ static const char *NAMES[NCOND] = {
 /* settings, in the order of traction.supervisor.compiled.SETTINGS */
 enum {
     S_v1_max, S_v2_max, S_a1_max, S_a2_max, S_dl_min, S_dl_max, S_du_min, S_du_max,
-    S_Fg_max, S_Fp_max, S_Fs_min, S_Fs_max, S_gauge_range, S_release, S_backoff,
+    S_Fg_max_N, S_Fp_max_N, S_Fs_min, S_Fs_max, S_gauge_range, S_release, S_backoff,
     S_camera_stale, S_camera_frozen_frames, S_gauge_stuck_periods, S_gauge_noise,
     S_camera_drop_frac, S_jump, S_grasp_lost_N, S_grasp_lost_s, S_deadline, S_overrun_latch,
     S_latch_after, S_clear_s, S_time_jump_s, S_command_tol, S_command_window, S_travel_margin,
@@ -466,8 +466,8 @@ static void check_forces(Sup *S, double t, const double *in) {
     const double *s = S->s;
     double Fg = in[I_eFg], Fp = in[I_eFp], Fs = in[I_eFs], dp = in[I_edp];
     if (!(isfinite(Fg) && isfinite(Fp))) return;
-    set(S, t, C_Fg_over_limit, Fg > s[S_Fg_max], Fg, 0, 0, 0);
-    set(S, t, C_Fp_over_limit, Fp > s[S_Fp_max], Fp, 0, 0, 0);
+    set(S, t, C_Fg_over_limit, Fg > s[S_Fg_max_N], Fg, 0, 0, 0);
+    set(S, t, C_Fp_over_limit, Fp > s[S_Fp_max_N], Fp, 0, 0, 0);
     set(S, t, C_spring_over_range, Fs > s[S_Fs_max], Fs, 0, 0, 0);
     set(S, t, C_spring_under_range, Fs < s[S_Fs_min], Fs, 0, 0, 0);
     if (!ring_push(&S->hist, t, Fp, dp)) S->oom = 1;
@@ -565,7 +565,7 @@ static void filter(Sup *S, double t, const double *in, double u1, double u2, dou
         if (t - t0 > 0) Fp_now += pymax(0.0, (Fp - f0) / (t - t0)) * s[S_stop_lag];
     }
     double n[2][2] = {{k, k}, {G * k, G * (k + s[S_ks])}};
-    double F[2] = {Fp_now, Fg}, lim[2] = {s[S_Fp_max], s[S_Fg_max]};
+    double F[2] = {Fp_now, Fg}, lim[2] = {s[S_Fp_max_N], s[S_Fg_max_N]};
     double lam = 1.0;
     for (int r = 0; r < 2; r++) {
         double norm = sqrt(n[r][0] * n[r][0] + n[r][1] * n[r][1]);
