@@ -29,7 +29,7 @@ WALL = ("compute_s", "t_unix_ns", "crc32")
 
 def runs():
     """(name, RigSpec or a callable writing a run folder) of every recorded run."""
-    from traction.rig import RigSpec
+    from traction.run import RigSpec
 
     out = [
         ("pid", RigSpec(plant="bench", controller="pid", seed=1)),
@@ -46,7 +46,7 @@ SCENARIOS = ("tissue_slip", "controller_exception", "gauge_stuck", "camera_loss_
 
 
 def record(folder: Path) -> None:
-    from traction.rig import assemble
+    from traction.run import assemble
     from traction.studies import run_study
 
     folder.mkdir(parents=True, exist_ok=True)

@@ -35,8 +35,8 @@ from traction.console import Action, Controls
 from traction.console.browser import CHROMIUM_ARGS, INSTALL, chromium_path
 from traction.console.session import open_console
 from traction.plant import preset
-from traction.realtime import Pacer, RealtimeSettings
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
+from traction.run.realtime import Pacer, RealtimeSettings
 from traction.settings import override
 
 ARGS = list(CHROMIUM_ARGS)

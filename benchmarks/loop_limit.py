@@ -7,7 +7,7 @@ back:
    the monotonic clock and doing nothing else: its misses come from the OS and the
    hypervisor, not from work. It runs first and last; the table shows both, the ratios use
    their mean.
-2. **pid**: traction's real-time runner (``traction.realtime.Pacer``) with the paper's PID on
+2. **pid**: traction's real-time runner (``traction.run.realtime.Pacer``) with the paper's PID on
    the simulated plant at 1 kHz, the traction profile on the wall clock.
 3. **mpc**: the same with the generated MPC step (built here by ``traction.mpc.codegen``,
    horizon 20 on a 10 ms prediction grid); the step's own time is measured in C around each
@@ -44,9 +44,9 @@ import numpy as np
 from traction.mpc.codegen import generate
 from traction.mpc.layout import CY_STEP_S
 from traction.plant import preset
-from traction.realtime import Pacer, RealtimeSettings
 from traction.reference import traction_profile
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
+from traction.run.realtime import Pacer, RealtimeSettings
 from traction.settings import override
 
 BARE_C = r"""

@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from traction.plant import SimulatedPlant, preset
-from traction.realtime import Pacer, RealtimeSettings
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
+from traction.run.realtime import Pacer, RealtimeSettings
 from traction.settings import override
 
 PAGE = os.sysconf("SC_PAGE_SIZE")

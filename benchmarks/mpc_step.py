@@ -22,7 +22,7 @@ import numpy as np
 from traction.control.base import Wrapper
 from traction.plant import preset
 from traction.reference import traction_profile
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
 from traction.settings import override
 
 

@@ -12,12 +12,12 @@ import time
 
 import numpy as np
 
-from traction.loop import LoopError
 from traction.metrics import run_metrics
 from traction.plant import Command, Flags, SimulatedPlant, preset
 from traction.plant.emulator import Emulator, EmulatorFaults, PtyTransport
 from traction.plant.serial.plant import SerialPlant
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
+from traction.run.loop import LoopError
 
 
 def pid_run(plant, duration=None):

@@ -26,7 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
 
 CASES = (
     ("pid", "python", None),

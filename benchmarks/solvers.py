@@ -55,7 +55,7 @@ from traction.mpc.codegen import GeneratedStep, QPRecorder, generate
 from traction.mpc.qp import SparseQP
 from traction.plant import preset
 from traction.reference import traction_profile
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
 from traction.settings import override
 
 

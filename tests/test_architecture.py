@@ -28,17 +28,15 @@ LAYERS = {
     "plant": 3,  # the plants: simulated, serial, the emulator (traction.plant)
     "runlog": 3,  # the run log, its writer and export (traction.runlog)
     "control": 4,
-    "operator": 4,  # the operator's actions, carried out by the loop (traction.operator)
+    "operator": 4,  # the operator's actions and the resection's operators (traction.operator)
     "calibration": 4,  # the instrument's calibration on the rig (traction.calibration)
     "pid_baseline": 5,
     "mpc": 5,
     "supervisor": 5,
-    "realtime": 5,
     "registry": 6,
     "console": 6,  # the live feed and the page (traction.console)
-    "loop": 7,
     "resection": 7,
-    "rig": 8,
+    "run": 8,  # a run: its spec, assembly, closed loop and real-time pacing (traction.run)
     "lab": 9,
     "studies": 10,
     "cli": 11,
@@ -127,7 +125,7 @@ def test_the_checker_sees_a_cycle_and_an_upward_import():
     """The checks can fail: a made-up graph with a cycle and an upward edge is caught."""
     g = {"traction.a": {"traction.b"}, "traction.b": {"traction.a"}, "traction.c": set()}
     assert cycles(g) == [["traction.a", "traction.b"]]
-    assert LAYERS[part("traction.loop.x")] > LAYERS[part("traction.model")]
+    assert LAYERS[part("traction.run.loop")] > LAYERS[part("traction.model")]
 
 
 def test_no_import_cycle():
@@ -209,20 +207,26 @@ def test_every_c_source_is_package_data():
 
 
 def test_the_old_module_paths_work_for_a_release_with_a_warning():
-    """Issue 28 moved traction.io to traction.plant and traction.runlog: every old module path
-    is the new module itself, every old name the new object, each with a DeprecationWarning
-    naming the new place; no module inside traction imports the old paths."""
+    """Issue 28 moved traction.io to traction.plant and traction.runlog, the rig and the loop
+    to traction.run, the operators to traction.operator: every old module path is the new
+    module itself, every old name the new object, each with a DeprecationWarning naming the
+    new place; no module inside traction imports the old paths."""
     import importlib
     import warnings
 
-    import traction.io as old
+    from traction.deprecation import MOVED_MODULES
 
-    for name, new in old.MOVED.items():
-        sys.modules.pop(f"traction.io.{name}", None)  # as a first import does
+    for name, new in MOVED_MODULES.items():
+        sys.modules.pop(name, None)  # as a first import does
         with warnings.catch_warnings(record=True) as seen:
             warnings.simplefilter("always")
-            mod = importlib.import_module(f"traction.io.{name}")
-        assert mod is importlib.import_module(new), name
+            mod = importlib.import_module(name)
+        if any(o.startswith(name + ".") for o in MOVED_MODULES):  # an old package
+            assert set(mod.__all__) == set(importlib.import_module(new).__all__), name
+            for attr in mod.__all__:
+                assert getattr(mod, attr) is getattr(importlib.import_module(new), attr)
+        else:
+            assert mod is importlib.import_module(new), name
         assert any(
             issubclass(w.category, DeprecationWarning) and new in str(w.message) for w in seen
         )
@@ -233,16 +237,42 @@ def test_the_old_module_paths_work_for_a_release_with_a_warning():
         from traction.io import SimulatedPlant
     assert SimulatedPlant is plant.SimulatedPlant
     assert "traction.plant.SimulatedPlant" in str(seen[0].message)
+    old_paths = {"traction.io", *MOVED_MODULES}
     inside = [
         path
         for path in ROOT.rglob("*.py")
         if path.parts[-2:] != ("io", "__init__.py")
-        and any(
-            d == "traction.io" or d.startswith("traction.io.")
-            for d in imports(path, module_name(path))
-        )
+        and any(d in old_paths for d in imports(path, module_name(path)))
     ]
     assert inside == []
+
+
+def _only_re_exports(tree: ast.Module) -> bool:
+    """A module whose statements are only a docstring, imports, ``__all__`` and a module
+    ``__getattr__`` taken from elsewhere: a shim."""
+    for node in tree.body:
+        if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
+            continue
+        if isinstance(node, ast.Import | ast.ImportFrom):
+            continue
+        if isinstance(node, ast.Assign | ast.AnnAssign):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            if all(getattr(t, "id", "") in ("__all__", "__getattr__") for t in targets):
+                continue
+        return False
+    return True
+
+
+def test_no_module_only_re_exports():
+    """Issue 28's target: no module that only re-exports (a package's __init__ aside)."""
+    assert _only_re_exports(ast.parse('"""doc"""\nfrom a import b\n__all__ = ["b"]\n'))
+    assert not _only_re_exports(ast.parse("from a import b\nX = 1\n"))
+    shims = [
+        str(path.relative_to(ROOT))
+        for path in sorted(ROOT.rglob("*.py"))
+        if path.name != "__init__.py" and _only_re_exports(ast.parse(path.read_text()))
+    ]
+    assert shims == []
 
 
 def test_the_studies_old_re_exports_work_with_a_warning_and_nothing_inside_uses_them():
@@ -277,22 +307,24 @@ def test_an_old_path_leaves_the_new_module_its_own_identity(tmp_path):
     import warnings
     from importlib import resources
 
-    import traction.io as old
+    from traction.deprecation import MOVED_MODULES
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        for name in old.MOVED:
-            sys.modules.pop(f"traction.io.{name}", None)
-            importlib.import_module(f"traction.io.{name}")
+        for name in MOVED_MODULES:
+            sys.modules.pop(name, None)
+            importlib.import_module(name)
         star: dict = {}
         exec("from traction.io import *", star)  # the names it gave before
     assert {"SimulatedPlant", "preset", "Command"} <= set(star)
-    for new in old.MOVED.values():
+    for new in MOVED_MODULES.values():
         m = importlib.import_module(new)
         assert m.__spec__.name == new and m.__name__ == new, new
     assert (resources.files("traction.runlog") / "csrc" / "rowfmt.c").is_file()
     assert (resources.files("traction.plant.sim") / "csrc" / "plant_step.c").is_file()
     import traction
+    import traction.run
 
+    assert callable(traction.run.assemble)  # not the module the old path traction.rig.assemble is
     log = traction.simulate(controller="pid", duration_s=0.2, out_dir=tmp_path / "run")
     assert len(log) == 20 and (tmp_path / "run" / "run.csv").exists()

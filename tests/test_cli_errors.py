@@ -276,7 +276,7 @@ def test_a_pid_simulation_without_its_figure_imports_no_mpc_study_or_plotting(tm
         check=True,
     )
     loaded = {line.rsplit("|", 1)[-1].strip() for line in out.stderr.splitlines() if "|" in line}
-    assert "traction.loop" in loaded and "casadi" in loaded  # the run's own (and the model's)
+    assert "traction.run.loop" in loaded and "casadi" in loaded  # the run's own (and the model's)
     unused = {"matplotlib", "traction.studies", "traction.plotting", "traction.mpc.controller"}
     unused |= {"osqp", "traction.mpc.codegen"}
     assert not unused & loaded, unused & loaded
@@ -369,7 +369,7 @@ def test_every_install_hint_names_an_extra_that_exists_and_one_form():
 def test_a_log_to_pandas_and_without_pandas_the_extra_to_install(tmp_path, monkeypatch):
     import sys
 
-    from traction.rig import RigSpec, simulate
+    from traction.run import RigSpec, simulate
 
     log = simulate(RigSpec(plant="bench", controller="pid", duration_s=0.2))
     df = log.to_pandas()

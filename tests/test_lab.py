@@ -180,7 +180,7 @@ def test_codegen_builds_for_the_lab_files_limits(tmp_path, capsys):
 def test_a_lab_file_reaches_every_run_of_a_study_under_the_studys_own(tmp_path, capsys):
     """study|compare --config: the file's settings in every run, the study's own winning (its
     theta, its campaign limits); [run], [reference] and a [plant] preset do not apply."""
-    from traction.rig import assemble
+    from traction.run import assemble
     from traction.studies import get_study
     from traction.studies.base import with_lab
     from traction.studies.resection import specs as resection_specs
@@ -205,7 +205,7 @@ def test_a_lab_file_reaches_every_run_of_a_study_under_the_studys_own(tmp_path, 
     res = with_lab(resection_specs(1, ("chicken",), ("mpc",)), tables)[0]
     assert res.lab["resection"] == {"rho": 0.7}
     from traction.lab import apply
-    from traction.rig import RigSpec
+    from traction.run import RigSpec
 
     machine = assemble(apply(RigSpec(plant="chicken", resection="mpc"), res.lab)).controller
     assert machine.settings.rho == 0.7 and machine.settings.Fp0_N == 0.25  # chicken's own

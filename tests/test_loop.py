@@ -11,11 +11,11 @@ from traction.cli import main
 from traction.control import DecoupledP, Feedforward
 from traction.control.base import Controller
 from traction.estimation import PaperEstimator
-from traction.loop import LoopError, run_closed_loop
 from traction.model import grasp_ratio
 from traction.plant import SimulatedPlant, preset
 from traction.reference import PiecewiseLinear, make_profile, step, traction_profile
 from traction.registry import make_controller
+from traction.run.loop import LoopError, run_closed_loop
 from traction.runlog import COLUMNS, RunLog
 from traction.supervisor import Supervisor, SupervisorSettings
 

@@ -12,9 +12,9 @@ from traction.cli import main
 from traction.control.base import Wrapper
 from traction.mpc import MPCSettings
 from traction.plant import preset
-from traction.realtime import PHASES, Pacer, RealtimeSettings
 from traction.reference import step, traction_profile
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
+from traction.run.realtime import PHASES, Pacer, RealtimeSettings
 from traction.settings import SettingsError, override
 
 

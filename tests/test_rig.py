@@ -12,7 +12,7 @@ from traction.control.modes import ModeSchedule
 from traction.plant.sim.settings import preset
 from traction.plant.sim.simulated import SimulatedPlant
 from traction.reference import Scaled, Sinusoid, step, traction_profile
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
 from traction.settings import SettingsError, override
 
 

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from traction.estimation import PaperEstimator
-from traction.loop import LoopError, run_closed_loop
 from traction.plant import SimulatedPlant, preset
 from traction.reference import traction_profile
 from traction.registry import make_controller
+from traction.run.loop import LoopError, run_closed_loop
 from traction.runlog import COLUMNS, RunLog
 
 CHILD = textwrap.dedent(
@@ -23,7 +23,7 @@ CHILD = textwrap.dedent(
     from traction.control.simple import Hold
     from traction.estimation import PaperEstimator
     from traction.plant import SimulatedPlant, preset
-    from traction.loop import run_closed_loop
+    from traction.run.loop import run_closed_loop
     from traction.reference import traction_profile
 
     out, ticks = sys.argv[1], open(sys.argv[2], "w", buffering=1)

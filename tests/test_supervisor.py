@@ -311,10 +311,10 @@ def test_nominal_runs_trigger_no_reaction_even_at_the_edge_of_the_spring_range(c
     way of a fault-free run (only logged conditions, e.g. move limiting)."""
     from traction.control import default_estimator
     from traction.estimation import make_estimator
-    from traction.loop import run_closed_loop
     from traction.plant import SimulatedPlant, preset
     from traction.reference import traction_profile
     from traction.registry import make_controller
+    from traction.run.loop import run_closed_loop
     from traction.settings import override
 
     s = override(preset("bench"), {"forceps": {"theta_deg": 10.0}})

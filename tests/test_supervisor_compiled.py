@@ -18,9 +18,9 @@ from hypothesis import strategies as st
 
 from tests.test_supervisor import est, meas
 from traction.contracts import Command, Estimate, Measurement
-from traction.loop import run_closed_loop
 from traction.plant import SimulatedPlant, preset
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
+from traction.run.loop import run_closed_loop
 from traction.settings import override
 from traction.supervisor import NOT_ADMITTED, Supervisor, SupervisorSettings
 from traction.supervisor import compiled as sc

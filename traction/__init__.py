@@ -21,16 +21,19 @@ from __future__ import annotations
 from importlib import import_module
 from typing import Any
 
+from traction import deprecation as _deprecation
 from traction._version import __version__
+
+_deprecation.install()  # the old module paths of issue 28's moves, for one release
 
 #: public name -> the module that defines it
 _API = {
     # the composition root and the lab settings file
-    "RigSpec": "traction.rig",
-    "Rig": "traction.rig",
-    "assemble": "traction.rig",
-    "simulate": "traction.rig",
-    "limits": "traction.rig",
+    "RigSpec": "traction.run",
+    "Rig": "traction.run",
+    "assemble": "traction.run",
+    "simulate": "traction.run",
+    "limits": "traction.run",
     "load_lab": "traction.lab",
     "lab_tables": "traction.lab",
     "lab_spec": "traction.lab",
@@ -62,7 +65,7 @@ _API = {
     # plants, the loop, the log
     "SimulatedPlant": "traction.plant.sim.simulated",
     "SerialPlant": "traction.plant.serial.plant",
-    "run_closed_loop": "traction.loop",
+    "run_closed_loop": "traction.run.loop",
     "RunLog": "traction.runlog",
     # references
     "PiecewiseLinear": "traction.reference",

@@ -1,4 +1,4 @@
-"""One lab settings file: every setting of a run, validated, -> a :class:`~traction.rig.RigSpec`.
+"""One lab settings file: every setting of a run, validated, -> a :class:`~traction.run.RigSpec`.
 
 ``traction run|simulate --config lab.toml`` reads these tables (each optional)::
 
@@ -31,7 +31,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from traction.rig.spec import MAX_DURATION_S
+from traction.run.spec import MAX_DURATION_S
 from traction.settings import SettingsError, load_toml, override
 
 SECTIONS = (
@@ -198,7 +198,7 @@ def _check_tables(data: Mapping[str, Any], base_dir: Path | None) -> None:
         raise SettingsError(f"[realtime] enabled = {enabled!r}: expected true or false")
     if "rate_hz" in rt:
         raise SettingsError("[realtime] rate_hz: the rate is the plant's ([plant] period_s)")
-    from traction.realtime import RealtimeSettings
+    from traction.run.realtime import RealtimeSettings
 
     override(RealtimeSettings(), rt, "realtime")
     _check_keys("serial", data.get("serial", {}), SERIAL_KEYS)
@@ -307,7 +307,7 @@ def spec(data: Mapping[str, Any], checked: bool = False):
     SettingsError
         A table the file did not pass through :func:`load` and that is wrong.
     """
-    from traction.rig import RigSpec
+    from traction.run import RigSpec
 
     if not checked:
         check(data)

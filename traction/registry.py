@@ -2,7 +2,7 @@
 
 The MPCs plan inside the limits the run's supervisor enforces (:class:`~traction.supervisor.
 SupervisorSettings`, derived from the plant's settings or a device's HELLO: see
-:func:`traction.rig.limits`): their input and move bounds and their force limits are those
+:func:`traction.run.limits`): their input and move bounds and their force limits are those
 limits, a configured MPC value may only be tighter, and a controller's period is the plant's.
 A configured value that disagrees is a :class:`~traction.settings.SettingsError` naming both.
 """

@@ -89,7 +89,7 @@ def test_stated_bound_holds_the_true_force(calibrated):
     """pid+transmission on the calibrated instrument (the traction profile's first 12 s): the
     stated bounds contain the true F_g and F_p in at least 95 % of the samples in contact, and
     its F_p estimate is closer to the truth than the paper's estimator's on the same run."""
-    from traction.rig import RigSpec, assemble
+    from traction.run import RigSpec, assemble
 
     settings, _, cal, _, _ = calibrated
     spec = RigSpec(

@@ -85,7 +85,7 @@ def test_a_resection_operated_from_the_page_completes(browser, tmp_path):
     button), and the resection completes; each action is in the run log with its source.
     The screenshot, and the page's update rate and latency (row -> drawn), are written to
     the test's folder. (`traction run --console` itself: tests/console/test_console_cli.py.)"""
-    from traction.rig import RigSpec
+    from traction.run import RigSpec
 
     rig, pacer, console, feed = _in_process(
         RigSpec(plant="chicken", resection="mpc", seed=1), speed=3.0
@@ -159,8 +159,8 @@ def test_a_resection_operated_from_the_page_completes(browser, tmp_path):
 def _in_process(spec, speed: float = 1.0):
     from traction.console import Controls
     from traction.console.session import open_console
-    from traction.realtime import Pacer, RealtimeSettings
-    from traction.rig import assemble
+    from traction.run import assemble
+    from traction.run.realtime import Pacer, RealtimeSettings
 
     controls = Controls()
     rig = assemble(spec, controls=controls)
@@ -203,7 +203,7 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser, tmp_
     import subprocess
     import sys
 
-    from traction.rig import RigSpec, assemble
+    from traction.run import RigSpec, assemble
     from traction.runlog.export import read_run
 
     knots = tmp_path / "hold.csv"  # F_g* 0.4 N, F_p* 0, until the page sets F_p*

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from traction.console import Action, Controls, Feed, Operated
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
 from traction.runlog import COLUMNS, RunLog
 
 
@@ -269,7 +269,7 @@ def test_the_loop_hands_the_feed_complete_rows_and_logs_the_wall_clock(tmp_path)
 
     from traction.console import LIVE_COLUMNS
     from traction.console.feed import unframe
-    from traction.rig import simulate
+    from traction.run import simulate
 
     r, w = os.pipe()
     feed = Feed(0.01, rate_hz=10.0, fd=w)
@@ -296,7 +296,7 @@ def test_the_loop_hands_the_feed_complete_rows_and_logs_the_wall_clock(tmp_path)
 
 
 def test_a_run_without_a_duration_needs_a_stop():
-    from traction.loop import run_closed_loop
+    from traction.run.loop import run_closed_loop
 
     rig = assemble(RigSpec(plant="bench", controller="pid"))
     with pytest.raises(ValueError, match="needs a stop condition"):

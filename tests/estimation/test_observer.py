@@ -8,9 +8,9 @@ import pytest
 
 from traction.control import ModeSchedule
 from traction.estimation import ObserverEstimator, PaperEstimator
-from traction.loop import run_closed_loop
 from traction.plant import SimulatedPlant, preset
 from traction.registry import make_controller
+from traction.run.loop import run_closed_loop
 from traction.runlog import measurements
 from traction.settings import override
 from traction.studies import run_study

@@ -30,7 +30,7 @@ def _replay(log):
 def test_on_the_drawings_instrument_it_is_the_observer():
     """bench_ideal (no sheath, play or calibration error) with the nominal calibration: the
     two estimators' F_p and F_g agree to a few mN, and the stated bound holds the truth."""
-    from traction.rig import RigSpec, assemble
+    from traction.run import RigSpec, assemble
 
     rig = assemble(RigSpec(plant="bench_ideal", controller="pid+observer", seed=2, duration_s=10.0))
     log = rig.run()

@@ -139,7 +139,7 @@ def test_which_rows_take_the_python_path():
 
 def _recorded_rows() -> list[list]:
     """A closed loop's rows as the loop gave them (in memory), every column of a run."""
-    from traction.rig import simulate
+    from traction.run import simulate
 
     log = simulate(controller="pid", duration_s=2.0)
     cols = [log[c] for c in COLUMNS]
@@ -215,9 +215,9 @@ def test_a_real_time_run_formats_its_streamed_rows_between_cycles(tmp_path):
     (rows are formatted there), detaches it at the end, and the log reads back whole."""
 
     from traction.plant import preset
-    from traction.realtime import Pacer, RealtimeSettings
     from traction.reference import step
-    from traction.rig import RigSpec, assemble
+    from traction.run import RigSpec, assemble
+    from traction.run.realtime import Pacer, RealtimeSettings
     from traction.settings import override
 
     plant = override(preset("bench"), {"period_s": 0.002})

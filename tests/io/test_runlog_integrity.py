@@ -12,10 +12,10 @@ from hypothesis import strategies as st
 
 from traction.contracts import Event
 from traction.estimation import PaperEstimator
-from traction.loop import LoopError, run_closed_loop
 from traction.plant import SimulatedPlant, preset
 from traction.reference import traction_profile
 from traction.registry import make_controller
+from traction.run.loop import LoopError, run_closed_loop
 from traction.runlog import (
     CHECK_COLUMN,
     COLUMNS,
@@ -161,7 +161,7 @@ def test_a_streaming_recorder_keeps_a_bounded_tail_and_returns_the_whole_run(tmp
 
 def test_a_long_streamed_loop_run_holds_a_bounded_number_of_rows(tmp_path, monkeypatch):
     """6000 periods through run_closed_loop: the recorder's in-memory rows stay at its tail."""
-    import traction.loop as loop
+    import traction.run.loop as loop
 
     seen = []
 

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from traction.estimation import PaperEstimator
-from traction.loop import LoopError, run_closed_loop
 from traction.metrics import run_metrics
 from traction.plant import Command, Flags, SimulatedPlant, preset
 from traction.plant.emulator import Emulator, EmulatorFaults, PtyTransport
 from traction.plant.serial.plant import SerialLinkError, SerialPlant
 from traction.reference import traction_profile
 from traction.registry import make_controller
+from traction.run.loop import LoopError, run_closed_loop
 
 pytestmark = pytest.mark.exclusive  # on the wall clock (tests/conftest.py)
 
@@ -169,7 +169,7 @@ def test_a_stalled_device_gives_flagged_stale_measurements_then_recovers(emulato
 def test_realtime_runner_owns_the_period_over_the_pty(emulator):
     """With a pacer the serial plant does not sleep to its own period boundary (one clock),
     and the run keeps the pacer's grid."""
-    from traction.realtime import Pacer, RealtimeSettings
+    from traction.run.realtime import Pacer, RealtimeSettings
 
     _, path = emulator(lockstep=None)
     pacer = Pacer(RealtimeSettings(rate_hz=100, lock_memory=False, yield_gil=True))

@@ -23,7 +23,7 @@ from traction import buildcache
 from traction.plant import Command, SimulatedPlant, preset
 from traction.plant.sim import compiled as sim_compiled
 from traction.plant.sim.bridge import BridgePlant
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
 from traction.settings import override
 
 

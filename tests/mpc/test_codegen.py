@@ -23,7 +23,7 @@ from traction.mpc.qp import CondensedQP, prediction
 from traction.mpc.symbolic import zoh
 from traction.plant import preset
 from traction.reference import PiecewiseLinear, traction_profile
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
 from traction.settings import override
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")

@@ -12,10 +12,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from traction.control.modes import ModeSchedule
-from traction.loop import run_closed_loop
 from traction.mpc import MPC
 from traction.reference import PiecewiseLinear
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
+from traction.run.loop import run_closed_loop
 from traction.studies.fault_injection import FaultyController
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")

@@ -6,13 +6,13 @@ import pytest
 
 from traction.control import ModeSchedule
 from traction.estimation import CompensatedEstimator, Estimate
-from traction.loop import run_closed_loop
 from traction.model import ModelParams, grasp_ratio
 from traction.mpc import MPC, STATUS_OK, STATUS_SOLVER_FALLBACK, MPCSettings
 from traction.mpc.controller import STATUS_RESOLVED
 from traction.mpc.qp import CondensedQP, prediction
 from traction.plant import SimulatedPlant, preset
 from traction.reference import PiecewiseLinear, step, traction_profile
+from traction.run.loop import run_closed_loop
 from traction.settings import SettingsError, override
 
 
@@ -289,10 +289,10 @@ def _chicken_grasp(contact_N: float):
     """The start of the traction profile on chicken (theta 10, seed 4): the run where the MPC
     pulled while the jaws were still closing and the tissue slipped at 0.196 s."""
     from traction.estimation import make_estimator
-    from traction.loop import run_closed_loop
     from traction.plant import SimulatedPlant
     from traction.reference import Scaled
     from traction.registry import make_controller
+    from traction.run.loop import run_closed_loop
     from traction.settings import override
 
     settings = override(preset("chicken"), {"forceps": {"theta_deg": 10.0}}, "plant")

@@ -18,12 +18,12 @@ import scipy.sparse as sp
 from traction.control.base import Wrapper
 from traction.control.modes import ModeSchedule
 from traction.estimation import make_estimator
-from traction.loop import run_closed_loop
 from traction.mpc.controller import STATUS_OK, STATUS_RESOLVED
 from traction.mpc.qp import NS, OUT_ROWS
 from traction.plant import SimulatedPlant, preset
 from traction.reference import traction_profile
 from traction.registry import make_controller
+from traction.run.loop import run_closed_loop
 
 
 class Recorder(Wrapper):

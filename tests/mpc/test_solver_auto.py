@@ -9,7 +9,7 @@ import pytest
 
 from traction.mpc import MPC, MPCSettings
 from traction.mpc.codegen import CodegenError
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
 from traction.studies.fault_injection import FaultyController
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")

@@ -8,12 +8,12 @@ import pytest
 
 from traction.control import ModeSchedule
 from traction.estimation import ObserverEstimator, PaperEstimator
-from traction.loop import run_closed_loop
 from traction.model import gain_schedule
 from traction.pid_baseline import PID, PaperPID, PIDSettings
 from traction.plant import SimulatedPlant, preset
 from traction.reference import PiecewiseLinear, traction_profile
 from traction.registry import make_controller
+from traction.run.loop import run_closed_loop
 
 
 def test_pid_terms_against_a_hand_computed_sequence():

@@ -9,11 +9,11 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from traction.estimation import make_estimator  # noqa: E402
-from traction.loop import run_closed_loop  # noqa: E402
 from traction.plant import SimulatedPlant, preset  # noqa: E402
 from traction.plotting import plot_run  # noqa: E402
 from traction.reference import traction_profile  # noqa: E402
 from traction.registry import make_controller  # noqa: E402
+from traction.run.loop import run_closed_loop  # noqa: E402
 from traction.studies.base import TRACE_COLUMNS  # noqa: E402
 from traction.studies.figures import grid_figure, hz  # noqa: E402
 

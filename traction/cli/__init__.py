@@ -56,7 +56,7 @@ def _run(args) -> int:
     """The command, with every expected failure one line and its exit code."""
     from traction.buildcache import BuildError  # CodegenError, EngineUnavailable
     from traction.calibration import CalibrationError, ExcitationError
-    from traction.loop import Terminated
+    from traction.run.loop import Terminated
 
     try:
         return args.func(args)

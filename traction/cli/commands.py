@@ -153,7 +153,7 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     if args.config:  # a lab file: the library's compile-time limits are the run's (one owner)
         import traction.lab as lab
         from traction.registry import mpc_overrides
-        from traction.rig import limits
+        from traction.run import limits
 
         tables = lab.load(args.config)
         plant = lab.plant_settings(tables)

@@ -33,7 +33,7 @@ def _from_run(args: argparse.Namespace):
     if not run_dir.strip():
         raise SettingsError("--from: give the run folder to repeat")
     from traction._version import __version__
-    from traction.rig import RigSpec
+    from traction.run import RigSpec
 
     if getattr(args, "out", None) and Path(args.out).resolve() == Path(run_dir).resolve():
         raise SettingsError(f"--from {run_dir} --out {args.out}: the repeat would overwrite it")
@@ -117,10 +117,10 @@ def _supervisor_table(args: argparse.Namespace, base: dict | None = None) -> dic
 
 
 def _spec(args: argparse.Namespace):
-    """The run's :class:`~traction.rig.RigSpec`: ``--from RUN_DIR``'s, else the ``--config``
+    """The run's :class:`~traction.run.RigSpec`: ``--from RUN_DIR``'s, else the ``--config``
     file's (traction.lab), else the defaults; then every flag given on the command line."""
     import traction.lab as lab
-    from traction.rig import RigSpec
+    from traction.run import RigSpec
 
     if getattr(args, "from_run", None) is not None and getattr(args, "config", None):
         raise SettingsError("give --from RUN_DIR or --config FILE, not both")
@@ -184,7 +184,7 @@ def _realtime(args: argparse.Namespace, period_s: float, yield_gil: bool):
         enabled = args.realtime
     if not enabled:
         return None
-    from traction.realtime import RealtimeSettings
+    from traction.run.realtime import RealtimeSettings
 
     flags = {
         "clock": getattr(args, "clock", None),

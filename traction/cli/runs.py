@@ -27,7 +27,7 @@ def _save_tail(log) -> str:
 
 def _run_and_report(args, spec, plant) -> int:
     """The closed loop of ``simulate`` and ``run``: assemble ``spec`` on ``plant``
-    (traction.rig), stream the log to ``--out``, plot it, report; a failure keeps the partial
+    (traction.run), stream the log to ``--out``, plot it, report; a failure keeps the partial
     log (exit 1), Ctrl-C too (exit 130), SIGTERM too (exit 143); each way the plant is closed
     (a device gets its STOP)."""
     import signal
@@ -35,7 +35,7 @@ def _run_and_report(args, spec, plant) -> int:
 
     if threading.current_thread() is not threading.main_thread():
         return _run_and_report_inner(args, spec, plant)
-    from traction.loop import sigterm_handler
+    from traction.run.loop import sigterm_handler
 
     previous = signal.signal(signal.SIGTERM, sigterm_handler)
     try:
@@ -45,8 +45,8 @@ def _run_and_report(args, spec, plant) -> int:
 
 
 def _run_and_report_inner(args, spec, plant) -> int:
-    from traction.loop import LoopError, Terminated
-    from traction.rig import assemble
+    from traction.run import assemble
+    from traction.run.loop import LoopError, Terminated
 
     address = getattr(args, "console", None)
     controls = None
@@ -78,7 +78,7 @@ def _run_and_report_inner(args, spec, plant) -> int:
     what = f"resection ({spec.resection})" if spec.resection else _ref_name(spec.reference)
     out = Path(args.out)
 
-    from traction.console.terminal import StatusLine
+    from traction.operator.terminal import StatusLine
 
     line = StatusLine.of(sys.stderr)
     machine = getattr(rig.controller, "machine", None) or (
@@ -105,11 +105,11 @@ def _run_and_report_inner(args, spec, plant) -> int:
     if args.command == "run":
         rt = _realtime(args, settings.period_s, serial)
     if rt is None and controls is not None:  # a live page: the wall clock (sleep, then spin
-        from traction.realtime import RealtimeSettings  # the last 2 ms: a core not burnt)
+        from traction.run.realtime import RealtimeSettings  # the last 2 ms: a core not burnt)
 
         rt = RealtimeSettings(rate_hz=1.0 / settings.period_s, spin_s=0.002)
     if rt is not None:
-        from traction.realtime import Pacer
+        from traction.run.realtime import Pacer
 
         pacer = Pacer(rt)
         meta["realtime"] = dataclasses.asdict(pacer.s)
@@ -237,7 +237,7 @@ def _ref_name(ref) -> str:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from traction.rig import open_plant
+    from traction.run import open_plant
 
     spec = _spec(args)
     _check_duration(args, spec.plant_settings(), spec.duration_s)
@@ -266,7 +266,7 @@ def open_serial(args: argparse.Namespace, period_s: float):
 
 def cmd_run(args: argparse.Namespace) -> int:
     from traction.plant.serial.plant import SerialLinkError
-    from traction.rig import open_plant
+    from traction.run import open_plant
 
     spec = _spec(args)  # every setting checked before the port opens
     settings = spec.plant_settings()

@@ -6,7 +6,7 @@
 - :mod:`~traction.console.server`: the local web page (aiohttp, Plotly from its Python
   package), live over a WebSocket, with a control token;
 - :mod:`~traction.console.session`: a console for an assembled rig;
-- :mod:`~traction.console.terminal`: one status line the prompts do not collide with.
+- :mod:`~traction.operator.terminal`: one status line the prompts do not collide with.
 
 The server's libraries are the optional extra ``console`` (:mod:`traction.extras`) and load
 only when a console starts.

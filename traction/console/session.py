@@ -158,12 +158,12 @@ def open_console(
 
     Parameters
     ----------
-    rig : traction.rig.Rig
+    rig : traction.run.Rig
         Assembled with ``controls=`` (its controller is then
         :class:`~traction.operator.controls.Operated`).
     host, port : str, int
         Where to listen (port 0: any free port).
-    pacer : traction.realtime.Pacer, optional
+    pacer : traction.run.realtime.Pacer, optional
         The loop's timing, shown live.
     feed_hz : float
         Rows per second sent to the page (each drawn as it comes).

@@ -33,8 +33,8 @@ the plant's cuts; :class:`TerminalOperator` asks a person, without blocking the 
 
 from __future__ import annotations
 
+from traction.operator.resection import SimulatedOperator, TerminalOperator
 from traction.resection.machine import LiveReference, LiveSchedule, Operator, Resection, build
-from traction.resection.operators import SimulatedOperator, TerminalOperator
 from traction.resection.settings import STATES, STRATEGIES, ResectionSettings, Strategy
 
 __all__ = [

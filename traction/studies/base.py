@@ -28,7 +28,7 @@ from traction.metrics import run_metrics, solver_steps, tissue_outcomes
 from traction.model.params import ModelParams
 from traction.plant import SimulatedPlant, preset
 from traction.reference import Reference, Scaled
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
 from traction.settings import override
 
 #: log columns a worker sends back for figures and study-specific figures

@@ -14,10 +14,10 @@ from typing import Any
 import numpy as np
 
 from traction.contracts import Plant
-from traction.loop import LoopError, run_closed_loop
 from traction.metrics import run_metrics
 from traction.plant import SimulatedPlant
-from traction.rig import assemble
+from traction.run import assemble
+from traction.run.loop import LoopError, run_closed_loop
 from traction.studies.base import TRACE_COLUMNS, limit_check
 from traction.studies.fault_injection import (
     CAMPAIGN_FG_LIMIT_N,
@@ -35,7 +35,7 @@ from traction.supervisor import REACTIONS
 def _signal_run(plant, est, ctrl, ref, duration, seed, sup, meta=None):
     """A simulated run streamed to a temporary folder, under the CLI's SIGTERM handler (the
     sigterm and unwritable-output scenarios judge what a stop leaves behind)."""
-    from traction.loop import Terminated, sigterm_handler
+    from traction.run.loop import Terminated, sigterm_handler
     from traction.runlog import RunLog
 
     out = Path(tempfile.mkdtemp(prefix="traction-fault-"))

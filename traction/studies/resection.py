@@ -37,7 +37,7 @@ from traction.lab import apply as lab_apply
 from traction.lab import plant_overrides as lab_plant
 from traction.plant.sim.settings import preset
 from traction.resection import STRATEGIES
-from traction.rig import RigSpec, assemble
+from traction.run import RigSpec, assemble
 from traction.studies.base import limit_check, run_specs
 from traction.studies.protocol import Study
 from traction.studies.summary import fmt

@@ -16,8 +16,8 @@ a controller or plant with another period is a :class:`~traction.settings.Settin
 naming both values.
 """
 
-from traction.rig.assemble import Rig, assemble, limits, open_plant, simulate
-from traction.rig.spec import MAX_DURATION_S, RESECTION_MAX_S, RigSpec
+from traction.run.assemble import Rig, assemble, limits, open_plant, simulate
+from traction.run.spec import MAX_DURATION_S, RESECTION_MAX_S, RigSpec
 
 __all__ = [
     "MAX_DURATION_S",

@@ -1,13 +1,15 @@
 """The operators Algorithm 1 asks: :class:`SimulatedOperator` (the surgeon in simulation,
-from the plant's truth) and :class:`TerminalOperator` (a person at the terminal)."""
+from the plant's truth) and :class:`TerminalOperator` (a person at the terminal). Each is a
+:class:`traction.resection.Operator`; ``machine`` is the asking
+:class:`traction.resection.Resection` (the operator side needs no import of it)."""
 
 from __future__ import annotations
 
 import select
 import sys
+from typing import Any
 
-from traction.console.terminal import StatusLine
-from traction.resection.machine import Resection
+from traction.operator.terminal import StatusLine
 
 
 class SimulatedOperator:
@@ -18,7 +20,7 @@ class SimulatedOperator:
         self.plant, self.reaction_s = plant, reaction_s
         self._started = False
 
-    def cut(self, t: float, machine: Resection) -> bool:
+    def cut(self, t: float, machine: Any) -> bool:
         if not self._started and self.plant.cut_off:
             return True  # nothing left to cut: the surgeon says so at once
         if not self._started:
@@ -31,7 +33,7 @@ class SimulatedOperator:
         self._started = False
         return True
 
-    def is_cut_off(self, t: float, machine: Resection) -> bool | None:
+    def is_cut_off(self, t: float, machine: Any) -> bool | None:
         return bool(self.plant.cut_off)
 
 
@@ -43,7 +45,7 @@ class TerminalOperator:
     :class:`traction.operator.controls.Operated` every ``poll_s``), it reads whole lines:
     Enter = cut done (in hold), ``y``/``n`` = cut off (in check), ``p`` pause, ``r`` resume,
     ``a`` abort, ``fg X`` / ``fp X`` new targets in N; the prompts and the answers go through
-    the terminal's :class:`~traction.console.terminal.StatusLine`, above the progress line."""
+    the terminal's :class:`~traction.operator.terminal.StatusLine`, above the progress line."""
 
     HELP = "Enter: cut done, y/n: cut off, p: pause, r: resume, a: abort, fg/fp X: targets"
 
@@ -74,14 +76,14 @@ class TerminalOperator:
             self.line.say(text)
             self._prompted = key
 
-    def cut(self, t: float, machine: Resection) -> bool:
+    def cut(self, t: float, machine: Any) -> bool:
         self._prompt(f"cut{machine.cuts}", f"[t={t:.1f} s] holding: cut, then press Enter")
         if self._line() is None:
             return False
         self._prompted = None
         return True
 
-    def is_cut_off(self, t: float, machine: Resection) -> bool | None:
+    def is_cut_off(self, t: float, machine: Any) -> bool | None:
         self._prompt(f"check{machine.cuts}", f"[t={t:.1f} s] F_p below cutoff: cut off? [y/n]")
         ans = self._line()
         if ans is None:

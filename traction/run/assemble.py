@@ -15,7 +15,7 @@ from traction.operator.controls import ActionOperator, Controls, Operated, Steer
 from traction.plant.sim.settings import PlantSettings
 from traction.reference import make_profile
 from traction.registry import check_period, check_tables, make_controller
-from traction.rig.spec import RESECTION_MAX_S, RigSpec
+from traction.run.spec import RESECTION_MAX_S, RigSpec
 from traction.settings import SettingsError, override
 from traction.supervisor import Supervisor, SupervisorSettings, make_supervisor
 
@@ -97,10 +97,10 @@ class Rig:
         meta: Mapping[str, Any] | None = None,
         taps: list[Any] | None = None,
     ):
-        """Run the closed loop (:func:`traction.loop.run_closed_loop`) and return its
+        """Run the closed loop (:func:`traction.run.loop.run_closed_loop`) and return its
         :class:`~traction.runlog.RunLog`; ``out_dir`` streams the log as it goes, ``taps``
         read its rows as they complete (the console's feed)."""
-        from traction.loop import run_closed_loop
+        from traction.run.loop import run_closed_loop
 
         return run_closed_loop(
             self.plant,

@@ -92,7 +92,7 @@ def run_closed_loop(
     supervisor's mode (``sup_mode``: 0 normal, 1 hold, 2 back off, 3 release, 4 stop) and the
     compute time of estimate + control (``compute_s``).
 
-    ``pacer`` (a :class:`traction.realtime.Pacer`) puts each cycle on an absolute deadline
+    ``pacer`` (a :class:`traction.run.realtime.Pacer`) puts each cycle on an absolute deadline
     and records its timing. ``stop`` (called after each period) ends the run early when it
     returns True (the log's status says ``stopped``) or a string (the status, e.g.
     ``aborted``). ``duration_s = math.inf`` runs until ``stop`` ends it (a procedure with a
@@ -102,7 +102,7 @@ def run_closed_loop(
     on a simulated plant faster than real time it says when the row was computed, not the
     plant's time (that is ``t_s``).
 
-    Most callers want :func:`traction.rig.assemble` (one spec -> plant, estimator,
+    Most callers want :func:`traction.run.assemble` (one spec -> plant, estimator,
     controller, supervisor and reference, the limits derived once) and ``Rig.run``.
 
     Parameters
