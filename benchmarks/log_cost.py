@@ -31,7 +31,7 @@ from loop_limit import mpc_settings_for, traction_run  # noqa: E402
 
 from traction.runlog import rowfmt  # noqa: E402
 
-KINDS = ("memory", "streamed_c", "streamed_python")
+KINDS = ("memory", "streamed_c", "streamed_python", "streamed_python_idle")
 
 
 def format_cost(folder: Path, n: int = 2000) -> dict:
@@ -99,9 +99,10 @@ def main() -> None:
         mpc = mpc_settings_for(folder / "mpc")
         for r in range(args.rounds):
             for kind in KINDS:
-                os.environ["TRACTION_LOG_ENGINE"] = (
-                    "python" if kind == "streamed_python" else "compiled"
-                )
+                os.environ["TRACTION_LOG_ENGINE"] = {
+                    "streamed_python": "python",
+                    "streamed_python_idle": "python-idle",
+                }.get(kind, "compiled")
                 log = None if kind == "memory" else folder / f"log-{kind}-{r}"
                 res = traction_run("mpc", args.seconds, args.cpu, mpc, log=log)
                 runs[kind].append(res)
@@ -157,7 +158,20 @@ def main() -> None:
     )
     if args.json:
         Path(args.json).write_text(
-            json.dumps({"runs": runs, "summary": summary, "format_per_row": per_row}, indent=2)
+            json.dumps(
+                {
+                    "command": "python benchmarks/log_cost.py " + " ".join(sys.argv[1:]),
+                    "date": time.strftime("%Y-%m-%d"),
+                    "machine": f"{platform.node()}, {os.cpu_count()} CPUs",
+                    "rounds": args.rounds,
+                    "seconds": args.seconds,
+                    "cpu": args.cpu,
+                    "runs": runs,
+                    "summary": summary,
+                    "format_per_row": per_row,
+                },
+                indent=2,
+            )
             + "\n"
         )
         print(f"wrote {args.json}")

@@ -39,9 +39,11 @@ import gc
 import json
 import platform
 import statistics
+import sys
 import tempfile
 import time
 import warnings
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -182,7 +184,8 @@ def daqp_solvers(settings, mpc):
         import daqp
     except ImportError:
         return None, None, "daqp not installed (pip install '.[bench]')"
-    from traction.mpc.qp import CondensedQP, prediction
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's tests/
+    from tests.mpc.condensed import CondensedQP, prediction
 
     lim = settings.limits()
     N = settings.horizon

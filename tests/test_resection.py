@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
+from tests import factories
 from traction.contracts import Command
 from traction.control.base import Controller
-from traction.estimation import Estimate
 from traction.plant.sim.bridge import BridgePlant, BridgeSettings
 from traction.resection import (
     STRATEGIES,
@@ -23,11 +23,7 @@ from traction.studies.base import run_specs
 
 
 def est(Fg=0.0, Fp=0.0, dp=0.0, healthy=True):
-    return Estimate(
-        time_s=0.0, Fg_N=Fg, Fp_N=Fp, Fs_N=0.0, Fd_N=0.0, dp_mm=dp, ds_mm=0.0, ts_mm=0.0,
-        kt_N_per_mm=0.0, ct_N_s_per_mm=0.0, camera_age_s=0.0, healthy=healthy,
-        du_mm=dp,
-    )  # fmt: skip
+    return factories.estimate(Fg_N=Fg, Fp_N=Fp, dp_mm=dp, du_mm=dp, healthy=healthy)
 
 
 class Probe(Controller):

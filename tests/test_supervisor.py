@@ -8,8 +8,8 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from tests import factories
 from traction.contracts import Command, Flags, Measurement
-from traction.estimation.paper import Estimate
 from traction.supervisor import MODE_CODES, SupervisorSettings
 from traction.supervisor import Supervisor as ReferenceSupervisor
 
@@ -22,40 +22,15 @@ T = 0.01
 
 
 def meas(t, **kw):
-    base = dict(
-        time_s=t,
-        seq=round(t / T),
-        Fd_N=1.0,
-        ts_mm=0.3,
-        cam_frame_id=math.floor(t * 30),
-        cam_time_s=math.floor(t * 30) / 30 - 0.05,
-        dl_mm=0.0,
-        du_mm=0.3,
-        u1_applied_mm_s=0.0,
-        u2_applied_mm_s=0.0,
-    )
-    base.update(kw)
-    return Measurement(**base)
+    """A measurement of a steady grasp: the gauge at 1 N, the spring 0.3 mm in."""
+    return factories.measurement(t, T, **{"Fd_N": 1.0, "ts_mm": 0.3, "du_mm": 0.3, **kw})
 
 
 def est(t, **kw):
-    base = dict(
-        time_s=t,
-        Fg_N=0.1,
-        Fp_N=0.5,
-        Fs_N=0.75,
-        Fd_N=1.25,
-        dp_mm=2.0,
-        ds_mm=1.7,
-        ts_mm=0.3,
-        kt_N_per_mm=0.25,
-        ct_N_s_per_mm=0.005,
-        camera_age_s=0.05,
-        healthy=True,
-        du_mm=0.3,
-    )
-    base.update(kw)
-    return Estimate(**base)
+    """An estimate of that grasp (F_g 0.1 N, F_p 0.5 N) on a 0.25 N/mm tissue."""
+    base = dict(Fg_N=0.1, Fp_N=0.5, Fs_N=0.75, Fd_N=1.25, dp_mm=2.0, ds_mm=1.7, ts_mm=0.3)
+    base.update(kt_N_per_mm=0.25, ct_N_s_per_mm=0.005, camera_age_s=0.05, du_mm=0.3)
+    return factories.estimate(t, **{**base, **kw})
 
 
 HOLD = Command(0.0, 0.0)

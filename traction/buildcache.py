@@ -32,14 +32,27 @@ class BuildError(RuntimeError):
     ``EngineUnavailable``): one line for the user, never a traceback."""
 
 
+#: the one engine setting: every part with a compiled form and a Python reference at once
+ENGINE_VAR = "TRACTION_ENGINE"
+ENGINE_CHOICES = ("auto", "compiled", "python")
+
+
 def env_asks_for(var: str, choices: tuple[str, ...], reference: str) -> bool:
-    """Whether ``$var`` asks for ``reference`` (the Python plant, osqp): the one value that
-    is strict there; any other of ``choices`` means "where it can". A value not among
-    ``choices`` is a ValueError naming the variable."""
-    value = os.environ.get(var) or "auto"
-    if value not in choices:
-        raise ValueError(f"{var} = {value!r}: expected one of {choices}")
-    return value == reference
+    """Whether the environment asks for ``reference`` (the Python plant, osqp): the one value
+    that is strict there; any other of ``choices`` means "where it can". ``$var`` (one part's
+    own) wins unless it is ``auto``; else ``$TRACTION_ENGINE`` (``python``: every part's
+    reference; ``compiled`` or ``auto``: compiled where it can be built). A value not among
+    the choices is a ValueError naming the variable."""
+    value = os.environ.get(var)
+    if value:
+        if value not in choices:
+            raise ValueError(f"{var} = {value!r}: expected one of {choices}")
+        if value != "auto":  # auto: no preference of its own
+            return value == reference
+    value = os.environ.get(ENGINE_VAR) or "auto"
+    if value not in ENGINE_CHOICES:
+        raise ValueError(f"{ENGINE_VAR} = {value!r}: expected one of {ENGINE_CHOICES}")
+    return value == "python"
 
 
 _warned: set[str] = set()

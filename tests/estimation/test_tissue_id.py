@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from tests import factories
 from traction.estimation.paper import Estimate
 from traction.estimation.tissue_id import TissueID, TissueIDSettings
 
@@ -14,21 +15,11 @@ KV = TissueIDSettings(model="kelvin_voigt")
 
 
 def est(t, Fp, dp):
-    return Estimate(
-        time_s=t,
-        Fg_N=0.2,
-        Fp_N=Fp,
-        Fs_N=1.0,
-        Fd_N=Fp + 1.0,
-        dp_mm=dp,
-        ds_mm=0.0,
-        ts_mm=1.0,
-        kt_N_per_mm=0.25,
-        ct_N_s_per_mm=0.005,
-        camera_age_s=0.05,
-        healthy=True,
-        du_mm=dp,
-    )
+    """The pull's estimate: F_p at dp of pull on a 0.25 N/mm tissue, F_g 0.2 N held."""
+    return factories.estimate(
+        t, Fg_N=0.2, Fp_N=Fp, Fs_N=1.0, Fd_N=Fp + 1.0, dp_mm=dp, ts_mm=1.0, du_mm=dp,
+        kt_N_per_mm=0.25, ct_N_s_per_mm=0.005, camera_age_s=0.05,
+    )  # fmt: skip
 
 
 def pull(kt, ct, f0, n=600, noise=0.0, seed=0, kt_after=None, at=None, settings=KV):

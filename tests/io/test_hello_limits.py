@@ -6,34 +6,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tests.factories import hello
 from traction.plant.serial import protocol as P
 from traction.supervisor import SupervisorSettings
 
 SPEEDS = ("v1_max_mm_s", "v2_max_mm_s", "a1_max_mm_s2", "a2_max_mm_s2", "gauge_range_N")
 f32 = st.floats(width=32)  # NaN, inf, negatives, 3.4e38 included
-
-
-def hello(**kw) -> P.Hello:
-    base = dict(
-        device_id=1,
-        firmware=0x100,
-        sensor_rate_hz=1000,
-        camera_rate_hz=30,
-        flags=0,
-        ks_N_per_mm=2.5,
-        v1_max_mm_s=25.0,
-        v2_max_mm_s=5.0,
-        a1_max_mm_s2=400.0,
-        a2_max_mm_s2=400.0,
-        dl_min_mm=-40.0,
-        dl_max_mm=40.0,
-        du_min_mm=-5.0,
-        du_max_mm=15.0,
-        gauge_range_N=20.0,
-        watchdog_default_ms=100,
-    )
-    base.update(kw)
-    return P.Hello(**base)
 
 
 CONFIGURED = st.fixed_dictionaries(

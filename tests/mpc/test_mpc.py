@@ -4,12 +4,13 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from tests import factories
+from tests.mpc.condensed import CondensedQP, prediction
 from traction.control import ModeSchedule
-from traction.estimation import CompensatedEstimator, Estimate
+from traction.estimation import CompensatedEstimator
 from traction.model import ModelParams, grasp_ratio
 from traction.mpc import MPC, STATUS_OK, STATUS_SOLVER_FALLBACK, MPCSettings
 from traction.mpc.controller import STATUS_RESOLVED
-from traction.mpc.qp import CondensedQP, prediction
 from traction.plant import SimulatedPlant, preset
 from traction.reference import PiecewiseLinear, step, traction_profile
 from traction.run.loop import run_closed_loop
@@ -17,20 +18,8 @@ from traction.settings import SettingsError, override
 
 
 def estimate(x0, y, healthy=True):
-    return Estimate(
-        time_s=0.0,
-        Fg_N=y[0],
-        Fp_N=y[1],
-        Fs_N=0.0,
-        Fd_N=0.0,
-        dp_mm=x0[0],
-        ds_mm=x0[1],
-        ts_mm=x0[0] - x0[1],
-        kt_N_per_mm=0.0,
-        ct_N_s_per_mm=0.0,
-        camera_age_s=0.0,
-        healthy=healthy,
-        du_mm=x0[0] - x0[1],
+    return factories.estimate(
+        Fg_N=y[0], Fp_N=y[1], dp_mm=x0[0], ds_mm=x0[1], ts_mm=x0[0] - x0[1], healthy=healthy
     )
 
 

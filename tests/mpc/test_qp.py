@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from traction.mpc.qp import NS, CondensedQP, Limits, SparseQP, Weights, move_matrix, prediction
+from tests.mpc.condensed import CondensedQP, prediction
+from traction.mpc.qp import NS, Limits, SparseQP, Weights, move_matrix
 
 T = 0.1
 B = np.array([[1.0, 1.0], [1.0, 0.0]])

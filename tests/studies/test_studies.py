@@ -12,7 +12,7 @@ import pytest
 from traction.cli import main
 from traction.metrics import run_metrics
 from traction.runlog import RunLog
-from traction.studies import run_study
+from traction.studies import StudyResult, run_study
 from traction.studies.compare import compare, targets_table
 
 WORST_KEYS = {"tracking", "estimation", "tracking_true"}
@@ -109,6 +109,19 @@ def test_same_seeds_same_summary_whatever_the_worker_count(tmp_path):
     one = run_study("traction", "pid", tmp_path / "a", workers=1, **kw)
     two = run_study("traction", "pid", tmp_path / "b", workers=2, **kw)
     assert one["runs"] == two["runs"] and one["worst"] == two["worst"]
+    # the typed result: summary.json byte for byte, its rows as a table, its figure
+    assert isinstance(one, StudyResult) and (one.study, one.controller) == ("traction", "pid")
+    assert one.to_json() == (tmp_path / "a" / "summary.json").read_text()
+    assert one.to_dict() == json.loads(one.to_json()) and dict(one) == one.summary
+    df = one.to_pandas()
+    assert len(df) == len(one.rows) == 2 and list(df["theta_deg"]) == [10.0, 30.0]
+    assert list(df["Fp.tracking.rms"]) == [r["Fp"]["tracking"]["rms"] for r in one.rows]
+    fig = one.plot(tmp_path / "one.png")
+    assert (tmp_path / "one.png").stat().st_size > 0
+    (ax,) = fig.axes
+    bars = [b.get_width() for b in ax.patches]
+    want = [r[f]["tracking_true"]["rms"] for f in ("Fg", "Fp") for r in one.rows]
+    assert bars == pytest.approx(want)
 
 
 def test_compare_writes_a_side_by_side_report(tmp_path):

@@ -19,6 +19,24 @@ __all__ = ["build_parser", "main"]
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    if args.engine is None:
+        return _main(args)
+    import os
+
+    from traction.buildcache import ENGINE_VAR
+
+    before = os.environ.get(ENGINE_VAR)
+    os.environ[ENGINE_VAR] = args.engine  # the one engine setting, for the command's workers too
+    try:
+        return _main(args)
+    finally:  # main() called in a process that goes on (a notebook, a test) leaves it as it was
+        if before is None:
+            os.environ.pop(ENGINE_VAR, None)
+        else:
+            os.environ[ENGINE_VAR] = before
+
+
+def _main(args) -> int:
     if getattr(args, "command", None) == "study" and args.out is None:
         args.out = f"runs/study-{args.name}"
     out = getattr(args, "out", None)

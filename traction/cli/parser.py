@@ -49,6 +49,15 @@ def build_parser() -> argparse.ArgumentParser:
         description="Grasping- and pulling-force control of force-sensing surgical forceps.",
     )
     ap.add_argument("--version", action="version", version=f"traction {__version__}")
+    ap.add_argument(
+        "--engine",
+        choices=["auto", "compiled", "python"],
+        default=None,
+        help="the compiled parts (the plant's step, the generated MPC, the supervisor, the log "
+        "rows) or their Python references: python for every reference; auto (default) or "
+        "compiled where a C compiler builds them; as $TRACTION_ENGINE, which a part's own "
+        "variable overrides",
+    )
     sub = ap.add_subparsers(dest="command", required=True)
 
     def plant_args(p: argparse.ArgumentParser) -> None:

@@ -16,17 +16,23 @@ _HOME = {
     "STATUS_RESOLVED": "settings",
     "STATUS_SOLVER_FALLBACK": "settings",
     "MPCSettings": "settings",
-    "CondensedQP": "qp",
     "Limits": "qp",
     "Weights": "qp",
-    "prediction": "qp",
 }
 
 __all__ = sorted(_HOME)
 
 
+#: test-only code moved out of the package (issue 28)
+_TEST_ONLY = {"CondensedQP", "prediction"}
+
+
 def __getattr__(name: str) -> Any:
     home = _HOME.get(name)
+    if name in _TEST_ONLY:
+        raise AttributeError(
+            f"traction.mpc.{name} was test-only code: it is tests/mpc/condensed.py now"
+        )
     if home is None:
         raise AttributeError(f"module 'traction.mpc' has no attribute {name!r}")
     value = getattr(importlib.import_module(f"traction.mpc.{home}"), name)

@@ -1,22 +1,19 @@
-"""The MPC's condensed quadratic program: built once, only its data updated in the loop.
+"""The MPC's quadratic program: built once, only its data updated in the loop.
 
-Decision vector z = [u_0, ..., u_{N-1}, s] with u_j = [u1, u2] (mm/s) and seven slacks s >= 0.
-Prediction over the horizon (x_{j+1} = Ad x_j + Bd u_j; the forces respond to the velocity of
-the step before, y_j = C x_j + D u_{j-1} + d):
-
-    Y = Y0 + Phi U,   Y0_j = y_hat - D u_prev + C (Ad^j - I) x0,
-    Phi_{j,i} = C Ad^{j-1-i} Bd (i < j)  +  D (i = j - 1)
-
-where y_hat is the current estimate of the forces (so the disturbance d needs no separate
-state: see :mod:`traction.mpc.controller`). The jaw displacement d_p,j is predicted likewise.
+Decision vector: the inputs u_j = [u1, u2] (mm/s) over the horizon, the states, and seven
+slacks s >= 0. Prediction over the horizon (x_{j+1} = Ad x_j + Bd u_j; the forces respond to
+the velocity of the step before, y_j = C x_j + D u_{j-1} + d), where y_hat, the current
+estimate of the forces, stands for C x0 + d (so the disturbance d needs no separate state:
+see :mod:`traction.mpc.controller`). The jaw displacement d_p,j is predicted likewise.
 
 Cost: sum_j |Y_j - r_j|^2_Q + sum_j |u_j - u_{j-1}|^2_R + |u_j|^2_W + rho1 1's + rho2 |s|^2.
 Hard: |u_j| <= u_max, |u_j - u_{j-1}| <= du_max (u_{-1} = the last command).
 Soft (exact penalty): 0 <= F_g <= F_g_max, F_p <= F_p_max, F_s_min <= F_s <= F_s_max with
 F_s = F_g / G - F_p, d_p - d_p,inc0 <= inc_max and d_p - d_p,tot0 <= tot_max.
 
-Row layout: [0, 2N) input bounds, [2N, 4N) moves, then five output rows per step
-(F_g, F_p, F_s, d_p incremental, d_p total), then the seven slack rows.
+:class:`SparseQP` is the product's form (OSQP's, states as variables); the condensed form
+(inputs only) is test-only code, ``tests/mpc/condensed.py``, the second formulation it is
+held to.
 """
 
 from __future__ import annotations
@@ -53,30 +50,6 @@ class Limits:
     dp_tot_max_mm: float
 
 
-def prediction(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, D: np.ndarray, N: int):
-    """(Phi, Psi, F, E): outputs Y = Y0 + Phi U with free-response factors F_j = C(Ad^j - I),
-    states X - x0 = E x0 + Psi U with E_j = Ad^j - I. Shapes (2N, 2N), (2N, 2N), (2N, 2),
-    (2N, 2)."""
-    n, m = Bd.shape
-    ny = C.shape[0]
-    Phi = np.zeros((ny * N, m * N))
-    Psi = np.zeros((n * N, m * N))
-    F = np.zeros((ny * N, n))
-    E = np.zeros((n * N, n))
-    powers = [np.eye(n)]
-    for _ in range(N):
-        powers.append(Ad @ powers[-1])
-    for j in range(1, N + 1):
-        E[(j - 1) * n : j * n] = powers[j] - np.eye(n)
-        F[(j - 1) * ny : j * ny] = C @ (powers[j] - np.eye(n))
-        for i in range(j):
-            blk = powers[j - 1 - i] @ Bd
-            Psi[(j - 1) * n : j * n, i * m : (i + 1) * m] = blk
-            Phi[(j - 1) * ny : j * ny, i * m : (i + 1) * m] = C @ blk
-        Phi[(j - 1) * ny : j * ny, (j - 1) * m : j * m] += D
-    return Phi, Psi, F, E
-
-
 def move_matrix(N: int, m: int = 2) -> np.ndarray:
     """M with (M U)_j = u_j - u_{j-1} (u_{-1} enters through the constant m0)."""
     M = np.eye(m * N)
@@ -94,116 +67,6 @@ def _full_pattern_csc(dense: np.ndarray, mask: np.ndarray) -> sp.csc_matrix:
     np.add.at(indptr, cols + 1, 1)
     indptr = np.cumsum(indptr)
     return sp.csc_matrix((data, rows, indptr), shape=dense.shape)
-
-
-class CondensedQP:
-    """Matrices and vectors of the MPC's QP for horizon N (see the module docstring)."""
-
-    def __init__(self, N: int, G: float, nx: int = 2) -> None:
-        if N < 1:
-            raise ValueError(f"horizon N = {N} must be >= 1")
-        self.N, self.G, self.n = N, G, nx
-        self.nu = 2 * N
-        self.nz = self.nu + NS
-        self.nrows = 4 * N + len(OUT_ROWS) * N + NS
-        self.M = move_matrix(N)
-        # structural patterns: any model gives nonzeros only here
-        rng = np.random.default_rng(0)
-        n = nx
-        probe = prediction(
-            np.eye(n) + rng.random((n, n)),
-            rng.random((n, 2)) + 0.1,
-            rng.random((2, n)) + 0.1,
-            rng.random((2, 2)) + 0.1,
-            N,
-        )
-        _, A_dense = self._dense(probe, np.ones(2), np.ones(2), np.ones(2), 1.0)
-        self.P_mask = np.zeros((self.nz, self.nz), dtype=bool)
-        self.P_mask[: self.nu, : self.nu] = np.triu(np.ones((self.nu, self.nu), dtype=bool))
-        self.P_mask[np.arange(self.nu, self.nz), np.arange(self.nu, self.nz)] = True
-        self.A_mask = (A_dense != 0) | self._slack_mask()
-
-    def _slack_mask(self) -> np.ndarray:
-        mask = np.zeros((self.nrows, self.nz), dtype=bool)
-        mask[-NS:, self.nu :] = np.eye(NS, dtype=bool)
-        return mask
-
-    def _dense(self, pred, Q, R, W, rho2):
-        Phi, Psi, _, _ = pred
-        N, nu, nz = self.N, self.nu, self.nz
-        Qb = np.tile(Q, N)
-        Rb = np.tile(R, N)
-        Wb = np.tile(W, N)
-        H = Phi.T @ (Qb[:, None] * Phi) + self.M.T @ (Rb[:, None] * self.M) + np.diag(Wb)
-        P = np.zeros((nz, nz))
-        P[:nu, :nu] = 2 * H
-        P[nu:, nu:] = 2 * rho2 * np.eye(NS)
-        A = np.zeros((self.nrows, nz))
-        A[:nu, :nu] = np.eye(nu)
-        A[nu : 2 * nu, :nu] = self.M
-        s = {name: nu + k for k, name in enumerate(SLACKS)}
-        for j in range(N):
-            r = 2 * nu + len(OUT_ROWS) * j
-            g, p = Phi[2 * j], Phi[2 * j + 1]
-            dp = Psi[self.n * j]  # first state: jaw displacement d_p
-            A[r, :nu], A[r, s["Fg_low"]], A[r, s["Fg_high"]] = g, 1.0, -1.0
-            A[r + 1, :nu], A[r + 1, s["Fp_high"]] = p, -1.0
-            A[r + 2, :nu] = g / self.G - p
-            A[r + 2, s["Fs_low"]], A[r + 2, s["Fs_high"]] = 1.0, -1.0
-            A[r + 3, :nu], A[r + 3, s["dp_inc"]] = dp, -1.0
-            A[r + 4, :nu], A[r + 4, s["dp_tot"]] = dp, -1.0
-        A[-NS:, nu:] = np.eye(NS)
-        return P, A
-
-    def matrices(self, pred, weights: Weights) -> tuple[sp.csc_matrix, sp.csc_matrix]:
-        """P (upper triangle) and A as CSC with the fixed patterns."""
-        P, A = self._dense(pred, weights.Q, weights.R, weights.W, weights.rho2)
-        return _full_pattern_csc(P, self.P_mask), _full_pattern_csc(A, self.A_mask)
-
-    def vectors(
-        self,
-        pred,
-        weights: Weights,
-        limits: Limits,
-        y_hat: np.ndarray,
-        x0: np.ndarray,
-        u_prev: np.ndarray,
-        refs: np.ndarray,
-        D: np.ndarray,
-        u_bounds: np.ndarray,
-        dp_origins: tuple[float, float],
-        du_bounds: np.ndarray | None = None,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(q, l, u, Y0) for the current estimate, reference preview ``refs`` (N, 2),
-        per-step input bounds ``u_bounds`` (N, 2) (|u_j,i| <= u_bounds[j, i]) and move bounds
-        ``du_bounds`` (N, 2) (default: ``limits.du_max`` at every step)."""
-        Phi, Psi, F, E = pred
-        N, nu = self.N, self.nu
-        Y0 = np.tile(y_hat - D @ u_prev, N) + F @ x0
-        X0 = np.tile(x0, N) + E @ x0
-        Qb, Rb = np.tile(weights.Q, N), np.tile(weights.R, N)
-        m0 = np.zeros(nu)
-        m0[:2] = u_prev
-        qU = Phi.T @ (Qb * (Y0 - refs.ravel())) - self.M.T @ (Rb * m0)
-        q = np.concatenate([2 * qU, np.full(NS, weights.rho1)])
-        lo = np.empty(self.nrows)
-        hi = np.empty(self.nrows)
-        ub = u_bounds.ravel()
-        lo[:nu], hi[:nu] = -ub, ub
-        du = np.tile(limits.du_max, N) if du_bounds is None else np.ravel(du_bounds)
-        lo[nu : 2 * nu], hi[nu : 2 * nu] = m0 - du, m0 + du
-        for j in range(N):
-            r = 2 * nu + len(OUT_ROWS) * j
-            yg, yp = Y0[2 * j], Y0[2 * j + 1]
-            dp0 = X0[self.n * j]
-            fs0 = yg / self.G - yp
-            lo[r], hi[r] = -yg, limits.Fg_max_N - yg
-            lo[r + 1], hi[r + 1] = -INF, limits.Fp_max_N - yp
-            lo[r + 2], hi[r + 2] = limits.Fs_min_N - fs0, limits.Fs_max_N - fs0
-            lo[r + 3], hi[r + 3] = -INF, limits.dp_inc_max_mm + dp_origins[0] - dp0
-            lo[r + 4], hi[r + 4] = -INF, limits.dp_tot_max_mm + dp_origins[1] - dp0
-        lo[-NS:], hi[-NS:] = 0.0, INF
-        return q, lo, hi, Y0
 
 
 class SparseQP:

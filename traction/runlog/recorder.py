@@ -34,7 +34,7 @@ from traction.runlog.folder import (
     _jsonable,
     _row_fields,
 )
-from traction.runlog.writer import BackgroundFile, RowFile
+from traction.runlog.writer import BackgroundFile, RowFile, TextRowFile
 
 
 def _cell(v: Any, column: str) -> float | int:
@@ -115,13 +115,18 @@ class Recorder:
         # the rows formatted in C where it builds (rowfmt): in the loop's spare time (idle),
         # else on the writer's thread; asked first, so a bad TRACTION_LOG_ENGINE touches no
         # folder
-        self._rows_in_c = rowfmt.available()
+        import os  # a measurement's switch (benchmarks/log_cost.py): rows in Python, in idle
+
+        self._rows_idle_py = os.environ.get("TRACTION_LOG_ENGINE") == "python-idle"
+        self._rows_in_c = not self._rows_idle_py and rowfmt.available()
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self._write_meta("running")
         run_csv = self.out_dir / "run.csv"
         self._run = (
             RowFile(run_csv, flush_s, len(COLUMNS))
             if self._rows_in_c
+            else TextRowFile(run_csv, flush_s, _line)
+            if self._rows_idle_py
             else BackgroundFile(run_csv, flush_s)
         )
         try:
@@ -188,6 +193,8 @@ class Recorder:
             try:
                 if self._rows_in_c:
                     self._run.write_row(values, _line)
+                elif self._rows_idle_py:
+                    self._run.write_row(values)
                 else:
                     self._run.write(_line(values))
             except OSError as exc:
@@ -230,7 +237,7 @@ class Recorder:
         """Work the log can do in a cycle's spare time, until ``time.perf_counter()`` is
         ``until``: the rows are formatted (in C) in the loop's thread between cycles rather
         than on another core (the real-time pacer calls it; see RowFile.idle)."""
-        if self.streaming and self._rows_in_c and self._data_ok:
+        if self.streaming and (self._rows_in_c or self._rows_idle_py) and self._data_ok:
             self._run.idle(until)
 
     def set_last(self, **values: float) -> None:

@@ -183,3 +183,44 @@ class RowFile(BackgroundFile):
                 self._f.write(item.out)
         if texts:
             self._f.write("".join(texts).encode())
+
+
+class TextRowFile(BackgroundFile):
+    """A :class:`BackgroundFile` that also takes rows as numbers (:meth:`write_row`): the
+    loop hands over the row's values (no formatting in the cycle), formats them in Python in
+    its spare time (:meth:`idle`), and the thread formats what is left when it writes; rows
+    and text keep the order they were written in."""
+
+    def __init__(self, path: Path, flush_s: float, text: Callable[[list], str]) -> None:
+        self._text = text
+        self._next = 0  # the first item of _pending the loop has not formatted
+        super().__init__(path, flush_s)
+
+    def _taken(self) -> None:
+        self._next = 0  # the thread took every pending item
+
+    def write_row(self, values: list) -> None:
+        """Append a row (its values; they must not change after)."""
+        if self._error is not None:
+            raise OSError(f"writing {self._f.name} failed: {self._error}") from self._error
+        with self._lock:
+            self._pending.append(values)
+
+    def idle(self, until: float) -> None:
+        """Format the rows written so far, one at a time, starting none once
+        ``time.perf_counter()`` has reached ``until`` (a row in progress finishes: 15-50 µs
+        on this machine). The pacer calls it in a cycle's spare time, so the formatting
+        costs the cycle nothing; what is left, the thread formats when it writes."""
+        with self._lock:
+            pending, text = self._pending, self._text
+            k = self._next
+            while k < len(pending) and time.perf_counter() < until:
+                item = pending[k]
+                if not isinstance(item, str):
+                    pending[k] = text(item)
+                k += 1
+            self._next = k
+
+    def _write_out(self, chunk: list) -> None:
+        text = self._text
+        self._f.write("".join(item if isinstance(item, str) else text(item) for item in chunk))

@@ -29,6 +29,7 @@ from traction.studies import (
 )
 from traction.studies.base import RunSpec, run_specs, with_lab
 from traction.studies.protocol import RunStudy, Study
+from traction.studies.result import StudyResult
 
 #: every study, by name (``traction study NAME``), in the order compare runs and reports them
 REGISTRY: dict[str, Study] = {
@@ -67,7 +68,7 @@ def run_study(
     progress: bool = True,
     executor=None,
     **options: Any,
-) -> dict[str, Any]:
+) -> StudyResult:
     """Run study ``name`` for ``controller``; write its outputs to ``out``.
 
     Parameters
@@ -93,8 +94,9 @@ def run_study(
 
     Returns
     -------
-    dict
-        The study's summary (as in ``summary.json``).
+    StudyResult
+        The study's result: its summary (as in ``summary.json``; the result reads as that
+        mapping too), ``to_dict()``, ``to_pandas()`` and ``plot()``.
     """
     study = get_study(name)
     out = Path(out)
@@ -102,7 +104,8 @@ def run_study(
     specs = with_lab(study.specs(controller, str(out), **options), lab)
     desc = f"{name} ({controller})" if study.per_controller else name
     results = run_specs(specs, workers, progress, desc=desc, executor=executor)
-    return study.summarize(controller, results, out)
+    summary = study.summarize(controller, results, out)
+    return StudyResult(name, controller if study.per_controller else None, out, summary)
 
 
 __all__ = [
@@ -111,6 +114,7 @@ __all__ = [
     "RunSpec",
     "RunStudy",
     "Study",
+    "StudyResult",
     "get_study",
     "run_specs",
     "run_study",

@@ -1,0 +1,189 @@
+"""The figures the docs state, written by this script rather than retyped (issue 28).
+
+A figure in a docs page stands between two markers, inline or over lines:
+
+    G(10, 30, 50 deg) = <!-- fig:G -->0.041, 0.075, 0.099<!-- /fig -->
+
+and this script writes what stands there:
+
+    python docs/figures.py            # rewrite every figure in docs/*.md and README.md
+    python docs/figures.py --check    # exit 1 naming each figure that is stale (a test runs it)
+
+Two kinds of figure:
+
+- **live**: computed here from the code in a second or so (the model's G(theta), the fault
+  campaign's scenarios, the settings' defaults), so ``--check`` recomputes them;
+- **recorded**: a measurement too long for a test (a benchmark on the wall clock), saved as
+  JSON under ``docs/figures/`` by the command named in the figure's table (a benchmark's
+  ``--json``); the figure is that record rendered here, so the text cannot drift from the
+  measurement, and ``--check`` renders the record again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+DOCS = Path(__file__).resolve().parent
+ROOT = DOCS.parent
+RECORDS = DOCS / "figures"
+PAGES = (*sorted(DOCS.glob("*.md")), ROOT / "README.md")
+MARK = re.compile(r"<!-- fig:([A-Za-z0-9_-]+) -->(.*?)<!-- /fig -->", re.S)
+
+
+# ---- live figures ------------------------------------------------------------------------
+
+
+def fig_G() -> str:
+    """The grasp ratio G(theta) of the bench's forceps at 10, 30 and 50 deg."""
+    from traction.model.geometry import grasp_ratio
+    from traction.plant import preset
+
+    p = preset("bench").forceps
+    return ", ".join(f"{grasp_ratio(p, t):.3f}" for t in (10.0, 30.0, 50.0))
+
+
+def fig_fault_scenarios() -> str:
+    """How many scenarios the fault campaign has, and how many run on the serial link."""
+    from traction.studies.fault_injection import SCENARIOS
+
+    link = sum(1 for s in SCENARIOS.values() if s.link)
+    return f"{len(SCENARIOS)} scenarios, {link} of them on the serial link"
+
+
+def fig_fault_scenarios_every() -> str:
+    """How many of the campaign's scenarios apply to every controller."""
+    from traction.studies.fault_injection import SCENARIOS
+
+    return str(sum(1 for s in SCENARIOS.values() if s.controllers is None))
+
+
+def fig_twin_scenarios() -> str:
+    """How many fault scenarios hold the compiled supervisor to the reference step by step
+    (``FAULTS`` in ``tests/test_supervisor_compiled.py``)."""
+    import ast
+
+    tree = ast.parse((ROOT / "tests" / "test_supervisor_compiled.py").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", "") == "FAULTS":
+            return str(len(ast.literal_eval(node.value)))
+    raise SystemExit("tests/test_supervisor_compiled.py has no FAULTS list")
+
+
+def fig_defaults() -> str:
+    """The run's period and limits by default, and who owns each (a table)."""
+    from traction.contracts import FG_MAX_N, FP_MAX_N, PERIOD_S
+    from traction.supervisor import SupervisorSettings
+
+    s = SupervisorSettings()
+    rows = [
+        ("control period", "`period_s`", f"{PERIOD_S} s", "the plant (`[plant] period_s`)"),
+        ("F_g limit", "`Fg_max_N`", f"{FG_MAX_N} N", "`[supervisor]`, `--Fg-max-N`"),
+        ("F_p limit", "`Fp_max_N`", f"{FP_MAX_N} N", "`[supervisor]`, `--Fp-max-N`"),
+        ("lower driver speed", "`v1_max_mm_s`", f"{s.v1_max_mm_s} mm/s", "the plant's drivers"),
+        ("upper driver speed", "`v2_max_mm_s`", f"{s.v2_max_mm_s} mm/s", "the plant's drivers"),
+    ]
+    head = "| quantity | name | default | set by |\n|---|---|---|---|\n"
+    return "\n\n" + head + "".join(f"| {a} | {b} | {c} | {d} |\n" for a, b, c, d in rows)
+
+
+# ---- recorded figures --------------------------------------------------------------------
+
+
+def _record(name: str) -> dict:
+    path = RECORDS / f"{name}.json"
+    if not path.exists():
+        raise SystemExit(f"{path.relative_to(ROOT)} is missing: record it (see its figure)")
+    return json.loads(path.read_text())
+
+
+def fig_log_cost() -> str:
+    """``python benchmarks/log_cost.py --cpu 1 --json docs/figures/log_cost.json``."""
+    r = _record("log_cost")
+    names = {
+        "memory": "in memory",
+        "streamed_c": "streamed, rows in C",
+        "streamed_python": "streamed, rows in Python",
+    }
+    out = [
+        "",
+        f"`{r['command']}` ({r['machine']}, {r['date']}; medians over {r['rounds']} rounds of "
+        f"{r['seconds']:g} s at 1 kHz, misses summed):",
+        "",
+        "| log | busy p50 (µs) | busy p99 (µs) | supervisor + log p50 (µs) | misses "
+        "| busy p50 less the round's in-memory run (µs) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for kind, label in names.items():
+        m = r["summary"][kind]
+        each = ", ".join(f"{x:+.0f}" for x in m["cost_each_us"])
+        more = "-" if kind == "memory" else f"{m['cost_us']:+.1f} (rounds: {each})"
+        out.append(
+            f"| {label} | {m['busy_p50_us']:.1f} | {m['busy_p99_us']:.1f} "
+            f"| {m['other_p50_us']:.1f} | {m['misses']} | {more} |"
+        )
+    f = r["format_per_row"]
+    out += [
+        "",
+        f"Formatting a row, side by side on {f['rows']} of its rows: {f['c_us']:.1f} µs in C one "
+        f"row a call (as the spare time does), {f['c_batch_us']:.1f} µs in one call (the writer "
+        f"thread), {f['python_us']:.1f} µs in Python.",
+        "",
+    ]
+    return "\n".join(out)
+
+
+FIGURES: dict[str, Callable[[], str]] = {
+    "G": fig_G,
+    "fault-scenarios": fig_fault_scenarios,
+    "fault-scenarios-every": fig_fault_scenarios_every,
+    "twin-scenarios": fig_twin_scenarios,
+    "defaults": fig_defaults,
+    "log-cost": fig_log_cost,
+}
+
+
+def render(text: str, page: str, cache: dict[str, str]) -> tuple[str, list[str]]:
+    """``text`` with each figure written; and the figures that were stale."""
+    stale: list[str] = []
+
+    def one(m: re.Match) -> str:
+        name = m.group(1)
+        if name not in FIGURES:
+            raise SystemExit(f"{page}: unknown figure {name!r}; known: {sorted(FIGURES)}")
+        if name not in cache:
+            cache[name] = FIGURES[name]()
+        if m.group(2) != cache[name]:
+            stale.append(f"{page}: {name}")
+        return f"<!-- fig:{name} -->{cache[name]}<!-- /fig -->"
+
+    return MARK.sub(one, text), stale
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--check", action="store_true", help="only say which figures are stale")
+    args = ap.parse_args(argv)
+    cache: dict[str, str] = {}
+    stale: list[str] = []
+    for path in PAGES:
+        text = path.read_text()
+        new, bad = render(text, str(path.relative_to(ROOT)), cache)
+        stale += bad
+        if new != text and not args.check:
+            path.write_text(new)
+    if args.check and stale:
+        print("stale figures (python docs/figures.py rewrites them):", file=sys.stderr)
+        print("\n".join(f"  {s}" for s in stale), file=sys.stderr)
+        return 1
+    if not args.check:
+        print(f"{len(cache)} figures written" + (f"; {len(stale)} were stale" if stale else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
