@@ -11,7 +11,7 @@ bench with every departure, the resection on chicken and beef, and fault-campaig
 (simulated). Compared: every column of every run's ``run.csv`` (as text: a float written
 with ``repr``, so equal text is equal bits) but the wall clock's (``compute_s``,
 ``t_unix_ns``, and the row's ``crc32`` over them), and every event but its wall-clock
-fields. Not a test: about 20 s.
+fields; and every study's ``summary.json`` byte for byte. Not a test: about 20 s.
 """
 
 from __future__ import annotations
@@ -114,7 +114,15 @@ def compare(a: Path, b: Path) -> int:
         else:
             print(f"{rel}: same ({len(ra)} rows x {len(cols)} columns, {len(ev_a)} events)")
     print(f"{len(logs) - bad} of {len(logs)} runs the same bit for bit")
-    return 1 if bad else 0
+    summaries = sorted(p.relative_to(a) for p in a.rglob("summary.json"))
+    worse = 0
+    for rel in summaries:  # a study's summary.json: byte for byte (issue 28's typed results)
+        same = (b / rel).exists() and (a / rel).read_bytes() == (b / rel).read_bytes()
+        worse += not same
+        print(f"{rel}: {'same bytes' if same else 'DIFFERS'}")
+    if summaries:
+        print(f"{len(summaries) - worse} of {len(summaries)} summary.json the same byte for byte")
+    return 1 if bad or worse else 0
 
 
 def main(argv=None) -> int:

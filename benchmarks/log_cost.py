@@ -1,15 +1,17 @@
-"""What streaming the run log costs the 1 kHz cycle (issue 18): the generated MPC on the
-simulated plant on the wall clock, its log kept in memory, streamed with the rows formatted
-in C (the default, ``traction.runlog.rowfmt``: in the loop's spare time between cycles, what is
-left on the writer's thread), and streamed with the rows formatted in Python in the loop's
-thread (``TRACTION_LOG_ENGINE=python``, the reference).
+"""What streaming the run log costs the 1 kHz cycle (issue 18; issue 28 decided the rows'
+formatting on it): the generated MPC on the simulated plant on the wall clock, its log kept
+in memory, and streamed to disk (the rows formatted in Python in the loop's spare time between
+cycles, what is left on the writer's thread: ``traction.runlog.writer.TextRowFile``).
 
 ``python benchmarks/log_cost.py [--seconds S] [--rounds R] [--dir FOLDER] [--cpu N]
-[--json PATH]``: the three kinds interleaved (memory, C, Python, memory, C, Python, ...)
-for R rounds (default 4) of S seconds each (default 15), so a change in the machine's speed
-falls on all three; it prints each run, then the medians over the rounds and each streamed
-run's busy p50 less its round's in-memory run's (this machine's speed changes 2-3x from one
-minute to the next).
+[--json PATH]``: the two kinds interleaved (memory, streamed, memory, ...) for R rounds
+(default 4) of S seconds each (default 15), so a change in the machine's speed falls on both;
+it prints each run, then the medians over the rounds and each streamed run's busy p50 less
+its round's in-memory run's (this machine's speed changes 2-3x from one minute to the next).
+
+The record of issue 28's decision, ``docs/figures/log_cost.json``, was made by this script at
+commit 416c9a5, with two more kinds since removed: the rows formatted in C (the formatter the
+decision retired) and in Python in the loop's thread.
 """
 
 from __future__ import annotations
@@ -29,14 +31,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from loop_limit import mpc_settings_for, traction_run  # noqa: E402
 
-from traction.runlog import rowfmt  # noqa: E402
-
-KINDS = ("memory", "streamed_c", "streamed_python", "streamed_python_idle")
+KINDS = ("memory", "streamed")
 
 
 def format_cost(folder: Path, n: int = 2000) -> dict:
-    """What formatting a row costs, C against Python, on a run's own rows (the median of 5
-    passes each, interleaved; they are checked equal)."""
+    """What formatting a row costs, one at a time as the spare time does, on a run's own
+    rows (the median of 5 passes)."""
     from traction.runlog.folder import COLUMNS, INT_COLUMNS, RunLog
     from traction.runlog.recorder import _line
 
@@ -47,27 +47,13 @@ def format_cost(folder: Path, n: int = 2000) -> dict:
         [int(col[k]) if c in ints else float(col[k]) for c, col in zip(COLUMNS, cols, strict=True)]
         for k in range(min(n, len(log["t_s"])))
     ]
-    packer = rowfmt.RowPacker(len(COLUMNS))
-    times: dict[str, list[float]] = {"c_us": [], "c_batch_us": [], "python_us": []}
+    times = []
     for _ in range(5):
-        one, whole = rowfmt.RowBatch(), rowfmt.RowBatch()
+        t = time.perf_counter()
         for r in rows:
-            packer.pack(one, r)
-            packer.pack(whole, r)
-        scratch: list = [None]
-        t = time.perf_counter()
-        for _ in rows:
-            packer.format(one, 1, scratch)
-        times["c_us"].append((time.perf_counter() - t) / len(rows) * 1e6)
-        t = time.perf_counter()
-        packer.format(whole, len(rows), [None])
-        times["c_batch_us"].append((time.perf_counter() - t) / len(rows) * 1e6)
-        t = time.perf_counter()
-        text = "".join(_line(r) for r in rows).encode()
-        times["python_us"].append((time.perf_counter() - t) / len(rows) * 1e6)
-        if bytes(one.out) != text or bytes(whole.out) != text:
-            sys.exit("log_cost: the C rows differ from the Python rows")
-    return {"rows": len(rows), **{k: float(np.median(v)) for k, v in times.items()}}
+            _line(r)
+        times.append((time.perf_counter() - t) / len(rows) * 1e6)
+    return {"rows": len(rows), "python_us": float(np.median(times))}
 
 
 def main() -> None:
@@ -90,8 +76,6 @@ def main() -> None:
         ap.error(
             f"--cpu {args.cpu}: this process may run on CPUs {sorted(os.sched_getaffinity(0))}"
         )
-    if not rowfmt.available():
-        sys.exit("log_cost: the C row formatter is not available here (see the warning above)")
     t0 = time.perf_counter()
     runs: dict[str, list[dict]] = {k: [] for k in KINDS}
     with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
@@ -99,10 +83,6 @@ def main() -> None:
         mpc = mpc_settings_for(folder / "mpc")
         for r in range(args.rounds):
             for kind in KINDS:
-                os.environ["TRACTION_LOG_ENGINE"] = {
-                    "streamed_python": "python",
-                    "streamed_python_idle": "python-idle",
-                }.get(kind, "compiled")
                 log = None if kind == "memory" else folder / f"log-{kind}-{r}"
                 res = traction_run("mpc", args.seconds, args.cpu, mpc, log=log)
                 runs[kind].append(res)
@@ -113,8 +93,7 @@ def main() -> None:
                     f"{res['step_p50_us']:4.1f} us; misses {res['misses']}",
                     flush=True,
                 )
-        per_row = format_cost(folder / "log-streamed_c-0")
-    os.environ.pop("TRACTION_LOG_ENGINE", None)
+        per_row = format_cost(folder / "log-streamed-0")
     print(
         f"\nthe generated MPC at 1 kHz, {args.rounds} rounds of {args.seconds:g} s, interleaved "
         f"({time.perf_counter() - t0:.0f} s in all); {platform.node()}, {os.cpu_count()} CPUs, "
@@ -151,10 +130,8 @@ def main() -> None:
         )
     print("(medians over the rounds; misses summed)")
     print(
-        f"formatting a row, side by side on {per_row['rows']} rows of a streamed run's log: "
-        f"C {per_row['c_us']:.1f} us one row a call (as the spare time does), "
-        f"{per_row['c_batch_us']:.1f} us in one call (as the writer thread does); "
-        f"Python {per_row['python_us']:.1f} us"
+        f"formatting a row, one at a time as the spare time does, on {per_row['rows']} rows "
+        f"of a streamed run's log: {per_row['python_us']:.1f} us"
     )
     if args.json:
         Path(args.json).write_text(

@@ -102,39 +102,40 @@ def _record(name: str) -> dict:
 
 
 def fig_log_cost() -> str:
-    """``python benchmarks/log_cost.py --cpu 1 --json docs/figures/log_cost.json``."""
+    """Issue 28's measurement of the log rows' formatting (the C formatter against Python in
+    the loop's thread and in its spare time): ``docs/figures/log_cost.json``, made by
+    ``benchmarks/log_cost.py`` at the commit the record names."""
     r = _record("log_cost")
     names = {
         "memory": "in memory",
-        "streamed_c": "streamed, rows in C",
-        "streamed_python": "streamed, rows in Python",
+        "streamed": "streamed, rows in Python in the spare time",
+        "streamed_c": "streamed, rows in C in the spare time (retired)",
+        "streamed_python": "streamed, rows in Python in the cycle",
+        "streamed_python_idle": "streamed, rows in Python in the spare time (kept)",
     }
     out = [
         "",
-        f"`{r['command']}` ({r['machine']}, {r['date']}; medians over {r['rounds']} rounds of "
-        f"{r['seconds']:g} s at 1 kHz, misses summed):",
+        "",
+        f"`{r['command']}` at commit {r.get('commit', '?')} ({r['machine']}, {r['date']}; medians"
+        f" over {r['rounds']} rounds of {r['seconds']:g} s at 1 kHz, misses summed):",
         "",
         "| log | busy p50 (µs) | busy p99 (µs) | supervisor + log p50 (µs) | misses "
         "| busy p50 less the round's in-memory run (µs) |",
         "|---|---|---|---|---|---|",
     ]
-    for kind, label in names.items():
-        m = r["summary"][kind]
+    for kind, m in r["summary"].items():
         each = ", ".join(f"{x:+.0f}" for x in m["cost_each_us"])
         more = "-" if kind == "memory" else f"{m['cost_us']:+.1f} (rounds: {each})"
         out.append(
-            f"| {label} | {m['busy_p50_us']:.1f} | {m['busy_p99_us']:.1f} "
+            f"| {names.get(kind, kind)} | {m['busy_p50_us']:.1f} | {m['busy_p99_us']:.1f} "
             f"| {m['other_p50_us']:.1f} | {m['misses']} | {more} |"
         )
     f = r["format_per_row"]
-    out += [
-        "",
-        f"Formatting a row, side by side on {f['rows']} of its rows: {f['c_us']:.1f} µs in C one "
-        f"row a call (as the spare time does), {f['c_batch_us']:.1f} µs in one call (the writer "
-        f"thread), {f['python_us']:.1f} µs in Python.",
-        "",
-    ]
-    return "\n".join(out)
+    parts = [f"{f['python_us']:.1f} µs in Python"]
+    if "c_us" in f:
+        parts.insert(0, f"{f['c_us']:.1f} µs in C")
+    out += ["", f"Formatting a row, one at a time, on {f['rows']} of its rows: " + ", ".join(parts)]
+    return "\n".join(out) + ".\n"
 
 
 FIGURES: dict[str, Callable[[], str]] = {

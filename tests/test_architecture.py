@@ -320,7 +320,7 @@ def test_an_old_path_leaves_the_new_module_its_own_identity(tmp_path):
     for new in MOVED_MODULES.values():
         m = importlib.import_module(new)
         assert m.__spec__.name == new and m.__name__ == new, new
-    assert (resources.files("traction.runlog") / "csrc" / "rowfmt.c").is_file()
+    assert (resources.files("traction.runlog") / "folder.py").is_file()
     assert (resources.files("traction.plant.sim") / "csrc" / "plant_step.c").is_file()
     import traction
     import traction.run

@@ -40,7 +40,6 @@ MOVED_MODULES = {
             "runlog_folder": "traction.runlog.folder",
             "runlog_recorder": "traction.runlog.recorder",
             "runlog_writer": "traction.runlog.writer",
-            "rowfmt": "traction.runlog.rowfmt",
             "export": "traction.runlog.export",
         }.items()
     },

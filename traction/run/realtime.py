@@ -55,8 +55,7 @@ class RealtimeSettings:
     # (0.1 % -> 0.7 %: each yield hands the GIL to the log writer)
     yield_gil: bool = False
     # the log's rows are formatted in a cycle's spare time (instead of spinning), up to this
-    # long before the next deadline: a row takes 8-12 us here, values from 1e-6 to 2^52
-    # (up to ~50 us a row outside that range, ~340 us all subnormal: traction.runlog.rowfmt)
+    # long before the next deadline: a row takes 15-50 us here (traction.runlog.writer)
     idle_margin_s: float = param(
         0.0002, lo=0.0, hi=1.0, unit="s", doc="spare-time work stops this long before a deadline"
     )

@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 
-import traction.runlog.rowfmt as rowfmt
 from traction.contracts import Event, as_real
 from traction.runlog.folder import (
     CHECK_COLUMN,
@@ -34,7 +33,7 @@ from traction.runlog.folder import (
     _jsonable,
     _row_fields,
 )
-from traction.runlog.writer import BackgroundFile, RowFile, TextRowFile
+from traction.runlog.writer import BackgroundFile, TextRowFile
 
 
 def _cell(v: Any, column: str) -> float | int:
@@ -112,23 +111,10 @@ class Recorder:
         self._pending: list[float] | None = None
         self._tail: deque[list[float]] = deque(maxlen=max(1, tail_rows))
         self.events = deque(maxlen=max(1, tail_events))
-        # the rows formatted in C where it builds (rowfmt): in the loop's spare time (idle),
-        # else on the writer's thread; asked first, so a bad TRACTION_LOG_ENGINE touches no
-        # folder
-        import os  # a measurement's switch (benchmarks/log_cost.py): rows in Python, in idle
-
-        self._rows_idle_py = os.environ.get("TRACTION_LOG_ENGINE") == "python-idle"
-        self._rows_in_c = not self._rows_idle_py and rowfmt.available()
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self._write_meta("running")
-        run_csv = self.out_dir / "run.csv"
-        self._run = (
-            RowFile(run_csv, flush_s, len(COLUMNS))
-            if self._rows_in_c
-            else TextRowFile(run_csv, flush_s, _line)
-            if self._rows_idle_py
-            else BackgroundFile(run_csv, flush_s)
-        )
+        # the rows formatted in the loop's spare time (idle), else by the writer's thread
+        self._run = TextRowFile(self.out_dir / "run.csv", flush_s, _line)
         try:
             self._ev = BackgroundFile(self.out_dir / "events.csv", flush_s)
         except BaseException:
@@ -191,12 +177,7 @@ class Recorder:
     def _write_row(self, values: list[float]) -> None:
         if self._data_ok:
             try:
-                if self._rows_in_c:
-                    self._run.write_row(values, _line)
-                elif self._rows_idle_py:
-                    self._run.write_row(values)
-                else:
-                    self._run.write(_line(values))
+                self._run.write_row(values)
             except OSError as exc:
                 self._failed(exc)
 
@@ -235,9 +216,10 @@ class Recorder:
 
     def idle(self, until: float) -> None:
         """Work the log can do in a cycle's spare time, until ``time.perf_counter()`` is
-        ``until``: the rows are formatted (in C) in the loop's thread between cycles rather
-        than on another core (the real-time pacer calls it; see RowFile.idle)."""
-        if self.streaming and (self._rows_in_c or self._rows_idle_py) and self._data_ok:
+        ``until``: the rows are formatted in the loop's thread between cycles rather than by
+        the writer's thread, whose bursts the loop would wait on for the GIL (the real-time
+        pacer calls it; see TextRowFile.idle)."""
+        if self.streaming and self._data_ok:
             self._run.idle(until)
 
     def set_last(self, **values: float) -> None:

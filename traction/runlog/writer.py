@@ -1,7 +1,13 @@
 """A file written by a background thread: the loop hands it text and never waits on the
 disk (the run log's ``run.csv`` and ``events.csv``, :mod:`traction.runlog.recorder`);
-:class:`RowFile` takes rows as numbers, formatted in C in the loop's spare time or on that
-thread."""
+:class:`TextRowFile` takes rows as numbers, formatted in the loop's spare time or on that
+thread.
+
+The rows were formatted in C until issue 28 measured both (``benchmarks/log_cost.py``, the MPC
+at 1 kHz, pinned): formatted in Python in the spare time they cost the cycle no more than the
+C did (busy p50 310 µs against the C's 332 and 316 with the log in memory, at a slow moment
+of this machine), so the C formatter and its bit-for-bit twin went (docs/performance.md).
+"""
 
 from __future__ import annotations
 
@@ -9,8 +15,6 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-
-from traction.runlog.rowfmt import RowBatch, RowPacker
 
 
 class BackgroundFile:
@@ -101,88 +105,6 @@ class BackgroundFile:
     @property
     def closed(self) -> bool:
         return self._f.closed
-
-
-class RowFile(BackgroundFile):
-    """A :class:`BackgroundFile` (binary) that also takes rows as numbers
-    (:meth:`write_row`): the loop packs them into bytes, formats them in C in its spare time
-    (:meth:`idle`), and the thread formats what is left, with the GIL released
-    (:mod:`traction.runlog.rowfmt`); rows and text keep the order they were written in."""
-
-    #: rows a batch holds at most: its buffers stay small (a 1 s batch grew to 600 kB by
-    #: reallocations in the loop's thread, each copying it, with mlockall faulting pages in)
-    BATCH_ROWS = 64
-
-    def __init__(self, path: Path, flush_s: float, n_cols: int) -> None:
-        self._packer = RowPacker(n_cols)
-        self._batch: RowBatch | None = None  # the batch rows go to now (in _pending)
-        self._loops: list[RowBatch] = []  # batches in _pending the loop may still format
-        self._scratch_loop: list = [None]  # the formatters' buffers: the loop's, the thread's
-        self._scratch_thread: list = [None]
-        super().__init__(path, flush_s)
-
-    def _open(self, path: Path):
-        return path.open("wb")
-
-    def write(self, text: str) -> None:
-        super().write(text)
-        with self._lock:
-            self._batch = None  # the rows after the text go to a new batch, after it
-
-    def _taken(self) -> None:
-        # the thread owns the batches it took: the loop starts a new one, formats none of them
-        self._batch, self._loops = None, []
-
-    def write_row(self, values: list, text: Callable[[list], str]) -> None:
-        """Append a row; ``text(values)`` makes its line in this thread where the C
-        formatter does not take the row (see :meth:`RowPacker.pack`)."""
-        if self._error is not None:
-            raise OSError(f"writing {self._f.name} failed: {self._error}") from self._error
-        with self._lock:
-            b = self._batch
-            if b is None or len(b) >= self.BATCH_ROWS:
-                b = self._batch = RowBatch()
-                self._pending.append(b)
-                self._loops.append(b)
-            if self._packer.pack(b, values):
-                return
-        line = text(values)
-        with self._lock:
-            self._pending.append(line)
-            self._batch = None  # the rows after it go to a new batch
-
-    def idle(self, until: float) -> None:
-        """Format the rows written so far, one at a time, starting none once
-        ``time.perf_counter()`` has reached ``until`` (a row in progress finishes: about
-        12 µs here for values from 1e-6 to 2^52, ~50 µs outside that range, longer if the
-        machine stalls it). The pacer calls it in a cycle's spare time: the formatting
-        then costs the cycle nothing and runs on no other core. What is left, the thread
-        formats when it writes."""
-        with self._lock:
-            loops = self._loops
-            while loops and time.perf_counter() < until:
-                b = loops[0]
-                if b.done < len(b):
-                    self._packer.format(b, 1, self._scratch_loop, keep_gil=True)
-                elif b is not self._batch:  # full, and formatted
-                    loops.pop(0)
-                else:
-                    break
-
-    def _write_out(self, chunk: list) -> None:
-        texts: list[str] = []
-        for item in chunk:
-            if isinstance(item, str):
-                texts.append(item)
-                continue
-            if texts:
-                self._f.write("".join(texts).encode())
-                texts = []
-            self._packer.format(item, len(item), self._scratch_thread)
-            if item.out:
-                self._f.write(item.out)
-        if texts:
-            self._f.write("".join(texts).encode())
 
 
 class TextRowFile(BackgroundFile):
