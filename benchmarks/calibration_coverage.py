@@ -8,11 +8,11 @@ of error / uncertainty (a bias shows as a mean far from 0) and the largest |erro
 uncertainty.
 
     python benchmarks/calibration_coverage.py           # 21 draws, ~5 min on 2 cores, then cached
-    python benchmarks/calibration_coverage.py --draws 30 --json out.json \
-        --readme docs/calibration.md
+    python benchmarks/calibration_coverage.py --json docs/figures/calibration_coverage.json
+    python docs/figures.py                              # the table in docs/calibration.md
 
-``--readme`` rewrites the table between a page's ``<!-- calibration-coverage -->`` markers
-(docs/calibration.md's), so the figures there are this command's. Not a test: it takes minutes.
+The JSON record is what docs/calibration.md's table is rendered from (``docs/figures.py``,
+checked by a test), so the figures there are this command's. Not a test: it takes minutes.
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import re
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -81,7 +80,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--base-seed", type=int, default=1)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default=None)
-    ap.add_argument("--readme", default=None, help="rewrite its calibration-coverage block")
     args = ap.parse_args(argv)
     if args.draws < 1:
         ap.error("--draws must be at least 1")
@@ -96,16 +94,6 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     if args.json:
         Path(args.json).write_text(json.dumps(runs, indent=1))
-    if args.readme:
-        path = Path(args.readme)
-        doc = path.read_text()
-        block = f"<!-- calibration-coverage -->\n{text}\n<!-- /calibration-coverage -->"
-        pattern = r"<!-- calibration-coverage -->.*?<!-- /calibration-coverage -->"
-        new, n = re.subn(pattern, block, doc, flags=re.S)
-        if n != 1:
-            print(f"{path}: no calibration-coverage block to rewrite", file=sys.stderr)
-            return 1
-        path.write_text(new)
     return 0
 
 

@@ -138,6 +138,35 @@ def fig_log_cost() -> str:
     return "\n".join(out) + ".\n"
 
 
+def fig_calibration() -> str:
+    """The calibration study's table (bench against the paper's hardware): the study's
+    ``summary.json`` as ``traction study calibration --seeds 5 --out DIR`` wrote it, copied to
+    ``docs/figures/calibration.json``, rendered by the study's own table."""
+    from traction.studies.calibration import table
+
+    return "\n\n" + table(_record("calibration")).rstrip("\n") + "\n\n"
+
+
+def fig_robustness() -> str:
+    """The robustness study's table and lines as it prints them (``traction study robustness
+    --controllers pid+paper,pid+observer,pid+transmission,mpc+observer``, 50 draws): its
+    ``summary.json``, the per-run rows dropped, is ``docs/figures/robustness.json``."""
+    from traction.studies import REGISTRY
+
+    lines = REGISTRY["robustness"].lines(None, _record("robustness"), RECORDS)[1:]
+    return "\n\n" + "\n".join(lines) + "\n\n"
+
+
+def fig_calibration_coverage() -> str:
+    """The calibration's coverage over drawn instruments: ``python
+    benchmarks/calibration_coverage.py --json docs/figures/calibration_coverage.json`` (21
+    draws, minutes), rendered by the benchmark's own table."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from calibration_coverage import table
+
+    return "\n" + table(_record("calibration_coverage")) + "\n"
+
+
 FIGURES: dict[str, Callable[[], str]] = {
     "G": fig_G,
     "fault-scenarios": fig_fault_scenarios,
@@ -145,6 +174,9 @@ FIGURES: dict[str, Callable[[], str]] = {
     "twin-scenarios": fig_twin_scenarios,
     "defaults": fig_defaults,
     "log-cost": fig_log_cost,
+    "calibration": fig_calibration,
+    "robustness": fig_robustness,
+    "calibration-coverage": fig_calibration_coverage,
 }
 
 

@@ -139,3 +139,20 @@ def test_the_machinery_imports_no_study():
     studies_of |= {"traction.studies"}  # the package: the registry of every study
     for name in ("base", "summary", "protocol"):
         assert not (_imports(STUDIES_DIR / f"{name}.py") & studies_of), name
+
+
+def test_every_studys_runs_are_one_spec_family_each_a_rig_spec():
+    """Issue 28: one spec family. Every study's runs are StudyRuns, and what each runs is a
+    RigSpec the composition root takes (built here, not run)."""
+    from traction.run import RigSpec
+    from traction.studies.base import StudyRun
+
+    options = {"robustness": {"draws": 2}, "calibration": {"seeds": 1}}
+    for name, study in REGISTRY.items():
+        controller = "pid" if study.per_controller else None
+        runs = study.specs(controller, None, **options.get(name, {}))
+        assert runs, name
+        for r in runs:
+            assert isinstance(r, StudyRun), (name, type(r))
+            assert isinstance(r.rig_spec(), RigSpec), (name, r.label)
+            assert isinstance(r.label, str) and r.label

@@ -9,6 +9,7 @@ helpers are :mod:`traction.studies.summary`'s (their old names here are deprecat
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 import math
 import os
@@ -63,8 +64,32 @@ TRACE_COLUMNS = (
 )
 
 
+class StudyRun(abc.ABC):
+    """One run of a study: the family every study's runs belong to (issue 28).
+
+    What runs is a :class:`~traction.run.RigSpec` (:meth:`rig_spec`: the composition root
+    builds it, as for ``traction simulate``); the rest is how the study reads it: its
+    ``label``, ``out_dir`` (its log is saved under ``out_dir/runs/label``) and ``lab`` (a lab
+    file's tables, under the study's own). :meth:`run` executes it in any process (a spec is
+    picklable) and returns the study's result dict. :class:`RunSpec` (a closed-loop run),
+    its fault-campaign form and the resection's run are its members.
+    """
+
+    label: str
+    out_dir: str | None
+    lab: dict[str, Any]
+
+    @abc.abstractmethod
+    def rig_spec(self) -> RigSpec:
+        """The run as the composition root takes it."""
+
+    @abc.abstractmethod
+    def run(self) -> dict[str, Any]:
+        """Execute this run: its result dict."""
+
+
 @dataclasses.dataclass(frozen=True)
-class RunSpec:
+class RunSpec(StudyRun):
     """One closed-loop run of a study, fully described (picklable)."""
 
     study: str

@@ -38,7 +38,7 @@ from traction.lab import plant_overrides as lab_plant
 from traction.plant.sim.settings import preset
 from traction.resection import STRATEGIES
 from traction.run import RigSpec, assemble
-from traction.studies.base import limit_check, run_specs
+from traction.studies.base import StudyRun, limit_check, run_specs
 from traction.studies.protocol import Study
 from traction.studies.summary import fmt
 
@@ -59,7 +59,7 @@ TRACE = (
 
 
 @dataclasses.dataclass(frozen=True)
-class ResectionSpec:
+class ResectionSpec(StudyRun):
     """One resection run (picklable; ``run`` executes it in any process)."""
 
     tissue: str
@@ -76,20 +76,23 @@ class ResectionSpec:
     def label(self) -> str:
         return f"{self.tissue}-{self.strategy}-seed{self.seed}"
 
+    def rig_spec(self) -> RigSpec:
+        """Algorithm 1 with its strategy on the tissue preset, a lab file's settings under it."""
+        rs = RigSpec(
+            plant=lab_plant(preset(self.tissue), self.lab),
+            estimator=self.estimator,
+            resection=self.strategy,
+            duration_s=self.max_duration_s,
+            seed=self.seed,
+        )
+        return lab_apply(rs, self.lab)
+
     def run(self) -> dict[str, Any]:
         return execute(self)
 
 
 def execute(spec: ResectionSpec) -> dict[str, Any]:
-    settings = lab_plant(preset(spec.tissue), spec.lab)
-    rs = RigSpec(
-        plant=settings,
-        estimator=spec.estimator,
-        resection=spec.strategy,
-        duration_s=spec.max_duration_s,
-        seed=spec.seed,
-    )
-    rig = assemble(lab_apply(rs, spec.lab))  # a resection's plant: the bridge tissue
+    rig = assemble(spec.rig_spec())  # a resection's plant: the bridge tissue
     plant, machine, settings = rig.plant, rig.controller, rig.settings
     rs = machine.settings
     log = rig.run(meta={"study": "resection", "tissue": spec.tissue, "strategy": spec.strategy})
