@@ -32,12 +32,14 @@ from pathlib import Path
 import numpy as np
 
 from traction.console import Action, Controls
-from traction.console.browser import CHROMIUM_ARGS, INSTALL, chromium_path
 from traction.console.session import open_console
 from traction.plant import preset
 from traction.run import RigSpec, assemble
 from traction.run.realtime import Pacer, RealtimeSettings
 from traction.settings import override
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's tests/
+from tests.console.browser import CHROMIUM_ARGS, INSTALL, chromium_path  # noqa: E402
 
 ARGS = list(CHROMIUM_ARGS)
 

@@ -53,7 +53,7 @@ import scipy.sparse as sp
 from traction.control import ModeSchedule
 from traction.model import grasp_ratio
 from traction.mpc import MPCSettings
-from traction.mpc.codegen import GeneratedStep, QPRecorder, generate
+from traction.mpc.codegen import GeneratedStep, generate
 from traction.mpc.qp import SparseQP
 from traction.plant import preset
 from traction.reference import traction_profile
@@ -79,6 +79,9 @@ def record(settings: MPCSettings, plant_settings):
         )
     )
     mpc = rig.controller
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's tests/
+    from tests.mpc.recorder import QPRecorder
+
     rig.controller = rec = QPRecorder(mpc)
     rig.run()
     return [q for q in rec.steps if "x0" in q and q["status"] == 0], mpc

@@ -167,6 +167,32 @@ def fig_calibration_coverage() -> str:
     return "\n" + table(_record("calibration_coverage")) + "\n"
 
 
+def fig_identifiers() -> str:
+    """The three identifiers on the identification study's no-cut runs: seconds of pulling
+    until k_t stays within 10 % ("-" never) and the median relative error, from
+    ``docs/figures/identifiers.json`` (its command and commit inside)."""
+    r = _record("identifiers")
+    out = [
+        "",
+        "",
+        f"`{r['command']}` at commit {r['commit']}:",
+        "",
+        "| run | input | viscoelastic RLS | Kelvin-Voigt RLS | EKF on the law |",
+        "|---|---|---|---|---|",
+    ]
+    for key, sources in r["runs"].items():
+        controller, label = key.split("/", 1)
+        for source, methods in sources.items():
+            cells = []
+            for method in ("viscoelastic", "kelvin_voigt", "ekf"):
+                f = methods[method]
+                conv = "-" if f["kt_converge_s"] is None else f"{f['kt_converge_s']:.2f} s"
+                cells.append(f"{conv}, {f['kt_rel_err']:.3f}")
+            run = f"{controller} {label.removesuffix('_nocut')}"
+            out.append(f"| {run} | {source} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n\n"
+
+
 FIGURES: dict[str, Callable[[], str]] = {
     "G": fig_G,
     "fault-scenarios": fig_fault_scenarios,
@@ -177,6 +203,7 @@ FIGURES: dict[str, Callable[[], str]] = {
     "calibration": fig_calibration,
     "robustness": fig_robustness,
     "calibration-coverage": fig_calibration_coverage,
+    "identifiers": fig_identifiers,
 }
 
 

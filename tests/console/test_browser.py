@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from traction.console.browser import CHROMIUM_ARGS, INSTALL, chromium_path
+from tests.console.browser import CHROMIUM_ARGS, INSTALL, chromium_path
 
 CHROMIUM = chromium_path()
 try:

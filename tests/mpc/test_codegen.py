@@ -15,11 +15,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.mpc.condensed import CondensedQP, prediction
+from tests.mpc.recorder import QPRecorder
 from traction.control import ModeSchedule
 from traction.control.base import Wrapper
 from traction.model import grasp_ratio
 from traction.mpc import MPC, STATUS_RESOLVED, MPCSettings
-from traction.mpc.codegen import CodegenError, GeneratedStep, QPRecorder, generate, symbolic
+from traction.mpc.codegen import CodegenError, GeneratedStep, generate, symbolic
 from traction.mpc.symbolic import zoh
 from traction.plant import preset
 from traction.reference import PiecewiseLinear, traction_profile

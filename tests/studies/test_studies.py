@@ -279,7 +279,10 @@ def test_compare_keys_follow_the_names_given_and_pairs_run_their_estimator(tmp_p
 
 
 def test_compare_resection_strategies_follow_the_pairs_controllers():
-    from traction.studies.compare import resection_strategies
+    from traction.studies import REGISTRY
+
+    def resection_strategies(pairs):  # what compare's resection runs for these pairs
+        return {s.strategy for s in REGISTRY["resection"].specs(None, None, controllers=pairs)}
 
     assert resection_strategies(["pid+observer"]) == resection_strategies(["pid"])
     assert set(resection_strategies(["pid+paper", "mpc+observer"])) == {

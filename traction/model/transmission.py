@@ -217,13 +217,6 @@ def spring_elastic(t, ks: float, n: float):
     return ks * (t + n * (t * abs(t) - 0.75 * SPRING_FIT_RANGE_MM * t))
 
 
-def spring_force(t_read: float, p: Mapping[str, float], h: float = 0.0) -> float:
-    """The spring's force (N) at the camera's reading ``t_read`` (mm) with the stop's state
-    ``h`` (N): ``k_s (t + n (t|t| - 3/4 T t)) + h``, t = t_read - offset."""
-    t = t_read - p["camera_offset_mm"]
-    return spring_elastic(t, p["ks_N_per_mm"], p["spring_n_per_mm"]) + h
-
-
 @functools.cache
 def transmission_functions() -> dict[str, ca.Function]:
     """The transmission's symbolic maps (CasADi ``Function`` s, built once).

@@ -61,7 +61,6 @@ import numpy as np
 
 from traction._version import __version__
 from traction.buildcache import BuildError
-from traction.control.base import Wrapper
 from traction.model.statespace import TractionModel
 from traction.model.tissue import KelvinVoigt, get_law
 from traction.mpc.qp import NS
@@ -224,24 +223,6 @@ def generate(settings, out_dir: str | Path, cflags: str = DEFAULT_CFLAGS) -> dic
     }
     (out / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
     return manifest
-
-
-class QPRecorder(Wrapper):
-    """Wraps a Python MPC in the loop and keeps, per step, its QP inputs (``last_qp``: what
-    :meth:`GeneratedStep.set_recorded` replays), the command and the status. A step that
-    built no QP (an unhealthy estimate) is kept without inputs."""
-
-    def __init__(self, mpc) -> None:
-        super().__init__(mpc)
-        self.steps: list[dict] = []
-
-    def __call__(self, t, est, ref):
-        self.inner.last_qp = None
-        cmd = self.inner(t, est, ref)
-        q = dict(self.inner.last_qp or {})
-        q.update(u=np.array([cmd.u1_mm_s, cmd.u2_mm_s]), status=self.inner.status)
-        self.steps.append(q)
-        return cmd
 
 
 @dataclasses.dataclass

@@ -51,12 +51,6 @@ def check_controllers(controllers: Sequence[str]) -> dict[str, tuple[str, str]]:
     return {n: parse_pair(n) for n in names}
 
 
-def resection_strategies(controllers: Sequence[str]) -> list[str]:
-    """The resection strategies built on the pairs' controllers (the resection study gives
-    every strategy the observer, whatever the pair's estimator)."""
-    return resection.strategies_for(list(check_controllers(controllers)))
-
-
 def compare(
     out: str | Path,
     controllers: Sequence[str] = DEFAULT_CONTROLLERS,

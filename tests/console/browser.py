@@ -1,5 +1,5 @@
-"""The system's Chromium for the console's browser tests and benchmark (Playwright drives
-it; no browser is ever downloaded)."""
+"""Test-only code (issue 28): the system's Chromium for the console's browser tests and
+benchmark (Playwright drives it; no browser is ever downloaded)."""
 
 from __future__ import annotations
 
