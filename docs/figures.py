@@ -193,6 +193,34 @@ def fig_identifiers() -> str:
     return "\n".join(out) + "\n\n"
 
 
+def fig_solvers() -> str:
+    """One MPC step, several solvers, on the same recorded steps (``docs/figures/solvers.json``,
+    its command and commit inside): median, p99, max and the ratio to the generated step."""
+    r = _record("solvers")
+    out = [
+        "",
+        "",
+        f"`{r['command']}` at commit {r['commit']} ({r['machine']}, {r['date']}; N = {r['N']}, "
+        f"{r['steps']} recorded steps):",
+        "",
+        "| solver | median (µs) | p99 (µs) | max (µs) | median / generated "
+        "| first move's largest difference from the Python MPC (mm/s) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for k, v in r["solvers"].items():
+        d = r["max_first_move_difference_mm_s"][k]
+        out.append(
+            f"| {k} | {v['median_us']:.1f} | {v['p99_us']:.1f} | {v['max_us']:.1f} "
+            f"| {r['ratios_to_generated'][k]:.1f} | {d:.2g} |"
+        )
+    return "\n".join(out) + "\n\n"
+
+
+def fig_osqp_ratio() -> str:
+    """How many times the generated step is faster than the Python MPC's osqp step."""
+    return f"{_record('solvers')['ratios_to_generated']['osqp']:.1f}x"
+
+
 FIGURES: dict[str, Callable[[], str]] = {
     "G": fig_G,
     "fault-scenarios": fig_fault_scenarios,
@@ -204,6 +232,8 @@ FIGURES: dict[str, Callable[[], str]] = {
     "robustness": fig_robustness,
     "calibration-coverage": fig_calibration_coverage,
     "identifiers": fig_identifiers,
+    "solvers": fig_solvers,
+    "osqp-ratio": fig_osqp_ratio,
 }
 
 
