@@ -27,6 +27,12 @@ from pathlib import Path
 WALL = ("compute_s", "t_unix_ns", "crc32")
 
 
+# the traction of the folder this script is in (a second clone's, for the "before" side),
+# not whichever one is installed
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
 def runs():
     """(name, RigSpec or a callable writing a run folder) of every recorded run."""
     from traction.run import RigSpec
@@ -46,10 +52,18 @@ SCENARIOS = ("tissue_slip", "controller_exception", "gauge_stuck", "camera_loss_
 
 
 def record(folder: Path) -> None:
+    import subprocess
+
+    import traction
     from traction.run import assemble
     from traction.studies import run_study
 
     folder.mkdir(parents=True, exist_ok=True)
+    commit = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    (folder / "recorded_by.txt").write_text(f"traction {traction.__file__}\ncommit {commit}\n")
+    print(f"recording traction from {traction.__file__} (commit {commit[:7]})", file=sys.stderr)
     for name, spec in runs():
         rig = assemble(spec)
         with rig.plant:
@@ -79,6 +93,9 @@ def _rows(path: Path) -> list[dict[str, str]] | None:
 
 
 def compare(a: Path, b: Path) -> int:
+    for d in (a, b):
+        made = d / "recorded_by.txt"
+        print(f"{d}: " + (made.read_text().replace("\n", "; ") if made.exists() else "(no record)"))
     logs = sorted({p.parent.relative_to(a) for p in a.rglob("run.csv*")})
     if not logs:
         print(f"no run.csv under {a}", file=sys.stderr)

@@ -63,7 +63,8 @@ def table(runs: list[dict]) -> str:
         f"{len(runs)} drawn instruments (bench, seeds {runs[0]['seed']}-{runs[-1]['seed']}, "
         f"theta 10/30/50), plant time {max(r['plant_time_s'] for r in runs):.1f} s at most:",
         "",
-        "| value | within its uncertainty | mean error / uncertainty | largest |error| / unc. |",
+        "| value | within its uncertainty | mean error / uncertainty "
+        "| largest \\|error\\| / unc. |",
         "|---|---|---|---|",
     ]
     for n in names:

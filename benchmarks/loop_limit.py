@@ -17,7 +17,7 @@ back:
    (``--no-serial`` skips it).
 
 The logs are kept in memory; ``--stream`` streams each to a folder, as ``traction run --out``
-does (the rows packed in the loop, formatted in C in its spare time, the files written by a
+does (the rows handed over in the loop, formatted in its spare time, the files written by a
 background thread; ``benchmarks/log_cost.py`` measures what that costs).
 
 Each run lasts ``S`` seconds (default 60; the profile repeats its end if S > 25). A miss is a

@@ -154,7 +154,10 @@ def fig_robustness() -> str:
     from traction.studies import REGISTRY
 
     lines = REGISTRY["robustness"].lines(None, _record("robustness"), RECORDS)[1:]
-    return "\n\n" + "\n".join(lines) + "\n\n"
+    text = "\n".join(lines).splitlines()
+    table = [x for x in text if x.startswith("|")]
+    notes = [f"- {x}" for x in text if not x.startswith("|")]
+    return "\n\n" + "\n".join(table) + "\n\n" + "\n".join(notes) + "\n\n"
 
 
 def fig_calibration_coverage() -> str:
@@ -237,8 +240,39 @@ FIGURES: dict[str, Callable[[], str]] = {
 }
 
 
+COMMENT = re.compile(r"<!--(.*?)-->", re.S)
+OPEN, CLOSE = re.compile(r" fig:[A-Za-z0-9_-]+ "), " /fig "
+
+
+def check_markers(text: str, page: str) -> None:
+    """Every comment that names a figure is exactly an opening ``<!-- fig:NAME -->`` or a
+    closing ``<!-- /fig -->``, and they alternate: a misspelt or unclosed marker is an
+    error naming its line, never a figure silently skipped or text swallowed."""
+    opened = None
+    for m in COMMENT.finditer(text):
+        body, line = m.group(1), text.count("\n", 0, m.start()) + 1
+        if "fig" not in body:
+            continue
+        if OPEN.fullmatch(body):
+            if opened is not None:
+                raise SystemExit(f"{page}:{opened}: a figure opened here is not closed")
+            opened = line
+        elif body == CLOSE:
+            if opened is None:
+                raise SystemExit(f"{page}:{line}: <!-- /fig --> closes no figure")
+            opened = None
+        else:
+            raise SystemExit(
+                f"{page}:{line}: <!--{body}--> is not a figure marker: write "
+                "<!-- fig:NAME --> and <!-- /fig --> (one space inside each end)"
+            )
+    if opened is not None:
+        raise SystemExit(f"{page}:{opened}: a figure opened here is not closed")
+
+
 def render(text: str, page: str, cache: dict[str, str]) -> tuple[str, list[str]]:
     """``text`` with each figure written; and the figures that were stale."""
+    check_markers(text, page)
     stale: list[str] = []
 
     def one(m: re.Match) -> str:

@@ -18,7 +18,7 @@ LAYERS = {
     "contracts": 0,
     "settings": 0,
     "buildcache": 0,  # where compiled steps are kept (traction.buildcache)
-    "deprecation": 0,  # the warning and the __getattr__ of names that moved
+    "deprecation": -1,  # moved names and renamed fields: the warning, the hook (stdlib only)
     "extras": 0,  # the optional extras and their install hint (traction.extras)
     "model": 1,
     "reference": 2,
@@ -221,7 +221,7 @@ def test_the_old_module_paths_work_for_a_release_with_a_warning():
         with warnings.catch_warnings(record=True) as seen:
             warnings.simplefilter("always")
             mod = importlib.import_module(name)
-        if any(o.startswith(name + ".") for o in MOVED_MODULES):  # an old package
+        if hasattr(importlib.import_module(new), "__path__"):  # an old package: forwards
             assert set(mod.__all__) == set(importlib.import_module(new).__all__), name
             for attr in mod.__all__:
                 assert getattr(mod, attr) is getattr(importlib.import_module(new), attr)
@@ -328,3 +328,34 @@ def test_an_old_path_leaves_the_new_module_its_own_identity(tmp_path):
     assert callable(traction.run.assemble)  # not the module the old path traction.rig.assemble is
     log = traction.simulate(controller="pid", duration_s=0.2, out_dir=tmp_path / "run")
     assert len(log) == 20 and (tmp_path / "run" / "run.csv").exists()
+
+
+def test_modules_under_an_old_package_path_hide_no_name_and_load_no_second_copy():
+    """A review found: importing a module under an old package path set it on the package
+    (the function traction.rig.assemble, traction.plant.emulator.serve, became modules), a
+    path under a moved package not listed loaded a second copy of its module, and
+    importlib.resources did not read an old package path."""
+    import importlib
+    import warnings
+    from importlib import resources
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        for name in ("traction.rig", "traction.rig.assemble", "traction.io.emulator"):
+            sys.modules.pop(name, None)
+        importlib.import_module("traction.rig.assemble")
+        importlib.import_module("traction.io.emulator.serve")
+        importlib.import_module("traction.io.runlog.folder")
+        from traction.rig import assemble
+
+        rig_files = resources.files("traction.rig")
+    import traction.plant.emulator as emulator
+    import traction.run
+    import traction.runlog
+    import traction.runlog.folder
+
+    assert callable(assemble) and assemble is traction.run.assemble
+    assert callable(emulator.serve) and not isinstance(emulator.serve, type(sys))
+    assert traction.runlog.folder.RunLog is traction.runlog.RunLog
+    assert sys.modules["traction.io.runlog.folder"] is traction.runlog.folder
+    assert (rig_files / "assemble.py").is_file()

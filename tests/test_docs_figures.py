@@ -38,3 +38,17 @@ def test_every_figure_stands_in_a_page_and_the_models_G_is_the_models():
 
     g30 = float(figures.fig_G().split(", ")[1])
     assert abs(g30 - grasp_ratio(preset("bench").forceps, 30.0)) < 5e-4
+
+
+def test_a_misspelt_or_unclosed_marker_is_an_error_not_a_skip():
+    import pytest
+
+    figures = _script()
+    for text, why in (
+        ("G = <!--fig:G-->0.079<!-- /fig -->", "not a figure marker"),
+        ("G = <!-- fig:G -->0.079<!--/fig-->", "not a figure marker"),
+        ("a <!-- fig:G -->0.041 b\n\nc <!-- fig:G -->x<!-- /fig -->", "not closed"),
+        ("a <!-- /fig -->", "closes no figure"),
+    ):
+        with pytest.raises(SystemExit, match=why):
+            figures.render(text, "page.md", {})

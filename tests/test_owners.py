@@ -156,3 +156,46 @@ def test_the_old_flags_and_the_new_set_the_same_limit():
         assert p.parse_args(["simulate", *flags]).Fp_max_N == 1.5
     for flags in (["--period", "0.002"], ["--period-s", "0.002"]):
         assert p.parse_args(["codegen", "--out", "x", *flags]).period_s == 0.002
+
+
+def test_old_names_reach_through_every_path_a_lab_file_takes(tmp_path):
+    """A review found the old [mpc] names refused through the registry (the run's limits came
+    in under the new names beside them): a lab file, a Python mpc table and an old pickle."""
+    import pickle
+
+    import pytest
+
+    import traction
+    from traction.mpc import MPCSettings
+    from traction.plant import preset
+    from traction.registry import mpc_overrides
+    from traction.run import limits
+
+    with pytest.warns(DeprecationWarning):
+        got = mpc_overrides(0.01, limits(preset("bench")), {"u1_max_mm_s": 20.0})
+    assert got["v1_max_mm_s"] == 20.0 and "u1_max_mm_s" not in got
+    with pytest.warns(DeprecationWarning):
+        log = traction.simulate(controller="mpc", duration_s=0.05, mpc={"u2_max_mm_s": 3.0})
+    assert len(log) == 5
+    with pytest.warns(DeprecationWarning):
+        s = MPCSettings(u1_max_mm_s=20.0)
+        assert s.u1_max_mm_s == 20.0
+    old = dict(MPCSettings().__dict__)  # a pickle's state from before the rename
+    old["u1_max_mm_s"] = old.pop("v1_max_mm_s") * 0 + 21.0
+    o = MPCSettings.__new__(MPCSettings)
+    o.__setstate__(old)
+    assert o.v1_max_mm_s == 21.0 and pickle.loads(pickle.dumps(s)).v1_max_mm_s == 20.0
+
+
+def test_the_pacer_runs_at_the_plants_period_or_not_at_all():
+    import pytest
+
+    from traction.contracts import PERIOD_S
+    from traction.run import RigSpec, assemble
+    from traction.run.realtime import Pacer, RealtimeSettings
+
+    assert RealtimeSettings().rate_hz == 1.0 / PERIOD_S
+    rig = assemble(RigSpec(controller="pid", duration_s=0.05))
+    with pytest.raises(ValueError, match="pace the loop at the plant's period"):
+        with rig.plant:
+            rig.run(pacer=Pacer(RealtimeSettings(rate_hz=1000.0, clock="sim")))

@@ -64,6 +64,18 @@ def warn_moved(old: str, new: str, stacklevel: int = 2) -> None:
     )
 
 
+def warn_deprecated(message: str) -> None:
+    """A ``DeprecationWarning`` attributed to the first caller outside traction (a user's
+    script, a notebook's cell, the ``traction`` command's entry), where Python's default
+    filters show it once, rather than to the traction module that noticed the old form."""
+    frame, level = sys._getframe(1), 2
+    while frame is not None and frame.f_globals.get("__name__", "").partition(".")[0] == (
+        "traction"
+    ):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(message, DeprecationWarning, stacklevel=level)
+
+
 def moved_names(module: str, moved: dict[str, str]) -> Callable[[str], Any]:
     """A module ``__getattr__``: each name of ``moved`` (name -> the module it lives in now)
     from there, with a warning; any other missing name an AttributeError, as Python's own."""
@@ -78,26 +90,46 @@ def moved_names(module: str, moved: dict[str, str]) -> Callable[[str], Any]:
     return __getattr__
 
 
+def moved_to(old: str) -> str | None:
+    """Where the module at the old path ``old`` is now: :data:`MOVED_MODULES`'s entry, or a
+    module under a moved package (``traction.io.runlog.folder`` -> ``traction.runlog.folder``);
+    None for a path that did not move."""
+    if old in MOVED_MODULES:
+        return MOVED_MODULES[old]
+    head = old
+    while "." in head:
+        head, _, _ = head.rpartition(".")
+        if head in MOVED_MODULES:
+            return MOVED_MODULES[head] + old[len(head) :]
+    return None
+
+
 class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
-    """An old module path (:data:`MOVED_MODULES`) is the module it moved to, with a warning."""
+    """An old module path is the module it moved to, with a warning: a module the very object
+    (its own identity kept), a package a module forwarding to it (:class:`_Forward`)."""
 
     def __init__(self) -> None:
         self._own: dict[str, tuple] = {}
 
     def find_spec(self, fullname: str, path: Any = None, target: Any = None):
-        if fullname in MOVED_MODULES:
-            return importlib.util.spec_from_loader(fullname, self)
-        return None
+        new = moved_to(fullname)
+        if new is None or importlib.util.find_spec(new) is None:
+            return None  # not moved, or moved nowhere that exists: the usual error
+        spec = importlib.util.spec_from_loader(fullname, self)
+        new_spec = importlib.util.find_spec(new)
+        if new_spec.submodule_search_locations is not None:  # a package: a forwarding module
+            spec.submodule_search_locations = list(new_spec.submodule_search_locations)
+        return spec
 
     def create_module(self, spec):
-        new = MOVED_MODULES[spec.name]
+        new = moved_to(spec.name)
         warn_moved(spec.name, new, stacklevel=2)
         module = importlib.import_module(new)
-        if any(old.startswith(spec.name + ".") for old in MOVED_MODULES):
-            # an old package whose modules moved too (traction.rig): a module forwarding to
-            # the new one, so that importing an old submodule, which Python then sets as an
-            # attribute of its parent, cannot overwrite a name of the new package (the
-            # function traction.run.assemble with the module traction.run.assemble)
+        if hasattr(module, "__path__"):
+            # an old package path: a module forwarding to the new package, so that importing
+            # a module under the old path, which Python then sets as an attribute of its
+            # parent, cannot overwrite a name of the new package (the function
+            # traction.run.assemble with the module traction.run.assemble)
             return _Forward(spec.name, module)
         # the import system is about to stamp the old path's spec on it: keep its own
         self._own[spec.name] = (module.__spec__, module.__loader__, module.__package__)
@@ -111,19 +143,30 @@ class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
         spec, loader, package = self._own.pop(module.__spec__.name)
         module.__spec__, module.__loader__, module.__package__ = spec, loader, package
 
+    def get_resource_reader(self, fullname: str):
+        """``importlib.resources`` on an old package path reads the new package's files."""
+        new = importlib.import_module(moved_to(fullname))
+        return new.__spec__.loader.get_resource_reader(new.__name__)
+
 
 class _Forward(types.ModuleType):
-    """An old package path: every name is the new package's (its submodules are answered by
-    the import hook, by their old paths)."""
+    """An old package path: every name is the new package's; its modules are answered by the
+    import hook under their old paths, and are never set on it (they would hide a name of the
+    new package)."""
 
     def __init__(self, name: str, new: types.ModuleType) -> None:
         super().__init__(name, new.__doc__)
-        self.__path__: list[str] = []
-        self.__all__ = list(getattr(new, "__all__", ()))
-        self._new = new
+        object.__setattr__(self, "_new", new)
+        object.__setattr__(self, "__path__", list(new.__path__))
+        object.__setattr__(self, "__all__", list(getattr(new, "__all__", ())))
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._new, name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if isinstance(value, types.ModuleType) and not name.startswith("__"):
+            return  # a module imported under the old path: reached through the new package
+        object.__setattr__(self, name, value)
 
 
 def install() -> None:

@@ -16,10 +16,14 @@ from traction.control import CONTROLLERS, DEFAULT_ESTIMATORS, default_estimator
 from traction.control.modes import ModeSchedule
 from traction.control.simple import DecoupledP, Feedforward, Hold
 from traction.model.params import ModelParams
-from traction.settings import SettingsError, override
+from traction.settings import SettingsError, _renamed, override
 
-#: the MPCSettings fields bounded by the run's limit of the same name (SupervisorSettings)
-MPC_LIMITS = ("v1_max_mm_s", "v2_max_mm_s", "a1_max_mm_s2", "a2_max_mm_s2", "Fg_max_N", "Fp_max_N")
+#: the MPCSettings fields bounded by the run's limit of the same name (SupervisorSettings);
+#: a mapping field -> limit as it was before the names were shared, so ``.items()`` still works
+MPC_LIMITS = {
+    k: k
+    for k in ("v1_max_mm_s", "v2_max_mm_s", "a1_max_mm_s2", "a2_max_mm_s2", "Fg_max_N", "Fp_max_N")
+}
 
 
 def check_period(what: str, period_s: float, plant_period_s: float) -> None:
@@ -64,7 +68,9 @@ def mpc_overrides(
     supervisor's, or a given period other than the plant's, is a ``SettingsError``."""
     from traction.mpc.settings import MPCSettings
 
-    given = inherit_period(where, given, period_s)
+    # an old name (MPCSettings.RENAMED) read as the new one first: it is checked and merged
+    # with the run's limits under the name they share
+    given = dict(_renamed(MPCSettings, inherit_period(where, given, period_s), "mpc"))
     out: dict[str, Any] = {"period_s": period_s}
     spring: dict[str, float] = {}
     if limits is not None:

@@ -142,20 +142,59 @@ def _renamed(cls: type, data: Mapping[str, Any], where: str) -> Mapping[str, Any
     renamed = getattr(cls, "RENAMED", None)
     if not renamed or not any(k in data for k in renamed):
         return data
-    import warnings
+    from traction.deprecation import warn_deprecated
 
     out = dict(data)
     for old, new in renamed.items():
         if old in out:
             if new in out:
                 raise SettingsError(f"{where}: {old} is the old name of {new}: give one of them")
-            warnings.warn(
-                f"{where}.{old} is now {where}.{new} (the old name works for one release)",
-                DeprecationWarning,
-                stacklevel=3,
+            warn_deprecated(
+                f"{where}.{old} is now {where}.{new} (the old name works for one release)"
             )
             out[new] = out.pop(old)
     return out
+
+
+def renamed_fields(renamed: Mapping[str, str]):
+    """A settings dataclass's decorator (above ``@dataclass``): fields renamed this release,
+    old name -> new. The old name still works, with a ``DeprecationWarning``, for one release:
+    in a table (:func:`override`), as a keyword of the constructor, as an attribute, and in a
+    pickle made before the rename (whose value would otherwise be lost to the default)."""
+
+    def wrap(cls):
+        cls.RENAMED = dict(renamed)
+        init = cls.__init__
+
+        def __init__(self, *args: Any, **kw: Any) -> None:
+            if any(k in kw for k in renamed):
+                kw = dict(_renamed(cls, kw, cls.__name__))
+            init(self, *args, **kw)
+
+        def __getattr__(self, name: str) -> Any:  # only for a name not found otherwise
+            new = renamed.get(name)
+            if new is None:
+                raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+            from traction.deprecation import warn_deprecated
+
+            warn_deprecated(f"{type(self).__name__}.{name} is now {new}")
+            return getattr(self, new)
+
+        def __setstate__(self, state: Any) -> None:
+            if isinstance(state, dict):
+                state = dict(state)
+                for old, new in renamed.items():
+                    if old in state and new not in state:
+                        state[new] = state.pop(old)
+                self.__dict__.update(state)
+            else:  # (dict, slots) from a class with __slots__: not ours
+                self.__dict__.update(state[0] or {})
+
+        __init__.__doc__, __init__.__wrapped__ = init.__doc__, init
+        cls.__init__, cls.__getattr__, cls.__setstate__ = __init__, __getattr__, __setstate__
+        return cls
+
+    return wrap
 
 
 def from_mapping(cls: type[T], data: Mapping[str, Any], where: str = "") -> T:

@@ -113,6 +113,9 @@ def test_same_seeds_same_summary_whatever_the_worker_count(tmp_path):
     assert isinstance(one, StudyResult) and (one.study, one.controller) == ("traction", "pid")
     assert one.to_json() == (tmp_path / "a" / "summary.json").read_text()
     assert one.to_dict() == json.loads(one.to_json()) and dict(one) == one.summary
+    # the dict run_study returned before, still: equal to the file's, JSON as it was
+    assert one == json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert json.loads(json.dumps(one)) == one.to_dict()
     df = one.to_pandas()
     assert len(df) == len(one.rows) == 2 and list(df["theta_deg"]) == [10.0, 30.0]
     assert list(df["Fp.tracking.rms"]) == [r["Fp"]["tracking"]["rms"] for r in one.rows]

@@ -53,10 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--engine",
         choices=["auto", "compiled", "python"],
         default=None,
-        help="the compiled parts (the plant's step, the generated MPC, the supervisor, the log "
-        "rows) or their Python references: python for every reference; auto (default) or "
-        "compiled where a C compiler builds them; as $TRACTION_ENGINE, which a part's own "
-        "variable overrides",
+        help="the compiled parts (the plant's step, the generated MPC, the supervisor) or "
+        "their Python references: python for every reference; auto (default) or compiled: "
+        "compiled where a C compiler builds them, else the reference, said once; as "
+        "$TRACTION_ENGINE, which a part's own variable overrides",
     )
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -97,7 +97,12 @@ def build_parser() -> argparse.ArgumentParser:
         )
 
     def mpc_args(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--rate", type=float, default=None, help="loop rate, Hz (default: 100)")
+        p.add_argument(
+            "--rate",
+            type=float,
+            default=None,
+            help=f"loop rate, Hz (default: the plant's, {1.0 / PERIOD_S:g})",
+        )
         p.add_argument(
             "--solver",
             choices=["auto", "osqp", "generated"],

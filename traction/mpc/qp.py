@@ -23,6 +23,8 @@ import dataclasses
 import numpy as np
 import scipy.sparse as sp
 
+from traction.settings import renamed_fields
+
 SLACKS = ("Fg_low", "Fg_high", "Fp_high", "Fs_low", "Fs_high", "dp_inc", "dp_tot")
 NS = len(SLACKS)
 OUT_ROWS = ("Fg", "Fp", "Fs", "dp_inc", "dp_tot")
@@ -38,6 +40,16 @@ class Weights:
     rho2: float  # small quadratic weight on slacks (strict convexity)
 
 
+@renamed_fields(
+    {
+        "Fg_max": "Fg_max_N",
+        "Fp_max": "Fp_max_N",
+        "Fs_min": "Fs_min_N",
+        "Fs_max": "Fs_max_N",
+        "dp_inc_max": "dp_inc_max_mm",
+        "dp_tot_max": "dp_tot_max_mm",
+    }
+)  # until 0.x
 @dataclasses.dataclass(frozen=True)
 class Limits:
     u_max: np.ndarray  # (2,) mm/s

@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import ClassVar
 
 import numpy as np
 
 from traction.contracts import FG_MAX_N, FP_MAX_N, PERIOD_S
 from traction.model.tissue import get_law
 from traction.mpc.qp import Limits
-from traction.settings import SettingsError, param, validate
+from traction.settings import SettingsError, param, renamed_fields, validate
 
 #: the MPC's QP solvers (MPCSettings.solver)
 SOLVERS = ("auto", "osqp", "generated")
@@ -25,6 +24,7 @@ STATUS_ESTIMATE_FALLBACK = 2
 STATUS_RESOLVED = 3
 
 
+@renamed_fields({"u1_max_mm_s": "v1_max_mm_s", "u2_max_mm_s": "v2_max_mm_s"})  # until 0.x
 @dataclasses.dataclass(frozen=True)
 class MPCSettings:
     """Horizon, weights, limits and solver settings. Limits default to the simulated drivers'.
@@ -32,9 +32,6 @@ class MPCSettings:
     The drivers' and the forces' limits share their names with the run's limits
     (:class:`~traction.supervisor.SupervisorSettings`): a run's MPC plans inside those (see
     :func:`traction.registry.mpc_overrides`)."""
-
-    #: the input limits' names until 0.x
-    RENAMED: ClassVar[dict[str, str]] = {"u1_max_mm_s": "v1_max_mm_s", "u2_max_mm_s": "v2_max_mm_s"}
 
     horizon: int = param(20, lo=1, hi=400, doc="prediction steps N")
     period_s: float = param(PERIOD_S, lo=0.0, lo_open=True, hi=1.0, unit="s")

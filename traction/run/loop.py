@@ -147,6 +147,12 @@ def run_closed_loop(
             f"duration_s = {duration!r} must be a positive number of seconds"
             + (" (math.inf needs a stop condition)" if duration == math.inf else "")
         )
+    if pacer is not None and abs(pacer.T - plant.period_s) > 1e-12:
+        raise ValueError(
+            f"the pacer's period is {pacer.T:g} s (rate_hz {1.0 / pacer.T:g}) but the plant's "
+            f"is {plant.period_s:g} s: pace the loop at the plant's period, "
+            f"RealtimeSettings(rate_hz={1.0 / plant.period_s:g})"
+        )
     n = None if unbounded else round(duration / plant.period_s)
     if n is not None and n < 1:
         raise ValueError(

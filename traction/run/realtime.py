@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from traction.contracts import PERIOD_S
 from traction.settings import SettingsError, param, validate
 
 PHASES = ("estimate", "control", "io", "other")
@@ -39,7 +40,8 @@ PHASES = ("estimate", "control", "io", "other")
 
 @dataclasses.dataclass(frozen=True)
 class RealtimeSettings:
-    rate_hz: float = param(1000.0, lo=1.0, hi=20000.0, unit="Hz", doc="loop rate")
+    # the loop's rate is the plant's (1 / period_s); this default is the default period's
+    rate_hz: float = param(1.0 / PERIOD_S, lo=1.0, hi=20000.0, unit="Hz", doc="loop rate")
     clock: str = "wall"  # "wall": real time; "sim": the simulated clock, no waiting
     # spin, don't sleep: on a general-purpose kernel a sleep's wake-up is late by up to ms
     # (measured here: p99.9 about 1 ms with a 200 us spin, 9 us spinning); costs one core

@@ -178,7 +178,7 @@ def fit_to_grip(spec: RunSpec, margin: float = GRIP_MARGIN) -> RunSpec:
     tis = spec.plant_settings().tissue
     if not math.isfinite(tis.slip_F0_N):
         return spec
-    t = np.arange(0.0, spec.duration_s + 1e-9, 0.01)
+    t = np.arange(0.0, spec.duration_s + 1e-9, spec.plant_settings().period_s)
     fg, fp = spec.reference.preview(t).T
     pulls = fp > 1e-9
     if not pulls.any():

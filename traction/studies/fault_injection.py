@@ -21,6 +21,20 @@ from traction.reference import PiecewiseLinear, traction_profile
 #: are ``traction.contracts.FG_MAX_N``/``FP_MAX_N``) to these, as a lab file's [supervisor] would
 CAMPAIGN_FG_LIMIT_N, CAMPAIGN_FP_LIMIT_N = 0.3, 2.4
 
+#: the campaign's limits' names until 0.x
+_RENAMED = {"FG_MAX_N": "CAMPAIGN_FG_LIMIT_N", "FP_MAX_N": "CAMPAIGN_FP_LIMIT_N"}
+
+
+def __getattr__(name: str):
+    new = _RENAMED.get(name)
+    if new is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from traction.deprecation import warn_deprecated
+
+    warn_deprecated(f"{__name__}.{name} is now {new}")
+    return globals()[new]
+
+
 TOLERANCE = 0.02  # the issue's target: true forces never more than 2 % over the limits
 
 

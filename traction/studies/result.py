@@ -4,15 +4,15 @@
 typed fields for what every study has (its name, controller, folder, rows) and three views:
 ``to_dict()`` (the summary; ``json.dumps(r.to_dict(), indent=2) + "\\n"`` is ``summary.json``
 byte for byte), ``to_pandas()`` (its rows, one a run, flattened: ``Fp.tracking.rms``) and
-``plot()`` (its figure). It reads as the summary mapping too (``r["worst"]``), as the plain
-dict that ``run_study`` returned before did.
+``plot()`` (its figure). It is the summary dict too (``r["worst"]``, ``json.dumps(r)``), as
+``run_study`` returned before.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -20,36 +20,48 @@ from typing import Any
 ROWS_KEY = {"calibration": "table"}
 
 
-@dataclasses.dataclass(frozen=True)
-class StudyResult(Mapping):
-    """A study's result. ``summary`` is what ``summary.json`` holds; ``out`` its folder."""
+@dataclasses.dataclass(init=False, eq=False, repr=False)
+class StudyResult(dict):
+    """A study's result: the summary itself (a ``dict``, what ``summary.json`` holds and what
+    ``run_study`` returned before: indexing, ``==`` with a dict, ``json.dumps`` work as they
+    did), with the study's ``study`` name, ``controller`` (None for a study run once for
+    all) and ``out`` folder as typed fields."""
 
     study: str
     controller: str | None
     out: Path
-    summary: Mapping[str, Any]
 
-    # -- the summary, as a read-only mapping (the form run_study returned until 0.x) --
-    def __getitem__(self, key: str) -> Any:
-        return self.summary[key]
+    def __init__(
+        self, study: str, controller: str | None, out: str | Path, summary: Mapping[str, Any]
+    ) -> None:
+        super().__init__(summary)
+        self.study, self.controller, self.out = study, controller, Path(out)
 
-    def __iter__(self) -> Iterator[str]:
-        return iter(self.summary)
+    def __repr__(self) -> str:
+        return (
+            f"StudyResult(study={self.study!r}, controller={self.controller!r}, "
+            f"out={str(self.out)!r}, {len(self.rows)} rows)"
+        )
 
-    def __len__(self) -> int:
-        return len(self.summary)
+    def __reduce__(self):  # a pickle (a result sent back from a worker) keeps the fields
+        return (type(self), (self.study, self.controller, self.out, dict(self)))
+
+    @property
+    def summary(self) -> dict[str, Any]:
+        """The summary as a plain dict (a shallow copy)."""
+        return dict(self)
 
     @property
     def rows(self) -> list[dict[str, Any]]:
         """Its rows: one a run (``runs``), or the study's own table (calibration's figures)."""
-        rows = self.summary.get(ROWS_KEY.get(self.study, "runs"), [])
+        rows = self.get(ROWS_KEY.get(self.study, "runs"), [])
         return list(rows) if isinstance(rows, list) else []
 
     def to_dict(self) -> dict[str, Any]:
         """The summary as plain JSON data: ``summary.json``'s content (a copy)."""
         from traction.runlog import _jsonable
 
-        return json.loads(json.dumps(_jsonable(dict(self.summary))))
+        return json.loads(json.dumps(_jsonable(dict(self))))
 
     def to_json(self) -> str:
         """The text of ``summary.json``."""

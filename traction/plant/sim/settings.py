@@ -10,12 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import ClassVar
 
 from traction.contracts import PERIOD_S
 from traction.model.params import ModelParams
 from traction.model.tissue import LAWS
-from traction.settings import SettingsError, param, validate
+from traction.settings import SettingsError, param, renamed_fields, validate
 
 INF = math.inf
 
@@ -72,12 +71,10 @@ class EncoderSettings:
         validate(self)
 
 
+@renamed_fields({"Fg_max_N": "Fg_range_N", "Fp_max_N": "Fp_range_N"})  # until 0.x
 @dataclasses.dataclass(frozen=True)
 class ReferenceSensorSettings:
     """The bench's scoring sensors: jaw pressure sensor (F_g^r) and a pull gauge (F_p^r)."""
-
-    #: the ranges' names until 0.x (they read like the run's force limits, which they are not)
-    RENAMED: ClassVar[dict[str, str]] = {"Fg_max_N": "Fg_range_N", "Fp_max_N": "Fp_range_N"}
 
     enabled: bool = True
     Fg_resolution_N: float = param(0.01, lo=0.0, unit="N")
