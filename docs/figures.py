@@ -224,6 +224,62 @@ def fig_osqp_ratio() -> str:
     return f"{_record('solvers')['ratios_to_generated']['osqp']:.1f}x"
 
 
+def fig_compare_time() -> str:
+    """``traction compare``'s run time from a fresh clone (``docs/figures/compare_time.json``:
+    the README's command timed, and compare's own ``timing`` from its ``summary.json``)."""
+    r = _record("compare_time")
+    t = r["timing"]
+    m, sec = divmod(round(r["install_and_compare_wall_s"]), 60)
+    return (
+        f"{m} min {sec} s for the README's command (`{r['command']}`, the install and the "
+        f"first builds of the compiled steps included; commit {r['commit']}, {r['date']}), of "
+        f"which the {t['runs']} runs took {t['wall_s']:.0f} s and {t['cpu_s'] / 60:.1f} "
+        f"CPU-minutes on {t['workers']} workers, as `compare` itself reports at the end"
+    )
+
+
+def fig_loop_limit() -> str:
+    """``python benchmarks/loop_limit.py --json docs/figures/loop_limit.json`` (60 s each,
+    back to back, not pinned): misses and busy time of each loop at 1 kHz."""
+    r = _record("loop_limit")
+    out = [
+        "",
+        "",
+        f"`{r['command']}` at commit {r['commit']} ({r['machine']}, {r['date']}):",
+        "",
+        "| run | misses | of cycles | misses (%) | busy p50 (µs) | busy p99 (µs) |",
+        "|---|---|---|---|---|---|",
+    ]
+    names = {
+        "bare": "bare loop (first)",
+        "pid": "PID",
+        "mpc": "generated MPC",
+        "serial": "PID over the pty",
+        "bare_again": "bare loop (last)",
+    }
+    for k, label in names.items():
+        if k not in r:
+            continue
+        x = r[k]
+        busy = (
+            f"{x['busy_p50_us']:.1f} | {x['busy_p99_us']:.1f}" if "busy_p50_us" in x else "- | -"
+        )
+        out.append(f"| {label} | {x['misses']} | {x['cycles']} | {x['misses_pct']:.3f} | {busy} |")
+    m = r["mpc"]
+    out += [
+        "",
+        f"The generated MPC's step p50 {m['step_p50_us']:.1f} µs (p99 {m['step_p99_us']:.1f}); "
+        f"its cycle's busy p50 is {m['busy_p50_us'] / m['step_p50_us']:.1f}x the step. Per "
+        "phase, p50 (µs): PID "
+        + ", ".join(f"{k} {v:.1f}" for k, v in r["pid"]["phases_p50_us"].items())
+        + "; MPC "
+        + ", ".join(f"{k} {v:.1f}" for k, v in m["phases_p50_us"].items())
+        + ".",
+        "",
+    ]
+    return "\n".join(out)
+
+
 FIGURES: dict[str, Callable[[], str]] = {
     "G": fig_G,
     "fault-scenarios": fig_fault_scenarios,
@@ -237,6 +293,8 @@ FIGURES: dict[str, Callable[[], str]] = {
     "identifiers": fig_identifiers,
     "solvers": fig_solvers,
     "osqp-ratio": fig_osqp_ratio,
+    # "compare-time": fig_compare_time,  (registered once its record is made)
+    "loop-limit": fig_loop_limit,
 }
 
 
