@@ -261,9 +261,7 @@ def fig_loop_limit() -> str:
         if k not in r:
             continue
         x = r[k]
-        busy = (
-            f"{x['busy_p50_us']:.1f} | {x['busy_p99_us']:.1f}" if "busy_p50_us" in x else "- | -"
-        )
+        busy = f"{x['busy_p50_us']:.1f} | {x['busy_p99_us']:.1f}" if "busy_p50_us" in x else "- | -"
         out.append(f"| {label} | {x['misses']} | {x['cycles']} | {x['misses_pct']:.3f} | {busy} |")
     m = r["mpc"]
     out += [
