@@ -291,7 +291,7 @@ FIGURES: dict[str, Callable[[], str]] = {
     "identifiers": fig_identifiers,
     "solvers": fig_solvers,
     "osqp-ratio": fig_osqp_ratio,
-    # "compare-time": fig_compare_time,  (registered once its record is made)
+    "compare-time": fig_compare_time,
     "loop-limit": fig_loop_limit,
 }
 

@@ -176,6 +176,12 @@ def _check_tables(data: Mapping[str, Any], base_dir: Path | None) -> None:
     override(preset(name), plant, "plant")
     override(PIDSettings(), data.get("pid", {}), "pid")
     override(MPCSettings(), data.get("mpc", {}), "mpc")
+    if "enabled" in data.get("supervisor", {}):  # it switched the supervisor off, silently
+        raise SettingsError(
+            "[supervisor] enabled: a settings file does not switch the supervisor off; "
+            "traction simulate --without-supervisor runs a simulation without it (said in a "
+            "banner, an event and meta.json), never a device"
+        )
     override(SupervisorSettings(), data.get("supervisor", {}), "supervisor")
     est = dict(data.get("estimator", {}))
     est_name = est.pop("name", None)

@@ -266,12 +266,15 @@ def from_csv(path) -> PiecewiseLinear:
         The file unreadable, a header or a number missing, times not increasing: one line.
     """
     import csv
+    import io
     from pathlib import Path
+
+    from traction.settings import read_bounded
 
     p = Path(path)
     try:
-        with p.open(newline="", encoding="utf-8-sig") as fh:  # a spreadsheet's BOM too
-            rows = list(csv.reader(fh, skipinitialspace=True))
+        text = read_bounded(p, "the reference CSV").decode("utf-8-sig")  # a BOM too
+        rows = list(csv.reader(io.StringIO(text, newline=""), skipinitialspace=True))
     except OSError as exc:
         raise ValueError(f"{p}: cannot read the reference CSV: {exc}") from None
     except (UnicodeDecodeError, csv.Error) as exc:

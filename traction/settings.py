@@ -202,18 +202,77 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], where: str = "") -> T:
     return override(cls(), data, where)
 
 
+#: the largest settings, meta or reference file read (bytes): a lab file is a few kB, a
+#: reference CSV of a day at 1 kHz about 30 MB; anything bigger is not one
+MAX_FILE_BYTES = 64 * 2**20
+#: the deepest nesting of tables a settings or meta file may have (traction's own go 4 deep)
+MAX_DEPTH = 32
+
+
+def read_bounded(path: str | Path, what: str, limit: int = MAX_FILE_BYTES) -> bytes:
+    """A regular file's bytes, at most ``limit`` of them; anything else (a device such as
+    /dev/zero, a FIFO, a folder, a file beyond the limit) is an ``OSError`` saying so, before
+    anything is read without bound."""
+    import os
+    import stat
+
+    path = Path(path)
+    with path.open("rb") as fh:
+        st = os.fstat(fh.fileno())
+        if not stat.S_ISREG(st.st_mode):
+            raise OSError(f"{what} {path} is not a regular file")
+        data = fh.read(limit + 1)
+    if len(data) > limit:
+        raise OSError(f"{what} {path} is larger than {limit // 2**20} MB")
+    return data
+
+
+def check_depth(value: Any, where: str, limit: int = MAX_DEPTH) -> None:
+    """A ``SettingsError`` if ``value`` nests tables or lists deeper than ``limit``."""
+    stack = [(value, 1)]
+    while stack:
+        v, d = stack.pop()
+        if isinstance(v, Mapping | list | tuple):
+            if d > limit:
+                raise SettingsError(f"{where}: nested deeper than {limit} tables or lists")
+            items = v.values() if isinstance(v, Mapping) else v
+            stack.extend((x, d + 1) for x in items)
+
+
 def load_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file; a syntax error names the file."""
+    """Parse a TOML file; a syntax error names the file. A file that is not regular, bigger
+    than :data:`MAX_FILE_BYTES` or nested deeper than :data:`MAX_DEPTH` is refused."""
     path = Path(path)
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
+        data = tomllib.loads(read_bounded(path, "the settings file").decode("utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise SettingsError(f"{path}: not valid TOML: {exc}") from None
     except UnicodeDecodeError:
         raise SettingsError(f"{path}: not a text file (TOML is UTF-8 text)") from None
+    except RecursionError:
+        raise SettingsError(f"{path}: nested deeper than {MAX_DEPTH} tables or lists") from None
     except OSError as exc:
         raise SettingsError(f"{path}: cannot read settings file: {exc}") from None
+    check_depth(data, str(path))
+    return data
+
+
+def load_json(path: str | Path, what: str) -> Any:
+    """Parse a JSON file (a run's ``meta.json``) with the same bounds as :func:`load_toml`:
+    a ``SettingsError`` naming ``what`` and the file for anything else."""
+    import json
+
+    path = Path(path)
+    try:
+        data = json.loads(read_bounded(path, what))
+    except RecursionError:
+        raise SettingsError(f"{what} {path}: nested deeper than {MAX_DEPTH} levels") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise SettingsError(f"{what} {path} is not valid JSON ({exc})") from None
+    except OSError as exc:
+        raise SettingsError(f"cannot read {what} {path}: {exc}") from None
+    check_depth(data, f"{what} {path}")
+    return data
 
 
 def to_dict(obj: Any) -> dict[str, Any]:

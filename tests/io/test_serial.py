@@ -199,3 +199,20 @@ def test_an_unread_emulator_drops_bytes_and_still_stops():
     emu.stop()
     assert not emu._thread.is_alive()
     assert tr.dropped_bytes > 0
+
+
+def test_when_only_the_devices_frames_stop_the_host_sends_stop_before_it_closes(emulator):
+    """Issue 32, hazard 5: a one-way stall (the device sends nothing, it still hears): the
+    host's link timeout ends the run with a STOP the device receives while the host's
+    commands still keep its watchdog from tripping; before, the port was closed first and only
+    the watchdog stopped the drivers."""
+    emu, path = emulator(lockstep=None, faults=EmulatorFaults(stall_at_s=0.5, stall_for_s=60.0))
+    with SerialPlant(path, link_timeout_s=0.3) as plant:
+        with pytest.raises(LoopError) as info:
+            pid_run(plant, 5.0)
+    assert "no sensor frame" in str(info.value) and "STOP sent" in str(info.value)
+    end = time.monotonic() + 5.0  # the emulator's thread reads it (margin for a busy machine)
+    while time.monotonic() < end and not emu.stats["stops_received"]:
+        time.sleep(0.05)
+    assert emu.stats["stops_received"] >= 1
+    assert emu.stats["watchdog_trips_at_first_stop"] == 0

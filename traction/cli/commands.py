@@ -68,7 +68,7 @@ def _lab(args: argparse.Namespace) -> dict:
     return {"lab": tables} if tables else {}
 
 
-def cmd_study(args: argparse.Namespace) -> int:
+def _cmd_study(args: argparse.Namespace) -> int:
     from traction.studies import get_study, run_study
 
     out = Path(args.out)
@@ -88,7 +88,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_compare(args: argparse.Namespace) -> int:
+def _cmd_compare(args: argparse.Namespace) -> int:
     from traction.studies.compare import (
         check_controllers,
         compare,
@@ -260,3 +260,39 @@ def cmd_export(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     return 0
+
+
+def _stoppable(command, args: argparse.Namespace) -> int:
+    """A study or compare that Ctrl-C (exit 130) or SIGTERM (exit 143) stops cleanly: the
+    workers stopped, the partial summary and report written, marked incomplete, one line."""
+    import signal
+
+    from traction.run.loop import Terminated, sigterm_handler
+    from traction.studies.base import Interrupted
+
+    previous = signal.signal(signal.SIGTERM, sigterm_handler)
+    try:
+        return command(args)
+    except Interrupted as stop:
+        print(
+            f"traction: stopped by {stop.signal} after {stop.done} of {len(stop.results)} runs; "
+            f"the partial summary, marked incomplete, is in {args.out}",
+            file=sys.stderr,
+        )
+        return 143 if stop.signal == "SIGTERM" else 130
+    except Terminated:
+        print("traction: stopped by SIGTERM", file=sys.stderr)
+        return 143
+    except KeyboardInterrupt:
+        print("traction: stopped by SIGINT", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    return _stoppable(_cmd_study, args)
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    return _stoppable(_cmd_compare, args)

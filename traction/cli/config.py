@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from traction.settings import SettingsError, override
+from traction.settings import SettingsError, load_json, override
 
 
 class _DefaultPreset(str):
@@ -39,11 +38,9 @@ def _from_run(args: argparse.Namespace):
         raise SettingsError(f"--from {run_dir} --out {args.out}: the repeat would overwrite it")
     meta = Path(run_dir) / "meta.json"
     try:
-        data = json.loads(meta.read_text())
-    except OSError as exc:
-        raise SettingsError(f"--from {run_dir}: cannot read {meta}: {exc}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise SettingsError(f"--from {run_dir}: {meta} is not valid JSON ({exc})") from None
+        data = load_json(meta, "the run's meta.json")
+    except SettingsError as exc:
+        raise SettingsError(f"--from {run_dir}: {exc}") from None
     if isinstance(data, dict) and data.get("scenario") is not None:
         raise SettingsError(
             f"--from {run_dir}: a fault-campaign run ({data['scenario']}): its faults are the "
@@ -105,6 +102,14 @@ def _supervisor_table(args: argparse.Namespace, base: dict | None = None) -> dic
     from traction.supervisor import SupervisorSettings
 
     table = dict(base or {})
+    off = getattr(args, "without_supervisor", False)
+    if table.get("enabled") is False and not off:
+        raise SettingsError(
+            "the run repeated had its supervisor off: repeat it with --without-supervisor "
+            "(traction simulate only), or without the supervisor's switch"
+        )
+    if off:
+        table["enabled"] = False
     for key in ("Fg_max_N", "Fp_max_N"):
         value = getattr(args, key, None)
         if value is not None:

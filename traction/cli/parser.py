@@ -195,6 +195,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     mpc_args(s)
     limit_args(s)
+    s.add_argument(
+        "--without-supervisor",
+        action="store_true",
+        help="simulate with NO supervisor: no speed, travel or force limit is enforced, no "
+        "fault reacted to (a banner, an event and meta.json say so; there is no such flag "
+        "for a device)",
+    )
     s.set_defaults(func=cmd_simulate)
 
     st = sub.add_parser("study", help="run one of the paper's experiments")

@@ -241,6 +241,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     spec = _spec(args)
     _check_duration(args, spec.plant_settings(), spec.duration_s)
+    if spec.supervisor.get("enabled") is False:
+        print(
+            "traction: WARNING: simulating WITHOUT the supervisor (--without-supervisor): no "
+            "speed, travel or force limit is enforced and no fault is reacted to",
+            file=sys.stderr,
+        )
     return _run_and_report(args, spec, open_plant(spec))
 
 

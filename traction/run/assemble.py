@@ -172,6 +172,12 @@ def assemble(
     notes: list[str] = []
     plant = open_plant(spec) if plant is None else plant
     own = getattr(plant, "settings", None)
+    if spec.supervisor.get("enabled") is False and not isinstance(own, PlantSettings):
+        plant.close()
+        raise SettingsError(
+            "the supervisor cannot be switched off on a device (enabled = false is for a "
+            "simulated plant only)"
+        )
     check_period("the opened plant's", plant.period_s, settings.period_s)  # the plant's rules
     if isinstance(own, PlantSettings) and own != settings:  # the log must say what ran
         raise SettingsError(

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import itertools
+import logging
 import math
 import platform
 import time
@@ -19,6 +20,7 @@ from traction._version import __version__
 from traction.contracts import Command, Estimator, Event, Plant
 from traction.control.base import Controller
 from traction.reference import Reference
+from traction.run.spec import MAX_DURATION_S
 from traction.runlog import Recorder, RunLog
 from traction.supervisor import MODE_CODES, NOT_ADMITTED, Supervisor
 
@@ -147,6 +149,11 @@ def run_closed_loop(
             f"duration_s = {duration!r} must be a positive number of seconds"
             + (" (math.inf needs a stop condition)" if duration == math.inf else "")
         )
+    if not unbounded and duration > MAX_DURATION_S:  # a reference whose last knot is far
+        raise ValueError(
+            f"the run would last {duration:g} s (its reference's or the asked duration): at "
+            f"most a week ({MAX_DURATION_S:g} s); give duration_s"
+        )
     if pacer is not None and abs(pacer.T - plant.period_s) > 1e-12:
         raise ValueError(
             f"the pacer's period is {pacer.T:g} s (rate_hz {1.0 / pacer.T:g}) but the plant's "
@@ -170,6 +177,7 @@ def run_closed_loop(
             "estimator": getattr(estimator, "name", type(estimator).__name__),
             "controller": controller.describe(),
             "supervisor": sup.describe(),
+            "supervisor_enabled": bool(sup.settings.enabled),
             "reference": reference.describe(),
             "plant": plant.describe(),
             **(meta or {}),
@@ -187,6 +195,13 @@ def run_closed_loop(
         controller.reset()
         sup.reset()
         rec.add_events(plant.pop_events())
+        if not sup.settings.enabled:
+            why = (
+                "the supervisor is OFF: no speed, travel or force limit is enforced and no "
+                "fault is reacted to"
+            )
+            logging.getLogger("traction").warning(why)
+            rec.add_events([Event(0.0, "supervisor", "supervisor_off", why)])
         if pacer is not None:
             if getattr(plant, "paced", None) is not None:
                 plant.paced = False  # one clock: the pacer's deadlines, not the plant's sleep

@@ -27,7 +27,14 @@ from traction.studies import (
     step,
     traction_profile,
 )
-from traction.studies.base import RunSpec, run_specs, with_lab
+from traction.studies.base import (
+    Interrupted,
+    RunSpec,
+    incomplete,
+    run_specs,
+    summarize_part,
+    with_lab,
+)
 from traction.studies.protocol import RunStudy, Study
 from traction.studies.result import StudyResult
 
@@ -103,9 +110,23 @@ def run_study(
     lab = options.pop("lab", None)
     specs = with_lab(study.specs(controller, str(out), **options), lab)
     desc = f"{name} ({controller})" if study.per_controller else name
-    results = run_specs(specs, workers, progress, desc=desc, executor=executor)
+    try:
+        results = run_specs(specs, workers, progress, desc=desc, executor=executor)
+    except Interrupted as stop:
+        _write_incomplete(study, controller, out, specs, stop)
+        raise
     summary = study.summarize(controller, results, out)
     return StudyResult(name, controller if study.per_controller else None, out, summary)
+
+
+def _write_incomplete(study: Study, controller: str, out: Path, specs: list, stop) -> None:
+    """The summary of the runs that finished before a signal, marked incomplete, written to
+    ``out/summary.json`` (a study that cannot summarize a part: the marker alone)."""
+    summary = summarize_part(study, controller, stop.results, out, stop.signal)
+    summary = summary or incomplete({"study": study.name}, stop.signal, 0, len(specs))
+    out.mkdir(parents=True, exist_ok=True)
+    result = StudyResult(study.name, controller, out, summary)
+    (out / "summary.json").write_text(result.to_json())
 
 
 __all__ = [

@@ -293,6 +293,36 @@ def default_workers() -> int:
     return max(1, os.cpu_count() or 1)
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM while a study's runs ran (a ``KeyboardInterrupt``, so the command
+    still exits 130 or 143): the workers are stopped, ``results`` holds each spec's result or
+    None where it did not finish, and ``signal`` says which it was."""
+
+    def __init__(self, results: list, signal: str) -> None:
+        super().__init__(signal)
+        self.results, self.signal = results, signal
+
+    @property
+    def done(self) -> int:
+        return sum(r is not None for r in self.results)
+
+
+def _ignore_sigint() -> None:
+    """A pool worker's initializer: Ctrl-C reaches the whole process group, and the parent
+    alone decides (it stops the workers); a worker that raised it would break the pool."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # and the parent's SIGTERM handler (forked in) gone: terminate() ends a worker at once
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _signal_name(exc: BaseException) -> str:
+    from traction.run.loop import Terminated
+
+    return "SIGTERM" if isinstance(exc, Terminated) else "SIGINT"
+
+
 def run_specs(
     specs: Sequence[RunSpec],
     workers: int | None = None,
@@ -303,7 +333,11 @@ def run_specs(
     """Execute specs, results in spec order: in ``executor`` (any
     ``concurrent.futures.Executor``, e.g. a Dask client's) if given, else in a local process
     pool when ``workers`` > 1, else in this process. Every run is seeded by its spec, so the
-    results do not depend on where or in which order they ran."""
+    results do not depend on where or in which order they ran.
+
+    Ctrl-C or SIGTERM (a ``KeyboardInterrupt``) stops it: the pending runs are cancelled, a
+    local pool's workers terminated (none is left behind), and :class:`Interrupted` raised
+    with the results so far."""
     from tqdm import tqdm
 
     workers = default_workers() if workers is None else workers
@@ -311,6 +345,8 @@ def run_specs(
         raise ValueError(f"workers = {workers} must be >= 1")
     bar = tqdm(total=len(specs), desc=desc, unit="run", disable=not progress, file=sys.stderr)
     results: list[dict[str, Any] | None] = [None] * len(specs)
+    futures: dict = {}
+    pool = None
     try:
         if executor is not None:
             futures = {executor.submit(execute, s): i for i, s in enumerate(specs)}
@@ -322,14 +358,46 @@ def run_specs(
                 results[i] = execute(s)
                 bar.update()
         else:
-            with ProcessPoolExecutor(max_workers=min(workers, len(specs))) as pool:
-                futures = {pool.submit(execute, s): i for i, s in enumerate(specs)}
-                for fut in as_completed(futures):
-                    results[futures[fut]] = fut.result()
-                    bar.update()
+            pool = ProcessPoolExecutor(
+                max_workers=min(workers, len(specs)), initializer=_ignore_sigint
+            )
+            futures = {pool.submit(execute, s): i for i, s in enumerate(specs)}
+            for fut in as_completed(futures):
+                results[futures[fut]] = fut.result()
+                bar.update()
+    except KeyboardInterrupt as exc:
+        for fut in futures:
+            fut.cancel()
+        if pool is not None:
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()  # a run in progress ends now; its result is not waited for
+        raise Interrupted(results, _signal_name(exc)) from None
     finally:
         bar.close()
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
     return [r for r in results if r is not None]
+
+
+def incomplete(summary: Any, signal: str, done: int, total: int) -> dict[str, Any]:
+    """A summary of the runs that finished, marked ``incomplete`` (what stopped it, how many
+    of the runs finished); a study that cannot summarize a part gets this marker alone."""
+    out = dict(summary) if isinstance(summary, dict) else {}
+    out["incomplete"] = {"stopped_by": signal, "runs_done": done, "runs_total": total}
+    return out
+
+
+def summarize_part(study: Any, controller: str | None, results: list, folder, signal: str):
+    """A study's summary of the runs that finished before ``signal`` (None where a run did
+    not), marked incomplete; None if none finished."""
+    done = [r for r in results if r is not None]
+    if not done:
+        return None
+    try:
+        summary = study.summarize(controller, done, folder)
+    except Exception:  # noqa: BLE001 - a part of a study need not summarize
+        summary = {"study": study.name}
+    return incomplete(summary, signal, len(done), len(results))
 
 
 #: names this module re-exported before issue 28, and where they live (deprecated here)

@@ -23,7 +23,7 @@ from traction._version import __version__
 from traction.control.pairs import pair_name, parse_pair
 from traction.deprecation import moved_names
 from traction.studies import REGISTRY, get_study, resection
-from traction.studies.base import default_workers, run_specs, with_lab
+from traction.studies.base import Interrupted, default_workers, run_specs, summarize_part, with_lab
 from traction.studies.targets import (
     BASELINE,
     BASELINE_OBSERVER,
@@ -94,19 +94,45 @@ def compare(
     jobs = [(st, c, f, with_lab(specs, lab)) for st, c, f, specs in jobs]
     flat = [s for *_, specs in jobs for s in specs]
     clock = _Clock()
-    results = run_specs(flat, workers, progress, desc="compare", executor=executor)
+    stop: Interrupted | None = None
+    try:
+        results: list = run_specs(flat, workers, progress, desc="compare", executor=executor)
+    except Interrupted as exc:  # Ctrl-C, SIGTERM: the runs that finished, reported as such
+        stop, results = exc, exc.results
     summaries: dict[str, Any] = {}
     i = 0
     for study, ctrl, folder, specs in jobs:
         chunk, i = results[i : i + len(specs)], i + len(specs)
-        summary = study.summarize(ctrl, chunk, folder)
+        if stop is None:
+            summary = study.summarize(ctrl, chunk, folder)
+        else:
+            summary = summarize_part(study, ctrl, chunk, folder, stop.signal)
+            if summary is None:
+                continue
         if ctrl is None:
             summaries[study.name] = summary
         else:
             summaries.setdefault(study.name, {})[ctrl] = summary
-    timing = clock.read(len(flat), workers, executor is not None)
-    write_report(out, summaries, controllers, timing)
-    return summaries
+    timing = clock.read(len(flat) if stop is None else stop.done, workers, executor is not None)
+    if stop is None:
+        write_report(out, summaries, controllers, timing)
+        return summaries
+    note = (
+        f"INCOMPLETE: stopped by {stop.signal} after {stop.done} of {len(flat)} runs; the "
+        "sections below are of the runs that finished"
+    )
+    try:
+        write_report(out, summaries, controllers, timing, note=note)
+    except Exception:  # noqa: BLE001 - a part need not make every table: say what there is
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "report.md").write_text(
+            f"# traction: controller comparison\n\n{note}.\n\nStudies with finished runs: "
+            + (", ".join(sorted(summaries)) or "none")
+            + ".\n"
+        )
+        payload = {"summaries": summaries, "incomplete": note, "timing": timing}
+        (out / "summary.json").write_text(json.dumps(payload, indent=2, default=str) + "\n")
+    raise stop
 
 
 class _Clock:
@@ -192,7 +218,11 @@ def _lost(lim: dict) -> str:
 
 
 def write_report(
-    out: Path, summaries: dict, controllers: Sequence[str], timing: dict | None = None
+    out: Path,
+    summaries: dict,
+    controllers: Sequence[str],
+    timing: dict | None = None,
+    note: str | None = None,
 ) -> Path:
     """``out/report.md``: the headline, the targets, the limits, then every study's own
     section (in its ``report_order``) and its tracking errors per pair (in the order run);
@@ -212,6 +242,8 @@ def write_report(
         "worst case over runs.",
         "",
     ]
+    if note:  # an incomplete comparison says so first
+        parts[1:1] = ["", f"**{note}.**"]
     contrib: list[dict] = []
     if HEADLINE in summaries:
         contrib = contributions(summaries)
@@ -251,6 +283,8 @@ def write_report(
         parts += ["## Run time", "", timing_line(timing) + ".", ""]
     (out / "report.md").write_text("\n".join(parts))
     payload = {"summaries": summaries, "targets": rows, "contributions": contrib}
+    if note:
+        payload["incomplete"] = note
     if timing is not None:
         payload["timing"] = timing
     (out / "summary.json").write_text(json.dumps(payload, indent=2, default=str) + "\n")

@@ -125,6 +125,9 @@ class Emulator:
             "seq_gaps": 0,
             "bad_commands": 0,
             "stopped_on_disconnect": False,
+            "stops_received": 0,
+            # the watchdog's trips when the first STOP came (a STOP after a trip came too late)
+            "watchdog_trips_at_first_stop": None,
         }
         self.truth_peaks = {"Fg_N": -math.inf, "Fp_N": -math.inf}
         self._fired: set[str] = set()  # the one-shot faults done
@@ -256,6 +259,9 @@ class Emulator:
                 self._advance()
                 self.send(self.sensor_frame())
         elif isinstance(msg, P.Stop):
+            self.stats["stops_received"] += 1
+            if self.stats["watchdog_trips_at_first_stop"] is None:
+                self.stats["watchdog_trips_at_first_stop"] = self.stats["watchdog_trips"]
             self.cmd = (0.0, 0.0)
             self.watchdog_deadline = math.inf
             if self.lockstep_s:

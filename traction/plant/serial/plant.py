@@ -361,16 +361,30 @@ class SerialPlant(Plant):
         t = self._newest.time_us / 1e6 if getattr(self, "_newest", None) else 0.0
         self._events.append(Event(t, "serial", kind, message, data))
 
-    def _fail(self, why: str) -> None:
+    def _fail(self, why: str, stop_sent: bool = False) -> None:
         """Stop the device if the link still works, then raise a clear error."""
         try:
             self._send(P.Stop(P.STOP_FAULT))
+            stop_sent = True
         except SerialLinkError:
-            why += " (STOP could not be sent; the device's watchdog stops the drivers)"
+            if not stop_sent:
+                why += " (STOP could not be sent; the device's watchdog stops the drivers)"
+        if stop_sent and "STOP" not in why:
+            why += " (STOP sent)"
         self._event("link_failed", why)
         raise SerialLinkError(why)
 
     def _reconnect_or_fail(self, why: str) -> None:
+        # STOP first, while the port is open: when only the device's frames stopped (a
+        # one-way stall) this way still carries, and the drivers stop now, not when the
+        # device's watchdog notices that the commands stopped too (issue 32)
+        stop_sent = False
+        try:
+            self._send(P.Stop(P.STOP_FAULT))
+            stop_sent = True
+            self._event("stop_sent", f"{why}: STOP sent before the port is closed")
+        except SerialLinkError:
+            pass
         self._close_thread()
         end = time.monotonic() + self.reconnect_s
         while time.monotonic() < end:
@@ -387,4 +401,4 @@ class SerialPlant(Plant):
             self._last_read_seq = -1
             self._meas = self._take(first)
             return
-        self._fail(why)
+        self._fail(why, stop_sent)

@@ -1,0 +1,85 @@
+"""Issue 32, hazard 4: ``traction study`` and ``compare`` stop on SIGTERM and SIGINT: their
+workers stopped (none left behind), the partial summary and report written and marked
+incomplete, exit 143 or 130, one line and no traceback. Before, SIGTERM left the pool's
+workers alive for over a minute and SIGINT a traceback and no summary."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytestmark = pytest.mark.exclusive  # signals on the wall clock (tests/conftest.py)
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True)
+    return [int(x) for x in out.stdout.split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    stat = subprocess.run(["ps", "-o", "stat=", "-p", str(pid)], capture_output=True, text=True)
+    return bool(stat.stdout.strip()) and not stat.stdout.strip().startswith("Z")
+
+
+def _start(args, tmp_path):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "traction", *args],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    # wait until the pool's workers run (a few runs started), at most a minute on a busy machine
+    end = time.monotonic() + 60.0
+    workers: list[int] = []
+    while time.monotonic() < end and len(workers) < 2 and proc.poll() is None:
+        time.sleep(0.2)
+        workers = _children(proc.pid)
+    assert proc.poll() is None and len(workers) >= 2, proc.communicate()
+    time.sleep(2.0)  # some runs finish
+    return proc, workers
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_a_study_stops_its_workers_and_writes_its_part(tmp_path, sig, code):
+    out = tmp_path / "study"
+    proc, workers = _start(
+        ["study", "traction", "--controller", "pid", "--out", str(out), "--workers", "2"], tmp_path
+    )
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err and "incomplete" in err
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end and any(_alive(w) for w in workers):
+        time.sleep(0.1)
+    assert not any(_alive(w) for w in workers), "a worker was left behind"
+    summary = json.loads((out / "summary.json").read_text())
+    name = "SIGTERM" if sig == signal.SIGTERM else "SIGINT"
+    assert summary["incomplete"]["stopped_by"] == name
+    assert 0 <= summary["incomplete"]["runs_done"] < summary["incomplete"]["runs_total"] == 15
+
+
+def test_compare_stopped_writes_a_report_marked_incomplete(tmp_path):
+    out = tmp_path / "cmp"
+    proc, workers = _start(
+        ["compare", "--controllers", "pid", "--studies", "traction,step", "--out", str(out)],
+        tmp_path,
+    )
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert "Traceback" not in err
+    report = (out / "report.md").read_text()
+    assert "INCOMPLETE: stopped by SIGTERM" in report
+    assert "stopped by SIGTERM" in json.loads((out / "summary.json").read_text())["incomplete"]
+    time.sleep(1.0)
+    assert not any(_alive(w) for w in workers)
