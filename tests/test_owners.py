@@ -187,15 +187,21 @@ def test_old_names_reach_through_every_path_a_lab_file_takes(tmp_path):
     assert o.v1_max_mm_s == 21.0 and pickle.loads(pickle.dumps(s)).v1_max_mm_s == 20.0
 
 
-def test_the_pacer_runs_at_the_plants_period_or_not_at_all():
-    import pytest
-
+def test_the_pacer_runs_at_the_plants_period_by_default_and_says_when_not():
+    """A review found RealtimeSettings' default rate (1 kHz) against the default period (10 ms):
+    a run paced by default ran 10x real time, silently. The default is the period's now, and
+    another rate (a replay faster than real time) is an event and a warning."""
     from traction.contracts import PERIOD_S
     from traction.run import RigSpec, assemble
     from traction.run.realtime import Pacer, RealtimeSettings
 
     assert RealtimeSettings().rate_hz == 1.0 / PERIOD_S
     rig = assemble(RigSpec(controller="pid", duration_s=0.05))
-    with pytest.raises(ValueError, match="pace the loop at the plant's period"):
-        with rig.plant:
-            rig.run(pacer=Pacer(RealtimeSettings(rate_hz=1000.0, clock="sim")))
+    with rig.plant:
+        log = rig.run(pacer=Pacer(RealtimeSettings(rate_hz=1000.0, clock="sim")))
+    (ev,) = log.events_of("pacer_rate")
+    assert "10x real time" in ev.message
+    rig = assemble(RigSpec(controller="pid", duration_s=0.05))
+    with rig.plant:
+        log = rig.run(pacer=Pacer(RealtimeSettings(clock="sim")))
+    assert not log.events_of("pacer_rate")

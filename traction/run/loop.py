@@ -154,12 +154,7 @@ def run_closed_loop(
             f"the run would last {duration:g} s (its reference's or the asked duration): at "
             f"most a week ({MAX_DURATION_S:g} s); give duration_s"
         )
-    if pacer is not None and abs(pacer.T - plant.period_s) > 1e-12:
-        raise ValueError(
-            f"the pacer's period is {pacer.T:g} s (rate_hz {1.0 / pacer.T:g}) but the plant's "
-            f"is {plant.period_s:g} s: pace the loop at the plant's period, "
-            f"RealtimeSettings(rate_hz={1.0 / plant.period_s:g})"
-        )
+    paced_off = pacer is not None and abs(pacer.T - plant.period_s) > 1e-12
     n = None if unbounded else round(duration / plant.period_s)
     if n is not None and n < 1:
         raise ValueError(
@@ -195,6 +190,13 @@ def run_closed_loop(
         controller.reset()
         sup.reset()
         rec.add_events(plant.pop_events())
+        if paced_off:  # faster or slower than real time on the wall clock: never silently
+            why = (
+                f"the loop is paced at {1.0 / pacer.T:g} Hz, the plant's period is "
+                f"{plant.period_s:g} s: {plant.period_s / pacer.T:.3g}x real time"
+            )
+            logging.getLogger("traction").warning(why)
+            rec.add_events([Event(0.0, "loop", "pacer_rate", why)])
         if not sup.settings.enabled:
             why = (
                 "the supervisor is OFF: no speed, travel or force limit is enforced and no "
