@@ -4,8 +4,10 @@ in memory, and streamed to disk (the rows formatted in Python in the loop's spar
 cycles, what is left on the writer's thread: ``traction.runlog.writer.TextRowFile``).
 
 ``python benchmarks/log_cost.py [--seconds S] [--rounds R] [--dir FOLDER] [--cpu N]
-[--json PATH]``: the two kinds interleaved (memory, streamed, memory, ...) for R rounds
-(default 4) of S seconds each (default 15), so a change in the machine's speed falls on both;
+[--json PATH]``: the kinds interleaved (memory; streamed, written out every 50 ms in the
+spare time, issue 32; streamed_1s, written out by the writer threads every second, as before)
+for R rounds (default 4) of S seconds each (default 15), so a change in the machine's speed
+falls on all;
 it prints each run, then the medians over the rounds and each streamed run's busy p50 less
 its round's in-memory run's (this machine's speed changes 2-3x from one minute to the next).
 
@@ -31,7 +33,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from loop_limit import mpc_settings_for, traction_run  # noqa: E402
 
-KINDS = ("memory", "streamed")
+#: memory; streamed (written out every Recorder.SPILL_S in the spare time, the default);
+#: streamed_1s (written out by the writer threads alone, every second, as before issue 32)
+from traction.runlog.recorder import Recorder  # noqa: E402
+
+SPILL_S = Recorder.SPILL_S
+KINDS = ("memory", "streamed", "streamed_1s")
 
 
 def format_cost(folder: Path, n: int = 2000) -> dict:
@@ -84,6 +91,7 @@ def main() -> None:
         for r in range(args.rounds):
             for kind in KINDS:
                 log = None if kind == "memory" else folder / f"log-{kind}-{r}"
+                Recorder.SPILL_S = math.inf if kind == "streamed_1s" else SPILL_S
                 res = traction_run("mpc", args.seconds, args.cpu, mpc, log=log)
                 runs[kind].append(res)
                 print(

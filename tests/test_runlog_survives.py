@@ -115,3 +115,53 @@ def test_a_crashing_run_leaves_a_complete_partial_log(tmp_path):
     assert back.meta["status"].startswith("error: OSError")
     assert [e.kind for e in back.events][-1] == "loop_error"
     assert len(back) == 31
+
+
+REALTIME_CHILD = textwrap.dedent(
+    """
+    import sys
+    from traction.plant import preset
+    from traction.run import RigSpec, assemble
+    from traction.run.realtime import Pacer, RealtimeSettings
+    from traction.settings import override
+
+    out, period = sys.argv[1], float(sys.argv[2])
+    plant = override(preset("bench"), {"period_s": period})
+    rig = assemble(RigSpec(plant, "pid", duration_s=30.0, seed=1))
+    pacer = Pacer(RealtimeSettings(rate_hz=1.0 / period, spin_s=0.002, lock_memory=False))
+    with rig.plant:
+        rig.run(out_dir=out, pacer=pacer)
+    """
+)
+
+
+@pytest.mark.exclusive  # on the wall clock, against another process (tests/conftest.py)
+@pytest.mark.parametrize("period_s", [0.01, 0.001], ids=["100Hz", "1kHz"])
+def test_a_killed_real_time_run_loses_at_most_a_tenth_of_a_second(tmp_path, period_s):
+    """Issue 32, hazard 8: a SIGKILLed 100 Hz real-time run lost 0.41 s and about 1 s of rows
+    (the log's writers woke every second). The loop now writes its log out every 50 ms in
+    its spare time: from the kill back to the last row's wall clock, at most 0.1 s (the
+    issue's target; the 50 ms between the spills is the margin)."""
+    out = tmp_path / "run"
+    script = tmp_path / "child.py"
+    script.write_text(REALTIME_CHILD)
+    proc = subprocess.Popen([sys.executable, str(script), str(out), str(period_s)])
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # until the log holds 1.5 s of rows
+            csv = out / "run.csv"
+            if csv.exists() and csv.stat().st_size > 0:
+                rows = csv.read_bytes().count(b"\n") - 1
+                if rows * period_s > 1.5:
+                    break
+            time.sleep(0.05)
+        killed_ns = time.time_ns()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    log = RunLog.load(out)
+    assert log.truncated and len(log) * period_s > 1.5
+    lost_s = (killed_ns - int(log["t_unix_ns"][-1])) / 1e9
+    assert 0.0 <= lost_s <= 0.1, f"{lost_s:.3f} s of rows lost"

@@ -137,3 +137,58 @@ def test_traction_simulate_serves_the_console_and_ends_cleanly(tmp_path):
     assert "token" not in json.dumps(meta)  # the token is printed, never logged
     with pytest.raises(OSError):
         urllib.request.urlopen(url, timeout=2)
+
+
+@pytest.mark.parametrize(
+    "host, everywhere",
+    [
+        ("0.0.0.0", True),
+        ("::", True),
+        ("0", True),
+        ("*", True),
+        ("0:0:0:0:0:0:0:0", True),
+        ("[0:0:0:0:0:0:0:0]", True),
+        ("", True),
+        ("127.0.0.1", False),
+        ("localhost", False),
+        ("::1", False),
+        ("192.168.1.20", False),
+    ],
+)
+def test_every_spelling_of_every_interface_gets_the_note(host, everywhere):
+    """Issue 32, hazard 6: `--console 0:0`, `*:0` and `[0:0:0:0:0:0:0:0]:0` listened on every
+    interface without the note 0.0.0.0 got."""
+    from traction.console.server import every_interface, parse_address
+
+    assert every_interface(host) is everywhere
+    if host and host != "*":
+        assert every_interface(parse_address(f"[{host}]:0")[0]) is everywhere
+
+
+def test_a_console_answers_to_its_own_address_only():
+    """Issue 32, hazard 6: a page of another name pointed at 127.0.0.1 (DNS rebinding) was
+    served; the Host header is checked against the bound address, on every request."""
+    import asyncio
+
+    aiohttp = pytest.importorskip("aiohttp")
+    from aiohttp.test_utils import TestClient, TestServer
+
+    from traction.console.server import Server, host_allowed
+
+    assert host_allowed("127.0.0.1", "127.0.0.1:8765") and host_allowed("127.0.0.1", "[::1]:80")
+    assert host_allowed("127.0.0.1", "localhost:8765")
+    assert not host_allowed("127.0.0.1", "evil.example:8765") and not host_allowed("::1", None)
+    assert host_allowed("0.0.0.0", "lab-pc.example:8765")  # asked to be reachable by any name
+    assert host_allowed("192.168.1.20", "192.168.1.20:8765")
+    assert not host_allowed("192.168.1.20", "evil.example")
+
+    async def probe():
+        server = Server(lambda m: None, "127.0.0.1", 0, "tok", {"feed_hz": 25.0})
+        async with TestClient(TestServer(server.app(), host="127.0.0.1")) as client:
+            own = await client.get("/state")
+            other = await client.get("/state", headers={"Host": "evil.example:80"})
+            ws = await client.get("/ws", headers={"Host": "evil.example:80"})
+            return own.status, other.status, ws.status
+
+    assert aiohttp is not None
+    assert asyncio.run(probe()) == (200, 421, 421)

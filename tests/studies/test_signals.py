@@ -36,6 +36,9 @@ def _start(args, tmp_path):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # a test worker (pytest-xdist's) may ignore SIGINT, and an ignored signal is inherited
+        # (Python then leaves Ctrl-C ignored): the command gets the terminal's default
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     # wait until the pool's workers run (a few runs started), at most a minute on a busy machine
     end = time.monotonic() + 60.0

@@ -128,7 +128,9 @@ def _run_and_report_inner(args, spec, plant) -> int:
             f"console: {console.url}?token={console.token}  (the token gives control; "
             f"without it the page views only)"
         )
-        if console.host in ("0.0.0.0", "::", ""):
+        from traction.console.server import every_interface
+
+        if every_interface(console.host):
             line.say("  (listening on every interface: open it with this machine's address)")
         meta["console"] = {"url": console.url}
     try:

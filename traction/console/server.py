@@ -71,6 +71,58 @@ def parse_address(text: str) -> tuple[str, int]:
     return host, p
 
 
+def every_interface(host: str) -> bool:
+    """Whether listening on ``host`` listens on every interface: ``0.0.0.0`` and ``::`` in
+    any spelling (``0``, ``*``, ``0:0:0:0:0:0:0:0``, an empty host)."""
+    import ipaddress
+    import socket
+
+    h = str(host).strip().strip("[]")
+    if h in ("", "*"):
+        return True
+    try:
+        return ipaddress.ip_address(h).is_unspecified
+    except ValueError:
+        pass
+    try:  # the short IPv4 forms ("0", "0.0") the socket layer takes
+        return socket.inet_aton(h) == b"\0\0\0\0"
+    except OSError:
+        return False
+
+
+#: the names a page on this machine reaches a loopback console by
+LOOPBACK_NAMES = frozenset({"127.0.0.1", "localhost", "::1"})
+
+
+def host_allowed(bound: str, header: str | None) -> bool:
+    """Whether a request's ``Host`` header names the console's own address: a console on
+    loopback answers to the loopback names only (a page of another site whose name was
+    pointed at 127.0.0.1, DNS rebinding, is refused), one on an address to that address and
+    this machine's names, one on every interface to any name (it was asked to)."""
+    import ipaddress
+    import socket
+
+    if every_interface(bound):
+        return True
+    if not header:
+        return False
+    name = header.strip()
+    if name.startswith("["):  # [::1]:8765
+        name = name[1 : name.find("]")] if "]" in name else name
+    elif name.count(":") == 1:
+        name = name.rsplit(":", 1)[0]
+    name = name.lower().rstrip(".")
+    b = bound.strip("[]").lower()
+    try:
+        loopback = ipaddress.ip_address(b).is_loopback
+    except ValueError:
+        loopback = b == "localhost"
+    if loopback:
+        return name in LOOPBACK_NAMES
+    own = {b, socket.gethostname().lower(), socket.getfqdn().lower()}
+    return name in own
+
+
 class _Client:
     def __init__(self, ws: Any, cid: int) -> None:
         self.ws, self.id = ws, cid
@@ -179,7 +231,13 @@ class Server:
     def app(self):
         from aiohttp import web
 
-        app = web.Application()
+        @web.middleware
+        async def own_host_only(request, handler):
+            if not host_allowed(self.host, request.headers.get("Host")):
+                return web.Response(status=421, text="the console answers to its own address only")
+            return await handler(request)
+
+        app = web.Application(middlewares=[own_host_only])
         page = resources.files("traction.console") / "static"
 
         def file(path):

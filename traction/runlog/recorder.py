@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import time
 import warnings
 from array import array
 from collections import deque
@@ -115,6 +116,7 @@ class Recorder:
         self._write_meta("running")
         # the rows formatted in the loop's spare time (idle), else by the writer's thread
         self._run = TextRowFile(self.out_dir / "run.csv", flush_s, _line)
+        self._spilled = time.perf_counter()
         try:
             self._ev = BackgroundFile(self.out_dir / "events.csv", flush_s)
         except BaseException:
@@ -214,13 +216,23 @@ class Recorder:
             self._reported = True  # once: the loop stops; its exit path must not fail again
             raise self.write_error
 
+    #: a real-time run writes its log out this often, in its spare time: a crash (SIGKILL)
+    #: loses at most about this much (issue 32; the writer threads wake only every flush_s)
+    SPILL_S = 0.05
+
     def idle(self, until: float) -> None:
         """Work the log can do in a cycle's spare time, until ``time.perf_counter()`` is
         ``until``: the rows are formatted in the loop's thread between cycles rather than by
         the writer's thread, whose bursts the loop would wait on for the GIL (the real-time
-        pacer calls it; see TextRowFile.idle)."""
+        pacer calls it; see TextRowFile.idle), and every :attr:`SPILL_S` what is formatted
+        is written out to the OS."""
         if self.streaming and self._data_ok:
             self._run.idle(until)
+            now = time.perf_counter()
+            if now - self._spilled >= self.SPILL_S and now < until:
+                self._run.spill()
+                self._ev.spill()
+                self._spilled = now
 
     def set_last(self, **values: float) -> None:
         """Fill columns of the newest row known only after the command went out."""

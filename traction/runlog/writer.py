@@ -75,6 +75,23 @@ class BackgroundFile:
     def _taken(self) -> None:
         """Called under the lock when the thread takes the pending items."""
 
+    def spill(self) -> None:
+        """Write out what is pending now, in the caller's thread (a real-time loop's spare
+        time: a write to the OS's cache, no disk wait), unless the writer thread is writing
+        just then; a failure is kept for the next write, as the thread's are."""
+        if self._error is not None or not self._io.acquire(blocking=False):
+            return
+        try:
+            with self._lock:
+                chunk, self._pending = self._pending, []
+                self._taken()
+            self._write_out(chunk)
+            self._f.flush()
+        except OSError as exc:
+            self._error = exc
+        finally:
+            self._io.release()
+
     def _run(self) -> None:
         # wakes every flush_s (and at each flush()): on a 2-CPU VM a loop that is not
         # pinned ran about 2x slower while a thread woke every 50 ms (docs/settings.md, Run logs)
