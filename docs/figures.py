@@ -101,17 +101,19 @@ def _record(name: str) -> dict:
     return json.loads(path.read_text())
 
 
-def fig_log_cost() -> str:
+def fig_log_cost(record: str = "log_cost") -> str:
     """Issue 28's measurement of the log rows' formatting (the C formatter against Python in
     the loop's thread and in its spare time): ``docs/figures/log_cost.json``, made by
-    ``benchmarks/log_cost.py`` at the commit the record names."""
-    r = _record("log_cost")
+    ``benchmarks/log_cost.py`` at the commit the record names (and issue 32's of the spill
+    every 50 ms against the writer threads' every second: ``log_spill.json``)."""
+    r = _record(record)
     names = {
         "memory": "in memory",
         "streamed": "streamed, rows in Python in the spare time",
         "streamed_c": "streamed, rows in C in the spare time (retired)",
         "streamed_python": "streamed, rows in Python in the cycle",
         "streamed_python_idle": "streamed, rows in Python in the spare time (kept)",
+        "streamed_1s": "streamed, written out by the writer threads every second (before)",
     }
     out = [
         "",
@@ -285,6 +287,7 @@ FIGURES: dict[str, Callable[[], str]] = {
     "twin-scenarios": fig_twin_scenarios,
     "defaults": fig_defaults,
     "log-cost": fig_log_cost,
+    "log-spill": lambda: fig_log_cost("log_spill"),
     "calibration": fig_calibration,
     "robustness": fig_robustness,
     "calibration-coverage": fig_calibration_coverage,
