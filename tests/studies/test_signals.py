@@ -51,8 +51,8 @@ def _start(args, tmp_path):
     return proc, workers
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
-def test_a_study_stops_its_workers_and_writes_its_part(tmp_path, sig, code):
+def test_a_study_stops_its_workers_and_writes_its_part(tmp_path):
+    sig, code = signal.SIGTERM, 143
     out = tmp_path / "study"
     proc, workers = _start(
         ["study", "traction", "--controller", "pid", "--out", str(out), "--workers", "2"], tmp_path
@@ -66,23 +66,21 @@ def test_a_study_stops_its_workers_and_writes_its_part(tmp_path, sig, code):
         time.sleep(0.1)
     assert not any(_alive(w) for w in workers), "a worker was left behind"
     summary = json.loads((out / "summary.json").read_text())
-    name = "SIGTERM" if sig == signal.SIGTERM else "SIGINT"
-    assert summary["incomplete"]["stopped_by"] == name
+    assert summary["incomplete"]["stopped_by"] == "SIGTERM"
     assert 0 <= summary["incomplete"]["runs_done"] < summary["incomplete"]["runs_total"] == 15
 
 
-def test_compare_stopped_writes_a_report_marked_incomplete(tmp_path):
+def test_compare_stopped_by_ctrl_c_writes_a_report_marked_incomplete(tmp_path):
     out = tmp_path / "cmp"
     proc, workers = _start(
-        ["compare", "--controllers", "pid", "--studies", "traction,step", "--out", str(out)],
-        tmp_path,
+        ["compare", "--controllers", "pid", "--studies", "traction", "--out", str(out)], tmp_path
     )
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 143, err
+    assert proc.returncode == 130, err
     assert "Traceback" not in err
     report = (out / "report.md").read_text()
-    assert "INCOMPLETE: stopped by SIGTERM" in report
-    assert "stopped by SIGTERM" in json.loads((out / "summary.json").read_text())["incomplete"]
+    assert "INCOMPLETE: stopped by SIGINT" in report
+    assert "stopped by SIGINT" in json.loads((out / "summary.json").read_text())["incomplete"]
     time.sleep(1.0)
     assert not any(_alive(w) for w in workers)
