@@ -192,3 +192,55 @@ def test_a_console_answers_to_its_own_address_only():
 
     assert aiohttp is not None
     assert asyncio.run(probe()) == (200, 421, 421)
+
+
+def test_accepted_actions_are_rate_limited_and_viewers_capped():
+    """Issue 32, hazard 6: accepted actions were not rate-limited (4280 events in 5 s) and
+    viewers unlimited (1000 of them made a 1 kHz run miss 2542 of 17280 deadlines)."""
+    import asyncio
+
+    pytest.importorskip("aiohttp")
+    from aiohttp.test_utils import TestClient, TestServer
+
+    from traction.console.server import Server
+
+    sent = []
+    server = Server(sent.append, "127.0.0.1", 0, "tok", {"feed_hz": 25.0})
+
+    class Page:
+        id, dropped = 1, 0
+
+        def offer(self, msg):
+            return 0
+
+    page = Page()
+    server.clients = {1: page}
+    for _ in range(50):  # within a second
+        server.message(page, '{"type": "action", "action": "pause", "token": "tok"}')
+    accepted = [m for m in sent if m["type"] == "action"]
+    refused = [m for m in sent if m["type"] == "refused"]
+    assert len(accepted) == Server.ACTIONS_PER_S == 10
+    assert refused and "actions a second" in refused[0]["reason"]
+
+    async def connect(n):
+        s = Server(lambda m: None, "127.0.0.1", 0, "tok", {"feed_hz": 25.0})
+        s.MAX_VIEWERS = 2
+        async with TestClient(TestServer(s.app(), host="127.0.0.1")) as client:
+            open_ = [await client.ws_connect("/ws") for _ in range(s.MAX_VIEWERS)]
+            for ws in open_:
+                await ws.receive()  # the welcome: the page counts from here
+            extra = await client.get(
+                "/ws",
+                headers={
+                    "Upgrade": "websocket",
+                    "Connection": "Upgrade",
+                    "Sec-WebSocket-Version": "13",
+                    "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ==",
+                },
+            )
+            status = extra.status
+            for ws in open_:
+                await ws.close()
+            return status
+
+    assert asyncio.run(connect(3)) == 503

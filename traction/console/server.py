@@ -172,6 +172,7 @@ class Server:
         self.rows = 0
         self._ids = itertools.count(1)
         feed_hz = float(info.get("feed_hz", 25.0))
+        self._accepted = (0.0, 0)  # (the second's start, actions accepted in it)
         self._history: deque[list[Any]] = deque(maxlen=max(1, round(history_s * feed_hz)))
         self._events: deque[dict[str, Any]] = deque(maxlen=50)
         self._pending: list[dict[str, Any]] = []
@@ -182,6 +183,10 @@ class Server:
     #: refusals logged per client per second; beyond it they are counted, and the count is
     #: logged with the next one that gets through (a page cannot flood the run log)
     REFUSALS_PER_S = 5
+    #: accepted actions a second, all pages together (issue 32: 4280 in 5 s were accepted)
+    ACTIONS_PER_S = 10
+    #: pages at once (issue 32: 1000 viewers made a 1 kHz run miss 2542 of 17280 deadlines)
+    MAX_VIEWERS = 16
 
     def refuse(self, kind: str, by: str, value: Any, reason: str) -> None:
         now = time.monotonic()
@@ -306,6 +311,14 @@ class Server:
         why = self._control(c, msg.get("token"))
         if why is not None:
             return self.refuse(name, by, value, why)
+        now = time.monotonic()
+        t0, n = self._accepted
+        if now - t0 >= 1.0:
+            t0, n = now, 0
+        if n >= self.ACTIONS_PER_S:
+            self._accepted = (t0, n)
+            return self.refuse(name, by, value, f"over {self.ACTIONS_PER_S} actions a second")
+        self._accepted = (t0, n + 1)
         # the loop checks the rest (the state, the limits, the value) and logs it
         self.actions({"type": "action", "kind": name, "by": by, "value": value})
         return None
@@ -317,6 +330,10 @@ class Server:
         if origin is not None and origin.split("://", 1)[-1] != request.host:
             # another site's page in the operator's browser: no live data, no controls
             return web.Response(status=403, text="the console takes its own pages only")
+        if len(self.clients) >= self.MAX_VIEWERS:
+            return web.Response(
+                status=503, text=f"the console has {self.MAX_VIEWERS} pages open already"
+            )
         ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE, heartbeat=HEARTBEAT_S)
         await ws.prepare(request)
         c = _Client(ws, next(self._ids))
