@@ -87,7 +87,9 @@ def test_watchdog_stops_the_drivers_when_the_host_goes_silent(emulator):
 
 def test_corrupted_bytes_are_counted_and_survived(emulator):
     emu, path = emulator(lockstep=None, faults=EmulatorFaults(corrupt_rate=0.01))
-    with SerialPlant(path) as plant:
+    # the subject is corruption, not silence: a 2 s link timeout (the default 0.5 s ended a
+    # run once when the emulator's thread, in this process, was starved on a loaded machine)
+    with SerialPlant(path, link_timeout_s=2.0) as plant:
         log = pid_run(plant, duration=2.0)
         errors = plant.decoder.error_count
         gaps = plant.counters["seq_gaps"]
@@ -113,7 +115,9 @@ def test_a_restarted_emulator_is_reconnected_to(emulator, tmp_path):
     link = tmp_path / "device"
     emu1, path1 = emulator(lockstep=None)
     link.symlink_to(path1)
-    plant = SerialPlant(str(link), reconnect_s=5.0)
+    # a lost port is seen at once; the 2 s link timeout (default 0.5 s) keeps a starved
+    # emulator thread on a loaded machine from counting as a second loss
+    plant = SerialPlant(str(link), reconnect_s=5.0, link_timeout_s=2.0)
     plant.reset(1)
     for _ in range(20):
         plant.write(Command(0.5, 0.0))
