@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import json
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from tests import factories
 from traction.control.modes import ModeSchedule
 from traction.plant.sim.settings import preset
 from traction.plant.sim.simulated import SimulatedPlant
@@ -57,7 +57,7 @@ def test_a_plant_with_another_period_is_refused_naming_both():
 def test_the_devices_hello_sets_the_mpcs_and_the_supervisors_limits():
     """A device narrower than the configured limits: the supervisor and the MPC both take the
     device's (capped), and a configured force limit reaches the MPC too."""
-    hello = SimpleNamespace(
+    hello = factories.hello(
         v1_max_mm_s=10.0,
         v2_max_mm_s=2.0,
         a1_max_mm_s2=100.0,
@@ -67,7 +67,6 @@ def test_the_devices_hello_sets_the_mpcs_and_the_supervisors_limits():
         dl_max_mm=20.0,
         du_min_mm=-2.0,
         du_max_mm=10.0,
-        ks_N_per_mm=2.5,
     )
 
     class Device(SimulatedPlant):
