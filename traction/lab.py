@@ -46,6 +46,7 @@ SECTIONS = (
     "realtime",
     "serial",
     "calibration",
+    "operator",
 )
 #: [serial] key -> (type, description, check)
 SERIAL_KEYS = {
@@ -158,6 +159,7 @@ def _check_tables(data: Mapping[str, Any], base_dir: Path | None) -> None:
     from traction.estimation import ESTIMATORS, make_estimator
     from traction.model.params import ModelParams
     from traction.mpc import MPCSettings
+    from traction.operator.controls import OperatorSettings
     from traction.pid_baseline import PIDSettings
     from traction.plant.sim.settings import PRESETS, preset
     from traction.resection import STRATEGIES, ResectionSettings
@@ -183,6 +185,7 @@ def _check_tables(data: Mapping[str, Any], base_dir: Path | None) -> None:
             "banner, an event and meta.json), never a device"
         )
     override(SupervisorSettings(), data.get("supervisor", {}), "supervisor")
+    override(OperatorSettings(), data.get("operator", {}), "operator")
     est = dict(data.get("estimator", {}))
     est_name = est.pop("name", None)
     if est_name is not None:
@@ -335,6 +338,7 @@ def spec(data: Mapping[str, Any], checked: bool = False):
         "supervisor": dict(data.get("supervisor", {})),
         "resection": strategy,
         "resection_settings": res,
+        "operator": dict(data.get("operator", {})),
     }
     if ref is not None:
         fields["reference"] = ref

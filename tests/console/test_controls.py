@@ -99,18 +99,20 @@ def aborted():
 def test_abort_releases_then_moves_out_and_ends_the_run(aborted):
     log, rig = aborted
     assert log.meta["status"] == "aborted"
-    ev = {e.kind: e for e in log.events if e.source in ("operator", "supervisor")}
-    t_abort = ev["operator_abort"].time_s
+    ours = [e for e in log.events if e.source in ("operator", "supervisor")]
+    first = {e.kind: e for e in reversed(ours)}  # each kind's first
+    t_abort = first["operator_abort"].time_s
     assert 9.0 <= t_abort < 9.05
-    released, done = ev["abort_released"], ev["abort_done"]
+    released = [e for e in ours if e.kind == "abort_released"][-1]  # the last try's
+    done = first["abort_done"]
     assert t_abort < released.time_s < done.time_s <= log["t_s"][-1] + 1e-9
     assert "moved out" in done.message and done.data["moved_mm"] >= 5.0 - 1e-9
     # the release is the supervisor's (mode 3): jaws opened, pull held
-    r0, r1 = at(log, t_abort + 0.02), at(log, released.time_s)
+    r0, r1 = at(log, t_abort + 0.02), at(log, first["abort_released"].time_s)
     assert np.all(log["sup_mode"][r0:r1] == 3)
     assert np.all(log["u1_mm_s"][r0:r1] == 0) and np.all(log["u2_mm_s"][r0:r1] <= 0)
-    # the move out: the lower driver backwards by the distance asked
-    i_done = at(log, done.time_s)
+    # the move out (the last try's): the lower driver backwards by the distance asked
+    i_done, r1 = at(log, done.time_s), at(log, released.time_s)
     assert log["dl_mm"][i_done] - log["dl_mm"][r1] == pytest.approx(5.0, abs=0.3)
     # the true forces stayed inside their limits all the way
     k = at(log, t_abort)
@@ -350,3 +352,36 @@ def test_no_zero_grasp_target_in_a_resection():
         log = rig.run()
     (e,) = operator_events(log)
     assert e.kind == "operator_refused" and "drop the tissue" in e.message
+
+
+@pytest.mark.parametrize(
+    "controller,t_abort,operator",
+    [("pid", 12.0, {}), ("mpc", 12.0, {}), ("pid", 3.0, {"retries": 0})],
+)
+def test_an_abort_on_a_sample_that_cannot_slip_eases_the_pull_and_ends_held(
+    controller, t_abort, operator
+):
+    """Issue 32, hazard 2: on the bench (the sample cannot slip) the move out pulled the
+    released jaws' sample up to the F_p limit (3.02 N from 0.82 N at the abort; 0.52 N from
+    0.001 N before the pull) and ended "moved out only 3.74 of 5.0 mm". The move out now
+    watches F_p and F_g all the way: the jaws did not let go, so it eases the pull, opens
+    further while the spring has room, and ends held still, eased, saying so."""
+    spec = RigSpec(plant="bench", controller=controller, duration_s=60.0, operator=operator)
+    log, rig = run(spec, [(t_abort, Action("abort", "test"))])
+    assert rig.controller.settings.retries == operator.get("retries", 2)  # [operator] reached it
+    assert log.meta["status"] == "aborted"
+    k = at(log, t_abort)
+    fp_true = log["Fp_true_N"]
+    # the pull never rises above what it was at the abort (plus the estimator's error)
+    assert np.nanmax(fp_true[k:]) <= max(fp_true[k], 0.0) + 0.2
+    kinds = [e.kind for e in operator_events(log)]
+    assert "abort_not_let_go" in kinds and kinds[-1] == "abort_held"
+    assert "abort_done" not in kinds
+    (held,) = [e for e in log.events if e.kind == "abort_held"]
+    assert "free the tissue by hand" in held.message
+    # the retries opened the jaws further and never past the spring's sensing range
+    assert held.data["tries"] == rig.controller.settings.retries
+    # held still at the end, eased: the drivers at rest, the pull near zero
+    assert np.all(log["u1_mm_s"][at(log, held.time_s + 0.05) :] == 0)
+    assert fp_true[-1] <= 0.2
+    assert np.nanmax(log["Fg_true_N"][at(log, held.time_s) :]) < 0.05

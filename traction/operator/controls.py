@@ -29,6 +29,10 @@ ACTIONS = {
 }
 
 
+#: the phases of an abort (an action then is refused; the run's own stop waits)
+ABORTING = ("release", "move_out", "ease", "aborted")
+
+
 @dataclasses.dataclass(frozen=True)
 class Action:
     """One operator action: ``kind`` (see :data:`ACTIONS`), ``by`` (``console:3``,
@@ -48,7 +52,18 @@ class OperatorSettings:
     stops where it is). Then move
     out ``move_out_mm`` at ``move_out_mm_s`` (the lower driver backwards, jaws open), counted
     from the commands the supervisor let through (at most ``move_out_max_s``: a supervisor
-    that holds the drivers ends it where it is, and says so)."""
+    that holds the drivers ends it where it is, and says so).
+
+    The move out watches the forces all the way (issue 32: on a sample that cannot slip the
+    cable closed the jaws again and the move out pulled it to the F_p limit): F_p more than
+    ``let_go_rise_N`` above its lowest since the move out began (or above zero), or F_g above
+    ``regrip_Fg_N``, means the jaws did not let go. Then it stops and eases the pull (the
+    lower driver forwards at ``move_out_mm_s`` until F_p is at most ``eased_Fp_N``, at most
+    ``ease_mm`` beyond where the move out began); if the spring has room to open (F_s above
+    the release's floor) it opens the jaws ``retry_open_mm`` further (the supervisor's
+    release again) and tries again, at most ``retries`` times; else, or after that, the run
+    ends held still, eased, and says so (``abort_held``: a sample that cannot slip, as on the
+    bench, must be freed by hand)."""
 
     released_Fg_N: float = param(0.03, lo=0.0, lo_open=True, unit="N")
     released_s: float = param(0.05, lo=0.0, unit="s")
@@ -58,6 +73,12 @@ class OperatorSettings:
     move_out_mm: float = param(5.0, lo=0.0, unit="mm")
     move_out_mm_s: float = param(2.0, lo=0.0, lo_open=True, unit="mm/s")
     move_out_max_s: float = param(10.0, lo=0.0, lo_open=True, unit="s")
+    let_go_rise_N: float = param(0.1, lo=0.0, lo_open=True, unit="N")
+    regrip_Fg_N: float = param(0.1, lo=0.0, lo_open=True, unit="N")
+    eased_Fp_N: float = param(0.1, lo=0.0, unit="N")
+    ease_mm: float = param(5.0, lo=0.0, unit="mm")
+    retry_open_mm: float = param(1.0, lo=0.0, lo_open=True, unit="mm")
+    retries: int = param(2, lo=0, doc="tries to open further when the jaws did not let go")
     poll_s: float = param(0.02, lo=0.0, unit="s", doc="polled sources (the terminal) read")
 
     def __post_init__(self) -> None:
@@ -178,6 +199,9 @@ class Operated:
         self.settings = settings or OperatorSettings()
         self.moved_mm = 0.0  # the abort's move out so far, from the commands sent
         self.opened_mm = 0.0  # the abort's release so far (the upper driver opening)
+        self.tries = 0  # the abort's releases retried because the jaws did not let go
+        self._open_to_mm = 0.0  # a retried release opens at least this far
+        self._Fp_low = math.inf  # the lowest F_p since the move out began
         self.machine = inner if hasattr(inner, "target_Fp") else None  # a resection
         self.phase = "run"
         self._events: list[Event] = []
@@ -216,7 +240,7 @@ class Operated:
         return "aborted" if self.phase == "aborted" else None
 
     def command_sent(self, cmd: Command, limited: bool) -> None:
-        if self.phase == "move_out":
+        if self.phase in ("move_out", "ease"):
             self.moved_mm += cmd.u1_mm_s * self.T
         elif self.phase == "release":
             self.opened_mm -= cmd.u2_mm_s * self.T
@@ -241,12 +265,13 @@ class Operated:
         state = getattr(self.machine, "state", None)
         if a.kind not in ACTIONS:
             return self._refuse(t, a, f"unknown action; known: {sorted(ACTIONS)}")
-        if self.phase in ("release", "move_out", "aborted"):
+        if self.phase in ABORTING:
             return self._refuse(t, a, f"the run is aborting ({self.phase})")
         if a.kind == "abort":
             if self.phase == "paused":  # the abort overrides the pause: release, move out
                 self.sup.request(t, "operator_pause", False)
             self.phase, self._since, self._low_since, self.opened_mm = "release", t, None, 0.0
+            self.tries, self._open_to_mm = 0, 0.0
             self.sup.request(t, "operator_abort", True, f"abort by {a.by}")
             return self._event(t, "operator_abort", f"abort by {a.by}: release, then move out", a)
         if a.kind == "pause":
@@ -338,9 +363,10 @@ class Operated:
             )
             floor = getattr(self.limits, "Fs_min_N", -math.inf) + s.spring_margin_N
             why = None
-            if self._low_since is not None and t - self._low_since >= s.released_s:
+            retry = self.tries > 0  # F_g was low before and the jaws held: open further
+            if not retry and self._low_since is not None and t - self._low_since >= s.released_s:
                 why = f"F_g {est.Fg_N:.3f} N below {s.released_Fg_N} N"
-            elif self.opened_mm >= s.release_open_mm:
+            elif self.opened_mm >= (self._open_to_mm if retry else s.release_open_mm):
                 why = f"jaws opened {self.opened_mm:.2f} mm"
             elif math.isfinite(est.Fs_N) and est.Fs_N <= floor:
                 why = f"F_s {est.Fs_N:.3f} N near the bottom of its sensing range"
@@ -352,10 +378,17 @@ class Operated:
                 self.sup.request(t, "operator_abort", False)
                 why = why or f"not released within {s.release_max_s} s: stopping where it is"
                 self.phase, self._since = ("move_out" if released else "aborted"), t
-                self.moved_mm = 0.0
-                self._note(t, "abort_released", why)
+                self.moved_mm, self._Fp_low = 0.0, math.inf
+                self._note(t, "abort_released", why, tries=self.tries)
             return Command(0.0, 0.0)
+        if self.phase == "ease":
+            return self._ease(t, est)
         if self.phase == "move_out":
+            held = self._held(est)
+            if held is not None:
+                self._note(t, "abort_not_let_go", held, moved_mm=self.moved_mm, tries=self.tries)
+                self.phase, self._since = "ease", t
+                return self._ease(t, est)
             late = t - self._since >= s.move_out_max_s
             if self.moved_mm >= s.move_out_mm or late:
                 self.phase = "aborted"
@@ -373,3 +406,62 @@ class Operated:
         if self.phase in ("paused", "aborted"):
             return Command(0.0, 0.0)
         return self.inner(t, est, ref)
+
+    def _held(self, est: Estimate) -> str | None:
+        """Why the jaws did not let go (F_p rising from its lowest, or F_g back), or None.
+        A missing estimate is no evidence either way."""
+        s = self.settings
+        if math.isfinite(est.Fp_N):
+            self._Fp_low = min(self._Fp_low, est.Fp_N)
+            if est.Fp_N > max(self._Fp_low, 0.0) + s.let_go_rise_N:  # a push easing is no pull
+                return (
+                    f"the jaws did not let go: F_p rose to {est.Fp_N:.3f} N from "
+                    f"{self._Fp_low:.3f} N after {self.moved_mm:.2f} mm of the move out"
+                )
+        if math.isfinite(est.Fg_N) and est.Fg_N > s.regrip_Fg_N:
+            return (
+                f"the jaws did not let go: F_g back to {est.Fg_N:.3f} N after "
+                f"{self.moved_mm:.2f} mm of the move out"
+            )
+        return None
+
+    def _ease(self, t: float, est: Estimate) -> Command:
+        """The pull eased after the jaws held: the lower driver forwards until F_p is at most
+        ``eased_Fp_N`` (or ``ease_mm`` past where the move out began, or ``move_out_max_s``);
+        then a release that opens further if the spring has room, or the end held still."""
+        s = self.settings
+        eased = math.isfinite(est.Fp_N) and est.Fp_N <= s.eased_Fp_N
+        back = self.moved_mm <= -s.ease_mm
+        if not (eased or back or t - self._since >= s.move_out_max_s):
+            return Command(-s.move_out_mm_s, 0.0)
+        fp = f"F_p {est.Fp_N:.3f} N" if math.isfinite(est.Fp_N) else "F_p unknown"
+        floor = getattr(self.limits, "Fs_min_N", -math.inf) + s.spring_margin_N
+        room = math.isfinite(est.Fs_N) and est.Fs_N > floor
+        if self.tries < s.retries and room:
+            self.tries += 1
+            self._open_to_mm = self.opened_mm + s.retry_open_mm
+            self.phase, self._since, self._low_since = "release", t, None
+            self.sup.request(t, "operator_abort", True, f"abort: opening further, try {self.tries}")
+            self._note(
+                t,
+                "abort_retry",
+                f"eased to {fp}; opening the jaws {s.retry_open_mm} mm further "
+                f"(try {self.tries} of {s.retries})",
+                tries=self.tries,
+            )
+        else:
+            self.phase = "aborted"
+            why = (
+                f"after {self.tries} tries to open further"
+                if room
+                else "with the jaws open as far as the spring's sensing range allows"
+            )
+            self._note(
+                t,
+                "abort_held",
+                f"the jaws did not let go {why}: held still, eased to {fp}; free the tissue "
+                "by hand",
+                tries=self.tries,
+                moved_mm=self.moved_mm,
+            )
+        return Command(0.0, 0.0)

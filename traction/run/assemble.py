@@ -11,7 +11,13 @@ from typing import Any
 from traction.contracts import Controller, Estimator, Plant, Reference
 from traction.estimation import make_estimator
 from traction.model.params import ModelParams
-from traction.operator.controls import ActionOperator, Controls, Operated, SteeredReference
+from traction.operator.controls import (
+    ActionOperator,
+    Controls,
+    Operated,
+    OperatorSettings,
+    SteeredReference,
+)
 from traction.plant.sim.settings import PlantSettings
 from traction.reference import make_profile
 from traction.registry import check_period, check_tables, make_controller
@@ -264,6 +270,7 @@ def assemble(
             supervisor,
             lim,
             operator if isinstance(operator, ActionOperator) else None,
+            settings=override(OperatorSettings(), spec.operator, "operator"),
             period_s=T,
         )
         if spec.resection is None:
@@ -343,7 +350,7 @@ def _operated_stop(operated: Operated, inner: Callable[[], bool] | None):
     def stop() -> bool | str:
         if operated.ended:
             return operated.ended
-        if operated.phase in ("release", "move_out"):
+        if operated.phase in ("release", "move_out", "ease"):
             return False
         return inner is not None and inner()
 

@@ -54,6 +54,9 @@ class RigSpec:
         A resection strategy (``traction.resection.STRATEGIES``): Algorithm 1 drives the run.
     resection_settings : mapping
         ``ResectionSettings`` fields, over the tissue's own (``ResectionSettings.for_tissue``).
+    operator : mapping
+        ``OperatorSettings`` fields: the abort's release and watched move out (a run with
+        the operator's controls).
     calibration : str or mapping, optional
         The instrument's calibration (:mod:`traction.calibration`): a ``calibration.toml``
         path, ``"auto"`` (a simulated instrument calibrated on the rig, cached), or its
@@ -76,6 +79,7 @@ class RigSpec:
     resection: str | None = None
     resection_settings: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     calibration: str | Mapping[str, Any] | None = None
+    operator: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         """Every field of the right kind: a one-line ``SettingsError`` naming it otherwise."""
@@ -107,7 +111,8 @@ class RigSpec:
             bad("schedule", "None or a ModeSchedule")
         if self.model is not None and not isinstance(self.model, ModelParams):
             bad("model", "None or ModelParams")
-        for name in ("pid", "mpc", "estimator_settings", "supervisor", "resection_settings"):
+        tables = ("pid", "mpc", "estimator_settings", "supervisor", "resection_settings")
+        for name in (*tables, "operator"):
             if not isinstance(getattr(self, name), Mapping):
                 bad(name, "a table (mapping) of settings")
         if self.calibration is not None and not isinstance(self.calibration, str | Mapping):
@@ -165,6 +170,7 @@ class RigSpec:
                 if isinstance(self.calibration, Mapping)
                 else self.calibration
             ),
+            "operator": dict(self.operator),
         }
 
     @staticmethod

@@ -90,7 +90,7 @@
     const lat = probe.latency_ms.length ? probe.latency_ms[probe.latency_ms.length - 1].toFixed(0) : "–";
     $("s-page").textContent = `${rate} Hz, ${lat} ms behind`;
     const resection = !!st.state, phase = st.phase || "run";
-    const aborting = ["release", "move_out", "aborted"].includes(phase) || st.ended;
+    const aborting = ["release", "move_out", "ease", "aborted"].includes(phase) || st.ended;
     $("b-cut").disabled = !resection || st.state !== "hold" || aborting || st.cutting;
     $("b-yes").disabled = $("b-no").disabled = !resection || st.state !== "check" || aborting;
     $("b-pause").disabled = phase !== "run" || st.ended;
