@@ -28,13 +28,11 @@ from traction.settings import override
 
 
 def _unavailable() -> str | None:
-    """Why the compiled engine cannot run here (no compiler, no writable cache), or None."""
+    """Why the compiled engine cannot run here (no C compiler), or None. A compiler that
+    fails to build it is no reason to skip: ``tests/test_builds.py`` fails then (issue 32: a
+    ``#error`` in plant_step.c left the suite green)."""
     if shutil.which(os.environ.get("CC", "cc").split()[0]) is None:
         return "no C compiler: the plant runs its Python engine (install gcc)"
-    try:
-        sim_compiled.library()
-    except sim_compiled.EngineUnavailable as exc:
-        return f"the compiled engine is unavailable here: {exc}"
     return None
 
 

@@ -126,6 +126,7 @@ class MPC(Controller):
         self._cyc_ref = None  # the reference whose knots the C cycle's buffer holds
         #: the solver that runs: "osqp" or "generated" (``solver = "auto"`` resolved)
         self.solver = "osqp"
+        self.engine_fallback: str | None = None  # why "auto" runs osqp, if it had to
         choice = s.solver
         if choice == "auto" and env_asks_for("TRACTION_MPC_SOLVER", SOLVERS, "osqp"):
             choice = "osqp"  # $TRACTION_MPC_SOLVER=osqp keeps auto on osqp (the test suite)
@@ -139,7 +140,8 @@ class MPC(Controller):
             except CodegenError as exc:
                 if s.solver == "generated":
                     raise
-                warn_once(f"the MPC runs osqp (solver 'auto'): {exc}")
+                self.engine_fallback = f"the MPC runs osqp (solver 'auto'): {exc}"
+                warn_once(self.engine_fallback)
         self.reset()
 
     # ----------------------------------------------------------------- life cycle

@@ -61,6 +61,19 @@ def _finish(rec: Recorder, status: str) -> RunLog:
     return log
 
 
+def _fallback(part: Any) -> str | None:
+    """Why ``part`` (or the part it wraps) runs its Python reference where its compiled
+    form was asked for by ``auto`` (``engine_fallback``), or None."""
+    for _ in range(4):  # wrappers: Operated, a fault campaign's, a plant bridge
+        why = getattr(part, "engine_fallback", None)
+        if isinstance(why, str) and why:
+            return why
+        part = getattr(part, "inner", None)
+        if part is None:
+            return None
+    return None
+
+
 def run_closed_loop(
     plant: Plant,
     estimator: Estimator,
@@ -197,6 +210,10 @@ def run_closed_loop(
             )
             logging.getLogger("traction").warning(why)
             rec.add_events([Event(0.0, "loop", "pacer_rate", why)])
+        for part in (plant, estimator, controller, sup):  # a C part that fell back: said
+            why = _fallback(part)
+            if why:
+                rec.add_events([Event(0.0, "loop", "engine_fallback", why)])
         if not sup.settings.enabled:
             why = (
                 "the supervisor is OFF: no speed, travel or force limit is enforced and no "

@@ -343,5 +343,9 @@ def make_supervisor(
         except EngineUnavailable as exc:
             if engine == "compiled":
                 raise
-            warn_once(f"the supervisor runs its Python engine: {exc}")
+            why = f"the supervisor runs its Python engine: {exc}"
+            warn_once(why)
+            sup = Supervisor(settings, period_s, ks_N_per_mm, kt_N_per_mm)
+            sup.engine_fallback = why
+            return sup
     return Supervisor(settings, period_s, ks_N_per_mm, kt_N_per_mm)

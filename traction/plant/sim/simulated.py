@@ -718,6 +718,7 @@ class SimulatedPlant(Plant):
 
     def _choose_engine(self) -> None:
         want = self.engine_requested
+        self.engine_fallback: str | None = None
         own = all(getattr(type(self), n) is getattr(self._PHYSICS_BASE, n) for n in self._PHYSICS)
         why = None
         if want == "python":
@@ -736,7 +737,8 @@ class SimulatedPlant(Plant):
             except EngineUnavailable as exc:
                 if want == "compiled":
                     raise
-                warn_once(f"the simulated plant runs its Python engine: {exc}")
+                self.engine_fallback = f"the simulated plant runs its Python engine: {exc}"
+                warn_once(self.engine_fallback)
         elif want == "compiled":
             raise EngineUnavailable(f"engine = 'compiled' is not available: {why}")
         self._compiled = None
