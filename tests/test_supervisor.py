@@ -2,6 +2,9 @@
 
 import dataclasses
 import math
+import os
+import shutil
+import sys
 
 import numpy as np
 import pytest
@@ -10,14 +13,36 @@ from hypothesis import strategies as st
 
 from tests import factories
 from traction.contracts import Command, Flags, Measurement
-from traction.supervisor import MODE_CODES, SupervisorSettings
+from traction.supervisor import MODE_CODES, SupervisorSettings, make_supervisor
 from traction.supervisor import Supervisor as ReferenceSupervisor
 
-# the product's engine (compiled where a C compiler is): the reference is held equal to it
-# step by step in tests/test_supervisor_compiled.py
-from traction.supervisor import make_supervisor as Supervisor
-
 S = SupervisorSettings()
+HAVE_CC = shutil.which(os.environ.get("CC", "cc").split()[0]) is not None
+
+
+def Supervisor(*args, **kw):  # noqa: N802 (the class it stands for)
+    """The engine this test runs (``ENGINE``, set per test by :func:`engine`)."""
+    return make_supervisor(*args, engine=ENGINE, **kw)
+
+
+ENGINE = "python"
+
+
+@pytest.fixture(
+    autouse=True,
+    params=[
+        "python",
+        pytest.param("compiled", marks=pytest.mark.skipif(not HAVE_CC, reason="no C compiler")),
+    ],
+)
+def engine(request, monkeypatch):
+    """Every rule at its edges in both engines (issue 32: the Python supervisor's F_g limit
+    made ``>=`` passed, the edge tests reaching only the compiled engine). The engines are
+    also held equal step by step in tests/test_supervisor_compiled.py."""
+    monkeypatch.setattr(sys.modules[__name__], "ENGINE", request.param)
+    return request.param
+
+
 T = 0.01
 
 
