@@ -293,3 +293,27 @@ def test_a_cut_is_no_sensor_disagreement():
     r = execute(ResectionSpec("chicken", "pid-decoupled", 6))
     assert r["outcome"] == "success", r["outcome"]
     assert not [e for e in r.get("events", []) if "sensor_inconsistent" in str(e)]
+
+
+def test_a_next_target_below_the_cutoff_goes_to_the_check_whatever_the_estimate_says():
+    """Algorithm 1's loop ends when F_p falls below the cutoff after a cut; an F_p estimate
+    biased above the cutoff (the hard bench's reads ~0.1 N off) must not keep it cutting on
+    air: once the next pull's target F_p* rho^k is itself below the cutoff, the cut goes to
+    the check (issue 32: that branch disabled passed every test)."""
+    s = ResectionSettings(Fp0_N=0.3, rho=0.5, cutoff_Fp_N=0.05)
+    m, _, op = machine(Fp0_N=0.3, rho=0.5, cutoff_Fp_N=0.05)
+    m(0.0, est(Fp=-0.1), None)
+    m(0.01, est(Fg=0.3, dp=0.0), None)  # the grasp reached: pull to 0.3 N
+    t, biased = 0.02, s.cutoff_Fp_N + 0.1  # the estimate stays above the cutoff throughout
+    targets = []
+    while m.state != "check" and t < 1.0:
+        if m.state == "pull":
+            m(t, est(Fg=0.3, Fp=m.target_Fp, dp=2.0), None)  # the target reached: hold
+        else:
+            op.cut_ready = True
+            m(t, est(Fg=0.3, Fp=biased, dp=2.0), None)
+            targets.append(m.target_Fp)
+        t += 0.01
+    # 0.3 -> 0.15 -> 0.075 -> 0.0375 (< 0.05): three cuts, then the check
+    assert m.state == "check" and m.cuts == 3
+    assert targets[-1] < s.cutoff_Fp_N <= targets[-2]

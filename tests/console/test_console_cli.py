@@ -193,6 +193,25 @@ def test_a_console_answers_to_its_own_address_only():
     assert aiohttp is not None
     assert asyncio.run(probe()) == (200, 421, 421)
 
+    async def origins():
+        """Another site's page in the operator's browser opens the console's socket with its
+        own Origin and the console's Host: refused (issue 32: the check disabled passed)."""
+        server = Server(lambda m: None, "127.0.0.1", 0, "tok", {"feed_hz": 25.0})
+        async with TestClient(TestServer(server.app(), host="127.0.0.1")) as client:
+            host = f"127.0.0.1:{client.port}"
+            out = []
+            for origin in (f"http://{host}", "http://evil.example", f"http://{host}.evil"):
+                try:
+                    ws = await client.ws_connect("/ws", headers={"Origin": origin})
+                except aiohttp.WSServerHandshakeError as exc:
+                    out.append(exc.status)
+                else:
+                    out.append((await ws.receive_json())["type"])
+                    await ws.close()
+            return out
+
+    assert asyncio.run(origins()) == ["welcome", 403, 403]
+
 
 def test_accepted_actions_are_rate_limited_and_viewers_capped():
     """Issue 32, hazard 6: accepted actions were not rate-limited (4280 events in 5 s) and

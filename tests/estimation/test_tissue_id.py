@@ -1,6 +1,7 @@
 """Online tissue identification: both regressions against known parameters (closed-form
 tissue laws, and the simulated plant's own), cut and cut-off detection."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -187,3 +188,29 @@ def _friction_turn(hold_s: float) -> TissueID:
 def test_a_force_drop_as_the_upper_cable_turns_is_not_a_cut():
     assert _friction_turn(1.0).cuts == []
     assert _friction_turn(0.0).cuts  # without the hold the same drop reads as a cut
+
+
+def test_the_recursion_is_the_batch_least_squares_with_a_two_second_memory():
+    """The identifier's memory is its design (``lam``: 2 s at 100 Hz, 1 / (1 - lam)
+    samples): with an uninformative prior its recursion equals weighted least squares solved
+    in one batch (numpy's lstsq, another algorithm) with the weights 0.995^age, across a step
+    in the stiffness (issue 32: the forgetting factor made 0.99 passed every test)."""
+    n, at = 500, 3.0
+    settings = dataclasses.replace(KV, p0=1e8)
+    tid = pull(0.3, 0.02, -0.1, n=n, kt_after=0.45, at=at, settings=settings)
+    rows, F, dp = [], [], 0.0
+    for k in range(n):  # the same data as pull()'s
+        t = k * T
+        v = 1.0 + 0.6 * np.sin(2 * np.pi * 0.7 * t)
+        dp += v * T
+        rows.append((dp, v, 1.0))
+        F.append((0.45 if t >= at else 0.3) * dp + 0.02 * v - 0.1)
+
+    def batch(memory_s):
+        w = np.sqrt((1.0 - T / memory_s) ** np.arange(n - 1, -1, -1))
+        return np.linalg.lstsq(np.array(rows) * w[:, None], np.array(F) * w, rcond=None)[0]
+
+    theta = batch(2.0)
+    assert tid.kt == pytest.approx(theta[0], rel=1e-6)
+    assert tid.ct == pytest.approx(theta[1], rel=1e-4)
+    assert abs(batch(1.0)[0] - theta[0]) > 100 * 1e-6 * theta[0]  # a 1 s memory is told apart

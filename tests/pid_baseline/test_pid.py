@@ -149,3 +149,26 @@ def test_compensation_ratio_follows_du_not_the_model_state():
     assert ctrl.compensation_ratio(dataclasses.replace(e, ts_mm=0.5)) == 1.0  # clipped
     assert ctrl.compensation_ratio(dataclasses.replace(e, du_mm=0.01)) == 1.0  # guard
     assert ctrl.compensation_ratio(dataclasses.replace(e, du_mm=math.nan)) == 1.0  # guard
+
+
+def test_a_step_the_supervisor_slows_does_not_wind_up_the_integral():
+    """Anti-windup (issue 32: ``unwind()`` made a no-op passed every test). A 1 N F_p step
+    with the lower driver capped at 1 mm/s: the supervisor scales the PID's commands for most
+    of the rise. Conditional integration keeps the true F_p's overshoot at 0.04 N (measured);
+    without it the integral winds up over the capped rise and the true F_p overshoots by
+    0.55 N."""
+    from traction.run import RigSpec, assemble
+
+    ref = PiecewiseLinear(
+        (0.0, 1.0, 3.0, 3.01, 12.0), (0.0, 0.2, 0.2, 0.2, 0.2), (0.0, 0.0, 0.0, 1.0, 1.0)
+    )
+    spec = RigSpec(
+        plant="bench", controller="pid", reference=ref, duration_s=12.0,
+        supervisor={"v1_max_mm_s": 1.0},
+    )  # fmt: skip
+    rig = assemble(spec)
+    with rig.plant:
+        log = rig.run()
+    i = np.searchsorted(log["t_s"], 3.0)
+    assert "speed_scaled" in {e.kind for e in log.events}  # the cap acted
+    assert np.max(log["Fp_true_N"][i:]) - 1.0 < 0.15

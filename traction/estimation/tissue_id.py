@@ -49,7 +49,9 @@ MODELS = ("viscoelastic", "kelvin_voigt")
 @dataclasses.dataclass(frozen=True)
 class TissueIDSettings:
     model: str = "viscoelastic"
-    lam: float = param(0.995, lo=0.9, hi=1.0, doc="forgetting factor per sample")
+    lam: float = param(
+        0.995, lo=0.9, hi=1.0, doc="forgetting factor per sample: a memory of 2 s at 100 Hz"
+    )
     # Kelvin-Voigt only: the viscoelastic prior's covariance is set by kt_init, ct_init
     p0: float = param(10.0, lo=0.0, lo_open=True, doc="initial covariance scale")
     # Kelvin-Voigt: update only while moving; viscoelastic: the upper cable's speed that
