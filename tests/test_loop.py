@@ -12,6 +12,7 @@ from traction.control import DecoupledP, Feedforward
 from traction.control.base import Controller
 from traction.estimation import PaperEstimator
 from traction.model import grasp_ratio
+from traction.pid_baseline import PaperPID
 from traction.plant import SimulatedPlant, preset
 from traction.reference import PiecewiseLinear, make_profile, step, traction_profile
 from traction.registry import make_controller
@@ -57,11 +58,17 @@ def test_closed_loop_tracks_the_traction_profile_on_the_bench():
     assert np.abs(log["Fg_true_N"][hold] - 0.2).max() < 0.03
 
 
-def test_estimator_obeys_the_coupling_identity_along_a_run():
-    log = run(duration=12.0)
-    G = grasp_ratio(preset("bench").forceps)
-    Fs = preset("bench").forceps.ks_N_per_mm * log["ts_mm"]
-    np.testing.assert_allclose(log["Fg_est_N"], G * (log["Fp_est_N"] + Fs), atol=1e-12)
+def test_on_the_papers_model_the_papers_estimator_reads_the_true_forces():
+    """The estimator's equations against the simulated plant's mechanics (another code, its
+    own state): where the plant is the paper's model, F_g read from the gauge and the camera
+    is the true F_g (measured: exact), and F_p within the damper's share and the gauge's
+    noise (measured: 0.017 N at most, 0.006 N RMS). (It replaces a test that restated the
+    estimator's own identity, issue 32.)"""
+    s = preset("bench").paper_model()
+    log = run(s, PaperPID(s.forceps), duration=12.0)
+    assert np.max(log["Fp_true_N"]) > 0.5  # a pull, not a rest
+    np.testing.assert_allclose(log["Fg_est_N"], log["Fg_true_N"], atol=1e-9)
+    assert np.max(np.abs(log["Fp_est_N"] - log["Fp_true_N"])) < 0.03
 
 
 def test_feedforward_is_open_loop_and_exact_on_the_paper_model():

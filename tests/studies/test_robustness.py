@@ -1,6 +1,7 @@
 """The robustness study: seeds per draw, summary structure and its invariants, the CLI's errors."""
 
 import json
+import statistics
 
 import pytest
 
@@ -79,7 +80,11 @@ def test_paired_ratio_and_counts_from_scripted_runs():
         for p in ("pid+paper", "mpc+observer")
     }
     out = rb.paired(pairs, runs)
-    assert out["p95_ratio"] == pytest.approx((0.1 + 0.95 * 0.4) / (0.2 + 0.95 * 0.2))
+    # the p95 of each side by the standard library's own linear ("inclusive") quantiles,
+    # another implementation than the study's (issue 32: it restated the arithmetic)
+    p95 = {k: statistics.quantiles(v, n=20, method="inclusive")[18] for k, v in
+           (("mpc", (0.1, 0.5)), ("pid", (0.2, 0.4)))}  # fmt: skip
+    assert out["p95_ratio"] == pytest.approx(p95["mpc"] / p95["pid"])
     assert out["challenger_lower_draws"] == 1 and out["paired_draws"] == 2
     assert rb.distribution([None, 1.0]) == {"median": 1.0, "p95": 1.0, "worst": 1.0}
 
