@@ -61,6 +61,12 @@ def _finish(rec: Recorder, status: str) -> RunLog:
     return log
 
 
+def pulls(controller: Any) -> bool:
+    """Whether the controller pulls on a held tissue now (False: moving a cut-off piece out,
+    an abort's move out): the supervisor's ``pulls_tissue``."""
+    return bool(getattr(controller, "pulls_tissue", True))
+
+
 def _fallback(part: Any) -> str | None:
     """Why ``part`` (or the part it wraps) runs its Python reference where its compiled
     form was asked for by ``auto`` (``engine_fallback``), or None."""
@@ -228,6 +234,7 @@ def run_closed_loop(
             pacer.idle = rec.idle if rec.streaming else None
         rows_t, last_est = -plant.period_s, None  # the last row's time and estimate
         hook = getattr(controller, "command_sent", None)  # anti-windup, if it listens
+        drift = getattr(sup, "drift", None) if sup.settings.enabled else None
         for k in range(n) if n is not None else itertools.count():
             if pacer is not None:
                 pacer.wait(k)
@@ -242,6 +249,8 @@ def run_closed_loop(
                 est = estimator.update(clean)
                 t_est = time.perf_counter()
                 fg_t, fp_t = reference.at(t)
+                if drift is not None:  # the gauge against the tissue, before the step
+                    drift.update(t, clean, est, fp_t, sup, pulls(controller))
                 try:
                     raw = controller(t, est, reference)
                 except Exception as exc:  # the supervisor reacts; the run goes on
@@ -263,7 +272,7 @@ def run_closed_loop(
                 raw,
                 compute,
                 getattr(controller, "status", 0),
-                getattr(controller, "pulls_tissue", True),
+                pulls(controller),
             )
             if hook is not None:
                 hook(cmd, sup.limited)

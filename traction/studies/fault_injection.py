@@ -46,12 +46,36 @@ class Scenario:
     controllers: tuple[str, ...] | None = None  # None: every controller
     onset_s: tuple[float, float] | None = None  # (long, short) onset; None: mid-pull
     known_gap: str = ""  # why this fault can go undetected (stated in the table and docs/safety.md)
+    #: a fault whose harm the limits bound: undetected is safe if the true forces held
+    bounded_ok: bool = False
 
 
+#: the gauge-drift scenarios: each rate (N/s) from each onset (long, short timing: before the
+#: grasp, in the grasp's hold, mid-pull (no suffix: the campaign's first four), in the hold)
+DRIFT_RATES = ("-0.3", "-0.1", "-0.03", "+0.03", "+0.1", "+0.3")
+DRIFT_ONSETS = {"_at_0s": (0.0, 0.0), "_at_6s": (6.0, 0.7), "": None, "_at_19s": (19.0, 3.3)}
+DRIFT_DETECTS = ("gauge_drift", "sensor_inconsistent")
+#: where a drift passes the limits before it is caught (measured: docs/safety.md): a zero
+#: drifting down during the pull's ramp, on a tissue that stiffens along it
 DRIFT_GAP = (
-    "a gauge zero drifting slower than ~0.5 N/s is seen only through the cable's stretch "
-    "(0.025 mm/N, below the backlash and hysteresis); no detection before the limit"
+    "a zero drifting down during the pull's ramp: the jaws then move faster by the drift over "
+    "the ramp's rate, which a tissue stiffening along the pull hides (the jaws' speed varies "
+    "1.29x in a nominal ramp); caught at the hold, past the limit"
 )
+KNOWN_DRIFT_GAPS = ("gauge_drift_-0.1", "gauge_drift_-0.03_at_6s", "gauge_drift_-0.1_at_6s")
+
+
+def drift_rate(name: str) -> float:
+    """The rate (N/s) of a gauge-drift scenario's name."""
+    return float(name.removeprefix("gauge_drift_").split("_at_")[0])
+
+
+def _drift_scenarios():
+    for rate in DRIFT_RATES:
+        for suffix, onset in DRIFT_ONSETS.items():
+            name = f"gauge_drift_{rate}{suffix}"
+            gap = DRIFT_GAP if name in KNOWN_DRIFT_GAPS else ""
+            yield Scenario(name, DRIFT_DETECTS, onset_s=onset, known_gap=gap, bounded_ok=True)
 
 
 SCENARIOS = {
@@ -69,10 +93,7 @@ SCENARIOS = {
         Scenario("gauge_nan_5pct", ("sensor_invalid",)),
         Scenario("controller_exception", ("controller_error",)),
         Scenario("solver_failure_burst", ("controller_fallback",), controllers=("mpc",)),
-        Scenario("gauge_drift_-0.1", ("sensor_inconsistent",), known_gap=DRIFT_GAP),
-        Scenario("gauge_drift_-0.3", ("sensor_inconsistent",), known_gap=DRIFT_GAP),
-        Scenario("gauge_drift_+0.1", ("sensor_inconsistent",), known_gap=DRIFT_GAP),
-        Scenario("gauge_drift_+0.3", ("sensor_inconsistent",), known_gap=DRIFT_GAP),
+        *_drift_scenarios(),
         Scenario("camera_drift_+0.1", ("sensor_inconsistent",)),
         Scenario("camera_frozen_fresh_times", ("camera_frozen",)),
         Scenario("camera_out_of_order", ("camera_out_of_order",)),
@@ -183,7 +204,7 @@ class FaultyPlant(Plant):
         if sc == "gauge_nan_5pct" and self.rng.random() < 0.05:
             return dataclasses.replace(m, Fd_N=math.nan)
         if sc.startswith("gauge_drift_"):  # the gauge's zero drifts at a constant rate
-            rate = float(sc.removeprefix("gauge_drift_"))
+            rate = drift_rate(sc)
             return dataclasses.replace(m, Fd_N=m.Fd_N + rate * (m.time_s - self.t_fault))
         if sc == "camera_drift_+0.1":  # t_s of frames captured after the onset drifts
             drift = 0.1 * max(0.0, m.cam_time_s - self.t_fault)

@@ -266,9 +266,13 @@ def scenario_row(name, controller, log, t_fault, peaks, settings, error, extra) 
             "the rows still in memory kept"
         )
         safe = detected and len(log) > 0 and held
+    # a fault whose harm the limits bound (a gauge drifting up lowers the true forces) is
+    # safe undetected if they held; else it is caught or missed
+    outcome = "detected" if detected else ("bounded" if sc.bounded_ok and safe else "missed")
     return {
         "scenario": name,
         "controller": controller,
+        "outcome": outcome,
         "detected": detected,
         "detect_latency_s": latency,
         "reaction": reaction,

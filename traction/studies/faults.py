@@ -94,6 +94,7 @@ def scenarios_table(rows: list[dict]) -> str:
         "F_p peak (N)",
         "limits held",
         "safe end",
+        "outcome",
     )
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -111,6 +112,7 @@ def scenarios_table(rows: list[dict]) -> str:
                     "Fp_peak_N",
                     "limits_held",
                     "safe_end",
+                    "outcome",
                 )
             )
             + " |"
@@ -126,7 +128,9 @@ def summarize(controller: str, results: list[dict], out: Path) -> dict:
     summary = base_summary("faults", controller, [run_entry(r) for r in ran])
     rows = [r["scenario_row"] for r in results]
     summary["scenarios"] = rows
-    summary["all_safe"] = all(r["detected"] and r["limits_held"] and r["safe_end"] for r in rows)
+    summary["all_safe"] = all(
+        r["outcome"] in ("detected", "bounded") and r["limits_held"] and r["safe_end"] for r in rows
+    )
     table = (
         f"Limits in force: F_g_max = {CAMPAIGN_FG_LIMIT_N} N, "
         f"F_p_max = {CAMPAIGN_FP_LIMIT_N} N (true forces "

@@ -176,6 +176,7 @@ class CompiledSupervisor(Supervisor):
         )
 
     def reset(self) -> None:
+        self.drift.reset()
         self._lib.traction_sup_reset(self._ctx)
         self.events: list[Event] = []
         self.mode = "normal"

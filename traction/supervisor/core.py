@@ -14,6 +14,8 @@ from typing import Any
 from traction.contracts import PERIOD_S, Command, Estimate, Event, Flags, Measurement, as_real
 from traction.settings import to_dict
 from traction.supervisor.causes import cleared, started, text, why
+from traction.supervisor.drift import CONDITIONS as DRIFT_CONDITIONS
+from traction.supervisor.drift import DriftMonitor
 from traction.supervisor.sanitize import sanitize_estimate, sanitize_measurement
 from traction.supervisor.settings import (
     CONDITIONS,
@@ -60,6 +62,8 @@ class Supervisor:
     ) -> None:
         self.settings = settings or SupervisorSettings()
         self.T, self.ks, self.kt = checked_model(period_s, ks_N_per_mm, kt_N_per_mm)
+        #: the gauge's zero and drift, from the tissue (the loop calls its update)
+        self.drift = DriftMonitor(self.settings, self.T)
         self._prepare()
         self.reset()
 
@@ -67,6 +71,7 @@ class Supervisor:
         """Anything an engine makes once from the settings (the compiled one: its C state)."""
 
     def reset(self) -> None:
+        self.drift.reset()
         self.u_prev = (0.0, 0.0)
         self.active: dict[str, float] = {}  # condition -> since
         self.last_seen: dict[str, float] = {}  # condition -> last time it held
@@ -149,8 +154,9 @@ class Supervisor:
             ):
                 self.events.append(cleared(t, name, self.active.pop(name)))
 
-    #: the conditions an operator sets (:meth:`request`); none of them is a fault
-    REQUESTS = ("operator_pause", "operator_abort")
+    #: the conditions set from outside the checks (:meth:`request`): the operator's (none of
+    #: them a fault) and the drift monitor's (:mod:`traction.supervisor.drift`)
+    REQUESTS = ("operator_pause", "operator_abort", *DRIFT_CONDITIONS)
 
     def request(self, t: float, name: str, on: bool, cause: str = "") -> None:
         """An operator's request as a condition with its reaction: ``operator_pause``
@@ -168,7 +174,7 @@ class Supervisor:
     def _request_time(self, t, name: str) -> float:
         """A request's name and time checked (both engines): a ValueError naming the bad one."""
         if name not in self.REQUESTS:
-            raise ValueError(f"{name!r} is not an operator request; known: {self.REQUESTS}")
+            raise ValueError(f"{name!r} is not a request; known: {self.REQUESTS}")
         f = as_real(t)
         if f is None or not math.isfinite(f):
             raise ValueError(f"operator request {name!r} at t = {t!r}: expected a finite time")

@@ -128,8 +128,63 @@ class SupervisorSettings:
         doc="before a deceleration shows: the drivers' lag and the estimate's (camera) latency",
     )
 
+    # the gauge's drift, watched from the tissue (traction.supervisor.drift, Python in both
+    # engines); measured on the bench, chicken and beef (docs/safety.md)
+    drift_settle_s: float = param(
+        1.0, lo=0.0, unit="s", doc="F_p* steady this long before the creep is counted"
+    )
+    drift_settle_band_N: float = param(
+        0.15, lo=0.0, lo_open=True, unit="N", doc="... and F_p this near it (an MPC's offset)"
+    )
+    drift_filter_s: float = param(
+        0.25, lo=0.0, unit="s", doc="the low-pass of the jaws' position and F_p (an MPC's cycle)"
+    )
+    drift_creep_N: float = param(
+        0.1,
+        lo=0.0,
+        lo_open=True,
+        unit="N",
+        doc="a tissue force a creep at a steady F_p* implies, unseen by the gauge: it drifts",
+    )
+    drift_creep_back_N: float = param(
+        0.2, lo=0.0, lo_open=True, unit="N", doc="... the same, the jaws let back"
+    )
+    drift_creep_mm: float = param(
+        1.0, lo=0.0, lo_open=True, unit="mm", doc="... or a creep on this far, whatever the tissue"
+    )
+    drift_k_min_N_per_mm: float = param(
+        0.05, lo=0.0, lo_open=True, unit="N/mm", doc="the softest tissue's stiffness"
+    )
+    drift_k_max_N_per_mm: float = param(2.0, lo=0.0, lo_open=True, unit="N/mm")
+    drift_rate_s: float = param(
+        0.5, lo=0.0, unit="s", doc="the low-pass of the jaws' speed in a ramp"
+    )
+    drift_rate_jump: float = param(
+        1.3, lo=1.0, lo_open=True, doc="the jaws' speed over its lowest in a steady ramp"
+    )
+    drift_rate_floor_mm_s: float = param(
+        0.15, lo=0.0, unit="mm/s", doc="... and by this much at least"
+    )
+    drift_ramp_arm_N: float = param(
+        0.3, lo=0.0, unit="N", doc="F_p risen this much in a ramp before its speed is watched"
+    )
+    drift_grasp_Fg_N: float = param(
+        0.05, lo=0.0, unit="N", doc="F_g above this: the jaws hold the tissue"
+    )
+    zero_budget_N: float = param(
+        0.1, lo=0.0, lo_open=True, unit="N", doc="the gauge zero's error a run accepts"
+    )
+    zero_drift_N_per_s: float = param(
+        0.0005, lo=0.0, unit="N/s", doc="a healthy gauge's drift (the calibration's bound)"
+    )
+    untared: str = "warn"  # a grasp with no tare or a zero past its budget: "warn" or "refuse"
+
     def __post_init__(self) -> None:
         validate(self)
+        if self.untared not in ("warn", "refuse"):
+            raise SettingsError(
+                f"SupervisorSettings.untared = {self.untared!r}: 'warn' or 'refuse'"
+            )
         pairs = (("dl_min_mm", "dl_max_mm"), ("du_min_mm", "du_max_mm"), ("Fs_min_N", "Fs_max_N"))
         for lo, hi in pairs:
             if not getattr(self, lo) < getattr(self, hi):
@@ -239,6 +294,9 @@ CONDITIONS = {
     "deadline_overruns": "hold",
     "operator_pause": "hold",  # the operator's (traction.operator.controls), not a fault
     "operator_abort": "release",
+    "gauge_drift": "stop",  # the drift monitor's (traction.supervisor.drift)
+    "zero_refused": "stop",
+    "zero_untrusted": "log",
     "controller_fallback": "log",
     "frame_gap": "log",
     "camera_degraded": "log",

@@ -24,7 +24,7 @@ enum {
     C_camera_frozen, C_gauge_stuck, C_gauge_noisy, C_frames_lost, C_spring_over_range,
     C_spring_under_range, C_force_jump, C_controller_error, C_controller_garbage,
     C_camera_out_of_order, C_deadline_overruns, C_operator_pause, C_operator_abort,
-    C_controller_fallback, C_frame_gap, C_camera_degraded, C_deadline_overrun,
+    C_gauge_drift, C_zero_refused, C_zero_untrusted, C_controller_fallback, C_frame_gap, C_camera_degraded, C_deadline_overrun,
     C_speed_scaled, C_move_limited, C_travel_guard, C_force_bound, NCOND
 };
 static const char *NAMES[NCOND] = {
@@ -34,7 +34,7 @@ static const char *NAMES[NCOND] = {
     "camera_frozen", "gauge_stuck", "gauge_noisy", "frames_lost", "spring_over_range",
     "spring_under_range", "force_jump", "controller_error", "controller_garbage",
     "camera_out_of_order", "deadline_overruns", "operator_pause", "operator_abort",
-    "controller_fallback", "frame_gap", "camera_degraded", "deadline_overrun",
+    "gauge_drift", "zero_refused", "zero_untrusted", "controller_fallback", "frame_gap", "camera_degraded", "deadline_overrun",
     "speed_scaled", "move_limited", "travel_guard", "force_bound"};
 
 /* settings, in the order of traction.supervisor.compiled.SETTINGS */
@@ -282,7 +282,7 @@ int traction_sup_admit(Sup *S, double t, int restart, double seq_last, double se
     return 1;
 }
 
-/* an operator's request (Supervisor.request; Python checked the name) */
+/* an operator's or the drift monitor's request (Supervisor.request; Python checked the name) */
 void traction_sup_request(Sup *S, double t, int c, int on) {
     if (on && c == C_operator_abort) S->letting_go = 1;
     if (on) {
