@@ -10,13 +10,18 @@ before the supervisor's step and it raises its findings as supervisor conditions
 :meth:`Supervisor.request`):
 
 - **Creep at a steady target** (``gauge_drift``, reaction stop). Once F_p* has stood still
-  for ``drift_settle_s`` and the estimate is within ``drift_settle_band_N`` of it, a tissue held at a steady force holds the jaws still: a stretch
-  ``dx`` with no change of the estimate means the tissue's force changed by ``k dx`` unseen
-  (``k``: the tissue's loading secant just before, at least ``drift_k_min_N_per_mm``, the
-  softest tissue's). ``|k dx - dF|`` above ``drift_creep_N`` is the gauge disagreeing with
-  the tissue: a zero drifting down pulls the jaws on (the true force rising), one drifting up
-  lets them back (a tissue never holds the same force at less stretch). A relaxing tissue
-  creeps too, by its relaxation (measured on chicken and beef: well under the threshold).
+  for ``drift_settle_s`` and the estimate is within ``drift_settle_band_N`` of it, a tissue
+  held at a steady force holds the jaws still: a stretch ``dx`` the estimate's change does
+  not explain means the tissue's force changed by ``k dx`` unseen (``k``: the tissue's
+  loading secant at the top of the last ramp, at least ``drift_k_min_N_per_mm``, the softest
+  tissue's). That above ``drift_creep_N`` (on) or ``drift_creep_back_N`` (back), or at
+  F_p* = 0 (a grasp's hold, where the tissue's stiffness is unknown) a creep on beyond
+  ``drift_creep_mm`` that raised the estimate by less than ``drift_creep_N / 2`` per mm, is
+  the gauge disagreeing with the tissue: a zero drifting down pulls the jaws on (the true
+  force rising), one drifting up lets them back (a tissue never holds the same force at less
+  stretch). An estimate that changes with the jaws still is no evidence (the estimators' own
+  offsets move as the sheath's friction turns). A relaxing tissue creeps too, by its
+  relaxation (measured on chicken and beef: under half the threshold).
 - **The jaws speeding up in a steady ramp** (``gauge_drift``). Under a force that rises at a
   constant rate a stiffening tissue slows the jaws; a zero drifting down at a rate comparable
   to the ramp's speeds them up: the jaws' speed (over ``drift_rate_s``) above
