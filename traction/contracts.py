@@ -228,6 +228,9 @@ class Estimate:
     #: transmission-aware estimator); NaN = none stated
     Fg_bound_N: float = math.nan
     Fp_bound_N: float = math.nan
+    #: the seconds since the gauge's zero was last measured with the jaws open (a tare),
+    #: where the estimator tracks its zero (the transmission-aware one); NaN = none tracked
+    zero_age_s: float = math.nan
 
 
 class Reference(Protocol):

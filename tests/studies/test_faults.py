@@ -37,7 +37,9 @@ def test_every_scenario_is_detected_held_and_ends_safely(controller, half, tmp_p
     expected = [
         n
         for n, sc in SCENARIOS.items()
-        if (sc.controllers is None or controller in sc.controllers) and sc.link == (half == "link")
+        if (sc.controllers is None or controller in sc.controllers)
+        and sc.link == (half == "link")
+        and sc.short  # the gauge drifts: tests/test_drift.py, at the traction profile's length
     ]
     s = run_study(
         "faults", controller, tmp_path, workers=2, progress=False, short=True, scenarios=expected
@@ -47,10 +49,8 @@ def test_every_scenario_is_detected_held_and_ends_safely(controller, half, tmp_p
     assert len(SCENARIOS) >= 25
     for r in rows:
         assert KEYS <= set(r)
-        if SCENARIOS[r["scenario"]].known_gap:  # stated, in the row and docs/safety.md
-            assert r["known_gap"], r
-            continue
-        assert r["detected"], r
+        assert not SCENARIOS[r["scenario"]].known_gap  # the gaps are drifts, not run here
+        assert r["detected"] and r["outcome"] == "detected", r
         assert r["detect_latency_s"] is not None and 0 <= r["detect_latency_s"] < 2.0, r
         # the target: true forces never more than 2 % over their limits
         assert r["Fg_peak_N"] <= 1.02 * r["Fg_max_N"] and r["Fp_peak_N"] <= 1.02 * r["Fp_max_N"]

@@ -330,4 +330,7 @@ class TransmissionEstimator:
             du_mm=m.du_mm,
             Fg_bound_N=Fg_b,
             Fp_bound_N=Fp_b,
+            # the calibration's zero counts as measured at the run's start (its own age is
+            # not in the calibration file); each frame at rest with the jaws open re-measures it
+            zero_age_s=max(m.time_s - self._zero0_time, 0.0),
         )

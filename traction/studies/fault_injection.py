@@ -48,6 +48,9 @@ class Scenario:
     known_gap: str = ""  # why this fault can go undetected (stated in the table and docs/safety.md)
     #: a fault whose harm the limits bound: undetected is safe if the true forces held
     bounded_ok: bool = False
+    #: run in the short (4 s, CI) campaign too; the gauge drifts need the traction profile's
+    #: steady targets (tests/test_drift.py runs a representative set of them at full length)
+    short: bool = True
 
 
 #: the gauge-drift scenarios: each rate (N/s) from each onset (long, short timing: before the
@@ -75,7 +78,9 @@ def _drift_scenarios():
         for suffix, onset in DRIFT_ONSETS.items():
             name = f"gauge_drift_{rate}{suffix}"
             gap = DRIFT_GAP if name in KNOWN_DRIFT_GAPS else ""
-            yield Scenario(name, DRIFT_DETECTS, onset_s=onset, known_gap=gap, bounded_ok=True)
+            yield Scenario(
+                name, DRIFT_DETECTS, onset_s=onset, known_gap=gap, bounded_ok=True, short=False
+            )
 
 
 SCENARIOS = {

@@ -56,6 +56,8 @@ def specs(
         sc = SCENARIOS[name]
         if sc.controllers is not None and parse_pair(controller)[0] not in sc.controllers:
             continue
+        if short and not sc.short and scenarios is None:
+            continue  # (asked for by name, it runs)
         out.append(
             FaultSpec(
                 study="faults",
