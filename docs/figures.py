@@ -198,6 +198,49 @@ def fig_identifiers() -> str:
     return "\n".join(out) + "\n\n"
 
 
+def fig_drift() -> str:
+    """The drift monitor's margins on nominal runs and its campaign, from
+    ``docs/figures/drift.json`` (``benchmarks/drift.py``; its command and commit inside)."""
+    r = _record("drift")
+    m, lim = r["margins"], r["limits"]
+    out = [
+        "",
+        "",
+        f"`{r['command']}` at commit {r['commit']} ({r['date']}):",
+        "",
+        f"Margins over {m['runs']} nominal runs (no fault; {len(m['false_alarms'])} false "
+        "alarms):",
+        "",
+        "| check | largest nominal value | where | threshold |",
+        "|---|---|---|---|",
+    ]
+    for stat, c in m["checks"].items():
+        out.append(
+            f"| {stat} | {c['nominal_max']:.3f} | {c['where']} | "
+            f"`{c['setting']}` = {c['threshold']:g} |"
+        )
+    out += [
+        "",
+        f"The campaign's gauge drifts (limits F_g {lim['Fg_max_N']} N, F_p {lim['Fp_max_N']} N; "
+        "a row is over when a true force passes its limit by more than 2 %):",
+        "",
+        "| pair | detected | bounded | missed | over the limit |",
+        "|---|---|---|---|---|",
+    ]
+    for pair, rows in r["campaign"].items():
+        n = {k: sum(1 for x in rows if x["outcome"] == k) for k in ("detected", "bounded", "missed")}
+        over = [
+            f"{x['scenario']} ({x['Fp_peak_N']:.2f} N)"
+            for x in rows
+            if x["Fp_peak_N"] > 1.02 * lim["Fp_max_N"] or x["Fg_peak_N"] > 1.02 * lim["Fg_max_N"]
+        ]
+        out.append(
+            f"| {pair} | {n['detected']} | {n['bounded']} | {n['missed']} | "
+            f"{', '.join(over) or 'none'} |"
+        )
+    return "\n".join(out) + "\n\n"
+
+
 def fig_solvers() -> str:
     """One MPC step, several solvers, on the same recorded steps (``docs/figures/solvers.json``,
     its command and commit inside): median, p99, max and the ratio to the generated step."""
@@ -292,6 +335,7 @@ FIGURES: dict[str, Callable[[], str]] = {
     "robustness": fig_robustness,
     "calibration-coverage": fig_calibration_coverage,
     "identifiers": fig_identifiers,
+    "drift": fig_drift,
     "solvers": fig_solvers,
     "osqp-ratio": fig_osqp_ratio,
     "compare-time": fig_compare_time,

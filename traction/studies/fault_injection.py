@@ -62,8 +62,8 @@ DRIFT_DETECTS = ("gauge_drift", "sensor_inconsistent")
 #: drifting down during the pull's ramp, on a tissue that stiffens along it
 DRIFT_GAP = (
     "a zero drifting down during the pull's ramp: the jaws then move faster by the drift over "
-    "the ramp's rate, which a tissue stiffening along the pull hides (the jaws' speed varies "
-    "1.29x in a nominal ramp); caught at the hold, past the limit"
+    "the ramp's rate, which a tissue stiffening along the pull hides; caught at the hold, "
+    "past the limit (docs/safety.md)"
 )
 KNOWN_DRIFT_GAPS = ("gauge_drift_-0.1", "gauge_drift_-0.03_at_6s", "gauge_drift_-0.1_at_6s")
 

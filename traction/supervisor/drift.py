@@ -36,9 +36,9 @@ before the supervisor's step and it raises its findings as supervisor conditions
 
 What it cannot see, and why (``docs/safety.md`` has the figures): a zero drifting down at a
 rate well below the ramp's during a ramp on a stiffening tissue. The jaws then move faster by
-``drift / ramp rate``, which a tissue stiffening along the pull hides (measured on the bench:
-the jaws' speed varies by up to 1.29x over a nominal ramp; a -0.1 N/s drift in a 0.2 N/s ramp
-speeds them 1.14-1.26x). It is caught at the next steady target.
+``drift / ramp rate``, which a tissue stiffening along the pull hides (on the bench a -0.1 N/s
+drift in the 0.2 N/s ramp changes their speed by about as much as a nominal ramp does on its
+own). It is caught at the next steady target.
 """
 
 from __future__ import annotations
