@@ -208,8 +208,7 @@ def fig_drift() -> str:
         "",
         f"`{r['command']}` at commit {r['commit']} ({r['date']}):",
         "",
-        f"Margins over {m['runs']} nominal runs (no fault; {len(m['false_alarms'])} false "
-        "alarms):",
+        f"Margins over {m['runs']} nominal runs (no fault; {len(m['false_alarms'])} false alarms):",
         "",
         "| check | largest nominal value | where | threshold |",
         "|---|---|---|---|",
@@ -228,7 +227,9 @@ def fig_drift() -> str:
         "|---|---|---|---|---|",
     ]
     for pair, rows in r["campaign"].items():
-        n = {k: sum(1 for x in rows if x["outcome"] == k) for k in ("detected", "bounded", "missed")}
+        n = {
+            k: sum(1 for x in rows if x["outcome"] == k) for k in ("detected", "bounded", "missed")
+        }
         over = [
             f"{x['scenario']} ({x['Fp_peak_N']:.2f} N)"
             for x in rows

@@ -32,7 +32,9 @@ LIMITS = {"Fg_max_N": CAMPAIGN_FG_LIMIT_N, "Fp_max_N": CAMPAIGN_FP_LIMIT_N}
 def drifting(pair: str, rate: float | None, onset: float, plant: str = "bench", seconds=25.0):
     s = override(preset(plant), {"forceps": {"theta_deg": 30.0}})
     rig = assemble(
-        RigSpec(s, pair, reference=traction_profile(), duration_s=seconds, seed=1, supervisor=LIMITS)
+        RigSpec(
+            s, pair, reference=traction_profile(), duration_s=seconds, seed=1, supervisor=LIMITS
+        )
     )
     inner = SimulatedPlant(rig.settings, seed=1)
     p = inner if rate is None else FaultyPlant(inner, f"gauge_drift_{rate:+g}", onset, 1)

@@ -73,6 +73,7 @@ def _serial_run(spec, settings, ctrl, est, sup, ref, t_fault, duration, meta=Non
     emu = Emulator(tr, settings, faults=faults, seed=spec.seed).start()
     error = None
     log = None
+    plant = None
     try:
         try:
             plant = SerialPlant(tr.path, period_s=settings.period_s)
@@ -98,6 +99,9 @@ def _serial_run(spec, settings, ctrl, est, sup, ref, t_fault, duration, meta=Non
             "device_stopped": m.u1_applied_mm_s == 0.0 and m.u2_applied_mm_s == 0.0,
             "stopped_on_disconnect": emu.stats["stopped_on_disconnect"],
             "commands": emu.stats["commands"],
+            # what the host's side of the link went through (issue 32: a row said "detected,
+            # safe end" over overruns and late frames it did not mention)
+            "counters": dict(plant.counters) if plant is not None else {},
         },
     )
 
@@ -192,6 +196,10 @@ def _refused(spec, name, error, extra) -> dict[str, Any]:
         "safe_end": extra["commands"] == 0 and extra["device_stopped"],
         "command_limit_violations": 0,
         "known_gap": "",
+        "outcome": "detected",
+        "host_overruns": 0,
+        "late_frames": 0,
+        "frames_lost": 0,
     }
     return {
         "label": spec.label,
@@ -266,6 +274,15 @@ def scenario_row(name, controller, log, t_fault, peaks, settings, error, extra) 
             "the rows still in memory kept"
         )
         safe = detected and len(log) > 0 and held
+    if sc.link:  # the host's overruns and late frames during the run, said in the row
+        c = extra.get("counters", {})
+        link = {k: int(c.get(k, 0)) for k in ("overruns", "stale_reads", "frames_lost")}
+        said = [f"{v} {w}" for w, v in zip(("host overruns", "late frames", "frames lost"),
+                                            link.values(), strict=True) if v]  # fmt: skip
+        if said:
+            reaction += f" (over {', '.join(said)})"
+    else:
+        link = {}
     # a fault whose harm the limits bound (a gauge drifting up lowers the true forces) is
     # safe undetected if they held; else it is caught or missed
     outcome = "detected" if detected else ("bounded" if sc.bounded_ok and safe else "missed")
@@ -284,5 +301,8 @@ def scenario_row(name, controller, log, t_fault, peaks, settings, error, extra) 
         "safe_end": bool(safe),
         "command_limit_violations": viol,
         "known_gap": sc.known_gap,
+        "host_overruns": link.get("overruns"),
+        "late_frames": link.get("stale_reads"),
+        "frames_lost": link.get("frames_lost"),
         "_limits": limits,
     }

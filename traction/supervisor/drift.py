@@ -165,7 +165,7 @@ class DriftMonitor:
         pk = self.peaks
         key = "creep_on_N" if unseen > 0 else "creep_back_N"
         pk[key] = max(pk[key], abs(unseen))
-        if flat and dx > 0:
+        if flat and dx > 0 and self._target == 0.0:  # where the distance rule applies
             pk["creep_mm"] = max(pk["creep_mm"], dx)
         if unseen > s.drift_creep_N or -unseen > s.drift_creep_back_N or far:
             way = "on" if dx > 0 else "back"
