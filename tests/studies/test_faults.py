@@ -19,6 +19,10 @@ KEYS = {
     "Fp_max_N",
     "limits_held",
     "safe_end",
+    "outcome",
+    "host_overruns",
+    "late_frames",
+    "frames_lost",
 }
 
 
@@ -50,6 +54,9 @@ def test_every_scenario_is_detected_held_and_ends_safely(controller, half, tmp_p
     for r in rows:
         assert KEYS <= set(r)
         assert not SCENARIOS[r["scenario"]].known_gap  # the gaps are drifts, not run here
+        if SCENARIOS[r["scenario"]].link:  # the host's side of the link, said (issue 32)
+            for key, words in (("host_overruns", "host overruns"), ("late_frames", "late")):
+                assert isinstance(r[key], int) and (r[key] == 0 or words in r["reaction"]), r
         assert r["detected"] and r["outcome"] == "detected", r
         assert r["detect_latency_s"] is not None and 0 <= r["detect_latency_s"] < 2.0, r
         # the issue's target: true forces never more than 2 % over their limits

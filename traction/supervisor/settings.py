@@ -163,7 +163,7 @@ class SupervisorSettings:
         1.3, lo=1.0, lo_open=True, doc="the jaws' speed over its lowest in a steady ramp"
     )
     drift_rate_floor_mm_s: float = param(
-        0.15, lo=0.0, unit="mm/s", doc="... and by this much at least"
+        0.2, lo=0.0, unit="mm/s", doc="... and by this much at least"
     )
     drift_ramp_arm_N: float = param(
         0.3, lo=0.0, unit="N", doc="F_p risen this much in a ramp before its speed is watched"
