@@ -44,6 +44,7 @@ own). It is caught at the next steady target.
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Any
 
 from traction.contracts import Estimate, Measurement
@@ -71,13 +72,18 @@ class DriftMonitor:
         self._ramp_F = math.inf  # F_p when the ramp's check could begin
         self._v_low = math.inf
         self._anchor: tuple[float, float, float] | None = None  # (t, x, F) at the settle
-        self._load: list[tuple[float, float, float]] = []  # (t, x, F) of the last second
+        self._load: deque[tuple[float, float, float]] = deque()  # (t, x, F) of the last second
         self.k_N_per_mm = math.nan  # the tissue's loading secant this episode used
         self._k_load = math.nan  # the last loading secant
         self.creep_N = 0.0  # the last episode's |k dx - dF|
         self.fired = False
         #: the largest of each statistic this run (a nominal run's margin to its threshold)
-        self.peaks = {"creep_on_N": 0.0, "creep_back_N": 0.0, "creep_mm": 0.0, "ramp_speedup": 0.0}
+        self.peaks = {
+            "creep_on_N": 0.0,
+            "creep_back_N": 0.0,
+            "creep_mm": 0.0,
+            "ramp_speedup_mm_s": 0.0,
+        }
         self._grasping = False
         self._zero_said = False
 
@@ -113,7 +119,7 @@ class DriftMonitor:
         self.v_s += b * ((self.x_s - x_prev) / self.T - self.v_s)
         self._load.append((t, self.x_s, self.F_s))
         while self._load and self._load[0][0] < t - 1.0:
-            self._load.pop(0)
+            self._load.popleft()
         (_, xa, Fa), (_, xb, Fb) = self._load[0], self._load[-1]
         ramping = math.isfinite(self._rate) and self._rate > 0 and fp_target > 0
         if ramping and xb - xa > 0.2 and Fb > Fa:  # a pull: the tissue's secant over 1 s
@@ -187,8 +193,8 @@ class DriftMonitor:
         if self.v_s > 0:
             self._v_low = min(self._v_low, self.v_s)
         low = self._v_low
-        if math.isfinite(low) and self.v_s - low > s.drift_rate_floor_mm_s:
-            self.peaks["ramp_speedup"] = max(self.peaks["ramp_speedup"], self.v_s / low)
+        if math.isfinite(low) and self.v_s > s.drift_rate_jump * low:  # the jump, in mm/s
+            self.peaks["ramp_speedup_mm_s"] = max(self.peaks["ramp_speedup_mm_s"], self.v_s - low)
         if (
             math.isfinite(low)
             and self.v_s > s.drift_rate_jump * low
