@@ -266,9 +266,11 @@ def test_abort_from_the_page_and_refusals_without_token_or_control(browser, tmp_
     assert [e.data["by"] for e in steered] == ["console:1"] and "Fp* = 0.5 N" in steered[0].message
     kinds = [e.kind for e in ops]
     order = [k for k in kinds if k in ("operator_abort", "abort_released", "abort_done")]
-    assert order == ["operator_abort", "abort_released", "abort_done"], [
+    # (a release may be tried again when the jaws did not let go: abort_retry between)
+    assert order[0] == "operator_abort" and order[-1] == "abort_done", [
         (e.time_s, e.kind, e.message) for e in log.events if e.source != "mpc"
     ]
+    assert set(order[1:-1]) == {"abort_released"}
     limits = assemble(RigSpec(plant="chicken", controller="mpc")).limits  # the run's
     k = int(np.searchsorted(log["t_s"], abort.time_s))
     assert log["Fp_target_N"][k] > 0 and log["Fp_true_N"][k] > 0.2  # in the pull
