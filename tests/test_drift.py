@@ -27,6 +27,8 @@ from traction.supervisor import SupervisorSettings
 from traction.supervisor.drift import DriftMonitor
 
 LIMITS = {"Fg_max_N": CAMPAIGN_FG_LIMIT_N, "Fp_max_N": CAMPAIGN_FP_LIMIT_N}
+#: the MPC on its generated step: these test the supervisor, not the solver (a third of the time)
+pytestmark = pytest.mark.usefixtures("generated_mpc")
 
 
 def drifting(pair: str, rate: float | None, onset: float, plant: str = "bench", seconds=25.0):

@@ -354,6 +354,7 @@ def test_no_zero_grasp_target_in_a_resection():
     assert e.kind == "operator_refused" and "drop the tissue" in e.message
 
 
+@pytest.mark.usefixtures("generated_mpc")  # the abort, not the solver
 @pytest.mark.parametrize(
     "controller,t_abort,operator",
     [("pid", 12.0, {}), ("mpc", 12.0, {}), ("pid", 3.0, {"retries": 0})],
