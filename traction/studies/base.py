@@ -282,9 +282,14 @@ def limit_check(log, settings, peaks: dict[str, float] | None = None) -> dict[st
     out["Fp_true_max_N"] = peaks["Fp_N"]
     out.update(solver_steps(log["ctrl_status"]))
     out.update(tissue_outcomes(log.events))
-    # the supervisor's reactions (its events, each once: not the "cleared" that ends one)
+    # the supervisor's reactions (its events, each once: not the "cleared" that ends one, nor
+    # the note that the estimator tracks no zero, which is about the setup, not the run)
     out["supervisor_reactions"] = sum(
-        1 for e in log.events if e.source == "supervisor" and not e.kind.endswith("_cleared")
+        1
+        for e in log.events
+        if e.source == "supervisor"
+        and not e.kind.endswith("_cleared")
+        and e.kind != "zero_untrusted"
     )
     return out
 
