@@ -263,3 +263,27 @@ def test_accepted_actions_are_rate_limited_and_viewers_capped():
             return status
 
     assert asyncio.run(connect(3)) == 503
+
+
+def test_the_welcome_is_a_quarter_of_the_window_and_spans_it():
+    """Issue 32, hazard 6: each page was sent 67 kB on connecting. The welcome's history is
+    every second row of the 10 s window (and the last), its numbers to 0.1 mN / 0.1 um: a
+    quarter of the window's size or less, the same span, each value within 5e-5 of it."""
+    import json
+    import random
+
+    from traction.console.feed import LIVE_COLUMNS
+    from traction.console.server import Server
+
+    s = Server(lambda m: None, "127.0.0.1", 0, "tok", {"feed_hz": 25.0})
+    rng = random.Random(1)
+    for k in range(400):  # more than the window holds
+        s.on_frame(("row", [k / 25.0, 1766 * 10**15 + k] + [3 * rng.random()
+                    for _ in LIVE_COLUMNS[2:]], {}))  # fmt: skip
+    raw, sent = list(s._history), s.welcome_history()
+    assert len(json.dumps(sent)) <= 0.25 * len(json.dumps(raw))
+    assert sent[0][0] == raw[0][0] and sent[-1][0] == raw[-1][0]
+    assert sent[-1][1] == raw[-1][1]  # whole numbers (the wall clock) kept exact
+    by_t = {row[0]: row for row in raw}
+    for row in sent:
+        assert all(abs(a - b) <= 5e-5 for a, b in zip(row[2:], by_t[row[0]][2:], strict=True))

@@ -203,6 +203,19 @@ class Server:
             value = str(value)[:80]
         self.actions({"type": "refused", "kind": kind, "by": by, "value": value, "reason": reason})
 
+    #: the welcome's history: every WELCOME_EVERY-th row of the window (and the last), its
+    #: numbers to WELCOME_DIGITS decimals (0.1 mN, 0.1 um): a page plots the window at once
+    #: and the live rows fill in (issue 32: each of 1000 pages was sent 67 kB)
+    WELCOME_EVERY, WELCOME_DIGITS = 2, 4
+
+    def welcome_history(self) -> list[list[Any]]:
+        rows = list(self._history)
+        keep = rows[:: self.WELCOME_EVERY]
+        if rows and keep[-1] is not rows[-1]:
+            keep.append(rows[-1])
+        d = self.WELCOME_DIGITS
+        return [[round(v, d) if isinstance(v, float) else v for v in row] for row in keep]
+
     # ------------------------------------------------------------- data
     def on_frame(self, msg: tuple) -> None:
         if msg[0] == "events":
@@ -342,7 +355,7 @@ class Server:
             "client": c.id,
             "columns": list(LIVE_COLUMNS),
             "holder": self.holder,
-            "history": list(self._history),
+            "history": self.welcome_history(),
             "events": list(self._events),
             "status": self.status(),
             "info": self.info,
