@@ -105,7 +105,16 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="write the record here (docs/figures/drift.json)")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args(argv)
-    from traction.studies.fault_injection import CAMPAIGN_FG_LIMIT_N, CAMPAIGN_FP_LIMIT_N
+    from traction.studies.fault_injection import (
+        CAMPAIGN_FG_LIMIT_N,
+        CAMPAIGN_FP_LIMIT_N,
+        TOLERANCE,
+    )
+
+    def over(r) -> bool:  # a true force past its limit by more than the tolerance
+        return r["Fp_peak_N"] > (1 + TOLERANCE) * CAMPAIGN_FP_LIMIT_N or (
+            r["Fg_peak_N"] > (1 + TOLERANCE) * CAMPAIGN_FG_LIMIT_N
+        )
 
     m = margins(args.workers)
     print(f"margins over {m['runs']} nominal runs:")
@@ -121,7 +130,7 @@ def main(argv=None) -> int:
     print(f"campaign (limits F_g {CAMPAIGN_FG_LIMIT_N} N, F_p {CAMPAIGN_FP_LIMIT_N} N):")
     for pair, rows in c.items():
         counts = {k: sum(1 for r in rows if r["outcome"] == k) for k in ("detected", "bounded")}
-        missed = [r for r in rows if r["outcome"] == "missed" or r["Fp_peak_N"] > 1.02 * 2.4]
+        missed = [r for r in rows if r["outcome"] == "missed" or over(r)]
         print(f"  {pair}: {counts['detected']} detected, {counts['bounded']} bounded, "
               f"{len(rows) - sum(counts.values())} missed of {len(rows)}")  # fmt: skip
         for r in rows:

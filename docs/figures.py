@@ -201,8 +201,11 @@ def fig_identifiers() -> str:
 def fig_drift() -> str:
     """The drift monitor's margins on nominal runs and its campaign, from
     ``docs/figures/drift.json`` (``benchmarks/drift.py``; its command and commit inside)."""
+    from traction.studies.fault_injection import TOLERANCE
+
     r = _record("drift")
     m, lim = r["margins"], r["limits"]
+    tol = 1 + TOLERANCE
     out = [
         "",
         "",
@@ -233,7 +236,7 @@ def fig_drift() -> str:
         over = [
             f"{x['scenario']} ({x['Fp_peak_N']:.2f} N)"
             for x in rows
-            if x["Fp_peak_N"] > 1.02 * lim["Fp_max_N"] or x["Fg_peak_N"] > 1.02 * lim["Fg_max_N"]
+            if x["Fp_peak_N"] > tol * lim["Fp_max_N"] or x["Fg_peak_N"] > tol * lim["Fg_max_N"]
         ]
         out.append(
             f"| {pair} | {n['detected']} | {n['bounded']} | {n['missed']} | "

@@ -9,6 +9,16 @@ import pytest
 from traction.cli import main
 
 
+class Page:
+    """A console page as the server sees it: an id, and a queue that takes every message."""
+
+    def __init__(self, cid: int) -> None:
+        self.id, self.dropped = cid, 0
+
+    def offer(self, msg) -> int:
+        return 0
+
+
 @pytest.mark.parametrize(
     "address, message",
     [
@@ -45,13 +55,6 @@ def test_the_servers_messages_are_checked_before_the_loop_sees_them():
     sent = []
     server = Server(sent.append, "127.0.0.1", 0, "tok", {"feed_hz": 25.0})
 
-    class Page:
-        def __init__(self, cid):
-            self.id, self.dropped = cid, 0
-
-        def offer(self, msg):
-            return 0
-
     a, b = Page(1), Page(2)
     server.clients = {1: a, 2: b}
     server.message(a, "not json")
@@ -80,20 +83,14 @@ def test_refusals_from_one_page_are_rate_limited_then_counted():
     sent = []
     server = Server(sent.append, "127.0.0.1", 0, "tok", {"feed_hz": 25.0})
 
-    class Page:
-        id, dropped = 7, 0
-
-        def offer(self, msg):
-            return 0
-
     for _ in range(1000):
-        server.message(Page(), '{"type": "action", "action": "pause"}')
+        server.message(Page(7), '{"type": "action", "action": "pause"}')
     assert len(sent) == Server.REFUSALS_PER_S  # the rest of this second: counted only
     server._refusals["console:7"] = (0.0, 99, 995)  # a second later
-    server.message(Page(), '{"type": "action", "action": "pause"}')
+    server.message(Page(7), '{"type": "action", "action": "pause"}')
     assert "995 more refusals from console:7 not logged" in sent[-1]["reason"]
     deep = "[" * 5000 + "]" * 5000
-    server.message(Page(), deep)  # nested past the parser's recursion: refused, no crash
+    server.message(Page(7), deep)  # nested past the parser's recursion: refused, no crash
     assert sent[-1]["type"] == "refused" and "not a JSON object" in sent[-1]["reason"]
 
 
@@ -226,13 +223,7 @@ def test_accepted_actions_are_rate_limited_and_viewers_capped():
     sent = []
     server = Server(sent.append, "127.0.0.1", 0, "tok", {"feed_hz": 25.0})
 
-    class Page:
-        id, dropped = 1, 0
-
-        def offer(self, msg):
-            return 0
-
-    page = Page()
+    page = Page(1)
     server.clients = {1: page}
     for _ in range(50):  # within a second
         server.message(page, '{"type": "action", "action": "pause", "token": "tok"}')

@@ -361,7 +361,7 @@ class Operated:
             self._low_since = (
                 (self._low_since if self._low_since is not None else t) if low else None
             )
-            floor = getattr(self.limits, "Fs_min_N", -math.inf) + s.spring_margin_N
+            floor = self._spring_floor()
             why = None
             retry = self.tries > 0  # F_g was low before and the jaws held: open further
             if not retry and self._low_since is not None and t - self._low_since >= s.released_s:
@@ -407,6 +407,10 @@ class Operated:
             return Command(0.0, 0.0)
         return self.inner(t, est, ref)
 
+    def _spring_floor(self) -> float:
+        """F_s below which opening on would leave the spring's sensing range."""
+        return getattr(self.limits, "Fs_min_N", -math.inf) + self.settings.spring_margin_N
+
     def _held(self, est: Estimate) -> str | None:
         """Why the jaws did not let go (F_p rising from its lowest, or F_g back), or None.
         A missing estimate is no evidence either way."""
@@ -435,7 +439,7 @@ class Operated:
         if not (eased or back or t - self._since >= s.move_out_max_s):
             return Command(-s.move_out_mm_s, 0.0)
         fp = f"F_p {est.Fp_N:.3f} N" if math.isfinite(est.Fp_N) else "F_p unknown"
-        floor = getattr(self.limits, "Fs_min_N", -math.inf) + s.spring_margin_N
+        floor = self._spring_floor()
         room = math.isfinite(est.Fs_N) and est.Fs_N > floor
         if self.tries < s.retries and room:
             self.tries += 1

@@ -64,7 +64,6 @@ class DriftMonitor:
     def reset(self) -> None:
         self.x_s = self.F_s = math.nan  # the jaws' position and F_p, low-passed
         self.v_s = 0.0  # the jaws' speed, low-passed
-        self._x_prev = math.nan
         self._target = math.nan
         self._changed_t = -math.inf  # the time F_p* last changed
         self._rate = math.nan  # F_p*'s rate in the last period
@@ -75,7 +74,6 @@ class DriftMonitor:
         self._load: deque[tuple[float, float, float]] = deque()  # (t, x, F) of the last second
         self.k_N_per_mm = math.nan  # the tissue's loading secant this episode used
         self._k_load = math.nan  # the last loading secant
-        self.creep_N = 0.0  # the last episode's |k dx - dF|
         self.fired = False
         #: the largest of each statistic this run (a nominal run's margin to its threshold)
         self.peaks = {
@@ -111,7 +109,7 @@ class DriftMonitor:
             return
         a = self.T / max(s.drift_filter_s, self.T)
         if not math.isfinite(self.x_s):
-            self.x_s, self.F_s, self._x_prev = x, F, x
+            self.x_s, self.F_s = x, F
         x_prev = self.x_s
         self.x_s += a * (x - self.x_s)
         self.F_s += a * (F - self.F_s)
@@ -159,19 +157,18 @@ class DriftMonitor:
         # friction turns, measured at theta 10 deg)
         k_dx = self.k_N_per_mm * dx
         unseen = max(0.0, k_dx - max(dF, 0.0)) if dx > 0 else min(0.0, k_dx - min(dF, 0.0))
-        self.creep_N = unseen
         # in force (the tissue's secant), or in distance whatever the tissue (a stiffening
-        # tissue stretched from a grasp at F_p* = 0 is far stiffer than k_min says)
-        # (forward only: at F_p* = 0 a grasp closing on a slack tissue lets the jaws back a
-        # millimetre, measured on chicken; a zero drifting up is caught by the force)
-        flat = dF < 0.5 * s.drift_creep_N * dx  # rose less than a soft tissue's (or fell)
-        # (at F_p* = 0 only: a pull to a small steady target moves a soft tissue's jaws
-        # that far for a few hundredths of a newton, measured in chicken and beef resections)
-        far = dx > s.drift_creep_mm and flat and self._target == 0.0
+        # tissue stretched from a grasp at F_p* = 0 is far stiffer than k_min says). The
+        # distance rule: at F_p* = 0 only (a pull to a small steady target moves a soft
+        # tissue's jaws that far for a few hundredths of a newton, measured in chicken and
+        # beef resections) and forward only (a grasp closing on a slack tissue lets the jaws
+        # back a millimetre, measured on chicken; a zero drifting up is caught by the force)
+        unseen_on = dx > 0 and self._target == 0.0 and dF < 0.5 * s.drift_creep_N * dx
+        far = unseen_on and dx > s.drift_creep_mm
         pk = self.peaks
         key = "creep_on_N" if unseen > 0 else "creep_back_N"
         pk[key] = max(pk[key], abs(unseen))
-        if flat and dx > 0 and self._target == 0.0:  # where the distance rule applies
+        if unseen_on:
             pk["creep_mm"] = max(pk["creep_mm"], dx)
         if unseen > s.drift_creep_N or -unseen > s.drift_creep_back_N or far:
             way = "on" if dx > 0 else "back"
@@ -180,7 +177,7 @@ class DriftMonitor:
                 sup,
                 f"the jaws moved {way} {abs(dx):.2f} mm in {t - t0:.1f} s at a steady F_p* "
                 f"while F_p read {dF:+.3f} N: the tissue ({self.k_N_per_mm:.2f} N/mm) says "
-                f"{self.k_N_per_mm * dx:+.3f} N; the gauge's zero drifts (or the tissue slips)",
+                f"{k_dx:+.3f} N; the gauge's zero drifts (or the tissue slips)",
             )
 
     def _ramp(self, t: float, sup: Any) -> None:
@@ -193,13 +190,11 @@ class DriftMonitor:
         if self.v_s > 0:
             self._v_low = min(self._v_low, self.v_s)
         low = self._v_low
-        if math.isfinite(low) and self.v_s > s.drift_rate_jump * low:  # the jump, in mm/s
-            self.peaks["ramp_speedup_mm_s"] = max(self.peaks["ramp_speedup_mm_s"], self.v_s - low)
-        if (
-            math.isfinite(low)
-            and self.v_s > s.drift_rate_jump * low
-            and self.v_s - low > s.drift_rate_floor_mm_s
-        ):
+        if not (math.isfinite(low) and self.v_s > s.drift_rate_jump * low):
+            return
+        up = self.v_s - low  # the jump, in mm/s
+        self.peaks["ramp_speedup_mm_s"] = max(self.peaks["ramp_speedup_mm_s"], up)
+        if up > s.drift_rate_floor_mm_s:
             self._fire(
                 t,
                 sup,
@@ -233,24 +228,21 @@ class DriftMonitor:
         age = getattr(est, "zero_age_s", math.nan)
         rate = s.zero_drift_N_per_s
         stale = math.isfinite(age) and age * rate > s.zero_budget_N
+        old = (
+            f"the gauge's zero is {age:.0f} s old: at {rate:g} N/s it may be "
+            f"{age * rate:.3f} N off (budget {s.zero_budget_N:g} N)"
+        )
         if start and (not math.isfinite(age) or stale):
             why = (
                 "no tare with the jaws open before this grasp (the estimator tracks no zero)"
                 if not math.isfinite(age)
-                else f"the gauge's zero is {age:.0f} s old: at {rate:g} N/s it may be "
-                f"{age * rate:.3f} N off (budget {s.zero_budget_N:g} N)"
+                else old
             )
             refuse = s.untared == "refuse"
             name = "zero_refused" if refuse else "zero_untrusted"
             sup.request(t, name, True, why + ("; refused" if refuse else ""))
             self._zero_said = True
         elif stale and not self._zero_said:
-            sup.request(
-                t,
-                "zero_untrusted",
-                True,
-                f"the gauge's zero is {age:.0f} s old: at {rate:g} N/s it may be "
-                f"{age * rate:.3f} N off (budget {s.zero_budget_N:g} N): tare with the jaws "
-                "open before the next grasp",
-            )
+            why = old + ": tare with the jaws open before the next grasp"
+            sup.request(t, "zero_untrusted", True, why)
             self._zero_said = True
