@@ -128,7 +128,7 @@ def prepare(workdir: Path, modules: list[str], tests: list[str], children: int) 
 
 def run_mutmut(workdir: Path, name: str, children: int, log) -> None:
     """``mutmut run``, its spinner reduced to a progress line every 30 s."""
-    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
         [sys.executable, "-m", "mutmut", "run", "--max-children", str(children)],
         cwd=workdir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
@@ -165,7 +165,11 @@ def show(workdir: Path, mutant: str) -> tuple[str, str, str]:
         [sys.executable, "-m", "mutmut", "show", mutant],
         cwd=workdir, capture_output=True, text=True, check=True,
     ).stdout  # fmt: skip
-    plus = [ln[1:].strip() for ln in diff.splitlines() if ln.startswith("+") and not ln.startswith("+++")]
+    plus = [
+        ln[1:].strip()
+        for ln in diff.splitlines()
+        if ln.startswith("+") and not ln.startswith("+++")
+    ]
     module, _, func = mutant.rpartition("__mutmut_")[0].partition(".x")
     if not func:  # a module-level function: traction.a.b.f__mutmut_3
         module, _, func = mutant.rpartition("__mutmut_")[0].rpartition(".")
@@ -189,6 +193,25 @@ def justified() -> dict[tuple[str, str, str], str]:
     return rows
 
 
+def recheck(args) -> int:
+    if not (args.json and args.json.exists()):
+        print("--recheck needs --json naming an existing record", file=sys.stderr)
+        return 2
+    record = json.loads(args.json.read_text())
+    why = justified()
+    for t in record["targets"].values():
+        for s in t["survivors"]:
+            s["why"] = why.get((s["module"], s["function"], s["line"]))
+        t["justified"] = sum(bool(s["why"]) for s in t["survivors"])
+    record["total"]["justified"] = sum(t["justified"] for t in record["targets"].values())
+    args.json.write_text(json.dumps(record, indent=1) + "\n")
+    left = [s for t in record["targets"].values() for s in t["survivors"] if not s["why"]]
+    for s in left:
+        print(f"unjustified: {s['mutant']} ({s['status']}): {s['function']}: {s['line']}")
+    print(f"{record['total']['justified']} survivors justified, {len(left)} not")
+    return 1 if left else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("targets", nargs="*", metavar="TARGET",
@@ -197,7 +220,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--children", type=int, default=os.cpu_count() or 2)
     ap.add_argument("--target", type=float, default=0.90, help="the score to reach (0.90)")
     ap.add_argument("--json", type=Path, help="write the record here")
+    ap.add_argument("--recheck", action="store_true",
+                    help="match the --json record's survivors against docs/mutation.md again, "
+                         "without running mutmut")  # fmt: skip
     args = ap.parse_args(argv)
+    if args.recheck:
+        return recheck(args)
     try:
         import mutmut  # noqa: F401
     except ImportError:
@@ -208,7 +236,13 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         ap.error(f"unknown target {unknown[0]!r}: choose from {', '.join(TARGETS)}")
     why = justified()
-    record: dict = {"date": datetime.date.today().isoformat(), "targets": {}}
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+    record: dict = {"command": "python benchmarks/mutation.py --json docs/figures/mutation.json",
+                    "targets": {}}  # fmt: skip
+    if args.json and args.json.exists() and args.targets:  # a subset updates its targets only
+        record = json.loads(args.json.read_text())
     print(f"{'target':<12}{'mutants':>8}{'killed':>8}{'survived':>9}{'justified':>10}{'score':>8}")
     bad = 0
     for name in names:
@@ -234,17 +268,23 @@ def main(argv: list[str] | None = None) -> int:
             "modules": modules, "tests": tests, "mutants": total, "killed": killed,
             "survived": len(survivors), "justified": len(ok), "score": round(score, 4),
             "minutes": round((time.monotonic() - t0) / 60, 1), "survivors": survivors,
+            "commit": commit, "date": datetime.date.today().isoformat(),
         }  # fmt: skip
         flag = "" if score >= args.target and len(ok) == len(survivors) else "  <-"
         bad += bool(flag)
         print(f"{name:<12}{total:>8}{killed:>8}{len(survivors):>9}{len(ok):>10}{score:>8.1%}{flag}",
               flush=True)  # fmt: skip
-    tot = {k: sum(t[k] for t in record["targets"].values()) for k in ("mutants", "killed", "survived", "justified")}
+    tot = {
+        k: sum(t[k] for t in record["targets"].values())
+        for k in ("mutants", "killed", "survived", "justified")
+    }
     score = tot["killed"] / tot["mutants"] if tot["mutants"] else 1.0
     record["total"] = {**tot, "score": round(score, 4)}
-    print(f"{'all':<12}{tot['mutants']:>8}{tot['killed']:>8}{tot['survived']:>9}{tot['justified']:>10}{score:>8.1%}")
-    for t in record["targets"].values():
-        for s in t["survivors"]:
+    print(
+        f"{'all':<12}{tot['mutants']:>8}{tot['killed']:>8}{tot['survived']:>9}{tot['justified']:>10}{score:>8.1%}"
+    )
+    for name in names:
+        for s in record["targets"][name]["survivors"]:
             if not s["why"]:
                 print(f"unjustified: {s['mutant']} ({s['status']}): {s['function']}: {s['line']}")
     if args.json:

@@ -245,6 +245,42 @@ def fig_drift() -> str:
     return "\n".join(out) + "\n\n"
 
 
+def fig_mutation() -> str:
+    """mutmut's record per target, from ``docs/figures/mutation.json``
+    (``benchmarks/mutation.py``; each target's commit inside)."""
+    r = _record("mutation")
+    out = [
+        "",
+        "",
+        f"`{r['command']}`:",
+        "",
+        "| target | commit | mutants | killed | survived | justified | score | minutes |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, t in r["targets"].items():
+        out.append(
+            f"| {name} | {t['commit']} ({t['date']}) | {t['mutants']} | {t['killed']} | "
+            f"{t['survived']} | {t['justified']} | {t['score']:.1%} | {t['minutes']} |"
+        )
+    tot = r["total"]
+    out.append(
+        f"| all | | {tot['mutants']} | {tot['killed']} | {tot['survived']} | "
+        f"{tot['justified']} | {tot['score']:.1%} | |"
+    )
+    left = [
+        f"`{s['function']}`: `{s['line']}`"
+        for t in r["targets"].values()
+        for s in t["survivors"]
+        if not s["why"]
+    ]
+    if left:
+        out += ["", f"{len(left)} survivors are neither killed nor justified:", ""]
+        out += [f"- {x}" for x in left[:60]]
+        if len(left) > 60:
+            out.append(f"- and {len(left) - 60} more (the record lists them)")
+    return "\n".join(out) + "\n\n"
+
+
 def fig_solvers() -> str:
     """One MPC step, several solvers, on the same recorded steps (``docs/figures/solvers.json``,
     its command and commit inside): median, p99, max and the ratio to the generated step."""
@@ -340,6 +376,7 @@ FIGURES: dict[str, Callable[[], str]] = {
     "calibration-coverage": fig_calibration_coverage,
     "identifiers": fig_identifiers,
     "drift": fig_drift,
+    "mutation": fig_mutation,
     "solvers": fig_solvers,
     "osqp-ratio": fig_osqp_ratio,
     "compare-time": fig_compare_time,

@@ -381,6 +381,7 @@ def test_without_a_compiler_auto_is_the_reference_and_compiled_a_one_line_error(
     monkeypatch.setenv("TRACTION_CACHE", str(tmp_path / "cache"))
     monkeypatch.setenv("CC", "no-such-cc")
     monkeypatch.setattr(sc, "_loaded", {})
+    monkeypatch.setattr("traction.buildcache._warned", set())  # said once per process
     sup = sc.make_supervisor(SupervisorSettings(), 0.01)
     assert type(sup) is Supervisor and sup.describe()["engine"] == "python"
     assert "Python engine" in caplog.text and "no-such-cc" in caplog.text

@@ -81,7 +81,9 @@ def test_watchdog_stops_the_drivers_when_the_host_goes_silent(emulator):
         kinds = [e.kind for e in plant.pop_events()]
         assert "device_fault" in kinds and "device_stop" in kinds
         assert emu.stats["watchdog_trips"] == 1
-        plant.write(Command(0.0, 0.0))  # a new command clears it
+        plant.write(Command(0.0, 0.0))  # a new command clears it, once the loop has seen it
+        assert plant.read().flags & Flags.WATCHDOG_TRIPPED  # raised since the last read
+        plant.write(Command(0.0, 0.0))
         assert not plant.read().flags & Flags.WATCHDOG_TRIPPED
 
 

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from traction.plant import Command, preset
+from traction.plant import Command, Flags, preset
 from traction.plant.emulator import Emulator, PtyTransport
 from traction.plant.serial import protocol as P
 from traction.plant.serial.plant import SerialLinkError, SerialPlant
@@ -239,3 +239,61 @@ def test_the_start_answer_is_the_seq_0_frame_not_a_frame_stamped_near_zero():
     assert plant._fresh_start_frame().seq == 0
     plant._on_bytes(frame(1, 1_000))
     assert plant._fresh_start_frame().seq == 0  # the answer, not the newest
+
+
+class Unplugged(SerialPlant):
+    """A serial plant with no port: its reader is fed bytes by the test (no pty, no clock)."""
+
+    def _connect(self) -> None:
+        self.decoder = P.Decoder()
+        self._newest, self._newest_at, self._start_frame = None, 0.0, None
+        self._hello, self._last_seq, self._lost = None, None, None
+
+    def feed(self, *frames: P.Sensor) -> None:
+        self._newest_at = time.monotonic()
+        self._on_bytes(b"".join(P.encode(f) for f in frames))
+        self._awaiting = True  # as after a write
+
+
+def frame(seq, t_us, Fd=0.5, cam=None, flags=0):
+    return P.Sensor(
+        seq, t_us, Fd, 0.1, math.nan, seq if cam is None else cam, t_us - 5000,
+        0.0, 0.0, 0.0, 0.0, 0.0, flags,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "bad, why",
+    [
+        (frame(2, 20_000, Fd=math.nan), "a reading not finite"),
+        (frame(2, 10_000), "the device's time did not go forward"),
+        (frame(2, 20_000, cam=0), "the camera's frame id went back"),
+    ],
+)
+def test_a_fault_between_two_reads_is_read_not_skipped(bad, why):
+    """Issue 32: the loop reads the newest frame, so one bad frame between two reads (a
+    fault shorter than the host's lag) reached no check. Now the first such frame since a
+    read is the one read."""
+    p = Unplugged("offline", lockstep=False)
+    p.paced = False
+    p.feed(frame(1, 10_000))
+    assert p.read().seq == 1
+    p.feed(bad, frame(3, 30_000))
+    m = p.read()
+    assert m.seq == 2, why
+    assert p.counters["frames_held"] == 1
+    assert p.read().seq == 2  # no write since: the same measurement
+    p.feed(frame(4, 40_000))
+    assert p.read().seq == 4  # then the newest again
+
+
+def test_a_flag_raised_between_two_reads_reaches_the_next_read():
+    p = Unplugged("offline", lockstep=False)
+    p.paced = False
+    p.feed(frame(1, 10_000))
+    p.read()
+    p.feed(frame(2, 20_000, flags=int(Flags.UPPER_AT_TRAVEL_LIMIT)), frame(3, 30_000))
+    m = p.read()
+    assert m.seq == 3 and m.flags & Flags.UPPER_AT_TRAVEL_LIMIT
+    p.feed(frame(4, 40_000))
+    assert not p.read().flags & Flags.UPPER_AT_TRAVEL_LIMIT  # said once

@@ -1,6 +1,7 @@
 """The paper's PID: arithmetic by hand, and each mode's behaviour on the simulated bench."""
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -14,6 +15,7 @@ from traction.plant import SimulatedPlant, preset
 from traction.reference import PiecewiseLinear, traction_profile
 from traction.registry import make_controller
 from traction.run.loop import run_closed_loop
+from traction.settings import SettingsError
 
 
 def test_pid_terms_against_a_hand_computed_sequence():
@@ -172,3 +174,131 @@ def test_a_step_the_supervisor_slows_does_not_wind_up_the_integral():
     i = np.searchsorted(log["t_s"], 3.0)
     assert "speed_scaled" in {e.kind for e in log.events}  # the cap acted
     assert np.max(log["Fp_true_N"][i:]) - 1.0 < 0.15
+
+
+# -- what mutation testing (benchmarks/mutation.py) found unguarded -------------------------
+
+
+def test_a_pid_refuses_a_period_that_is_not_positive():
+    with pytest.raises(SettingsError, match="period_s = 0.0 must be > 0"):
+        PID(1.0, 1.0, 1.0, period_s=0.0, filter_s=0.1)
+
+
+def test_unwind_takes_back_exactly_the_last_step_and_only_once():
+    """Conditional integration: after ``unwind`` the integral is what it was before the last
+    step, and a second ``unwind`` (or one on a fresh or reset PID) takes back nothing."""
+    pid = PID(kp=0.0, ki=1.0, kd=0.0, period_s=0.1, filter_s=0.0)
+    pid.unwind()
+    assert pid.integral == 0.0
+    pid.step(1.0)
+    pid.step(2.0)
+    before = pid.integral
+    pid.step(5.0)
+    pid.unwind()
+    assert pid.integral == pytest.approx(before)
+    pid.unwind()
+    assert pid.integral == pytest.approx(before)
+    pid.reset()
+    assert pid.terms == (0.0, 0.0, 0.0)  # a reset PID reports no action
+    pid.unwind()
+    assert pid.integral == 0.0
+
+
+def _est():
+    s = preset("bench")
+    est = PaperEstimator(s.forceps).update(SimulatedPlant(s).read())
+    # an F_g and an F_p error both, and a spring ratio t_s / d_u = 0.6 inside the clip
+    return s, dataclasses.replace(est, Fg_N=0.05, Fp_N=0.2, ts_mm=0.3, du_mm=0.5)
+
+
+REF = PiecewiseLinear((0.0, 10.0), (0.2, 0.2), (0.5, 0.5))
+
+
+def _first(mode, **kw):
+    s, est = _est()
+    ctrl = PaperPID(s.forceps, PIDSettings(period_s=s.period_s, **kw), ModeSchedule.constant(mode))
+    return ctrl(0.0, est, REF)
+
+
+def test_joint_mode_is_the_sum_of_the_grasp_and_the_pull_modes():
+    """Simultaneous mode: Mode I's commands on both drivers plus Mode II's on the lower one."""
+    grasp, pull, joint = _first("grasp"), _first("pull"), _first("joint")
+    assert joint.u2_mm_s == pytest.approx(grasp.u2_mm_s) and grasp.u2_mm_s != 0.0
+    assert joint.u1_mm_s == pytest.approx(grasp.u1_mm_s + pull.u1_mm_s)
+    assert grasp.u1_mm_s == pytest.approx(-0.6 * grasp.u2_mm_s)  # the spring compensation
+
+
+def test_joint_compensation_off_drops_the_compensation_in_joint_mode_only():
+    joint = _first("joint", joint_compensation=False)
+    assert joint.u1_mm_s == pytest.approx(_first("pull").u1_mm_s)  # Mode II alone
+    grasp = _first("grasp", joint_compensation=False)
+    assert grasp.u1_mm_s == pytest.approx(-0.6 * grasp.u2_mm_s)  # Mode I keeps it
+    off = _first("joint", grasp_compensation=False)
+    assert off.u1_mm_s == pytest.approx(_first("pull").u1_mm_s)
+
+
+def test_without_gain_scheduling_the_grasp_gain_is_the_published_one():
+    s, est = _est()
+    on = _first("grasp")
+    off = _first("grasp", gain_scheduling=False)
+    e = 0.2 - est.Fg_N
+    assert off.u2_mm_s == pytest.approx(20 * e + 1 * s.period_s * e)  # f(theta) = 1
+    assert on.u2_mm_s == pytest.approx(gain_schedule(s.forceps) * off.u2_mm_s)
+
+
+MODES = ("grasp", "pull", "joint")
+
+
+@pytest.mark.parametrize("was", MODES)
+@pytest.mark.parametrize("now", MODES)
+def test_a_loop_active_across_a_switch_keeps_its_state_and_a_new_one_starts_clean(was, now):
+    """Modes I (pid1: grasp, joint) and II (pid2: pull, joint): a switch resets a loop that
+    becomes active and keeps one that was active already."""
+    s, _ = _est()
+    ctrl = PaperPID(s.forceps)
+    ctrl.set_mode(was)
+    ctrl.pid1.integral, ctrl.pid2.integral = 7.0, 9.0  # the loops' history
+    ctrl.set_mode(now)
+    for pid, modes, old in (
+        (ctrl.pid1, ("grasp", "joint"), 7.0),
+        (ctrl.pid2, ("pull", "joint"), 9.0),
+    ):
+        if now in modes:
+            assert pid.integral == (old if was in modes else 0.0), (was, now)
+
+
+def test_a_period_held_without_calling_the_controller_takes_back_nothing():
+    """``command_sent(limited=True)`` after a period the supervisor held without calling the
+    controller (no step since the last ``command_sent``) leaves the integrals alone."""
+    s, est = _est()
+    ctrl = PaperPID(s.forceps, PIDSettings(period_s=s.period_s))
+    cmd = ctrl(0.0, est, REF)
+    ctrl.command_sent(cmd, limited=False)
+    i1, i2 = ctrl.pid1.integral, ctrl.pid2.integral
+    ctrl.command_sent(cmd, limited=True)
+    assert (ctrl.pid1.integral, ctrl.pid2.integral) == (i1, i2)
+
+
+def test_the_compensation_guard_is_strictly_below_du_guard():
+    s, est = _est()
+    ctrl = PaperPID(s.forceps)
+    g = ctrl.settings.du_guard_mm
+    e = dataclasses.replace(est, ts_mm=0.4 * g, du_mm=g)
+    assert ctrl.compensation_ratio(e) == pytest.approx(0.4)  # |d_u| = guard: computed
+    assert ctrl.compensation_ratio(dataclasses.replace(e, du_mm=0.999 * g)) == 1.0
+
+
+def test_describe_is_what_meta_json_records_of_the_pid():
+    """The keys a run's meta.json carries (a public interface), and values that rebuild the
+    same controller: settings that round-trip and f(theta) as the first command shows it."""
+    s, est = _est()
+    settings = PIDSettings(period_s=s.period_s, kp1=7.0)
+    ctrl = PaperPID(s.forceps, settings, ModeSchedule([(0.0, "grasp"), (2.0, "joint")]))
+    d = json.loads(json.dumps(ctrl.describe()))
+    assert set(d) == {"controller", "settings", "schedule", "f_theta"}
+    assert d["controller"] == "pid"
+    assert PIDSettings(**d["settings"]) == settings
+    assert d["schedule"] == [[0.0, "grasp"], [2.0, "joint"]]
+    cmd = ctrl(0.0, est, REF)
+    e = 0.2 - est.Fg_N
+    assert d["f_theta"] == pytest.approx(cmd.u2_mm_s / (7.0 * e + 1.0 * s.period_s * e))

@@ -36,6 +36,10 @@ __all__ = ["SerialLinkError", "SerialPlant", "_Reader"]
 class SerialPlant(Plant):
     """See the module docstring."""
 
+    _held: P.Sensor | None = None  # _check_frame's state (an instance sets its own)
+    _prev_frame: P.Sensor | None = None
+    _flags_since = 0
+
     def __init__(
         self,
         port: str,
@@ -68,6 +72,7 @@ class SerialPlant(Plant):
             "reconnects": 0,
             "stale_reads": 0,
             "overruns": 0,
+            "frames_held": 0,
         }
         self.hello: P.Hello | None = None
         self._thread: serial.threaded.ReaderThread | None = None
@@ -84,6 +89,7 @@ class SerialPlant(Plant):
         with self._cond:
             self._newest = None
             self._last_seq = None
+            self._held, self._prev_frame, self._flags_since = None, None, 0
         first = self._start()
         if first is None:
             self._fail(f"no sensor frame from {self.port} after START")
@@ -142,6 +148,9 @@ class SerialPlant(Plant):
         if frame is None or age > self.link_timeout_s:
             self._reconnect_or_fail(f"no sensor frame from {self.port} for {age:.3f} s")
             return self._meas
+        with self._cond:
+            if self._held is not None:  # a frame the supervisor must see, newer than the last read
+                frame, self._held = self._held, None
         self._meas = self._take(
             frame,
             stale=age > self.stale_after_s,  # the same frame again is no fault by itself
@@ -154,12 +163,15 @@ class SerialPlant(Plant):
             f = self._newest
         if f is None:
             return None
-        m = self._take(f)
+        m = self._take(f, consume=False)
         self._last_read_seq = max(self._last_read_seq, -1)
         return m
 
-    def _take(self, f: P.Sensor, stale: bool = False) -> Measurement:
-        flags = f.flags
+    def _take(self, f: P.Sensor, stale: bool = False, consume: bool = True) -> Measurement:
+        with self._cond:  # the flags of every frame since the last read, this one's included
+            flags = f.flags | self._flags_since
+            if consume:
+                self._flags_since = 0
         if stale:
             flags |= Flags.STALE
             self.counters["stale_reads"] += 1
@@ -288,6 +300,7 @@ class SerialPlant(Plant):
                         self.counters["frames_lost"] += m.seq - self._last_seq - 1
                         self._gap = True
                     self._last_seq = m.seq
+                    self._check_frame(m)
                     self._newest, self._newest_at = m, now
                     if m.seq == 0:  # only a START (or a device's restart) numbers a frame 0
                         self._start_frame = m
@@ -307,6 +320,27 @@ class SerialPlant(Plant):
                         "device_stop", f"device stopped (reason {m.reason})", reason=m.reason
                     )
             self._cond.notify_all()
+
+    def _check_frame(self, m: P.Sensor) -> None:
+        """Every decoded frame, not only the ones the loop reads (the loop takes the newest,
+        and a fault shorter than the host's lag would pass unseen): its flags are kept for
+        the next read, and the first frame since that read which the supervisor must see
+        (a reading not finite, a device time or camera frame id that did not go forward) is
+        held and read in place of the newest."""
+        self._flags_since |= m.flags
+        prev, self._prev_frame = self._prev_frame, m
+        if self._held is not None or prev is None or m.seq == 0:
+            return
+        cam = m.cam_frame_id != P.NO_FRAME
+        bad = not all(map(math.isfinite, (m.Fd_N, m.dl_mm, m.du_mm))) or (
+            cam and not math.isfinite(m.ts_mm)
+        )
+        back = m.time_us <= prev.time_us or (
+            cam and prev.cam_frame_id != P.NO_FRAME and m.cam_frame_id < prev.cam_frame_id
+        )
+        if bad or back:
+            self._held = m
+            self.counters["frames_held"] += 1
 
     def _on_lost(self, exc: BaseException | None) -> None:
         with self._cond:
