@@ -60,6 +60,7 @@ class ScriptedOperator:
 
 
 def machine(strategy="pid-decoupled", **kw):
+    kw.setdefault("tare_s", 0.0)  # the tare has its own tests
     live, ref = LiveSchedule(), LiveReference()
     probe = Probe(live)
     op = ScriptedOperator()
@@ -317,3 +318,94 @@ def test_a_next_target_below_the_cutoff_goes_to_the_check_whatever_the_estimate_
     # 0.3 -> 0.15 -> 0.075 -> 0.0375 (< 0.05): three cuts, then the check
     assert m.state == "check" and m.cuts == 3
     assert targets[-1] < s.cutoff_Fp_N <= targets[-2]
+
+
+# -- the tare before the approach (issue 32) ------------------------------------------------
+
+
+class Tarer:
+    def __init__(self):
+        self.calls = []
+
+    def tare_begin(self, t):
+        self.calls.append(("begin", t))
+
+    def tare_end(self, t):
+        self.calls.append(("end", t))
+        return 0.123, 50
+
+
+def test_the_tare_holds_still_for_tare_s_then_approaches():
+    m, probe, _ = machine(tare_s=0.5)
+    m.tarer = tarer = Tarer()
+    for k in range(50):  # 0.00 .. 0.49 s: still
+        assert m(0.01 * k, est(Fp=-1.0), None) == Command(0.0, 0.0)  # a touch is not looked at
+    assert m.state == "tare" and tarer.calls == [("begin", 0.0)] and probe.calls == []
+    s = ResectionSettings()
+    assert m(0.50, est(), None) == Command(-s.approach_mm_s, 0.0)
+    assert m.state == "approach" and tarer.calls[-1] == ("end", 0.50)
+    (ev,) = m.pop_events()
+    assert ev.kind == "approach" and "+0.1230 N, the mean of 50 readings" in ev.message
+    assert ev.data["zero_N"] == 0.123
+
+
+def test_a_tare_without_an_estimator_that_takes_one_is_a_still_wait():
+    m, _, _ = machine(tare_s=0.2)
+    m(0.0, est(), None)
+    m(0.2, est(), None)
+    assert m.state == "approach"
+    assert "takes no tare" in m.pop_events()[0].message
+
+
+class GaugeOffset:
+    """The plant's gauge reads ``offset`` N more than the calibration says: its zero moved
+    since (a drift between the rig and the run)."""
+
+    def __init__(self, plant, offset):
+        self.plant, self.offset = plant, offset
+
+    def __getattr__(self, name):
+        return getattr(self.plant, name)
+
+    def __enter__(self):
+        self.plant.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self.plant.__exit__(*exc)
+
+    def _off(self, m):
+        import dataclasses
+
+        return dataclasses.replace(m, Fd_N=m.Fd_N + self.offset)
+
+    def reset(self, seed=None):
+        return self._off(self.plant.reset(seed))
+
+    def read(self):
+        return self._off(self.plant.read())
+
+
+@pytest.mark.parametrize("estimator", ["transmission", "paper"])
+def test_a_tare_before_the_approach_takes_a_moved_zero_off_the_gauge(estimator):
+    """A gauge 0.2 N off its calibrated zero reads a push as 0.2 N less: the approach stopped
+    on the tissue only at a true F_p of -0.22 N (the transmission estimator's frames at rest
+    weigh the calibration's zero, and moved it by 0.05 N). With the tare the touch is found
+    at the threshold, -0.05 N, plus the approach's 10 ms of travel: -0.075 N measured."""
+    from traction.run import RigSpec, assemble, open_plant
+
+    touch = {}
+    for tare in (0.5, 0.0):
+        spec = RigSpec(
+            plant="bench", resection="pid-decoupled", estimator=estimator, seed=0,
+            duration_s=3.0, resection_settings={"tare_s": tare},
+        )  # fmt: skip
+        rig = assemble(spec, plant=GaugeOffset(open_plant(spec), 0.2))
+        with rig.plant:
+            log = rig.run()
+        at = [e.time_s for e in log.events if e.kind == "grasp"]
+        # the true F_p at the touch (or the deepest push, where none was seen in 3 s)
+        i = np.searchsorted(log["t_s"], at[0]) if at else np.argmin(log["Fp_true_N"])
+        touch[tare] = log["Fp_true_N"][i]
+    assert touch[0.5] > -0.1, touch
+    assert touch[0.0] < -0.15, touch  # without it (transmission -0.22 N; paper: no touch seen)

@@ -4,6 +4,7 @@ sensor values give an unhealthy estimate, never an exception, and it recovers.""
 import math
 
 import numpy as np
+import pytest
 
 from traction.contracts import Measurement
 from traction.estimation import make_estimator
@@ -65,3 +66,19 @@ def test_bad_values_are_unhealthy_and_it_recovers():
         assert not est.healthy and est.problem
     est = e.update(Measurement(0.04, 4, 0.5, 0.1, 1, 0.03, 0.0, 0.2))
     assert est.healthy and math.isfinite(est.Fp_N) and math.isfinite(est.Fp_bound_N)
+
+
+def test_a_tare_is_the_mean_of_its_readings_and_a_tare_of_none_keeps_the_zero():
+    from traction.estimation.tare import Tare
+
+    tare = Tare()
+    assert math.isnan(tare.age(3.0))  # no tare yet
+    tare.begin()
+    for fd in (0.1, math.nan, 0.3):
+        tare.sample(fd)
+    assert tare.end(2.0) == (pytest.approx(0.2), 2)
+    assert tare.age(3.5) == pytest.approx(1.5)
+    tare.sample(9.0)  # outside a tare: not counted
+    tare.begin()
+    assert tare.end(4.0) == (pytest.approx(0.2), 0)  # nothing read: the zero it had
+    assert tare.age(4.0) == pytest.approx(2.0)

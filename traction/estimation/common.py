@@ -72,7 +72,13 @@ def offset_compliance_correct(est, z: float, u: float, F: float) -> float:
 
 
 def estimate_from_spring(
-    params: ModelParams, G: float, m: Measurement, ts: float, bad: list[str], problem: str
+    params: ModelParams,
+    G: float,
+    m: Measurement,
+    ts: float,
+    bad: list[str],
+    problem: str,
+    zero_age_s: float = math.nan,
 ) -> Estimate:
     """The forces and state from a spring deformation ``ts`` (mm) and the gauge:
     F_s = k_s t_s, F_p = F_d - F_s, F_g = G F_d, d_p = d_l + t_s; d_u as measured."""
@@ -92,4 +98,5 @@ def estimate_from_spring(
         healthy=not bad,
         problem=f"non-finite {', '.join(bad)}" if bad else problem,
         du_mm=m.du_mm,
+        zero_age_s=zero_age_s,
     )

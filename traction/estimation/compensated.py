@@ -21,6 +21,7 @@ import math
 from traction.contracts import Measurement
 from traction.estimation.common import History, estimate_from_spring, nonfinite
 from traction.estimation.paper import Estimate
+from traction.estimation.tare import Tare
 from traction.model.geometry import grasp_ratio
 from traction.model.params import ModelParams
 from traction.settings import param, validate
@@ -85,9 +86,18 @@ class CompensatedEstimator:
         self.frame_id: int | None = None
         self.jumps = 0
         self.history = History(self.settings.history_s, "du")
+        self.tare = Tare()
+
+    def tare_begin(self, t: float) -> None:
+        """The jaws are open and still from now: a tare (:mod:`traction.estimation.tare`)."""
+        self.tare.begin()
+
+    def tare_end(self, t: float) -> tuple[float, int]:
+        return self.tare.end(t)
 
     def update(self, m: Measurement) -> Estimate:
         s = self.settings
+        m = self.tare.apply(m)
         bad = nonfinite(time=m.time_s, F_d=m.Fd_N, d_l=m.dl_mm, d_u=m.du_mm)
         if not bad:
             self.history.append(m.time_s, du=m.du_mm)
@@ -102,4 +112,6 @@ class CompensatedEstimator:
                 self.delta_mm = self.prior_mm + k * self.innovation_mm
         stale = m.camera_age_s > s.stale_after_s
         problem = f"camera frame {m.camera_age_s:.3f} s old" if stale else ""
-        return estimate_from_spring(self.params, self.G, m, m.du_mm + self.delta_mm, bad, problem)
+        return estimate_from_spring(
+            self.params, self.G, m, m.du_mm + self.delta_mm, bad, problem, self.tare.age(m.time_s)
+        )

@@ -30,6 +30,7 @@ from traction.estimation.common import (
     offset_compliance_correct,
 )
 from traction.estimation.paper import Estimate
+from traction.estimation.tare import Tare
 from traction.model.geometry import grasp_ratio
 from traction.model.params import ModelParams
 from traction.settings import param, validate
@@ -77,6 +78,14 @@ class ObserverEstimator:
         self.jumps = 0
         self.stale = False
         self.history = History(s.history_s, "du", "Fd")
+        self.tare = Tare()
+
+    def tare_begin(self, t: float) -> None:
+        """The jaws are open and still from now: a tare (:mod:`traction.estimation.tare`)."""
+        self.tare.begin()
+
+    def tare_end(self, t: float) -> tuple[float, int]:
+        return self.tare.end(t)
 
     def ts_variance(self, Fd: float) -> float:
         """Variance of the predicted t_s (mm^2) at gauge reading ``Fd``."""
@@ -89,6 +98,7 @@ class ObserverEstimator:
 
     def update(self, m: Measurement) -> Estimate:
         s = self.settings
+        m = self.tare.apply(m)
         bad = nonfinite(time=m.time_s, F_d=m.Fd_N, d_l=m.dl_mm, d_u=m.du_mm)
         if not bad:
             self.P = self.P + self.Q  # time update: theta is a random walk
@@ -109,4 +119,6 @@ class ObserverEstimator:
         problem = ""
         if self.stale:
             problem = f"camera stream stale: no new frame for {m.time_s - self.last_arrival:.3f} s"
-        return estimate_from_spring(self.params, self.G, m, ts, bad, problem)
+        return estimate_from_spring(
+            self.params, self.G, m, ts, bad, problem, self.tare.age(m.time_s)
+        )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from traction.contracts import Estimate, Measurement
+from traction.estimation.tare import Tare
 from traction.model.geometry import grasp_ratio
 from traction.model.params import ModelParams
 
@@ -13,7 +14,8 @@ class PaperEstimator:
     """F_s = k_s t_s (latest frame), F_p = F_d - F_s, F_g = G(theta) F_d.
 
     The model state follows the paper's kinematics: d_s = d_l, d_p = d_l + d_u.
-    Tissue parameters are the nominal ones (no identification).
+    Tissue parameters are the nominal ones (no identification). A tare
+    (:meth:`tare_begin`, :meth:`tare_end`) takes its zero off F_d; none is taken unless asked.
     """
 
     name = "paper"
@@ -21,12 +23,20 @@ class PaperEstimator:
     def __init__(self, params: ModelParams) -> None:
         self.params = params
         self.G = grasp_ratio(params)
+        self.tare = Tare()
 
     def reset(self) -> None:
-        pass
+        self.tare.reset()
+
+    def tare_begin(self, t: float) -> None:
+        self.tare.begin()
+
+    def tare_end(self, t: float) -> tuple[float, int]:
+        return self.tare.end(t)
 
     def update(self, m: Measurement) -> Estimate:
         p = self.params
+        m = self.tare.apply(m)
         Fs = p.ks_N_per_mm * m.ts_mm
         Fp = m.Fd_N - Fs
         Fg = self.G * m.Fd_N
@@ -47,4 +57,5 @@ class PaperEstimator:
             healthy=not bad,
             problem=f"non-finite {', '.join(bad)}" if bad else "",
             du_mm=m.du_mm,
+            zero_age_s=self.tare.age(m.time_s),
         )

@@ -43,6 +43,7 @@ import numpy as np
 
 from traction.contracts import Estimate, Measurement
 from traction.estimation.common import History, nonfinite, offset_compliance_correct
+from traction.estimation.tare import Tare
 from traction.model.params import ModelParams
 from traction.model.transmission import (
     SPRING_FIT_RANGE_MM,
@@ -126,6 +127,7 @@ class TransmissionEstimator:
         self.zero_N = self._zero0_N
         self.zero_var_N2 = self._zero0_var_N2
         self.zero_updates = 0
+        self._tare = Tare()  # the readings of a tare (tare_begin, tare_end)
         self.Fj_N = math.nan
         self.Fp_N = 0.0
         self.h_N = 0.0  # the spring guide's stop
@@ -172,6 +174,26 @@ class TransmissionEstimator:
         )
         self.zero_updates += 1
 
+    def tare_begin(self, t: float) -> None:
+        """The jaws are open and still from now: a tare (:mod:`traction.estimation.tare`)."""
+        self._tare.begin()
+
+    def tare_end(self, t: float) -> tuple[float, int]:
+        """The tare's mean is the zero, whatever the calibration's said: its variance is the
+        sheath's band at rest (a bias that does not average out) and the noise's mean. A zero
+        that moved since the calibration (more than its stated drift) is taken whole, where
+        the frames at rest alone (each weighed against the calibration's zero) barely move it."""
+        zero, n = self._tare.end(t)
+        if n:
+            c = self.calibration
+            Fc = c["sheath_coulomb_N"] + c["spring_hyst_N"]
+            var = Fc**2 / 3.0 * c["gauge_gain"] ** 2 + self.settings.gauge_noise_N**2 / n
+            self.zero_N = self._zero0_N = zero
+            self.zero_var_N2 = self._zero0_var_N2 = var
+            self._zero0_time = t
+            self.zero_updates += 1
+        return zero, n
+
     def _spring(self, t: float) -> float:
         c = self.calibration
         return spring_elastic(t, c["ks_N_per_mm"], c["spring_n_per_mm"])
@@ -186,6 +208,7 @@ class TransmissionEstimator:
         if self._period == 0.0 and m.time_s > self.last_time:  # False while last_time is NaN
             self._period = m.time_s - self.last_time
         self.last_time = m.time_s
+        self._tare.sample(m.Fd_N)
         self._zero_step(m)
         if self.du_start is None:
             self.du_start = m.du_mm

@@ -73,12 +73,17 @@ class Resection(Controller):
         self.inner, self.live, self.ref = controller, schedule, reference
         self.strategy, self.operator = strategy, operator
         self.settings = settings or ResectionSettings()
+        #: the estimator that takes the tare (``tare_begin``/``tare_end``; ``assemble`` sets
+        #: it), or None: the tare is then a still wait, and the drift monitor says the zero
+        #: is not measured
+        self.tarer: Any = None
         self.reset()
 
     def reset(self) -> None:
         self.inner.reset()
-        self.state = "approach"
+        self.state = "tare" if self.settings.tare_s > 0 else "approach"
         self.state_since = 0.0
+        self._taring = False
         self.cuts = 0
         self.extra_cuts = 0
         self.target_Fp = self.settings.Fp0_N
@@ -150,8 +155,29 @@ class Resection(Controller):
             if c is not None and hasattr(c, "dp_origins"):
                 c.dp_origins = (est.dp_mm, self.dp_first_pull)
 
+    def _tare(self, t: float, est: Estimate) -> None:
+        """Still, jaws open, for ``tare_s``: the estimator measures the gauge's zero."""
+        if not self._taring:
+            self._taring, self.state_since = True, t
+            if self.tarer is not None:
+                self.tarer.tare_begin(t)
+            return
+        if t - self.state_since < self.settings.tare_s - 1e-9:
+            return
+        self._taring = False
+        if self.tarer is None:
+            why = f"still {self.settings.tare_s:g} s (the estimator takes no tare)"
+            self._go(t, "approach", why, est)
+            return
+        zero, n = self.tarer.tare_end(t)
+        why = f"tared: the gauge's zero {zero:+.4f} N, the mean of {n} readings, jaws open"
+        self._go(t, "approach", why, est, zero_N=zero, readings=n)
+
     def _step_state(self, t: float, est: Estimate) -> None:
         s, st = self.settings, self.strategy
+        if self.state == "tare":  # the gauge reads a healthy estimate or not
+            self._tare(t, est)
+            return
         if not est.healthy:
             return  # no decisions on a bad estimate; the supervisor reacts to it
         if self.state == "approach":
@@ -219,7 +245,7 @@ class Resection(Controller):
         self._step_state(t, est)
         s, st = self.settings, self.strategy
         state = self.state
-        if state in ("done", "failed"):
+        if state in ("done", "failed", "tare"):
             return Command(0.0, 0.0)
         if state == "approach":
             return Command(-s.approach_mm_s, 0.0)

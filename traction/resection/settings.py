@@ -7,7 +7,7 @@ import dataclasses
 
 from traction.settings import SettingsError, param, validate
 
-STATES = ("approach", "grasp", "pull", "hold", "check", "move_out", "done", "failed")
+STATES = ("tare", "approach", "grasp", "pull", "hold", "check", "move_out", "done", "failed")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -15,6 +15,10 @@ class ResectionSettings:
     """Algorithm 1's parameters; defaults are the paper's (chicken). :meth:`beef` is the
     paper's variant for tougher tissue."""
 
+    tare_s: float = param(
+        0.5, lo=0.0, hi=10.0, unit="s",
+        doc="still with the jaws open before the approach: the gauge's zero (0 = none)",
+    )  # fmt: skip
     touch_Fp_N: float = param(-0.05, hi=0.0, unit="N", doc="touch threshold (pushing < 0)")
     Fg_target_N: float = param(0.3, lo=0.0, lo_open=True, unit="N")
     Fp0_N: float = param(0.25, lo=0.0, lo_open=True, unit="N", doc="first pull target")

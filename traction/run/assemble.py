@@ -262,6 +262,8 @@ def assemble(
         spec.estimator_settings,
         calibration=None if calibration is None else calibration.params,
     )
+    if spec.resection is not None and hasattr(estimator, "tare_begin"):
+        machine.tarer = estimator  # the tare before the approach
     supervisor = make_supervisor(lim, T, model.ks_N_per_mm, model.kt_N_per_mm)
     if controls is not None:
         controller = Operated(
