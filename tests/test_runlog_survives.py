@@ -164,4 +164,5 @@ def test_a_killed_real_time_run_loses_at_most_a_tenth_of_a_second(tmp_path, peri
     log = RunLog.load(out)
     assert log.truncated and len(log) * period_s > 1.5
     lost_s = (killed_ns - int(log["t_unix_ns"][-1])) / 1e9
+    print(f"SIGKILL at {1 / period_s:.0f} Hz: {lost_s:.3f} s of rows lost")  # pytest -s shows it
     assert 0.0 <= lost_s <= 0.1, f"{lost_s:.3f} s of rows lost"

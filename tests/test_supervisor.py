@@ -13,7 +13,12 @@ from hypothesis import strategies as st
 
 from tests import factories
 from traction.contracts import Command, Flags, Measurement
-from traction.supervisor import MODE_CODES, SupervisorSettings, make_supervisor
+from traction.supervisor import (
+    MODE_CODES,
+    SupervisorSettings,
+    make_supervisor,
+    sanitize_measurement,
+)
 from traction.supervisor import Supervisor as ReferenceSupervisor
 
 S = SupervisorSettings()
@@ -406,3 +411,37 @@ def test_the_nearest_period_by_bisection_is_the_scans_answer(times, c, ordered):
     inorder = all(a <= b for a, b in zip(times, times[1:], strict=False))
     got = _nearest(window, c, inorder)
     assert got is min(window, key=lambda x: abs(x[0] - c))
+
+
+# -- the sanitizer's whole numbers (what mutation testing found unguarded) -----------------
+
+BIG = 2**53  # traction.supervisor.sanitize.WHOLE_MAX: a double still counts every integer
+
+
+@pytest.mark.parametrize(
+    "value, whole",
+    [
+        (np.int64(7), 7),
+        (7.0, 7),
+        (np.float64(-3.0), -3),
+        (float(BIG), BIG),
+        (BIG, BIG),
+        (-BIG, -BIG),
+        (BIG + 1, None),
+        (-BIG - 1, None),
+        (2.5, None),
+        (math.inf, None),
+        (math.nan, None),
+        (True, None),
+        ("7", None),
+        (None, None),
+    ],
+)
+def test_a_whole_field_takes_whole_numbers_of_any_type_and_only_those(value, whole):
+    """seq, cam_frame_id and flags: a whole number of any numeric type is that int; anything
+    else (a fraction, not finite, a bool, not a number, past 2**53) is named and neutral."""
+    m, bad = sanitize_measurement(factories.measurement(seq=value))
+    if whole is None:
+        assert bad == ["seq"] and m.seq == 0
+    else:
+        assert bad == [] and m.seq == whole and type(m.seq) is int
