@@ -51,7 +51,6 @@ TARGETS: dict[str, tuple[list[str], list[str]]] = {
     "supervisor": (
         [
             "traction/supervisor/core.py",
-            "traction/supervisor/drift.py",
             "traction/supervisor/sanitize.py",
             "traction/supervisor/causes.py",
         ],
@@ -59,9 +58,10 @@ TARGETS: dict[str, tuple[list[str], list[str]]] = {
             "tests/test_supervisor.py",
             "tests/test_supervisor_compiled.py",
             "tests/test_supervisor_hazards.py",
-            "tests/test_drift.py",
         ],
     ),
+    # the drift monitor's tests run 25 s simulations: a target of its own, last
+    "drift": (["traction/supervisor/drift.py"], ["tests/test_drift.py"]),
     "console": (
         ["traction/console/server.py"],
         ["tests/console/test_console_cli.py", "tests/console/test_controls.py"],
