@@ -20,8 +20,8 @@ that cover the function (fastest first, up to the first failure). Choices (ours)
   mutant is equivalent (it cannot change what any caller sees). Rows match by text, so they
   outlive mutmut's renumbering.
 
-The score is killed (a test failed, or it timed out) over all mutants, survivors and mutants no
-selected test reaches counted against it. It prints a table per target and every unjustified
+The score is killed (a test failed, or it timed out twice: a timeout runs once more) over all
+mutants, survivors and mutants no selected test reaches counted against it. It prints a table per target and every unjustified
 survivor with its diff; it exits 1 when a target scores under ``--target`` (90 %) or leaves an
 unjustified survivor.
 """
@@ -151,6 +151,10 @@ def run_mutmut(workdir: Path, name: str, children: int, log) -> None:
         raise SystemExit(f"mutmut run failed in {workdir} (see {log.name})")
 
 
+def log_again(workdir: Path):
+    return open(workdir / "mutmut-again.log", "wb")
+
+
 def results(workdir: Path) -> dict[str, str]:
     out = subprocess.run(
         [sys.executable, "-m", "mutmut", "results", "--all", "true"],
@@ -253,6 +257,13 @@ def main(argv: list[str] | None = None) -> int:
         with open(work / "mutmut-run.log", "wb") as log:
             run_mutmut(work, name, args.children, log)
         status = results(work)
+        again = [m for m, s in status.items() if s == "timeout"]
+        if again:  # a busy moment's pause is no kill: a timeout runs once more
+            subprocess.run(
+                [sys.executable, "-m", "mutmut", "run", "--max-children", "1", *again],
+                cwd=work, stdout=log_again(work), stderr=subprocess.STDOUT, check=False,
+            )  # fmt: skip
+            status = results(work)
         killed = sum(s in KILLED for s in status.values())
         survivors = []
         for mutant, s in sorted(status.items()):
