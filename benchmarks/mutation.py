@@ -21,9 +21,9 @@ that cover the function (fastest first, up to the first failure). Choices (ours)
   outlive mutmut's renumbering.
 
 The score is killed (a test failed, or it timed out twice: a timeout runs once more) over all
-mutants, survivors and mutants no selected test reaches counted against it. It prints a table per target and every unjustified
-survivor with its diff; it exits 1 when a target scores under ``--target`` (90 %) or leaves an
-unjustified survivor.
+mutants, survivors and mutants no selected test reaches counted against it. It prints a table
+per target and every unjustified survivor with its diff; it exits 1 when a target scores under
+``--target`` (90 %) or leaves an unjustified survivor.
 """
 
 from __future__ import annotations

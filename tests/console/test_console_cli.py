@@ -278,3 +278,114 @@ def test_the_welcome_is_a_quarter_of_the_window_and_spans_it():
     by_t = {row[0]: row for row in raw}
     for row in sent:
         assert all(abs(a - b) <= 5e-5 for a, b in zip(row[2:], by_t[row[0]][2:], strict=True))
+
+
+@pytest.fixture
+def sigint_kept(monkeypatch):
+    """The console's process ignores SIGINT (the run's Ctrl-C is the loop's): not this one's,
+    whose later children would inherit it."""
+    import signal
+
+    calls = []
+    monkeypatch.setattr(signal, "signal", lambda *a: calls.append(a))
+    return calls
+
+
+def test_the_console_process_relays_rows_events_and_actions_then_ends_cleanly(sigint_kept):
+    """The console's process, run here in-process (``server.main`` on two pipes, as
+    ``traction simulate --console`` starts it): its settings first, then "ready" with its
+    port; a page gets the welcome, the rows and events the loop writes, and control with the
+    token; its action reaches the loop's pipe; the data pipe's end broadcasts "end", closes
+    the pages, and the process says its stats and returns 0."""
+    import asyncio
+    import json
+    import os
+    import threading
+
+    aiohttp = pytest.importorskip("aiohttp")
+    from traction.console.feed import LIVE_COLUMNS, frame
+    from traction.console.server import main as console_main
+
+    data_r, data_w = os.pipe()
+    act_r, act_w = os.pipe()
+    lines = os.fdopen(act_r)
+    info = {"feed_hz": 25.0, "run": "unit"}
+    os.write(
+        data_w, frame(("config", {"host": "127.0.0.1", "port": 0, "token": "tok", "info": info}))
+    )
+    got: dict = {}
+
+    def page() -> None:  # the loop's side and one browser page, in a thread of their own
+        ready = json.loads(lines.readline())
+        got["ready"] = ready
+
+        async def browse():
+            url = f"http://127.0.0.1:{ready['port']}"
+            async with aiohttp.ClientSession() as session:
+                async with session.ws_connect(url + "/ws") as ws:
+                    got["welcome"] = json.loads((await ws.receive()).data)
+                    row = [float(i) for i in range(len(LIVE_COLUMNS))]
+                    os.write(data_w, frame(("events", [(0.5, "supervisor", "speed_scaled", "m")])))
+                    os.write(data_w, frame(("row", row, {"phase": "pull"})))
+                    got["data"] = json.loads((await ws.receive()).data)
+                    await ws.send_str(json.dumps({"type": "hello", "token": "tok"}))
+                    got["control"] = json.loads((await ws.receive()).data)
+                    await ws.send_str(
+                        json.dumps({"type": "action", "action": "pause", "token": "tok"})
+                    )
+                    got["action"] = json.loads(lines.readline())
+                    async with session.get(url + "/state") as r:
+                        got["state"] = await r.json()
+                    os.close(data_w)  # the run ends
+                    got["end"] = json.loads((await ws.receive()).data)
+                    got["closed"] = (await ws.receive()).type
+            got["stats"] = json.loads(lines.readline())
+
+        asyncio.run(browse())
+
+    helper = threading.Thread(target=page, daemon=True)
+    helper.start()
+    assert console_main([str(data_r), str(act_w)]) == 0
+    helper.join(10)
+    assert got["ready"]["type"] == "ready" and got["ready"]["port"] > 0
+    w = got["welcome"]
+    assert w["type"] == "welcome" and w["columns"] == list(LIVE_COLUMNS) and w["info"] == info
+    assert w["holder"] is None and w["history"] == [] and "abort" in w["actions"]
+    d = got["data"]
+    assert d["type"] == "data" and d["rows"] == [[float(i) for i in range(len(LIVE_COLUMNS))]]
+    assert d["events"] == [
+        {"t_s": 0.5, "source": "supervisor", "kind": "speed_scaled", "message": "m"}
+    ]
+    assert d["status"]["phase"] == "pull" and d["status"]["clients"] == 1
+    assert got["control"] == {"type": "control", "holder": w["client"], "you": w["client"]}
+    assert got["action"] == {
+        "type": "action",
+        "kind": "pause",
+        "by": f"console:{w['client']}",
+        "value": None,
+    }
+    assert got["state"]["holder"] == f"console:{w['client']}"
+    assert got["end"]["type"] == "end" and got["closed"] == aiohttp.WSMsgType.CLOSE
+    assert got["stats"] == {"type": "stats", "rows": 1, "dropped": 0}
+    import signal
+
+    assert sigint_kept[0] == (signal.SIGINT, signal.SIG_IGN)  # then asyncio.run's own
+
+
+def test_a_console_whose_first_frame_is_not_its_settings_says_so_and_fails(sigint_kept):
+    import json
+    import os
+
+    from traction.console.feed import frame
+    from traction.console.server import main as console_main
+
+    data_r, data_w = os.pipe()
+    act_r, act_w = os.pipe()
+    os.write(data_w, frame(("row", [0.0], {})))
+    os.close(data_w)
+    assert console_main([str(data_r), str(act_w)]) == 1
+    said = json.loads(os.fdopen(act_r).readline())
+    assert said == {
+        "type": "error",
+        "message": "ConsoleError: the console's first frame must be its settings",
+    }
