@@ -389,3 +389,141 @@ def test_a_console_whose_first_frame_is_not_its_settings_says_so_and_fails(sigin
         "type": "error",
         "message": "ConsoleError: the console's first frame must be its settings",
     }
+
+
+# -- what mutation testing (benchmarks/mutation.py) found unguarded ------------------------
+
+
+@pytest.mark.parametrize(
+    "bound, header, ok",
+    [
+        ("127.0.0.1", "LOCALHOST.:8765", True),  # case and the root's trailing dot
+        ("127.0.0.1", "localhost.", True),
+        ("127.0.0.1", "[127.0.0.1x", False),  # no closing bracket: not a loopback name
+        ("127.0.0.1", "127.0.0.1:1:2", False),  # two colons without brackets: not a host:port
+        ("localhost", "localhost:1", True),  # a console bound by name
+        ("localhost", "evil.example:1", False),
+        ("[::1]", "[::1]:80", True),  # a bracketed bound address
+        ("::1", "[::1]", True),
+        ("192.168.1.20", f"{socket.gethostname().upper()}:8765", True),  # this machine's name
+        ("192.168.1.20", f"{socket.getfqdn()}.", True),
+        ("192.168.1.20", "", False),
+        ("0", None, True),  # every interface: any name, even none
+    ],
+)
+def test_the_host_check_normalizes_names_as_a_browser_sends_them(bound, header, ok):
+    from traction.console.server import host_allowed
+
+    assert host_allowed(bound, header) is ok
+
+
+def _server():
+    from traction.console.server import Server
+
+    sent = []
+    return Server(sent.append, "127.0.0.1", 0, "tok", {"feed_hz": 25.0}), sent
+
+
+def test_a_page_that_sends_no_object_gets_its_text_quoted_to_60_characters():
+    server, sent = _server()
+    server.message(Page(1), "x" * 100)
+    assert sent[-1]["reason"] == f"not a JSON object: {'x' * 60!r}"
+    server.message(Page(1), "[1, 2]")  # JSON, not an object
+    assert sent[-1]["reason"] == "not a JSON object: '[1, 2]'" and sent[-1]["value"] is None
+
+
+def test_hello_claims_control_with_the_token_only_and_release_gives_it_back():
+    import json
+
+    server, sent = _server()
+    told = []
+
+    class Told(Page):
+        def offer(self, msg):
+            told.append((self.id, json.loads(msg)))
+            return 0
+
+    a, b = Told(1), Told(2)
+    server.clients = {1: a, 2: b}
+    server.message(a, '{"type": "hello"}')  # a viewer: told who holds control (nobody)
+    assert server.holder is None and told == [
+        (1, {"type": "control", "holder": None, "you": 1}),
+        (2, {"type": "control", "holder": None, "you": 2}),
+    ]
+    told.clear()
+    server.message(a, '{"type": "hello", "token": "nope"}')
+    assert server.holder is None and {m["holder"] for _, m in told} == {None}
+    told.clear()
+    server.message(a, '{"type": "hello", "token": "tok"}')
+    assert server.holder == 1 and told == [
+        (1, {"type": "control", "holder": 1, "you": 1}),
+        (2, {"type": "control", "holder": 1, "you": 2}),
+    ]
+    server.message(b, '{"type": "release"}')  # not b's to give
+    assert server.holder == 1 and sent[-1]["reason"] == "unknown message type 'release'"
+    told.clear()
+    server.message(a, '{"type": "release"}')
+    assert server.holder is None and [m["holder"] for _, m in told] == [None, None]
+    assert server.status()["holder"] is None
+    server.message(b, '{"type": "action", "action": "pause", "token": "tok", "value": 3}')
+    assert sent[-1] == {"type": "action", "kind": "pause", "by": "console:2", "value": 3}
+    assert server.status()["holder"] == "console:2"
+
+
+def test_refusals_are_counted_per_page_per_second_and_odd_values_shortened(monkeypatch):
+    import traction.console.server as srv
+
+    now = [100.0]
+    monkeypatch.setattr(srv.time, "monotonic", lambda: now[0])
+    server, sent = _server()
+    for _ in range(7):
+        server.refuse("pause", "console:1", None, "why")
+    server.refuse("pause", "console:2", None, "why")  # another page: its own count
+    assert [m["by"] for m in sent] == ["console:1"] * 5 + ["console:2"]
+    now[0] += 0.999  # the same second
+    server.refuse("pause", "console:1", None, "why")
+    assert len(sent) == 6
+    now[0] += 0.001  # a second after the first: logged, with what was hidden
+    server.refuse("pause", "console:1", {"a": 1}, "why")
+    assert (
+        sent[-1]["reason"] == "why (3 more refusals from console:1 not logged, over the rate limit)"
+    )
+    assert sent[-1]["value"] == "{'a': 1}"
+    server.refuse("pause", "console:1", "y" * 100, "why")
+    assert sent[-1]["reason"] == "why" and sent[-1]["value"] == "y" * 100  # a string as it is
+    server.refuse("pause", "console:1", ["z" * 100], "why")
+    assert sent[-1]["value"] == str(["z" * 100])[:80]
+
+
+def test_accepted_actions_are_counted_per_second(monkeypatch):
+    import traction.console.server as srv
+
+    now = [50.0]
+    monkeypatch.setattr(srv.time, "monotonic", lambda: now[0])
+    server, sent = _server()
+    page = Page(1)
+    server.clients = {1: page}
+    act = '{"type": "action", "action": "pause", "token": "tok"}'
+    for _ in range(12):
+        server.message(page, act)
+    assert [m["type"] for m in sent].count("action") == 10
+    now[0] += 1.0  # the next second
+    server.message(page, act)
+    assert sent[-1]["type"] == "action"
+
+
+def test_the_history_keeps_the_window_and_events_the_last_fifty():
+    server, _ = _server()  # 10 s at 25 Hz: 250 rows
+    for i in range(60):
+        server.on_frame(("events", [(float(i), "s", "k", f"e{i}")]))
+    for i in range(300):
+        server.on_frame(("row", [float(i)], {}))
+    assert len(server._history) == 250 and server._history[0] == [50.0]
+    assert [e["message"] for e in server._events] == [f"e{i}" for i in range(10, 60)]
+    assert server.rows == 300 and server.dropped == 0
+    from traction.console.server import Server
+
+    one = Server(lambda m: None, "127.0.0.1", 0, "t", {"feed_hz": 2.0}, history_s=0.1)
+    for i in range(3):
+        one.on_frame(("row", [float(i)], {}))
+    assert list(one._history) == [[2.0]]  # at least one row, whatever the window
