@@ -409,3 +409,67 @@ def test_a_tare_before_the_approach_takes_a_moved_zero_off_the_gauge(estimator):
         touch[tare] = log["Fp_true_N"][i]
     assert touch[0.5] > -0.1, touch
     assert touch[0.0] < -0.15, touch  # without it (transmission -0.22 N; paper: no touch seen)
+
+
+# -- what mutation testing (benchmarks/mutation.py) found unguarded ------------------------
+
+
+class Inner(Probe):
+    """A Probe that keeps what the machine tells it."""
+
+    def __init__(self, live):
+        super().__init__(live)
+        self.dp_origins, self.sent = (0.0, 0.0), []
+
+    def command_sent(self, cmd, limited):
+        self.sent.append((cmd, limited))
+
+
+def test_each_pull_tells_the_controller_its_distance_origins_and_the_first_pull_stays():
+    """The MPC's pull-distance limits count from the pull's start (incremental) and the first
+    pull's (total): the machine hands both over as each pull begins."""
+    live, ref = LiveSchedule(), LiveReference()
+    inner = Inner(live)
+    op = ScriptedOperator()
+    m = Resection(inner, live, ref, STRATEGIES["pid-decoupled"], op, ResectionSettings(tare_s=0))
+    s = m.settings
+    m(0.0, est(Fp=-1.0), None)  # touch
+    m(0.01, est(Fg=0.3, dp=1.5), None)  # F_g reached: the first pull
+    assert m.state == "pull" and inner.dp_origins == (1.5, 1.5)
+    assert m.targets == [s.Fp0_N]
+    m(0.02, est(Fg=0.3, Fp=s.Fp0_N, dp=4.0), None)  # hold
+    op.cut_ready = True
+    m(0.03, est(Fg=0.3, Fp=0.2, dp=4.0), None)  # a cut: the next pull from here
+    assert m.state == "pull" and inner.dp_origins == (4.0, 1.5)
+    assert m.targets == [s.Fp0_N, s.rho * s.Fp0_N]
+    m.command_sent(Command(1.0, 2.0), True)  # the anti-windup reaches the inner controller
+    assert inner.sent == [(Command(1.0, 2.0), True)]
+
+
+def test_describe_is_what_meta_json_records_of_a_resection():
+    import json
+
+    m, probe, _ = machine()
+    probe.describe = lambda: {"controller": "probe"}
+    d = json.loads(json.dumps(m.describe()))
+    assert d["controller"] == "resection" and d["inner"] == {"controller": "probe"}
+    assert d["strategy"] == {"controller": "pid", "pull_mode": "joint", "hold_mode": "grasp",
+                             "by_distance": False}  # fmt: skip
+    assert ResectionSettings(**d["settings"]) == m.settings
+    assert m.live.describe() == [[0.0, "set by the resection state machine"]]
+    assert m.ref.describe() == {"type": "LiveReference", "set_by": "resection"}
+
+
+def test_build_locks_the_mpcs_lower_driver_in_the_grasp_and_refuses_mpc_settings_for_a_pid():
+    from traction.model.params import ModelParams
+    from traction.resection import build
+
+    p = ModelParams()
+    machine_, ref = build("mpc", p, 0.01, ScriptedOperator())
+    assert machine_.inner.settings.grasp_lock_lower is True and machine_.ref is ref
+    own, _ = build("mpc", p, 0.01, ScriptedOperator(), mpc={"horizon": 12})
+    assert own.inner.settings.grasp_lock_lower is True and own.inner.settings.horizon == 12
+    with pytest.raises(ValueError, match=r"MPC settings \['horizon'\] given for the 'pid-locked'"):
+        build("pid-locked", p, 0.01, ScriptedOperator(), mpc={"horizon": 12})
+    with pytest.raises(ValueError, match=r"unknown resection strategy 'cut'; known: \["):
+        build("cut", p, 0.01, ScriptedOperator())
