@@ -473,3 +473,29 @@ def test_build_locks_the_mpcs_lower_driver_in_the_grasp_and_refuses_mpc_settings
         build("pid-locked", p, 0.01, ScriptedOperator(), mpc={"horizon": 12})
     with pytest.raises(ValueError, match=r"unknown resection strategy 'cut'; known: \["):
         build("cut", p, 0.01, ScriptedOperator())
+
+
+def test_build_hands_the_inner_controller_its_schedule_period_plant_limits_and_pid():
+    """The machine's LiveSchedule drives the inner controller's modes; the plant's play
+    reaches the MPC's backlash inverse, the run's limits its constraints, a [pid] table the
+    PID."""
+    import dataclasses
+
+    from traction.model.params import ModelParams
+    from traction.plant import preset
+    from traction.resection import build
+    from traction.supervisor import SupervisorSettings
+
+    p = ModelParams()
+    pid, _ = build("pid-decoupled", p, 0.02, ScriptedOperator(), pid={"kp1": 7.0})
+    assert pid.inner.settings.kp1 == 7.0 and pid.inner.settings.period_s == 0.02
+    assert pid.inner.schedule is pid.live
+    bench = preset("bench")
+    play = dataclasses.replace(bench.departures, backlash=True)
+    lim = SupervisorSettings(Fp_max_N=1.5)
+    plant = dataclasses.replace(bench, departures=play)
+    mpc, _ = build("mpc", p, 0.01, ScriptedOperator(), plant=plant, limits=lim)
+    assert type(mpc.inner).__name__ == "BacklashInverse"  # the plant's play, crossed
+    core = mpc.inner.inner
+    assert core.schedule is mpc.live and core.settings.Fp_max_N == 1.5
+    assert core.settings.backlash_lower_mm == play.backlash_lower_mm
