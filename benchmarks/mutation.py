@@ -165,10 +165,15 @@ def results(workdir: Path) -> dict[str, str]:
 
 def show(workdir: Path, mutant: str) -> tuple[str, str, str]:
     """(module path, function, the mutated line) of one mutant."""
-    diff = subprocess.run(
-        [sys.executable, "-m", "mutmut", "show", mutant],
-        cwd=workdir, capture_output=True, text=True, check=True,
-    ).stdout  # fmt: skip
+    for _ in range(3):  # (mutmut show can fail while its cache is written)
+        shown = subprocess.run(
+            [sys.executable, "-m", "mutmut", "show", mutant],
+            cwd=workdir, capture_output=True, text=True, check=False,
+        )  # fmt: skip
+        if shown.returncode == 0:
+            break
+        time.sleep(1.0)
+    diff = shown.stdout if shown.returncode == 0 else ""
     plus = [
         ln[1:].strip()
         for ln in diff.splitlines()
