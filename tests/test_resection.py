@@ -499,3 +499,75 @@ def test_build_hands_the_inner_controller_its_schedule_period_plant_limits_and_p
     core = mpc.inner.inner
     assert core.schedule is mpc.live and core.settings.Fp_max_N == 1.5
     assert core.settings.backlash_lower_mm == play.backlash_lower_mm
+
+
+class Timed(Probe):
+    def __call__(self, t, e, ref):
+        self.calls.append((t, self.live.mode, ref.Fg_N, ref.Fp_N))
+        return Command(1.0, 2.0)
+
+
+def test_every_transition_is_an_event_of_its_time_with_the_estimate_it_was_made_on():
+    """The run log's resection events: source, kind, time, the state left, the cuts so far and
+    the forces the decision read; the inner controller is called at the period's time."""
+    live, ref = LiveSchedule(), LiveReference()
+    assert (live.mode, ref.at(7.0), ref.duration_s) == ("grasp", (0.0, 0.0), math.inf)
+    inner = Timed(live)
+    op = ScriptedOperator()
+    s = ResectionSettings(tare_s=0, Fp0_N=0.1, rho=0.5, cutoff_Fp_N=0.05)
+    m = Resection(inner, live, ref, STRATEGIES["mpc"], op, s)
+    steps = [
+        (0.0, est(Fp=-0.2, dp=0.0)),  # touch
+        (0.5, est(Fg=0.3, Fp=0.0, dp=-1.0)),  # grasped: pull
+        (1.0, est(Fg=0.3, Fp=0.1, dp=0.0)),  # reached: hold (follow)
+    ]
+    for t, e in steps:
+        m(t, e, None)
+    op.cut_ready = True
+    m(1.5, est(Fg=0.3, Fp=0.08, dp=0.0), None)  # a cut; the next target 0.05 = the cutoff
+    assert m.state == "pull" and m.target_Fp == s.cutoff_Fp_N  # strictly below goes to check
+    m(2.0, est(Fg=0.3, Fp=0.05, dp=0.5), None)  # reached: hold
+    op.cut_ready = True
+    m(2.5, est(Fg=0.3, Fp=0.04, dp=0.5), None)  # F_p below the cutoff: check
+    op.off = True
+    m(3.0, est(Fg=0.3, Fp=0.0, dp=0.5), None)
+    m(3.5, est(Fg=0.3, Fp=0.0, dp=0.5 + s.move_out_mm), None)
+    ev = m.pop_events()
+    assert all(e.source == "resection" and isinstance(e.message, str) and e.message for e in ev)
+    got = [
+        (e.time_s, e.kind, e.data["from"], e.data["cuts"], e.data["Fg_N"], e.data["Fp_N"])
+        for e in ev
+    ]
+    assert got == [
+        (0.0, "grasp", "approach", 0, 0.0, -0.2),
+        (0.5, "pull", "grasp", 0, 0.3, 0.0),
+        (1.0, "hold", "pull", 0, 0.3, 0.1),
+        (1.5, "pull", "hold", 1, 0.3, 0.08),
+        (2.0, "hold", "pull", 1, 0.3, 0.05),
+        (2.5, "check", "hold", 2, 0.3, 0.04),
+        (3.0, "move_out", "check", 2, 0.3, 0.0),
+        (3.5, "done", "move_out", 2, 0.3, 0.0),
+    ]
+    assert [e.data.get("target_Fp_N") for e in ev if e.kind == "pull"] == [0.1, 0.05]
+    # the inner controller, at each period's time: the grasp, the pulls (joint, to F_p*),
+    # the holds following the estimate (joint), the move out (grasp, F_p* its estimate)
+    assert inner.calls == [
+        (0.0, "grasp", 0.3, 0.0),
+        (0.5, "joint", 0.3, 0.1),
+        (1.0, "joint", 0.3, 0.1),
+        (1.5, "joint", 0.3, 0.05),
+        (2.0, "joint", 0.3, 0.05),
+        (2.5, "joint", 0.3, 0.04),
+        (3.0, "grasp", 0.3, 0.0),
+    ]
+    assert m(4.0, est(), None) == Command(0.0, 0.0)  # done: still
+
+
+def test_the_approach_counts_its_distance_from_where_it_began():
+    m, _, _ = machine(approach_max_mm=2.0)
+    m(0.0, est(dp=5.0), None)
+    m.state, m.dp_start = "approach", 5.0
+    m(0.1, est(dp=3.0 + 1e-9), None)  # 2 mm less 1 nm: approaching
+    assert m.state == "approach"
+    m(0.2, est(dp=2.9), None)
+    assert m.state == "failed" and "no touch within 2.0 mm" in m.pop_events()[-1].message
