@@ -120,6 +120,7 @@ def prepare(workdir: Path, modules: list[str], tests: list[str], children: int) 
         "source_paths": ["traction/"],
         "only_mutate": modules,
         "pytest_add_cli_args_test_selection": tests,
+        "also_copy": ["docs/", "README.md", "benchmarks/"],  # what some tests read
         "pytest_add_cli_args": ["-p", "no:xdist", "-p", "no:cacheprovider", "-q"],
     }
     lines = ["", "[tool.mutmut]"] + [f"{k} = {json.dumps(v)}" for k, v in table.items()]
