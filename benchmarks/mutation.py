@@ -291,12 +291,11 @@ def main(argv: list[str] | None = None) -> int:
         bad += bool(flag)
         print(f"{name:<12}{total:>8}{killed:>8}{len(survivors):>9}{len(ok):>10}{score:>8.1%}{flag}",
               flush=True)  # fmt: skip
-    tot = {
-        k: sum(t[k] for t in record["targets"].values())
-        for k in ("mutants", "killed", "survived", "justified")
-    }
-    score = tot["killed"] / tot["mutants"] if tot["mutants"] else 1.0
-    record["total"] = {**tot, "score": round(score, 4)}
+        if args.json:  # each target as it ends: a long run stopped keeps what it measured
+            _write(args.json, record)
+    _write(args.json or Path(os.devnull), record)
+    tot = record["total"]
+    score = tot["score"]
     print(
         f"{'all':<12}{tot['mutants']:>8}{tot['killed']:>8}{tot['survived']:>9}{tot['justified']:>10}{score:>8.1%}"
     )
@@ -304,9 +303,16 @@ def main(argv: list[str] | None = None) -> int:
         for s in record["targets"][name]["survivors"]:
             if not s["why"]:
                 print(f"unjustified: {s['mutant']} ({s['status']}): {s['function']}: {s['line']}")
-    if args.json:
-        args.json.write_text(json.dumps(record, indent=1) + "\n")
     return 1 if bad else 0
+
+
+def _write(path: Path, record: dict) -> None:
+    """The record, with its totals over every target in it."""
+    counts = ("mutants", "killed", "survived", "justified")
+    tot = {k: sum(t[k] for t in record["targets"].values()) for k in counts}
+    tot["score"] = round(tot["killed"] / tot["mutants"], 4) if tot["mutants"] else 1.0
+    record["total"] = tot
+    path.write_text(json.dumps(record, indent=1) + "\n")
 
 
 if __name__ == "__main__":
