@@ -150,3 +150,61 @@ def test_mutated_valid_streams_drop_only_the_damaged_frames(msgs, data):
     extra = len(out) - len(others)
     assert 0 <= extra <= 2
     assert dec.error_count >= 1 or extra >= 1
+
+
+# -- what mutation testing (benchmarks/mutation.py) found unguarded ------------------------
+
+
+def test_a_fault_carries_32_bytes_of_utf8_text_padded_with_nuls():
+    f = P.Fault.make(4, 17, "é" * 20)  # 40 bytes of UTF-8: cut to 32
+    assert (f.code, f.detail, len(f.text)) == (4, 17, 32)
+    assert f.text == ("é" * 16).encode("utf-8") and f.message == "é" * 16
+    short = P.Fault.make(1, 0, "watchdog")
+    assert short.text == b"watchdog" + b"\x00" * 24 and short.message == "watchdog"
+    assert list(P.Decoder().feed(P.encode(short))) == [short]
+
+
+def test_the_decoder_counts_frames_and_errors_and_keeps_the_last_error():
+    dec = P.Decoder()
+    assert (dec.frames, dec.error_count, dec.last_error) == (0, 0, "")
+    good = P.encode(P.Stop(2))
+    bad = bytearray(good)
+    bad[3] ^= 0xFF  # a CRC or COBS error
+    assert list(dec.feed(good + good)) == [P.Stop(2), P.Stop(2)]
+    assert dec.frames == 2
+    list(dec.feed(bytes(bad) + good))
+    assert dec.frames == 3 and dec.error_count == 1 and dec.last_error
+    kind = next(k for k, n in dec.errors.items() if n)
+    first = dec.last_error
+    list(dec.feed(bytes(bad)))
+    assert dec.errors[kind] == 2 and dec.last_error == first
+    list(dec.feed(b"\x00" + b"\x01" * (P.MAX_FRAME + 1) + b"\x00" + good))
+    assert dec.errors["overlong"] == 1 and dec.frames == 4
+    assert dec.last_error == f"more than {P.MAX_FRAME} bytes without a delimiter"
+
+
+def test_a_protocol_error_says_its_kind_and_message():
+    e = P.ProtocolError("crc", "CRC mismatch")
+    assert (e.kind, str(e)) == ("crc", "CRC mismatch")
+
+
+@pytest.mark.parametrize(
+    "field, value, phrase",
+    [
+        ("ks_N_per_mm", 0.0, "ks_N_per_mm = 0.0 (must be finite and > 0)"),
+        ("gauge_range_N", math.inf, "gauge_range_N = inf (must be finite and > 0)"),
+        ("v1_max_mm_s", 1e-30, None),  # tiny but positive: coherent
+        ("dl_max_mm", -50.0, "dl_min_mm..dl_max_mm = -50.0..-50.0 (must be finite with min < max)"),
+        ("du_min_mm", math.nan, "du_min_mm..du_max_mm = nan..50.0 (must be finite with min < max)"),
+        ("camera_rate_hz", 0, "camera_rate_hz = 0 (must be >= 1)"),
+        ("camera_rate_hz", 1, None),
+        ("watchdog_default_ms", 0, "watchdog_default_ms = 0 (must be >= 1)"),
+        ("watchdog_default_ms", 1, None),
+    ],
+)
+def test_a_hello_names_each_incoherent_field_at_its_edge(field, value, phrase):
+    from tests.factories import hello
+
+    base = {"dl_min_mm": -50.0, "dl_max_mm": 50.0, "du_min_mm": -50.0, "du_max_mm": 50.0}
+    h = hello(**{**base, field: value})
+    assert P.hello_problems(h) == ([] if phrase is None else [phrase])
