@@ -208,3 +208,30 @@ def test_a_hello_names_each_incoherent_field_at_its_edge(field, value, phrase):
     base = {"dl_min_mm": -50.0, "dl_max_mm": 50.0, "du_min_mm": -50.0, "du_max_mm": 50.0}
     h = hello(**{**base, field: value})
     assert P.hello_problems(h) == ([] if phrase is None else [phrase])
+
+
+def _packet(body: bytes) -> bytes:
+    from cobs import cobs
+
+    return b"\x00" + cobs.encode(body + struct.pack("<H", P.crc16(body))) + b"\x00"
+
+
+@pytest.mark.parametrize(
+    "body, message",
+    [
+        (bytes([P.VERSION]), "frame of 3 bytes is too short"),
+        (bytes([P.VERSION, P.Stop.TYPE]), "Stop body of 0 bytes, expected 2"),  # 4 bytes
+        (bytes([P.VERSION, P.Stop.TYPE, 0, 0, 0]), "Stop body of 3 bytes, expected 2"),
+    ],
+)
+def test_a_frame_of_the_wrong_length_is_a_length_error_that_says_its_sizes(body, message):
+    dec = P.Decoder()
+    assert list(dec.feed(_packet(body))) == []
+    assert dec.errors["length"] == 1 and dec.last_error == message
+
+
+def test_each_overlong_run_counts_once():
+    dec = P.Decoder()
+    run = b"\x01" * (P.MAX_FRAME + 1)
+    list(dec.feed(run + b"\x00" + run + b"\x00" + P.encode(P.Stop(0))))
+    assert dec.errors["overlong"] == 2 and dec.frames == 1
