@@ -118,10 +118,24 @@ def test_transitions_at_each_threshold_edge():
     assert cmd.u1_mm_s == s.move_out_mm_s and cmd.u2_mm_s == 2.0  # Mode I keeps F_g
     m(0.15, est(Fg=0.3, Fp=0.0, dp=22.0 + s.move_out_mm), None)
     assert m.state == "done" and m(0.16, est(), None) == Command(0.0, 0.0)
-    kinds = [e.kind for e in m.pop_events()]
-    assert kinds == [
+    events = m.pop_events()
+    assert [e.kind for e in events] == [
         "grasp", "pull", "hold", "pull", "hold", "check", "hold", "check", "move_out", "done",
     ]  # fmt: skip
+    # each at the period it was decided in, with its reason
+    assert [e.time_s for e in events] == [
+        0.01,
+        0.03,
+        0.05,
+        0.06,
+        0.08,
+        0.09,
+        0.11,
+        0.12,
+        0.13,
+        0.15,
+    ]
+    assert all(isinstance(e.message, str) and ": " in e.message for e in events)
 
 
 def test_total_limit_extra_cut_limit_and_bad_estimates():
@@ -564,10 +578,21 @@ def test_every_transition_is_an_event_of_its_time_with_the_estimate_it_was_made_
 
 
 def test_the_approach_counts_its_distance_from_where_it_began():
-    m, _, _ = machine(approach_max_mm=2.0)
+    m, probe, _ = machine(tare_s=0.1, approach_max_mm=2.0)
     m(0.0, est(dp=5.0), None)
-    m.state, m.dp_start = "approach", 5.0
-    m(0.1, est(dp=3.0 + 1e-9), None)  # 2 mm less 1 nm: approaching
+    m(0.1, est(dp=5.0), None)  # the tare ends here: the approach starts at 5 mm
     assert m.state == "approach"
-    m(0.2, est(dp=2.9), None)
+    m(0.2, est(dp=3.0 + 1e-9), None)  # 2 mm less 1 nm: approaching
+    assert m.state == "approach"
+    m(0.3, est(dp=2.9), None)
     assert m.state == "failed" and "no touch within 2.0 mm" in m.pop_events()[-1].message
+
+
+def test_the_distance_strategy_pulls_by_distance_with_no_force_target():
+    m, probe, op = machine("distance")
+    s = m.settings
+    m(0.0, est(Fp=-1.0), None)
+    m(0.1, est(Fg=0.3), None)
+    cmd = m(0.2, est(Fg=0.3, dp=1.0), None)
+    assert m.state == "pull" and probe.calls[-1] == ("grasp", s.Fg_target_N, 0.0)
+    assert cmd == Command(s.distance_mm_s, 2.0)
