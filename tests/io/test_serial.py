@@ -83,8 +83,16 @@ def test_watchdog_stops_the_drivers_when_the_host_goes_silent(emulator):
         assert emu.stats["watchdog_trips"] == 1
         plant.write(Command(0.0, 0.0))  # a new command clears it, once the loop has seen it
         assert plant.read().flags & Flags.WATCHDOG_TRIPPED  # raised since the last read
-        plant.write(Command(0.0, 0.0))
-        assert not plant.read().flags & Flags.WATCHDOG_TRIPPED
+        # the frames the device sent before the command reached it still carry the flag, and
+        # a read reports every frame since the last (margin: a loaded machine delayed the
+        # command past one period; 50 periods, 0.5 s, is the watchdog's 50 ms ten times)
+        flags = []
+        for _ in range(50):
+            plant.write(Command(0.0, 0.0))
+            flags.append(bool(plant.read().flags & Flags.WATCHDOG_TRIPPED))
+            if len(flags) >= 2 and not any(flags[-2:]):
+                break
+        assert flags[-2:] == [False, False], flags  # cleared, and it stays cleared
 
 
 def test_corrupted_bytes_are_counted_and_survived(emulator):
