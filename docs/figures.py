@@ -260,7 +260,7 @@ def fig_mutation() -> str:
     for name, t in r["targets"].items():
         out.append(
             f"| {name} | {t['commit']} ({t['date']}) | {t['mutants']} | {t['killed']} | "
-            f"{t['survived']} | {t['justified']} | {t['score']:.1%} | {t['minutes']} |"
+            f"{t['survived']} | {t['justified']} | {t['score']:.1%} | {t['minutes'] or '-'} |"
         )
     tot = r["total"]
     out.append(
