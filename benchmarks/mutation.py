@@ -103,7 +103,7 @@ def tracked_files() -> list[str]:
     return [f for f in out.decode().split("\0") if f]
 
 
-def prepare(workdir: Path, modules: list[str], tests: list[str], children: int) -> None:
+def prepare(workdir: Path, modules: list[str], tests: list[str]) -> None:
     """A copy of the tracked tree with the target's [tool.mutmut] table (the old run kept
     only if its sources are the same: mutmut caches results by the source's hash)."""
     workdir.mkdir(parents=True, exist_ok=True)
@@ -150,10 +150,6 @@ def run_mutmut(workdir: Path, name: str, children: int, log) -> None:
             last = time.monotonic()
     if proc.wait() != 0:
         raise SystemExit(f"mutmut run failed in {workdir} (see {log.name})")
-
-
-def log_again(workdir: Path):
-    return open(workdir / "mutmut-again.log", "wb")
 
 
 def results(workdir: Path) -> dict[str, str]:
@@ -258,17 +254,18 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         modules, tests = TARGETS[name]
         work = args.workdir / name
-        prepare(work, modules, tests, args.children)
+        prepare(work, modules, tests)
         t0 = time.monotonic()
         with open(work / "mutmut-run.log", "wb") as log:
             run_mutmut(work, name, args.children, log)
         status = results(work)
         again = [m for m, s in status.items() if s == "timeout"]
         if again:  # a busy moment's pause is no kill: a timeout runs once more
-            subprocess.run(
-                [sys.executable, "-m", "mutmut", "run", "--max-children", "1", *again],
-                cwd=work, stdout=log_again(work), stderr=subprocess.STDOUT, check=False,
-            )  # fmt: skip
+            with open(work / "mutmut-again.log", "wb") as again_log:
+                subprocess.run(
+                    [sys.executable, "-m", "mutmut", "run", "--max-children", "1", *again],
+                    cwd=work, stdout=again_log, stderr=subprocess.STDOUT, check=False,
+                )  # fmt: skip
             status = results(work)
         killed = sum(s in KILLED for s in status.values())
         survivors = []
