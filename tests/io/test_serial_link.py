@@ -217,15 +217,7 @@ def test_the_start_answer_is_the_seq_0_frame_not_a_frame_stamped_near_zero():
     arriving after START was sent is not the START's answer (taking it made the device's
     clock go back at the next frame: a latched stop, seen once in a loaded CI run). The
     answer is SENSOR seq 0 (docs/protocol.md, start-up)."""
-    import threading
-
-    from traction.plant.serial import protocol as P
-    from traction.plant.serial.plant import SerialPlant
-
-    plant = object.__new__(SerialPlant)  # the link's state only: no port
-    plant._cond = threading.Condition()
-    plant.decoder, plant.counters, plant._gap = P.Decoder(), {"frames": 0}, False
-    plant._newest, plant._newest_at, plant._start_frame, plant._last_seq = None, 0.0, None, None
+    plant = Unplugged("offline", lockstep=False)  # the link's state only: no port
 
     def frame(seq: int, time_us: int) -> bytes:
         nan = float("nan")

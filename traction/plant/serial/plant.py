@@ -36,10 +36,6 @@ __all__ = ["SerialLinkError", "SerialPlant", "_Reader"]
 class SerialPlant(Plant):
     """See the module docstring."""
 
-    _held: P.Sensor | None = None  # _check_frame's state (an instance sets its own)
-    _prev_frame: P.Sensor | None = None
-    _flags_since = 0
-
     def __init__(
         self,
         port: str,
@@ -81,6 +77,9 @@ class SerialPlant(Plant):
         self._awaiting = False
         self._last_read_seq = -1
         self._seed = 0
+        self._held: P.Sensor | None = None  # _check_frame's state
+        self._prev_frame: P.Sensor | None = None
+        self._flags_since = 0
         self._connect()
 
     # ---------------------------------------------------------------- Plant
