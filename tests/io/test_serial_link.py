@@ -240,6 +240,7 @@ class Unplugged(SerialPlant):
         self.decoder = P.Decoder()
         self._newest, self._newest_at, self._start_frame = None, 0.0, None
         self._hello, self._last_seq, self._lost = None, None, None
+        self._held, self._prev_frame, self._flags_since = None, None, 0
 
     def feed(self, *frames: P.Sensor) -> None:
         self._newest_at = time.monotonic()

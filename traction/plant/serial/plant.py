@@ -77,9 +77,6 @@ class SerialPlant(Plant):
         self._awaiting = False
         self._last_read_seq = -1
         self._seed = 0
-        self._held: P.Sensor | None = None  # _check_frame's state
-        self._prev_frame: P.Sensor | None = None
-        self._flags_since = 0
         self._connect()
 
     # ---------------------------------------------------------------- Plant
@@ -247,6 +244,11 @@ class SerialPlant(Plant):
         self.decoder = P.Decoder()
         self._newest: P.Sensor | None = None
         self._newest_at = 0.0
+        # _check_frame's state: a new link is a new stream of frames (a frame of the old
+        # device held, or its time compared with the new one's, would be read as a fault)
+        self._held: P.Sensor | None = None
+        self._prev_frame: P.Sensor | None = None
+        self._flags_since = 0
         self._start_frame: P.Sensor | None = None  # the device's SENSOR seq 0: START's answer
         self._hello: P.Hello | None = None
         self._last_seq: int | None = None
