@@ -122,6 +122,9 @@ def prepare(workdir: Path, modules: list[str], tests: list[str]) -> None:
         "pytest_add_cli_args_test_selection": tests,
         "also_copy": ["docs/", "README.md", "benchmarks/"],  # what some tests read
         "pytest_add_cli_args": ["-p", "no:xdist", "-p", "no:cacheprovider", "-q"],
+        # an endless loop is stopped at 4x its tests' time, not mutmut's 15x: the rerun
+        # of each timeout (below) keeps a busy moment from counting as a kill
+        "timeout_multiplier": 4.0,
     }
     lines = ["", "[tool.mutmut]"] + [f"{k} = {json.dumps(v)}" for k, v in table.items()]
     (workdir / "pyproject.toml").write_text(py.rstrip() + "\n" + "\n".join(lines) + "\n")

@@ -96,14 +96,14 @@ def test_the_documents_example_frames_decode_to_what_it_says():
 
 
 @pytest.mark.parametrize(
-    "mutate,kind",
+    "mutate,kind,message",
     [
-        (lambda pkt: pkt[:-1] + bytes([pkt[-1] ^ 0x01]), "crc"),
-        (lambda pkt: bytes([2]) + pkt[1:], "version"),
-        (lambda pkt: pkt[:1] + bytes([0x7F]) + pkt[2:], "type"),
+        (lambda pkt: pkt[:-1] + bytes([pkt[-1] ^ 0x01]), "crc", r"CRC mismatch: got 0x[0-9a-f]{4}, computed 0x[0-9a-f]{4}"),
+        (lambda pkt: bytes([2]) + pkt[1:], "version", r"protocol version 2, expected 1"),
+        (lambda pkt: pkt[:1] + bytes([0x7F]) + pkt[2:], "type", r"unknown message type 0x7f"),
     ],
 )
-def test_each_kind_of_bad_frame_is_rejected_and_counted(mutate, kind):
+def test_each_kind_of_bad_frame_is_rejected_counted_and_said(mutate, kind, message):
     from cobs import cobs
 
     packet = cobs.decode(P.encode(P.Stop(0))[1:-1])
@@ -113,6 +113,13 @@ def test_each_kind_of_bad_frame_is_rejected_and_counted(mutate, kind):
     dec = P.Decoder()
     assert list(dec.feed(cobs.encode(bad) + b"\x00")) == []
     assert dec.errors[kind] == 1
+    assert re.fullmatch(message, dec.last_error), dec.last_error  # what a log shows
+
+
+def test_a_bad_cobs_frame_is_counted_and_said():
+    dec = P.Decoder()
+    assert list(dec.feed(b"\x00\x05\x01\x00")) == []  # a code byte promising 4 bytes, 1 sent
+    assert dec.errors["cobs"] == 1 and dec.last_error.startswith("bad COBS: ")
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
