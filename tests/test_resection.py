@@ -135,7 +135,19 @@ def test_transitions_at_each_threshold_edge():
         0.13,
         0.15,
     ]
-    assert all(isinstance(e.message, str) and ": " in e.message for e in events)
+    # each with the reason the log shows, numbers as read
+    assert [e.message for e in events] == [
+        "approach -> grasp: touch: F_p -0.050 N < -0.05 N",
+        "grasp -> pull: F_g 0.285 N reached 0.3 N",
+        "pull -> hold: F_p 0.237 N reached 0.250 N",
+        "hold -> pull: cut 1 made",
+        "pull -> hold: incremental pull limit (19.9 / 20.9 mm)",
+        "hold -> check: F_p 0.050 N < cutoff 0.05 N",
+        "check -> hold: not cut off yet: one more cut",
+        "hold -> check: F_p 0.000 N < cutoff 0.05 N",
+        "check -> move_out: the operator sees the piece cut off",
+        "move_out -> done: moved out 5.0 mm",
+    ]
 
 
 def test_total_limit_extra_cut_limit_and_bad_estimates():
@@ -156,6 +168,11 @@ def test_total_limit_extra_cut_limit_and_bad_estimates():
     op.off = False
     m(0.07, est(Fg=0.3, Fp=0.0, dp=25.0), None)
     assert m.state == "failed"
+    last = m.pop_events()[-1]
+    assert (last.time_s, last.message) == (0.07, "check -> failed: not cut off after 0 extra cuts")
+    # failed: still, and the inner controller is not asked (its hold would command (1, 2))
+    calls = len(probe.calls)
+    assert m(0.08, est(Fg=0.3), None) == Command(0.0, 0.0) and len(probe.calls) == calls
     with pytest.raises(SettingsError, match="cutoff_Fp_N"):
         ResectionSettings(cutoff_Fp_N=0.3)
     with pytest.raises(SettingsError, match="rho"):
@@ -332,6 +349,27 @@ def test_a_next_target_below_the_cutoff_goes_to_the_check_whatever_the_estimate_
     # 0.3 -> 0.15 -> 0.075 -> 0.0375 (< 0.05): three cuts, then the check
     assert m.state == "check" and m.cuts == 3
     assert targets[-1] < s.cutoff_Fp_N <= targets[-2]
+    last = m.pop_events()[-1]
+    assert (round(last.time_s, 9), last.message) == (
+        round(t - 0.01, 9),
+        "hold -> check: next F_p* 0.037 N < cutoff 0.05 N",
+    )
+
+
+def test_the_total_limit_counts_from_the_first_pulls_start_to_its_edge():
+    # limits chosen so the edge (dp_tot_max_mm - limit_tol_mm = 25.0) is exact in binary
+    m, _, op = machine(dp_inc_max_mm=20.0, dp_tot_max_mm=25.25, limit_tol_mm=0.25)
+    m(0.0, est(Fp=-0.1), None)
+    m(0.01, est(Fg=0.3, dp=2.0), None)  # the first pull from dp = 2 mm
+    m(0.02, est(Fg=0.3, Fp=0.3, dp=17.0), None)  # reached at 17 mm (15 pulled)
+    op.cut_ready = True
+    m(0.03, est(Fg=0.3, Fp=0.1, dp=17.0), None)  # pull(1) from 17 mm
+    m(0.04, est(Fg=0.3, Fp=0.0, dp=27.0 - 1e-6), None)  # 25 mm total less 1 nm: pulling
+    assert m.state == "pull"
+    m(0.05, est(Fg=0.3, Fp=0.0, dp=27.0), None)  # 10 mm incremental, exactly 25 total
+    assert (m.state, m.limit_hit) == ("hold", "total")
+    last = m.pop_events()[-1]
+    assert (last.time_s, last.message) == (0.05, "pull -> hold: total pull limit (10.0 / 25.0 mm)")
 
 
 # -- the tare before the approach (issue 32) ------------------------------------------------
@@ -360,7 +398,21 @@ def test_the_tare_holds_still_for_tare_s_then_approaches():
     assert m.state == "approach" and tarer.calls[-1] == ("end", 0.50)
     (ev,) = m.pop_events()
     assert ev.kind == "approach" and "+0.1230 N, the mean of 50 readings" in ev.message
-    assert ev.data["zero_N"] == 0.123
+    assert (ev.time_s, ev.data["zero_N"], ev.data["readings"]) == (0.5, 0.123, 50)
+
+
+def test_the_tare_counts_from_its_first_period_and_ends_within_a_rounding_of_tare_s():
+    m, _, _ = machine(tare_s=0.5)
+    m.tarer = tarer = Tarer()
+    m(2.0, est(), None)  # a run whose clock starts at 2 s: the tare begins there
+    m(2.49, est(), None)
+    assert m.state == "tare"
+    m(2.5, est(), None)
+    assert m.state == "approach" and tarer.calls == [("begin", 2.0), ("end", 2.5)]
+    m, _, _ = machine(tare_s=0.5)
+    m(0.0, est(), None)
+    m(0.5 - 1e-9, est(), None)  # tare_s less a rounding (1 ns): done
+    assert m.state == "approach"
 
 
 def test_a_tare_without_an_estimator_that_takes_one_is_a_still_wait():
@@ -368,7 +420,11 @@ def test_a_tare_without_an_estimator_that_takes_one_is_a_still_wait():
     m(0.0, est(), None)
     m(0.2, est(), None)
     assert m.state == "approach"
-    assert "takes no tare" in m.pop_events()[0].message
+    (ev,) = m.pop_events()
+    assert (ev.time_s, ev.message) == (
+        0.2,
+        "tare -> approach: still 0.2 s (the estimator takes no tare)",
+    )
 
 
 class GaugeOffset:
@@ -458,6 +514,34 @@ def test_each_pull_tells_the_controller_its_distance_origins_and_the_first_pull_
     assert m.targets == [s.Fp0_N, s.rho * s.Fp0_N]
     m.command_sent(Command(1.0, 2.0), True)  # the anti-windup reaches the inner controller
     assert inner.sent == [(Command(1.0, 2.0), True)]
+
+
+class Wrapper(Probe):
+    """An adaptive MPC's shape: the MPC that keeps the distance origins is its ``mpc``."""
+
+
+def test_a_wrapped_mpc_gets_the_origins_and_a_controller_without_them_gets_nothing():
+    live, ref = LiveSchedule(), LiveReference()
+    outer = Wrapper(live)
+    outer.mpc = Inner(live)
+    m = Resection(
+        outer, live, ref, STRATEGIES["mpc"], ScriptedOperator(), ResectionSettings(tare_s=0)
+    )
+    m(0.0, est(Fp=-1.0), None)
+    m(0.01, est(Fg=0.3, dp=1.5), None)
+    assert m.state == "pull" and outer.mpc.dp_origins == (1.5, 1.5)
+    plain = Probe(live)  # a PID keeps no origins: none is set on it
+    m = Resection(
+        plain,
+        live,
+        ref,
+        STRATEGIES["pid-decoupled"],
+        ScriptedOperator(),
+        ResectionSettings(tare_s=0),
+    )
+    m(0.0, est(Fp=-1.0), None)
+    m(0.01, est(Fg=0.3, dp=1.5), None)
+    assert m.state == "pull" and not hasattr(plain, "dp_origins")
 
 
 def test_describe_is_what_meta_json_records_of_a_resection():
@@ -584,8 +668,83 @@ def test_the_approach_counts_its_distance_from_where_it_began():
     assert m.state == "approach"
     m(0.2, est(dp=3.0 + 1e-9), None)  # 2 mm less 1 nm: approaching
     assert m.state == "approach"
+    m(0.25, est(dp=3.0), None)  # exactly 2 mm: still approaching (more than 2 mm gives up)
+    assert m.state == "approach"
     m(0.3, est(dp=2.9), None)
-    assert m.state == "failed" and "no touch within 2.0 mm" in m.pop_events()[-1].message
+    last = m.pop_events()[-1]
+    assert m.state == "failed"
+    assert (last.time_s, last.message) == (0.3, "approach -> failed: no touch within 2.0 mm")
+
+
+def test_with_no_tare_the_approach_counts_from_where_the_first_estimate_finds_the_jaws():
+    m, _, _ = machine(tare_s=0.0, approach_max_mm=2.0)
+    m(0.0, est(dp=5.0), None)  # the jaws at 5 mm when the run starts
+    m(0.1, est(dp=3.5), None)  # 1.5 mm from there (6.5 from 0): approaching
+    assert m.state == "approach"
+    m(0.2, est(dp=2.9), None)
+    assert m.state == "failed"
+
+
+def test_a_reset_machine_starts_again_with_no_targets_in_grasp_and_no_limit_hit():
+    """What the log reads through the tare and the approach (the loop logs the live
+    reference's targets and the schedule's mode before the machine is asked)."""
+    m, _, op = machine("mpc", dp_inc_max_mm=1.0)  # its hold follows in joint mode
+    m(0.0, est(Fp=-1.0), None)
+    m(0.01, est(Fg=0.3, dp=0.0), None)
+    m(0.02, est(Fg=0.3, Fp=0.1, dp=1.0), None)  # the incremental limit: hold
+    assert (m.ref.at(0.02), m.live.at(0.02), m.limit_hit) == ((0.3, 0.1), "joint", "incremental")
+    m.reset()
+    assert (m.state, m.ref.at(0.0), m.live.at(0.0), m.limit_hit) == (
+        "approach",
+        (0.0, 0.0),
+        "grasp",
+        None,
+    )
+    assert (m.cuts, m.extra_cuts, m.targets, m.cut_times, m.dp_first_pull) == (0, 0, [], [], None)
+    assert m.pop_events() == []
+
+
+class Asked(ScriptedOperator):
+    """Records what the machine asks it with."""
+
+    def __init__(self):
+        super().__init__()
+        self.asked = []
+
+    def cut(self, t, machine):
+        self.asked.append(("cut", t, machine))
+        return super().cut(t, machine)
+
+    def is_cut_off(self, t, machine):
+        self.asked.append(("is_cut_off", t, machine))
+        return super().is_cut_off(t, machine)
+
+
+def test_the_operator_is_asked_with_the_periods_time_and_the_machine_and_extra_cuts_add_up():
+    live, ref = LiveSchedule(), LiveReference()
+    op = Asked()
+    s = ResectionSettings(tare_s=0.0, max_extra_cuts=2)
+    m = Resection(Probe(live), live, ref, STRATEGIES["pid-decoupled"], op, s)
+    m(0.0, est(Fp=-1.0), None)
+    m(0.1, est(Fg=0.3), None)
+    m(0.2, est(Fg=0.3, Fp=0.25), None)  # hold
+    op.cut_ready = True
+    m(0.3, est(Fg=0.3, Fp=0.0), None)  # a cut, F_p below the cutoff: check
+    op.off = False
+    t = 0.4
+    for _ in range(2):  # not cut off: one more cut, twice
+        m(t, est(Fg=0.3, Fp=0.0), None)
+        assert m.state == "hold"
+        op.cut_ready = True
+        m(t + 0.05, est(Fg=0.3, Fp=0.0), None)
+        assert m.state == "check"
+        t += 0.1
+    assert m.extra_cuts == 2
+    m(t, est(Fg=0.3, Fp=0.0), None)  # a third "not yet": the two extra cuts are spent
+    assert m.state == "failed"
+    assert m.pop_events()[-1].message == "check -> failed: not cut off after 2 extra cuts"
+    assert op.asked[0] == ("cut", 0.3, m)  # from the period after the hold began
+    assert ("is_cut_off", 0.4, m) in op.asked and op.asked[-1] == ("is_cut_off", t, m)
 
 
 def test_the_distance_strategy_pulls_by_distance_with_no_force_target():
@@ -596,3 +755,6 @@ def test_the_distance_strategy_pulls_by_distance_with_no_force_target():
     cmd = m(0.2, est(Fg=0.3, dp=1.0), None)
     assert m.state == "pull" and probe.calls[-1] == ("grasp", s.Fg_target_N, 0.0)
     assert cmd == Command(s.distance_mm_s, 2.0)
+    m(0.3, est(Fg=0.3, dp=s.distance_per_cut_mm), None)  # the pull began at 0 mm
+    last = m.pop_events()[-1]
+    assert (m.state, last.time_s, last.message) == ("hold", 0.3, "pull -> hold: pulled 10.0 mm")

@@ -89,7 +89,9 @@ class Resection(Controller):
         self.target_Fp = self.settings.Fp0_N
         self.Fg_target = self.settings.Fg_target_N  # the operator may set it (and target_Fp)
         self.targets: list[float] = []  # F_p*(i) per pull phase
-        self.dp_start = 0.0  # jaw displacement where the approach, pull or move-out began
+        #: jaw displacement where the approach, pull or move-out began (None: the approach
+        #: with no tare begins where the first healthy estimate finds the jaws)
+        self.dp_start: float | None = None
         self.dp_first_pull: float | None = None
         self.cut_times: list[float] = []
         self.limit_hit: str | None = None
@@ -181,6 +183,8 @@ class Resection(Controller):
         if not est.healthy:
             return  # no decisions on a bad estimate; the supervisor reacts to it
         if self.state == "approach":
+            if self.dp_start is None:
+                self.dp_start = est.dp_mm
             if est.Fp_N < s.touch_Fp_N:
                 self._go(t, "grasp", f"touch: F_p {est.Fp_N:.3f} N < {s.touch_Fp_N} N", est)
             elif self.dp_start - est.dp_mm > s.approach_max_mm:
