@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import logging
 import socket
+import time
 
 import pytest
 
@@ -291,7 +294,13 @@ def sigint_kept(monkeypatch):
     return calls
 
 
-def test_the_console_process_relays_rows_events_and_actions_then_ends_cleanly(sigint_kept):
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_the_console_process_relays_rows_events_and_actions_then_ends_cleanly(sigint_kept, caplog):
     """The console's process, run here in-process (``server.main`` on two pipes, as
     ``traction simulate --console`` starts it): its settings first, then "ready" with its
     port; a page gets the welcome, the rows and events the loop writes, and control with the
@@ -310,10 +319,13 @@ def test_the_console_process_relays_rows_events_and_actions_then_ends_cleanly(si
     act_r, act_w = os.pipe()
     lines = os.fdopen(act_r)
     info = {"feed_hz": 25.0, "run": "unit"}
+    port = _free_port()  # the port asked for is the port taken
     os.write(
-        data_w, frame(("config", {"host": "127.0.0.1", "port": 0, "token": "tok", "info": info}))
+        data_w,
+        frame(("config", {"host": "127.0.0.1", "port": port, "token": "tok", "info": info})),
     )
     got: dict = {}
+    caplog.set_level(logging.DEBUG, logger="aiohttp.access")
 
     def page() -> None:  # the loop's side and one browser page, in a thread of their own
         ready = json.loads(lines.readline())
@@ -336,6 +348,9 @@ def test_the_console_process_relays_rows_events_and_actions_then_ends_cleanly(si
                     got["action"] = json.loads(lines.readline())
                     async with session.get(url + "/state") as r:
                         got["state"] = await r.json()
+                    for path in ("/", "/console.js", "/plotly.min.js", "/favicon.ico"):
+                        async with session.get(url + path) as r:
+                            got[path] = (r.status, await r.read())
                     os.close(data_w)  # the run ends
                     got["end"] = json.loads((await ws.receive()).data)
                     got["closed"] = (await ws.receive()).type
@@ -347,7 +362,18 @@ def test_the_console_process_relays_rows_events_and_actions_then_ends_cleanly(si
     helper.start()
     assert console_main([str(data_r), str(act_w)]) == 0
     helper.join(10)
-    assert got["ready"]["type"] == "ready" and got["ready"]["port"] > 0
+    assert got["ready"] == {"type": "ready", "port": port}
+    # the page, its script and plotly's, as files; no icon (204); no access log lines
+    from importlib import resources
+
+    from traction.console.server import plotly_js
+
+    static = resources.files("traction.console") / "static"
+    assert got["/"] == (200, (static / "index.html").read_bytes())
+    assert got["/console.js"] == (200, (static / "console.js").read_bytes())
+    assert got["/plotly.min.js"] == (200, plotly_js().read_bytes())
+    assert got["/favicon.ico"] == (204, b"")
+    assert [r for r in caplog.records if r.name == "aiohttp.access"] == []
     w = got["welcome"]
     assert w["type"] == "welcome" and w["columns"] == list(LIVE_COLUMNS) and w["info"] == info
     assert w["holder"] is None and w["history"] == [] and "abort" in w["actions"]
@@ -366,10 +392,51 @@ def test_the_console_process_relays_rows_events_and_actions_then_ends_cleanly(si
     }
     assert got["state"]["holder"] == f"console:{w['client']}"
     assert got["end"]["type"] == "end" and got["closed"] == aiohttp.WSMsgType.CLOSE
+    assert got["end"]["status"]["phase"] == "pull" and got["end"]["status"]["clients"] == 1
+    # each message says when it was sent (the page shows the feed's latency from it)
+    for m in (d, got["end"]):
+        assert abs(m["sent_unix_ms"] - time.time() * 1e3) < 60e3  # a minute's margin
     assert got["stats"] == {"type": "stats", "rows": 1, "dropped": 0}
     import signal
 
     assert sigint_kept[0] == (signal.SIGINT, signal.SIG_IGN)  # then asyncio.run's own
+
+
+def test_a_console_process_whose_port_is_taken_says_where_and_ends(sigint_kept):
+    import json
+    import os
+
+    pytest.importorskip("aiohttp")
+    from traction.console.feed import frame
+    from traction.console.server import main as console_main
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        data_r, data_w = os.pipe()
+        act_r, act_w = os.pipe()
+        cfg = {"host": "127.0.0.1", "port": port, "token": "t", "info": {}}
+        os.write(data_w, frame(("config", cfg)))
+        assert console_main([str(data_r), str(act_w)]) == 0
+    os.close(data_w)
+    said = json.loads(os.fdopen(act_r).readline())
+    assert said["type"] == "error"
+    assert said["message"].startswith(f"cannot listen on 127.0.0.1:{port}: ")
+
+
+def test_a_slow_page_keeps_the_newest_eight_messages_and_the_rest_are_counted_dropped():
+    from traction.console.server import _Client
+
+    server, _ = _server()
+    slow, fast = _Client(None, 1), _Client(None, 2)
+    server.clients = {1: slow, 2: fast}
+    for k in range(10):
+        server.broadcast({"type": "n", "k": k})
+        if k < 9:  # the fast page reads all but the last
+            fast.queue.get_nowait()
+    kept = [json.loads(slow.queue.get_nowait())["k"] for _ in range(slow.queue.qsize())]
+    assert kept == list(range(2, 10)) and server.dropped == 2
 
 
 def test_a_console_whose_first_frame_is_not_its_settings_says_so_and_fails(sigint_kept):
