@@ -476,6 +476,9 @@ def test_a_console_whose_first_frame_is_not_its_settings_says_so_and_fails(sigin
         ("192.168.1.20", f"{socket.getfqdn()}.", True),
         ("192.168.1.20", "", False),
         ("0", None, True),  # every interface: any name, even none
+        ("::1", "[::1]]", False),  # after the bracket a port or nothing
+        ("::1", "[::1]x]:80", False),
+        ("::1", "[::1]:8o", False),
     ],
 )
 def test_the_host_check_normalizes_names_as_a_browser_sends_them(bound, header, ok):
@@ -594,3 +597,174 @@ def test_the_history_keeps_the_window_and_events_the_last_fifty():
     for i in range(3):
         one.on_frame(("row", [float(i)], {}))
     assert list(one._history) == [[2.0]]  # at least one row, whatever the window
+
+
+# -- the WebSocket's handler, in-process (aiohttp's test server) ----------------------------
+
+
+def _on_test_server(server, body):
+    """``await body(client, url)`` against ``server.app()`` on aiohttp's test server."""
+    import asyncio
+
+    test_utils = pytest.importorskip("aiohttp.test_utils")
+
+    async def go():
+        srv = test_utils.TestServer(server.app(), host="127.0.0.1")
+        async with test_utils.TestClient(srv) as client:
+            return await body(client, f"127.0.0.1:{srv.port}")
+
+    return asyncio.run(go())
+
+
+@pytest.mark.parametrize(
+    "origin, ok",
+    [
+        (None, True),  # not a browser's page: no Origin
+        ("http://{own}", True),
+        ("http://evil.example", False),
+        ("http://evil.example://{own}", False),  # only ends with the console's address
+        ("null", False),  # a file:// page's Origin
+    ],
+)
+def test_the_websocket_takes_the_consoles_own_pages_only(origin, ok):
+    aiohttp = pytest.importorskip("aiohttp")
+    server, _ = _server()
+
+    async def body(client, own):
+        headers = {} if origin is None else {"Origin": origin.format(own=own)}
+        try:
+            async with client.ws_connect("/ws", headers=headers) as ws:
+                return json.loads((await ws.receive()).data)["type"]
+        except aiohttp.WSServerHandshakeError as exc:
+            return exc.status
+        finally:
+            async with client.get("/ws", headers={**headers, "Upgrade": "no"}) as r:
+                body.text = (r.status, await r.text())
+
+    got = _on_test_server(server, body)
+    if ok:
+        assert got == "welcome"
+    else:
+        assert got == 403 and body.text == (403, "the console takes its own pages only")
+
+
+def test_pages_past_the_cap_are_refused_with_a_reason():
+    aiohttp = pytest.importorskip("aiohttp")
+    server, _ = _server()
+    server.MAX_VIEWERS = 2
+
+    async def body(client, own):
+        a = await client.ws_connect("/ws")
+        b = await client.ws_connect("/ws")
+        with pytest.raises(aiohttp.WSServerHandshakeError) as exc:
+            await client.ws_connect("/ws")
+        async with client.get("/ws") as r:
+            text = (r.status, await r.text())
+        await a.close()
+        await b.close()
+        return exc.value.status, text
+
+    status, text = _on_test_server(server, body)
+    assert status == 503 and text == (503, "the console has 2 pages open already")
+
+
+def test_a_page_that_leaves_lets_go_of_control_and_a_viewer_that_leaves_takes_nothing():
+    server, said = _server()
+    server.on_frame(("events", [(0.5, "supervisor", "hold", "m")]))
+
+    async def body(client, own):
+        a = await client.ws_connect("/ws")
+        wa = json.loads((await a.receive()).data)
+        await a.send_str(json.dumps({"type": "hello", "token": "tok"}))
+        assert json.loads((await a.receive()).data)["holder"] == wa["client"]
+        b = await client.ws_connect("/ws")
+        wb = json.loads((await b.receive()).data)
+        assert wb["holder"] == wa["client"] and wb["status"]["clients"] == 1
+        assert wb["events"] == [
+            {"t_s": 0.5, "source": "supervisor", "kind": "hold", "message": "m"}
+        ]
+        await b.send_bytes(b"\x00binary")  # not a page's message: ignored, still connected
+        c = await client.ws_connect("/ws")
+        await c.receive()
+        await c.close()  # a viewer leaves: the holder keeps control
+        for _ in range(100):
+            if len(server.clients) == 2:
+                break
+            await asyncio.sleep(0.02)
+        kept = (sorted(server.clients), server.holder)
+        await a.close()  # the holder leaves: control is free, and the others are told
+        told = json.loads((await b.receive()).data)
+        left = (sorted(server.clients), server.status()["holder"])
+        await b.close()
+        return wa["client"], wb["client"], kept, told, left
+
+    import asyncio
+
+    ida, idb, kept, told, left = _on_test_server(server, body)
+    assert kept == ([ida, idb], ida)
+    assert told == {"type": "control", "holder": None, "you": idb}
+    assert left == ([idb], None)
+
+
+def test_a_message_over_the_size_limit_closes_the_page_and_is_a_refusal():
+    from traction.console.server import MAX_MESSAGE
+
+    server, said = _server()
+
+    async def body(client, own):
+        ws = await client.ws_connect("/ws")
+        w = json.loads((await ws.receive()).data)
+        await ws.send_str("x" * (MAX_MESSAGE + 1))
+        while not ws.closed:
+            await ws.receive()
+        for _ in range(250):  # the server's side of the close, up to 5 s
+            if not server.clients:
+                break
+            await asyncio.sleep(0.02)
+        return w["client"], ws.close_code
+
+    import asyncio
+
+    cid, code = _on_test_server(server, body)
+    assert code == 1009
+    assert said[-1] == {
+        "type": "refused",
+        "kind": "?",
+        "by": f"console:{cid}",
+        "value": None,
+        "reason": f"a message over {MAX_MESSAGE} bytes",
+    }
+
+
+def test_a_page_that_answers_no_ping_is_closed_within_the_heartbeat():
+    server, _ = _server()
+    server.HEARTBEAT_S = 0.2  # pinged every 0.2 s, closed when no pong within 0.1 s
+
+    async def body(client, own):
+        import asyncio
+
+        ws = await client.ws_connect("/ws", autoping=False)  # a page that is gone
+        await ws.receive()
+        for _ in range(250):  # up to 5 s (25 heartbeats) on a busy machine
+            if not server.clients:
+                return True
+            await asyncio.sleep(0.02)
+        return False
+
+    assert _on_test_server(server, body)
+
+
+def test_the_console_process_reads_its_pipes_from_argv(monkeypatch, sigint_kept):
+    import os
+    import sys
+
+    from traction.console.feed import frame
+    from traction.console.server import main as console_main
+
+    data_r, data_w = os.pipe()
+    act_r, act_w = os.pipe()
+    os.write(data_w, frame(("row", [0.0], {})))
+    os.close(data_w)
+    monkeypatch.setattr(sys, "argv", ["traction.console.server", str(data_r), str(act_w)])
+    assert console_main() == 1  # the same refusal of a first frame that is not settings
+    assert "first frame must be its settings" in os.fdopen(act_r).readline()

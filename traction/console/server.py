@@ -107,8 +107,12 @@ def host_allowed(bound: str, header: str | None) -> bool:
     if not header:
         return False
     name = header.strip()
-    if name.startswith("["):  # [::1]:8765
-        name = name[1 : name.find("]")] if "]" in name else name
+    if name.startswith("["):  # [::1]:8765; after the bracket a port or nothing
+        end = name.find("]")
+        rest = name[end + 1 :]
+        if end < 0 or (rest and not (rest[:1] == ":" and rest[1:].isdigit())):
+            return False
+        name = name[1:end]
     elif name.count(":") == 1:
         name = name.rsplit(":", 1)[0]
     name = name.lower().rstrip(".")
@@ -187,6 +191,8 @@ class Server:
     ACTIONS_PER_S = 10
     #: pages at once (issue 32: 1000 viewers made a 1 kHz run miss 2542 of 17280 deadlines)
     MAX_VIEWERS = 16
+    #: the ping period, s (the module's HEARTBEAT_S; a test shortens it)
+    HEARTBEAT_S = HEARTBEAT_S
 
     def refuse(self, kind: str, by: str, value: Any, reason: str) -> None:
         now = time.monotonic()
@@ -347,7 +353,7 @@ class Server:
             return web.Response(
                 status=503, text=f"the console has {self.MAX_VIEWERS} pages open already"
             )
-        ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE, heartbeat=HEARTBEAT_S)
+        ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE, heartbeat=self.HEARTBEAT_S)
         await ws.prepare(request)
         c = _Client(ws, next(self._ids))
         hello = {
@@ -371,7 +377,9 @@ class Server:
                 elif m.type == WSMsgType.ERROR:
                     break
         finally:
-            if ws.close_code == 1009:  # aiohttp closed it: a message over MAX_MESSAGE
+            # aiohttp closed it for a message over MAX_MESSAGE: 1009 is the close code (older
+            # aiohttp) or the error's (3.14: the close code reads 1006; the refusal was lost)
+            if 1009 in (ws.close_code, getattr(ws.exception(), "code", None)):
                 self.refuse("?", f"console:{c.id}", None, f"a message over {MAX_MESSAGE} bytes")
             sender.cancel()
             self.clients.pop(c.id, None)
