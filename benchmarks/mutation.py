@@ -179,11 +179,9 @@ def show(workdir: Path, mutant: str) -> tuple[str, str, str]:
         for ln in diff.splitlines()
         if ln.startswith("+") and not ln.startswith("+++")
     ]
+    # mutmut names a method's mutant a.b.xǁClassǁmethod__mutmut_3, a function's a.b.x_f__mutmut_3
     module, _, func = mutant.rpartition("__mutmut_")[0].partition(".x")
-    if not func:  # a module-level function: traction.a.b.f__mutmut_3
-        module, _, func = mutant.rpartition("__mutmut_")[0].rpartition(".")
-    else:
-        func = func.replace("ǁ", ".").strip(".")
+    func = func.replace("ǁ", ".").strip(".") if func.startswith("ǁ") else func[1:]
     path = module.replace(".", "/") + ".py"
     return path, func, " / ".join(plus)
 
