@@ -86,6 +86,7 @@ TARGETS: dict[str, tuple[list[str], list[str]]] = {
             "traction/estimation/observer.py",
             "traction/estimation/transmission.py",
             "traction/estimation/compensated.py",
+            "traction/estimation/tare.py",
             "traction/estimation/tissue_id.py",
         ],
         ["tests/estimation"],
