@@ -294,6 +294,21 @@ def sigint_kept(monkeypatch):
     return calls
 
 
+def _run_console(argv, within_s=20.0):
+    """``server.main(argv)`` in a thread of its own: its return code, or a failure if it has
+    not returned within ``within_s`` (a console that hangs fails its test, not the suite)."""
+    import threading
+
+    from traction.console.server import main as console_main
+
+    rc: list = []
+    th = threading.Thread(target=lambda: rc.append(console_main(argv)), daemon=True)
+    th.start()
+    th.join(within_s)
+    assert rc, f"the console's process did not return within {within_s:g} s"
+    return rc[0]
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -313,7 +328,6 @@ def test_the_console_process_relays_rows_events_and_actions_then_ends_cleanly(si
 
     aiohttp = pytest.importorskip("aiohttp")
     from traction.console.feed import LIVE_COLUMNS, frame
-    from traction.console.server import main as console_main
 
     data_r, data_w = os.pipe()
     act_r, act_w = os.pipe()
@@ -335,13 +349,13 @@ def test_the_console_process_relays_rows_events_and_actions_then_ends_cleanly(si
             url = f"http://127.0.0.1:{ready['port']}"
             async with aiohttp.ClientSession() as session:
                 async with session.ws_connect(url + "/ws") as ws:
-                    got["welcome"] = json.loads((await ws.receive()).data)
+                    got["welcome"] = json.loads((await ws.receive(timeout=30)).data)
                     row = [float(i) for i in range(len(LIVE_COLUMNS))]
                     os.write(data_w, frame(("events", [(0.5, "supervisor", "speed_scaled", "m")])))
                     os.write(data_w, frame(("row", row, {"phase": "pull"})))
-                    got["data"] = json.loads((await ws.receive()).data)
+                    got["data"] = json.loads((await ws.receive(timeout=30)).data)
                     await ws.send_str(json.dumps({"type": "hello", "token": "tok"}))
-                    got["control"] = json.loads((await ws.receive()).data)
+                    got["control"] = json.loads((await ws.receive(timeout=30)).data)
                     await ws.send_str(
                         json.dumps({"type": "action", "action": "pause", "token": "tok"})
                     )
@@ -352,15 +366,15 @@ def test_the_console_process_relays_rows_events_and_actions_then_ends_cleanly(si
                         async with session.get(url + path) as r:
                             got[path] = (r.status, await r.read())
                     os.close(data_w)  # the run ends
-                    got["end"] = json.loads((await ws.receive()).data)
-                    got["closed"] = (await ws.receive()).type
+                    got["end"] = json.loads((await ws.receive(timeout=30)).data)
+                    got["closed"] = (await ws.receive(timeout=30)).type
             got["stats"] = json.loads(lines.readline())
 
         asyncio.run(browse())
 
     helper = threading.Thread(target=page, daemon=True)
     helper.start()
-    assert console_main([str(data_r), str(act_w)]) == 0
+    assert _run_console([str(data_r), str(act_w)]) == 0
     helper.join(10)
     assert got["ready"] == {"type": "ready", "port": port}
     # the page, its script and plotly's, as files; no icon (204); no access log lines
@@ -408,7 +422,6 @@ def test_a_console_process_whose_port_is_taken_says_where_and_ends(sigint_kept):
 
     pytest.importorskip("aiohttp")
     from traction.console.feed import frame
-    from traction.console.server import main as console_main
 
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
@@ -418,7 +431,7 @@ def test_a_console_process_whose_port_is_taken_says_where_and_ends(sigint_kept):
         act_r, act_w = os.pipe()
         cfg = {"host": "127.0.0.1", "port": port, "token": "t", "info": {}}
         os.write(data_w, frame(("config", cfg)))
-        assert console_main([str(data_r), str(act_w)]) == 0
+        assert _run_console([str(data_r), str(act_w)]) == 0
     os.close(data_w)
     said = json.loads(os.fdopen(act_r).readline())
     assert said["type"] == "error"
@@ -444,13 +457,12 @@ def test_a_console_whose_first_frame_is_not_its_settings_says_so_and_fails(sigin
     import os
 
     from traction.console.feed import frame
-    from traction.console.server import main as console_main
 
     data_r, data_w = os.pipe()
     act_r, act_w = os.pipe()
     os.write(data_w, frame(("row", [0.0], {})))
     os.close(data_w)
-    assert console_main([str(data_r), str(act_w)]) == 1
+    assert _run_console([str(data_r), str(act_w)]) == 1
     said = json.loads(os.fdopen(act_r).readline())
     assert said == {
         "type": "error",
@@ -634,7 +646,7 @@ def test_the_websocket_takes_the_consoles_own_pages_only(origin, ok):
         headers = {} if origin is None else {"Origin": origin.format(own=own)}
         try:
             async with client.ws_connect("/ws", headers=headers) as ws:
-                return json.loads((await ws.receive()).data)["type"]
+                return json.loads((await ws.receive(timeout=30)).data)["type"]
         except aiohttp.WSServerHandshakeError as exc:
             return exc.status
         finally:
@@ -713,7 +725,7 @@ def test_a_message_over_the_size_limit_closes_the_page_and_is_a_refusal():
 
     async def body(client, own):
         ws = await client.ws_connect("/ws")
-        w = json.loads((await ws.receive()).data)
+        w = json.loads((await ws.receive(timeout=30)).data)
         await ws.send_str("x" * (MAX_MESSAGE + 1))
         while not ws.closed:
             await ws.receive()
@@ -759,12 +771,11 @@ def test_the_console_process_reads_its_pipes_from_argv(monkeypatch, sigint_kept)
     import sys
 
     from traction.console.feed import frame
-    from traction.console.server import main as console_main
 
     data_r, data_w = os.pipe()
     act_r, act_w = os.pipe()
     os.write(data_w, frame(("row", [0.0], {})))
     os.close(data_w)
     monkeypatch.setattr(sys, "argv", ["traction.console.server", str(data_r), str(act_w)])
-    assert console_main() == 1  # the same refusal of a first frame that is not settings
+    assert _run_console(None) == 1  # the same refusal of a first frame that is not settings
     assert "first frame must be its settings" in os.fdopen(act_r).readline()
