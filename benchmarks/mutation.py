@@ -265,7 +265,8 @@ def main(argv: list[str] | None = None) -> int:
         if again:  # a busy moment's pause is no kill: a timeout runs once more
             with open(work / "mutmut-again.log", "wb") as again_log:
                 subprocess.run(
-                    [sys.executable, "-m", "mutmut", "run", "--max-children", str(args.children), *again],
+                    [sys.executable, "-m", "mutmut", "run", "--max-children", str(args.children),
+                     *again],
                     cwd=work, stdout=again_log, stderr=subprocess.STDOUT, check=False,
                 )  # fmt: skip
             status = results(work)
