@@ -450,6 +450,7 @@ def test_a_slow_page_keeps_the_newest_eight_messages_and_the_rest_are_counted_dr
             fast.queue.get_nowait()
     kept = [json.loads(slow.queue.get_nowait())["k"] for _ in range(slow.queue.qsize())]
     assert kept == list(range(2, 10)) and server.dropped == 2
+    assert server.status()["dropped"] == 2  # what /state and every status say
 
 
 def test_a_console_whose_first_frame_is_not_its_settings_says_so_and_fails(sigint_kept):
@@ -491,6 +492,10 @@ def test_a_console_whose_first_frame_is_not_its_settings_says_so_and_fails(sigin
         ("::1", "[::1]]", False),  # after the bracket a port or nothing
         ("::1", "[::1]x]:80", False),
         ("::1", "[::1]:8o", False),
+        ("::1", "[::1]:x1", False),
+        ("localhost", "127.0.0.1:8765", True),  # bound by name: any loopback name
+        ("localhost", "[::1]:1", True),
+        ("XEON", "xeon:80", True),  # bound by a name in capitals: the name in any case
     ],
 )
 def test_the_host_check_normalizes_names_as_a_browser_sends_them(bound, header, ok):
@@ -575,6 +580,11 @@ def test_refusals_are_counted_per_page_per_second_and_odd_values_shortened(monke
     assert sent[-1]["reason"] == "why" and sent[-1]["value"] == "y" * 100  # a string as it is
     server.refuse("pause", "console:1", ["z" * 100], "why")
     assert sent[-1]["value"] == str(["z" * 100])[:80]
+    now[0] += 1.0  # a later second: five logged again, whatever the last one counted
+    n = len(sent)
+    for _ in range(6):
+        server.refuse("pause", "console:1", None, "why")
+    assert len(sent) == n + 5
 
 
 def test_accepted_actions_are_counted_per_second(monkeypatch):
@@ -589,9 +599,17 @@ def test_accepted_actions_are_counted_per_second(monkeypatch):
     for _ in range(12):
         server.message(page, act)
     assert [m["type"] for m in sent].count("action") == 10
-    now[0] += 1.0  # the next second
-    server.message(page, act)
-    assert sent[-1]["type"] == "action"
+    assert sent[-1] == {
+        "type": "refused",
+        "kind": "pause",
+        "by": "console:1",
+        "value": None,
+        "reason": "over 10 actions a second",
+    }
+    now[0] += 1.0  # the next second: ten more
+    for _ in range(11):
+        server.message(page, act)
+    assert [m["type"] for m in sent[-11:]] == ["action"] * 10 + ["refused"]
 
 
 def test_the_history_keeps_the_window_and_events_the_last_fifty():
@@ -718,7 +736,7 @@ def test_a_page_that_leaves_lets_go_of_control_and_a_viewer_that_leaves_takes_no
     assert left == ([idb], None)
 
 
-def test_a_message_over_the_size_limit_closes_the_page_and_is_a_refusal():
+def test_a_message_over_the_size_limit_closes_the_page_and_is_a_refusal(caplog):
     from traction.console.server import MAX_MESSAGE
 
     server, said = _server()
@@ -737,8 +755,10 @@ def test_a_message_over_the_size_limit_closes_the_page_and_is_a_refusal():
 
     import asyncio
 
+    caplog.set_level(logging.ERROR, logger="aiohttp.server")
     cid, code = _on_test_server(server, body)
     assert code == 1009
+    assert [r.getMessage() for r in caplog.records if r.name == "aiohttp.server"] == []
     assert said[-1] == {
         "type": "refused",
         "kind": "?",
@@ -779,3 +799,67 @@ def test_the_console_process_reads_its_pipes_from_argv(monkeypatch, sigint_kept)
     monkeypatch.setattr(sys, "argv", ["traction.console.server", str(data_r), str(act_w)])
     assert _run_console(None) == 1  # the same refusal of a first frame that is not settings
     assert "first frame must be its settings" in os.fdopen(act_r).readline()
+
+
+def test_the_addresses_parse_as_written():
+    from traction.console.server import parse_address
+
+    assert parse_address("8765") == ("127.0.0.1", 8765)  # this machine only
+    assert parse_address("[::1]:8765") == ("::1", 8765)
+    assert parse_address("XBOX:80") == ("XBOX", 80)  # a name as it is written
+    assert parse_address("0:65535") == ("0", 65535)
+    with pytest.raises(ValueError, match=r"the port must be 0\.\.65535"):
+        parse_address("65536")
+
+
+def test_a_missing_plotly_says_how_to_install_it(monkeypatch, tmp_path):
+    import sys
+    import types
+
+    from traction.console.server import ConsoleError, plotly_js
+    from traction.extras import install_hint
+
+    monkeypatch.setitem(sys.modules, "plotly", None)  # not installed
+    with pytest.raises(ConsoleError) as exc:
+        plotly_js()
+    assert str(exc.value) == (
+        f"the console needs the plotly package (its JavaScript): {install_hint('console')}"
+    )
+    fake = types.ModuleType("plotly")
+    fake.__file__ = str(tmp_path / "plotly" / "__init__.py")  # a plotly without its bundle
+    monkeypatch.setitem(sys.modules, "plotly", fake)
+    with pytest.raises(ConsoleError) as exc:
+        plotly_js()
+    js = tmp_path / "plotly" / "package_data" / "plotly.min.js"
+    assert str(exc.value) == f"plotly's JavaScript is missing from the plotly package ({js})"
+
+
+def test_an_action_refused_for_control_carries_its_value_and_long_names_are_cut_at_40():
+    server, sent = _server()
+    page = Page(1)
+    server.clients = {1: page}
+    value = {"Fg_N": 0.4}
+    server.message(page, json.dumps({"type": "action", "action": "set_targets", "value": value}))
+    assert sent[-1]["value"] == str(value) and sent[-1]["kind"] == "set_targets"
+    assert sent[-1]["reason"] == "no valid control token (it is printed on the lab PC's terminal)"
+    server.message(page, json.dumps({"type": "a" * 50}))
+    assert sent[-1]["reason"] == f"unknown message type {'a' * 40!r}"
+    server.message(page, json.dumps({"type": "action", "action": "b" * 50, "token": "tok"}))
+    assert sent[-1]["kind"] == "?" + "b" * 40
+
+
+def test_pages_are_numbered_from_one_and_a_window_is_kept_of_25_hz_without_a_rate():
+    from traction.console.server import Server
+
+    server = Server(lambda m: None, "127.0.0.1", 0, "tok", {}, history_s=2.0)
+    assert server._history.maxlen == 50  # 2 s at 25 Hz
+    assert next(server._ids) == 1
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5])
+def test_the_welcome_has_every_second_row_and_the_last_once(n):
+    server, _ = _server()
+    for k in range(n):
+        server.on_frame(("row", [float(k), 7], {}))
+    times = [row[0] for row in server.welcome_history()]
+    assert times == sorted(set(list(range(0, n, 2)) + [n - 1]))
