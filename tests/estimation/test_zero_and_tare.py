@@ -1,0 +1,115 @@
+"""The gauge's zero in every estimator: a tare takes it off (the estimate of a reading after a
+tare of z is the untared estimate of the reading less z), and the transmission-aware
+estimator's zero state follows its closed forms: a random walk's prediction at the calibrated
+drift, and n corrections at rest as one batch in information form (issue 32, from the
+mutation run: these paths had no test of their own)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from traction.contracts import Measurement
+from traction.estimation import make_estimator
+from traction.model.params import ModelParams
+from traction.model.transmission import TransmissionParams
+
+
+def meas(t, Fd, ts=0.3, frame=None, du=0.0, dl=0.0):
+    """A reading at ``t``; a new camera frame each call unless ``frame`` says otherwise."""
+    fid = int(round(t * 1000)) if frame is None else frame
+    return Measurement(t, fid, Fd, ts, fid, t, dl, du)
+
+
+@pytest.mark.parametrize("name", ["paper", "observer", "compensated", "transmission"])
+def test_a_tare_of_z_makes_every_reading_read_as_the_reading_less_z(name):
+    params = ModelParams()
+    z = 0.137
+    tared, plain = make_estimator(name, params), make_estimator(name, params)
+    tared.tare_begin(0.0)
+    for k in range(10):  # jaws open and still: the gauge reads its zero, z (no frame yet)
+        tared.update(meas(0.01 * k, z, ts=0.0, frame=-1))
+        plain.update(meas(0.01 * k, 0.0, ts=0.0, frame=-1))
+    zero, n = tared.tare_end(0.1)
+    assert (zero, n) == (pytest.approx(z), 10)
+    for k in range(10, 60):  # then a grasp: the gauge reads the force plus z
+        Fd = 0.02 * (k - 10)
+        ts = 0.05 + 0.002 * (k - 10)  # the spring compressed (no frame at rest)
+        a = tared.update(meas(0.01 * k, Fd + z, ts=ts))
+        b = plain.update(meas(0.01 * k, Fd, ts=ts))
+        for f in ("Fg_N", "Fp_N", "Fs_N", "ts_mm", "dp_mm"):
+            assert getattr(a, f) == pytest.approx(getattr(b, f), abs=1e-9), (f, k)
+        assert a.zero_age_s == pytest.approx(0.01 * k - 0.1)  # the tare's age
+    assert math.isnan(plain.update(meas(1.0, 0.0)).zero_age_s) or name == "transmission"
+
+
+def _calibration(**values):
+    nominal = TransmissionParams.nominal(ModelParams())
+    unc = dict(nominal.uncertainty)
+    for k in [k for k in values if k.startswith("u_")]:
+        unc[k[2:]] = values.pop(k)
+    return dataclasses.replace(nominal, values={**nominal.values, **values}, uncertainty=unc)
+
+
+def test_the_zero_walks_at_the_calibrated_drift_and_its_variance_grows_with_its_square():
+    """No frame at rest: the zero is predicted, z0 + rate * dt, with variance
+    (u_z / 2)^2 + (u_rate / 2 * dt)^2 (the uncertainties are 95 % half-widths)."""
+    c = _calibration(gauge_zero_N=0.05, gauge_drift_N_per_s=0.01, u_gauge_zero_N=0.02,
+                     u_gauge_drift_N_per_s=0.004)  # fmt: skip
+    e = make_estimator("transmission", ModelParams(), calibration=c)
+    first = e.update(meas(2.0, 0.5, ts=1.0))  # a run whose clock starts at 2 s
+    assert (e.zero_N, e.zero_var_N2, first.zero_age_s) == (0.05, pytest.approx(1e-4), 0.0)
+    for k in range(1, 1001):
+        est = e.update(meas(2.0 + 0.01 * k, 0.5, ts=1.0))  # the spring compressed: no rest
+    assert e.zero_N == pytest.approx(0.05 + 0.01 * 10.0)
+    assert e.zero_var_N2 == pytest.approx(1e-4 + (0.002 * 10.0) ** 2)
+    assert est.zero_age_s == pytest.approx(10.0) and e.zero_updates == 0
+    # the zero's part of the bound grows with it: wider than with a drift known exactly
+    c0 = _calibration(gauge_zero_N=0.05, gauge_drift_N_per_s=0.01, u_gauge_zero_N=0.02,
+                      u_gauge_drift_N_per_s=0.0)  # fmt: skip
+    known = make_estimator("transmission", ModelParams(), calibration=c0)
+    for k in range(0, 1001):
+        ref = known.update(meas(2.0 + 0.01 * k, 0.5, ts=1.0))
+    assert ref.Fp_N == pytest.approx(est.Fp_N) and ref.Fg_N == pytest.approx(est.Fg_N)
+    assert est.Fg_bound_N > ref.Fg_bound_N and est.Fp_bound_N > ref.Fp_bound_N
+
+
+def test_corrections_at_rest_are_the_batch_estimate_in_information_form():
+    """Frames with the spring at rest and the jaws open each measure the zero with the
+    sheath's band as a uniform error (variance F_c^2 / 3 at the gauge, gain^2 times that)
+    plus the gauge's noise. With no drift, n of them give the batch posterior:
+    1/P = 1/P0 + n/r, z = P (z0/P0 + n z_read / r)."""
+    c = _calibration(gauge_zero_N=0.05, sheath_coulomb_N=0.04, spring_hyst_N=0.02,
+                     gauge_gain=1.1, u_gauge_zero_N=0.02, u_gauge_drift_N_per_s=0.0)  # fmt: skip
+    e = make_estimator("transmission", ModelParams(), calibration=c)
+    P0, r = 0.01**2, (0.06**2 / 3.0) * 1.1**2 + e.settings.gauge_noise_N**2
+    z_read = 0.2
+    for n in range(1, 31):
+        est = e.update(meas(0.01 * n, z_read, ts=0.0))  # a new frame at rest each period
+        info = 1.0 / P0 + n / r
+        assert e.zero_var_N2 == pytest.approx(1.0 / info, rel=1e-9), n
+        assert e.zero_N == pytest.approx((0.05 / P0 + n * z_read / r) / info, rel=1e-9), n
+        assert e.zero_updates == n and est.zero_age_s == 0.0  # measured just now
+    # a frame with the spring compressed measures nothing
+    e.update(meas(0.5, z_read, ts=0.5))
+    assert e.zero_updates == 30
+
+
+def test_a_tare_sets_the_zero_and_its_variance_and_a_tare_of_nothing_keeps_them():
+    c = _calibration(sheath_coulomb_N=0.04, spring_hyst_N=0.02, gauge_gain=1.1)
+    e = make_estimator("transmission", ModelParams(), calibration=c)
+    e.update(meas(0.0, 0.3, ts=1.0))
+    e.tare_begin(0.0)
+    for k in range(1, 11):
+        e.update(meas(0.01 * k, 0.3, ts=1.0))
+    assert e.tare_end(0.1) == (pytest.approx(0.3), 10)
+    band = (0.06**2 / 3.0) * 1.1**2  # a bias the mean does not take out; the noise's mean
+    assert e.zero_N == pytest.approx(0.3)
+    assert e.zero_var_N2 == pytest.approx(band + e.settings.gauge_noise_N**2 / 10)
+    assert e.zero_updates == 1
+    assert e.update(meas(0.6, 0.3, ts=1.0)).zero_age_s == pytest.approx(0.5)
+    e.tare_begin(0.6)
+    assert e.tare_end(0.7)[1] == 0  # no reading: nothing changes
+    assert (e.zero_N, e.zero_updates) == (pytest.approx(0.3), 1)
