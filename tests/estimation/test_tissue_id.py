@@ -214,3 +214,69 @@ def test_the_recursion_is_the_batch_least_squares_with_a_two_second_memory():
     assert tid.kt == pytest.approx(theta[0], rel=1e-6)
     assert tid.ct == pytest.approx(theta[1], rel=1e-4)
     assert abs(batch(1.0)[0] - theta[0]) > 100 * 1e-6 * theta[0]  # a 1 s memory is told apart
+
+
+def _rows_seen(tid: TissueID):
+    """Record each (regressor, force) the identifier's recursion is given."""
+    rows = []
+    step = tid._step
+
+    def recording(t, phi, F, cut):
+        rows.append((np.array(phi, float), float(F)))
+        step(t, phi, F, cut)
+
+    tid._step = recording
+    return rows
+
+
+# the priors (a design choice: of the nominal tissue's order), as standard deviations
+PRIORS = {
+    # Kelvin-Voigt [k_t, c_t, f0]: p0 scales variances 1, 1e-2, 10
+    "kelvin_voigt": lambda s: (
+        np.array([s.kt_init, s.ct_init, 0.0]),
+        np.array([s.p0, s.p0 * 1e-2, s.p0 * 10.0]),
+    ),
+    # viscoelastic [k, k2, c, k_r, f0]: 2 kt_init, kt_init, 2 ct_init (+ 0.01), 2 kt_init, 1 N
+    "viscoelastic": lambda s: (
+        np.array([s.kt_init, 0.0, s.ct_init, 0.0, 0.0]),
+        np.array(
+            [
+                (2 * s.kt_init) ** 2,
+                s.kt_init**2,
+                (2 * s.ct_init) ** 2 + 1e-4,
+                (2 * s.kt_init) ** 2,
+                1.0,
+            ]
+        ),
+    ),  # fmt: skip
+}
+
+
+@pytest.mark.parametrize("model", ["kelvin_voigt", "viscoelastic"])
+def test_from_its_first_sample_the_recursion_is_the_batch_estimate_with_its_prior(model):
+    """Recursive least squares with forgetting is, exactly, the batch solution of
+    min sum lam^age (F - phi theta)^2 + lam^n (theta - theta0)' P0^-1 (theta - theta0): the
+    prior's pull fades as lam^n. Solved here in one batch (numpy's solve, another algorithm)
+    after 60 samples, while the prior still matters."""
+    s = TissueIDSettings(model=model, prefilter_s=0.0)
+    tid = TissueID(s)
+    rows = _rows_seen(tid)
+    dp = 0.0
+    for k in range(80):
+        t = k * T
+        v = 1.0 + 0.6 * np.sin(2 * np.pi * 0.7 * t)
+        dp += v * T
+        tid.update(est(t, 0.3 * dp + 0.02 * v - 0.1 + 0.05 * dp * dp, dp), v)
+    n = len(rows)
+    assert n >= 60 and not tid.cuts
+    theta0, var0 = PRIORS[model](s)
+    lam = s.lam
+    A = np.diag(lam**n / var0)
+    b = A @ theta0
+    for age, (phi, F) in zip(range(n - 1, -1, -1), rows, strict=True):
+        A += lam**age * np.outer(phi, phi)
+        b += lam**age * phi * F
+    theta = np.linalg.solve(A, b)
+    assert tid.theta == pytest.approx(theta, rel=1e-6, abs=1e-9)
+    if model == "kelvin_voigt":  # (the viscoelastic k_t is the tangent at the present d_p)
+        assert tid.kt == pytest.approx(theta[0], rel=1e-6)
