@@ -86,3 +86,29 @@ def test_the_history_interpolates_linearly_holds_its_ends_and_keeps_its_horizon(
     assert h.at("a", 2.0) == 7.0 and h.at("a", 9.0) == 7.0  # held at the last
     for t in (1.1, 1.25, 1.5, 1.6, 1.99):
         assert h.at("a", t) == pytest.approx(3.0 * t + 1.0)
+
+
+def test_the_compensated_offset_converges_geometrically_jumps_at_once_and_flags_old_frames():
+    """The compensated estimator's offset delta (t_s = d_u + delta) is a scalar filter at
+    its steady-state gain g: a constant offset d is approached as d (1 - (1 - g)^n) over n
+    frames; an innovation beyond jump_sigma standard deviations is taken whole and counted."""
+    from traction.estimation.compensated import CompensatedEstimator
+
+    e = CompensatedEstimator(ModelParams())
+    g, sigma, s = e.gain, e.innovation_sigma_mm, e.settings
+    du, d = 0.3, 0.5 * s.jump_sigma * sigma  # within the jump threshold
+    for n in range(1, 21):  # a frame each period, captured now, the driver still
+        est = e.update(Measurement(0.01 * n, n, 0.5, du + d, n, 0.01 * n, 0.1, du))
+        assert e.delta_mm == pytest.approx(d * (1.0 - (1.0 - g) ** n), rel=1e-9), n
+        assert est.ts_mm == pytest.approx(du + e.delta_mm, rel=1e-12)
+    assert e.jumps == 0 and est.problem == ""
+    big = d + 2.0 * s.jump_sigma * sigma  # the jaws closed on something: a jump
+    e.update(Measurement(0.21, 21, 0.5, du + big, 21, 0.21, 0.1, du))
+    assert e.delta_mm == pytest.approx(big, rel=1e-12) and e.jumps == 1
+    e.update(Measurement(0.22, 22, 0.5, du + 5.0, 21, 0.21, 0.1, du))  # the same frame
+    assert e.delta_mm == pytest.approx(big, rel=1e-12)  # nothing new: unchanged
+    assert s.stale_after_s == 0.2 and 0.5 - 0.3 == 0.2  # (exact in binary)
+    edge = Measurement(0.5, 30, 0.5, du + big, 21, 0.3, 0.1, du)
+    assert e.update(edge).problem == ""  # exactly stale_after_s old: not yet
+    old = Measurement(0.55, 31, 0.5, du + big, 21, 0.3, 0.1, du)
+    assert e.update(old).problem == "camera frame 0.250 s old"
