@@ -112,3 +112,36 @@ def test_the_compensated_offset_converges_geometrically_jumps_at_once_and_flags_
     assert e.update(edge).problem == ""  # exactly stale_after_s old: not yet
     old = Measurement(0.55, 31, 0.5, du + big, 21, 0.3, 0.1, du)
     assert e.update(old).problem == "camera frame 0.250 s old"
+
+
+def test_the_observers_filter_with_no_process_noise_is_the_batch_posterior():
+    """With no random walk (q = 0) the observer's Kalman filter on theta = [c0, c1] in
+    t = d_u - c0 - c1 F_d is the batch Bayesian estimate of a static theta: information
+    P^-1 = P0^-1 + sum h h' / r, mean P (sum h (t - d_u) / r) from a zero prior, h = -[1, F_d]
+    (solved with numpy's solve). A frame beyond jump_sigma re-opens the covariance to P0
+    (re-learning from it) and is counted."""
+    import numpy as np
+
+    from traction.estimation.observer import ObserverEstimator, ObserverSettings
+
+    s = ObserverSettings(q0_mm2=0.0, q1_mm2_N2=0.0, jump_sigma=math.inf)
+    e = ObserverEstimator(ModelParams(), s)
+    rng = np.random.default_rng(5)
+    info = np.diag([1.0 / s.p0_mm2, 1.0 / s.p1_mm2_N2])
+    b = np.zeros(2)
+    for k in range(1, 41):
+        t, Fd, du = 0.01 * k, 0.2 + 0.3 * math.sin(0.4 * k), 0.5 + 0.01 * k
+        ts = du - 0.1 - 0.02 * Fd + 0.003 * rng.standard_normal()
+        est = e.update(Measurement(t, k, Fd, ts, k, t, 0.0, du))  # captured now
+        h = -np.array([1.0, Fd])
+        info += np.outer(h, h) / s.r_mm2
+        b += h * (ts - du) / s.r_mm2
+        assert e.x == pytest.approx(np.linalg.solve(info, b), rel=1e-6, abs=1e-9), k
+        assert e.P == pytest.approx(np.linalg.inv(info), rel=1e-6, abs=1e-15), k
+        assert est.ts_mm == pytest.approx(du - e.x[0] - e.x[1] * Fd, abs=1e-12)
+    assert e.jumps == 0
+    j = ObserverEstimator(ModelParams(), dataclasses.replace(s, jump_sigma=5.0))
+    for k in range(1, 21):
+        j.update(Measurement(0.01 * k, k, 0.3, 0.5 - 0.1 - 0.006, k, 0.01 * k, 0.0, 0.5))
+    j.update(Measurement(0.21, 21, 0.3, 0.5 - 1.1, 21, 0.21, 0.0, 0.5))  # the jaws closed
+    assert j.jumps == 1 and j.x[0] + 0.3 * j.x[1] == pytest.approx(1.106, rel=0.01)
