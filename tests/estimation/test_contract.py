@@ -71,8 +71,22 @@ def test_each_non_finite_reading_is_named(name, fields, problem):
     ms = stream(20)
     for m in ms[:10]:
         e.update(m)
-    est = e.update(dataclasses.replace(ms[10], **fields))
-    assert not est.healthy and est.problem == problem  # (a controller does not act on it)
+    m = dataclasses.replace(ms[10], **fields)
+    est = e.update(m)
+    assert est.healthy is False and est.problem == problem  # (a controller does not act on it)
+    p = ModelParams()  # and it still says what it was given
+    same = lambda a, b: a == b or (math.isnan(a) and math.isnan(b))  # noqa: E731
+    pairs = [
+        (est.time_s, m.time_s),
+        (est.Fd_N, m.Fd_N),
+        (est.ds_mm, m.dl_mm),
+        (est.du_mm, m.du_mm),
+        (est.camera_age_s, m.camera_age_s),
+        (est.kt_N_per_mm, p.kt_N_per_mm),
+        (est.ct_N_s_per_mm, p.ct_N_s_per_mm),
+    ]
+    for got, want in pairs:
+        assert same(got, want), (got, want)
     assert e.update(ms[11]).healthy  # and the next good reading is estimated again
 
 

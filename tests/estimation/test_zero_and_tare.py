@@ -113,3 +113,53 @@ def test_a_tare_sets_the_zero_and_its_variance_and_a_tare_of_nothing_keeps_them(
     e.tare_begin(0.6)
     assert e.tare_end(0.7)[1] == 0  # no reading: nothing changes
     assert (e.zero_N, e.zero_updates) == (pytest.approx(0.3), 1)
+
+
+def test_the_sheath_direction_reads_the_cables_motion_over_its_window():
+    """Through a sheath with friction the jaw-side force is on the band's edge the cable
+    slides towards: moving proximally (d_u rising) the low edge, sliding +1; distally the
+    high edge, -1; still, it keeps its force inside the band, 0. Sliding lasts exactly while
+    the move is inside the window of slide_window_s (0.1 s: 10 periods, 11 samples)."""
+    from traction.model.transmission import jaw_band
+
+    c = _calibration(sheath_mu_theta=0.2, sheath_coulomb_N=0.05, gauge_gain=1.0)
+    e = make_estimator("transmission", ModelParams(), calibration=c)
+    Fd = 0.4
+    lo, hi = jaw_band(Fd, 0.2, e.Fc_seal_N)
+    seen = []
+    du = 0.0
+    for k in range(30):
+        if k == 5:
+            du += 0.002  # one step of the driver, then still
+        e.update(meas(0.01 * k, Fd, ts=0.3, du=du))
+        seen.append((e.sliding, e.Fj_N))
+    assert seen[0][0] == 0 and seen[0][1] == pytest.approx(0.5 * (lo + hi))  # the middle first
+    assert all(s == 1 and f == pytest.approx(lo) for s, f in seen[5:15]), seen[4:16]
+    assert all(s == 0 and f == pytest.approx(lo) for s, f in seen[15:]), seen[14:17]  # stuck there
+    assert e.band_N == (pytest.approx(lo), pytest.approx(hi))
+    for k in range(30, 45):  # back: the driver returns, the cable slides distally
+        e.update(meas(0.01 * k, Fd, ts=0.3, du=du - 0.001 * (k - 29)))
+    assert e.sliding == -1 and e.Fj_N == pytest.approx(jaw_band(Fd, 0.2, e.Fc_seal_N)[1])
+
+
+def test_the_seal_and_the_guide_share_the_friction_as_calibrated():
+    """A calibration resolves the two frictions' sum; the spring guide gets its own
+    calibrated hysteresis where there is one, else guide_share of the sum."""
+    both = _calibration(sheath_coulomb_N=0.05, spring_hyst_N=0.02)
+    e = make_estimator("transmission", ModelParams(), calibration=both)
+    assert (e.H_guide_N, e.Fc_seal_N) == (pytest.approx(0.02), pytest.approx(0.05))
+    e = make_estimator(
+        "transmission", ModelParams(), calibration=_calibration(sheath_coulomb_N=0.05)
+    )
+    share = e.settings.guide_share
+    assert (e.H_guide_N, e.Fc_seal_N) == (
+        pytest.approx(share * 0.05),
+        pytest.approx((1 - share) * 0.05),
+    )
+
+
+def test_the_estimators_own_f_p_is_its_estimates():
+    e = make_estimator("transmission", ModelParams(), calibration=_calibration(gauge_gain=1.2))
+    for k in range(20):
+        est = e.update(meas(0.01 * k, 0.5 + 0.01 * k, ts=0.2 + 0.002 * k))
+        assert e.Fp_N == est.Fp_N  # what the drift monitor reads
