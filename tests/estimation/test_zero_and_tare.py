@@ -14,7 +14,7 @@ import pytest
 from traction.contracts import Measurement
 from traction.estimation import make_estimator
 from traction.model.params import ModelParams
-from traction.model.transmission import TransmissionParams
+from traction.model.transmission import SPRING_FIT_RANGE_MM, TransmissionParams
 
 
 def meas(t, Fd, ts=0.3, frame=None, du=0.0, dl=0.0):
@@ -163,3 +163,56 @@ def test_the_estimators_own_f_p_is_its_estimates():
     for k in range(20):
         est = e.update(meas(0.01 * k, 0.5 + 0.01 * k, ts=0.2 + 0.002 * k))
         assert e.Fp_N == est.Fp_N  # what the drift monitor reads
+
+
+CLEAN = {f"u_{n}": 0.0 for n in ("G", "ks_N_per_mm", "spring_n_per_mm", "sheath_mu_theta",
+                                 "sheath_coulomb_N", "gauge_zero_N", "gauge_drift_N_per_s",
+                                 "gauge_gain", "camera_offset_mm")}  # fmt: skip
+
+
+def _bound_after(**values):
+    """The last estimate of 20 periods (F_d 0.5 N, t_s 0.3 mm, no friction, gain 1.25) and
+    its estimator, with only the uncertainties given non-zero."""
+    c = _calibration(gauge_gain=1.25, **{**CLEAN, **values})
+    e = make_estimator("transmission", ModelParams(), calibration=c)
+    for k in range(20):
+        est = e.update(meas(0.01 * k, 0.5, ts=0.3))
+    return est, e
+
+
+@pytest.mark.parametrize(
+    "u, Fg_part, Fp_var",  # each uncertainty alone: its F_g bound, its F_p bound's added variance
+    [
+        ({"u_G": 0.01}, lambda Fj, t, ks, G: 0.01 * Fj, lambda Fj, t, ks, G: 0.0),
+        ({"u_gauge_gain": 0.04}, lambda Fj, t, ks, G: G * 0.04 * Fj / 1.25,
+         lambda Fj, t, ks, G: (0.02 * Fj / 1.25) ** 2),
+        ({"u_gauge_zero_N": 0.02}, lambda Fj, t, ks, G: G * 2 * 0.01 / 1.25,
+         lambda Fj, t, ks, G: (0.01 / 1.25) ** 2),
+        ({"u_sheath_coulomb_N": 0.02}, lambda Fj, t, ks, G: G * 0.02,
+         lambda Fj, t, ks, G: 0.01**2),
+        ({"u_sheath_mu_theta": 0.1}, lambda Fj, t, ks, G: G * 0.1 * Fj,
+         lambda Fj, t, ks, G: (0.05 * Fj) ** 2),
+        ({"u_ks_N_per_mm": 0.2}, lambda Fj, t, ks, G: 0.0, lambda Fj, t, ks, G: (0.1 * t) ** 2),
+        ({"u_spring_n_per_mm": 0.1}, lambda Fj, t, ks, G: 0.0,
+         lambda Fj, t, ks, G: (0.05 * ks * abs(t * t - 0.75 * SPRING_FIT_RANGE_MM * t)) ** 2),
+        ({"u_camera_offset_mm": 0.01}, lambda Fj, t, ks, G: 0.0,
+         lambda Fj, t, ks, G: (ks * 0.005) ** 2),
+    ],
+)  # fmt: skip
+def test_each_calibrated_uncertainty_adds_twice_its_sigma_to_the_bound(u, Fg_part, Fp_var):
+    """The stated bound (the module's docstring): on F_g, G (band + 2 sd(F_j)) + u_G |F_j|;
+    on F_p, the band, the guide's share and the last innovation's miss, plus 2 sd of
+    F_j and F_s together; every uncertainty a 95 % half-width (1 sd = half of it). With no
+    friction the band is empty; each uncertainty alone adds its own part."""
+    base, e0 = _bound_after()
+    est, e = _bound_after(**u)
+    ks, G = e.calibration["ks_N_per_mm"], e.calibration["G"]
+    Fj, t = e.Fj_N, est.ts_mm
+    assert Fj == pytest.approx(0.5 / 1.25) and base.Fg_bound_N == pytest.approx(0.0, abs=1e-12)
+    assert est.Fg_bound_N == pytest.approx(Fg_part(Fj, t, ks, G), rel=1e-9, abs=1e-12)
+    hard = ks * abs(e.innovation_mm)  # the guide has no friction here: its share is 0
+    assert hard == pytest.approx(ks * abs(e0.innovation_mm))
+    half = lambda b: ((b - hard) / 2.0) ** 2  # noqa: E731
+    assert half(est.Fp_bound_N) - half(base.Fp_bound_N) == pytest.approx(
+        Fp_var(Fj, t, ks, G), rel=1e-6, abs=1e-12
+    )
