@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 
 from traction.contracts import Measurement
@@ -158,13 +159,6 @@ def test_the_seal_and_the_guide_share_the_friction_as_calibrated():
     )
 
 
-def test_the_estimators_own_f_p_is_its_estimates():
-    e = make_estimator("transmission", ModelParams(), calibration=_calibration(gauge_gain=1.2))
-    for k in range(20):
-        est = e.update(meas(0.01 * k, 0.5 + 0.01 * k, ts=0.2 + 0.002 * k))
-        assert e.Fp_N == est.Fp_N  # what the drift monitor reads
-
-
 CLEAN = {f"u_{n}": 0.0 for n in ("G", "ks_N_per_mm", "spring_n_per_mm", "sheath_mu_theta",
                                  "sheath_coulomb_N", "gauge_zero_N", "gauge_drift_N_per_s",
                                  "gauge_gain", "camera_offset_mm")}  # fmt: skip
@@ -216,3 +210,21 @@ def test_each_calibrated_uncertainty_adds_twice_its_sigma_to_the_bound(u, Fg_par
     assert half(est.Fp_bound_N) - half(base.Fp_bound_N) == pytest.approx(
         Fp_var(Fj, t, ks, G), rel=1e-6, abs=1e-12
     )
+
+
+def test_a_first_estimate_has_no_guide_memory_no_miss_and_no_jump():
+    """Before any camera frame: F_s is the calibrated spring's elastic force alone (the
+    guide's stop starts relaxed), the F_p bound has no innovation part (2 sd only, as the
+    clean instrument's), nothing jumped, nothing is stale, the zero is the calibration's."""
+    from traction.model.transmission import spring_elastic
+
+    c = _calibration(gauge_zero_N=0.03, **CLEAN)
+    e = make_estimator("transmission", ModelParams(), calibration=c)
+    bad = e.update(Measurement(0.0, 0, math.nan, 0.3, -1, math.nan, 0.0, 0.0))
+    assert not bad.healthy and (e.sliding, e.jumps, e.stale) == (0, 0, False)
+    est = e.update(Measurement(0.01, 1, 0.5, 0.3, -1, math.nan, 0.0, 0.0))  # no frame yet
+    assert est.healthy and e.zero_N == 0.03 and e.innovation_mm == 0.0
+    assert est.Fs_N == spring_elastic(est.ts_mm, c["ks_N_per_mm"], c["spring_n_per_mm"])
+    h = np.array([1.0, e.Fj_N])
+    sd_t = math.sqrt(float(h @ e.P @ h) + e.settings.r_mm2)
+    assert est.Fp_bound_N == pytest.approx(2.0 * c["ks_N_per_mm"] * sd_t, rel=1e-12)

@@ -129,7 +129,6 @@ class TransmissionEstimator:
         self.zero_updates = 0
         self._tare = Tare()  # the readings of a tare (tare_begin, tare_end)
         self.Fj_N = math.nan
-        self.Fp_N = 0.0
         self.h_N = 0.0  # the spring guide's stop
         self._t_prev: float | None = None
         total = c["sheath_coulomb_N"] + c["spring_hyst_N"]
@@ -334,7 +333,6 @@ class TransmissionEstimator:
             )
         Fs = self._spring(t) + self.h_N
         Fj = self.Fj_N
-        self.Fp_N = Fj - Fs
         Fg_b, Fp_b = self.bounds(t)
         return Estimate(
             time_s=m.time_s,
