@@ -280,3 +280,37 @@ def test_from_its_first_sample_the_recursion_is_the_batch_estimate_with_its_prio
     assert tid.theta == pytest.approx(theta, rel=1e-6, abs=1e-9)
     if model == "kelvin_voigt":  # (the viscoelastic k_t is the tangent at the present d_p)
         assert tid.kt == pytest.approx(theta[0], rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    "moved, now, before, off",
+    [
+        (0.6, 0.04, 0.1, True),
+        (0.5, 0.04, 0.1, False),  # moved exactly cutoff_mm: not more
+        (0.6, 0.05, 0.1, False),  # F_p exactly at cutoff_N: not below
+        (0.6, 0.04, 0.05, False),  # never above cutoff_N in the last second: nothing resisted
+    ],
+)
+def test_cut_off_needs_more_than_its_distance_below_its_force_after_resistance(
+    moved, now, before, off
+):
+    """Cut off: within the last second the jaws moved more than cutoff_mm (0.5), F_p now
+    below cutoff_N (0.05 N) and above it at some time in that second; each edge strict."""
+    s = TissueIDSettings(model="kelvin_voigt")
+    assert (s.cutoff_mm, s.cutoff_N) == (0.5, 0.05)
+    tid = TissueID(s)
+    tid.update(est(0.0, before, 1.0), 0.0)
+    tid.update(est(0.5, now, 1.0 + moved), 0.0)
+    assert tid.cut_off is off and tid.cut_off_at == (0.5 if off else None)
+
+
+def test_cut_off_looks_back_one_second_only():
+    tid = TissueID(TissueIDSettings(model="kelvin_voigt"))
+    tid.update(est(0.0, 0.1, 1.0), 0.0)  # resisting at 0 s, at 1 mm
+    tid.update(est(0.5, 0.04, 1.2), 0.0)
+    tid.update(est(1.2, 0.04, 1.6), 0.0)  # 0.6 mm from 0 s's 1 mm, but 0 s is over 1 s ago
+    assert not tid.cut_off
+    tid = TissueID(TissueIDSettings(model="kelvin_voigt"))
+    tid.update(est(0.0, 0.1, 1.0), 0.0)
+    tid.update(est(1.0, 0.04, 1.6), 0.0)  # exactly 1 s later: still in the window
+    assert tid.cut_off and tid.cut_off_at == 1.0
