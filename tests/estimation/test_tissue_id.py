@@ -314,3 +314,29 @@ def test_cut_off_looks_back_one_second_only():
     tid.update(est(0.0, 0.1, 1.0), 0.0)
     tid.update(est(1.0, 0.04, 1.6), 0.0)  # exactly 1 s later: still in the window
     assert tid.cut_off and tid.cut_off_at == 1.0
+
+
+def _drive(tid, dus, t0=0.0):
+    for k, du in enumerate(dus):
+        e = dataclasses.replace(est(t0 + k * T, 0.2, 1.0), du_mm=du)
+        tid.update(e, 0.0)
+
+
+def test_the_upper_cables_turn_is_seen_when_its_filtered_rate_crosses_the_motion_threshold():
+    """The encoder's rate through a first-order low-pass (velocity_tau_s = 0.1 s; at 100 Hz
+    a gain of 1/11 per period): after a long rise at 1 mm/s, a fall at 1 mm/s takes the rate
+    below -min_motion_mm_s (0.05) in the 8th period ((10/11)^n < 0.475 first at n = 8). Cut
+    detection is then held for reversal_hold_s (1 s). A start from rest in either
+    direction is no turn."""
+    s = TissueIDSettings()
+    assert (s.velocity_tau_s, s.min_motion_mm_s, s.reversal_hold_s) == (0.1, 0.05, 1.0)
+    tid = TissueID(s)
+    rise = [0.01 * k for k in range(200)]
+    fall = [rise[-1] - 0.01 * k for k in range(1, 30)]
+    _drive(tid, rise + fall)
+    turned = (len(rise) - 1 + 8) * T  # the 8th falling period
+    assert tid._hold_until == pytest.approx(turned + 1.0)
+    for dus in ([-0.01 * k for k in range(50)], [0.01 * k for k in range(50)]):
+        still = TissueID(s)
+        _drive(still, dus)
+        assert still._hold_until == -math.inf
