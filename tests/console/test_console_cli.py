@@ -595,7 +595,7 @@ def test_accepted_actions_are_counted_per_second(monkeypatch):
     server, sent = _server()
     page = Page(1)
     server.clients = {1: page}
-    act = '{"type": "action", "action": "pause", "token": "tok"}'
+    act = '{"type": "action", "action": "pause", "token": "tok", "value": 7}'
     for _ in range(12):
         server.message(page, act)
     assert [m["type"] for m in sent].count("action") == 10
@@ -603,7 +603,7 @@ def test_accepted_actions_are_counted_per_second(monkeypatch):
         "type": "refused",
         "kind": "pause",
         "by": "console:1",
-        "value": None,
+        "value": 7,
         "reason": "over 10 actions a second",
     }
     now[0] += 1.0  # the next second: ten more
@@ -863,3 +863,43 @@ def test_the_welcome_has_every_second_row_and_the_last_once(n):
         server.on_frame(("row", [float(k), 7], {}))
     times = [row[0] for row in server.welcome_history()]
     assert times == sorted(set(list(range(0, n, 2)) + [n - 1]))
+
+
+def test_the_console_process_listens_on_its_own_address_only(sigint_kept):
+    """Bound to 127.0.0.2 (loopback too, on Linux), the console takes no connection on
+    127.0.0.1: it listens where it was asked, not on every interface."""
+    import os
+
+    pytest.importorskip("aiohttp")
+    from traction.console.feed import frame
+
+    try:
+        with socket.socket() as probe:
+            probe.bind(("127.0.0.2", 0))
+            port = probe.getsockname()[1]
+    except OSError:
+        pytest.skip("127.0.0.2 cannot be bound here")
+    data_r, data_w = os.pipe()
+    act_r, act_w = os.pipe()
+    lines = os.fdopen(act_r)
+    cfg = {"host": "127.0.0.2", "port": port, "token": "t", "info": {}}
+    os.write(data_w, frame(("config", cfg)))
+    import threading
+
+    rc: list = []
+    from traction.console.server import main as console_main
+
+    th = threading.Thread(target=lambda: rc.append(console_main([str(data_r), str(act_w)])))
+    th.daemon = True
+    th.start()
+    try:
+        assert json.loads(lines.readline()) == {"type": "ready", "port": port}
+        with socket.create_connection(("127.0.0.2", port), timeout=10):
+            pass  # its own address: taken
+        with pytest.raises(ConnectionRefusedError), socket.socket() as other:
+            other.settimeout(10)
+            other.connect(("127.0.0.1", port))
+    finally:
+        os.close(data_w)
+        th.join(20)
+    assert rc == [0]
