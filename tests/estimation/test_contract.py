@@ -159,3 +159,21 @@ def test_the_observers_filter_with_no_process_noise_is_the_batch_posterior():
         j.update(Measurement(0.01 * k, k, 0.3, 0.5 - 0.1 - 0.006, k, 0.01 * k, 0.0, 0.5))
     j.update(Measurement(0.21, 21, 0.3, 0.5 - 1.1, 21, 0.21, 0.0, 0.5))  # the jaws closed
     assert j.jumps == 1 and j.x[0] + 0.3 * j.x[1] == pytest.approx(1.106, rel=0.01)
+
+
+def test_an_estimators_own_settings_are_the_ones_it_uses():
+    from traction.estimation.compensated import CompensatedEstimator, CompensatedSettings
+    from traction.estimation.transmission import TransmissionEstimator, TransmissionSettings
+
+    e = CompensatedEstimator(ModelParams(), CompensatedSettings(stale_after_s=0.5))
+    old = Measurement(0.3, 0, 0.5, 0.4, 0, 0.0, 0.1, 0.3)  # a frame 0.3 s old
+    est = e.update(old)
+    assert est.problem == ""  # within its 0.5 s
+    assert est.ts_mm == pytest.approx(0.3 + e.delta_mm)
+    fresh = CompensatedEstimator(ModelParams())
+    first = fresh.update(Measurement(0.0, 0, 0.5, math.nan, -1, math.nan, 0.1, 0.3))
+    assert first.ts_mm == 0.3  # before any frame no offset is known: t_s = d_u
+    t = TransmissionEstimator(ModelParams(), TransmissionSettings(sheath="middle"))
+    for k in range(15):  # the driver moving: "direction" would call it sliding
+        t.update(Measurement(0.01 * k, k, 0.4, 0.3, k, 0.01 * k, 0.0, 0.01 * k))
+        assert t.sliding == 0
