@@ -177,3 +177,32 @@ def test_an_estimators_own_settings_are_the_ones_it_uses():
     for k in range(15):  # the driver moving: "direction" would call it sliding
         t.update(Measurement(0.01 * k, k, 0.4, 0.3, k, 0.01 * k, 0.0, 0.01 * k))
         assert t.sliding == 0
+
+
+@pytest.mark.parametrize("name", ["observer", "transmission"])
+def test_a_fresh_filter_exposes_no_gain_no_miss_no_jump_and_frame_zero_is_a_frame(name):
+    """The filters' exposed state (filterpy style) before any frame: a zero gain and
+    innovation, no jump, not stale; camera frame 0 is the first frame, not "no frame"."""
+    import numpy as np
+
+    e = make_estimator(name, ModelParams())
+    assert list(e.K) == [0.0, 0.0] and e.innovation_mm == 0.0
+    assert (e.jumps, e.stale, e.frame_id) == (0, False, None)
+    if name == "observer":
+        assert e.innovation_var_mm2 == 0.0 and e.last_frame_time == -math.inf
+    e.update(Measurement(0.0, 0, 0.5, 0.3, 0, 0.0, 0.0, 0.4))  # frame 0
+    assert e.frame_id == 0 and np.any(e.K != 0.0)
+    if name == "observer":
+        assert e.last_frame_time == 0.0
+
+
+@pytest.mark.parametrize("name", ["observer", "transmission"])
+def test_a_camera_that_never_sends_a_frame_is_stale_after_its_first_frames_worth(name):
+    e = make_estimator(name, ModelParams())
+    problems = [
+        e.update(Measurement(0.01 * k, k, 0.5, math.nan, -1, math.nan, 0.0, 0.4)).problem
+        for k in range(12)
+    ]
+    # 2.5 frame periods at 30 Hz (83 ms) from the first reading: stale from 0.09 s
+    assert problems[:9] == [""] * 9
+    assert problems[9] == "camera stream stale: no new frame for 0.090 s"
