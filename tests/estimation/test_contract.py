@@ -45,7 +45,7 @@ def test_an_estimate_carries_its_readings_fields_and_dp_by_its_kinematics(name):
     e = make_estimator(name, p)
     for m in stream():
         est = e.update(m)
-        assert est.healthy, (name, est.problem)
+        assert est.healthy and est.problem == "", (name, est.problem)
         assert (est.time_s, est.Fd_N, est.ds_mm, est.du_mm) == (m.time_s, m.Fd_N, m.dl_mm, m.du_mm)
         assert est.camera_age_s == pytest.approx(m.camera_age_s)
         # the contract's kinematics: the paper's d_p = d_l + d_u, the others' d_l + t_s
@@ -64,6 +64,7 @@ def test_an_estimate_carries_its_readings_fields_and_dp_by_its_kinematics(name):
         ({"dl_mm": math.inf}, "non-finite d_l"),
         ({"du_mm": -math.inf}, "non-finite d_u"),
         ({"Fd_N": math.nan, "dl_mm": math.nan}, "non-finite F_d, d_l"),
+        ({"time_s": math.nan}, "non-finite time"),
     ],
 )
 def test_each_non_finite_reading_is_named(name, fields, problem):
@@ -159,6 +160,8 @@ def test_the_observers_filter_with_no_process_noise_is_the_batch_posterior():
         j.update(Measurement(0.01 * k, k, 0.3, 0.5 - 0.1 - 0.006, k, 0.01 * k, 0.0, 0.5))
     j.update(Measurement(0.21, 21, 0.3, 0.5 - 1.1, 21, 0.21, 0.0, 0.5))  # the jaws closed
     assert j.jumps == 1 and j.x[0] + 0.3 * j.x[1] == pytest.approx(1.106, rel=0.01)
+    j.update(Measurement(0.22, 22, 0.3, 0.5 - 0.1, 22, 0.22, 0.0, 0.5))  # and opened
+    assert j.jumps == 2
 
 
 def test_an_estimators_own_settings_are_the_ones_it_uses():
@@ -206,3 +209,9 @@ def test_a_camera_that_never_sends_a_frame_is_stale_after_its_first_frames_worth
     # 2.5 frame periods at 30 Hz (83 ms) from the first reading: stale from 0.09 s
     assert problems[:9] == [""] * 9
     assert problems[9] == "camera stream stale: no new frame for 0.090 s"
+
+
+def test_the_papers_estimator_names_a_non_finite_spring_reading():
+    e = make_estimator("paper", ModelParams())
+    est = e.update(Measurement(0.0, 0, 0.5, math.nan, 0, 0.0, 0.1, 0.3))
+    assert est.healthy is False and est.problem == "non-finite t_s"
