@@ -215,3 +215,31 @@ def test_the_papers_estimator_names_a_non_finite_spring_reading():
     e = make_estimator("paper", ModelParams())
     est = e.update(Measurement(0.0, 0, 0.5, math.nan, 0, 0.0, 0.1, 0.3))
     assert est.healthy is False and est.problem == "non-finite t_s"
+
+
+def test_the_observers_t_s_variance_is_that_of_c0_plus_c1_f_d():
+    """var(c0 + c1 F) = P00 + 2 F P01 + F^2 P11, for the covariance it holds."""
+    from traction.estimation.observer import ObserverEstimator
+
+    e = ObserverEstimator(ModelParams())
+    for m in stream(30):
+        e.update(m)
+    P = e.P
+    for F in (0.0, 0.3, -1.2):
+        want = P[0, 0] + 2 * F * P[0, 1] + F * F * P[1, 1]
+        assert e.ts_variance(F) == pytest.approx(want, rel=1e-12)
+
+
+def test_bad_settings_say_what_is_known():
+    from traction.estimation.tissue_id import TissueIDSettings
+    from traction.estimation.transmission import TransmissionSettings
+    from traction.settings import SettingsError
+
+    with pytest.raises(SettingsError) as exc:
+        TransmissionSettings(sheath="wobbly")
+    assert str(exc.value) == (
+        "TransmissionSettings.sheath = 'wobbly': expected one of ('direction', 'play', 'middle')"
+    )
+    with pytest.raises(SettingsError) as exc:
+        TissueIDSettings(model="spring")
+    assert str(exc.value).startswith("TissueIDSettings.model = 'spring'; known: ")

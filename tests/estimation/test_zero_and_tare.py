@@ -114,6 +114,9 @@ def test_a_tare_sets_the_zero_and_its_variance_and_a_tare_of_nothing_keeps_them(
     e.tare_begin(0.6)
     assert e.tare_end(0.7)[1] == 0  # no reading: nothing changes
     assert (e.zero_N, e.zero_updates) == (pytest.approx(0.3), 1)
+    e.tare_begin(0.7)
+    e.update(meas(0.75, 0.25, ts=1.0))
+    assert e.tare_end(0.8) == (pytest.approx(0.25), 1) and e.zero_updates == 2
 
 
 def test_the_sheath_direction_reads_the_cables_motion_over_its_window():
