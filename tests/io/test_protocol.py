@@ -98,7 +98,11 @@ def test_the_documents_example_frames_decode_to_what_it_says():
 @pytest.mark.parametrize(
     "mutate,kind,message",
     [
-        (lambda pkt: pkt[:-1] + bytes([pkt[-1] ^ 0x01]), "crc", r"CRC mismatch: got 0x[0-9a-f]{4}, computed 0x[0-9a-f]{4}"),
+        (
+            lambda pkt: pkt[:-1] + bytes([pkt[-1] ^ 0x01]),
+            "crc",
+            r"CRC mismatch: got 0x[0-9a-f]{4}, computed 0x[0-9a-f]{4}",
+        ),
         (lambda pkt: bytes([2]) + pkt[1:], "version", r"protocol version 2, expected 1"),
         (lambda pkt: pkt[:1] + bytes([0x7F]) + pkt[2:], "type", r"unknown message type 0x7f"),
     ],
