@@ -132,17 +132,17 @@ def test_the_sheath_direction_reads_the_cables_motion_over_its_window():
     lo, hi = jaw_band(Fd, 0.2, e.Fc_seal_N)
     seen = []
     du = 0.0
-    for k in range(30):
+    for k in range(30):  # (a run whose clock starts at 5 s: the period is a difference)
         if k == 5:
             du += 0.002  # one step of the driver, then still
-        e.update(meas(0.01 * k, Fd, ts=0.3, du=du))
+        e.update(meas(5.0 + 0.01 * k, Fd, ts=0.3, du=du))
         seen.append((e.sliding, e.Fj_N))
     assert seen[0][0] == 0 and seen[0][1] == pytest.approx(0.5 * (lo + hi))  # the middle first
     assert all(s == 1 and f == pytest.approx(lo) for s, f in seen[5:15]), seen[4:16]
     assert all(s == 0 and f == pytest.approx(lo) for s, f in seen[15:]), seen[14:17]  # stuck there
     assert e.band_N == (pytest.approx(lo), pytest.approx(hi))
     for k in range(30, 45):  # back: the driver returns, the cable slides distally
-        e.update(meas(0.01 * k, Fd, ts=0.3, du=du - 0.001 * (k - 29)))
+        e.update(meas(5.0 + 0.01 * k, Fd, ts=0.3, du=du - 0.001 * (k - 29)))
     assert e.sliding == -1 and e.Fj_N == pytest.approx(jaw_band(Fd, 0.2, e.Fc_seal_N)[1])
 
 
@@ -231,3 +231,52 @@ def test_a_first_estimate_has_no_guide_memory_no_miss_and_no_jump():
     h = np.array([1.0, e.Fj_N])
     sd_t = math.sqrt(float(h @ e.P @ h) + e.settings.r_mm2)
     assert est.Fp_bound_N == pytest.approx(2.0 * c["ks_N_per_mm"] * sd_t, rel=1e-12)
+
+
+def test_the_upper_driver_moves_the_cable_through_its_play():
+    """A play operator of the calibrated width b: the output follows the driver at b/2
+    behind it, and holds when the driver turns until the driver has crossed the whole play."""
+    e = make_estimator(
+        "transmission", ModelParams(), calibration=_calibration(backlash_upper_mm=0.04)
+    )
+    outs = []
+    for k, du in enumerate([0.0, 0.5, 1.0, 0.97, 0.96, 0.95, 0.9]):
+        e.update(meas(0.01 * k, 0.3, ts=0.3, du=du))
+        outs.append(e.u_out)
+    assert outs == pytest.approx([0.0, 0.48, 0.98, 0.98, 0.98, 0.97, 0.92])
+
+
+def test_the_spring_guides_stop_saturates_at_its_share_of_the_friction():
+    """The guide's hysteresis (its stiffness 20 N/mm, its friction the calibrated 0.02 N):
+    compressing the spring by more than 0.02 / 20 mm puts F_s at the elastic force + 0.02 N;
+    releasing it by twice that, at - 0.02 N."""
+    from traction.model.transmission import spring_elastic
+
+    c = _calibration(spring_hyst_N=0.02, spring_hyst_k_N_per_mm=20.0, sheath_coulomb_N=0.0)
+    e = make_estimator("transmission", ModelParams(), calibration=c)
+    ks, n = c["ks_N_per_mm"], c["spring_n_per_mm"]
+    for k in range(40):  # the driver pushes: the spring compresses 0.01 mm a period
+        est = e.update(meas(0.01 * k, 0.3, ts=0.3, du=0.01 * k, frame=-1))
+    assert est.Fs_N - spring_elastic(est.ts_mm, ks, n) == pytest.approx(0.02, abs=1e-12)
+    for k in range(40, 60):  # and releases
+        est = e.update(meas(0.01 * k, 0.3, ts=0.3, du=0.39 - 0.01 * (k - 39), frame=-1))
+    assert est.Fs_N - spring_elastic(est.ts_mm, ks, n) == pytest.approx(-0.02, abs=1e-12)
+
+
+def test_a_frame_at_rest_is_read_less_the_camera_offset_and_near_the_start_only():
+    """The zero is measured by frames with |t - offset| below rest_mm (0.01 mm, strictly)
+    and the driver within max(play, 5 um) + 1 um of where it started."""
+
+    def updates(ts, du, offset=0.008, start=0.2):
+        c = _calibration(camera_offset_mm=offset)
+        e = make_estimator("transmission", ModelParams(), calibration=c)
+        e.update(meas(0.0, 0.3, ts=1.0, du=start))  # the driver's start: 0.2 mm
+        e.update(meas(0.01, 0.3, ts=ts, du=du))
+        return e.zero_updates
+
+    assert updates(0.008, 0.2) == 1  # t = the offset: at rest
+    assert updates(0.01, 0.2, offset=0.0) == 0  # exactly rest_mm: not below
+    assert updates(0.008 + 0.02, 0.2) == 0  # 0.02 mm from the offset: the spring compressed
+    assert updates(0.0, 0.2, offset=0.0) == 1
+    assert updates(0.008, 0.2 + 0.0055) == 1  # within 6 um of the start
+    assert updates(0.008, 0.2 + 0.0065) == 0
