@@ -294,9 +294,10 @@ def sigint_kept(monkeypatch):
     return calls
 
 
-def _run_console(argv, within_s=20.0):
-    """``server.main(argv)`` in a thread of its own: its return code, or a failure if it has
-    not returned within ``within_s`` (a console that hangs fails its test, not the suite)."""
+def _start_console(argv):
+    """``server.main(argv)`` started in a thread of its own; returns ``join(within_s)``: its
+    return code, or a failure if it has not returned by then (a console that hangs fails its
+    test, not the suite)."""
     import threading
 
     from traction.console.server import main as console_main
@@ -304,14 +305,23 @@ def _run_console(argv, within_s=20.0):
     rc: list = []
     th = threading.Thread(target=lambda: rc.append(console_main(argv)), daemon=True)
     th.start()
-    th.join(within_s)
-    assert rc, f"the console's process did not return within {within_s:g} s"
-    return rc[0]
+
+    def join(within_s=20.0):
+        th.join(within_s)
+        assert rc, f"the console's process did not return within {within_s:g} s"
+        return rc[0]
+
+    return join
 
 
-def _free_port() -> int:
+def _run_console(argv, within_s=20.0):
+    """``server.main(argv)`` to its end, within ``within_s``: its return code."""
+    return _start_console(argv)(within_s)
+
+
+def _free_port(host="127.0.0.1") -> int:
     with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
+        s.bind((host, 0))
         return s.getsockname()[1]
 
 
@@ -874,9 +884,7 @@ def test_the_console_process_listens_on_its_own_address_only(sigint_kept):
     from traction.console.feed import frame
 
     try:
-        with socket.socket() as probe:
-            probe.bind(("127.0.0.2", 0))
-            port = probe.getsockname()[1]
+        port = _free_port("127.0.0.2")
     except OSError:
         pytest.skip("127.0.0.2 cannot be bound here")
     data_r, data_w = os.pipe()
@@ -884,14 +892,7 @@ def test_the_console_process_listens_on_its_own_address_only(sigint_kept):
     lines = os.fdopen(act_r)
     cfg = {"host": "127.0.0.2", "port": port, "token": "t", "info": {}}
     os.write(data_w, frame(("config", cfg)))
-    import threading
-
-    rc: list = []
-    from traction.console.server import main as console_main
-
-    th = threading.Thread(target=lambda: rc.append(console_main([str(data_r), str(act_w)])))
-    th.daemon = True
-    th.start()
+    join = _start_console([str(data_r), str(act_w)])
     try:
         assert json.loads(lines.readline()) == {"type": "ready", "port": port}
         with socket.create_connection(("127.0.0.2", port), timeout=10):
@@ -901,5 +902,4 @@ def test_the_console_process_listens_on_its_own_address_only(sigint_kept):
             other.connect(("127.0.0.1", port))
     finally:
         os.close(data_w)
-        th.join(20)
-    assert rc == [0]
+    assert join() == 0
