@@ -75,6 +75,8 @@ def test_each_non_finite_reading_is_named(name, fields, problem):
     m = dataclasses.replace(ms[10], **fields)
     est = e.update(m)
     assert est.healthy is False and est.problem == problem  # (a controller does not act on it)
+    if name == "transmission":  # it forms no force from a reading it cannot use
+        assert math.isnan(est.Fp_N)
     p = ModelParams()  # and it still says what it was given
     same = lambda a, b: a == b or (math.isnan(a) and math.isnan(b))  # noqa: E731
     pairs = [

@@ -147,17 +147,3 @@ def test_a_camera_that_stops_is_stale_after_its_frames_and_says_for_how_long():
     assert est.healthy and est.problem == "camera stream stale: no new frame for 0.090 s"
     est = e.update(Measurement(0.19, 19, 0.5, 0.1, 19, 0.19, 0.0, 0.2))  # a new frame
     assert est.problem == ""
-
-
-@pytest.mark.parametrize(
-    "field, problem",
-    [("Fd_N", "non-finite F_d"), ("du_mm", "non-finite d_u"), ("dl_mm", "non-finite d_l")],
-)
-def test_a_non_finite_reading_is_named_in_the_estimates_problem(field, problem):
-    import dataclasses
-
-    e = make_estimator("transmission", ModelParams())
-    good = Measurement(0.0, 0, 0.5, 0.1, 0, 0.0, 0.0, 0.2)
-    e.update(good)
-    est = e.update(dataclasses.replace(good, time_s=0.01, seq=1, **{field: math.nan}))
-    assert not est.healthy and est.problem == problem and math.isnan(est.Fp_N)
