@@ -54,11 +54,9 @@ TARGETS: dict[str, tuple[list[str], list[str]]] = {
             "traction/supervisor/sanitize.py",
             "traction/supervisor/causes.py",
         ],
-        [
-            "tests/test_supervisor.py",
-            "tests/test_supervisor_compiled.py",
-            "tests/test_supervisor_hazards.py",
-        ],
+        # a folder, not its files: a new test file there retests only the survivors
+        # (mutmut resets every verdict when the selection's list changes)
+        ["tests/supervisor"],
     ),
     # the drift monitor's tests run 25 s simulations: a target of its own, last
     "drift": (["traction/supervisor/drift.py"], ["tests/test_drift.py"]),

@@ -64,14 +64,14 @@ def fig_fault_scenarios_every() -> str:
 
 def fig_twin_scenarios() -> str:
     """How many fault scenarios hold the compiled supervisor to the reference step by step
-    (``FAULTS`` in ``tests/test_supervisor_compiled.py``)."""
+    (``FAULTS`` in ``tests/supervisor/test_supervisor_compiled.py``)."""
     import ast
 
-    tree = ast.parse((ROOT / "tests" / "test_supervisor_compiled.py").read_text())
+    tree = ast.parse((ROOT / "tests" / "supervisor" / "test_supervisor_compiled.py").read_text())
     for node in tree.body:
         if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", "") == "FAULTS":
             return str(len(ast.literal_eval(node.value)))
-    raise SystemExit("tests/test_supervisor_compiled.py has no FAULTS list")
+    raise SystemExit("tests/supervisor/test_supervisor_compiled.py has no FAULTS list")
 
 
 def fig_defaults() -> str:

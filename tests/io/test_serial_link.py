@@ -196,7 +196,7 @@ def test_a_device_claiming_no_limits_is_capped_by_the_configured_ones(odd_device
         assert getattr(limits, name) == getattr(configured, name), name
     assert (limits.dl_min_mm, limits.dl_max_mm) == (configured.dl_min_mm, configured.dl_max_mm)
 
-    from tests.test_supervisor import est, meas
+    from tests.supervisor.test_supervisor import est, meas
 
     sup, T = Supervisor(limits, 0.01), 0.01
     out, applied = [], Command(0.0, 0.0)

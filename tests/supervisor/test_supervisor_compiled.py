@@ -1,8 +1,8 @@
 """The compiled supervisor against its Python reference: the same admissions, commands, modes,
 anti-windup flags and events (kinds, times and texts), step by step, in closed loops with the
 faults of the fault study, with garbage from a hypothesis fuzz, and through the reference's
-own behavioural tests (``tests/test_supervisor*.py`` run again on the compiled engine by the
-``supervisor_engine`` fixture in ``tests/conftest.py``)."""
+own behavioural tests (``tests/supervisor/test_supervisor.py`` runs every test on both engines
+through its ``engine`` fixture)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tests.test_supervisor import est, meas
+from tests.supervisor.test_supervisor import est, meas
 from traction.contracts import Command, Estimate, Measurement
 from traction.plant import SimulatedPlant, preset
 from traction.run import RigSpec, assemble

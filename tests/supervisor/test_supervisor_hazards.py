@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tests.test_supervisor import HOLD, S, T, est, kinds, meas, run
+from tests.supervisor.test_supervisor import HOLD, S, T, est, kinds, meas, run
 from traction.contracts import Command, Measurement
 from traction.estimation.paper import Estimate
 from traction.supervisor import NOT_ADMITTED, SupervisorSettings

@@ -43,7 +43,7 @@ ENGINE = "python"
 def engine(request, monkeypatch):
     """Every rule at its edges in both engines (issue 32: the Python supervisor's F_g limit
     made ``>=`` passed, the edge tests reaching only the compiled engine). The engines are
-    also held equal step by step in tests/test_supervisor_compiled.py."""
+    also held equal step by step in tests/supervisor/test_supervisor_compiled.py."""
     monkeypatch.setattr(sys.modules[__name__], "ENGINE", request.param)
     return request.param
 
