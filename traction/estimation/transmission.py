@@ -247,9 +247,9 @@ class TransmissionEstimator:
         else:
             Fj = self.Fj_N
             if Fj < lo:
-                Fj, self.sliding = lo, -1  # the proximal end pulls back: sliding distally
+                Fj, self.sliding = lo, +1  # the proximal end pulls: sliding proximally
             elif Fj > hi:
-                Fj, self.sliding = hi, +1
+                Fj, self.sliding = hi, -1  # the jaws pull the cable: sliding distally
             else:
                 self.sliding = 0
         self.Fj_N = Fj
@@ -313,7 +313,11 @@ class TransmissionEstimator:
 
     def _estimate(self, m: Measurement, bad: list[str], t: float, problem: str) -> Estimate:
         p, c = self.params, self.calibration
-        if bad or not math.isfinite(t):
+        Fs = self._spring(t) + self.h_N if not bad and math.isfinite(t) else math.nan
+        Fj = self.Fj_N
+        if bad or not (math.isfinite(Fs) and math.isfinite(Fj - Fs) and math.isfinite(Fj)):
+            # (every input finite, a reading past any double's range once through the
+            # friction's inverse makes the forces so: no estimate, not a healthy NaN)
             nan = math.nan
             return Estimate(
                 time_s=m.time_s,
@@ -328,11 +332,9 @@ class TransmissionEstimator:
                 ct_N_s_per_mm=p.ct_N_s_per_mm,
                 camera_age_s=m.camera_age_s,
                 healthy=False,
-                problem=f"non-finite {', '.join(bad)}" if bad else "no estimate yet",
+                problem=f"non-finite {', '.join(bad)}" if bad else "no finite estimate",
                 du_mm=m.du_mm,
             )
-        Fs = self._spring(t) + self.h_N
-        Fj = self.Fj_N
         Fg_b, Fp_b = self.bounds(t)
         return Estimate(
             time_s=m.time_s,
