@@ -259,3 +259,132 @@ def test_an_upper_cable_that_stops_or_starts_after_a_rest_has_not_turned():
     fall = [-0.01 * k for k in range(100)]
     assert _turns(fall + [fall[-1]] * 100) == -math.inf
     assert _turns(fall + [fall[-1] + 0.01 * k for k in range(1, 50)]) > 0  # it turned
+
+
+def _law(k2, n=700, offset=None, speed=0.4):
+    """A pull at ``speed`` of F = 0.1 d + k2 d^2; ``offset(t, F, threshold)`` what the force
+    loses at t (the cut threshold, max(cut_N, cut_rel F), passed for scale)."""
+    s = TissueIDSettings(kt_init=0.15, ct_init=0.0)
+    tid = TissueID(s)
+    d = 0.0
+    for k in range(n):
+        t = k * T
+        d += speed * T
+        F = 0.1 * d + k2 * d * d
+        if offset is not None:
+            F -= offset(t, F, max(s.cut_N, s.cut_rel * F))
+        tid.update(est(t, F, d), speed)
+    return tid.cuts
+
+
+def test_a_drop_past_the_cut_threshold_is_a_cut_and_one_short_of_it_is_not():
+    """The cut's residual is the unfiltered force against the model at the unfiltered
+    displacement (d_p, d_p^2): a drop 10 % past the threshold is found on its 5th period, on
+    a mildly and on a strongly stiffening tissue; one 10 % short of it is no cut."""
+    for k2 in (0.02, 0.1):
+        past = _law(k2, offset=lambda t, F, thr: 1.1 * thr if t >= 6.0 else 0.0)
+        assert past == [pytest.approx(6.04)], k2
+    short = _law(0.1, offset=lambda t, F, thr: 0.9 * thr if t >= 6.0 else 0.0)
+    assert short == []
+
+
+def test_a_cut_is_a_fall_of_half_the_threshold_over_cut_samples_periods():
+    """From 6 s the force falls at a steady rate for 0.3 s, then stays (threshold 0.05 N
+    here, so half of it is 25 mN): 4.6 mN a period is 23 mN over the 5 periods, no cut; 6 mN
+    a period (30 mN) is a cut."""
+
+    def falling(rate):
+        held = {}
+
+        def offset(t, F, thr):
+            if t < 6.0:
+                return 0.0
+            F0 = held.setdefault("F0", F)
+            held.setdefault("k0", t)
+            return F - (F0 - rate * round((min(t, 6.3) - held["k0"]) / T))
+
+        return _law(0.02, n=800, offset=offset)
+
+    assert falling(0.0046) == []
+    assert falling(0.006) != []
+
+
+def test_a_force_that_stops_rising_while_the_jaws_pull_fast_is_no_cut():
+    """At 2 mm/s the force held for 0.5 s falls far below the model (the sheath sticking):
+    it did not fall, so no cut."""
+
+    def stuck(t, F, thr, held={}):  # noqa: B006 (one pull's memory)
+        if 6.0 <= t < 6.5:
+            return F - held.setdefault("F", F)
+        return 0.0
+
+    assert _law(0.02, offset=stuck, speed=2.0) == []
+
+
+def _frozen(settings, samples):
+    """A Kelvin-Voigt identifier that cannot learn (p0 1e-300: its gain vanishes in
+    rounding, so theta stays its prior exactly), fed (d, v, F) samples; its cuts."""
+    tid = TissueID(dataclasses.replace(settings, model="kelvin_voigt", p0=1e-300))
+    for k, (d, v, F) in enumerate(samples):
+        tid.update(est(k * T, F, d), v)
+    assert tid.theta[0] == settings.kt_init
+    return tid.cuts
+
+
+def test_cut_samples_periods_below_from_the_very_start_is_a_cut_on_the_last():
+    """A tissue at 30 % of the prior from the first sample: with cut_samples 60 the run
+    below the threshold is a cut on its 60th period (t = 0.59 s), not before."""
+    s = TissueIDSettings(cut_samples=60)
+    d = [4.0 + 0.004 * k for k in range(80)]
+    cuts = _frozen(s, [(x, 0.4, 0.3 * s.kt_init * x) for x in d])
+    assert cuts == [pytest.approx(0.59)]
+
+
+def test_a_residual_exactly_at_the_threshold_is_not_below_it():
+    """Exact binary numbers: the prior predicts 0.25 * 4 = 1 N; 51 samples at 1 N, then
+    0.9375 N, a residual of exactly -0.0625 N against a threshold of 0.0625 N: not below."""
+    s = TissueIDSettings(kt_init=0.25, ct_init=0.0, cut_N=0.0625, cut_rel=0.0)
+    on = [(4.0, 0.0625, 1.0)] * 51
+    assert _frozen(s, on + [(4.0, 0.0625, 0.9375)] * 10) == []
+    assert _frozen(s, on + [(4.0, 0.0625, math.nextafter(0.9375, 0.0))] * 10) != []
+
+
+def test_a_fall_of_exactly_half_the_threshold_is_not_a_fall():
+    """A viscoelastic identifier that has held 1 N at 4 mm for 0.6 s; then the jaws are 1 mm
+    further (the model expects far more) and the force reads 0.96875 N: a fall of exactly
+    half the 0.0625 N threshold, so no cut; a hair more is one."""
+    s = TissueIDSettings(cut_N=0.0625, cut_rel=0.0)
+
+    def cuts(F_after):
+        tid = TissueID(s)
+        for k in range(70):
+            after = k >= 60
+            tid.update(est(k * T, F_after if after else 1.0, 5.0 if after else 4.0), 0.0)
+        return tid.cuts
+
+    assert cuts(0.96875) == []
+    assert cuts(math.nextafter(0.96875, 0.0)) != []
+
+
+def test_a_rate_exactly_at_min_motion_is_no_motion():
+    """On a clock of 1/64 s with velocity_tau_s 3/64 (a gain of exactly 1/4) and
+    min_motion_mm_s 0.25: a first step of 1 mm/s makes the filtered rate exactly 0.25, which
+    is not motion; so a move back the other way is no turn. A hair faster is motion, and the
+    same move back is a turn."""
+    h = 1.0 / 64.0
+    s = TissueIDSettings(period_s=h, velocity_tau_s=3 * h, min_motion_mm_s=0.25)
+
+    def hold_until(first_step):
+        tid = TissueID(s)
+        dus = [0.0, first_step] + [first_step - 0.02 * k for k in range(1, 40)]
+        for k, du in enumerate(dus):
+            tid.update(dataclasses.replace(est(k * h, 0.2, 1.0), du_mm=du), 0.0)
+        return tid._hold_until
+
+    assert hold_until(h) == -math.inf
+    assert hold_until(math.nextafter(h, 1.0) * 1.001) > 0
+    for sign in (1.0, -1.0):  # and either way
+        tid = TissueID(s)
+        for k, du in enumerate([0.0, -sign * h] + [-sign * h + sign * 0.02 * k for k in range(40)]):
+            tid.update(dataclasses.replace(est(k * h, 0.2, 1.0), du_mm=du), 0.0)
+        assert tid._hold_until == -math.inf

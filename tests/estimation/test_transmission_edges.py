@@ -63,7 +63,10 @@ def test_the_sliding_direction_names_the_edge_the_force_is_on(mode):
     assert n[+1] > 5 and n[-1] > 5, n
 
 
-@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # (1e308 N, on purpose)
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.filterwarnings(
+    "ignore:invalid value encountered:RuntimeWarning"
+)  # (1e308 N, on purpose)
 def test_an_estimate_it_cannot_form_is_nan_in_every_force_and_position():
     e = _estimator()
     e.update(meas(0.0, 0.4))
@@ -72,11 +75,18 @@ def test_an_estimate_it_cannot_form_is_nan_in_every_force_and_position():
     for f in ("Fg_N", "Fp_N", "Fs_N", "dp_mm", "ts_mm"):
         v = getattr(bad, f)
         assert isinstance(v, float) and math.isnan(v), f
-    # every input finite, the cable's position not (a gauge reading past any double's
-    # range once through the friction's inverse): no estimate, and not a "non-finite" input
-    huge = e.update(Measurement(0.02, 2, 1e308, 0.3, 2, 0.02, 0.0, 0.0))
-    assert not huge.healthy and huge.problem == "no finite estimate", huge
-    assert math.isnan(huge.Fp_N) and math.isnan(huge.Fs_N) and math.isnan(huge.ts_mm)
+    # every input finite, the forces not: a gauge reading at a double's range (the band
+    # through the friction's inverse overflows), or a driver there (the spring's force does)
+    for k, (Fd, du) in enumerate([(1.7e308, 0.0), (1e308, 0.0), (0.4, 1e308)]):
+        f = make_estimator("transmission", ModelParams(), calibration=e.calibration)
+        f.update(meas(0.0, 0.4))
+        huge = f.update(Measurement(0.01, 1, Fd, 0.3, 1, 0.01, 0.0, du))
+        assert not huge.healthy and huge.problem == "no finite estimate", (k, huge)
+        for name in ("Fg_N", "Fp_N", "Fs_N", "ts_mm"):
+            assert math.isnan(getattr(huge, name)), (k, name)
+        assert math.isfinite(f.Fj_N), k  # what it held stays a number
+        if k == 0:  # refused before any state moved: the next sane reading is read
+            assert f.update(meas(0.02, 0.4)).healthy
 
 
 def _at_edge(direction):

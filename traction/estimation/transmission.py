@@ -219,6 +219,8 @@ class TransmissionEstimator:
         # the gauge and the sheath
         Fprox = (m.Fd_N - self.zero_N) / c["gauge_gain"]
         lo, hi = jaw_band(Fprox, c["sheath_mu_theta"], self.Fc_seal_N)
+        if not (math.isfinite(lo) and math.isfinite(hi)):  # a reading past a double's range
+            return self._estimate(m, bad, math.nan, "")  # through the friction's inverse
         self.band_N = (lo, hi)
         # the cable at the sheath's friction point: the driver's output less the proximal
         # segment's stretch (stuck or sliding, F_prox = k1 (u - x)); the spring at this step,
@@ -313,11 +315,12 @@ class TransmissionEstimator:
 
     def _estimate(self, m: Measurement, bad: list[str], t: float, problem: str) -> Estimate:
         p, c = self.params, self.calibration
-        Fs = self._spring(t) + self.h_N if not bad and math.isfinite(t) else math.nan
         Fj = self.Fj_N
-        if bad or not (math.isfinite(Fs) and math.isfinite(Fj - Fs) and math.isfinite(Fj)):
-            # (every input finite, a reading past any double's range once through the
-            # friction's inverse makes the forces so: no estimate, not a healthy NaN)
+        Fs = math.nan if bad else self._spring(t) + self.h_N
+        forces = (c["G"] * Fj, Fj - Fs, Fs)
+        if bad or not all(math.isfinite(f) for f in (t, *forces)):
+            # (every input finite, readings near a double's range can make the forces so:
+            # no estimate then, never a healthy one that is not a number)
             nan = math.nan
             return Estimate(
                 time_s=m.time_s,
@@ -338,8 +341,8 @@ class TransmissionEstimator:
         Fg_b, Fp_b = self.bounds(t)
         return Estimate(
             time_s=m.time_s,
-            Fg_N=c["G"] * Fj,
-            Fp_N=Fj - Fs,
+            Fg_N=forces[0],
+            Fp_N=forces[1],
             Fs_N=Fs,
             Fd_N=m.Fd_N,
             dp_mm=m.dl_mm + t,
