@@ -30,7 +30,7 @@ _FORMATS: dict[str, Callable[..., str]] = {
         if bad
         else f"out of range {rng}"
         if rng
-        else x._why_ctx["est"].problem
+        else x._why_ctx["est"].problem or "the estimate's F_g or F_p is not a number"
     ),
     "gauge_saturated": lambda x, Fd: f"gauge at {Fd:.3f} N (range {x.settings.gauge_range_N})",
     "camera_stale": lambda x, age: f"newest camera frame {age:.3f} s old",

@@ -362,7 +362,9 @@ class Supervisor:
         self._set(
             t,
             "sensor_invalid",
-            bool(bad or rng or self._garbage or not est.healthy),
+            # (an estimate called healthy whose forces are not numbers is not: the force
+            # limits and the filter skip what is not a number)
+            bool(bad or rng or self._garbage or not est.healthy or not _forces_finite(est)),
             why("sensor_invalid", self, bad, rng),
         )
         sat = bool(m.flags & _GAUGE_SATURATED) or (
@@ -841,6 +843,10 @@ def _plain_sum(values) -> float:
     for v in values:
         total += v
     return total
+
+
+def _forces_finite(est) -> bool:
+    return math.isfinite(est.Fg_N) and math.isfinite(est.Fp_N)
 
 
 def _same_time(a: float, b: float) -> bool:

@@ -369,8 +369,11 @@ static void check_inputs(Sup *S, double t, const double *in) {
     int rng = 0;
     if (isfinite(dl) && !(s[S_dl_min] - 1 <= dl && dl <= s[S_dl_max] + 1)) rng |= 1;
     if (isfinite(du) && !(s[S_du_min] - 1 <= du && du <= s[S_du_max] + 1)) rng |= 2;
-    set(S, t, C_sensor_invalid, bad || rng || in[I_garbage] != 0 || in[I_ehealthy] == 0,
-        (double)bad, (double)rng, 0, 0);
+    /* an estimate called healthy whose forces are not numbers is not (the force limits and
+       the filter skip what is not a number) */
+    int est_ok = in[I_ehealthy] != 0 && isfinite(in[I_eFg]) && isfinite(in[I_eFp]);
+    set(S, t, C_sensor_invalid, bad || rng || in[I_garbage] != 0 || !est_ok, (double)bad,
+        (double)rng, 0, 0);
     long long flags = (long long)in[I_flags];
     int sat = (flags & F_GAUGE_SATURATED) || (isfinite(Fd) && fabs(Fd) >= s[S_gauge_range]);
     set(S, t, C_gauge_saturated, sat, Fd, 0, 0, 0);

@@ -1,0 +1,68 @@
+"""The safety filter's inputs at their edges, on both engines (the ``engine`` fixture): the
+stiffness it predicts with is the largest of the nominal tissue's, the estimate's and the one
+observed; the grasp's row needs a gauge reading above 0.05 N and a positive F_g; a filter
+switched off shapes nothing. The pull: a command of (1, 1) mm/s with F_p near its 3 N limit."""
+
+import dataclasses
+import math
+
+import pytest
+
+from tests.supervisor.test_supervisor import (  # noqa: F401 (engine: the autouse fixture)
+    S,
+    Supervisor,
+    T,
+    engine,
+    est,
+    kinds,
+    meas,
+    run,
+)
+from traction.contracts import Command
+
+PULL = Command(1.0, 1.0)
+
+
+def _shaped(settings=S, **fields):
+    sup = Supervisor(settings, T, kt_N_per_mm=0.25)
+    out = run(sup, [(meas(k * T), est(k * T, **fields)) for k in range(3)], PULL)
+    return out[-1], kinds(sup)
+
+
+def test_the_filter_predicts_with_the_stiffest_of_nominal_estimate_and_observed():
+    nominal, ev = _shaped(Fp_N=2.9, kt_N_per_mm=0.25)
+    assert nominal.u1_mm_s < 0.5 and "force_bound" in ev  # the nominal 0.25 N/mm binds
+    softer, _ = _shaped(Fp_N=2.9, kt_N_per_mm=0.01)  # a softer estimate: still the nominal
+    assert softer.u1_mm_s == pytest.approx(nominal.u1_mm_s, rel=1e-12)
+    unknown, _ = _shaped(Fp_N=2.9, kt_N_per_mm=math.nan)  # none: the nominal
+    assert unknown.u1_mm_s == pytest.approx(nominal.u1_mm_s, rel=1e-12)
+    free, ev = _shaped(Fp_N=2.8, kt_N_per_mm=0.25)
+    assert free == PULL and "force_bound" not in ev  # 0.2 N of room at 0.25 N/mm: free
+    stiff, ev = _shaped(Fp_N=2.8, kt_N_per_mm=2.0)  # a stiffer estimate binds there
+    assert stiff.u1_mm_s < 0.5 and "force_bound" in ev
+
+
+def test_the_grasp_row_needs_a_gauge_reading_above_a_twentieth_of_a_newton():
+    """F_g 0.99 N, 10 mN under its limit: with the gauge at 1.25 N (G 0.79) the closing
+    command is bound; with the gauge at exactly 0.05 N, or at 0 (no ratio to take), F_g has
+    no row and only F_p (far from its limit) bounds it: not at all."""
+    bound, ev = _shaped(Fg_N=0.99, Fp_N=0.5)
+    assert bound.u1_mm_s < 1.0 and "force_bound" in ev
+    for Fd in (0.05, 0.0):
+        free, ev = _shaped(Fg_N=0.99, Fp_N=0.5, Fd_N=Fd)
+        assert free == PULL and "force_bound" not in ev, Fd
+
+
+def test_a_filter_switched_off_shapes_nothing():
+    off = dataclasses.replace(S, force_filter=False)
+    cmd, ev = _shaped(off, Fp_N=2.9)
+    assert cmd == PULL and "force_bound" not in ev
+
+
+def test_an_estimate_without_f_p_is_no_force_bound():
+    """F_p not a number (F_g one) in an estimate that says it is healthy: the supervisor
+    holds on it as invalid (it passed the pull unshaped: the force limits and the filter skip
+    what is not a number), and says nothing of a bound."""
+    cmd, ev = _shaped(Fp_N=math.nan, Fg_N=0.5)
+    assert "sensor_invalid" in ev and "force_bound" not in ev
+    assert cmd.u1_mm_s == 0.0 and cmd.u2_mm_s == 0.0
