@@ -34,8 +34,9 @@ def test_the_filter_predicts_with_the_stiffest_of_nominal_estimate_and_observed(
     assert nominal.u1_mm_s < 0.5 and "force_bound" in ev  # the nominal 0.25 N/mm binds
     softer, _ = _shaped(Fp_N=2.9, kt_N_per_mm=0.01)  # a softer estimate: still the nominal
     assert softer.u1_mm_s == pytest.approx(nominal.u1_mm_s, rel=1e-12)
-    unknown, _ = _shaped(Fp_N=2.9, kt_N_per_mm=math.nan)  # none: the nominal
-    assert unknown.u1_mm_s == pytest.approx(nominal.u1_mm_s, rel=1e-12)
+    for kt in (math.nan, math.inf):  # none (or no number): the nominal
+        unknown, _ = _shaped(Fp_N=2.9, kt_N_per_mm=kt)
+        assert unknown.u1_mm_s == pytest.approx(nominal.u1_mm_s, rel=1e-12), kt
     free, ev = _shaped(Fp_N=2.8, kt_N_per_mm=0.25)
     assert free == PULL and "force_bound" not in ev  # 0.2 N of room at 0.25 N/mm: free
     stiff, ev = _shaped(Fp_N=2.8, kt_N_per_mm=2.0)  # a stiffer estimate binds there
