@@ -113,6 +113,12 @@ def prepare(workdir: Path, modules: list[str], tests: list[str]) -> None:
         dst.parent.mkdir(parents=True, exist_ok=True)
         if not dst.exists() or dst.read_bytes() != src.read_bytes():
             shutil.copy2(src, dst)
+        # mutmut refreshes its mutated tree's Python sources only: the C a test builds (the
+        # compiled supervisor's, the plant's) is kept there as the first run copied it
+        kept = workdir / "mutants" / f
+        if f.startswith("traction/") and not f.endswith(".py") and kept.parent.is_dir():
+            if not kept.exists() or kept.read_bytes() != src.read_bytes():
+                shutil.copy2(src, kept)
     py = (ROOT / "pyproject.toml").read_text()
     py = py.split("\n[tool.mutmut]")[0]
     table = {
