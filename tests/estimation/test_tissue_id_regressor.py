@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from tests.estimation.test_tissue_id import KV, T, _rows_seen, est, pull
+from tests.estimation.test_tissue_id import KV, T, _drive, _rows_seen, est, pull
 from traction.estimation.tissue_id import TissueID, TissueIDSettings
 
 
@@ -176,35 +176,44 @@ def test_the_jaws_hold_from_contact_fg_and_kelvin_voigt_moves_from_min_motion():
         assert tid.updates == n, v
 
 
-def _steady(n=900, stick=None, drop=None, step=T, settings=None, du=None):
-    """A steady viscoelastic pull (F = 0.1 d + 0.02 d^2 at 0.4 mm/s); ``stick``: (t0, t1)
-    over which F_p stays where it was (the sheath sticking); ``drop``: from this time on the
-    force is 0.7 times the law's (a cut); ``du``: the upper encoder's reading at t."""
-    tid = TissueID(settings or TissueIDSettings(kt_init=0.15, ct_init=0.0))
-    d, held = 0.0, None
+def _pull(k2=0.02, n=700, offset=None, speed=0.4, step=T, settings=None, du=None):
+    """A pull at ``speed`` of F = 0.1 d + k2 d^2 sampled every ``step``; ``offset(t, F,
+    threshold)`` what the force loses at t (the cut threshold, max(cut_N, cut_rel F), passed
+    for scale); ``du(t)`` the upper encoder's reading. Returns the identifier."""
+    s = settings or TissueIDSettings(kt_init=0.15, ct_init=0.0)
+    tid = TissueID(s)
+    d = 0.0
     for k in range(n):
         t = k * step
-        d += 0.4 * step
-        F = 0.1 * d + 0.02 * d * d
-        if stick and stick[0] <= t < stick[1]:
-            held = F if held is None else held
-            F = held
-        if drop is not None and t >= drop:
-            F *= 0.7
+        d += speed * step
+        F = 0.1 * d + k2 * d * d
+        if offset is not None:
+            F -= offset(t, F, max(s.cut_N, s.cut_rel * F))
         e = est(t, F, d)
         if du is not None:
             e = dataclasses.replace(e, du_mm=du(t))
-        tid.update(e, 0.4)
+        tid.update(e, speed)
     return tid
+
+
+def _cut(at):
+    """From ``at`` on the force is 0.7 times the law's (a 30 % cut)."""
+    return lambda t, F, thr: 0.3 * F if t >= at else 0.0
+
+
+def _stick(t0, t1):
+    """From ``t0`` to ``t1`` the force stays where it was at ``t0`` (the sheath sticking)."""
+    held = {}
+    return lambda t, F, thr: F - held.setdefault("F", F) if t0 <= t < t1 else 0.0
 
 
 def test_a_cut_is_seen_at_once_and_a_force_that_only_stops_rising_is_no_cut():
     """A cut's drop is judged on the unfiltered force and displacement: found on its
     ``cut_samples``-th (5th) period. A force that stays put for 0.4 s while the jaws move on
     (the proximal sheath sticking: its residual falls as far) did not fall: no cut."""
-    assert _steady(drop=6.0).cuts == [pytest.approx(6.0 + 4 * T)]
-    assert _steady(stick=(6.0, 6.4)).cuts == []
-    assert _steady().cuts == []
+    assert _pull(n=900, offset=_cut(6.0)).cuts == [pytest.approx(6.0 + 4 * T)]
+    assert _pull(n=900, offset=_stick(6.0, 6.4)).cuts == []
+    assert _pull(n=900).cuts == []
 
 
 def test_a_cut_needs_50_updates_before_its_fifth_period():
@@ -236,17 +245,17 @@ def test_a_cut_from_the_end_of_a_turns_hold_counts_from_its_first_period():
     def du(t):
         return 1.0 + (0.2 * t if t < 4.0 else 0.8 - 0.2 * (t - 4.0))
 
-    turned = _steady(n=400, step=h, settings=s, du=du)
+    turned = _pull(n=400, step=h, settings=s, du=du)
     end = turned._hold_until
     assert end != -math.inf and (end / h) == round(end / h)  # a sample's time
-    cut = _steady(n=500, step=h, settings=s, du=du, drop=end)
+    cut = _pull(n=500, step=h, settings=s, du=du, offset=_cut(end))
     assert cut.cuts == [pytest.approx(end + 4 * h)]
 
 
-def _turns(dus, s=None):
-    tid = TissueID(s or TissueIDSettings())
-    for k, du in enumerate(dus):
-        tid.update(dataclasses.replace(est(k * T, 0.2, 1.0), du_mm=du), 0.0)
+def _turns(dus):
+    """Where the hold after a turn of the upper cable ends, fed ``dus`` (-inf: no turn)."""
+    tid = TissueID()
+    _drive(tid, dus)
     return tid._hold_until
 
 
@@ -261,31 +270,15 @@ def test_an_upper_cable_that_stops_or_starts_after_a_rest_has_not_turned():
     assert _turns(fall + [fall[-1] + 0.01 * k for k in range(1, 50)]) > 0  # it turned
 
 
-def _law(k2, n=700, offset=None, speed=0.4):
-    """A pull at ``speed`` of F = 0.1 d + k2 d^2; ``offset(t, F, threshold)`` what the force
-    loses at t (the cut threshold, max(cut_N, cut_rel F), passed for scale)."""
-    s = TissueIDSettings(kt_init=0.15, ct_init=0.0)
-    tid = TissueID(s)
-    d = 0.0
-    for k in range(n):
-        t = k * T
-        d += speed * T
-        F = 0.1 * d + k2 * d * d
-        if offset is not None:
-            F -= offset(t, F, max(s.cut_N, s.cut_rel * F))
-        tid.update(est(t, F, d), speed)
-    return tid.cuts
-
-
 def test_a_drop_past_the_cut_threshold_is_a_cut_and_one_short_of_it_is_not():
     """The cut's residual is the unfiltered force against the model at the unfiltered
     displacement (d_p, d_p^2): a drop 10 % past the threshold is found on its 5th period, on
     a mildly and on a strongly stiffening tissue; one 10 % short of it is no cut."""
     for k2 in (0.02, 0.1):
-        past = _law(k2, offset=lambda t, F, thr: 1.1 * thr if t >= 6.0 else 0.0)
-        assert past == [pytest.approx(6.04)], k2
-    short = _law(0.1, offset=lambda t, F, thr: 0.9 * thr if t >= 6.0 else 0.0)
-    assert short == []
+        past = _pull(k2, offset=lambda t, F, thr: 1.1 * thr if t >= 6.0 else 0.0)
+        assert past.cuts == [pytest.approx(6.04)], k2
+    short = _pull(0.1, offset=lambda t, F, thr: 0.9 * thr if t >= 6.0 else 0.0)
+    assert short.cuts == []
 
 
 def test_a_cut_is_a_fall_of_half_the_threshold_over_cut_samples_periods():
@@ -303,7 +296,7 @@ def test_a_cut_is_a_fall_of_half_the_threshold_over_cut_samples_periods():
             held.setdefault("k0", t)
             return F - (F0 - rate * round((min(t, 6.3) - held["k0"]) / T))
 
-        return _law(0.02, n=800, offset=offset)
+        return _pull(0.02, n=800, offset=offset).cuts
 
     assert falling(0.0046) == []
     assert falling(0.006) != []
@@ -313,12 +306,7 @@ def test_a_force_that_stops_rising_while_the_jaws_pull_fast_is_no_cut():
     """At 2 mm/s the force held for 0.5 s falls far below the model (the sheath sticking):
     it did not fall, so no cut."""
 
-    def stuck(t, F, thr, held={}):  # noqa: B006 (one pull's memory)
-        if 6.0 <= t < 6.5:
-            return F - held.setdefault("F", F)
-        return 0.0
-
-    assert _law(0.02, offset=stuck, speed=2.0) == []
+    assert _pull(0.02, offset=_stick(6.0, 6.5), speed=2.0).cuts == []
 
 
 def _frozen(settings, samples):
