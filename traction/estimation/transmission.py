@@ -317,8 +317,8 @@ class TransmissionEstimator:
         p, c = self.params, self.calibration
         Fj = self.Fj_N
         Fs = math.nan if bad else self._spring(t) + self.h_N
-        forces = (c["G"] * Fj, Fj - Fs, Fs)
-        if bad or not all(math.isfinite(f) for f in (t, *forces)):
+        Fg, Fp = c["G"] * Fj, Fj - Fs
+        if bad or not all(math.isfinite(f) for f in (t, Fg, Fp, Fs)):
             # (every input finite, readings near a double's range can make the forces so:
             # no estimate then, never a healthy one that is not a number)
             nan = math.nan
@@ -341,8 +341,8 @@ class TransmissionEstimator:
         Fg_b, Fp_b = self.bounds(t)
         return Estimate(
             time_s=m.time_s,
-            Fg_N=forces[0],
-            Fp_N=forces[1],
+            Fg_N=Fg,
+            Fp_N=Fp,
             Fs_N=Fs,
             Fd_N=m.Fd_N,
             dp_mm=m.dl_mm + t,

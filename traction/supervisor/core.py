@@ -602,7 +602,7 @@ class Supervisor:
 
     def _check_forces(self, t: float, est: Estimate) -> None:
         s = self.settings
-        if not (math.isfinite(est.Fg_N) and math.isfinite(est.Fp_N)):
+        if not _forces_finite(est):
             return
         self._set(
             t,
@@ -718,7 +718,7 @@ class Supervisor:
         command raising that force is held to zero, whatever
         else it does: a pull while F_g sits at its limit waits for the grasp to ease.)"""
         s = self.settings
-        if not (s.force_filter and math.isfinite(est.Fp_N) and math.isfinite(est.Fg_N)):
+        if not (s.force_filter and _forces_finite(est)):
             return u1, u2
         kt = est.kt_N_per_mm if math.isfinite(est.kt_N_per_mm) else 0.0
         k = max(self.kt, kt, self._k_obs)
@@ -846,6 +846,8 @@ def _plain_sum(values) -> float:
 
 
 def _forces_finite(est) -> bool:
+    """Both forces numbers: what the force limits and the filter need, and (with ``healthy``)
+    what makes an estimate valid."""
     return math.isfinite(est.Fg_N) and math.isfinite(est.Fp_N)
 
 
