@@ -34,7 +34,7 @@ CHECKS = {  # the statistic -> the setting it is held against
     "creep_on_N": "drift_creep_N",
     "creep_back_N": "drift_creep_back_N",
     "creep_mm": "drift_creep_mm",
-    "ramp_speedup_mm_s": "drift_rate_floor_mm_s",  # past drift_rate_jump times the lowest
+    "ramp_soften": "drift_soften",  # the secant's fall in a ramp, two segments on end
 }
 
 

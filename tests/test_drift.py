@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from tests import factories
@@ -71,11 +72,78 @@ def test_a_creep_at_a_steady_target_is_the_gauge_drifting(pair, rate, onset, wor
     assert held(log), (log["Fp_true_N"].max(), log["Fg_true_N"].max())
 
 
-def test_the_jaws_speeding_up_in_a_ramp_is_a_zero_drifting_down():
+def test_the_tissue_softening_in_a_ramp_is_a_zero_drifting_down():
     log, fired = drifting("pid+transmission", -0.3, 12.0)
-    assert fired and "sped up" in fired[0].message
+    assert fired and "secant fell" in fired[0].message
     assert 12.0 <= fired[0].time_s < 13.5
     assert held(log)
+
+
+def _stretch(F: float) -> float:
+    """The stretch (mm) of a strain-stiffening tissue F = 0.05 x + 0.02 x^2 (N) at F."""
+    return (-0.05 + math.sqrt(0.0025 + 0.08 * max(F, 0.0))) / 0.04
+
+
+def _pull(drift=0.0, cycle=0.0, onset=6.0, T=0.01, seconds=10.0, settings=None):
+    """A grasped tissue pulled by a 0.2 N/s ramp from 1 s, its estimate held on the ramp
+    (plus a limit cycle of ``cycle`` N at 0.8 Hz, as the MPC at k_t -50 % swings); the gauge's
+    zero drifting at ``drift`` N/s from ``onset``, so the true force runs ahead of the
+    estimate and the jaws, at the tissue's true stretch, with it. The monitor's findings."""
+    mon, sup = DriftMonitor(settings or SupervisorSettings(), T), Sup()
+    for k in range(int(seconds / T)):
+        t = k * T
+        target = 0.2 * max(t - 1.0, 0.0)
+        wobble = cycle * math.sin(2 * math.pi * 0.8 * t) if t > 1.0 else 0.0
+        est = target + wobble
+        true = est - drift * max(t - onset, 0.0)
+        m = factories.measurement(t, T, ts_mm=0.0, dl_mm=_stretch(true))
+        mon.update(t, m, factories.estimate(t, Fg_N=0.2, Fp_N=est), target, sup)
+    return [a for a in sup.asked if a[1] == "gauge_drift"]
+
+
+@pytest.mark.parametrize("cycle", [0.0, 0.03, 0.05])
+def test_a_limit_cycle_along_the_tissue_is_no_drift(cycle):
+    """A 0.05 N cycle swings the estimate's rate -0.05 to 0.45 N/s, and the jaws back and
+    forth: the rule before the secant (the jaws' speed over its lowest in the ramp) stopped
+    such a run; along the stretch it is one curve."""
+    assert _pull(cycle=cycle) == []
+
+
+@pytest.mark.parametrize("drift,cycle,by", [(-0.3, 0.0, 7.0), (-0.1, 0.0, 8.0), (-0.1, 0.05, 8.0)])
+def test_a_zero_drifting_down_in_a_ramp_lowers_the_secant(drift, cycle, by):
+    """At -0.1 N/s in the 0.2 N/s ramp the secant falls to 2/3 of the tissue's; the stop comes
+    within 2 s of the onset (6 s), limit cycle or not."""
+    fired = _pull(drift=drift, cycle=cycle)
+    assert fired and 6.0 < fired[0][0] < by and "secant fell" in fired[0][3]
+
+
+def test_the_mpc_in_a_limit_cycle_at_half_the_stiffness_raises_no_drift():
+    """The mismatch study's MPC at k_t -50 %, theta 10 (no fault) limit-cycles through the pull
+    (its jaws' speed swings 0.25-1.5 mm/s at 0.8 Hz): the speed rule stopped it at 11.47 s."""
+    from traction.studies import mismatch
+    from traction.studies.base import execute
+
+    spec = mismatch.specs("mpc+observer", None, thetas=(10.0,), levels=(-0.5,))[0]
+    r = execute(spec)
+    assert [e for e in r["events"] if e[1] == "gauge_drift"] == []
+    assert r["limits"]["supervisor_reactions"] == 0
+    # the case it stands for: the jaws' speed (over 0.5 s) swings from under 0.4 mm/s to over
+    # 1 mm/s again and again (3 times in 8.5-14 s; once, the ramp's start, at 0 % mismatch)
+    t, x = r["trace"]["t_s"], r["trace"]["dl_mm"] + r["trace"]["ts_mm"]
+    pull = (t > 8.5) & (t < 14.0)
+    v = np.convolve(np.gradient(x[pull], t[pull]), np.ones(50) / 50, mode="valid")
+    swings, low = 0, False
+    for speed in v:
+        swings += bool(low and speed > 1.0)
+        low = speed < 0.4 or (low and speed <= 1.0)
+    assert swings >= 2
+
+
+def test_the_retired_speed_settings_load_and_say_so():
+    with pytest.warns(DeprecationWarning, match="drift_rate_jump = 1.5: retired"):
+        s = SupervisorSettings(drift_rate_jump=1.5)
+    for case in ({"cycle": 0.05}, {"drift": -0.1}):  # no effect: the same findings
+        assert _pull(**case, settings=s) == _pull(**case)
 
 
 @pytest.mark.parametrize(

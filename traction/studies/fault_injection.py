@@ -61,9 +61,9 @@ DRIFT_DETECTS = ("gauge_drift", "sensor_inconsistent")
 #: where a drift passes the limits before it is caught (measured: docs/safety.md): a zero
 #: drifting down during the pull's ramp, on a tissue that stiffens along it
 DRIFT_GAP = (
-    "a zero drifting down during the pull's ramp: the jaws then move faster by the drift over "
-    "the ramp's rate, which a tissue stiffening along the pull hides; caught at the hold, "
-    "past the limit (docs/safety.md)"
+    "a zero drifting down during the pull's ramp: the tissue's secant then falls by the drift "
+    "over the ramp's rate plus the drift, which a tissue stiffening along the pull hides; "
+    "caught at the hold, past the limit (docs/safety.md)"
 )
 KNOWN_DRIFT_GAPS = ("gauge_drift_-0.1", "gauge_drift_-0.03_at_6s", "gauge_drift_-0.1_at_6s")
 

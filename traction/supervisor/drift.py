@@ -22,12 +22,17 @@ before the supervisor's step and it raises its findings as supervisor conditions
   stretch). An estimate that changes with the jaws still is no evidence (the estimators' own
   offsets move as the sheath's friction turns). A relaxing tissue creeps too, by its
   relaxation (measured on chicken and beef: under half the threshold).
-- **The jaws speeding up in a steady ramp** (``gauge_drift``). Under a force that rises at a
-  constant rate a stiffening tissue slows the jaws; a zero drifting down at a rate comparable
-  to the ramp's speeds them up: the jaws' speed (over ``drift_rate_s``) above
-  ``drift_rate_jump`` times its lowest in this ramp is the gauge disagreeing. It watches once
-  F_p has risen ``drift_ramp_arm_N`` in the ramp (before, the jaws take up the tissue's slack
-  and soft start, and speed up as they do).
+- **The tissue softening along a steady ramp** (``gauge_drift``). Under a force that rises at
+  a constant rate, a stiffening tissue's secant ``dF / dx`` (the estimate against the jaws'
+  stretch, per ``drift_seg_mm`` of new stretch) only rises; a zero drifting down lowers it,
+  since the jaws go further for each newton the gauge reports (by ``rate / (rate + drift)``
+  with the controller holding the estimate on the ramp). The secant below ``1 -
+  drift_soften`` times its highest in this ramp for two segments on end is the gauge
+  disagreeing. It watches once F_p has risen ``drift_ramp_arm_N`` in the ramp (before, the
+  jaws take up the tissue's slack and soft start). Indexed by the stretch, not the time: a
+  limit cycle's swings of speed go back and forth along the same curve (the rule before it,
+  the jaws' speed against its lowest in the ramp, stopped the MPC at k_t -50 %, theta 10,
+  whose speed swung 0.25-1.5 mm/s at 0.8 Hz with no fault).
 - **The zero's age** (``zero_untrusted``, logged; ``zero_refused``, stop, with
   ``untared = "refuse"``). At the grasp's start, an estimator that tracks no zero
   (``Estimate.zero_age_s`` NaN: no tare with the jaws open) or a zero older than
@@ -35,10 +40,9 @@ before the supervisor's step and it raises its findings as supervisor conditions
   said, or refused; the zero crossing its budget during a grasp is said once.
 
 What it cannot see, and why (``docs/safety.md`` has the figures): a zero drifting down at a
-rate well below the ramp's during a ramp on a stiffening tissue. The jaws then move faster by
-``drift / ramp rate``, which a tissue stiffening along the pull hides (on the bench a -0.1 N/s
-drift in the 0.2 N/s ramp changes their speed by about as much as a nominal ramp does on its
-own). It is caught at the next steady target.
+rate well below the ramp's during a ramp on a stiffening tissue. The secant then falls by
+``drift / (ramp rate + drift)``, which a tissue stiffening along the pull hides (on the bench a
+-0.1 N/s drift in the 0.2 N/s ramp). It is caught at the next steady target.
 """
 
 from __future__ import annotations
@@ -63,13 +67,14 @@ class DriftMonitor:
 
     def reset(self) -> None:
         self.x_s = self.F_s = math.nan  # the jaws' position and F_p, low-passed
-        self.v_s = 0.0  # the jaws' speed, low-passed
         self._target = math.nan
         self._changed_t = -math.inf  # the time F_p* last changed
         self._rate = math.nan  # F_p*'s rate in the last period
         self._ramp_t = math.nan  # the time the present steady ramp began
         self._ramp_F = math.inf  # F_p when the ramp's check could begin
-        self._v_low = math.inf
+        self._seg: tuple[float, float] | None = None  # (x, F) where the last segment ended
+        self._k_top = -math.inf  # the ramp's highest secant
+        self._soft_last = 0.0  # the last segment's softening (1 - k / top)
         self._anchor: tuple[float, float, float] | None = None  # (t, x, F) at the settle
         self._load: deque[tuple[float, float, float]] = deque()  # (t, x, F) of the last second
         self.k_N_per_mm = math.nan  # the tissue's loading secant this episode used
@@ -80,7 +85,7 @@ class DriftMonitor:
             "creep_on_N": 0.0,
             "creep_back_N": 0.0,
             "creep_mm": 0.0,
-            "ramp_speedup_mm_s": 0.0,
+            "ramp_soften": 0.0,
         }
         self._grasping = False
         self._zero_said = False
@@ -110,11 +115,8 @@ class DriftMonitor:
         a = self.T / max(s.drift_filter_s, self.T)
         if not math.isfinite(self.x_s):
             self.x_s, self.F_s = x, F
-        x_prev = self.x_s
         self.x_s += a * (x - self.x_s)
         self.F_s += a * (F - self.F_s)
-        b = self.T / max(s.drift_rate_s, self.T)
-        self.v_s += b * ((self.x_s - x_prev) / self.T - self.v_s)
         self._load.append((t, self.x_s, self.F_s))
         while self._load and self._load[0][0] < t - 1.0:
             self._load.popleft()
@@ -129,7 +131,7 @@ class DriftMonitor:
         rate = (fp_target - self._target) / self.T if math.isfinite(self._target) else 0.0
         if abs(rate - (self._rate if math.isfinite(self._rate) else rate)) > 1e-6 / self.T:
             self._changed_t, self._anchor = t, None  # a new segment of the reference
-            self._ramp_t, self._v_low = t, math.inf
+            self._ramp_t, self._seg = t, None
         self._target, self._rate = fp_target, rate
         held = self._grasping  # only a held tissue ties the force to the stretch
         if not held:
@@ -181,26 +183,31 @@ class DriftMonitor:
             )
 
     def _ramp(self, t: float, sup: Any) -> None:
+        """The tissue's secant along the stretch, per ``drift_seg_mm`` of new stretch in the
+        ramp, against its highest in this ramp (see the module docstring)."""
         s = self.settings
         if t - self._ramp_t < s.drift_settle_s:
             self._ramp_F = self.F_s
             return  # the jaws take up the ramp first
-        if self.F_s - self._ramp_F < s.drift_ramp_arm_N:
+        if self.F_s - self._ramp_F < s.drift_ramp_arm_N or self._seg is None:
+            self._seg, self._k_top, self._soft_last = (self.x_s, self.F_s), -math.inf, 0.0
             return  # the tissue's slack first (a pull from a push, its soft start)
-        if self.v_s > 0:
-            self._v_low = min(self._v_low, self.v_s)
-        low = self._v_low
-        if not (math.isfinite(low) and self.v_s > s.drift_rate_jump * low):
-            return
-        up = self.v_s - low  # the jump, in mm/s
-        self.peaks["ramp_speedup_mm_s"] = max(self.peaks["ramp_speedup_mm_s"], up)
-        if up > s.drift_rate_floor_mm_s:
+        xa, Fa = self._seg
+        if self.x_s - xa < s.drift_seg_mm:
+            return  # (the jaws going back, as in a limit cycle, make no segment)
+        k = (self.F_s - Fa) / (self.x_s - xa)
+        self._seg = (self.x_s, self.F_s)
+        top = self._k_top = max(self._k_top, k)
+        soft = 1.0 - k / top if top > 0 else 0.0
+        both, self._soft_last = min(soft, self._soft_last), soft  # two segments on end
+        self.peaks["ramp_soften"] = max(self.peaks["ramp_soften"], both)
+        if both > s.drift_soften:
             self._fire(
                 t,
                 sup,
-                f"the jaws sped up to {self.v_s:.2f} mm/s from {low:.2f} mm/s in a steady F_p* "
-                f"ramp ({self._rate:.3f} N/s): a stiffening tissue slows them; the gauge's "
-                "zero drifts down (or the tissue slips)",
+                f"the tissue's secant fell to {k:.3f} N/mm from {top:.3f} N/mm along the "
+                f"stretch in a steady F_p* ramp ({self._rate:.3f} N/s): a stiffening tissue "
+                "only stiffens; the gauge's zero drifts down (or the tissue slips)",
             )
 
     def _secant(self) -> float:

@@ -8,9 +8,14 @@ import math
 from typing import Any
 
 from traction.contracts import FG_MAX_N, FP_MAX_N
+from traction.deprecation import warn_deprecated
 from traction.settings import SettingsError, param, validate
 
 INF = math.inf
+
+
+#: settings that no longer act, kept so that old files load (each said when set)
+RETIRED = ("drift_rate_s", "drift_rate_jump", "drift_rate_floor_mm_s")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,15 +161,21 @@ class SupervisorSettings:
         0.05, lo=0.0, lo_open=True, unit="N/mm", doc="the softest tissue's stiffness"
     )
     drift_k_max_N_per_mm: float = param(2.0, lo=0.0, lo_open=True, unit="N/mm")
-    drift_rate_s: float = param(
-        0.5, lo=0.0, unit="s", doc="the low-pass of the jaws' speed in a ramp"
+    drift_seg_mm: float = param(
+        0.5, lo=0.0, lo_open=True, unit="mm", doc="the new stretch of one secant in a steady ramp"
     )
-    drift_rate_jump: float = param(
-        1.3, lo=1.0, lo_open=True, doc="the jaws' speed over its lowest in a steady ramp"
+    drift_soften: float = param(
+        0.15,
+        lo=0.0,
+        lo_open=True,
+        hi=1.0,
+        doc="the secant below 1 - this times its highest in the ramp, two segments on end",
     )
-    drift_rate_floor_mm_s: float = param(
-        0.2, lo=0.0, unit="mm/s", doc="... and by this much at least"
-    )
+    # RETIRED: the jaws' speed in a ramp, replaced by the secant above (it took a limit cycle
+    # for a drift); accepted so that old files load, and said when set
+    drift_rate_s: float = param(0.5, lo=0.0, unit="s", doc="retired: no effect")
+    drift_rate_jump: float = param(1.3, lo=1.0, lo_open=True, doc="retired: no effect")
+    drift_rate_floor_mm_s: float = param(0.2, lo=0.0, unit="mm/s", doc="retired: no effect")
     drift_ramp_arm_N: float = param(
         0.3, lo=0.0, unit="N", doc="F_p risen this much in a ramp before its speed is watched"
     )
@@ -181,6 +192,16 @@ class SupervisorSettings:
 
     def __post_init__(self) -> None:
         validate(self)
+        retired = [
+            f"{f.name} = {getattr(self, f.name)!r}"
+            for f in dataclasses.fields(self)
+            if f.name in RETIRED and getattr(self, f.name) != f.default
+        ]
+        if retired:
+            warn_deprecated(
+                f"[supervisor] {', '.join(retired)}: retired, no effect (the drift monitor's "
+                "ramp rule is now the tissue's secant: drift_seg_mm, drift_soften)"
+            )
         if self.untared not in ("warn", "refuse"):
             raise SettingsError(
                 f"SupervisorSettings.untared = {self.untared!r}: 'warn' or 'refuse'"
