@@ -67,3 +67,32 @@ def test_an_estimate_without_f_p_is_no_force_bound():
     cmd, ev = _shaped(Fp_N=math.nan, Fg_N=0.5)
     assert "sensor_invalid" in ev and "force_bound" not in ev
     assert cmd.u1_mm_s == 0.0 and cmd.u2_mm_s == 0.0
+
+
+@pytest.mark.parametrize("steps", [6, 20])
+def test_a_rising_f_p_is_filtered_as_the_force_it_reaches_by_the_stop(steps):
+    """The estimate is a frame old and F_p rises: the filter bounds the pull as it would for
+    a still estimate at F_p + its rate (over the last five periods) x ``stop_lag_s``, from the
+    sixth period on (before, there is no rate to take). The same pull at the same F_p, still,
+    is bound less; a falling F_p is bound as a still one (no credit for a fall)."""
+
+    def last(fps):
+        sup = Supervisor(S, T, kt_N_per_mm=0.25)
+        t0 = 3.0  # a time of day well away from 0 (the rate is over t - t0, not t + t0)
+        # (the gauge moves as the drivers do: a still one is gauge_stuck after 10 periods)
+        steps = [
+            (meas(t0 + k * T, Fd_N=1.0 + 1e-3 * k), est(t0 + k * T, Fp_N=f))
+            for k, f in enumerate(fps)
+        ]
+        return run(sup, steps, PULL)[-1]
+
+    rate, top = 0.3, 2.86  # N/s (under 1 N/s), N: both bound, neither to zero
+    rising = [top - rate * T * (steps - 1 - k) for k in range(steps)]
+    ahead = top + rate * S.stop_lag_s
+    assert last(rising).u1_mm_s == pytest.approx(last([ahead] * steps).u1_mm_s, rel=1e-9)
+    still = last([top] * steps)
+    assert still.u1_mm_s > last(rising).u1_mm_s * 1.05  # the lag is worth more than 5 %
+    falling = [top + rate * T * (steps - 1 - k) for k in range(steps)]
+    assert last(falling).u1_mm_s == pytest.approx(still.u1_mm_s, rel=1e-9)
+    five = last(rising[-5:])  # five periods: no rate yet, the estimate as it stands
+    assert five.u1_mm_s == pytest.approx(last([top] * 5).u1_mm_s, rel=1e-9)
