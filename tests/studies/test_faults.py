@@ -57,7 +57,8 @@ def test_every_scenario_is_detected_held_and_ends_safely(controller, half, tmp_p
         if SCENARIOS[r["scenario"]].link:  # the host's side of the link, said (issue 32)
             for key, words in (("host_overruns", "host overruns"), ("late_frames", "late")):
                 assert isinstance(r[key], int) and (r[key] == 0 or words in r["reaction"]), r
-        assert r["detected"] and r["outcome"] == "detected", r
+        said = {k: r.get(k) for k in ("scenario", "outcome", "reaction", "host_overruns")}
+        assert r["detected"] and r["outcome"] == "detected", said
         assert r["detect_latency_s"] is not None and 0 <= r["detect_latency_s"] < 2.0, r
         # the issue's target: true forces never more than 2 % over their limits
         assert r["Fg_peak_N"] <= 1.02 * r["Fg_max_N"] and r["Fp_peak_N"] <= 1.02 * r["Fp_max_N"]
