@@ -3,6 +3,7 @@ fixture): the move limit's rounding tolerance on each driver, the travel guard's
 without a compute time, a switched-off supervisor, and a refused measurement on its own."""
 
 import dataclasses
+import math
 
 import pytest
 
@@ -77,3 +78,22 @@ def test_a_refused_measurement_alone_brings_the_drivers_to_rest_within_the_move_
     assert sup.u_prev == (2 * STEP, 0.0)
     cmd = sup.step(2 * T, meas(2 * T, u1_applied_mm_s=2 * STEP), est(2 * T), NOT_ADMITTED)
     assert (cmd.u1_mm_s, cmd.u2_mm_s) == (STEP, 0.0)
+
+
+@pytest.mark.parametrize(
+    "field,value,words",
+    [
+        ("Fd_N", math.nan, "non-finite ['F_d']"),
+        ("dl_mm", math.inf, "non-finite ['d_l']"),
+        ("du_mm", math.nan, "non-finite ['d_u']"),
+        ("ts_mm", math.nan, "non-finite ['t_s']"),
+        ("dl_mm", S.dl_max_mm + 2.0, "out of range ['d_l']"),
+        ("du_mm", S.du_min_mm - 2.0, "out of range ['d_u']"),
+    ],
+)
+def test_an_invalid_sensor_is_named_in_the_cause(field, value, words):
+    """The operator reads which sensor failed: the cause names it as the protocol does."""
+    sup = Supervisor(S, T)
+    run(sup, [(meas(0.0, **{field: value}), est(0.0))], Command(0.0, 0.0))
+    said = [e.message for e in sup.events if e.kind == "sensor_invalid"]
+    assert said and said[0].startswith(words), said
