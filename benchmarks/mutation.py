@@ -59,7 +59,7 @@ TARGETS: dict[str, tuple[list[str], list[str]]] = {
         ["tests/supervisor"],
     ),
     # the drift monitor's tests run 25 s simulations: a target of its own, last
-    "drift": (["traction/supervisor/drift.py"], ["tests/test_drift.py"]),
+    "drift": (["traction/supervisor/drift.py"], ["tests/drift"]),
     "console": (
         ["traction/console/server.py"],
         ["tests/console/test_console_cli.py", "tests/console/test_controls.py"],

@@ -43,7 +43,7 @@ def test_every_scenario_is_detected_held_and_ends_safely(controller, half, tmp_p
         for n, sc in SCENARIOS.items()
         if (sc.controllers is None or controller in sc.controllers)
         and sc.link == (half == "link")
-        and sc.short  # the gauge drifts: tests/test_drift.py, at the traction profile's length
+        and sc.short  # the gauge drifts: tests/drift/, at the traction profile's length
     ]
     s = run_study(
         "faults", controller, tmp_path, workers=2, progress=False, short=True, scenarios=expected

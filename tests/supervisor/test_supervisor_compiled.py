@@ -347,7 +347,7 @@ def test_the_random_walks_reach_every_condition():
     never = set(CONDITIONS) - seen
     assert never <= {
         "operator_abort",
-        "gauge_drift",  # the drift monitor's requests (tests/test_drift.py)
+        "gauge_drift",  # the drift monitor's requests (tests/drift/test_drift.py)
         "zero_untrusted",
         "zero_refused",
         "grasp_lost",

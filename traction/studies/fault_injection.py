@@ -49,7 +49,7 @@ class Scenario:
     #: a fault whose harm the limits bound: undetected is safe if the true forces held
     bounded_ok: bool = False
     #: run in the short (4 s, CI) campaign too; the gauge drifts need the traction profile's
-    #: steady targets (tests/test_drift.py runs a representative set of them at full length)
+    #: steady targets (tests/drift/test_drift.py runs a representative set of them at full length)
     short: bool = True
 
 

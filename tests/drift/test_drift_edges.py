@@ -1,0 +1,130 @@
+"""The drift monitor's rules at their edges, in exact arithmetic (issue 32: the mutation
+run's survivors). A period of 0.25 s, no low-pass (``drift_filter_s = 0``: the monitor sees
+each reading as it is), and positions and forces on multiples of 1/8, so that every time,
+stretch, force and secant the rules compare is a double exactly: an edge is at the edge.
+
+The ramp: F_p* rises 0.125 N a period (0.5 N/s) from 0.25 s; the estimate holds it; the jaws
+go 0.25 mm a period (a tissue of 0.5 N/mm) until ``soft_from``, then ``step`` mm a period
+(the secant 0.125 / step N/mm: a zero drifting down takes them further per reported newton).
+Settle 1 s, armed once F_p rose 0.5 N, segments of 0.5 mm, ``drift_soften`` 0.5."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from tests import factories
+from tests.drift.test_drift import Sup
+from traction.supervisor import SupervisorSettings
+from traction.supervisor.drift import DriftMonitor
+
+T = 0.25
+EXACT = SupervisorSettings(
+    drift_filter_s=0.0,
+    drift_settle_s=1.0,
+    drift_ramp_arm_N=0.5,
+    drift_seg_mm=0.5,
+    drift_soften=0.5,
+)
+
+
+def ramp(soft_from=99, step=0.25, periods=24, settings=EXACT, sup=None, Fg=0.2, **update):
+    """Feed the ramp; returns (the monitor, the supervisor stand-in, the drift requests)."""
+    mon, sup = DriftMonitor(settings, T), sup or Sup()
+    x = 0.0
+    for k in range(periods):
+        t = k * T
+        target = 0.125 * k
+        if k > 0:
+            x += 0.25 if k < soft_from else step
+        m = factories.measurement(t, T, ts_mm=0.0, dl_mm=x)
+        mon.update(t, m, factories.estimate(t, Fg_N=Fg, Fp_N=target), target, sup, **update)
+    return mon, sup, [a for a in sup.asked if a[1] == "gauge_drift"]
+
+
+CAUSE = (
+    "the tissue's secant fell to 0.125 N/mm from 0.500 N/mm along the stretch in a steady F_p* "
+    "ramp (0.500 N/s): a stiffening tissue only stiffens; the gauge's zero drifts down (or the "
+    "tissue slips)"
+)
+
+
+def test_a_secant_at_exactly_the_threshold_is_no_drift():
+    """From 3 s the jaws go 0.5 mm a period: the secant halves, exactly ``drift_soften``."""
+    mon, _, fired = ramp(soft_from=12, step=0.5)
+    assert fired == [] and mon.peaks["ramp_soften"] == 0.5
+
+
+def test_below_it_for_two_segments_on_end_it_stops_once_and_says_why():
+    """1 mm a period: the secant falls to a quarter, 1 - 1/4 = 0.75 of softening; the second
+    soft segment (3.25 s) stops the run, and the monitor says nothing more after."""
+    mon, sup, fired = ramp(soft_from=12, step=1.0)
+    assert [(t, on, cause) for t, _, on, cause in fired] == [(3.25, True, CAUSE)]
+    assert mon.fired and mon.peaks["ramp_soften"] == 0.75
+
+
+def test_one_soft_segment_is_no_drift():
+    """A single segment at a quarter of the secant (a limit cycle's swing), then back."""
+    mon, _, fired = ramp(soft_from=12, step=1.0, periods=13)
+    assert fired == [] and mon.peaks["ramp_soften"] == 0.0
+    _, _, fired = ramp(soft_from=12, step=1.0, periods=14)
+    assert fired  # (the second would do)
+
+
+def test_an_estimate_standing_still_in_a_ramp_gives_no_secant_to_fall_from():
+    """With no arming rise (``drift_ramp_arm_N = 0``) and the estimate still while the jaws
+    move (a stuck gauge: gauge_stuck's finding), every secant is 0: none is a fall."""
+    flat = dataclasses.replace(EXACT, drift_ramp_arm_N=0.0)
+    mon, sup = DriftMonitor(flat, T), Sup()
+    for k in range(24):
+        t, target = k * T, 0.125 * k
+        m = factories.measurement(t, T, ts_mm=0.0, dl_mm=0.25 * k)
+        mon.update(t, m, factories.estimate(t, Fg_N=0.2, Fp_N=0.0), target, sup)
+    assert [a for a in sup.asked if a[1] == "gauge_drift"] == []
+    assert mon.peaks["ramp_soften"] == 0.0
+
+
+@pytest.mark.parametrize(
+    "why,sup,update",
+    [
+        ("the supervisor holds", dict(mode="hold"), {}),
+        ("the operator lets go", dict(letting_go=True), {}),
+        ("no tissue load is expected", {}, dict(pulls_tissue=False)),
+    ],
+)
+def test_the_monitor_does_not_watch_jaws_it_does_not_move(why, sup, update):
+    s = Sup()
+    for k, v in sup.items():
+        setattr(s, k, v)
+    _, _, fired = ramp(soft_from=12, step=1.0, sup=s, **update)
+    assert fired == [], why
+
+
+def test_a_supervisor_that_names_no_letting_go_is_watched():
+    """A supervisor stand-in with only a mode (the attribute is optional)."""
+
+    class Bare:
+        mode = "normal"
+
+        def __init__(self):
+            self.asked = []
+
+        def request(self, t, name, on, cause=""):
+            self.asked.append((t, name, on, cause))
+
+    _, _, fired = ramp(soft_from=12, step=1.0, sup=Bare())
+    assert [a[0] for a in fired] == [3.25]
+
+
+def test_the_ramp_is_watched_from_its_settle_and_its_arming_rise_exactly():
+    """The ramp starts at 0.25 s and is settled 1 s later (1.25 s), F_p then 0.5 N; armed at
+    the period F_p has risen exactly 0.5 N from there (2 s, F_p 1 N). The first segment runs
+    from the period before (1.75 s, x 1.75 mm) and closes at exactly 0.5 mm (2.25 s): the
+    tissue's 0.5 N/mm. Jaws going 1 mm a period from 2.5 s then make two soft segments on end:
+    the stop at 2.75 s. A period later at any of the three edges (settle, arming, segment), and
+    the first segment takes in a soft period: its secant is the top, and nothing fires."""
+    _, _, fired = ramp(soft_from=10, step=1.0)
+    assert [a[0] for a in fired] == [2.75]
+    _, _, fired = ramp(soft_from=9, step=1.0)  # the first segment soft itself: no reference
+    assert fired == []
