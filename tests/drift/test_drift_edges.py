@@ -128,3 +128,91 @@ def test_the_ramp_is_watched_from_its_settle_and_its_arming_rise_exactly():
     assert [a[0] for a in fired] == [2.75]
     _, _, fired = ramp(soft_from=9, step=1.0)  # the first segment soft itself: no reference
     assert fired == []
+
+
+# ---------------------------------------------------------------- the creep at a steady F_p*
+#: a tissue of 0.125 N/mm (the floor: no ramp before to measure it), a creep's force 0.25 N
+#: on and 0.5 N back, 1 mm at F_p* = 0, the estimate within 0.125 N of F_p* to settle
+STEADY = dataclasses.replace(
+    EXACT,
+    drift_k_min_N_per_mm=0.125,
+    drift_creep_N=0.25,
+    drift_creep_back_N=0.5,
+    drift_creep_mm=1.0,
+    drift_settle_band_N=0.125,
+)
+
+
+def hold(target, dx=0.0, dF=0.0, F0=None, periods=40, settings=STEADY, start=2):
+    """F_p* at ``target`` + 0.5 N for ``start`` periods, then at ``target``: the hold. From
+    the hold's second period the jaws move ``dx`` mm and the estimate ``dF`` N a period
+    (from ``F0``, the target unless given). Returns (the monitor, the drift requests)."""
+    mon, sup = DriftMonitor(settings, T), Sup()
+    x, F = 0.0, target if F0 is None else F0
+    for k in range(periods):
+        t = k * T
+        if k > start:
+            x, F = x + dx, F + dF
+        goal = target + 0.5 if k < start else target
+        m = factories.measurement(t, T, ts_mm=0.0, dl_mm=x)
+        mon.update(t, m, factories.estimate(t, Fg_N=0.2, Fp_N=F), goal, sup)
+    return mon, [a for a in sup.asked if a[1] == "gauge_drift"]
+
+
+def test_a_creep_at_a_steady_target_stops_the_run_past_its_force():
+    """F_p* steps to 1 N at 0.5 s, steady from 0.75 s and settled 1 s later (1.75 s: the
+    anchor); the jaws creep 0.125 mm a period from 0.75 s. At 0.125 N/mm the unseen force
+    passes 0.25 N at 2.125 mm from the anchor (0.2656 N), at 6 s. One settle period later, or
+    an estimate at exactly the band's edge taken for off the target, and it is later or never."""
+    mon, fired = hold(1.0, dx=0.125)
+    assert [a[0] for a in fired] == [6.0] and "moved on 2.12 mm in 4.2 s" in fired[0][3]
+    assert mon.peaks["creep_on_N"] == 0.125 * 2.125 and mon.peaks["creep_back_N"] == 0.0
+    mon, fired = hold(1.0, dx=0.125, F0=1.125)  # |F_p - F_p*| = 0.125 N: settled
+    assert [a[0] for a in fired] == [6.0]
+
+
+def test_a_creep_back_is_held_to_its_own_threshold():
+    """Back 0.125 mm a period: 0.5 N unseen at the last period, exactly the threshold."""
+    mon, fired = hold(1.0, dx=-0.125)
+    assert fired == [] and mon.peaks["creep_back_N"] == 0.5 and mon.peaks["creep_on_N"] == 0.0
+    # the estimate rising as the jaws let back excuses nothing (the tissue holds less)
+    mon, fired = hold(1.0, dx=-0.125, dF=0.0625, F0=1.0 - 5 * 0.0625)
+    assert fired == [] and mon.peaks["creep_back_N"] == 0.5
+
+
+@pytest.mark.parametrize("way", [1.0, -1.0])
+def test_a_creep_the_estimate_explains_is_no_drift(way):
+    """The jaws move and the estimate moves with them by the tissue's 0.125 N/mm: seen."""
+    mon, fired = hold(1.0, dx=0.125 * way, dF=0.015625 * way)
+    assert fired == [] and mon.peaks["creep_on_N"] == mon.peaks["creep_back_N"] == 0.0
+
+
+@pytest.mark.parametrize(
+    "dF,when",
+    [
+        (0.0, 4.0),  # the estimate still: 1.125 mm, past 1 mm, at 4 s (1 mm exactly: not yet)
+        (0.0125, 4.0),  # rising 0.1 N/mm, under half of 0.25 N a mm: unseen as well
+        (0.015625, None),  # exactly half: seen
+        (0.025, None),  # 0.2 N/mm: seen
+    ],
+)
+def test_a_creep_at_a_zero_target_is_held_to_its_distance(dF, when):
+    """At F_p* = 0 (a grasp's hold) the tissue's stiffness is unknown: a creep on past 1 mm
+    that raised the estimate by less than half of ``drift_creep_N`` a mm is the gauge."""
+    mon, fired = hold(0.0, dx=0.125, dF=dF)
+    assert [a[0] for a in fired] == ([when] if when else [])
+    if when:
+        assert mon.peaks["creep_mm"] == 1.125
+
+
+def test_the_distance_rule_is_for_a_zero_target_only_and_records_short_creeps():
+    mon, fired = hold(1.0, dx=0.125, periods=23)  # at 1 N: 2 mm is only the force's 0.25 N
+    assert fired == [] and mon.peaks["creep_mm"] == 0.0
+    mon, fired = hold(0.0, dx=0.125, periods=12)  # 0.5 mm at F_p* = 0: recorded, not fired
+    assert fired == [] and mon.peaks["creep_mm"] == 0.5
+
+
+def test_a_creep_back_past_its_threshold_stops_the_run():
+    """One more period back: 4.125 mm, 0.516 N unseen, past 0.5 N: a zero drifting up."""
+    _, fired = hold(1.0, dx=-0.125, periods=44)
+    assert [a[0] for a in fired] == [10.0] and "moved back 4.12 mm in 8.2 s" in fired[0][3]
