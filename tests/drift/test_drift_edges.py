@@ -216,3 +216,69 @@ def test_a_creep_back_past_its_threshold_stops_the_run():
     """One more period back: 4.125 mm, 0.516 N unseen, past 0.5 N: a zero drifting up."""
     _, fired = hold(1.0, dx=-0.125, periods=44)
     assert [a[0] for a in fired] == [10.0] and "moved back 4.12 mm in 8.2 s" in fired[0][3]
+
+
+# ------------------------------------------------- the tissue's stiffness a ramp leaves behind
+def feed(rows, settings=STEADY):
+    """Feed (F_p*, x, F_p) a period each; returns (the monitor, the drift requests)."""
+    mon, sup = DriftMonitor(settings, T), Sup()
+    for k, (goal, x, F) in enumerate(rows):
+        t = k * T
+        m = factories.measurement(t, T, ts_mm=0.0, dl_mm=x)
+        mon.update(t, m, factories.estimate(t, Fg_N=0.2, Fp_N=F), goal, sup)
+    return mon, [a for a in sup.asked if a[1] == "gauge_drift"]
+
+
+def pull_then_hold(F_from=0.0, n=8, dx=0.25, x0=0.0, creep=0.125, hold=30, last=None):
+    """A ramp of 0.125 N a period from ``F_from`` for ``n`` periods, the jaws ``dx`` mm a
+    period (from ``x0``; ``last`` overrides the ramp's last position), the estimate on it; then
+    F_p* held at the ramp's top, the jaws still for a period and then creeping ``creep`` mm a
+    period, the estimate still. The secant over the last second of the ramp (to the hold's
+    first period, when the ramp's rate is the last the monitor saw) is the hold's stiffness."""
+    rows, x = [(F_from, x0, F_from)], x0
+    for k in range(1, n + 1):
+        x = x0 + dx * k if not (last is not None and k == n) else last
+        rows.append((F_from + 0.125 * k, x, F_from + 0.125 * k))
+    top = F_from + 0.125 * n
+    for k in range(hold):
+        x += creep if k else 0.0  # (still for the hold's first period)
+        rows.append((top, x, top))
+    return rows
+
+
+def test_a_hold_after_a_pull_uses_the_secant_the_pull_showed():
+    """0.5 N/mm over the ramp's last second: the creep's 0.25 N comes 0.5 mm past the anchor
+    (4.5 s), not 2 mm (the floor's 0.125 N/mm); for a ramp that ends under 1 N too."""
+    mon, fired = feed(pull_then_hold())
+    assert mon.k_N_per_mm == 0.5 and [a[0] for a in fired] == [4.5]
+    mon, fired = feed(pull_then_hold(n=7))  # a ramp to 0.875 N
+    assert mon.k_N_per_mm == 0.5 and [a[0] for a in fired] == [4.25]
+
+
+def test_a_ramp_the_jaws_barely_follow_leaves_no_secant():
+    """Jaws 0.0125 mm a period (0.05 mm in the window's second: under 0.2 mm, a tissue too
+    stiff to measure so), far from the origin: the floor's stiffness, not 10 N/mm clamped."""
+    mon, _ = feed(pull_then_hold(dx=0.0125, x0=10.0, hold=12))
+    assert mon.k_N_per_mm == STEADY.drift_k_min_N_per_mm
+    # exactly 0.2 mm in the window's second (still, then 0.2 mm at its last period): not yet
+    mon, _ = feed(pull_then_hold(dx=0.0, last=0.2, hold=12))
+    assert mon.k_N_per_mm == STEADY.drift_k_min_N_per_mm
+
+
+def test_a_release_from_a_push_to_zero_is_no_pull():
+    """F_p* rising from -1 N to 0 (a push let go): no tissue loading, the floor's stiffness."""
+    mon, _ = feed(pull_then_hold(F_from=-1.0, n=8, hold=12))
+    assert mon.k_N_per_mm == STEADY.drift_k_min_N_per_mm
+
+
+def test_a_ramp_whose_estimate_stalls_keeps_the_last_secant_it_showed():
+    """A 1 N/mm ramp whose estimate stops at 1 N while F_p* and the jaws go on: each window
+    with some rise left gives its secant, the last (one period's 0.125 N over 0.5 mm) 0.25
+    N/mm; a window with none gives no new one. Then F_p* back to 1 N and held there."""
+    rows = pull_then_hold(n=8, dx=0.125, hold=0)
+    x = rows[-1][1]
+    stall = [(1.0 + 0.125 * k, x + 0.125 * k, 1.0) for k in range(1, 7)]
+    x = stall[-1][1]
+    back = [(1.0, x, 1.0) for _ in range(8)]
+    mon, _ = feed(rows + stall + back)
+    assert mon.k_N_per_mm == 0.25
