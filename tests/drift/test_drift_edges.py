@@ -11,6 +11,7 @@ Settle 1 s, armed once F_p rose 0.5 N, segments of 0.5 mm, ``drift_soften`` 0.5.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import pytest
 
@@ -282,3 +283,66 @@ def test_a_ramp_whose_estimate_stalls_keeps_the_last_secant_it_showed():
     back = [(1.0, x, 1.0) for _ in range(8)]
     mon, _ = feed(rows + stall + back)
     assert mon.k_N_per_mm == 0.25
+
+
+# ------------------------------------------------------------------------ the zero's age
+def grasp(age, untared="warn", est=None):
+    """A grasp starting at the second period with the zero ``age`` s old: the requests."""
+    mon, sup = DriftMonitor(dataclasses.replace(STEADY, untared=untared), T), Sup()
+    m = factories.measurement(0.0, T, ts_mm=0.0, dl_mm=0.0)
+    for k, fg in enumerate((0.0, 0.2, 0.2)):
+        e = est(k * T, fg) if est else factories.estimate(k * T, Fg_N=fg, zero_age_s=age)
+        mon.update(k * T, m, e, 0.0, sup)
+    return sup.asked
+
+
+def test_the_zero_is_said_with_its_age_and_the_budget():
+    """500 s at a healthy 0.0005 N/s: 0.25 N off, past the 0.1 N budget; said once, on."""
+    asked = grasp(500.0)
+    assert asked == [
+        (
+            0.25,
+            "zero_untrusted",
+            True,
+            "the gauge's zero is 500 s old: at 0.0005 N/s it may be 0.250 N off (budget 0.1 N)",
+        )
+    ]
+    assert grasp(200.0) == []  # exactly the budget (200 x 0.0005 = 0.1 N): within it
+
+
+def test_no_zero_tracked_is_said_and_refused_as_set():
+    why = "no tare with the jaws open before this grasp (the estimator tracks no zero)"
+    assert grasp(math.nan) == [(0.25, "zero_untrusted", True, why)]
+    assert grasp(math.nan, "refuse") == [(0.25, "zero_refused", True, why + "; refused")]
+
+
+def test_an_estimate_that_carries_no_zero_age_tracks_no_zero():
+    """An estimator's own estimate type without ``zero_age_s``: no zero, said so."""
+    from types import SimpleNamespace
+
+    def bare(t, fg):
+        return SimpleNamespace(time_s=t, Fg_N=fg, Fp_N=0.0, healthy=True)
+
+    asked = grasp(None, est=bare)
+    assert [a[1] for a in asked] == ["zero_untrusted"] and "no tare" in asked[0][3]
+
+
+def test_a_reference_with_no_f_p_target_is_no_error_and_no_finding():
+    mon, sup = DriftMonitor(STEADY, T), Sup()
+    for k in range(12):
+        m = factories.measurement(k * T, T, ts_mm=0.0, dl_mm=0.25 * k)
+        mon.update(k * T, m, factories.estimate(k * T, Fg_N=0.2, Fp_N=1.0), math.nan, sup)
+    assert [a for a in sup.asked if a[1] == "gauge_drift"] == []
+
+
+def test_a_ramp_off_its_line_by_rounding_is_the_same_ramp():
+    """F_p* 1e-7 N off the ramp's line, alternately (a reference's rounding): its rate moves
+    by 1.6e-6 N/s, under the 1e-6 N/s a period (4e-6 at 0.25 s) of a new segment."""
+    mon, sup = DriftMonitor(EXACT, T), Sup()
+    x = 0.0
+    for k in range(24):
+        t, target = k * T, 0.125 * k + (1e-7 if k % 2 else 0.0)
+        x += 0.0 if k == 0 else (0.25 if k < 12 else 1.0)
+        m = factories.measurement(t, T, ts_mm=0.0, dl_mm=x)
+        mon.update(t, m, factories.estimate(t, Fg_N=0.2, Fp_N=0.125 * k), target, sup)
+    assert [a[0] for a in sup.asked if a[1] == "gauge_drift"] == [3.25]
