@@ -346,3 +346,34 @@ def test_a_ramp_off_its_line_by_rounding_is_the_same_ramp():
         m = factories.measurement(t, T, ts_mm=0.0, dl_mm=x)
         mon.update(t, m, factories.estimate(t, Fg_N=0.2, Fp_N=0.125 * k), target, sup)
     assert [a[0] for a in sup.asked if a[1] == "gauge_drift"] == [3.25]
+
+
+def test_a_zero_passing_its_budget_during_a_grasp_is_said_once():
+    """Fresh at the grasp (150 s), past the budget at 210 s of age (0.105 N): said then, with
+    what to do, and not again."""
+    ages = (150.0, 190.0, 210.0, 220.0, 230.0)
+    mon, sup = DriftMonitor(STEADY, T), Sup()
+    m = factories.measurement(0.0, T, ts_mm=0.0, dl_mm=0.0)
+    for k, age in enumerate(ages):
+        mon.update(k * T, m, factories.estimate(k * T, Fg_N=0.2, zero_age_s=age), 0.0, sup)
+    assert sup.asked == [
+        (
+            0.5,
+            "zero_untrusted",
+            True,
+            "the gauge's zero is 210 s old: at 0.0005 N/s it may be 0.105 N off (budget 0.1 N)"
+            ": tare with the jaws open before the next grasp",
+        )
+    ]
+
+
+def test_a_reference_rising_slower_than_a_new_segment_from_the_start_is_no_error():
+    """F_p* rising 1e-6 N/s from the first period: never a new segment (1e-6 N/s a period),
+    so the ramp's rule runs with no ramp begun: it watches nothing, and raises nothing."""
+    mon, sup = DriftMonitor(EXACT, T), Sup()
+    for k in range(12):
+        t = k * T
+        m = factories.measurement(t, T, ts_mm=0.0, dl_mm=0.25 * k)
+        est = factories.estimate(t, Fg_N=0.2, Fp_N=0.125 * k)
+        mon.update(t, m, est, 1e-6 * t, sup)
+    assert [a for a in sup.asked if a[1] == "gauge_drift"] == []
