@@ -377,3 +377,64 @@ def test_a_reference_rising_slower_than_a_new_segment_from_the_start_is_no_error
         est = factories.estimate(t, Fg_N=0.2, Fp_N=0.125 * k)
         mon.update(t, m, est, 1e-6 * t, sup)
     assert [a for a in sup.asked if a[1] == "gauge_drift"] == []
+
+
+def test_a_new_monitor_has_found_nothing_and_used_no_stiffness():
+    mon = DriftMonitor(STEADY, T)
+    assert mon.fired is False and math.isnan(mon.k_N_per_mm)
+    assert set(mon.peaks.values()) == {0.0}
+
+
+@pytest.mark.parametrize("Fg,said", [(0.05, False), (0.0625, True)])
+def test_a_grasp_is_an_f_g_above_its_threshold(Fg, said):
+    """``drift_grasp_Fg_N`` 0.05 N: exactly that is no grasp (no zero to check)."""
+    mon, sup = DriftMonitor(STEADY, T), Sup()
+    m = factories.measurement(0.0, T, ts_mm=0.0, dl_mm=0.0)
+    mon.update(0.0, m, factories.estimate(0.0, Fg_N=Fg), 0.0, sup)
+    assert ([a[1] for a in sup.asked] == ["zero_untrusted"]) == said
+
+
+def test_a_grasp_held_from_the_first_period_has_its_zero_checked():
+    asked = grasp(math.nan, est=lambda t, fg: factories.estimate(t, Fg_N=0.2))
+    assert [(a[0], a[1]) for a in asked] == [(0.0, "zero_untrusted")]
+
+
+def test_a_target_steady_from_the_first_period_has_stood_still_since_before_it():
+    """No step: the creep is counted from the first period (t = 0), not 1 s after it."""
+    mon, sup = DriftMonitor(STEADY, T), Sup()
+    for k in range(30):
+        m = factories.measurement(k * T, T, ts_mm=0.0, dl_mm=0.125 * k)
+        mon.update(k * T, m, factories.estimate(k * T, Fg_N=0.2, Fp_N=1.0), 1.0, sup)
+    assert [a[0] for a in sup.asked if a[1] == "gauge_drift"] == [4.25]  # 2.125 mm
+
+
+def test_a_target_moved_by_exactly_the_tolerance_is_the_same_hold():
+    """F_p* from 0 to 1e-6 N at 1 s: its rate moves by 4e-6 N/s, exactly the 1e-6 N/s a period
+    of a new segment, and back: the same hold (its anchor kept); off zero, its force rule."""
+    mon, sup = DriftMonitor(STEADY, T), Sup()
+    for k in range(30):
+        m = factories.measurement(k * T, T, ts_mm=0.0, dl_mm=0.125 * k)
+        goal = 0.0 if k < 4 else 1e-6
+        mon.update(k * T, m, factories.estimate(k * T, Fg_N=0.2, Fp_N=0.0), goal, sup)
+    assert [a[0] for a in sup.asked if a[1] == "gauge_drift"] == [4.25]
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [dict(ts_mm=math.nan), dict(Fp_N=math.nan), dict(Fp_N=100.0, healthy=False)],
+    ids=["no position", "no force", "unhealthy"],
+)
+def test_a_reading_the_monitor_cannot_use_is_skipped_and_nothing_is_lost(bad):
+    """One period with no position, no force or an unhealthy estimate (F_p 100 N) in the soft
+    ramp (before its soft segments): skipped, and the stop comes as it would (3.25 s)."""
+    mon, sup = DriftMonitor(EXACT, T), Sup()
+    x = 0.0
+    for k in range(24):
+        t, target = k * T, 0.125 * k
+        x += 0.0 if k == 0 else (0.25 if k < 12 else 1.0)
+        ts = bad.get("ts_mm", 0.0) if k == 10 else 0.0
+        m = factories.measurement(t, T, ts_mm=ts, dl_mm=x)
+        e = dict(Fp_N=bad.get("Fp_N", target), healthy=bad.get("healthy", True))
+        est = factories.estimate(t, Fg_N=0.2, **(e if k == 10 else dict(Fp_N=target)))
+        mon.update(t, m, est, target, sup)
+    assert [a[0] for a in sup.asked if a[1] == "gauge_drift"] == [3.25]

@@ -68,6 +68,7 @@ class DriftMonitor:
     def reset(self) -> None:
         self.x_s = self.F_s = math.nan  # the jaws' position and F_p, low-passed
         self._target = math.nan
+        self._target_t = -math.inf  # the time of the last target seen
         self._changed_t = -math.inf  # the time F_p* last changed
         self._rate = math.nan  # F_p*'s rate in the last period
         self._ramp_t = math.nan  # the time the present steady ramp began
@@ -128,11 +129,17 @@ class DriftMonitor:
         if not math.isfinite(fp_target):
             self._anchor, self._target = None, math.nan
             return
-        rate = (fp_target - self._target) / self.T if math.isfinite(self._target) else 0.0
+        # F_p*'s rate since the last target seen (a reading skipped above is no step in it)
+        if not math.isfinite(self._target):
+            rate = 0.0
+        elif t > self._target_t:
+            rate = (fp_target - self._target) / (t - self._target_t)
+        else:
+            rate = self._rate  # the same time again: no new rate
         if abs(rate - (self._rate if math.isfinite(self._rate) else rate)) > 1e-6 / self.T:
             self._changed_t, self._anchor = t, None  # a new segment of the reference
             self._ramp_t, self._seg = t, None
-        self._target, self._rate = fp_target, rate
+        self._target, self._rate, self._target_t = fp_target, rate, t
         held = self._grasping  # only a held tissue ties the force to the stretch
         if not held:
             self._anchor = None
