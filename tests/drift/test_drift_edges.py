@@ -438,3 +438,18 @@ def test_a_reading_the_monitor_cannot_use_is_skipped_and_nothing_is_lost(bad):
         est = factories.estimate(t, Fg_N=0.2, **(e if k == 10 else dict(Fp_N=target)))
         mon.update(t, m, est, target, sup)
     assert [a[0] for a in sup.asked if a[1] == "gauge_drift"] == [3.25]
+
+
+def test_the_same_time_twice_is_no_new_rate_and_no_error():
+    """A period's time given again (the supervisor admits a repeated device time, logged): F_p*
+    keeps the rate it had; the ramp goes on to its stop at 3.25 s as without the repeat."""
+    mon, sup = DriftMonitor(EXACT, T), Sup()
+    x = 0.0
+    for k in range(24):
+        t, target = k * T, 0.125 * k
+        x += 0.0 if k == 0 else (0.25 if k < 12 else 1.0)
+        m = factories.measurement(t, T, ts_mm=0.0, dl_mm=x)
+        est = factories.estimate(t, Fg_N=0.2, Fp_N=target)
+        for _ in range(2 if k == 6 else 1):
+            mon.update(t, m, est, target, sup)
+    assert [a[0] for a in sup.asked if a[1] == "gauge_drift"] == [3.25]
