@@ -53,7 +53,7 @@ class EmulatorFaults:
         lo=0.0,
         allow_inf=True,
         unit="s",
-        doc="sensor frames stamped 2^64 - 1 us for 20 ms (a host reading every 10 ms sees one)",
+        doc="the first two sensor frames from this time on stamped 2^64 - 1 us",
     )
     inject_at_s: float = param(
         math.inf,
@@ -156,6 +156,7 @@ class Emulator:
         self.ticks = 0
         self._pending: deque[tuple[float, bytes]] = deque()
         self._t_off = 0.0  # device clock = plant time - this (a restart sets it)
+        self._jumps_left = 2  # the frames time_jump_at_s still stamps as nonsense
         self._fired = set()
 
     def hello(self) -> P.Hello:
@@ -214,7 +215,10 @@ class Emulator:
         cam_us = 0 if math.isnan(m.cam_time_s) else max(0, int(round((m.cam_time_s - off) * 1e6)))
         flags = m.flags | (Flags.WATCHDOG_TRIPPED if self.tripped else 0)
         time_us = int(round((m.time_s - off) * 1e6))
-        if 0.0 <= m.time_s - self.faults.time_jump_at_s < 0.02:
+        if m.time_s >= self.faults.time_jump_at_s and self._jumps_left > 0:
+            # the first two frames from then on, whatever the pacing: a device stepping late
+            # (a loaded machine) skipped a 20 ms window of plant time, and the fault with it
+            self._jumps_left -= 1
             time_us = 2**64 - 1  # CRC-valid, and nonsense
         msg = P.Sensor(
             self.seq,
