@@ -713,7 +713,8 @@ class Supervisor:
         dF_p/dt = n_p . u with n_p = k (1, 1), dF_g/dt = n_g . u with n_g = G (k, k + k_s);
         k is the largest of the nominal, the estimate's and the tangent the tissue showed
         (remembered ~10 s), stiffening on the way (see ``_rate_bound``); F_p is the estimate
-        plus its own rate over the estimate's latency. Each force's rate is bounded so that,
+        plus its own rate (over its last five periods) times ``stop_lag_s`` (the drivers' lag
+        and the estimate's camera latency). Each force's rate is bounded so that,
         decelerating after ``T + stop_lag_s``, it stops inside its limit. (At a limit a
         command raising that force is held to zero, whatever
         else it does: a pull while F_g sits at its limit waits for the grasp to ease.)"""
