@@ -93,3 +93,46 @@ def test_the_supervisor_cannot_be_off_on_a_device():
     with pytest.raises(SettingsError, match="cannot be switched off on a device"):
         assemble(RigSpec(controller="pid", supervisor={"enabled": False}), plant=dev)
     assert dev.closed
+
+
+def _returns_within(seconds, fn, *args):
+    """``fn(*args)``'s value, or a failure if it has not returned after ``seconds`` (a
+    daemon thread: a blocked open() must not hang the suite)."""
+    import threading
+
+    box = []
+    th = threading.Thread(target=lambda: box.append(fn(*args)), daemon=True)
+    th.start()
+    th.join(seconds)
+    assert box, f"still blocked after {seconds} s"
+    return box[0]
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
+def test_a_fifo_with_no_writer_is_refused_not_waited_on(tmp_path, capsys):
+    """A FIFO as a reference, a settings file or a run's meta hung the command forever
+    (open() waits for a writer; the type was checked after it). 30 s is the margin for a
+    busy machine: the refusal takes milliseconds."""
+    fifo = tmp_path / "ff.csv"
+    os.mkfifo(fifo)
+    args = ["simulate", "--profile", str(fifo), "--duration", "0.1", "--out", str(tmp_path / "a")]
+    one_error_line(capsys, _returns_within(30, main, args), "not a regular file")
+    args = ["simulate", "--config", str(fifo), "--duration", "0.1", "--out", str(tmp_path / "b")]
+    one_error_line(capsys, _returns_within(30, main, args), "not a regular file")
+    run = tmp_path / "run"
+    run.mkdir()
+    os.mkfifo(run / "meta.json")
+    args = ["simulate", "--from", str(run), "--out", str(tmp_path / "c")]
+    one_error_line(capsys, _returns_within(30, main, args), "not a regular file")
+
+
+def test_a_run_folder_whose_meta_nests_600_deep_is_one_line_to_every_reader(tmp_path, capsys):
+    """``traction export`` read a run's meta.json without the bounds: a RecursionError."""
+    out = tmp_path / "run"
+    assert main(["simulate", "--duration", "0.2", "--no-figure", "--out", str(out)]) == 0
+    capsys.readouterr()
+    (out / "meta.json").write_text("[" * 600 + "]" * 600)
+    rc = main(["export", "--format", "mat", str(out)])
+    one_error_line(capsys, rc, "nested deeper")
+    (out / "meta.json").write_text("[]")  # valid JSON, but not a run's meta
+    one_error_line(capsys, main(["export", "--format", "mat", str(out)]), "not a JSON object")

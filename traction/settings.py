@@ -217,7 +217,9 @@ def read_bounded(path: str | Path, what: str, limit: int = MAX_FILE_BYTES) -> by
     import stat
 
     path = Path(path)
-    with path.open("rb") as fh:
+    # opened without blocking: a FIFO with no writer would hang a plain open() forever
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    with os.fdopen(fd, "rb") as fh:
         st = os.fstat(fh.fileno())
         if not stat.S_ISREG(st.st_mode):
             raise OSError(f"{what} {path} is not a regular file")

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from traction.contracts import Event
+from traction.settings import SettingsError, load_json
 
 #: Public log columns (users' scripts read them: extend, never rename).
 COLUMNS = (
@@ -199,7 +200,9 @@ class RunLog:
         ``skipped`` and warned about (:class:`RunLogWarning`)."""
         folder = Path(folder)
         try:
-            meta = json.loads((folder / "meta.json").read_text())
+            meta = load_json(folder / "meta.json", "the run's meta")  # bounded: size, depth
+            if not isinstance(meta, dict):
+                raise RunLogError(f"{folder}: meta.json is not a JSON object")
             if (folder / "run.csv").exists():
                 with (folder / "run.csv").open(newline="") as fh:
                     names, columns, notes, skipped = _read_rows(fh, folder / "run.csv")
@@ -208,7 +211,7 @@ class RunLog:
                     names, columns, notes, skipped = _read_rows(fh, folder / "run.csv.gz")
             with (folder / "events.csv").open(newline="") as fh:
                 events, ev_notes, ev_skipped = _read_events(fh)
-        except (OSError, EOFError, json.JSONDecodeError) as exc:
+        except (OSError, EOFError, json.JSONDecodeError, SettingsError) as exc:
             raise RunLogError(f"{folder}: not a readable run folder: {exc}") from None
         notes += ev_notes
         skipped += ev_skipped
