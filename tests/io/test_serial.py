@@ -229,6 +229,8 @@ def test_when_only_the_devices_frames_stop_the_host_sends_stop_before_it_closes(
         with pytest.raises(LoopError) as info:
             pid_run(plant, 5.0)
     assert "no sensor frame" in str(info.value) and "STOP sent" in str(info.value)
+    kinds = [e.kind for e in info.value.runlog.events]  # the run's log says it (it was lost)
+    assert kinds.count("stop_sent") == 1 and kinds[-1] == "loop_error", kinds
     end = time.monotonic() + 5.0  # the emulator's thread reads it (margin for a busy machine)
     while time.monotonic() < end and not emu.stats["stops_received"]:
         time.sleep(0.05)

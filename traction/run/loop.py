@@ -340,6 +340,7 @@ def run_closed_loop(
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Terminated)
         if pacer is not None:
             pacer.end()
+        _drain(rec, controller, sup, plant)
         kind = "terminated" if isinstance(exc, Terminated) else "interrupted"
         rec.add_events([Event(rec.last_time(), "loop", kind, str(exc) or "Ctrl-C")])
         rec.finish(kind)
@@ -347,6 +348,7 @@ def run_closed_loop(
     except Exception as exc:  # record, keep what we have, re-raise with the partial log
         if pacer is not None:
             pacer.end()
+        _drain(rec, controller, sup, plant)  # what they said on the way out (a STOP sent)
         rec.add_events(
             [Event(rec.last_time(), "loop", "loop_error", f"{type(exc).__name__}: {exc}")]
         )
@@ -356,3 +358,14 @@ def run_closed_loop(
     if pacer is not None:
         pacer.end()
     return _finish(rec, "complete")
+
+
+def _drain(rec, *parts) -> None:
+    """The events the parts still hold when the loop ends by an exception: a serial plant's
+    ``stop_sent`` comes with the error that ends the run, and was lost with it."""
+    for part in parts:
+        try:
+            rec.add_events(part.pop_events())
+        except Exception as exc:  # noqa: BLE001 - the error that ended the loop is the one raised
+            log = logging.getLogger(__name__)
+            log.warning("%s's last events lost: %s", type(part).__name__, exc)
