@@ -95,6 +95,48 @@ def test_the_supervisor_cannot_be_off_on_a_device():
     assert dev.closed
 
 
+def test_a_supervisor_with_its_protections_out_of_reach_is_announced_and_refused_on_a_device(
+    tmp_path, capsys
+):
+    """An adversary's settings file (every limit 1e300, the filter off) turned the supervisor
+    off with meta.json saying enabled: the run is now announced as weakened, and a device
+    refuses it. Loosening within the tenfold margin is no weakening."""
+    from traction.run import RigSpec, assemble
+
+    lab = tmp_path / "wide.toml"
+    lab.write_text("[supervisor]\nFp_max_N = 1e300\nforce_filter = false\nlatch_after = 1000000\n")
+    out = tmp_path / "wide"
+    rc = main(
+        ["simulate", "--config", str(lab), "--duration", "0.2", "--no-figure", "--out", str(out)]
+    )
+    err = capsys.readouterr().err
+    assert rc == 0 and "supervisor is WEAKENED" in err and "Fp_max_N = 1e+300" in err
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["supervisor_enabled"] is True
+    assert len(meta["supervisor_weakened"]) == 3, meta["supervisor_weakened"]
+    assert "supervisor_weakened" in (out / "events.csv").read_text()
+    fine = tmp_path / "fine"
+    rc = main(
+        ["simulate", "--Fp-max-N", "6", "--duration", "0.2", "--no-figure", "--out", str(fine)]
+    )
+    assert rc == 0 and json.loads((fine / "meta.json").read_text())["supervisor_weakened"] == []
+
+    class Device:  # what assemble sees of a serial plant: no simulated plant's settings
+        period_s = 0.01
+        settings = None
+        hello = None
+        closed = False
+
+        def close(self):
+            self.closed = True
+
+    for table in ({"Fp_max_N": 1e300}, {"force_filter": False}, {"dl_min_mm": -1e6}):
+        dev = Device()
+        with pytest.raises(SettingsError, match="cannot be weakened on a device"):
+            assemble(RigSpec(controller="pid", supervisor=table), plant=dev)
+        assert dev.closed
+
+
 def _returns_within(seconds, fn, *args):
     """``fn(*args)``'s value, or a failure if it has not returned after ``seconds`` (a
     daemon thread: a blocked open() must not hang the suite)."""

@@ -249,7 +249,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             "speed, travel or force limit is enforced and no fault is reacted to",
             file=sys.stderr,
         )
+    elif weak := _weakened(spec):
+        print(f"traction: WARNING: the supervisor is WEAKENED: {'; '.join(weak)}", file=sys.stderr)
     return _run_and_report(args, spec, open_plant(spec))
+
+
+def _weakened(spec) -> list[str]:
+    from traction.settings import override
+    from traction.supervisor import SupervisorSettings
+
+    return override(SupervisorSettings(), spec.supervisor, "supervisor").weakened()
 
 
 def open_serial(args: argparse.Namespace, period_s: float):

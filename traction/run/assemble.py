@@ -184,6 +184,17 @@ def assemble(
             "the supervisor cannot be switched off on a device (enabled = false is for a "
             "simulated plant only)"
         )
+    if not isinstance(own, PlantSettings) and spec.supervisor.get("enabled") is not False:
+        try:
+            weak = override(SupervisorSettings(), spec.supervisor, "supervisor").weakened()
+        except (TypeError, SettingsError):
+            weak = []  # (an unknown or bad setting is refused below, by its own check)
+        if weak:
+            plant.close()
+            raise SettingsError(
+                f"the supervisor cannot be weakened on a device: {'; '.join(weak)} (more than "
+                "10x looser than its default; WEAKEN_FACTOR in traction.supervisor.settings)"
+            )
     check_period("the opened plant's", plant.period_s, settings.period_s)  # the plant's rules
     if isinstance(own, PlantSettings) and own != settings:  # the log must say what ran
         raise SettingsError(

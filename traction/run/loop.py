@@ -192,6 +192,7 @@ def run_closed_loop(
             "controller": controller.describe(),
             "supervisor": sup.describe(),
             "supervisor_enabled": bool(sup.settings.enabled),
+            "supervisor_weakened": sup.settings.weakened() if sup.settings.enabled else [],
             "reference": reference.describe(),
             "plant": plant.describe(),
             **(meta or {}),
@@ -227,6 +228,10 @@ def run_closed_loop(
             )
             logging.getLogger("traction").warning(why)
             rec.add_events([Event(0.0, "supervisor", "supervisor_off", why)])
+        elif weak := sup.settings.weakened():  # on: but a protection off or out of reach
+            why = f"the supervisor is WEAKENED: {'; '.join(weak)}"
+            logging.getLogger("traction").warning(why)
+            rec.add_events([Event(0.0, "supervisor", "supervisor_weakened", why)])
         if pacer is not None:
             if getattr(plant, "paced", None) is not None:
                 plant.paced = False  # one clock: the pacer's deadlines, not the plant's sleep

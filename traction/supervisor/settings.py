@@ -17,6 +17,19 @@ INF = math.inf
 #: settings that no longer act, kept so that old files load (each said when set)
 RETIRED = ("drift_rate_s", "drift_rate_jump", "drift_rate_floor_mm_s")
 
+#: how far a limit or threshold may be loosened from its default before the supervisor is
+#: called weakened (our choice: a tenfold margin is a different instrument or tissue, beyond
+#: it a check no longer acts; a limit set to 1e300 switched the supervisor off unannounced)
+WEAKEN_FACTOR = 10.0
+#: the limits and thresholds whose larger value is the looser (the travel ends: the farther)
+LOOSER_ABOVE = (
+    "v1_max_mm_s v2_max_mm_s a1_max_mm_s2 a2_max_mm_s2 Fg_max_N Fp_max_N Fs_max_N gauge_range_N "
+    "camera_stale_s camera_frozen_frames gauge_stuck_periods gauge_noise_N jump_N grasp_lost_N "
+    "deadline_s overrun_latch latch_after time_jump_s command_tol_mm_s cable_residual_mm "
+    "pull_slack_mm drift_creep_N drift_creep_back_N drift_creep_mm zero_budget_N"
+).split()
+LOOSER_FARTHER = "dl_min_mm dl_max_mm du_min_mm du_max_mm Fs_min_N".split()
+
 
 @dataclasses.dataclass(frozen=True)
 class SupervisorSettings:
@@ -213,6 +226,22 @@ class SupervisorSettings:
                     f"SupervisorSettings.{lo} = {getattr(self, lo)} must be below "
                     f"{hi} = {getattr(self, hi)}"
                 )
+
+    def weakened(self) -> list[str]:
+        """What these settings switch off or loosen beyond :data:`WEAKEN_FACTOR` times the
+        default: each a phrase (empty: none). A run with any is announced (a banner, a
+        ``supervisor_weakened`` event, ``meta.json``) and refused on a device."""
+        base = SupervisorSettings()
+        out = [] if self.force_filter else ["force_filter = false (the safety filter off)"]
+        for name in LOOSER_ABOVE + LOOSER_FARTHER:
+            v, d = getattr(self, name), getattr(base, name)
+            if (
+                (abs(v) > WEAKEN_FACTOR * abs(d))
+                if name in LOOSER_FARTHER
+                else v > WEAKEN_FACTOR * d
+            ):
+                out.append(f"{name} = {v:g} (default {d:g})")
+        return out
 
     @staticmethod
     def from_hello(hello, **overrides: Any) -> SupervisorSettings:
