@@ -178,7 +178,13 @@ def test_a_console_answers_to_its_own_address_only():
     assert host_allowed("127.0.0.1", "127.0.0.1:8765") and host_allowed("127.0.0.1", "[::1]:80")
     assert host_allowed("127.0.0.1", "localhost:8765")
     assert not host_allowed("127.0.0.1", "evil.example:8765") and not host_allowed("::1", None)
-    assert host_allowed("0.0.0.0", "lab-pc.example:8765")  # asked to be reachable by any name
+    # on every interface: any address, this machine's names; another name is a rebinding
+    # page's (a review got live data from 0.0.0.0 with Host: evil.example)
+    here = socket.gethostname()
+    assert host_allowed("0.0.0.0", "10.1.2.3:8765") and host_allowed("::", "[fe80::1]:8765")
+    assert host_allowed("0.0.0.0", f"{here}:8765") and host_allowed("0.0.0.0", f"{here}.local")
+    assert host_allowed("0.0.0.0", "localhost:8765")
+    assert not host_allowed("0.0.0.0", "evil.example:8765") and host_allowed("0.0.0.0", None)
     assert host_allowed("192.168.1.20", "192.168.1.20:8765")
     assert not host_allowed("192.168.1.20", "evil.example")
 
@@ -498,7 +504,8 @@ def test_a_console_whose_first_frame_is_not_its_settings_says_so_and_fails(sigin
         ("192.168.1.20", f"{socket.gethostname().upper()}:8765", True),  # this machine's name
         ("192.168.1.20", f"{socket.getfqdn()}.", True),
         ("192.168.1.20", "", False),
-        ("0", None, True),  # every interface: any name, even none
+        ("0", None, True),  # every interface: no name (no browser's page) too
+        ("0", "evil.example", False),  # ... but not another's name
         ("::1", "[::1]]", False),  # after the bracket a port or nothing
         ("::1", "[::1]x]:80", False),
         ("::1", "[::1]:8o", False),
@@ -705,7 +712,55 @@ def test_pages_past_the_cap_are_refused_with_a_reason():
         return exc.value.status, text
 
     status, text = _on_test_server(server, body)
-    assert status == 503 and text == (503, "the console has 2 pages open already")
+    assert status == 503 and text == (
+        503,
+        "the console has 2 pages open already (a page with the token is still taken: /?token=...)",
+    )
+
+
+def test_idle_viewers_filling_every_page_do_not_lock_out_the_operator():
+    """A review: 16 idle pages with no token (each answers the pings, so each stays) took
+    every place, and the operator's page, reloaded, got 503: no abort from the page. A page
+    that brings the token is still taken (two of them beyond the cap), and takes control; a
+    wrong token, or a non-ASCII one (compare_digest raised on it), is refused like none."""
+    aiohttp = pytest.importorskip("aiohttp")
+    server, _ = _server()
+    server.MAX_VIEWERS = 2
+
+    async def body(client, own):
+        idle = [await client.ws_connect("/ws") for _ in range(2)]
+        for ws in idle:
+            await ws.receive()  # the welcome
+        refused = []
+        for bad in ("nope", "t\u00f6k", ""):
+            with pytest.raises(aiohttp.WSServerHandshakeError) as exc:
+                await client.ws_connect("/ws", params={"token": bad} if bad else None)
+            refused.append(exc.value.status)
+        operator = await client.ws_connect("/ws", params={"token": "tok"})
+        welcome = await operator.receive_json()
+        await operator.send_json({"type": "hello", "token": "tok"})
+        control = await operator.receive_json()
+        second = await client.ws_connect("/ws", params={"token": "tok"})
+        await second.receive_json()
+        with pytest.raises(aiohttp.WSServerHandshakeError) as exc:  # a third: the cap holds
+            await client.ws_connect("/ws", params={"token": "tok"})
+        third = exc.value.status
+        for ws in (*idle, operator, second):
+            await ws.close()
+        return refused, welcome["type"], control, third, server._operators
+
+    refused, welcome, control, third, left = _on_test_server(server, body)
+    assert refused == [503, 503, 503] and welcome == "welcome" and third == 503
+    assert control["type"] == "control" and control["holder"] == control["you"]
+    assert left == 0  # the operators' places are given back
+
+
+def test_a_non_ascii_token_is_refused_not_raised():
+    server, sent = _server()
+    page = Page(1)
+    server.clients = {1: page}
+    server.message(page, '{"type": "action", "action": "pause", "token": "t\u00f6k"}')
+    assert sent[-1]["type"] == "refused" and "no valid control token" in sent[-1]["reason"]
 
 
 def test_a_page_that_leaves_lets_go_of_control_and_a_viewer_that_leaves_takes_nothing():

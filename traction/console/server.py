@@ -98,14 +98,14 @@ def host_allowed(bound: str, header: str | None) -> bool:
     """Whether a request's ``Host`` header names the console's own address: a console on
     loopback answers to the loopback names only (a page of another site whose name was
     pointed at 127.0.0.1, DNS rebinding, is refused), one on an address to that address and
-    this machine's names, one on every interface to any name (it was asked to)."""
+    this machine's names, one on every interface to an address or this machine's names: a
+    rebinding page brings a name of its own, which no interface makes ours (a review got live
+    data from a console on 0.0.0.0 that way)."""
     import ipaddress
     import socket
 
-    if every_interface(bound):
-        return True
-    if not header:
-        return False
+    if not header:  # (a browser always sends one: no page to rebind without it)
+        return every_interface(bound)
     name = header.strip()
     if name.startswith("["):  # [::1]:8765; after the bracket a port or nothing
         end = name.find("]")
@@ -116,6 +116,15 @@ def host_allowed(bound: str, header: str | None) -> bool:
     elif name.count(":") == 1:
         name = name.rsplit(":", 1)[0]
     name = name.lower().rstrip(".")
+    if every_interface(bound):
+        try:
+            ipaddress.ip_address(name)
+            return True  # an address: no name to rebind
+        except ValueError:
+            pass
+        host = socket.gethostname().lower()
+        own = {host, socket.getfqdn().lower()}  # and the host under any domain (.local)
+        return name in LOOPBACK_NAMES or name in own or name.startswith(host + ".")
     b = bound.strip("[]").lower()
     try:
         loopback = ipaddress.ip_address(b).is_loopback
@@ -171,6 +180,7 @@ class Server:
         self.host, self.port, self.token = host, port, token
         self.info = dict(info)
         self.clients: dict[int, _Client] = {}
+        self._operators = 0  # pages with the token taken beyond MAX_VIEWERS, open now
         self.holder: int | None = None
         self.dropped = 0
         self.rows = 0
@@ -191,6 +201,9 @@ class Server:
     ACTIONS_PER_S = 10
     #: pages at once (issue 32: 1000 viewers made a 1 kHz run miss 2542 of 17280 deadlines)
     MAX_VIEWERS = 16
+    #: pages that bring the token (``/ws?token=``) taken beyond MAX_VIEWERS: 16 idle viewers
+    #: with no token locked the operator out of the abort (a review found it)
+    MAX_OPERATOR_PAGES = 2
     #: the ping period, s (the module's HEARTBEAT_S; a test shortens it)
     HEARTBEAT_S = HEARTBEAT_S
 
@@ -292,7 +305,7 @@ class Server:
 
     def _control(self, c: _Client, token: Any) -> str | None:
         """None if ``c`` may act now (claiming control if free), else why not."""
-        if not isinstance(token, str) or not hmac.compare_digest(token, self.token):
+        if not isinstance(token, str) or not _same(token, self.token):
             return "no valid control token (it is printed on the lab PC's terminal)"
         if self.holder is None:
             self.holder = c.id
@@ -349,9 +362,14 @@ class Server:
         if origin is not None and origin.split("://", 1)[-1] != request.host:
             # another site's page in the operator's browser: no live data, no controls
             return web.Response(status=403, text="the console takes its own pages only")
-        if len(self.clients) >= self.MAX_VIEWERS:
+        token = request.query.get("token", "")
+        operator = bool(token) and _same(token, self.token)
+        full = len(self.clients) >= self.MAX_VIEWERS
+        if full and not (operator and self._operators < self.MAX_OPERATOR_PAGES):
             return web.Response(
-                status=503, text=f"the console has {self.MAX_VIEWERS} pages open already"
+                status=503,
+                text=f"the console has {self.MAX_VIEWERS} pages open already"
+                + ("" if operator else " (a page with the token is still taken: /?token=...)"),
             )
         ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE, heartbeat=self.HEARTBEAT_S)
         await ws.prepare(request)
@@ -369,6 +387,7 @@ class Server:
         }
         await ws.send_str(json.dumps(hello))
         self.clients[c.id] = c
+        self._operators += full  # (over the cap: only with the token, checked above)
         sender = asyncio.create_task(self._send(c))
         try:
             async for m in ws:
@@ -383,10 +402,17 @@ class Server:
                 self.refuse("?", f"console:{c.id}", None, f"a message over {MAX_MESSAGE} bytes")
             sender.cancel()
             self.clients.pop(c.id, None)
+            self._operators -= full
             if self.holder == c.id:
                 self.holder = None
                 self._tell_control()
         return ws
+
+
+def _same(token: str, expected: str) -> bool:
+    """The token compared in constant time, as bytes: compare_digest refuses a ``str`` with
+    a character beyond ASCII (a TypeError out of the handler)."""
+    return hmac.compare_digest(token.encode("utf-8", "replace"), expected.encode("utf-8"))
 
 
 async def _serve(data_fd: int, out) -> None:

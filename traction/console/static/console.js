@@ -133,10 +133,15 @@
   probe.send = send;  // what a button does, for scripts (the server decides, and logs it)
 
   function connect() {
-    ws = new WebSocket(`ws://${location.host}/ws`);
+    // the token, where the page has it, comes with the socket too: a page that brings it is
+    // taken even when the viewers' pages are all taken (the operator is never locked out)
+    const t = tokenBox.value.trim();
+    ws = new WebSocket(`ws://${location.host}/ws` + (t ? `?token=${encodeURIComponent(t)}` : ""));
     ws.onopen = () => { $("conn").textContent = "live"; };
+    let welcomed = false;
     ws.onclose = (ev) => {
       probe.ended = true;
+      probe.refused = !welcomed;  // never let in (all pages taken): the token lets it in
       probe.closed = { code: ev.code, reason: ev.reason };
       if (!$("conn").textContent.startsWith("the run")) {
         $("conn").textContent = `disconnected (${ev.code}${ev.reason ? ": " + ev.reason : ""})`;
@@ -145,6 +150,7 @@
     ws.onmessage = (ev) => {
       const msg = JSON.parse(ev.data);
       if (msg.type === "welcome") {
+        welcomed = true;
         cols = Object.fromEntries(msg.columns.map((c, i) => [c, i]));
         me = msg.client; holder = msg.holder;
         maxPoints = Math.round(WINDOW_S * (msg.info.feed_hz || 50));
@@ -178,7 +184,10 @@
     if ($("fp").value !== "") v.Fp_N = Number($("fp").value);
     send("set_targets", v);
   });
-  tokenBox.addEventListener("change", () => ws && ws.send(JSON.stringify({ type: "hello", token: tokenBox.value.trim() })));
+  tokenBox.addEventListener("change", () => {
+    if (ws && ws.readyState === 1) ws.send(JSON.stringify({ type: "hello", token: tokenBox.value.trim() }));
+    else if (probe.refused) { probe.refused = false; probe.ended = false; connect(); }  // again, with it
+  });
   const KEYS = { c: "b-cut", y: "b-yes", n: "b-no", p: "b-pause", r: "b-resume", a: "b-abort", t: "b-targets" };
   for (const id of ["fg", "fp"]) {  // Enter in a target field sets it; Escape leaves it
     $(id).addEventListener("keydown", (e) => {
