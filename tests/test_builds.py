@@ -48,9 +48,11 @@ def test_the_generated_mpc_builds_where_a_compiler_is():
     assert folder.is_dir()
 
 
-def test_a_part_that_falls_back_to_python_is_an_event_and_a_line_on_stderr(tmp_path):
+@pytest.mark.parametrize("controller", ["mpc", "mpc-adaptive"])
+def test_a_part_that_falls_back_to_python_is_an_event_and_a_line_on_stderr(tmp_path, controller):
     """No compiler and an empty cache: the plant, the supervisor and the MPC run their
-    Python forms (``auto``), each said on stderr and as an event of the run."""
+    Python forms (``auto``), each said on stderr and as an event of the run, in one line
+    (the adaptive MPC's was no event; the compiler's message split the event's row)."""
     env = {
         **os.environ,
         "CC": "no-such-cc",
@@ -60,7 +62,7 @@ def test_a_part_that_falls_back_to_python_is_an_event_and_a_line_on_stderr(tmp_p
     env.pop("TRACTION_ENGINE", None)
     out = tmp_path / "run"
     proc = subprocess.run(
-        [sys.executable, "-m", "traction", "simulate", "--controller", "mpc"]
+        [sys.executable, "-m", "traction", "simulate", "--controller", controller]
         + ["--duration", "0.2", "--out", str(out), "--no-figure"],
         env=env,
         capture_output=True,
@@ -72,4 +74,5 @@ def test_a_part_that_falls_back_to_python_is_an_event_and_a_line_on_stderr(tmp_p
         said = [r["message"] for r in csv.DictReader(f) if r["kind"] == "engine_fallback"]
     for part in ("the simulated plant", "the supervisor", "the MPC"):
         (line,) = [m for m in said if m.startswith(part)]
-        assert "no-such-cc" in line and line in proc.stderr
+        assert "no-such-cc" in line and "\n" not in line
+        assert line in " ".join(proc.stderr.split())  # the same words said on stderr

@@ -61,6 +61,12 @@ class AdaptiveMPC(Controller):
     def pop_events(self):
         return self.mpc.pop_events()
 
+    @property
+    def engine_fallback(self) -> str | None:
+        """Why its MPC runs osqp where the generated step was asked for (the loop's
+        ``engine_fallback`` event; it was said for the plain MPC only)."""
+        return self.mpc.engine_fallback
+
     def __call__(self, t: float, est: Estimate, ref: Reference) -> Command:
         v = self.mpc.v_hat.sum() if self.mpc.model.nx == 4 else self.mpc.u_prev.sum()
         self.tid.update(est, float(v))

@@ -73,7 +73,7 @@ def _fallback(part: Any) -> str | None:
     for _ in range(4):  # wrappers: Operated, a fault campaign's, a plant bridge
         why = getattr(part, "engine_fallback", None)
         if isinstance(why, str) and why:
-            return why
+            return " ".join(why.split())  # one line: a compiler's message spans several
         part = getattr(part, "inner", None)
         if part is None:
             return None
