@@ -378,3 +378,19 @@ def test_a_log_to_pandas_and_without_pandas_the_extra_to_install(tmp_path, monke
     monkeypatch.setitem(sys.modules, "pandas", None)  # as if it were not installed
     with pytest.raises(ImportError, match=r"pip install '\.\[export\]'"):
         log.to_pandas()
+
+
+@pytest.mark.parametrize(
+    "flags, said",
+    [
+        (["--reconnect", "nan"], "reconnect_s = nan"),
+        (["--reconnect", "-1"], "reconnect_s = -1.0"),
+        (["--reconnect", "inf"], "reconnect_s = inf"),  # it retried forever inside the loop
+        (["--baud", "0"], "baud = 0"),
+        (["--watchdog-ms", "-5"], "watchdog_ms = -5"),
+    ],
+)
+def test_serial_link_numbers_that_cannot_be_are_one_line_before_any_port(capsys, flags, said):
+    """A review: these were taken silently."""
+    rc = main(["run", "--plant", "serial", "--port", "/nonexistent/tty", *flags, "--duration", "1"])
+    one_error_line(capsys, rc, said)

@@ -216,7 +216,30 @@ def _serial(args: argparse.Namespace) -> dict:
     ):
         if getattr(args, flag, None) is not None:
             out[key] = getattr(args, flag)
+    _check_serial(out)
     return out
+
+
+#: the longest reconnection a run may wait through, s (our choice: an hour; inf retried forever
+#: inside the loop)
+MAX_RECONNECT_S = 3600.0
+
+
+def _check_serial(link: dict) -> None:
+    """The link's numbers, each refused in one line where it cannot be one."""
+
+    def bad(key: str, why: str) -> SettingsError:
+        return SettingsError(f"serial {key} = {link[key]!r}: {why}")
+
+    for key in ("baud", "watchdog_ms"):
+        v = link[key]
+        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+            raise bad(key, "must be a whole number above 0")
+    v = link["reconnect_s"]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v <= MAX_RECONNECT_S:
+        raise bad("reconnect_s", f"must be a number of seconds from 0 to {MAX_RECONNECT_S:g}")
+    if not isinstance(link["lockstep"], bool):
+        raise bad("lockstep", "must be true or false")
 
 
 def _check_duration(args: argparse.Namespace, settings, d=None) -> None:
