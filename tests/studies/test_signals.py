@@ -84,3 +84,37 @@ def test_compare_stopped_by_ctrl_c_writes_a_report_marked_incomplete(tmp_path):
     assert "stopped by SIGINT" in json.loads((out / "summary.json").read_text())["incomplete"]
     time.sleep(1.0)
     assert not any(_alive(w) for w in workers)
+
+
+@pytest.mark.parametrize(
+    "signame, rc, said", [("SIGINT", 130, "interrupted"), ("SIGTERM", 143, "terminated")]
+)
+def test_a_signal_before_the_command_begins_is_one_line_and_its_exit_code(
+    monkeypatch, capsys, signame, rc, said
+):
+    """A review: SIGINT half a second into a study was a KeyboardInterrupt traceback out of
+    an import, SIGTERM an exit of -15 with nothing said (the handlers came with the
+    command). main() now holds SIGTERM from its first line; the signal is sent here (to this
+    process, its handler main's) while the parser is built: no wall clock involved."""
+    import traction.cli as cli
+
+    seen = {}
+
+    def parser_hit_by_a_signal():
+        seen["handler"] = signal.getsignal(signal.SIGTERM)
+        os.kill(os.getpid(), getattr(signal, signame))
+        time.sleep(1.0)  # the handler raises within this
+        raise AssertionError("the signal did not arrive")
+
+    before = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setattr(cli, "build_parser", parser_hit_by_a_signal)
+    sigint = signal.signal(
+        signal.SIGINT, signal.default_int_handler
+    )  # (an xdist worker ignores it)
+    try:
+        assert cli.main(["study", "robustness"]) == rc
+    finally:
+        signal.signal(signal.SIGINT, sigint)
+    err = capsys.readouterr().err
+    assert err.strip() == f"traction: {said} ({'Ctrl-C' if rc == 130 else 'SIGTERM'})"
+    assert seen["handler"] is not before and signal.getsignal(signal.SIGTERM) is before

@@ -12,11 +12,34 @@ from pathlib import Path
 
 from traction.cli.parser import build_parser, fail
 from traction.settings import SettingsError
+from traction.signals import Terminated, sigterm_handler
 
 __all__ = ["build_parser", "main"]
 
 
 def main(argv: list[str] | None = None) -> int:
+    import signal
+    import threading
+
+    # SIGTERM is one line and 143 from here on, not only once a run or a study has begun (a
+    # review's SIGTERM half a second in ended a study with -15 and nothing said); only the
+    # interpreter's own start-up comes before this
+    here = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, sigterm_handler) if here else None
+    try:
+        return _engine_main(argv)
+    except KeyboardInterrupt as exc:  # before the command's own handling (the parser's imports)
+        if isinstance(exc, Terminated):
+            print("traction: terminated (SIGTERM)", file=sys.stderr)
+            return 143
+        print("traction: interrupted (Ctrl-C)", file=sys.stderr)
+        return 130
+    finally:
+        if here:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _engine_main(argv: list[str] | None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     if args.engine is None:
@@ -74,7 +97,6 @@ def _run(args) -> int:
     """The command, with every expected failure one line and its exit code."""
     from traction.buildcache import BuildError  # CodegenError, EngineUnavailable
     from traction.calibration import CalibrationError, ExcitationError
-    from traction.run.loop import Terminated
 
     try:
         return args.func(args)
@@ -90,6 +112,9 @@ def _run(args) -> int:
     except Terminated:  # SIGTERM outside the run itself
         print("traction: terminated (SIGTERM)", file=sys.stderr)
         return 143
+    except KeyboardInterrupt:  # Ctrl-C outside the run itself (an import, a build)
+        print("traction: interrupted (Ctrl-C)", file=sys.stderr)
+        return 130
 
 
 def _new_run_folder(command: str) -> str:

@@ -22,6 +22,7 @@ from traction.control.base import Controller
 from traction.reference import Reference
 from traction.run.spec import MAX_DURATION_S
 from traction.runlog import Recorder, RunLog
+from traction.signals import Terminated, sigterm_handler  # noqa: F401 - their old home
 from traction.supervisor import MODE_CODES, NOT_ADMITTED, Supervisor
 
 NAN = math.nan
@@ -38,20 +39,6 @@ class LoopError(RuntimeError):
         super().__init__(message)
         self.runlog = runlog
         self.write_error = write_error
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised by a handler (the CLI's) so the run ends like Ctrl-C: the log closed
-    with status ``terminated``, the plant closed (a device gets its STOP)."""
-
-
-def sigterm_handler(signum, frame) -> None:
-    """A SIGTERM handler that ends a run like Ctrl-C (:class:`Terminated`), once: a second
-    SIGTERM during the clean-up is ignored."""
-    import signal
-
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    raise Terminated("SIGTERM")
 
 
 def _finish(rec: Recorder, status: str) -> RunLog:
