@@ -49,3 +49,17 @@ def test_a_number_that_cannot_be_is_refused_by_name(kw, said):
     with pytest.raises(ValueError) as exc:
         Supervisor(**kw)
     assert str(exc.value) == said
+
+
+@pytest.mark.parametrize(
+    "name, reaction",  # docs/safety.md's table: a condition's reaction
+    [("gauge_drift", "stop"), ("Fp_over_limit", "backoff"), ("camera_degraded", "log")],
+)
+def test_a_conditions_event_carries_its_reaction_and_cause_for_the_campaign(name, reaction):
+    """The fault campaign reads an event's ``data["reaction"]`` to name what happened."""
+    from traction.supervisor.causes import started
+
+    e = started(2.5, name, "the cause")
+    assert (e.time_s, e.source, e.kind) == (2.5, "supervisor", name)
+    assert e.data == {"reaction": reaction, "cause": "the cause"}
+    assert e.message.startswith(f"the cause -> {reaction.replace('backoff', 'back off')}")
