@@ -162,7 +162,8 @@ def test_every_spelling_of_every_interface_gets_the_note(host, everywhere):
 
     assert every_interface(host) is everywhere
     if host and host != "*":
-        assert every_interface(parse_address(f"[{host}]:0")[0]) is everywhere
+        bracketed = host if host.startswith("[") else f"[{host}]"
+        assert every_interface(parse_address(f"{bracketed}:0")[0]) is everywhere
 
 
 def test_a_console_answers_to_its_own_address_only():
@@ -187,6 +188,10 @@ def test_a_console_answers_to_its_own_address_only():
     assert not host_allowed("0.0.0.0", "evil.example:8765") and host_allowed("0.0.0.0", None)
     assert host_allowed("192.168.1.20", "192.168.1.20:8765")
     assert not host_allowed("192.168.1.20", "evil.example")
+    # a port that is not one is no Host of ours (a review's 127.0.0.1:PORT@evil.com passed)
+    for bound in ("127.0.0.1", "0.0.0.0", "192.168.1.20"):
+        assert not host_allowed(bound, f"{bound}:8765@evil.example")
+        assert not host_allowed(bound, f"{bound}:")
 
     async def probe():
         server = Server(lambda m: None, "127.0.0.1", 0, "tok", {"feed_hz": 25.0})
@@ -217,6 +222,16 @@ def test_a_console_answers_to_its_own_address_only():
             return out
 
     assert asyncio.run(origins()) == ["welcome", 403, 403]
+
+
+@pytest.mark.parametrize("text", ["[::1", "::1]:80", "[::1:80", "[[::1]]:80"])
+def test_a_console_address_with_a_bracket_unclosed_is_refused(text):
+    """A review's `--console '[::1'` listened on host ':' port 1."""
+    from traction.console.server import parse_address
+
+    with pytest.raises(ValueError, match="brackets"):
+        parse_address(text)
+    assert parse_address("[::1]:80") == ("::1", 80) and parse_address("8765")[1] == 8765
 
 
 def test_accepted_actions_are_rate_limited_and_viewers_capped():

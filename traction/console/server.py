@@ -61,6 +61,8 @@ def plotly_js() -> Path:
 def parse_address(text: str) -> tuple[str, int]:
     """``[HOST:]PORT`` -> (host, port); the host defaults to 127.0.0.1 (this machine only)."""
     host, _, port = str(text).rpartition(":")
+    if host.startswith("[") != host.endswith("]") or host.count("[") > 1:  # [::1 or ::1]
+        raise ValueError(f"--console {text!r}: an IPv6 host goes in brackets, e.g. [::1]:8765")
     host = host.strip("[]") or "127.0.0.1"
     try:
         p = int(port)
@@ -113,8 +115,10 @@ def host_allowed(bound: str, header: str | None) -> bool:
         if end < 0 or (rest and not (rest[:1] == ":" and rest[1:].isdigit())):
             return False
         name = name[1:end]
-    elif name.count(":") == 1:
-        name = name.rsplit(":", 1)[0]
+    elif name.count(":") == 1:  # host:port, the port digits only (not 127.0.0.1:80@evil.com)
+        name, port = name.rsplit(":", 1)
+        if not port.isdigit():
+            return False
     name = name.lower().rstrip(".")
     if every_interface(bound):
         try:
