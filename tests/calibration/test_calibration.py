@@ -3,6 +3,8 @@ and the transmission-aware estimator's stated bound against the true forces."""
 
 import dataclasses
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -70,6 +72,10 @@ def test_file_round_trip_and_instrument_check(calibrated, tmp_path):
 def test_bad_files_get_one_line(tmp_path):
     with pytest.raises(SettingsError, match="no such calibration file"):
         read(tmp_path / "missing.toml")
+    os.mkfifo(tmp_path / "fifo.toml")  # a review's FIFO read as "no such calibration file"
+    for odd in (tmp_path / "fifo.toml", Path("/dev/zero")):
+        with pytest.raises(SettingsError, match="not a regular file"):
+            read(odd)
     (tmp_path / "x.toml").write_text(
         "format = 1\n[instrument]\ntheta_deg = 30.0\n[values]\nG = 'a'\n"
     )

@@ -211,8 +211,10 @@ def read(path: str | Path) -> Calibration:
     path = Path(path)
     if path.is_dir():
         raise SettingsError(f"{path}: a folder, not a calibration file (its calibration.toml?)")
-    if not path.is_file():
+    if not path.exists():
         raise SettingsError(f"{path}: no such calibration file (make one: traction calibrate)")
+    if not path.is_file():  # a FIFO, a device: load_toml names it
+        raise SettingsError(f"{path}: not a regular file, not a calibration file")
     doc = load_toml(path)
     if doc.get("format") != FORMAT:
         raise SettingsError(
