@@ -85,3 +85,59 @@ def test_the_second_restarts_when_the_force_is_unknown_or_no_pull_is_expected(en
     assert t is not None and t > 1.6, t
     # while no pull is expected, nothing fires at all
     assert pull(engine, ramp(5.0), lambda t: 0.0, pulls=lambda t: False) is None
+
+
+# ------------------------------------------------------------------ the travel guard
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("driver,w", [(0, 5.0), (0, -5.0), (1, 3.0), (1, -3.0)])
+def test_the_travel_guard_looks_exactly_the_stopping_distance_ahead(engine, driver, w):
+    """A driver at speed w is guarded once x + w (T + lag) + w|w| / 2a passes its end less
+    twice the travel margin: a micrometre short of that, not; a micrometre past, it
+    decelerates by its move limit and the other driver keeps its command."""
+    from traction.contracts import Command
+
+    s = SupervisorSettings(stop_lag_s=0.02)
+    lo, hi = ((s.dl_min_mm, s.dl_max_mm), (s.du_min_mm, s.du_max_mm))[driver]
+    a = (s.a1_max_mm_s2, s.a2_max_mm_s2)[driver]
+    ahead = w * (T + s.stop_lag_s) + w * abs(w) / (2 * a)
+    edge = (hi - 2 * s.travel_margin_mm if w > 0 else lo + 2 * s.travel_margin_mm) - ahead
+    other = 1.0  # the other driver's command, at 1 mm/s
+    cmd = Command(*((w, other) if driver == 0 else (other, w)))
+    for short, guarded in ((-1e-3, False), (1e-3, True)):
+        sup = make_supervisor(s, T, engine=engine)
+        x = edge + (short if w > 0 else -short)
+        mid = (lo + hi) / 2
+        for k in range(4):  # up to speed in the middle of the travel
+            m = live(k * T, dl_mm=mid if driver else 0.0, du_mm=mid if not driver else 1.0,
+                     u1_applied_mm_s=sup.u_prev[0], u2_applied_mm_s=sup.u_prev[1])  # fmt: skip
+            sup.step(k * T, m, est(k * T), cmd, pulls_tissue=False)
+        assert sup.u_prev[driver] == w
+        sup.pop_events()
+        pos = dict(dl_mm=x, du_mm=1.0) if driver == 0 else dict(dl_mm=0.0, du_mm=x)
+        m = live(4 * T, **pos, u1_applied_mm_s=sup.u_prev[0], u2_applied_mm_s=sup.u_prev[1])
+        u = sup.step(4 * T, m, est(4 * T), cmd, pulls_tissue=False)
+        kinds = [e.kind for e in sup.pop_events()]
+        got = (u.u1_mm_s, u.u2_mm_s)
+        assert ("travel_guard" in kinds) is guarded, (short, kinds)
+        assert "travel_end" not in kinds
+        slower = math.copysign(max(abs(w) - a * T, 0.0), w)  # toward 0 by a T at most
+        assert got[driver] == pytest.approx(slower if guarded else w, abs=1e-12)
+        assert got[1 - driver] == pytest.approx(other, abs=1e-12)
+        assert sup.limited is guarded
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_a_driver_near_its_end_moving_away_is_not_guarded(engine):
+    from traction.contracts import Command
+
+    s = SupervisorSettings()
+    for driver, x, w in ((0, s.dl_max_mm - 0.06, -0.1), (0, s.dl_min_mm + 0.06, 0.1),
+                         (1, s.du_max_mm - 0.06, -0.1), (1, s.du_min_mm + 0.06, 0.1)):  # fmt: skip
+        sup = make_supervisor(s, T, engine=engine)
+        pos = dict(dl_mm=x, du_mm=1.0) if driver == 0 else dict(dl_mm=0.0, du_mm=x)
+        cmd = Command(*((w, 0.0) if driver == 0 else (0.0, w)))
+        for k in range(3):
+            m = live(k * T, **pos, u1_applied_mm_s=sup.u_prev[0], u2_applied_mm_s=sup.u_prev[1])
+            u = sup.step(k * T, m, est(k * T), cmd, pulls_tissue=False)
+        kinds = [e.kind for e in sup.pop_events()]
+        assert "travel_guard" not in kinds and (u.u1_mm_s, u.u2_mm_s) == (cmd.u1_mm_s, cmd.u2_mm_s)
