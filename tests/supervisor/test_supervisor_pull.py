@@ -141,3 +141,85 @@ def test_a_driver_near_its_end_moving_away_is_not_guarded(engine):
             u = sup.step(k * T, m, est(k * T), cmd, pulls_tissue=False)
         kinds = [e.kind for e in sup.pop_events()]
         assert "travel_guard" not in kinds and (u.u1_mm_s, u.u2_mm_s) == (cmd.u1_mm_s, cmd.u2_mm_s)
+
+
+# ------------------------------------------------------------------ what the drivers execute
+def applied_after(engine, sent, applied, flags=0, **kw):
+    """Whether ``command_mismatch`` fires when, after the commands ``sent`` (one a period,
+    each passed as sent: small, within every limit), the device reports ``applied``."""
+    from traction.contracts import Command
+
+    s = SupervisorSettings(**kw)
+    sup = make_supervisor(s, T, engine=engine)
+    for k, c in enumerate(sent):
+        m = live(k * T, u1_applied_mm_s=sup.u_prev[0], u2_applied_mm_s=sup.u_prev[1])
+        sup.step(k * T, m, est(k * T), Command(*c), pulls_tissue=False)
+        assert sup.u_prev == c  # (sent as asked)
+    k = len(sent)
+    m = live(k * T, u1_applied_mm_s=applied[0], u2_applied_mm_s=applied[1], flags=flags)
+    sup.step(k * T, m, est(k * T), Command(*sent[-1]), pulls_tissue=False)
+    return "command_mismatch" in [e.kind for e in sup.pop_events()]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_the_applied_velocity_may_lie_anywhere_in_the_recent_commands_range_plus_the_tolerance(
+    engine,
+):
+    s = SupervisorSettings()
+    tol = s.command_tol_mm_s
+    sent = [(0.0, 0.0)] * 5 + [(1.0, -1.0), (2.0, -0.5), (1.5, -0.8)]
+    for i in (0, 1):  # each driver on its own
+        lo, hi = min(c[i] for c in sent), max(c[i] for c in sent)  # all within 0.1 s
+        for a, bad in ((hi + 0.99 * tol, False), (hi + 1.01 * tol, True),
+                       (lo - 0.99 * tol, False), (lo - 1.01 * tol, True)):  # fmt: skip
+            applied = [sent[-1][0], sent[-1][1]]
+            applied[i] = a
+            assert applied_after(engine, sent, tuple(applied)) is bad, (i, a)
+    # not a number is never what was sent
+    assert applied_after(engine, sent, (math.nan, -0.8))
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_only_commands_within_the_window_and_the_one_before_it_count(engine):
+    # at 100 Hz a 0.1 s window holds ten periods: 2 mm/s sent 11 periods before the report is
+    # the newest command older than the window (it counts), 12 periods before it does not
+    s = SupervisorSettings()
+    assert not applied_after(engine, [(2.0, 0.0)] + [(0.0, 0.0)] * 10, (2.0, 0.0))
+    assert applied_after(engine, [(2.0, 0.0)] + [(0.0, 0.0)] * 11, (2.0, 0.0))
+    assert applied_after(engine, [(2.0, 0.0)] + [(0.0, 0.0)] * 12, (2.0, 0.0))
+    # the window is the setting's: 0.2 s keeps it
+    assert not applied_after(engine, [(2.0, 0.0)] + [(0.0, 0.0)] * 12, (2.0, 0.0),
+                             command_window_s=0.2)  # fmt: skip
+    assert s.command_window_s == 0.1
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_a_device_that_changed_the_command_itself_says_so_and_is_believed(engine):
+    from traction.contracts import Flags
+
+    sent = [(0.0, 0.0)] * 3 + [(1.0, 1.0)]
+    for flag in (Flags.COMMAND_CLIPPED, Flags.LOWER_AT_TRAVEL_LIMIT, Flags.UPPER_AT_TRAVEL_LIMIT,
+                 Flags.BAD_COMMAND, Flags.WATCHDOG_TRIPPED, Flags.STALE):  # fmt: skip
+        assert not applied_after(engine, sent, (3.0, 3.0), flags=int(flag)), flag
+    assert applied_after(engine, sent, (3.0, 3.0))  # unflagged, the same report is a mismatch
+
+
+# ------------------------------------------------------------------ the travel ends
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("driver", [0, 1])
+def test_the_travel_end_band_is_the_margin_inside_and_a_millimetre_beyond(engine, driver):
+    """At an end less ``travel_margin_mm`` and up to 1 mm beyond it a driver is at its end
+    (stop); further beyond, the encoder is wrong (``sensor_invalid``), not the driver."""
+    s = SupervisorSettings(travel_margin_mm=0.2)
+    lo, hi = ((s.dl_min_mm, s.dl_max_mm), (s.du_min_mm, s.du_max_mm))[driver]
+    cases = [
+        (hi - 0.2 - 1e-6, False), (hi - 0.2, True), (hi + 1.0, True), (hi + 1.0 + 1e-6, False),
+        (lo + 0.2 + 1e-6, False), (lo + 0.2, True), (lo - 1.0, True), (lo - 1.0 - 1e-6, False),
+    ]  # fmt: skip
+    for x, at_end in cases:
+        sup = make_supervisor(s, T, engine=engine)
+        pos = dict(dl_mm=x, du_mm=1.0) if driver == 0 else dict(dl_mm=0.0, du_mm=x)
+        sup.step(0.0, live(0.0, **pos), est(0.0), HOLD, pulls_tissue=False)
+        kinds = [e.kind for e in sup.pop_events()]
+        assert ("travel_end" in kinds) is at_end, (x, kinds)
+        assert ("sensor_invalid" in kinds) is (abs(x - (hi + lo) / 2) > (hi - lo) / 2 + 1.0)
