@@ -172,7 +172,7 @@ def test_the_devices_gap_flag_is_logged_in_episodes_and_its_stale_flag_holds(eng
         flags |= int(Flags.STALE) if k == 30 else 0
         steps.append((live(k * T, flags=flags), est(k * T)))
     sup = make_supervisor(SupervisorSettings(), T, engine=engine)
-    gaps, lost = [], []
+    gaps, lost, cleared = [], [], {}
     for m, e in steps:
         sup.step(m.time_s, m, e, HOLD)
         for ev in sup.pop_events():
@@ -180,7 +180,12 @@ def test_the_devices_gap_flag_is_logged_in_episodes_and_its_stale_flag_holds(eng
                 gaps.append(ev)
             if ev.kind == "frames_lost":
                 lost.append(ev)
+            if ev.kind.endswith("_cleared"):
+                cleared.setdefault(ev.kind, ev.time_s)
     # logged: gaps recurring within a second are one episode, the next after a second clear
     assert [round(ev.time_s / T) for ev in gaps] == [5, 140]
-    assert [round(ev.time_s / T) for ev in lost] == [30]  # stale frames: a hold, cleared
+    assert 1.0 <= cleared["frame_gap_cleared"] - 15 * T <= 1.0 + 1.5 * T
+    # stale frames: a hold, cleared clear_s (0.5 s) after the last
+    assert [round(ev.time_s / T) for ev in lost] == [30]
+    assert 0.5 <= cleared["frames_lost_cleared"] - 30 * T <= 0.5 + 1.5 * T
     assert sup.mode == "normal" and "frame_gap" in sup.active
