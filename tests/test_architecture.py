@@ -20,6 +20,7 @@ LAYERS = {
     "buildcache": 0,  # where compiled steps are kept (traction.buildcache)
     "deprecation": -1,  # moved names and renamed fields: the warning, the hook (stdlib only)
     "extras": 0,  # the optional extras and their install hint (traction.extras)
+    "signals": 0,  # SIGTERM as an exception, for every command (traction.signals; stdlib only)
     "model": 1,
     "reference": 2,
     "metrics": 2,
