@@ -4,12 +4,13 @@ The mutation run found reset's values untested."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from traction.contracts import Command, Estimate, Measurement
+from traction.contracts import Command, Estimate, Flags, Measurement
 from traction.supervisor import NOT_ADMITTED, SupervisorSettings
 from traction.supervisor.core import Supervisor
 
@@ -70,3 +71,47 @@ def test_a_supervisor_reset_after_a_run_answers_as_a_new_one(seed):
     got, want = walk(used, seed, 400), walk(fresh, seed, 400)
     for k, (a, b) in enumerate(zip(got, want, strict=True)):
         assert a == b, f"step {k}: after reset {a}, new {b}"
+
+
+def test_a_supervisor_switched_off_passes_commands_and_never_says_it_overrode_one():
+    """``--without-supervisor``: the loop still asks ``limited`` for the controller's
+    anti-windup; a supervisor that is off overrides nothing."""
+    from tests import factories
+
+    sup = Supervisor(SupervisorSettings(enabled=False), 0.01)
+    for k in range(3):
+        m = factories.measurement(0.01 * k)
+        u = sup.step(0.01 * k, m, factories.estimate(0.01 * k, Fg_N=9.0), Command(40.0, -9.0))
+        assert (u.u1_mm_s, u.u2_mm_s) == (40.0, -9.0) and not sup.limited
+
+
+def test_a_first_step_without_any_time_happens_at_zero():
+    from tests import factories
+
+    sup = Supervisor(SupervisorSettings(), 0.01)
+    m = dataclasses.replace(factories.measurement(0.5), time_s=math.nan)
+    sup.step(math.nan, m, factories.estimate(0.5, Fg_N=9.0), Command(0.0, 0.0))
+    (ev,) = [e for e in sup.pop_events() if e.kind == "Fg_over_limit"]
+    assert ev.time_s == 0.0 and sup.t_admitted == 0.0
+
+
+def test_a_clock_standing_still_cannot_grow_the_windows_for_ever():
+    """A device whose clock stands still while frames, gaps and readings keep coming: every
+    window the supervisor keeps stays within twice its span in periods (and 16), as the C
+    twin's fixed rings do; memory does not grow with the run."""
+    from tests import factories
+
+    T = 0.01
+    sup = Supervisor(SupervisorSettings(), T)
+    for k in range(3000):
+        m = factories.measurement(
+            1.0, T, seq=k, cam_frame_id=k, cam_time_s=1.0, Fd_N=1.0 + 1e-3 * (k % 7),
+            ts_mm=0.3 + 1e-3 * (k % 5), du_mm=1.0, flags=int(Flags.SEQ_GAP),
+        )  # fmt: skip
+        sup.step(1.0, m, factories.estimate(1.0, Fp_N=0.5, dp_mm=2.0), Command(0.0, 0.0))
+    cap = lambda span: 2 * span / T + 16  # noqa: E731
+    assert len(sup._gaps) <= cap(1.0) and len(sup._uf) <= cap(1.0)
+    assert len(sup._pull) <= cap(1.0) and len(sup._hist) <= cap(0.1)
+    assert len(sup._cable) <= cap(sup.settings.cable_window_s)
+    assert len(sup._sent) <= cap(sup.settings.command_window_s)
+    assert len(sup._frames) <= 128 and len(sup._fd) <= 50 and len(sup._d2) <= 48
