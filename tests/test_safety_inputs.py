@@ -77,17 +77,20 @@ def test_the_supervisor_is_never_off_silently(tmp_path, capsys):
     assert json.loads((again / "meta.json").read_text())["supervisor_enabled"] is False
 
 
+class Device:
+    """What ``assemble`` sees of a serial plant: no simulated plant's settings."""
+
+    period_s = 0.01
+    settings = None
+    hello = None
+    closed = False
+
+    def close(self):
+        self.closed = True
+
+
 def test_the_supervisor_cannot_be_off_on_a_device():
     from traction.run import RigSpec, assemble
-
-    class Device:  # what assemble sees of a serial plant: no simulated plant's settings
-        period_s = 0.01
-        settings = None
-        hello = None
-        closed = False
-
-        def close(self):
-            self.closed = True
 
     dev = Device()
     with pytest.raises(SettingsError, match="cannot be switched off on a device"):
@@ -120,15 +123,6 @@ def test_a_supervisor_with_its_protections_out_of_reach_is_announced_and_refused
         ["simulate", "--Fp-max-N", "6", "--duration", "0.2", "--no-figure", "--out", str(fine)]
     )
     assert rc == 0 and json.loads((fine / "meta.json").read_text())["supervisor_weakened"] == []
-
-    class Device:  # what assemble sees of a serial plant: no simulated plant's settings
-        period_s = 0.01
-        settings = None
-        hello = None
-        closed = False
-
-        def close(self):
-            self.closed = True
 
     for table in ({"Fp_max_N": 1e300}, {"force_filter": False}, {"dl_min_mm": -1e6}):
         dev = Device()
