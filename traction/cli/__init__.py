@@ -109,12 +109,7 @@ def _run(args) -> int:
     except OSError as exc:  # the file system: a folder that cannot be made or written
         print(f"traction: error: {exc}", file=sys.stderr)
         return 1
-    except Terminated:  # SIGTERM outside the run itself
-        print("traction: terminated (SIGTERM)", file=sys.stderr)
-        return 143
-    except KeyboardInterrupt:  # Ctrl-C outside the run itself (an import, a build)
-        print("traction: interrupted (Ctrl-C)", file=sys.stderr)
-        return 130
+    # (SIGTERM and Ctrl-C outside the run itself: main()'s handler, one line each)
 
 
 def _new_run_folder(command: str) -> str:
