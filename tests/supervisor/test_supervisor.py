@@ -398,6 +398,7 @@ def test_the_windows_kept_beside_the_readings_are_the_windows_recomputed(reading
     ordered=st.booleans(),
 )
 @example(times=[0.0, 2.5769181827824765e-44], c=1.0, ordered=True)  # one distance once rounded
+@example(times=[0.0, 1.0], c=0.5, ordered=True)  # a tie either side: the earlier
 def test_the_nearest_period_by_bisection_is_the_scans_answer(times, c, ordered):
     """The cable check's search for the period a frame saw: the first of the nearest, as
     ``min`` with a key gives it, for ordered windows (duplicates too) and any other."""

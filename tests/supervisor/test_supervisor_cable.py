@@ -141,3 +141,61 @@ def test_the_check_judges_on_ten_frames_at_least(engine):
     steps = grasp(400, offset=step_at(2.0, 0.3), cam_hz=100)
     t = first_alarm(engine, steps, cable_window_s=0.2)
     assert t is not None and 2.0 < t < 2.1, t
+
+
+def test_each_frame_is_matched_to_the_nearest_period_of_the_last_second_in_any_order():
+    """The period a frame saw is the nearest (the first of equals) among the last second's
+    periods with a gauge and an upper encoder reading, whatever order the steps' times come
+    in (a caller's clock may step back or stand; a long gap empties the window), counted
+    from frame 0 on. Checked against a plain list searched by brute force. The times are
+    multiples of 1/128 s, so periods exactly a second old (still in) come up often."""
+    import numpy as np
+
+    from traction.supervisor import Supervisor as ReferenceSupervisor
+
+    rng = np.random.default_rng(11)
+    for _ in range(25):
+        sup = ReferenceSupervisor(SupervisorSettings(cable_window_s=10.0), T)
+        kept: list[tuple[float, float, float]] = []  # (t, d_u, F_d), as the window keeps them
+        t, fid, prev_fid, checked = 0.0, -1, None, 0
+        for k in range(400):
+            r = rng.random()
+            if r < 0.02:
+                t += 154 / 128  # a gap: the window empties to the new period
+            elif r < 0.85:
+                t += 1 / 128
+            elif r < 0.92:
+                pass  # the clock stands
+            else:
+                t -= int(rng.integers(1, 4)) / 128  # the clock steps back
+            du = 1.0 + 0.5 * math.sin(k / 7.0) if rng.random() > 0.05 else math.nan
+            Fd = 1.0 + 0.3 * rng.random()
+            if k >= 3 and rng.random() < 0.4:
+                fid += 1  # a new frame (the first one is frame 0)
+            lag = int(rng.integers(0, 8) if rng.random() < 0.8 else rng.integers(124, 132)) / 128
+            cam_t = t - lag
+            ts = 0.3 + 0.01 * rng.random()
+            m = meas(t, Fd_N=Fd, du_mm=du, ts_mm=ts, cam_frame_id=fid, cam_time_s=cam_t)
+            if math.isfinite(du):
+                kept.append((t, du, Fd))
+                while kept and kept[0][0] < t - 1.0:
+                    kept.pop(0)
+            sup.step(t, m, est(t), HOLD)
+            sup.pop_events()
+            new = prev_fid is not None and fid >= 0 and fid != prev_fid
+            if new and math.isfinite(du):
+                near = min(kept, key=lambda x: abs(x[0] - cam_t))
+                want = (cam_t, near[1] - ts - sup.settings.cable_mm_per_N * near[2], near[2])
+                assert sup._cable[-1] == want, (k, t, cam_t)
+                checked += 1
+            prev_fid = fid
+        assert checked > 50
+    # every frame captured exactly a second before it arrives: the period it saw is the one
+    # exactly a second old, still in the window
+    sup = ReferenceSupervisor(SupervisorSettings(cable_window_s=10.0), T)
+    for k in range(256):
+        t = k / 128
+        m = meas(t, Fd_N=1.0, du_mm=k / 1024, ts_mm=0.3, cam_frame_id=k, cam_time_s=t - 1.0)
+        sup.step(t, m, est(t), HOLD)
+        if k >= 128:
+            assert sup._cable[-1][1] == (k - 128) / 1024 - 0.3 - sup.settings.cable_mm_per_N
