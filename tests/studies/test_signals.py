@@ -118,3 +118,52 @@ def test_a_signal_before_the_command_begins_is_one_line_and_its_exit_code(
     err = capsys.readouterr().err
     assert err.strip() == f"traction: {said} ({'Ctrl-C' if rc == 130 else 'SIGTERM'})"
     assert seen["handler"] is not before and signal.getsignal(signal.SIGTERM) is before
+
+
+def _interrupting(exc):
+    def raise_(*a, **k):
+        raise exc
+
+    return raise_
+
+
+def test_a_signal_while_a_study_summarizes_leaves_its_summary_marked_incomplete(
+    tmp_path, monkeypatch
+):
+    # every run finished (stood in for), then SIGTERM while the summary was made: the summary
+    # says so, and the signal goes on to the command line (exit 143)
+    import dataclasses
+
+    import traction.studies as studies
+    from traction.signals import Terminated
+
+    monkeypatch.setattr(studies, "run_specs", lambda specs, *a, **k: [{}] * len(specs))
+    study = dataclasses.replace(
+        studies.REGISTRY["traction"], make_summary=_interrupting(Terminated("SIGTERM"))
+    )
+    monkeypatch.setitem(studies.REGISTRY, "traction", study)
+    with pytest.raises(Terminated):
+        studies.run_study("traction", "pid", tmp_path / "s", workers=1, progress=False)
+    marker = json.loads((tmp_path / "s" / "summary.json").read_text())["incomplete"]
+    assert marker["stopped_by"] == "SIGTERM" and marker["while"] == "summarizing"
+    assert marker["runs_done"] == marker["runs_total"] == 15
+
+
+def test_a_signal_while_compare_writes_its_report_leaves_a_report_marked_incomplete(
+    tmp_path, monkeypatch
+):
+    import dataclasses
+
+    import traction.studies as studies
+    import traction.studies.compare as compare
+
+    monkeypatch.setattr(compare, "run_specs", lambda specs, *a, **k: [{}] * len(specs))
+    study = dataclasses.replace(studies.REGISTRY["traction"], make_summary=lambda *a: {})
+    monkeypatch.setitem(studies.REGISTRY, "traction", study)
+    monkeypatch.setattr(compare, "write_report", _interrupting(KeyboardInterrupt()))
+    out = tmp_path / "cmp"
+    with pytest.raises(KeyboardInterrupt):
+        compare.compare(out, ["pid"], studies=["traction"], workers=1, progress=False)
+    said = "INCOMPLETE: stopped by SIGINT while writing the report, after 15 of 15 runs"
+    assert said in (out / "report.md").read_text()
+    assert said in json.loads((out / "summary.json").read_text())["incomplete"]

@@ -32,6 +32,7 @@ from traction.studies.base import (
     RunSpec,
     incomplete,
     run_specs,
+    signal_name,
     summarize_part,
     with_lab,
 )
@@ -115,7 +116,15 @@ def run_study(
     except Interrupted as stop:
         _write_incomplete(study, controller, out, specs, stop)
         raise
-    summary = study.summarize(controller, results, out)
+    try:
+        summary = study.summarize(controller, results, out)
+    except KeyboardInterrupt as exc:  # a signal once every run finished: their logs are kept
+        out.mkdir(parents=True, exist_ok=True)
+        marker = incomplete({"study": study.name}, signal_name(exc), len(results), len(specs))
+        marker["incomplete"]["while"] = "summarizing"
+        result = StudyResult(study.name, controller, out, marker)
+        (out / "summary.json").write_text(result.to_json())
+        raise
     return StudyResult(name, controller if study.per_controller else None, out, summary)
 
 

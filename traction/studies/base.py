@@ -384,6 +384,16 @@ def run_specs(
     return [r for r in results if r is not None]
 
 
+def signal_name(exc: BaseException) -> str:
+    """The signal behind a ``KeyboardInterrupt``: ``SIGTERM`` (the CLI's handler raises
+    :class:`traction.signals.Terminated`) or ``SIGINT``; an :class:`Interrupted` says."""
+    from traction.signals import Terminated
+
+    if isinstance(exc, Interrupted):
+        return exc.signal
+    return "SIGTERM" if isinstance(exc, Terminated) else "SIGINT"
+
+
 def incomplete(summary: Any, signal: str, done: int, total: int) -> dict[str, Any]:
     """A summary of the runs that finished, marked ``incomplete`` (what stopped it, how many
     of the runs finished); a study that cannot summarize a part gets this marker alone."""

@@ -23,7 +23,14 @@ from traction._version import __version__
 from traction.control.pairs import pair_name, parse_pair
 from traction.deprecation import moved_names
 from traction.studies import REGISTRY, get_study, resection
-from traction.studies.base import Interrupted, default_workers, run_specs, summarize_part, with_lab
+from traction.studies.base import (
+    Interrupted,
+    default_workers,
+    run_specs,
+    signal_name,
+    summarize_part,
+    with_lab,
+)
 from traction.studies.targets import (
     BASELINE,
     BASELINE_OBSERVER,
@@ -99,6 +106,28 @@ def compare(
         results: list = run_specs(flat, workers, progress, desc="compare", executor=executor)
     except Interrupted as exc:  # Ctrl-C, SIGTERM: the runs that finished, reported as such
         stop, results = exc, exc.results
+    try:
+        return _report(out, jobs, results, stop, controllers, clock, flat, workers, executor)
+    except KeyboardInterrupt as exc:
+        if exc is stop:
+            raise
+        # a signal while the summaries and the report were written (the runs had ended):
+        # the runs' logs are kept, and the report says it stopped there
+        done = len(flat) if stop is None else stop.done
+        note = (
+            f"INCOMPLETE: stopped by {signal_name(exc)} while writing the report, after "
+            f"{done} of {len(flat)} runs finished (their logs are in the study folders)"
+        )
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "report.md").write_text(f"# traction: controller comparison\n\n{note}.\n")
+        payload = {"summaries": {}, "incomplete": note}
+        (out / "summary.json").write_text(json.dumps(payload, indent=2) + "\n")
+        raise
+
+
+def _report(out, jobs, results, stop, controllers, clock, flat, workers, executor):
+    """The studies' summaries and the report, of every run or (``stop``) of those that
+    finished before a signal, which is raised again once the report is written."""
     summaries: dict[str, Any] = {}
     i = 0
     for study, ctrl, folder, specs in jobs:
