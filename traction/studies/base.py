@@ -322,12 +322,6 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def _signal_name(exc: BaseException) -> str:
-    from traction.run.loop import Terminated
-
-    return "SIGTERM" if isinstance(exc, Terminated) else "SIGINT"
-
-
 def run_specs(
     specs: Sequence[RunSpec],
     workers: int | None = None,
@@ -376,7 +370,7 @@ def run_specs(
         if pool is not None:
             for proc in list(getattr(pool, "_processes", {}).values()):
                 proc.terminate()  # a run in progress ends now; its result is not waited for
-        raise Interrupted(results, _signal_name(exc)) from None
+        raise Interrupted(results, signal_name(exc)) from None
     finally:
         bar.close()
         if pool is not None:
