@@ -167,3 +167,30 @@ def test_a_signal_while_compare_writes_its_report_leaves_a_report_marked_incompl
     said = "INCOMPLETE: stopped by SIGINT while writing the report, after 15 of 15 runs"
     assert said in (out / "report.md").read_text()
     assert said in json.loads((out / "summary.json").read_text())["incomplete"]
+
+
+def test_runs_that_finished_as_the_signal_came_are_kept(monkeypatch):
+    # three runs done (one of them failed), the signal arriving while the first was taken:
+    # the partial result has the two that finished, not only the first
+    from concurrent.futures import Future
+
+    import traction.studies.base as base
+
+    class Done:
+        def submit(self, fn, spec):
+            fut = Future()
+            if spec == "bad":
+                fut.set_exception(RuntimeError("a run that failed"))
+            else:
+                fut.set_result({"run": spec})
+            return fut
+
+    def first_then_signal(futures):
+        yield next(iter(futures))
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(base, "as_completed", first_then_signal)
+    with pytest.raises(base.Interrupted) as stop:
+        base.run_specs(["a", "bad", "c"], progress=False, executor=Done())
+    assert stop.value.results == [{"run": "a"}, None, {"run": "c"}]
+    assert stop.value.done == 2 and stop.value.signal == "SIGINT"

@@ -365,8 +365,12 @@ def run_specs(
                 results[futures[fut]] = fut.result()
                 bar.update()
     except KeyboardInterrupt as exc:
-        for fut in futures:
+        for fut, i in futures.items():
             fut.cancel()
+            # a run that finished as the signal came (its result not yet taken): kept
+            if results[i] is None and fut.done() and not fut.cancelled():
+                if fut.exception() is None:
+                    results[i] = fut.result()
         if pool is not None:
             for proc in list(getattr(pool, "_processes", {}).values()):
                 proc.terminate()  # a run in progress ends now; its result is not waited for
