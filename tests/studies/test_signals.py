@@ -148,6 +148,20 @@ def test_a_signal_while_a_study_summarizes_leaves_its_summary_marked_incomplete(
     assert marker["stopped_by"] == "SIGTERM" and marker["while"] == "summarizing"
     assert marker["runs_done"] == marker["runs_total"] == 15
 
+    # the study had written its summary (its figures come after) when the signal came: the
+    # summary is kept whole, marked; one from an earlier run is not
+    def writes_then_stops(controller, results, out):
+        (out / "summary.json").write_text(json.dumps({"study": "traction", "runs": [1, 2]}))
+        raise Terminated("SIGTERM")
+
+    study = dataclasses.replace(study, make_summary=writes_then_stops)
+    monkeypatch.setitem(studies.REGISTRY, "traction", study)
+    (tmp_path / "t").mkdir()
+    with pytest.raises(Terminated):
+        studies.run_study("traction", "pid", tmp_path / "t", workers=1, progress=False)
+    kept = json.loads((tmp_path / "t" / "summary.json").read_text())
+    assert kept["runs"] == [1, 2] and kept["incomplete"]["while"] == "summarizing"
+
 
 def test_a_signal_while_compare_writes_its_report_leaves_a_report_marked_incomplete(
     tmp_path, monkeypatch
@@ -167,6 +181,55 @@ def test_a_signal_while_compare_writes_its_report_leaves_a_report_marked_incompl
     said = "INCOMPLETE: stopped by SIGINT while writing the report, after 15 of 15 runs"
     assert said in (out / "report.md").read_text()
     assert said in json.loads((out / "summary.json").read_text())["incomplete"]
+
+    # the report was written when the signal came: kept, the note put first
+    def writes_then_stops(out, *a, **k):
+        (out / "report.md").write_text("# traction: controller comparison\n\n## Tables\n")
+        (out / "summary.json").write_text(json.dumps({"summaries": {"traction": {}}}))
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(compare, "write_report", writes_then_stops)
+    with pytest.raises(KeyboardInterrupt):
+        compare.compare(out, ["pid"], studies=["traction"], workers=1, progress=False)
+    report = (out / "report.md").read_text()
+    assert report.startswith("# traction: controller comparison\n\n**" + said)
+    assert report.endswith("## Tables\n")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["summaries"] == {"traction": {}} and said in summary["incomplete"]
+
+
+def test_a_signal_while_the_pool_shuts_down_keeps_every_finished_run(monkeypatch):
+    # all three runs done, the signal arriving while the local pool shut down: the partial
+    # result holds them all (before, a plain KeyboardInterrupt escaped and nothing was written)
+    from concurrent.futures import Future
+
+    import traction.studies.base as base
+    from traction.signals import Terminated
+
+    class Pool:
+        def __init__(self, *a, **k):
+            self._processes = {}
+
+        def submit(self, fn, spec):
+            fut = Future()
+            fut.set_result({"run": spec})
+            return fut
+
+        def shutdown(self, **k):
+            raise Terminated("SIGTERM")
+
+    monkeypatch.setattr(base, "ProcessPoolExecutor", Pool)
+    with pytest.raises(base.Interrupted) as stop:
+        base.run_specs(["a", "b", "c"], workers=2, progress=False)
+    assert stop.value.done == 3 and stop.value.signal == "SIGTERM"
+
+
+def test_a_marker_that_cannot_be_written_is_said_and_the_signal_goes_on(tmp_path, capsys):
+    from traction.studies.base import mark_written
+
+    (tmp_path / "f").write_text("a file where a folder should be")
+    mark_written(tmp_path / "f" / "summary.json", 0.0, lambda t: t, "{}")
+    assert "could not mark" in capsys.readouterr().err
 
 
 def test_runs_that_finished_as_the_signal_came_are_kept(monkeypatch):

@@ -11,6 +11,7 @@ all controllers (``per_controller = False``).
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -31,10 +32,12 @@ from traction.studies.base import (
     Interrupted,
     RunSpec,
     incomplete,
+    mark_written,
     run_specs,
     signal_name,
     summarize_part,
     with_lab,
+    with_marker,
 )
 from traction.studies.protocol import RunStudy, Study
 from traction.studies.result import StudyResult
@@ -116,14 +119,17 @@ def run_study(
     except Interrupted as stop:
         _write_incomplete(study, controller, out, specs, stop)
         raise
+    since = time.time()
     try:
         summary = study.summarize(controller, results, out)
     except KeyboardInterrupt as exc:  # a signal once every run finished: their logs are kept
-        out.mkdir(parents=True, exist_ok=True)
+        # a summary the study wrote before the signal (its figures come after) is kept,
+        # marked; else the marker alone
         marker = incomplete({"study": study.name}, signal_name(exc), len(results), len(specs))
         marker["incomplete"]["while"] = "summarizing"
-        result = StudyResult(study.name, controller, out, marker)
-        (out / "summary.json").write_text(result.to_json())
+        alone = StudyResult(study.name, controller, out, marker).to_json()
+        edit = with_marker("incomplete", marker["incomplete"])
+        mark_written(out / "summary.json", since, edit, alone)
         raise
     return StudyResult(name, controller if study.per_controller else None, out, summary)
 

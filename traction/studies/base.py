@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import json
 import math
 import os
 import sys
@@ -347,38 +348,46 @@ def run_specs(
     futures: dict = {}
     pool = None
     try:
-        if executor is not None:
-            futures = {executor.submit(execute, s): i for i, s in enumerate(specs)}
-            for fut in as_completed(futures):
-                results[futures[fut]] = fut.result()
-                bar.update()
-        elif workers == 1 or len(specs) == 1:
-            for i, s in enumerate(specs):
-                results[i] = execute(s)
-                bar.update()
-        else:
-            pool = ProcessPoolExecutor(
-                max_workers=min(workers, len(specs)), initializer=_ignore_sigint
-            )
-            futures = {pool.submit(execute, s): i for i, s in enumerate(specs)}
-            for fut in as_completed(futures):
-                results[futures[fut]] = fut.result()
-                bar.update()
+        try:
+            if executor is not None:
+                futures = {executor.submit(execute, s): i for i, s in enumerate(specs)}
+                for fut in as_completed(futures):
+                    results[futures[fut]] = fut.result()
+                    bar.update()
+            elif workers == 1 or len(specs) == 1:
+                for i, s in enumerate(specs):
+                    results[i] = execute(s)
+                    bar.update()
+            else:
+                pool = ProcessPoolExecutor(
+                    max_workers=min(workers, len(specs)), initializer=_ignore_sigint
+                )
+                futures = {pool.submit(execute, s): i for i, s in enumerate(specs)}
+                for fut in as_completed(futures):
+                    results[futures[fut]] = fut.result()
+                    bar.update()
+        except KeyboardInterrupt as exc:
+            for fut, i in futures.items():
+                fut.cancel()
+                # a run that finished as the signal came (its result not yet taken): kept
+                if results[i] is None and fut.done() and not fut.cancelled():
+                    if fut.exception() is None:
+                        results[i] = fut.result()
+            if pool is not None:
+                for proc in list(getattr(pool, "_processes", {}).values()):
+                    proc.terminate()  # a run in progress ends now; its result is not waited for
+            raise Interrupted(results, signal_name(exc)) from None
+        finally:
+            bar.close()
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
     except KeyboardInterrupt as exc:
-        for fut, i in futures.items():
-            fut.cancel()
-            # a run that finished as the signal came (its result not yet taken): kept
-            if results[i] is None and fut.done() and not fut.cancelled():
-                if fut.exception() is None:
-                    results[i] = fut.result()
-        if pool is not None:
-            for proc in list(getattr(pool, "_processes", {}).values()):
-                proc.terminate()  # a run in progress ends now; its result is not waited for
+        if isinstance(exc, Interrupted):
+            raise
+        # a signal while the pool shut down (every run had ended): the same partial result
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.terminate()
         raise Interrupted(results, signal_name(exc)) from None
-    finally:
-        bar.close()
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
     return [r for r in results if r is not None]
 
 
@@ -398,6 +407,36 @@ def incomplete(summary: Any, signal: str, done: int, total: int) -> dict[str, An
     out = dict(summary) if isinstance(summary, dict) else {}
     out["incomplete"] = {"stopped_by": signal, "runs_done": done, "runs_total": total}
     return out
+
+
+def mark_written(path: Path, since: float, edit, alone: str) -> None:
+    """After a signal that stopped a study's summary or compare's report being written: the
+    file at ``path``, if it was written since ``since`` (``time.time()``; a file made before
+    the signal is kept, its text passed through ``edit``), else ``alone``. Written whole
+    (a temporary file renamed over it), and an error writing it is said on stderr, never
+    raised: the signal goes on to end the command."""
+    try:
+        fresh = path.is_file() and path.stat().st_mtime >= since
+        text = edit(path.read_text()) if fresh else alone
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".part")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except (OSError, ValueError) as exc:  # (ValueError: a summary that is not JSON)
+        print(f"traction: could not mark {path} incomplete: {exc}", file=sys.stderr)
+
+
+def with_marker(key: str, value: Any):
+    """An ``edit`` for :func:`mark_written`: a JSON object with ``key`` set to ``value``."""
+
+    def edit(text: str) -> str:
+        data = json.loads(text)
+        if not isinstance(data, dict):
+            raise ValueError("not a JSON object")
+        data[key] = value
+        return json.dumps(data, indent=2, default=str) + "\n"
+
+    return edit
 
 
 def summarize_part(study: Any, controller: str | None, results: list, folder, signal: str):

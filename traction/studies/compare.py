@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -26,10 +27,12 @@ from traction.studies import REGISTRY, get_study, resection
 from traction.studies.base import (
     Interrupted,
     default_workers,
+    mark_written,
     run_specs,
     signal_name,
     summarize_part,
     with_lab,
+    with_marker,
 )
 from traction.studies.targets import (
     BASELINE,
@@ -106,22 +109,28 @@ def compare(
         results: list = run_specs(flat, workers, progress, desc="compare", executor=executor)
     except Interrupted as exc:  # Ctrl-C, SIGTERM: the runs that finished, reported as such
         stop, results = exc, exc.results
+    since = time.time()
     try:
         return _report(out, jobs, results, stop, controllers, clock, flat, workers, executor)
     except KeyboardInterrupt as exc:
         if exc is stop:
             raise
-        # a signal while the summaries and the report were written (the runs had ended):
-        # the runs' logs are kept, and the report says it stopped there
+        # a signal while the summaries and the report were written (the runs had ended): a
+        # report or summary written before it is kept, marked; else a short one says so
         done = len(flat) if stop is None else stop.done
         note = (
             f"INCOMPLETE: stopped by {signal_name(exc)} while writing the report, after "
             f"{done} of {len(flat)} runs finished (their logs are in the study folders)"
         )
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "report.md").write_text(f"# traction: controller comparison\n\n{note}.\n")
-        payload = {"summaries": {}, "incomplete": note}
-        (out / "summary.json").write_text(json.dumps(payload, indent=2) + "\n")
+        title = "# traction: controller comparison\n\n"
+        mark_written(
+            out / "report.md",
+            since,
+            lambda text: title + f"**{note}.**\n\n" + text.removeprefix(title),
+            title + f"{note}.\n",
+        )
+        alone = json.dumps({"summaries": {}, "incomplete": note}, indent=2) + "\n"
+        mark_written(out / "summary.json", since, with_marker("incomplete", note), alone)
         raise
 
 
