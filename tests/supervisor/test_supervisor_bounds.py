@@ -1,7 +1,9 @@
 """Each threshold on its side, in both engines: a quantity exactly at its limit is within it
-(every rule is strict: "more than", "at least" where the docs say so). The streams are made
-of binary fractions, so the quantity the rule judges is exactly the limit, not a rounding of
-it; one step past it the rule acts, which shows the test can fail.
+(every rule is strict: "more than", "at least" where the docs say so). Where the limit is a
+setting, the streams are made of binary fractions, so the quantity the rule judges is exactly
+the limit, not a rounding of it; where it is a constant that no double holds (0.05 mm, a
+nanosecond), the stream is built at the limit as the rule writes it, and pins that. One step
+past it the rule acts, which shows the test can fail.
 
 Also here: the windows' one-nanosecond allowance (an entry one span old is still in), the
 step's own time against the measurement's, admit()'s copy used for its own measurement only,
@@ -155,12 +157,18 @@ def test_a_camera_missing_exactly_its_share_of_frames_is_not_degraded(engine):
 
 @pytest.mark.parametrize("engine", ENGINES)
 def test_gauge_noise_exactly_at_its_limit_is_not_noisy(engine):
-    # a gauge alternating 1.0 / 1.5 N: every second difference is +-1, the RMS over root six
-    # is sqrt(1/6), which is the limit; alternating 1.0 / 1.5000001 is above it
-    for hi, noisy in ((1.5, False), (1.5000001, True)):
-        steps = [(k * T, meas(k * T, Fd_N=1.0 if k % 2 else hi), est(k * T)) for k in range(60)]
-        got = kinds(sup_of(engine, gauge_noise_N=math.sqrt(1.0 / 6.0)), steps)
-        assert ("gauge_noisy" in got) == noisy, hi
+    # second differences of +-0.5 (20 of every 24) and +-1 (4): over any full window of 48
+    # their mean square is 0.375, and the RMS over root six sqrt(0.0625) = 0.25 exactly, the
+    # limit (the window filling up, the mean is at most that); scaled by 1.0000001, above it
+    block = [0.5, -0.5] * 5 + [1.0, -1.0]
+    d2 = (block + [-x for x in block]) * 3
+    for scale, noisy in ((1.0, False), (1.0000001, True)):
+        f = [5.0, 5.0]
+        for d in d2:
+            f.append(2 * f[-1] - f[-2] + scale * d)
+        steps = [(k * T, meas(k * T, Fd_N=v), est(k * T)) for k, v in enumerate(f)]
+        got = kinds(sup_of(engine, gauge_noise_N=0.25), steps)
+        assert ("gauge_noisy" in got) == noisy, scale
 
 
 # -- the forces: a collapse exactly at its edges, the windows' allowance -------------------
@@ -295,8 +303,9 @@ def test_a_driver_that_stops_exactly_at_its_guard_line_goes_on(engine):
 
 @pytest.mark.parametrize("engine", ENGINES)
 def test_events_carry_the_loops_time_not_the_measurements(engine):
-    # a measurement refused for its clock: the loop steps at its own time (the device's is
-    # nonsense); a step with no usable time of its own takes the measurement's
+    # the loop steps at its own time (for a frame the supervisor refused, the host's: the
+    # device's may be nonsense), and the events carry it, not the measurement's; a step with
+    # no usable time of its own takes the measurement's
     sup = sup_of(engine)
     m = meas(7.0, Fd_N=math.nan)
     sup.step(1.25, m, est(1.25), HOLD)
@@ -339,7 +348,7 @@ def test_a_first_measurement_without_a_sequence_number_starts_the_clock(engine):
 def test_a_gap_exactly_a_second_old_is_counted_in_the_next_episode(engine):
     # gaps at 0.5 s and, after the episode cleared at 1.5 s (a clock that stood there for a
     # step), at 1.5 s: the new episode's cause counts both, the second's window being [0.5,
-    # 1.5]; a gap at 0.5 + 2**-20 s before would be older than that and is not counted
+    # 1.5]; a first gap at 0.5 - 2**-20 s is older than that and is not counted
     for t_first, n in ((0.5, 2), (0.5 - 2**-20, 1)):
         sup = sup_of(engine)
         times = [t_first] + [0.5 + k / 64 for k in range(1, 65)] + [1.5]

@@ -147,20 +147,23 @@ def test_each_frame_is_matched_to_the_nearest_period_of_the_last_second_in_any_o
     """The period a frame saw is the nearest (the first of equals) among the last second's
     periods with a gauge and an upper encoder reading, whatever order the steps' times come
     in (a caller's clock may step back or stand; a long gap empties the window), counted
-    from frame 0 on. Checked against a plain list searched by brute force. The times are
-    multiples of 1/128 s, so periods exactly a second old (still in) come up often."""
+    from frame 0 on. The reference keeps the window as the check does (the oldest entry
+    dropped while more than a second old) and searches it by brute force: what is checked is
+    the search, which bisects while the times are in order. Then frames captured exactly a
+    second before they arrive: the period a second old is still in the window."""
     import numpy as np
 
     from traction.supervisor import Supervisor as ReferenceSupervisor
 
     rng = np.random.default_rng(11)
     for _ in range(25):
-        sup = ReferenceSupervisor(SupervisorSettings(cable_window_s=10.0), T)
+        # (at a period of 1/128 s: the window's bound, twice its span in periods, is not hit)
+        sup = ReferenceSupervisor(SupervisorSettings(cable_window_s=10.0), 1 / 128)
         kept: list[tuple[float, float, float]] = []  # (t, d_u, F_d), as the window keeps them
         t, fid, prev_fid, checked = 0.0, -1, None, 0
         for k in range(400):
             r = rng.random()
-            if r < 0.02:
+            if r < 0.004:
                 t += 154 / 128  # a gap: the window empties to the new period
             elif r < 0.85:
                 t += 1 / 128
