@@ -731,6 +731,10 @@ def test_pages_past_the_cap_are_refused_with_a_reason():
         503,
         "the console has 2 pages open already (a page with the token is still taken: /?token=...)",
     )
+    # a page that brings no token is a viewer whatever the run's token is
+    server.token = "XXXX"
+    status, text = _on_test_server(server, body)
+    assert status == 503 and text[1].endswith("(a page with the token is still taken: /?token=...)")
 
 
 def test_idle_viewers_filling_every_page_do_not_lock_out_the_operator():
@@ -760,12 +764,17 @@ def test_idle_viewers_filling_every_page_do_not_lock_out_the_operator():
         with pytest.raises(aiohttp.WSServerHandshakeError) as exc:  # a third: the cap holds
             await client.ws_connect("/ws", params={"token": "tok"})
         third = exc.value.status
+        async with client.get("/ws", params={"token": "tok"}) as r:  # its reason: no hint
+            third_text = await r.text()
         for ws in (*idle, operator, second):
             await ws.close()
-        return refused, welcome["type"], control, third, server._operators
+        return refused, welcome["type"], control, (third, third_text), server._operators
 
     refused, welcome, control, third, left = _on_test_server(server, body)
-    assert refused == [503, 503, 503] and welcome == "welcome" and third == 503
+    assert refused == [503, 503, 503] and welcome == "welcome"
+    # the operator's third page is told the console is full, without the hint to bring the
+    # token it brought
+    assert third == (503, "the console has 2 pages open already")
     assert control["type"] == "control" and control["holder"] == control["you"]
     assert left == 0  # the operators' places are given back
 
@@ -973,3 +982,23 @@ def test_the_console_process_listens_on_its_own_address_only(sigint_kept):
     finally:
         os.close(data_w)
     assert join() == 0
+
+
+def test_a_token_that_cannot_be_encoded_is_refused_not_raised():
+    # a lone surrogate (a query string's bytes may decode to one) is no token of ours: the
+    # comparison says no, it does not raise out of the handler
+    from traction.console.server import _same
+
+    assert _same("t\ud800k", "tok") is False
+    assert _same("tok", "tok") is True
+
+
+def test_a_console_on_every_interface_answers_to_this_machines_full_name(monkeypatch):
+    # the machine's full name need not start with its host name (a name of the lab's DNS)
+    import traction.console.server as server
+
+    monkeypatch.setattr(socket, "gethostname", lambda: "vm")
+    monkeypatch.setattr(socket, "getfqdn", lambda *a: "Lab-PC.example.org")
+    assert server.host_allowed("0.0.0.0", "lab-pc.example.org:8765")
+    assert server.host_allowed("0.0.0.0", "vm.local")
+    assert not server.host_allowed("0.0.0.0", "pc.example.org")

@@ -280,3 +280,28 @@ def test_a_frame_at_rest_is_read_less_the_camera_offset_and_near_the_start_only(
     assert updates(0.0, 0.2, offset=0.0) == 1
     assert updates(0.008, 0.2 + 0.0055) == 1  # within 6 um of the start
     assert updates(0.008, 0.2 + 0.0065) == 0
+
+
+def test_a_tare_is_taken_only_between_begin_and_end():
+    """The Tare itself (what the paper, observer and compensated estimators hold): its zero
+    is the mean of the readings between begin and end, whatever it is (1 N exactly included);
+    readings after the end change nothing, even when end is called again; an end with no
+    begin is no tare (no zero, no age)."""
+    from traction.estimation.tare import Tare
+
+    tare = Tare()
+    assert tare.end(5.0) == (0.0, 0) and math.isnan(tare.age(6.0))  # no begin: no tare
+    tare = Tare()
+    for v in (0.5, 0.5):
+        tare.apply(meas(0.0, v))  # before the begin: not part of it
+    assert tare.end(5.0) == (0.0, 0) and math.isnan(tare.age(6.0))
+    tare.begin()
+    for v in (0.75, 1.25):
+        tare.apply(meas(0.0, v))
+    assert tare.end(1.0) == (1.0, 2) and tare.age(3.0) == 2.0
+    assert tare.apply(meas(2.0, 3.0)).Fd_N == 2.0  # a zero of exactly 1 N is taken off
+    for v in (9.0, 9.0):
+        tare.apply(meas(2.0, v))  # after the end: not part of it
+    assert tare.end(4.0)[0] == 1.0
+    tare.reset()
+    assert tare.end(5.0) == (0.0, 0) and math.isnan(tare.age(6.0))
