@@ -182,9 +182,12 @@ def test_a_signal_while_compare_writes_its_report_leaves_a_report_marked_incompl
     assert said in (out / "report.md").read_text()
     assert said in json.loads((out / "summary.json").read_text())["incomplete"]
 
-    # the report was written when the signal came: kept, the note put first
+    # the report was written when the signal came: kept, the note under its title, where
+    # write_report puts the note of an incomplete comparison
+    title = "# traction: controller comparison on the simulated bench"
+
     def writes_then_stops(out, *a, **k):
-        (out / "report.md").write_text("# traction: controller comparison\n\n## Tables\n")
+        (out / "report.md").write_text(f"{title}\n\ntraction 1.0.\n\n## Tables\n")
         (out / "summary.json").write_text(json.dumps({"summaries": {"traction": {}}}))
         raise KeyboardInterrupt
 
@@ -192,8 +195,9 @@ def test_a_signal_while_compare_writes_its_report_leaves_a_report_marked_incompl
     with pytest.raises(KeyboardInterrupt):
         compare.compare(out, ["pid"], studies=["traction"], workers=1, progress=False)
     report = (out / "report.md").read_text()
-    assert report.startswith("# traction: controller comparison\n\n**" + said)
-    assert report.endswith("## Tables\n")
+    note = report.split("**")[1]
+    assert note.startswith(said)
+    assert report == f"{title}\n\n**{note}**\n\ntraction 1.0.\n\n## Tables\n"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["summaries"] == {"traction": {}} and said in summary["incomplete"]
 

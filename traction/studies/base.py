@@ -373,9 +373,7 @@ def run_specs(
                 if results[i] is None and fut.done() and not fut.cancelled():
                     if fut.exception() is None:
                         results[i] = fut.result()
-            if pool is not None:
-                for proc in list(getattr(pool, "_processes", {}).values()):
-                    proc.terminate()  # a run in progress ends now; its result is not waited for
+            _terminate(pool)  # a run in progress ends now; its result is not waited for
             raise Interrupted(results, signal_name(exc)) from None
         finally:
             bar.close()
@@ -385,10 +383,15 @@ def run_specs(
         if isinstance(exc, Interrupted):
             raise
         # a signal while the pool shut down (every run had ended): the same partial result
-        for proc in list((getattr(pool, "_processes", None) or {}).values()):
-            proc.terminate()
+        _terminate(pool)
         raise Interrupted(results, signal_name(exc)) from None
     return [r for r in results if r is not None]
+
+
+def _terminate(pool) -> None:
+    """End a local pool's worker processes now (none, or no pool: nothing)."""
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        proc.terminate()
 
 
 def signal_name(exc: BaseException) -> str:

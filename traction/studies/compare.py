@@ -122,16 +122,22 @@ def compare(
             f"INCOMPLETE: stopped by {signal_name(exc)} while writing the report, after "
             f"{done} of {len(flat)} runs finished (their logs are in the study folders)"
         )
-        title = "# traction: controller comparison\n\n"
-        mark_written(
-            out / "report.md",
-            since,
-            lambda text: title + f"**{note}.**\n\n" + text.removeprefix(title),
-            title + f"{note}.\n",
-        )
+        mark_written(out / "report.md", since, lambda text: _note_first(text, note), _stub(note))
         alone = json.dumps({"summaries": {}, "incomplete": note}, indent=2) + "\n"
         mark_written(out / "summary.json", since, with_marker("incomplete", note), alone)
         raise
+
+
+def _stub(note: str) -> str:
+    """A report of nothing but ``note``: what an incomplete comparison writes where it has
+    no report."""
+    return f"# traction: controller comparison\n\n{note}.\n"
+
+
+def _note_first(report: str, note: str) -> str:
+    """``report`` with ``note`` under its title, where :func:`write_report` puts one."""
+    title, _, rest = report.partition("\n")
+    return f"{title}\n\n**{note}.**\n{rest}"
 
 
 def _report(out, jobs, results, stop, controllers, clock, flat, workers, executor):
@@ -164,7 +170,8 @@ def _report(out, jobs, results, stop, controllers, clock, flat, workers, executo
     except Exception:  # noqa: BLE001 - a part need not make every table: say what there is
         out.mkdir(parents=True, exist_ok=True)
         (out / "report.md").write_text(
-            f"# traction: controller comparison\n\n{note}.\n\nStudies with finished runs: "
+            _stub(note)
+            + "\nStudies with finished runs: "
             + (", ".join(sorted(summaries)) or "none")
             + ".\n"
         )
